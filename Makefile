@@ -1,0 +1,41 @@
+# pendulum-hil: the two commands of the README, and the pieces they are made of.
+#   make demo   - the main job (installs on first use)
+#   make test   - lint, architecture contracts, the test suite, and the vcan lane when available
+
+VENV    ?= .venv
+PYTHON  ?= python3
+BIN     := $(VENV)/bin
+STAMP   := $(VENV)/.installed-stamp
+OUT     ?= out
+
+.PHONY: demo test install lint pytest vcan-test reproduce clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+install: $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/hil demo --out $(OUT)/demo
+
+reproduce: $(STAMP)
+	$(BIN)/hil reproduce --out $(OUT)/reproduce
+
+lint: $(STAMP)
+	$(BIN)/ruff check description controller drivers sim_bridge hil tests benchmarks
+	$(BIN)/lint-imports
+	$(BIN)/mypy
+
+pytest: $(STAMP)
+	$(BIN)/python -m pytest
+
+vcan-test: $(STAMP)
+	bash tools/run-vcan-lane
+
+test: lint pytest vcan-test
+
+clean:
+	rm -rf $(OUT) .pytest_cache .mypy_cache .ruff_cache

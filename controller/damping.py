@@ -1,0 +1,222 @@
+"""The damping controller: PD references for yaw and arm, a mass law, and the collocated PFL.
+
+A pure class in the ros2_control sense: `DampingController.update` gets the time, the period
+and the measured state passed in and returns the actuator command; it reads no clock and no
+socket, and keeps no state between calls except its targets.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from controller.com_coordinates import com_coordinates
+from controller.dynamics import DynamicsTerms, PlatformDynamics
+from controller.equilibrium import balancing_mass_position
+from controller.errors import ControllerError, GainError
+from controller.laws import LawInputs, MassLaw, diag_gain
+from controller.pfl import pfl_input, pfl_input_com
+from controller.rail_guard import RailGuard
+from description.names import NU, QM, QR, YAW
+from description.params import N_ARM
+
+Vector = NDArray[np.float64]
+Matrix = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class OutputGains:
+    """PD gains of ``eq:PFL_gamma_ref`` and ``eq:PFL_qr_ref`` (per joint for the arm).
+
+    Attributes
+    ----------
+    D_gamma [1/s], K_gamma [1/s^2]
+        Yaw damping and stiffness.
+    D_r (7,) [1/s], K_r (7,) [1/s^2]
+        Arm joint damping and stiffness.
+    """
+
+    D_gamma: float = 2.0
+    K_gamma: float = 1.0
+    D_r: Vector = field(default_factory=lambda: np.full(N_ARM, 4.0))
+    K_r: Vector = field(default_factory=lambda: np.full(N_ARM, 4.0))
+
+    @classmethod
+    def from_values(
+        cls,
+        D_gamma: object,
+        K_gamma: object,
+        D_r: object,
+        K_r: object,
+        where: str = "gains",
+    ) -> OutputGains:
+        """Validate numbers (or 7-lists for the arm), naming the bad one in the error."""
+        return cls(
+            D_gamma=float(diag_gain(D_gamma, f"{where}.D_gamma", size=1)[0, 0]),
+            K_gamma=float(diag_gain(K_gamma, f"{where}.K_gamma", size=1)[0, 0]),
+            D_r=np.diag(diag_gain(D_r, f"{where}.D_r", size=N_ARM)).copy(),
+            K_r=np.diag(diag_gain(K_r, f"{where}.K_r", size=N_ARM)).copy(),
+        )
+
+
+@dataclass(frozen=True)
+class Targets:
+    """What the controller drives the platform to.
+
+    Attributes
+    ----------
+    gamma_des
+        Yaw target [rad].
+    qr_des : (7,)
+        Arm joint targets [rad].
+    qm_star : (2,)
+        Balancing mass position for `qr_des` [m] (pre-calculated, as in the paper).
+    """
+
+    gamma_des: float
+    qr_des: Vector
+    qm_star: Vector
+
+
+@dataclass
+class ControlOutput:
+    """One step's result.
+
+    Attributes
+    ----------
+    u : (10,)
+        Actuator command [tau_yaw, f_mx, f_my, tau_1..7] after clamping [N, N m].
+    u_raw : (10,)
+        The command before clamping.
+    y_ddot_ref : (10,)
+        Reference accelerations of [gamma, q_m, q_r].
+    xc : (2,)
+        World x-y CoM relative to the suspension point [m].
+    xc_dot : (2,)
+        Its velocity [m/s].
+    saturated : (10,) bool
+        Which entries were clamped.
+    """
+
+    u: Vector
+    u_raw: Vector
+    y_ddot_ref: Vector
+    xc: Vector
+    xc_dot: Vector
+    saturated: NDArray[np.bool_]
+
+
+class DampingController:
+    """Oscillation damping of the hanging platform by collocated PFL and a mass law.
+
+    Parameters
+    ----------
+    dynamics
+        The controller's model (its parameters may differ from the plant's).
+    law
+        The reference acceleration of the masses (see `controller.laws`).
+    output_gains
+        PD gains for yaw and arm.
+    targets
+        Initial targets; see `set_targets` and `targets_for`.
+    limits : (10,), optional
+        Actuator limits [N, N m]; the model's limits by default.
+    use_com_form
+        Compute u in CoM coordinates (section 3) instead of joint coordinates; same result.
+    rail_guard
+        Keeps the mass references off the end stops (`controller.rail_guard`); None: off.
+    """
+
+    def __init__(
+        self,
+        dynamics: PlatformDynamics,
+        law: MassLaw,
+        output_gains: OutputGains,
+        targets: Targets,
+        limits: Vector | None = None,
+        use_com_form: bool = False,
+        rail_guard: RailGuard | None = None,
+    ) -> None:
+        self.dynamics = dynamics
+        self.law = law
+        self.gains = output_gains
+        self.targets = targets
+        p = dynamics.params
+        default_limits = np.array(
+            [p.yaw_torque_limit, p.mass_force_limit, p.mass_force_limit, *p.arm_torque_limits]
+        )
+        self.limits = default_limits if limits is None else np.asarray(limits, dtype=float)
+        if self.limits.shape != (NU,) or np.any(self.limits <= 0):
+            raise GainError("actuator limits must be 10 positive numbers")
+        self.use_com_form = use_com_form
+        self.rail_guard = rail_guard
+        #: Number of clamped entries per actuator since construction.
+        self.saturation_counts = np.zeros(NU, dtype=np.int64)
+        #: Number of steps the rail guard limited each mass's reference.
+        self.rail_guard_counts = np.zeros(2, dtype=np.int64)
+
+    # ---- targets -------------------------------------------------------------------
+    def targets_for(self, qr_des: Vector, gamma_des: float) -> Targets:
+        """Targets with q_m* solved on the controller's own model (raises on a bad posture)."""
+        qr = np.asarray(qr_des, dtype=float)
+        if qr.shape != (N_ARM,) or not np.all(np.isfinite(qr)):
+            raise ControllerError("qr_des must be 7 finite angles")
+        if not np.isfinite(gamma_des):
+            raise ControllerError("gamma_des must be finite")
+        limits = np.asarray(self.dynamics.params.arm_joint_limits)
+        bad = np.flatnonzero(np.abs(qr) > limits)
+        if bad.size:
+            i = int(bad[0])
+            raise ControllerError(
+                f"qr_des[{i + 1}] = {qr[i]:.4f} rad is outside the joint limit +-{limits[i]:.4f} rad"
+            )
+        qm_star = balancing_mass_position(self.dynamics, qr, gamma_des)
+        return Targets(gamma_des=float(gamma_des), qr_des=qr.copy(), qm_star=qm_star)
+
+    def set_targets(self, targets: Targets) -> None:
+        """Switch to new targets (takes effect at the next update)."""
+        self.targets = targets
+
+    # ---- the law -------------------------------------------------------------------
+    def references(self, q: Vector, qdot: Vector, terms: DynamicsTerms) -> Vector:
+        """y_ddot_ref (10,): yaw and arm PD, and the mass law's acceleration."""
+        g, tg = self.gains, self.targets
+        com = com_coordinates(terms, qdot) if self.law.needs_com else None
+        ref = np.empty(NU)
+        ref[0] = -g.D_gamma * qdot[YAW] - g.K_gamma * (q[YAW] - tg.gamma_des)
+        qm_ref = self.law.qm_ddot_ref(LawInputs(q, qdot, tg.qm_star, terms, com))
+        if self.rail_guard is not None:
+            qm_ref, guarded = self.rail_guard.limit(q[QM], qdot[QM], qm_ref)
+            self.rail_guard_counts += guarded
+        ref[1:3] = qm_ref
+        ref[3:] = -g.D_r * qdot[QR] - g.K_r * (q[QR] - tg.qr_des)
+        return ref
+
+    def update(self, t: float, period: float, q: Vector, qdot: Vector) -> ControlOutput:
+        """The command for state (q, qdot) (12,) each at time `t` [s] with loop `period` [s].
+
+        The law itself is static; `t` and `period` are taken so that the loop, not the law,
+        owns time (ros2_control's convention) and so future laws may use them.
+        """
+        del t, period
+        terms = self.dynamics.compute(q, qdot)
+        y_ddot_ref = self.references(q, qdot, terms)
+        if self.use_com_form:
+            u_raw = pfl_input_com(com_coordinates(terms, qdot), y_ddot_ref)
+        else:
+            u_raw = pfl_input(terms, y_ddot_ref)
+        if not np.all(np.isfinite(u_raw)):
+            raise ControllerError("the control law produced a non-finite command")
+        u = np.clip(u_raw, -self.limits, self.limits)
+        saturated = u != u_raw
+        self.saturation_counts += saturated
+        return ControlOutput(
+            u=u,
+            u_raw=u_raw,
+            y_ddot_ref=y_ddot_ref,
+            xc=terms.xc.copy(),
+            xc_dot=terms.xc_dot.copy(),
+            saturated=saturated,
+        )

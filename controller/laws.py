@@ -1,0 +1,238 @@
+"""The paper's four reference accelerations for the moving masses, selectable by name.
+
+Each law maps the state to ``qm_ddot_ref`` (2,) [m/s^2]; the collocated PFL (`controller.pfl`)
+then makes the masses follow it. Names and equations (labels of the paper's source):
+
+``pfl``       motivating example, ``eq:ddot_q_m_ref_mot_ex``:
+              M_phim^-1 (D_phi phi_dot + K_phi phi - C_phim qm_dot - g_phi)
+``com-only``  Remark 1, ``eq:qm_ref_only_com``:
+              Mbar_cm^T (D_c xc_dot + K_c x_c)
+``pfl-pd``    Remark 2, ``eq:qddot_m_ref_variation``:
+              the ``pfl`` term - D_m qm_dot - K_m (q_m - q_m*)
+``proposed``  Theorem 2, ``eq:qm_ref_final``:
+              D (Mbar_cm^T (D_c xc_dot + K_c x_c) - D_m qm_dot - K_m (q_m - q_m*))
+
+Gains are diagonal (2, 2) matrices, given as a number (the same on both axes) or two numbers.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, ClassVar, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from controller.com_coordinates import ComCoordinates
+from controller.dynamics import DynamicsTerms
+from controller.errors import GainError, UnknownLawError
+from description.names import PHI, QM
+
+Vector = NDArray[np.float64]
+Matrix = NDArray[np.float64]
+
+GainValue = float | Sequence[float]
+
+
+def diag_gain(value: Any, name: str, size: int = 2, positive: bool = True) -> Matrix:
+    """A diagonal gain matrix (size, size) from a number or `size` numbers; names `name` on error."""
+    if isinstance(value, bool):
+        raise GainError(f"{name} must be a number or a list of {size} numbers, got {value!r}")
+    if isinstance(value, int | float):
+        values = [float(value)] * size
+    elif isinstance(value, Sequence) and not isinstance(value, str):
+        if len(value) != size or not all(
+            isinstance(v, int | float) and not isinstance(v, bool) for v in value
+        ):
+            raise GainError(f"{name} must be a number or a list of {size} numbers, got {value!r}")
+        values = [float(v) for v in value]
+    else:
+        raise GainError(f"{name} must be a number or a list of {size} numbers, got {value!r}")
+    for v in values:
+        if not math.isfinite(v) or (v <= 0 if positive else v < 0):
+            need = "positive" if positive else "non-negative"
+            raise GainError(f"{name} must be {need} and finite, got {value!r}")
+    return np.diag(values)
+
+
+@dataclass(frozen=True)
+class LawInputs:
+    """What a mass law may read at one control step.
+
+    Attributes
+    ----------
+    q, qdot : (12,)
+        State [rad, m], [rad/s, m/s].
+    qm_star : (2,)
+        The balancing mass position for the current arm target [m].
+    terms
+        Dynamics in joint coordinates.
+    com
+        Dynamics in CoM coordinates, or None for laws with ``needs_com = False``.
+    """
+
+    q: Vector
+    qdot: Vector
+    qm_star: Vector
+    terms: DynamicsTerms
+    com: ComCoordinates | None
+
+
+class MassLaw(Protocol):
+    """A reference acceleration law for the moving masses."""
+
+    name: ClassVar[str]
+    needs_com: ClassVar[bool]
+
+    def qm_ddot_ref(self, x: LawInputs) -> Vector:
+        """The reference acceleration of the masses (2,) [m/s^2]."""
+        ...
+
+    def gains(self) -> dict[str, list[float]]:
+        """The gains as plain lists, for logs and telemetry."""
+        ...
+
+
+def _pfl_term(x: LawInputs, D_phi: Matrix, K_phi: Matrix) -> Vector:
+    M, C, g = x.terms.M, x.terms.C, x.terms.g
+    M_phim = M[PHI, QM]
+    rhs = D_phi @ x.qdot[PHI] + K_phi @ x.q[PHI] - C[PHI, QM] @ x.qdot[QM] - g[PHI]
+    return np.asarray(np.linalg.solve(M_phim, rhs))
+
+
+def _com_term(x: LawInputs, D_c: Matrix, K_c: Matrix) -> Vector:
+    assert x.com is not None, "this law needs the CoM coordinates"
+    return np.asarray(x.com.M_cm.T @ (D_c @ x.terms.xc_dot + K_c @ x.terms.xc))
+
+
+def _diag_list(m: Matrix) -> list[float]:
+    return [float(v) for v in np.diag(m)]
+
+
+@dataclass(frozen=True)
+class PflLaw:
+    """Motivating example: levels the platform, leaves the masses swinging."""
+
+    D_phi: Matrix
+    K_phi: Matrix
+    name: ClassVar[str] = "pfl"
+    needs_com: ClassVar[bool] = False
+
+    def qm_ddot_ref(self, x: LawInputs) -> Vector:
+        return _pfl_term(x, self.D_phi, self.K_phi)
+
+    def gains(self) -> dict[str, list[float]]:
+        return {"D_phi": _diag_list(self.D_phi), "K_phi": _diag_list(self.K_phi)}
+
+
+@dataclass(frozen=True)
+class ComOnlyLaw:
+    """Remark 1: drives x_c to zero, but phi and q_m drift."""
+
+    D_c: Matrix
+    K_c: Matrix
+    name: ClassVar[str] = "com-only"
+    needs_com: ClassVar[bool] = True
+
+    def qm_ddot_ref(self, x: LawInputs) -> Vector:
+        return _com_term(x, self.D_c, self.K_c)
+
+    def gains(self) -> dict[str, list[float]]:
+        return {"D_c": _diag_list(self.D_c), "K_c": _diag_list(self.K_c)}
+
+
+@dataclass(frozen=True)
+class PflPdLaw:
+    """Remark 2: the motivating example plus a PD on q_m; its equilibrium is not unique."""
+
+    D_phi: Matrix
+    K_phi: Matrix
+    D_m: Matrix
+    K_m: Matrix
+    name: ClassVar[str] = "pfl-pd"
+    needs_com: ClassVar[bool] = False
+
+    def qm_ddot_ref(self, x: LawInputs) -> Vector:
+        pd = self.D_m @ x.qdot[QM] + self.K_m @ (x.q[QM] - x.qm_star)
+        return _pfl_term(x, self.D_phi, self.K_phi) - pd
+
+    def gains(self) -> dict[str, list[float]]:
+        return {
+            "D_phi": _diag_list(self.D_phi),
+            "K_phi": _diag_list(self.K_phi),
+            "D_m": _diag_list(self.D_m),
+            "K_m": _diag_list(self.K_m),
+        }
+
+
+@dataclass(frozen=True)
+class ProposedLaw:
+    """Theorem 2: x_c -> 0 and q_m -> q_m*, hence phi -> 0."""
+
+    D: Matrix
+    D_c: Matrix
+    K_c: Matrix
+    D_m: Matrix
+    K_m: Matrix
+    name: ClassVar[str] = "proposed"
+    needs_com: ClassVar[bool] = True
+
+    def qm_ddot_ref(self, x: LawInputs) -> Vector:
+        pd = self.D_m @ x.qdot[QM] + self.K_m @ (x.q[QM] - x.qm_star)
+        return np.asarray(self.D @ (_com_term(x, self.D_c, self.K_c) - pd))
+
+    def gains(self) -> dict[str, list[float]]:
+        return {
+            "D": _diag_list(self.D),
+            "D_c": _diag_list(self.D_c),
+            "K_c": _diag_list(self.K_c),
+            "D_m": _diag_list(self.D_m),
+            "K_m": _diag_list(self.K_m),
+        }
+
+
+_LAWS: dict[str, tuple[Callable[..., MassLaw], tuple[str, ...]]] = {
+    PflLaw.name: (PflLaw, ("D_phi", "K_phi")),
+    ComOnlyLaw.name: (ComOnlyLaw, ("D_c", "K_c")),
+    PflPdLaw.name: (PflPdLaw, ("D_phi", "K_phi", "D_m", "K_m")),
+    ProposedLaw.name: (ProposedLaw, ("D", "D_c", "K_c", "D_m", "K_m")),
+}
+
+#: The law names, in the paper's order of presentation.
+LAW_NAMES: tuple[str, ...] = ("pfl", "com-only", "pfl-pd", "proposed")
+
+
+def gain_names(law: str) -> tuple[str, ...]:
+    """The gains that law `law` takes."""
+    check_law_name(law)
+    return _LAWS[law][1]
+
+
+def check_law_name(law: str) -> None:
+    """Raise `UnknownLawError` unless `law` is one of `LAW_NAMES`."""
+    if law not in _LAWS:
+        raise UnknownLawError(f"unknown law {law!r}; choose one of {', '.join(LAW_NAMES)}")
+
+
+def make_law(law: str, gains: Mapping[str, GainValue], where: str = "gains") -> MassLaw:
+    """Build the law named `law` from `gains` (numbers or pairs), naming a bad key on error."""
+    check_law_name(law)
+    factory, names = _LAWS[law]
+    unknown = sorted(set(gains) - set(names))
+    if unknown:
+        raise GainError(f"{where}.{unknown[0]}: not a gain of law {law!r} (takes {', '.join(names)})")
+    missing = [n for n in names if n not in gains]
+    if missing:
+        raise GainError(f"{where}.{missing[0]}: missing, law {law!r} needs it")
+    law_obj = factory(**{n: diag_gain(gains[n], f"{where}.{n}") for n in names})
+    if isinstance(law_obj, ProposedLaw):
+        slow = max(float(np.max(np.diag(law_obj.D_m))), float(np.max(np.diag(law_obj.K_m))))
+        fast = min(float(np.min(np.diag(law_obj.D_c))), float(np.min(np.diag(law_obj.K_c))))
+        if fast <= slow:
+            raise GainError(
+                f"{where}: the proposed law needs D_c, K_c >> D_m, K_m (Theorem 2); "
+                f"got min(D_c, K_c) = {fast:g} <= max(D_m, K_m) = {slow:g}"
+            )
+    return law_obj

@@ -1,0 +1,1 @@
+"""The one system description shared by the plant and the controller: parameters, names, MJCF."""

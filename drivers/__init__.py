@@ -1,0 +1,1 @@
+"""CAN and MAVLink I/O and their wire codecs; knows nothing of control."""

@@ -1,0 +1,1 @@
+"""MAVLink: the IMU link over pymavlink and the NED/FRD <-> model frame conversions."""

@@ -1,0 +1,1 @@
+"""The service: daemon, command line, configuration and telemetry; wires the other packages."""

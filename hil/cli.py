@@ -1,0 +1,245 @@
+"""The ``hil`` command line: one entry point, one subcommand per job.
+
+Every user error (bad argument, bad config, impossible target) is one line on stderr,
+``hil: error: ...``, and exit status 2; no traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import re
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import NoReturn
+
+import numpy as np
+
+from hil.errors import HilError, UsageError
+
+_PI_TERM = re.compile(r"^([+-]?)(\d+(?:\.\d*)?|\.\d+)?\s*\*?\s*pi\s*(?:/\s*(\d+(?:\.\d*)?))?$")
+
+
+def parse_angle(text: str, what: str) -> float:
+    """A number, or a multiple of pi such as ``pi/4``, ``-pi/2``, ``3*pi/4``."""
+    s = text.strip().lower()
+    try:
+        value = float(s)
+    except ValueError:
+        m = _PI_TERM.match(s)
+        if not m:
+            raise UsageError(f"{what}: {text!r} is not a number (or a multiple of pi)") from None
+        sign = -1.0 if m.group(1) == "-" else 1.0
+        factor = float(m.group(2)) if m.group(2) else 1.0
+        divisor = float(m.group(3)) if m.group(3) else 1.0
+        if divisor == 0:
+            raise UsageError(f"{what}: division by zero in {text!r}") from None
+        value = sign * factor * math.pi / divisor
+    if not math.isfinite(value):
+        raise UsageError(f"{what}: {text!r} is not finite")
+    return value
+
+
+def parse_list(text: str, count: int, what: str) -> np.ndarray:
+    """`count` comma-separated numbers (or multiples of pi)."""
+    parts = [p for p in text.split(",")]
+    if len(parts) != count or any(not p.strip() for p in parts):
+        raise UsageError(f"{what} needs {count} comma-separated numbers, got {text!r}")
+    return np.array([parse_angle(p, f"{what}[{i + 1}]") for i, p in enumerate(parts)])
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors and exit status 2."""
+
+    def error(self, message: str) -> NoReturn:
+        raise UsageError(f"{self.prog}: {message}")
+
+
+def _add_config(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", metavar="FILE", help="TOML configuration (see config/example.toml)")
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from controller.laws import check_law_name
+    from controller.errors import UnknownLawError
+    from hil.config import load_config
+    from hil.progress import Progress
+    from hil.simulate import Scenario, simulate
+
+    cfg = load_config(args.config)
+    law = args.law or cfg.controller.law
+    try:
+        check_law_name(law)
+    except UnknownLawError as exc:
+        raise UsageError(str(exc)) from None
+    qr = parse_list(args.qr_des, 7, "--qr-des") if args.qr_des else np.array(cfg.controller.qr_des)
+    gamma = parse_angle(args.gamma_des, "--gamma-des") if args.gamma_des else cfg.controller.gamma_des
+    if args.duration <= 0 or not math.isfinite(args.duration):
+        raise UsageError(f"--duration must be positive, got {args.duration}")
+    scenario = Scenario(
+        duration=args.duration,
+        gamma_des=gamma,
+        qr_des=tuple(float(v) for v in qr),
+        initial_roll=parse_angle(args.initial_roll, "--initial-roll"),
+        initial_pitch=parse_angle(args.initial_pitch, "--initial-pitch"),
+    )
+    for name, value in (("--initial-roll", scenario.initial_roll),
+                        ("--initial-pitch", scenario.initial_pitch)):
+        if abs(value) > 0.5:
+            raise UsageError(f"{name} = {value:g} rad: more than 0.5 rad is outside the model's range")
+    res = simulate(cfg, law, scenario, args.out, progress=Progress(f"simulate {law}"))
+    m = res.metrics
+    print(f"law {law}: wrote {res.log_path} and {res.figure_path}")
+    print(
+        f"last {m.window:.0f} s: max|x_c| {m.xc_max:.2e} m, max|phi| {m.phi_max:.2e} rad, "
+        f"max|q_m - q_m*| {m.qm_err_max:.3f} m, q_m* = [{res.targets.qm_star[0]:.6f}, "
+        f"{res.targets.qm_star[1]:.6f}] m; saturations: controller {res.controller_saturations}, "
+        f"plant {res.plant_saturations}"
+    )
+    return 0
+
+
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from hil.analysis import verdict
+    from hil.config import load_config
+    from hil.reproduce import PAPER_SCENARIO, reproduce
+    from dataclasses import replace
+
+    cfg = load_config(args.config)
+    if args.duration <= 0 or not math.isfinite(args.duration):
+        raise UsageError(f"--duration must be positive, got {args.duration}")
+    outcomes = reproduce(cfg, args.out, replace(PAPER_SCENARIO, duration=args.duration))
+    for o in outcomes:
+        v = verdict(o.law, o.metrics)
+        print(f"{o.law:9s} {'matches' if v.matches else 'DIFFERS'}: {v.observed}")
+    print(f"wrote {Path(args.out) / 'summary.md'}")
+    return 0
+
+
+def _cmd_equilibrium(args: argparse.Namespace) -> int:
+    from hil.config import load_config
+    from hil.factory import build_controller
+
+    cfg = load_config(args.config)
+    qr = parse_list(args.qr_des, 7, "--qr-des") if args.qr_des else np.array(cfg.controller.qr_des)
+    gamma = parse_angle(args.gamma_des, "--gamma-des") if args.gamma_des else 0.0
+    ctrl = build_controller(cfg, qr_des=qr, gamma_des=gamma)
+    qm = ctrl.targets.qm_star
+    print(f"q_m* = [{qm[0]:.6f}, {qm[1]:.6f}] m")
+    return 0
+
+
+def _cmd_tune(args: argparse.Namespace) -> int:
+    from controller.laws import make_law
+    from controller.tuning import (
+        default_output_gains,
+        linearized_rate,
+        phi_pole_placement,
+        slowest_modes,
+        closed_loop_matrix,
+        tune_proposed,
+    )
+    from hil.config import load_config
+    from hil.factory import build_controller, output_gains
+    from hil.progress import Progress
+
+    cfg = load_config(args.config)
+    ctrl = build_controller(cfg, law="proposed")
+    dyn, tg = ctrl.dynamics, ctrl.targets
+    og = output_gains(cfg) if args.keep_output_gains else default_output_gains()
+    phi = phi_pole_placement(dyn, tg, omega=args.omega_phi, zeta=args.zeta_phi)
+    prog = Progress("tune proposed", unit="evaluations")
+    res = tune_proposed(
+        dyn, tg, og, separation=args.separation, max_evaluations=args.evaluations,
+        progress=lambda n, r: prog(n, args.evaluations) if n % 20 == 0 else None,
+    )
+    prog(res.evaluations, res.evaluations)
+    g = res.gains
+    laws = {
+        "pfl": {"D_phi": phi["D_phi"][0], "K_phi": phi["K_phi"][0]},
+        "com-only": {"D_c": g["D"] * g["D_c"], "K_c": g["D"] * g["K_c"]},
+        "pfl-pd": {"D_phi": phi["D_phi"][0], "K_phi": phi["K_phi"][0],
+                   "D_m": g["D_m"], "K_m": g["K_m"]},
+        "proposed": g,
+    }
+    print("# gains from `hil tune` (linearization at the equilibrium of the configured targets)")
+    print(f"[gains]\nD_gamma = {og.D_gamma:g}\nK_gamma = {og.K_gamma:g}")
+    print(f"D_r = [{', '.join(f'{v:g}' for v in og.D_r)}]")
+    print(f"K_r = [{', '.join(f'{v:g}' for v in og.K_r)}]")
+    for law, gains in laws.items():
+        rate = linearized_rate(dyn, make_law(law, gains), og, tg)
+        modes = slowest_modes(closed_loop_matrix(
+            type(ctrl)(dyn, make_law(law, gains), og, tg)), 2)
+        print(f"\n[gains.{law}]  # slowest decay {rate:.4f} 1/s; slowest modes "
+              + ", ".join(f"{z.real:+.4f}{z.imag:+.4f}j" for z in modes))
+        for k, v in gains.items():
+            print(f"{k} = {v:.6g}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``hil`` (also used for the docs)."""
+    parser = _Parser(prog="hil", description="pendulum-hil: oscillation damping controller service")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    p = sub.add_parser("simulate", help="offline closed loop of one law (MuJoCo plant)")
+    p.add_argument("--law", help="pfl, com-only, pfl-pd or proposed (default: the config's)")
+    p.add_argument("--duration", type=float, default=60.0, help="simulated seconds (60)")
+    p.add_argument("--qr-des", help="arm targets q1,..,q7 [rad]; pi/4 style allowed")
+    p.add_argument("--gamma-des", help="yaw target [rad]")
+    p.add_argument("--initial-roll", default="0", help="initial roll [rad]")
+    p.add_argument("--initial-pitch", default="0", help="initial pitch [rad]")
+    _add_config(p)
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.set_defaults(func=_cmd_simulate)
+
+    p = sub.add_parser("reproduce", help="the paper's scenario for all four laws + summary.md")
+    p.add_argument("--duration", type=float, default=90.0, help="simulated seconds per law (90)")
+    _add_config(p)
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.set_defaults(func=_cmd_reproduce)
+
+    p = sub.add_parser("equilibrium", help="print the balancing mass position q_m*")
+    p.add_argument("--qr-des", help="arm posture q1,..,q7 [rad] (default: the config's)")
+    p.add_argument("--gamma-des", help="yaw [rad] (does not change q_m*)")
+    _add_config(p)
+    p.set_defaults(func=_cmd_equilibrium)
+
+    p = sub.add_parser("tune", help="design the default gains from the linearized closed loop")
+    p.add_argument("--separation", type=float, default=10.0,
+                   help="min(D_c, K_c) >= separation * max(D_m, K_m) (10)")
+    p.add_argument("--omega-phi", type=float, default=1.0, help="pfl roll/pitch poles [rad/s]")
+    p.add_argument("--zeta-phi", type=float, default=0.7, help="pfl roll/pitch damping ratio")
+    p.add_argument("--evaluations", type=int, default=600, help="search budget (600)")
+    p.add_argument("--keep-output-gains", action="store_true",
+                   help="use the config's yaw/arm gains instead of the documented defaults")
+    _add_config(p)
+    p.set_defaults(func=_cmd_tune)
+
+    for register in _EXTRA_COMMANDS:
+        register(sub)
+    return parser
+
+
+#: Subcommands registered by other hil modules (daemon, plant, telemetry).
+_EXTRA_COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = []  # type: ignore[type-arg]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``hil``; returns the exit status."""
+    try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        status: int = args.func(args)
+        return status
+    except HilError as exc:
+        print(f"hil: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("hil: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

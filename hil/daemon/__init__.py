@@ -1,0 +1,1 @@
+"""The controller daemon: fixed-rate loop, lifecycle, systemd notify and watchdog, safe stop."""

@@ -1,0 +1,59 @@
+"""Builds the controller described by a `Config` (shared by simulate, tune and the daemon)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from controller.damping import DampingController, OutputGains, Targets
+from controller.dynamics import PlatformDynamics
+from controller.errors import ControllerError
+from controller.laws import make_law
+from controller.rail_guard import RailGuard
+from hil.config import Config
+from hil.errors import ConfigError
+
+
+def output_gains(cfg: Config) -> OutputGains:
+    """The yaw and arm PD gains of `cfg`."""
+    g = cfg.gains
+    return OutputGains.from_values(g.D_gamma, g.K_gamma, list(g.D_r), list(g.K_r))
+
+
+def build_controller(
+    cfg: Config,
+    law: str | None = None,
+    qr_des: np.ndarray | None = None,
+    gamma_des: float | None = None,
+    dynamics: PlatformDynamics | None = None,
+) -> DampingController:
+    """The controller for `cfg` (law and targets overridable), with q_m* solved on its model.
+
+    Raises
+    ------
+    ConfigError
+        For an unknown law, bad gains, or targets outside the joint limits or the rails.
+    """
+    name = law or cfg.controller.law
+    try:
+        mass_law = make_law(name, cfg.law_gains.get(name, {}), where=f"gains.{name}")
+        dyn = dynamics or PlatformDynamics(cfg.model)
+        qr = np.asarray(cfg.controller.qr_des if qr_des is None else qr_des, dtype=float)
+        gamma = cfg.controller.gamma_des if gamma_des is None else gamma_des
+        ctrl = DampingController(
+            dyn,
+            mass_law,
+            output_gains(cfg),
+            Targets(gamma_des=0.0, qr_des=np.zeros(7), qm_star=np.zeros(2)),
+            use_com_form=cfg.controller.use_com_form,
+            rail_guard=RailGuard(
+                travel=dyn.params.rail_travel,
+                margin=cfg.controller.rail_margin_m,
+                brake=cfg.controller.rail_brake_m_s2,
+            )
+            if cfg.controller.rail_guard
+            else None,
+        )
+        ctrl.set_targets(ctrl.targets_for(qr, gamma))
+    except ControllerError as exc:
+        raise ConfigError(str(exc)) from None
+    return ctrl

@@ -1,0 +1,1 @@
+"""Telemetry and the operator interface over Eclipse Zenoh."""

@@ -1,0 +1,131 @@
+"""The state log format (``log.csv``, ``plant_log.csv``): columns, writer and reader.
+
+One header row, then one row per logged control step, SI units (rad, m, s, N, N m). The first
+15 columns are fixed by the issue; rates and the applied commands follow:
+
+    t, alpha, beta, gamma, qm_x, qm_y, q1..q7, xc, yc,
+    alpha_dot, beta_dot, gamma_dot, qm_x_dot, qm_y_dot, q1_dot..q7_dot,
+    u_yaw, u_mx, u_my, u1..u7
+
+x_c, y_c are the world x-y centre of mass relative to the suspension point.
+"""
+
+from __future__ import annotations
+
+import csv
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import IO
+
+import numpy as np
+from numpy.typing import NDArray
+
+from description.names import NQ, NU
+
+Vector = NDArray[np.float64]
+
+Q_COLUMNS: tuple[str, ...] = (
+    "alpha",
+    "beta",
+    "gamma",
+    "qm_x",
+    "qm_y",
+    *(f"q{i}" for i in range(1, 8)),
+)
+QDOT_COLUMNS: tuple[str, ...] = tuple(f"{c}_dot" for c in Q_COLUMNS)
+U_COLUMNS: tuple[str, ...] = ("u_yaw", "u_mx", "u_my", *(f"u{i}" for i in range(1, 8)))
+#: The fixed head of every state log.
+REQUIRED_COLUMNS: tuple[str, ...] = ("t", *Q_COLUMNS, "xc", "yc")
+LOG_COLUMNS: tuple[str, ...] = (*REQUIRED_COLUMNS, *QDOT_COLUMNS, *U_COLUMNS)
+
+
+class StateLogWriter:
+    """Writes state rows to a CSV file; a context manager that flushes on exit."""
+
+    def __init__(self, path: str | Path, decimation: int = 1) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._fh: IO[str] = self.path.open("w", newline="", encoding="utf-8")
+        self._writer = csv.writer(self._fh)
+        self._writer.writerow(LOG_COLUMNS)
+        self._decimation = max(1, int(decimation))
+        self._count = 0
+        self.rows = 0
+
+    def write(self, t: float, q: Vector, qdot: Vector, xc: Vector, u: Vector) -> None:
+        """Log one step (every `decimation`-th call is written)."""
+        self._count += 1
+        if (self._count - 1) % self._decimation:
+            return
+        row = [f"{t:.6f}"]
+        row += [f"{v:.9g}" for v in q[:NQ]]
+        row += [f"{v:.9g}" for v in xc[:2]]
+        row += [f"{v:.9g}" for v in qdot[:NQ]]
+        row += [f"{v:.9g}" for v in u[:NU]]
+        self._writer.writerow(row)
+        self.rows += 1
+
+    def flush(self) -> None:
+        self._fh.flush()
+
+    def close(self) -> None:
+        if not self._fh.closed:
+            self._fh.close()
+
+    def __enter__(self) -> StateLogWriter:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+
+@dataclass(frozen=True)
+class StateLog:
+    """A state log read back: named columns as arrays."""
+
+    columns: dict[str, Vector]
+
+    def __getitem__(self, name: str) -> Vector:
+        return self.columns[name]
+
+    @property
+    def t(self) -> Vector:
+        return self.columns["t"]
+
+    def stack(self, names: Sequence[str]) -> NDArray[np.float64]:
+        """Columns `names` as an (N, len(names)) array."""
+        return np.column_stack([self.columns[n] for n in names])
+
+    def __len__(self) -> int:
+        return int(self.t.size)
+
+
+def read_state_log(path: str | Path) -> StateLog:
+    """Read a state log; raises ValueError naming a missing column or a bad row."""
+    p = Path(path)
+    with p.open(newline="", encoding="utf-8") as fh:
+        reader = csv.reader(fh)
+        try:
+            header = next(reader)
+        except StopIteration:
+            raise ValueError(f"{p}: empty file, no header row") from None
+        missing = [c for c in REQUIRED_COLUMNS if c not in header]
+        if missing:
+            raise ValueError(f"{p}: missing column {missing[0]!r}")
+        rows = []
+        for lineno, row in enumerate(reader, start=2):
+            if len(row) != len(header):
+                raise ValueError(f"{p}:{lineno}: {len(row)} fields, header has {len(header)}")
+            try:
+                rows.append([float(v) for v in row])
+            except ValueError:
+                raise ValueError(f"{p}:{lineno}: a field is not a number") from None
+    data = np.array(rows, dtype=float).reshape(-1, len(header))
+    return StateLog({name: data[:, i].copy() for i, name in enumerate(header)})
