@@ -10,7 +10,7 @@ import argparse
 import math
 import re
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import NoReturn
 
@@ -217,13 +217,10 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config(p)
     p.set_defaults(func=_cmd_tune)
 
-    for register in _EXTRA_COMMANDS:
-        register(sub)
+    from hil.telemetry.cli import register as register_telemetry
+
+    register_telemetry(sub)
     return parser
-
-
-#: Subcommands registered by other hil modules (daemon, plant, telemetry).
-_EXTRA_COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = []  # type: ignore[type-arg]
 
 
 def main(argv: Sequence[str] | None = None) -> int:
