@@ -57,6 +57,8 @@ class RunMetrics:
 
     All maxima are of absolute values; units rad and m. Settling time is the last time the
     quantity was outside its band (`SETTLE_BANDS`), or None if it never entered it for good.
+    `qm_peak` is the largest |q_m| of the whole run per axis (how close the masses came to
+    their end stops).
     """
 
     duration: float
@@ -71,7 +73,7 @@ class RunMetrics:
     qr_err_max: float
     settling: dict[str, float | None]
     qm_final: Vector
-    qm_extreme: Vector
+    qm_peak: Vector
 
     @property
     def levelled(self) -> bool:
@@ -128,7 +130,6 @@ def analyse(log: StateLog, targets: RunTargets, window: float = 20.0) -> RunMetr
     err = _errors(log, targets)
     qm = log.stack(["qm_x", "qm_y"])
     qm_w = qm[sel]
-    idx = np.argmax(np.abs(qm - targets.qm_star), axis=0)
     return RunMetrics(
         duration=float(t[-1] - t[0]),
         window=window,
@@ -142,7 +143,7 @@ def analyse(log: StateLog, targets: RunTargets, window: float = 20.0) -> RunMetr
         qr_err_max=float(err["qr"][sel].max()),
         settling={k: settling_time(t, err[k], band) for k, band in SETTLE_BANDS.items()},
         qm_final=qm[-1].copy(),
-        qm_extreme=np.array([qm[idx[0], 0], qm[idx[1], 1]]),
+        qm_peak=np.abs(qm).max(axis=0),
     )
 
 
