@@ -11,9 +11,13 @@ class FrameError(MavlinkError, ValueError):
     """A value cannot be converted between frames (non-finite, not unit, or singular)."""
 
 
-class MavlinkLinkError(MavlinkError, OSError):
+class MavlinkLinkError(MavlinkError):
     """A MAVLink endpoint cannot be opened, or an open link was lost.
 
     The message is one line that names the endpoint, fit for a log; the daemon logs it and
     retries (`ImuReceiver.open` / `ImuReceiver.try_open`).
     """
+
+
+class MavlinkConfigError(MavlinkError, ValueError):
+    """A setting is invalid: an endpoint string that is not understood, an id out of range."""

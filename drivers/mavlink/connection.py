@@ -1,0 +1,388 @@
+"""A MAVLink byte link opened from a mavutil connection string (UDP, TCP, serial).
+
+The transports are pymavlink's own ``mavutil`` port classes; the few behaviours a daemon
+cannot live with are overridden in small subclasses: a TCP client connects once with a
+timeout instead of retrying with ``sleep`` and ``print``, a lost TCP peer is reported as a
+`MavlinkLinkError` instead of a print, a TCP server drops a departed client and waits for
+the next one, and write failures raise or report instead of printing. Only the bytes travel
+through here; the codec is `drivers.mavlink.dialect`.
+
+Endpoints (mavutil's syntax)::
+
+    udpin:HOST:PORT     listen for datagrams (PORT 0: any free port); replies go to senders
+    udpout:HOST:PORT    send datagrams to HOST:PORT, receive the replies
+    udp:HOST:PORT       same as udpin (mavutil's legacy spelling)
+    tcp:HOST:PORT       TCP client
+    tcpin:HOST:PORT     TCP server, one client at a time
+    /dev/ttyUSB0        serial device (baud from the `baud` argument or "DEVICE,BAUD")
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+import select
+import socket
+import time
+from dataclasses import dataclass
+from typing import Any, Literal
+
+from pymavlink import mavutil
+
+from drivers.mavlink.errors import MavlinkConfigError, MavlinkLinkError
+
+Scheme = Literal["udpin", "udpout", "tcp", "tcpin", "serial"]
+
+#: Largest chunk read from a stream in one call [bytes] (a UDP read takes one whole datagram).
+READ_CHUNK = 65535
+#: Default time a TCP client waits for the connection to be accepted [s].
+DEFAULT_CONNECT_TIMEOUT = 2.0
+#: Default serial baud rate [bit/s].
+DEFAULT_BAUD = 115200
+
+_SCHEMES: dict[str, Scheme] = {
+    "udpin": "udpin",
+    "udp": "udpin",
+    "udpout": "udpout",
+    "tcp": "tcp",
+    "tcpin": "tcpin",
+}
+_USAGE = (
+    "use udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT or a serial "
+    "device path (e.g. /dev/ttyUSB0)"
+)
+
+
+@dataclass(frozen=True)
+class Endpoint:
+    """A parsed connection string.
+
+    Attributes
+    ----------
+    text
+        The string as given.
+    scheme
+        Transport and direction.
+    host, port
+        Socket address (network schemes); ``""`` and 0 for serial.
+    device, baud
+        Serial device path and baud rate [bit/s] (serial only).
+    """
+
+    text: str
+    scheme: Scheme
+    host: str = ""
+    port: int = 0
+    device: str = ""
+    baud: int = DEFAULT_BAUD
+
+    @property
+    def datagram(self) -> bool:
+        """True for UDP: every read is one whole datagram."""
+        return self.scheme in ("udpin", "udpout")
+
+
+def parse_endpoint(text: str, baud: int = DEFAULT_BAUD) -> Endpoint:
+    """Parse a mavutil-style connection string.
+
+    Parameters
+    ----------
+    text
+        ``udpin:HOST:PORT``, ``udpout:HOST:PORT``, ``udp:HOST:PORT``, ``tcp:HOST:PORT``,
+        ``tcpin:HOST:PORT``, or a serial device path, optionally ``DEVICE,BAUD``.
+    baud
+        Serial baud rate [bit/s] when `text` does not carry one.
+
+    Returns
+    -------
+    Endpoint
+
+    Raises
+    ------
+    MavlinkConfigError
+        One line naming the string and what is accepted. Log files, ``mcast:``,
+        ``udpbcast:`` and websockets are refused on purpose (this is a live IMU link).
+    """
+    if not isinstance(text, str) or not text.strip():
+        raise MavlinkConfigError(f"empty MAVLink endpoint: {_USAGE}")
+    text = text.strip()
+    head, sep, rest = text.partition(":")
+    if sep and head.lower() in _SCHEMES:
+        scheme = _SCHEMES[head.lower()]
+        host, sep2, port_text = rest.rpartition(":")
+        if not sep2 or not host:
+            raise MavlinkConfigError(f"MAVLink endpoint {text!r} needs HOST:PORT after {head}:")
+        try:
+            port = int(port_text)
+        except ValueError:
+            raise MavlinkConfigError(f"MAVLink endpoint {text!r}: port {port_text!r} is not an "
+                                     "integer") from None
+        lowest = 0 if scheme in ("udpin", "tcpin") else 1
+        if not lowest <= port <= 65535:
+            raise MavlinkConfigError(
+                f"MAVLink endpoint {text!r}: port must be in {lowest}..65535, got {port}"
+            )
+        return Endpoint(text=text, scheme=scheme, host=host, port=port)
+    if text.startswith("/") or text.upper().startswith("COM"):
+        device, comma, baud_text = text.partition(",")
+        if comma:
+            try:
+                baud = int(baud_text)
+            except ValueError:
+                raise MavlinkConfigError(
+                    f"MAVLink endpoint {text!r}: baud {baud_text!r} is not an integer"
+                ) from None
+        if baud <= 0:
+            raise MavlinkConfigError(f"MAVLink endpoint {text!r}: baud must be positive")
+        return Endpoint(text=text, scheme="serial", device=device, baud=baud)
+    raise MavlinkConfigError(f"unsupported MAVLink endpoint {text!r}: {_USAGE}")
+
+
+def _one_line(exc: BaseException) -> str:
+    lines = str(exc).strip().splitlines()
+    return lines[0] if lines else type(exc).__name__
+
+
+class _TcpClient(mavutil.mavtcp):  # type: ignore[misc]
+    """mavutil's TCP client: one connection attempt with a timeout, errors instead of prints."""
+
+    def __init__(self, address: str, connect_timeout: float) -> None:
+        self._connect_timeout = connect_timeout
+        super().__init__(address, autoreconnect=False, retries=0)
+
+    def do_connect(self) -> None:
+        self.port = socket.create_connection(self.destination_addr, self._connect_timeout)
+        self.port.setblocking(False)
+        self.port.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        os.set_inheritable(self.port.fileno(), False)
+
+    def recv(self, n: int | None = None) -> bytes:
+        try:
+            data: bytes = self.port.recv(n or READ_CHUNK)
+        except BlockingIOError:
+            return b""
+        if not data:
+            raise ConnectionResetError(errno.ECONNRESET, "connection closed by peer")
+        return data
+
+    def write(self, buf: bytes) -> bool:
+        try:
+            return int(self.port.send(buf)) == len(buf)
+        except BlockingIOError:
+            return False
+
+
+class _TcpServer(mavutil.mavtcpin):  # type: ignore[misc]
+    """mavutil's TCP server: accepts one client at a time, survives its leaving."""
+
+    def __init__(self, address: str) -> None:
+        super().__init__(address)
+        self.disconnects = 0
+
+    def _accept(self) -> bool:
+        if self.port is not None:
+            return True
+        try:
+            self.port, _ = self.listen.accept()
+        except BlockingIOError:
+            return False
+        self.port.setblocking(False)
+        self.port.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        os.set_inheritable(self.port.fileno(), False)
+        self.fd = self.port.fileno()
+        return True
+
+    def _drop_client(self) -> None:
+        if self.port is not None:
+            self.port.close()
+        self.port = None
+        self.fd = self.listen.fileno()
+        self.disconnects += 1
+
+    def recv(self, n: int | None = None) -> bytes:
+        if not self._accept():
+            return b""
+        try:
+            data: bytes = self.port.recv(n or READ_CHUNK)
+        except BlockingIOError:
+            return b""
+        except (ConnectionResetError, BrokenPipeError):
+            data = b""
+        if not data:
+            self._drop_client()
+        return data
+
+    def write(self, buf: bytes) -> bool:
+        if not self._accept():
+            return False
+        try:
+            return int(self.port.send(buf)) == len(buf)
+        except BlockingIOError:
+            return False
+        except OSError:
+            self._drop_client()
+            return False
+
+
+def _serial_port(endpoint: Endpoint) -> Any:
+    class _Serial(mavutil.mavserial):  # type: ignore[misc]
+        """mavutil's serial port; a failed write raises instead of printing."""
+
+        def write(self, buf: bytes) -> bool:
+            return int(self.port.write(bytes(buf))) == len(buf)
+
+    return _Serial(endpoint.device, baud=endpoint.baud)
+
+
+class Connection:
+    """An open MAVLink byte link: non-blocking reads and writes over one endpoint.
+
+    Parameters
+    ----------
+    endpoint
+        Connection string (see the module docstring) or a parsed `Endpoint`.
+    baud
+        Serial baud rate [bit/s] when the string carries none.
+    connect_timeout
+        How long a TCP client waits for the connection [s].
+
+    Raises
+    ------
+    MavlinkConfigError
+        The string is not understood.
+    MavlinkLinkError
+        The endpoint cannot be opened now (TCP refused, serial device missing, address in
+        use); one line, fit for a log; opening again later may succeed.
+    """
+
+    def __init__(
+        self,
+        endpoint: str | Endpoint,
+        baud: int = DEFAULT_BAUD,
+        connect_timeout: float = DEFAULT_CONNECT_TIMEOUT,
+    ) -> None:
+        self.endpoint = endpoint if isinstance(endpoint, Endpoint) else parse_endpoint(
+            endpoint, baud
+        )
+        self._closed = False
+        ep = self.endpoint
+        address = f"{ep.host}:{ep.port}"
+        try:
+            if ep.scheme in ("udpin", "udpout"):
+                self._port: Any = mavutil.mavudp(address, input=ep.scheme == "udpin")
+            elif ep.scheme == "tcp":
+                self._port = _TcpClient(address, connect_timeout)
+            elif ep.scheme == "tcpin":
+                self._port = _TcpServer(address)
+            else:
+                self._port = _serial_port(ep)
+        except ImportError:
+            raise MavlinkLinkError(
+                f"cannot open MAVLink endpoint {ep.text!r}: serial links need the pyserial "
+                "package (pip install pyserial)"
+            ) from None
+        except (OSError, ValueError) as exc:
+            raise MavlinkLinkError(
+                f"cannot open MAVLink endpoint {ep.text!r}: {_one_line(exc)}"
+            ) from None
+
+    # ---- properties ------------------------------------------------------------------------
+    @property
+    def datagram(self) -> bool:
+        """True when every `read` returns one whole UDP datagram."""
+        return self.endpoint.datagram
+
+    @property
+    def closed(self) -> bool:
+        """True once `close` was called."""
+        return self._closed
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        """(host, port) this end's socket is bound to (handy with port 0); None for serial."""
+        sock = getattr(self._port, "listen", None) or getattr(self._port, "port", None)
+        if not isinstance(sock, socket.socket):
+            return None
+        host, port = sock.getsockname()[:2]
+        return str(host), int(port)
+
+    @property
+    def peer_disconnects(self) -> int:
+        """How many TCP clients left a ``tcpin`` server (0 for other schemes)."""
+        return int(getattr(self._port, "disconnects", 0))
+
+    # ---- I/O -----------------------------------------------------------------------------------
+    def read(self) -> bytes:
+        """Read what is there without blocking: one datagram, or a chunk of a stream.
+
+        Returns
+        -------
+        bytes
+            Empty when nothing is waiting.
+
+        Raises
+        ------
+        MavlinkLinkError
+            The link is lost (TCP peer closed it, serial device gone) or closed.
+        """
+        if self._closed:
+            raise MavlinkLinkError(f"MAVLink endpoint {self.endpoint.text!r} is closed")
+        try:
+            data = self._port.recv(READ_CHUNK)
+        except (OSError, ValueError) as exc:
+            raise MavlinkLinkError(
+                f"MAVLink link {self.endpoint.text!r} lost: {_one_line(exc)}"
+            ) from None
+        return bytes(data) if data else b""
+
+    def wait(self, timeout: float) -> bool:
+        """Block until something can be read or `timeout` [s] passes; True if readable."""
+        if self._closed:
+            return False
+        fd = self._port.fd
+        if fd is None:  # serial port without a file descriptor (not on Linux)
+            time.sleep(max(0.0, min(timeout, 0.001)))
+            return True
+        try:
+            readable, _, _ = select.select([fd], [], [], max(0.0, timeout))
+        except (OSError, ValueError):
+            return False
+        return bool(readable)
+
+    def write(self, data: bytes) -> bool:
+        """Send bytes without blocking.
+
+        Returns
+        -------
+        bool
+            True when handed to the OS; False when dropped (no UDP/TCP peer known yet, or the
+            socket buffer is full).
+
+        Raises
+        ------
+        MavlinkLinkError
+            The link is lost or closed.
+        """
+        if self._closed:
+            raise MavlinkLinkError(f"MAVLink endpoint {self.endpoint.text!r} is closed")
+        if isinstance(self._port, mavutil.mavudp):
+            if self._port.udp_server and not self._port.clients:
+                return False
+            self._port.write(data)  # mavutil ignores socket errors on UDP (e.g. ECONNREFUSED)
+            return True
+        try:
+            return bool(self._port.write(data))
+        except (OSError, ValueError) as exc:
+            raise MavlinkLinkError(
+                f"MAVLink link {self.endpoint.text!r} lost: {_one_line(exc)}"
+            ) from None
+
+    def close(self) -> None:
+        """Close the link (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._port.close()
+        except (OSError, AttributeError):
+            pass

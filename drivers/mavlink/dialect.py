@@ -1,0 +1,74 @@
+"""The one MAVLink wire format of the project: MAVLink 2 framing, pymavlink's ``common`` dialect.
+
+The generated module ``pymavlink.dialects.v20.common`` is imported directly. pymavlink's
+global dialect (``mavutil.mavlink``, chosen from the ``MAVLINK20`` / ``MAVLINK_DIALECT``
+environment variables at import time and switched when a MAVLink 2 byte is first seen) is
+never used: every codec here is built from this module, so the wire protocol is MAVLink 2
+whatever was imported first and whatever the environment says. A MAVLink 2 parser also
+accepts MAVLink 1 frames.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from pymavlink.dialects.v20 import common as _common
+
+from drivers.mavlink.errors import MavlinkConfigError
+
+#: The generated dialect module (messages, enums, the MAVLink codec class).
+mavlink: Any = _common
+#: Name of the dialect (``common``: HEARTBEAT, ATTITUDE, ATTITUDE_QUATERNION are in it).
+DIALECT_NAME: str = str(_common.DIALECT)
+#: The framing version every codec here emits.
+WIRE_PROTOCOL_VERSION: str = str(_common.WIRE_PROTOCOL_VERSION)
+
+MAV_COMP_ID_IMU: int = int(_common.MAV_COMP_ID_IMU)  # 200
+MAV_COMP_ID_ONBOARD_COMPUTER: int = int(_common.MAV_COMP_ID_ONBOARD_COMPUTER)  # 191
+MAV_TYPE_GENERIC: int = int(_common.MAV_TYPE_GENERIC)  # 0
+MAV_TYPE_ONBOARD_CONTROLLER: int = int(_common.MAV_TYPE_ONBOARD_CONTROLLER)  # 18
+MAV_AUTOPILOT_INVALID: int = int(_common.MAV_AUTOPILOT_INVALID)  # 8
+MAV_STATE_ACTIVE: int = int(_common.MAV_STATE_ACTIVE)  # 4
+
+
+def new_codec(file: Any, source_system: int, source_component: int) -> Any:
+    """A MAVLink 2 codec (``common`` dialect) that writes to `file` and parses robustly.
+
+    Parameters
+    ----------
+    file
+        Object with a ``write(bytes)`` method, used by the ``*_send`` methods; may be None
+        for a codec that only parses.
+    source_system, source_component
+        System and component id stamped on every message sent (1..255, 0..255).
+
+    Returns
+    -------
+    pymavlink.dialects.v20.common.MAVLink
+        Parser/encoder; with ``robust_parsing`` on, bad bytes come back as ``BAD_DATA``
+        messages instead of exceptions.
+    """
+    if not (1 <= source_system <= 255 and 0 <= source_component <= 255):
+        raise MavlinkConfigError(
+            f"MAVLink source ids must be system 1..255, component 0..255, got "
+            f"({source_system}, {source_component})"
+        )
+    codec = _common.MAVLink(file, srcSystem=source_system, srcComponent=source_component)
+    codec.robust_parsing = True
+    return codec
+
+
+def discard_partial(codec: Any) -> int:
+    """Drop a partial frame left in a parser's buffer; return how many bytes were dropped.
+
+    Used at the end of each UDP datagram: MAVLink frames never span datagrams, so bytes left
+    over are a truncated or corrupted frame, and keeping them would swallow the start of the
+    next, good datagram. Touches the generated parser's buffer fields (``buf``,
+    ``buf_index``, ``expected_length``), as in pymavlink 2.4.x.
+    """
+    left = int(codec.buf_len())
+    if left:
+        codec.buf = bytearray()
+        codec.buf_index = 0
+        codec.expected_length = _common.HEADER_LEN_V1 + 2
+    return left

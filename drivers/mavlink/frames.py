@@ -1,0 +1,636 @@
+"""Frame conventions between the model (ENU world, FLU body, Rx Ry Rz angles) and MAVLink (NED/FRD).
+
+This module is the one place that knows the frames; everything is pure numpy.
+
+Model side
+    World frame ENU (x East, y North, z Up). Platform body frame FLU (x forward, along the
+    mass-x rail; y left; z up). The platform angles q_p = (alpha, beta, gamma) [rad] are roll
+    about x, pitch about y and yaw about z, applied in that order as intrinsic rotations::
+
+        R_enu_flu = Rx(alpha) @ Ry(beta) @ Rz(gamma)
+
+    which is what MuJoCo builds from the three nested hinges (x, then y, then z).
+
+MAVLink side
+    World frame NED (x North, y East, z Down), body frame FRD (x forward, y right, z down).
+    ATTITUDE carries the ZYX Euler angles of ``R_ned_frd = Rz(yaw) @ Ry(pitch) @ Rx(roll)`` and
+    the body rates (p, q, r) [rad/s] in FRD; ATTITUDE_QUATERNION carries the same rotation as a
+    Hamilton unit quaternion (w, x, y, z) that maps FRD vectors into NED.
+
+Between them two constant, symmetric, self-inverse matrices::
+
+    T = R_ned_enu = [[0, 1, 0], [1, 0, 0], [0, 0, -1]]   (swap x/y, flip z)
+    F = R_flu_frd = diag(1, -1, -1)                      (flip y and z)
+    R_ned_frd = T @ R_enu_flu @ F,    R_enu_flu = T @ R_ned_frd @ F
+    omega_frd = F @ omega_flu,        i.e. p = wx, q = -wy, r = -wz
+
+Example: the level platform with gamma = 0 points its x axis East, so its NED yaw is +pi/2;
+in general a level platform has yaw = pi/2 - gamma, roll = alpha and pitch = -beta to first order.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from drivers.mavlink.errors import FrameError
+
+Vector = NDArray[np.float64]
+Matrix = NDArray[np.float64]
+
+#: R_ned_enu: ENU world -> NED world (symmetric, its own inverse).
+NED_FROM_ENU: Matrix = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+#: R_flu_frd: FRD body -> FLU body (symmetric, its own inverse).
+FLU_FROM_FRD: Matrix = np.diag([1.0, -1.0, -1.0])
+
+#: Largest | |q| - 1 | accepted before normalizing a quaternion (float32 noise is ~1e-7).
+QUATERNION_NORM_TOLERANCE = 1e-3
+#: Smallest |cos(beta)| for which the Euler-rate map is inverted (beta = +-pi/2 is singular).
+MIN_COS_BETA = 1e-6
+_ROTATION_TOLERANCE = 1e-6
+
+
+class NedAttitude(NamedTuple):
+    """One attitude sample in MAVLink's frames.
+
+    Attributes
+    ----------
+    roll, pitch, yaw
+        ZYX Euler angles of R_ned_frd [rad]; roll, yaw in (-pi, pi], pitch in [-pi/2, pi/2].
+    p, q, r
+        Body angular velocity in FRD [rad/s].
+    quaternion
+        The same rotation as a unit quaternion (4,), order (w, x, y, z), w >= 0.
+    """
+
+    roll: float
+    pitch: float
+    yaw: float
+    p: float
+    q: float
+    r: float
+    quaternion: Vector
+
+
+# ---- helpers ----------------------------------------------------------------------------------
+def wrap_angle(angle: float) -> float:
+    """Wrap an angle to (-pi, pi] [rad]."""
+    wrapped = math.remainder(angle, 2.0 * math.pi)
+    return math.pi if wrapped == -math.pi else wrapped
+
+
+def _rot_x(a: float) -> Matrix:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def _rot_y(a: float) -> Matrix:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def _rot_z(a: float) -> Matrix:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _finite_scalars(what: str, *values: float) -> None:
+    if not all(math.isfinite(v) for v in values):
+        raise FrameError(f"{what} must be finite, got {tuple(float(v) for v in values)}")
+
+
+def _vector3(value: ArrayLike, what: str) -> Vector:
+    v = np.asarray(value, dtype=np.float64)
+    if v.shape != (3,):
+        raise FrameError(f"{what} must have shape (3,), got {v.shape}")
+    if not np.all(np.isfinite(v)):
+        raise FrameError(f"{what} must be finite, got {v.tolist()}")
+    return v
+
+
+def check_rotation(R: ArrayLike, what: str = "rotation") -> Matrix:
+    """Return `R` as a float (3, 3) array; raise `FrameError` unless it is a proper rotation.
+
+    Parameters
+    ----------
+    R
+        Candidate rotation matrix (3, 3).
+    what
+        Name used in the error message.
+
+    Returns
+    -------
+    numpy.ndarray
+        The same matrix, (3, 3) float64.
+
+    Raises
+    ------
+    FrameError
+        Wrong shape, non-finite entries, or ``|R R^T - I|`` or ``|det R - 1|`` above 1e-6.
+    """
+    M = np.asarray(R, dtype=np.float64)
+    if M.shape != (3, 3):
+        raise FrameError(f"{what} must have shape (3, 3), got {M.shape}")
+    if not np.all(np.isfinite(M)):
+        raise FrameError(f"{what} must be finite")
+    if (
+        np.abs(M @ M.T - np.eye(3)).max() > _ROTATION_TOLERANCE
+        or abs(np.linalg.det(M) - 1.0) > _ROTATION_TOLERANCE
+    ):
+        raise FrameError(f"{what} is not a proper rotation matrix")
+    return M
+
+
+# ---- model angles <-> rotation -------------------------------------------------------------------
+def model_angles_to_rotation(alpha: float, beta: float, gamma: float) -> Matrix:
+    """Rotation of the platform in the world, ``R_enu_flu = Rx(alpha) Ry(beta) Rz(gamma)``.
+
+    Parameters
+    ----------
+    alpha, beta, gamma
+        Platform roll about x, pitch about y, yaw about z (intrinsic x-y-z) [rad].
+
+    Returns
+    -------
+    numpy.ndarray
+        R_enu_flu (3, 3): maps FLU body vectors to ENU world vectors.
+    """
+    _finite_scalars("model angles", alpha, beta, gamma)
+    return _rot_x(alpha) @ _rot_y(beta) @ _rot_z(gamma)
+
+
+def rotation_to_model_angles(R_enu_flu: ArrayLike) -> tuple[float, float, float]:
+    """Platform angles (alpha, beta, gamma) of ``R_enu_flu = Rx(alpha) Ry(beta) Rz(gamma)``.
+
+    With ``R = Rx Ry Rz``: ``R[0, 2] = sin(beta)``, ``R[0, :2] = cos(beta) (cos g, -sin g)``,
+    ``R[1:, 2] = cos(beta) (-sin a, cos a)``.
+
+    Parameters
+    ----------
+    R_enu_flu
+        Rotation (3, 3), FLU body -> ENU world.
+
+    Returns
+    -------
+    tuple of float
+        alpha, gamma in (-pi, pi] and beta in [-pi/2, pi/2] [rad]. At the singularity
+        ``|beta| = pi/2`` only alpha + gamma (or alpha - gamma) is defined: gamma is set to 0.
+
+    Raises
+    ------
+    FrameError
+        If `R_enu_flu` is not a proper rotation.
+    """
+    R = check_rotation(R_enu_flu, "R_enu_flu")
+    cos_beta = math.hypot(R[0, 0], R[0, 1])
+    beta = math.atan2(R[0, 2], cos_beta)
+    if cos_beta > 1e-12:
+        alpha = math.atan2(-R[1, 2], R[2, 2])
+        gamma = math.atan2(-R[0, 1], R[0, 0])
+    else:  # gimbal lock: R[2,1] = sin(alpha), R[1,1] = cos(alpha) with gamma = 0
+        alpha = math.atan2(R[2, 1], R[1, 1])
+        gamma = 0.0
+    return wrap_angle(alpha), beta, wrap_angle(gamma)
+
+
+# ---- world/body frame changes ------------------------------------------------------------------
+def model_to_ned_frd(R_enu_flu: ArrayLike) -> Matrix:
+    """MAVLink's attitude rotation from the model's: ``R_ned_frd = T R_enu_flu F``.
+
+    Parameters
+    ----------
+    R_enu_flu
+        Rotation (3, 3), FLU body -> ENU world.
+
+    Returns
+    -------
+    numpy.ndarray
+        R_ned_frd (3, 3), FRD body -> NED world.
+    """
+    R = check_rotation(R_enu_flu, "R_enu_flu")
+    return NED_FROM_ENU @ R @ FLU_FROM_FRD
+
+
+def ned_frd_to_model(R_ned_frd: ArrayLike) -> Matrix:
+    """The model's rotation from MAVLink's: ``R_enu_flu = T R_ned_frd F`` (T, F self-inverse).
+
+    Parameters
+    ----------
+    R_ned_frd
+        Rotation (3, 3), FRD body -> NED world.
+
+    Returns
+    -------
+    numpy.ndarray
+        R_enu_flu (3, 3), FLU body -> ENU world.
+    """
+    R = check_rotation(R_ned_frd, "R_ned_frd")
+    return NED_FROM_ENU @ R @ FLU_FROM_FRD
+
+
+def frd_rates_from_body_flu(omega_flu: ArrayLike) -> Vector:
+    """Body rates (p, q, r) in FRD from the angular velocity in FLU: ``(wx, -wy, -wz)``.
+
+    Parameters
+    ----------
+    omega_flu
+        Angular velocity of the platform in its FLU body frame (3,) [rad/s].
+
+    Returns
+    -------
+    numpy.ndarray
+        (p, q, r) (3,) [rad/s], FRD body frame.
+    """
+    return FLU_FROM_FRD @ _vector3(omega_flu, "omega_flu")
+
+
+def body_flu_from_frd_rates(pqr: ArrayLike) -> Vector:
+    """Angular velocity in FLU from body rates (p, q, r) in FRD: ``(p, -q, -r)``.
+
+    Parameters
+    ----------
+    pqr
+        Body rates (3,) [rad/s], FRD body frame.
+
+    Returns
+    -------
+    numpy.ndarray
+        omega_flu (3,) [rad/s].
+    """
+    return FLU_FROM_FRD @ _vector3(pqr, "(p, q, r)")
+
+
+# ---- NED/FRD Euler angles and quaternions --------------------------------------------------
+def ned_frd_euler(R_ned_frd: ArrayLike) -> tuple[float, float, float]:
+    """ZYX Euler angles of ``R_ned_frd = Rz(yaw) Ry(pitch) Rx(roll)`` (MAVLink ATTITUDE).
+
+    Parameters
+    ----------
+    R_ned_frd
+        Rotation (3, 3), FRD body -> NED world.
+
+    Returns
+    -------
+    tuple of float
+        roll, yaw in (-pi, pi], pitch in [-pi/2, pi/2] [rad]. At ``|pitch| = pi/2`` yaw is set
+        to 0 and roll carries the remaining rotation.
+    """
+    R = check_rotation(R_ned_frd, "R_ned_frd")
+    cos_pitch = math.hypot(R[0, 0], R[1, 0])
+    pitch = math.atan2(-R[2, 0], cos_pitch)
+    if cos_pitch > 1e-12:
+        roll = math.atan2(R[2, 1], R[2, 2])
+        yaw = math.atan2(R[1, 0], R[0, 0])
+    else:  # gimbal lock: with yaw = 0, R[0,1] = sin(pitch) sin(roll), R[1,1] = cos(roll)
+        roll = math.atan2(R[0, 1] * math.copysign(1.0, -R[2, 0]), R[1, 1])
+        yaw = 0.0
+    return wrap_angle(roll), pitch, wrap_angle(yaw)
+
+
+def ned_frd_rotation_from_euler(roll: float, pitch: float, yaw: float) -> Matrix:
+    """``R_ned_frd = Rz(yaw) Ry(pitch) Rx(roll)`` from MAVLink ATTITUDE angles.
+
+    Parameters
+    ----------
+    roll, pitch, yaw
+        ZYX Euler angles [rad].
+
+    Returns
+    -------
+    numpy.ndarray
+        R_ned_frd (3, 3), FRD body -> NED world.
+    """
+    _finite_scalars("roll, pitch, yaw", roll, pitch, yaw)
+    return _rot_z(yaw) @ _rot_y(pitch) @ _rot_x(roll)
+
+
+def normalize_quaternion(q_wxyz: ArrayLike, tolerance: float = QUATERNION_NORM_TOLERANCE) -> Vector:
+    """Unit quaternion from a nearly unit one; reject garbage.
+
+    Parameters
+    ----------
+    q_wxyz
+        Quaternion (4,), order (w, x, y, z).
+    tolerance
+        Largest accepted | |q| - 1 |.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``q / |q|`` (4,), sign chosen so that w >= 0 (q and -q are the same rotation).
+
+    Raises
+    ------
+    FrameError
+        Wrong shape, non-finite, or norm farther than `tolerance` from 1.
+    """
+    q = np.asarray(q_wxyz, dtype=np.float64)
+    if q.shape != (4,):
+        raise FrameError(f"quaternion must have shape (4,), got {q.shape}")
+    if not np.all(np.isfinite(q)):
+        raise FrameError(f"quaternion must be finite, got {q.tolist()}")
+    norm = float(np.linalg.norm(q))
+    if abs(norm - 1.0) > tolerance:
+        raise FrameError(f"quaternion norm {norm:.6g} is not within {tolerance:g} of 1")
+    q = q / norm
+    return -q if q[0] < 0.0 else q
+
+
+def quaternion_from_rotation(R: ArrayLike) -> Vector:
+    """Hamilton unit quaternion (w, x, y, z) of a rotation matrix (Shepperd's method).
+
+    Parameters
+    ----------
+    R
+        Rotation (3, 3); for MAVLink, R_ned_frd.
+
+    Returns
+    -------
+    numpy.ndarray
+        (w, x, y, z) (4,), unit, w >= 0, such that ``rotation_from_quaternion(q) == R``.
+    """
+    M = check_rotation(R)
+    trace = M[0, 0] + M[1, 1] + M[2, 2]
+    if trace > 0.0:
+        s = 2.0 * math.sqrt(1.0 + trace)
+        q = (s / 4, (M[2, 1] - M[1, 2]) / s, (M[0, 2] - M[2, 0]) / s, (M[1, 0] - M[0, 1]) / s)
+    elif M[0, 0] > M[1, 1] and M[0, 0] > M[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + M[0, 0] - M[1, 1] - M[2, 2])
+        q = ((M[2, 1] - M[1, 2]) / s, s / 4, (M[0, 1] + M[1, 0]) / s, (M[0, 2] + M[2, 0]) / s)
+    elif M[1, 1] > M[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + M[1, 1] - M[0, 0] - M[2, 2])
+        q = ((M[0, 2] - M[2, 0]) / s, (M[0, 1] + M[1, 0]) / s, s / 4, (M[1, 2] + M[2, 1]) / s)
+    else:
+        s = 2.0 * math.sqrt(1.0 + M[2, 2] - M[0, 0] - M[1, 1])
+        q = ((M[1, 0] - M[0, 1]) / s, (M[0, 2] + M[2, 0]) / s, (M[1, 2] + M[2, 1]) / s, s / 4)
+    return normalize_quaternion(np.array(q))
+
+
+def rotation_from_quaternion(
+    q_wxyz: ArrayLike, tolerance: float = QUATERNION_NORM_TOLERANCE
+) -> Matrix:
+    """Rotation matrix of a Hamilton quaternion (w, x, y, z), normalized first.
+
+    Parameters
+    ----------
+    q_wxyz
+        Quaternion (4,), order (w, x, y, z) as in MAVLink ATTITUDE_QUATERNION (q1..q4).
+    tolerance
+        Largest accepted | |q| - 1 | (see `normalize_quaternion`).
+
+    Returns
+    -------
+    numpy.ndarray
+        Rotation (3, 3); for MAVLink, R_ned_frd (FRD body -> NED world).
+
+    Raises
+    ------
+    FrameError
+        If the quaternion is not finite or not unit within `tolerance`.
+    """
+    w, x, y, z = normalize_quaternion(q_wxyz, tolerance)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+# ---- Euler rates of the model angles ----------------------------------------------------------
+def euler_rate_matrix(beta: float, gamma: float) -> Matrix:
+    """E such that ``omega_flu = E @ (alpha_dot, beta_dot, gamma_dot)`` for Rx Ry Rz.
+
+    ``omega_flu = Rz(g)^T Ry(b)^T e_x alpha_dot + Rz(g)^T e_y beta_dot + e_z gamma_dot``, so::
+
+        E = [[ cos b cos g,  sin g, 0],
+             [-cos b sin g,  cos g, 0],
+             [ sin b,        0,     1]]
+
+    with ``det E = cos b``: singular at ``beta = +-pi/2``. It does not depend on alpha.
+
+    Parameters
+    ----------
+    beta, gamma
+        Platform pitch and yaw [rad].
+
+    Returns
+    -------
+    numpy.ndarray
+        E (3, 3) [-].
+    """
+    cb, sb = math.cos(beta), math.sin(beta)
+    cg, sg = math.cos(gamma), math.sin(gamma)
+    return np.array([[cb * cg, sg, 0.0], [-cb * sg, cg, 0.0], [sb, 0.0, 1.0]])
+
+
+def body_from_model_rates(rates: ArrayLike, alpha: float, beta: float, gamma: float) -> Vector:
+    """Platform angular velocity in FLU from the model's angle rates.
+
+    Parameters
+    ----------
+    rates
+        (alpha_dot, beta_dot, gamma_dot) (3,) [rad/s].
+    alpha, beta, gamma
+        Platform angles [rad] (alpha does not enter; it is taken for symmetry).
+
+    Returns
+    -------
+    numpy.ndarray
+        omega_flu = E(beta, gamma) @ rates (3,) [rad/s], FLU body frame.
+    """
+    _finite_scalars("model angles", alpha, beta, gamma)
+    return euler_rate_matrix(beta, gamma) @ _vector3(rates, "model rates")
+
+
+def model_rates_from_body(
+    omega_flu: ArrayLike,
+    alpha: float,
+    beta: float,
+    gamma: float,
+    min_cos_beta: float = MIN_COS_BETA,
+) -> Vector:
+    """The model's angle rates from the platform's angular velocity in FLU (inverse of E).
+
+    ::
+
+        alpha_dot = (cos g wx - sin g wy) / cos b
+        beta_dot  =  sin g wx + cos g wy
+        gamma_dot =  wz - sin b alpha_dot
+
+    Parameters
+    ----------
+    omega_flu
+        Angular velocity of the platform in its FLU body frame (3,) [rad/s].
+    alpha, beta, gamma
+        Platform angles [rad].
+    min_cos_beta
+        Smallest accepted |cos(beta)|; the map is singular at ``beta = +-pi/2``.
+
+    Returns
+    -------
+    numpy.ndarray
+        (alpha_dot, beta_dot, gamma_dot) (3,) [rad/s].
+
+    Raises
+    ------
+    FrameError
+        At (or within `min_cos_beta` of) the singularity, or for non-finite input.
+    """
+    wx, wy, wz = _vector3(omega_flu, "omega_flu")
+    _finite_scalars("model angles", alpha, beta, gamma)
+    cb = math.cos(beta)
+    if abs(cb) < min_cos_beta:
+        raise FrameError(f"Euler rates are singular at beta = {beta:.6g} rad (|cos beta| < "
+                         f"{min_cos_beta:g})")
+    cg, sg = math.cos(gamma), math.sin(gamma)
+    alpha_dot = (cg * wx - sg * wy) / cb
+    beta_dot = sg * wx + cg * wy
+    gamma_dot = wz - math.sin(beta) * alpha_dot
+    return np.array([alpha_dot, beta_dot, gamma_dot])
+
+
+# ---- the two ends ------------------------------------------------------------------------------
+def attitude_from_rotation(R_enu_flu: ArrayLike, omega_flu: ArrayLike) -> NedAttitude:
+    """MAVLink attitude (Euler, rates, quaternion) from the model's rotation and FLU rates.
+
+    Parameters
+    ----------
+    R_enu_flu
+        Platform rotation (3, 3), FLU body -> ENU world (e.g. MuJoCo's ``xmat``).
+    omega_flu
+        Platform angular velocity in FLU (3,) [rad/s].
+
+    Returns
+    -------
+    NedAttitude
+        roll, pitch, yaw [rad] of R_ned_frd, (p, q, r) [rad/s] in FRD, quaternion (w, x, y, z).
+    """
+    R_ned_frd = model_to_ned_frd(R_enu_flu)
+    roll, pitch, yaw = ned_frd_euler(R_ned_frd)
+    p, q, r = frd_rates_from_body_flu(omega_flu)
+    return NedAttitude(
+        roll, pitch, yaw, float(p), float(q), float(r), quaternion_from_rotation(R_ned_frd)
+    )
+
+
+def attitude_from_model(
+    alpha: float, beta: float, gamma: float, omega_flu: ArrayLike
+) -> NedAttitude:
+    """MAVLink attitude from the platform angles and the FLU angular velocity.
+
+    Parameters
+    ----------
+    alpha, beta, gamma
+        Platform angles (Rx Ry Rz, ENU/FLU) [rad].
+    omega_flu
+        Platform angular velocity in FLU (3,) [rad/s]; from model rates use
+        `body_from_model_rates`.
+
+    Returns
+    -------
+    NedAttitude
+        (roll, pitch, yaw, p, q, r, quaternion), NED/FRD.
+    """
+    return attitude_from_rotation(model_angles_to_rotation(alpha, beta, gamma), omega_flu)
+
+
+def model_from_rotation(
+    R_ned_frd: ArrayLike, pqr: ArrayLike, min_cos_beta: float = MIN_COS_BETA
+) -> tuple[Vector, Vector]:
+    """Model angles and angle rates from MAVLink's rotation and FRD body rates.
+
+    Parameters
+    ----------
+    R_ned_frd
+        Rotation (3, 3), FRD body -> NED world.
+    pqr
+        Body rates (p, q, r) (3,) [rad/s], FRD.
+    min_cos_beta
+        See `model_rates_from_body`.
+
+    Returns
+    -------
+    angles : numpy.ndarray
+        (alpha, beta, gamma) (3,) [rad].
+    rates : numpy.ndarray
+        (alpha_dot, beta_dot, gamma_dot) (3,) [rad/s].
+
+    Raises
+    ------
+    FrameError
+        For non-finite input or at the Euler-rate singularity.
+    """
+    alpha, beta, gamma = rotation_to_model_angles(ned_frd_to_model(R_ned_frd))
+    omega_flu = body_flu_from_frd_rates(pqr)
+    rates = model_rates_from_body(omega_flu, alpha, beta, gamma, min_cos_beta)
+    return np.array([alpha, beta, gamma]), rates
+
+
+def model_from_attitude(
+    roll: float,
+    pitch: float,
+    yaw: float,
+    p: float,
+    q: float,
+    r: float,
+    min_cos_beta: float = MIN_COS_BETA,
+) -> tuple[Vector, Vector]:
+    """Model angles and rates from a MAVLink ATTITUDE (ZYX Euler of R_ned_frd, FRD rates).
+
+    Parameters
+    ----------
+    roll, pitch, yaw
+        ZYX Euler angles of R_ned_frd [rad].
+    p, q, r
+        Body rates in FRD [rad/s] (ATTITUDE's rollspeed, pitchspeed, yawspeed).
+    min_cos_beta
+        See `model_rates_from_body`.
+
+    Returns
+    -------
+    angles : numpy.ndarray
+        (alpha, beta, gamma) (3,) [rad].
+    rates : numpy.ndarray
+        (alpha_dot, beta_dot, gamma_dot) (3,) [rad/s].
+    """
+    return model_from_rotation(
+        ned_frd_rotation_from_euler(roll, pitch, yaw), (p, q, r), min_cos_beta
+    )
+
+
+def model_from_attitude_quaternion(
+    q_wxyz: ArrayLike,
+    p: float,
+    q: float,
+    r: float,
+    tolerance: float = QUATERNION_NORM_TOLERANCE,
+    min_cos_beta: float = MIN_COS_BETA,
+) -> tuple[Vector, Vector]:
+    """Model angles and rates from a MAVLink ATTITUDE_QUATERNION.
+
+    Parameters
+    ----------
+    q_wxyz
+        Quaternion of R_ned_frd (4,), order (w, x, y, z) (q1..q4 on the wire).
+    p, q, r
+        Body rates in FRD [rad/s].
+    tolerance
+        Largest accepted | |q| - 1 | before normalizing.
+    min_cos_beta
+        See `model_rates_from_body`.
+
+    Returns
+    -------
+    angles : numpy.ndarray
+        (alpha, beta, gamma) (3,) [rad].
+    rates : numpy.ndarray
+        (alpha_dot, beta_dot, gamma_dot) (3,) [rad/s].
+    """
+    return model_from_rotation(
+        rotation_from_quaternion(q_wxyz, tolerance), (p, q, r), min_cos_beta
+    )

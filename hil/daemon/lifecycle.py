@@ -1,0 +1,62 @@
+"""Lifecycle states of the controller daemon and the log line of every change."""
+
+from __future__ import annotations
+
+import enum
+import logging
+from collections.abc import Callable
+
+log = logging.getLogger("hil.lifecycle")
+
+
+class State(enum.Enum):
+    """The daemon's states (ros2_control-style lifecycle, reduced to what this service needs).
+
+    starting              opening the buses
+    waiting_for_sensors   buses open, waiting until IMU and CAN feedback are fresh
+    running               actuating
+    fault                 a safety rule tripped: zero commands until the cause clears
+    stopping              SIGTERM/SIGINT received: zero commands, then exit
+    """
+
+    STARTING = "starting"
+    WAITING = "waiting_for_sensors"
+    RUNNING = "running"
+    FAULT = "fault"
+    STOPPING = "stopping"
+
+
+#: States in which the daemon sends non-zero commands.
+ACTUATING = frozenset({State.RUNNING})
+
+Listener = Callable[[State, State, tuple[str, ...], str], None]
+
+
+class Lifecycle:
+    """Holds the state and the active faults; logs each change once and tells listeners."""
+
+    def __init__(self) -> None:
+        self.state = State.STARTING
+        self.faults: tuple[str, ...] = ()
+        self._listeners: list[Listener] = []
+        self.transitions = 0
+
+    def subscribe(self, listener: Listener) -> None:
+        """Call `listener(new, old, faults, reason)` on every change."""
+        self._listeners.append(listener)
+
+    def set(self, state: State, reason: str, faults: tuple[str, ...] = ()) -> bool:
+        """Move to `state` with `faults`; returns True if anything changed."""
+        if state == self.state and faults == self.faults:
+            return False
+        old = self.state
+        self.state, self.faults = state, faults
+        self.transitions += 1
+        if state == old:
+            log.warning("faults now %s: %s", ", ".join(faults) or "none", reason)
+        else:
+            level = logging.WARNING if state == State.FAULT else logging.INFO
+            log.log(level, "state %s -> %s: %s", old.value, state.value, reason)
+        for listener in self._listeners:
+            listener(state, old, faults, reason)
+        return True
