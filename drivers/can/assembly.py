@@ -1,0 +1,354 @@
+"""Assembling frame sets by sequence counter: the plant's commands and the controller's feedback.
+
+A control period's command is six frames, a sample of feedback nine; each set carries one
+8-bit ``seq``. The assemblers below collect decoded frames into complete sets, tolerate
+reordering within a small window of sequence numbers, and count what goes wrong
+(duplicates, sets dropped incomplete, late frames, gaps, counter restarts) in a
+:class:`~drivers.can.stats.LinkStats`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from typing import Generic, TypeVar
+
+import numpy as np
+from numpy.typing import NDArray
+
+from drivers.can.frames import CommandFrame, FeedbackFrame, Node
+from drivers.can.protocol import CanProtocol
+from drivers.can.sequence import seq_delta
+from drivers.can.stats import LinkStats
+
+T = TypeVar("T")
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class SetProgress(Generic[T]):
+    """What one frame did to its set.
+
+    Attributes
+    ----------
+    accepted
+        False for a duplicate or a late frame (counted), True otherwise.
+    complete
+        The complete set (frame name -> item) when this frame completed it, else None.
+    """
+
+    accepted: bool
+    complete: dict[str, T] | None
+
+
+class SeqSetTracker(Generic[T]):
+    """Collects items named after the frames of one set until a ``seq`` has them all.
+
+    Parameters
+    ----------
+    names
+        The frame names that make a complete set.
+    stats
+        Counters to update.
+    window
+        How many incomplete sequence numbers are kept at once; a frame older than the newest
+        complete set by up to this many is "late", one older still means the sender restarted
+        its counter (a resync: the tracker forgets its history and starts again).
+
+    Notes
+    -----
+    When a set completes, every incomplete set with an older ``seq`` is dropped (counted in
+    ``stats.incomplete``), and the sequence numbers skipped since the previous complete set
+    are added to ``stats.seq_gaps``. The counter wraps (255 -> 0 is one step).
+    """
+
+    def __init__(self, names: Iterable[str], stats: LinkStats, window: int = 4) -> None:
+        self.names = frozenset(names)
+        if not self.names:
+            raise ValueError("a frame set needs at least one frame name")
+        if window < 1:
+            raise ValueError(f"window must be >= 1, got {window}")
+        self.stats = stats
+        self.window = window
+        self._pending: dict[int, dict[str, T]] = {}
+        self.last_complete: int | None = None
+
+    def feed(self, name: str, seq: int, item: T) -> SetProgress[T]:
+        """Add ``item``, the frame ``name`` of the set numbered ``seq``."""
+        if name not in self.names:
+            raise ValueError(f"{name} is not one of {sorted(self.names)}")
+        if self.last_complete is not None:
+            age = seq_delta(seq, self.last_complete)
+            if -self.window <= age <= 0:
+                if age == 0:
+                    self.stats.duplicates += 1
+                else:
+                    self.stats.late += 1
+                return SetProgress(False, None)
+            if age < -self.window:
+                self.stats.resyncs += 1
+                self.stats.incomplete += len(self._pending)
+                self._pending.clear()
+                self.last_complete = None
+        frames = self._pending.setdefault(seq, {})
+        if name in frames:
+            self.stats.duplicates += 1
+            return SetProgress(False, None)
+        frames[name] = item
+        if len(frames) < len(self.names):
+            self._trim(newest=seq)
+            return SetProgress(True, None)
+        del self._pending[seq]
+        for other in [s for s in self._pending if seq_delta(s, seq) < 0]:
+            del self._pending[other]
+            self.stats.incomplete += 1
+        if self.last_complete is not None:
+            self.stats.seq_gaps += max(0, seq_delta(seq, self.last_complete) - 1)
+        self.last_complete = seq
+        return SetProgress(True, frames)
+
+    def _trim(self, newest: int) -> None:
+        while len(self._pending) > self.window:
+            oldest = min(self._pending, key=lambda s: seq_delta(s, newest))
+            del self._pending[oldest]
+            self.stats.incomplete += 1
+
+
+@dataclass(frozen=True, slots=True)
+class AssembledCommand:
+    """A complete control-period command, as the plant (playing the drives) applies it.
+
+    Attributes
+    ----------
+    seq
+        Control-period counter, 0..255.
+    u
+        (10,) [yaw torque [N m], mass x force [N], mass y force [N], tau1..tau7 [N m]];
+        zero where the frame's enable flag is clear.
+    enabled
+        (10,) bool: the enable flag of the frame that carried each entry.
+    """
+
+    seq: int
+    u: FloatArray
+    enabled: NDArray[np.bool_]
+
+    @property
+    def enable(self) -> bool:
+        """True when every frame of the period was enabled."""
+        return bool(self.enabled.all())
+
+
+class CommandAssembler:
+    """Turns decoded command frames into complete 10-vector commands (the plant's side).
+
+    Parameters
+    ----------
+    protocol
+        Gives the set of command frames and the size of u.
+    stats
+        Counters to update; the protocol's by default.
+    window
+        Incomplete periods kept at once (see :class:`SeqSetTracker`).
+    frames
+        The command frames that make a complete command; all six by default (the plant plays
+        every drive). A single emulated drive passes only its own, e.g. ``("MASS_X_CMD",)``;
+        the entries of u that other frames carry are then 0 and not enabled.
+    """
+
+    def __init__(
+        self,
+        protocol: CanProtocol,
+        stats: LinkStats | None = None,
+        window: int = 4,
+        frames: Iterable[str] | None = None,
+    ) -> None:
+        self.stats = stats if stats is not None else protocol.stats
+        self._nu = protocol.nu
+        names = tuple(frames) if frames is not None else protocol.command_frames
+        unknown = set(names) - set(protocol.command_frames)
+        if unknown:
+            raise ValueError(f"not command frames: {sorted(unknown)}")
+        self._sets: SeqSetTracker[CommandFrame] = SeqSetTracker(names, self.stats, window)
+        #: The newest complete command, or None before the first.
+        self.latest: AssembledCommand | None = None
+
+    def feed(self, frame: CommandFrame) -> AssembledCommand | None:
+        """Add one decoded command frame; return the command when its period is complete.
+
+        Duplicates, late frames and periods dropped incomplete return None and are counted;
+        command frames this assembler does not wait for are ignored.
+        """
+        if frame.name not in self._sets.names:
+            return None
+        frames = self._sets.feed(frame.name, frame.seq, frame).complete
+        if frames is None:
+            return None
+        u = np.zeros(self._nu)
+        enabled = np.zeros(self._nu, dtype=bool)
+        for f in frames.values():
+            idx = list(f.u_index)
+            enabled[idx] = f.enable
+            u[idx] = f.values if f.enable else 0.0
+        self.latest = AssembledCommand(seq=frame.seq, u=u, enabled=enabled)
+        return self.latest
+
+
+@dataclass(frozen=True, slots=True)
+class FeedbackSample:
+    """One complete set of feedback, as the controller daemon reads it.
+
+    Attributes
+    ----------
+    qm, qm_dot, qm_force
+        (2,) mass positions [m], velocities [m/s], applied forces [N] (x, y).
+    qr, qr_dot, qr_tau
+        (7,) joint angles [rad], velocities [rad/s], applied torques [N m].
+    seq
+        The sample counter common to every node, or None when the nodes' counters differ
+        (free-running nodes each number their own samples; see ``node_seq``).
+    node_seq
+        Each sending node's counter for the frames used.
+    t_oldest, t_newest
+        Receive times of the oldest and the newest frame used [s] (the caller's clock).
+    """
+
+    qm: FloatArray
+    qm_dot: FloatArray
+    qm_force: FloatArray
+    qr: FloatArray
+    qr_dot: FloatArray
+    qr_tau: FloatArray
+    seq: int | None
+    node_seq: Mapping[Node, int]
+    t_oldest: float
+    t_newest: float
+
+
+@dataclass(frozen=True, slots=True)
+class _GroupSet:
+    """One node's complete set of feedback frames with their receive times."""
+
+    seq: int
+    frames: tuple[tuple[FeedbackFrame, float], ...]
+
+
+class FeedbackAssembler:
+    """Collects decoded feedback frames into samples (the controller daemon's side).
+
+    Each sending node (the two mass drives, the arm) numbers its own samples, so frames are
+    grouped per node; a sample is the newest complete set of every node. In lockstep all
+    nodes answer command ``seq`` k with feedback ``seq`` k, and :meth:`sample` gives that
+    exact sample once every node's set for k is here.
+
+    Parameters
+    ----------
+    protocol
+        Gives the feedback frames and who sends them.
+    stats
+        Counters to update; the protocol's by default.
+    window
+        Incomplete sets kept at once per node (see :class:`SeqSetTracker`).
+    history
+        Complete sets kept per node for :meth:`sample`.
+    """
+
+    def __init__(
+        self,
+        protocol: CanProtocol,
+        stats: LinkStats | None = None,
+        window: int = 4,
+        history: int = 16,
+    ) -> None:
+        self.stats = stats if stats is not None else protocol.stats
+        self._groups = protocol.feedback_groups
+        self._trackers: dict[Node, SeqSetTracker[tuple[FeedbackFrame, float]]] = {
+            node: SeqSetTracker(names, self.stats, window) for node, names in self._groups.items()
+        }
+        self._history: dict[Node, OrderedDict[int, _GroupSet]] = {
+            node: OrderedDict() for node in self._groups
+        }
+        self._history_len = history
+        self._last_rx: dict[str, float] = {
+            name: -math.inf for names in self._groups.values() for name in names
+        }
+
+    def feed(self, frame: FeedbackFrame, t_rx: float) -> FeedbackSample | None:
+        """Add one decoded feedback frame received at ``t_rx`` [s].
+
+        Returns
+        -------
+        FeedbackSample or None
+            The newest sample when this frame completed its node's set and every node has a
+            complete set; None otherwise (also for duplicates and late frames, counted).
+        """
+        progress = self._trackers[frame.sender].feed(frame.name, frame.seq, (frame, t_rx))
+        if progress.accepted:
+            self._last_rx[frame.name] = max(self._last_rx[frame.name], t_rx)
+        done = progress.complete
+        if done is None:
+            return None
+        hist = self._history[frame.sender]
+        hist[frame.seq] = _GroupSet(frame.seq, tuple(done.values()))
+        hist.move_to_end(frame.seq)
+        while len(hist) > self._history_len:
+            hist.popitem(last=False)
+        return self.latest()
+
+    def latest(self) -> FeedbackSample | None:
+        """The newest complete set of every node, or None until each node sent one."""
+        sets = []
+        for hist in self._history.values():
+            if not hist:
+                return None
+            sets.append(next(reversed(hist.values())))
+        return self._combine(sets)
+
+    def sample(self, seq: int) -> FeedbackSample | None:
+        """The sample in which every node's set has sequence number ``seq``, if complete."""
+        sets = []
+        for hist in self._history.values():
+            found = hist.get(seq)
+            if found is None:
+                return None
+            sets.append(found)
+        return self._combine(sets)
+
+    def has(self, seq: int) -> bool:
+        """True when the complete sample with sequence number ``seq`` is here (lockstep)."""
+        return all(seq in hist for hist in self._history.values())
+
+    def frame_age(self, now: float) -> dict[str, float]:
+        """Time since each feedback frame was last accepted [s]; inf for never."""
+        return {name: now - t for name, t in self._last_rx.items()}
+
+    def stale(self, now: float, max_age: float) -> tuple[str, ...]:
+        """Names of the feedback frames not accepted within ``max_age`` [s] before ``now``."""
+        return tuple(name for name, age in self.frame_age(now).items() if age > max_age)
+
+    def _combine(self, sets: list[_GroupSet]) -> FeedbackSample:
+        nr = sum(1 for s in sets for f, _ in s.frames if f.part == "arm")
+        nm = sum(1 for s in sets for f, _ in s.frames if f.part == "mass")
+        qm, qm_dot, qm_force = np.zeros(nm), np.zeros(nm), np.zeros(nm)
+        qr, qr_dot, qr_tau = np.zeros(nr), np.zeros(nr), np.zeros(nr)
+        times = []
+        for s in sets:
+            for f, t in s.frames:
+                pos, vel, eff = (qm, qm_dot, qm_force) if f.part == "mass" else (qr, qr_dot, qr_tau)
+                pos[f.index], vel[f.index], eff[f.index] = f.position, f.velocity, f.effort
+                times.append(t)
+        seqs = {s.seq for s in sets}
+        return FeedbackSample(
+            qm=qm,
+            qm_dot=qm_dot,
+            qm_force=qm_force,
+            qr=qr,
+            qr_dot=qr_dot,
+            qr_tau=qr_tau,
+            seq=seqs.pop() if len(seqs) == 1 else None,
+            node_seq={node: s.seq for node, s in zip(self._history, sets, strict=True)},
+            t_oldest=min(times),
+            t_newest=max(times),
+        )

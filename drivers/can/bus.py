@@ -1,0 +1,411 @@
+"""python-can bus handling: open any interface, a single-owner endpoint, and waiting for a bus.
+
+Nothing here knows the protocol: the endpoint moves :class:`can.Message` objects, drops the
+owner's own frames (``udp_multicast`` loops every frame back to its sender, and refuses
+``receive_own_messages=True``), and absorbs transmit back-pressure (ENOBUFS on socketcan) by
+retrying briefly and then counting the drop, never by raising.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import time
+import weakref
+from collections.abc import Callable, Iterable
+from types import TracebackType
+from typing import Any, Self, TypeVar
+
+import can
+
+from drivers.can.errors import BusError
+from drivers.can.stats import LinkStats
+
+#: The IPv4 group python-can's udp_multicast uses by default; works inside a private namespace.
+UDP_MULTICAST_GROUP = "239.74.163.2"
+
+#: Channel used when none is given, per interface.
+DEFAULT_CHANNELS = {"socketcan": "vcan0", "udp_multicast": UDP_MULTICAST_GROUP, "virtual": "hil"}
+
+# python-can accepts `bitrate` on these interfaces but ignores it (BusABC swallows unknown
+# keyword arguments): socketcan's bitrate belongs to the kernel (`ip link set can0 type can
+# bitrate 1000000`), and the virtual buses have none. It is not passed to them, so that no one
+# believes it was applied.
+_NO_BITRATE = frozenset({"socketcan", "virtual", "udp_multicast"})
+
+_BACKPRESSURE_ERRNOS = frozenset({errno.ENOBUFS, errno.EAGAIN, errno.EWOULDBLOCK})
+_WAITABLE_ERRNOS = frozenset(
+    {
+        errno.ENODEV,
+        errno.ENXIO,
+        errno.ENOENT,
+        errno.ENETDOWN,
+        errno.ENETUNREACH,
+        errno.EADDRNOTAVAIL,
+        errno.EAFNOSUPPORT,
+        errno.EAGAIN,
+    }
+)
+
+T = TypeVar("T")
+
+# ``interface:channel`` of the buses open_bus made, so that an endpoint's errors name them.
+_LABELS: weakref.WeakKeyDictionary[can.BusABC, str] = weakref.WeakKeyDictionary()
+
+
+def bus_label(interface: str, channel: str | None = None) -> str:
+    """``interface:channel`` as used in messages, e.g. ``socketcan:vcan0``."""
+    return f"{interface}:{channel if channel is not None else DEFAULT_CHANNELS.get(interface, '')}"
+
+
+def open_bus(
+    interface: str = "socketcan",
+    channel: str | None = None,
+    bitrate: int | None = 1_000_000,
+    fd: bool = False,
+    **options: Any,
+) -> can.BusABC:
+    """Open a python-can bus on any interface, configured only by these arguments.
+
+    Parameters
+    ----------
+    interface
+        A python-can interface name: ``socketcan`` (production: ``can0``; development:
+        ``vcan0``), ``udp_multicast`` (cross-process virtual bus; channel = IPv4 group),
+        ``virtual`` (in-process), or any other python-can backend.
+    channel
+        The interface's channel; None picks :data:`DEFAULT_CHANNELS` (``vcan0``,
+        ``239.74.163.2``, ``hil``).
+    bitrate
+        Nominal bitrate [bit/s]. Passed to interfaces that configure it (pcan, kvaser, slcan,
+        ...); not to socketcan (the kernel owns it: ``ip link set can0 type can bitrate
+        1000000``) nor to the virtual buses, which have none.
+    fd
+        CAN FD; the protocol is classic CAN, so False (also for udp_multicast, whose own
+        default is FD).
+    **options
+        Further keyword arguments for the backend, as python-can documents them.
+
+    Returns
+    -------
+    can.BusABC
+        The open bus; the caller owns it (close it, or hand it to a :class:`CanEndpoint`).
+
+    Raises
+    ------
+    BusError
+        One line naming ``interface:channel`` and the reason; ``retryable`` tells whether
+        waiting may help (see :func:`wait_for_bus`).
+
+    Notes
+    -----
+    python-can's configuration files and ``CAN_*`` environment variables are ignored
+    (``ignore_config=True``): the service's own configuration is the only source.
+    """
+    chan = channel if channel is not None else DEFAULT_CHANNELS.get(interface)
+    kwargs: dict[str, Any] = dict(options)
+    if bitrate is not None and interface not in _NO_BITRATE:
+        kwargs["bitrate"] = bitrate
+    if interface == "virtual":
+        kwargs.setdefault("protocol", can.CanProtocol.CAN_FD if fd else can.CanProtocol.CAN_20)
+    else:
+        kwargs["fd"] = fd
+    try:
+        bus = can.Bus(channel=chan, interface=interface, ignore_config=True, **kwargs)
+    except Exception as exc:  # python-can backends raise anything from OSError to ImportError
+        reason, retryable = _explain(interface, chan, exc)
+        raise BusError(interface, str(chan), reason, retryable=retryable) from exc
+    with contextlib.suppress(TypeError):  # not weak-referenceable: a stand-in bus in a test
+        _LABELS[bus] = bus_label(interface, chan)
+    return bus
+
+
+def wait_for_bus(
+    opener: Callable[[], T],
+    *,
+    timeout: float | None = None,
+    interval: float = 1.0,
+    on_wait: Callable[[BusError], None] | None = None,
+    sleep: Callable[[float], None] = time.sleep,
+    clock: Callable[[], float] = time.monotonic,
+) -> T:
+    """Call ``opener`` until it stops raising a retryable :class:`BusError`.
+
+    Parameters
+    ----------
+    opener
+        Opens the bus or endpoint, e.g. ``lambda: open_bus("socketcan", "vcan0")``.
+    timeout
+        Give up after this long [s]; None waits for ever.
+    interval
+        Pause between tries [s].
+    on_wait
+        Called with each retryable error before the pause, e.g. to log
+        ``f"waiting for {err}"`` -> "waiting for CAN bus socketcan:vcan0: no such device ...".
+    sleep, clock
+        Injected for tests.
+
+    Returns
+    -------
+    The opener's result.
+
+    Raises
+    ------
+    BusError
+        At once for a non-retryable error; the last error, marked with the time waited,
+        when ``timeout`` runs out.
+    """
+    start = clock()
+    while True:
+        try:
+            return opener()
+        except BusError as err:
+            if not err.retryable:
+                raise
+            waited = clock() - start
+            if timeout is not None and waited + interval > timeout:
+                raise BusError(
+                    err.interface,
+                    err.channel,
+                    f"{err.reason} (gave up after {waited:.1f} s)",
+                    retryable=True,
+                ) from err
+            if on_wait is not None:
+                on_wait(err)
+            sleep(interval)
+
+
+class CanEndpoint:
+    """One node's access to a bus: sends bursts, receives with a timeout, drops its own frames.
+
+    Like python-can's buses it has a single owner and is a context manager; closing it shuts
+    the bus down.
+
+    Parameters
+    ----------
+    bus
+        An open python-can bus; the endpoint takes ownership.
+    own_ids
+        Standard (11-bit) ids this node transmits. Received frames with these ids are its own
+        (udp_multicast loops them back) and are dropped and counted. Leave out ids that other
+        nodes send too (ESTOP): their payload names the sender.
+    stats
+        Counters to update (``own_dropped``, ``send_retries``, ``send_dropped``).
+    label
+        ``interface:channel`` for messages; by default the one :func:`open_bus` gave the bus,
+        else the bus's class and ``channel_info``.
+    send_timeout
+        How long one send may wait for room in the transmit queue [s].
+    retry_budget
+        Total time one :meth:`send` call may spend retrying a full transmit buffer [s];
+        frames still not sent after it are dropped and counted.
+    """
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        own_ids: Iterable[int] = (),
+        *,
+        stats: LinkStats | None = None,
+        label: str | None = None,
+        send_timeout: float = 0.001,
+        retry_budget: float = 0.005,
+    ) -> None:
+        self._bus: can.BusABC | None = bus
+        self.own_ids = frozenset(own_ids)
+        self.stats = stats if stats is not None else LinkStats()
+        if label is None:
+            label = _LABELS.get(bus) or f"{type(bus).__name__}:{bus.channel_info}"
+        self.label = label
+        self.send_timeout = send_timeout
+        self.retry_budget = retry_budget
+
+    @classmethod
+    def open(
+        cls,
+        interface: str = "socketcan",
+        channel: str | None = None,
+        own_ids: Iterable[int] = (),
+        *,
+        stats: LinkStats | None = None,
+        bitrate: int | None = 1_000_000,
+        **options: Any,
+    ) -> CanEndpoint:
+        """Open a bus with :func:`open_bus` and wrap it; raises :class:`BusError`."""
+        return cls(open_bus(interface, channel, bitrate=bitrate, **options), own_ids, stats=stats)
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    @property
+    def closed(self) -> bool:
+        """True once :meth:`close` ran."""
+        return self._bus is None
+
+    @property
+    def bus(self) -> can.BusABC:
+        """The underlying python-can bus (for filters, notifiers, ...)."""
+        return self._open_bus()
+
+    def send(self, frames: Iterable[can.Message]) -> int:
+        """Send ``frames`` in order; return how many went out.
+
+        A full transmit buffer is retried for at most ``retry_budget`` seconds in all, then the
+        frames that did not fit are dropped and counted in ``stats.send_dropped``; it never
+        raises for that.
+
+        Raises
+        ------
+        BusError
+            When the bus is closed or fails otherwise (interface down, ...).
+        """
+        bus = self._open_bus()
+        sent = 0
+        deadline: float | None = None
+        for msg in frames:
+            while True:
+                try:
+                    bus.send(msg, timeout=self.send_timeout)
+                    sent += 1
+                    break
+                except can.CanError as exc:
+                    if not _is_backpressure(exc):
+                        raise self._error(f"send failed: {_describe(exc)}") from exc
+                    now = time.monotonic()
+                    if deadline is None:
+                        deadline = now + self.retry_budget
+                    if now >= deadline:
+                        self.stats.send_dropped += 1
+                        break
+                    self.stats.send_retries += 1
+                    time.sleep(min(2e-4, deadline - now))
+        return sent
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """Return the next frame that is not this node's own, or None after ``timeout`` [s].
+
+        ``timeout=0`` polls; None blocks. The timeout bounds the whole call, however many own
+        frames are dropped meanwhile.
+
+        Raises
+        ------
+        BusError
+            When the bus is closed or fails.
+        """
+        bus = self._open_bus()
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
+            try:
+                msg = bus.recv(remaining)
+            except can.CanError as exc:
+                raise self._error(f"receive failed: {_describe(exc)}") from exc
+            if msg is None:
+                return None
+            if self._is_own(msg):
+                self.stats.own_dropped += 1
+                continue
+            return msg
+
+    def drain(self, max_frames: int = 10_000) -> list[can.Message]:
+        """Return the frames already waiting (not this node's own), without blocking."""
+        out: list[can.Message] = []
+        while len(out) < max_frames:
+            msg = self.recv(0.0)
+            if msg is None:
+                break
+            out.append(msg)
+        return out
+
+    def close(self) -> None:
+        """Shut the bus down; idempotent."""
+        bus, self._bus = self._bus, None
+        if bus is not None:
+            bus.shutdown()
+
+    def _is_own(self, msg: can.Message) -> bool:
+        return (
+            not msg.is_extended_id and not msg.is_error_frame and msg.arbitration_id in self.own_ids
+        )
+
+    def _open_bus(self) -> can.BusABC:
+        if self._bus is None:
+            raise self._error("endpoint is closed")
+        return self._bus
+
+    def _error(self, reason: str) -> BusError:
+        interface, _, channel = self.label.partition(":")
+        return BusError(interface, channel, reason, retryable=False)
+
+
+def _os_error(exc: BaseException) -> OSError | None:
+    """The first OSError in ``exc``'s chain of causes (python-can wraps them)."""
+    seen: BaseException | None = exc
+    while seen is not None:
+        if isinstance(seen, OSError):
+            return seen
+        seen = seen.__cause__ or seen.__context__
+    return None
+
+
+def _errno(exc: BaseException) -> int | None:
+    code = getattr(exc, "error_code", None)  # can.CanError carries the errno for socketcan
+    if isinstance(code, int):
+        return code
+    os_err = _os_error(exc)
+    return os_err.errno if os_err is not None else None
+
+
+def _is_backpressure(exc: can.CanError) -> bool:
+    if isinstance(exc, can.CanTimeoutError):
+        return True
+    if _errno(exc) in _BACKPRESSURE_ERRNOS:
+        return True
+    # python-can's socketcan reports a socket that stayed unwritable with this text only.
+    return "buffer full" in str(exc).lower()
+
+
+def _describe(exc: BaseException) -> str:
+    os_err = _os_error(exc)
+    text = str(exc).strip() or type(exc).__name__
+    if os_err is not None and os_err is not exc and os_err.strerror:
+        text = f"{text} ({os_err.strerror.lower()})"
+    return " ".join(text.split())
+
+
+def _explain(interface: str, channel: str | None, exc: BaseException) -> tuple[str, bool]:
+    """A one-line reason for an open failure, with a hint, and whether waiting may help."""
+    if isinstance(exc, NotImplementedError | ImportError | TypeError | ValueError):
+        return f"cannot use python-can interface {interface!r}: {_describe(exc)}", False
+    code = _errno(exc)
+    if code == errno.EAFNOSUPPORT and interface == "socketcan":
+        return (
+            "this kernel has no SocketCAN (AF_CAN not supported); load it with "
+            "`modprobe can_raw vcan`, or use interface udp_multicast or virtual",
+            True,
+        )
+    if code == errno.ENODEV and interface == "socketcan":
+        return (
+            f"no such CAN device {channel!r}; for a virtual one: `ip link add dev {channel} "
+            f"type vcan && ip link set up {channel}`",
+            True,
+        )
+    if code == errno.ENODEV and interface == "udp_multicast":
+        return (
+            "no interface can carry the multicast group (no route); inside a private "
+            "namespace: `ip link set lo up && ip route add 224.0.0.0/4 dev lo`",
+            True,
+        )
+    if code == errno.ENETDOWN:
+        return f"network interface {channel!r} is down (`ip link set up {channel}`)", True
+    if code in (errno.EPERM, errno.EACCES):
+        return f"permission denied: {_describe(exc)}", False
+    return _describe(exc), code in _WAITABLE_ERRNOS
