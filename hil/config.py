@@ -87,7 +87,7 @@ class SafetyConfig:
 
     imu_timeout_s: float = 0.05
     feedback_timeout_s: float = 0.05
-    node_heartbeat_timeout_s: float = 0.5
+    node_heartbeat_timeout_s: float = 0.3
     max_tilt_rad: float = 0.35
     heartbeat_rate_hz: float = 10.0
 
@@ -110,7 +110,7 @@ class PlantConfig:
     imu_seed: int = 1
     feedback_rate_hz: float = 200.0
     heartbeat_rate_hz: float = 10.0
-    command_timeout_s: float = 0.1
+    command_timeout_s: float = 0.05
     lockstep_resend_s: float = 0.05
     log_decimation: int = 1
 

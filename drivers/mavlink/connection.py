@@ -19,6 +19,7 @@ Endpoints (mavutil's syntax)::
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import os
 import select
@@ -115,8 +116,9 @@ def parse_endpoint(text: str, baud: int = DEFAULT_BAUD) -> Endpoint:
         try:
             port = int(port_text)
         except ValueError:
-            raise MavlinkConfigError(f"MAVLink endpoint {text!r}: port {port_text!r} is not an "
-                                     "integer") from None
+            raise MavlinkConfigError(
+                f"MAVLink endpoint {text!r}: port {port_text!r} is not an integer"
+            ) from None
         lowest = 0 if scheme in ("udpin", "tcpin") else 1
         if not lowest <= port <= 65535:
             raise MavlinkConfigError(
@@ -166,6 +168,7 @@ class _TcpClient(mavutil.mavtcp):  # type: ignore[misc]
         return data
 
     def write(self, buf: bytes) -> bool:
+        # A partial send (full buffer) tears one frame; the peer's parser skips it as BAD_DATA.
         try:
             return int(self.port.send(buf)) == len(buf)
         except BlockingIOError:
@@ -173,37 +176,44 @@ class _TcpClient(mavutil.mavtcp):  # type: ignore[misc]
 
 
 class _TcpServer(mavutil.mavtcpin):  # type: ignore[misc]
-    """mavutil's TCP server: accepts one client at a time, survives its leaving."""
+    """mavutil's TCP server (its listening socket): one client at a time, survives its leaving."""
+
+    client: socket.socket | None
 
     def __init__(self, address: str) -> None:
         super().__init__(address)
+        self.client = None
         self.disconnects = 0
 
-    def _accept(self) -> bool:
-        if self.port is not None:
-            return True
+    def _accept(self) -> socket.socket | None:
+        """The connected client, accepting a waiting one first; None when there is none."""
+        if self.client is not None:
+            return self.client
+        listening: socket.socket = self.listen
         try:
-            self.port, _ = self.listen.accept()
+            client, _ = listening.accept()
         except BlockingIOError:
-            return False
-        self.port.setblocking(False)
-        self.port.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        os.set_inheritable(self.port.fileno(), False)
-        self.fd = self.port.fileno()
-        return True
+            return None
+        client.setblocking(False)
+        client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        os.set_inheritable(client.fileno(), False)
+        self.client = client
+        self.fd = client.fileno()
+        return client
 
     def _drop_client(self) -> None:
-        if self.port is not None:
-            self.port.close()
-        self.port = None
+        if self.client is not None:
+            self.client.close()
+        self.client = None
         self.fd = self.listen.fileno()
         self.disconnects += 1
 
     def recv(self, n: int | None = None) -> bytes:
-        if not self._accept():
+        client = self._accept()
+        if client is None:
             return b""
         try:
-            data: bytes = self.port.recv(n or READ_CHUNK)
+            data = client.recv(n or READ_CHUNK)
         except BlockingIOError:
             return b""
         except (ConnectionResetError, BrokenPipeError):
@@ -213,25 +223,65 @@ class _TcpServer(mavutil.mavtcpin):  # type: ignore[misc]
         return data
 
     def write(self, buf: bytes) -> bool:
-        if not self._accept():
+        client = self._accept()
+        if client is None:
             return False
         try:
-            return int(self.port.send(buf)) == len(buf)
+            return client.send(buf) == len(buf)
         except BlockingIOError:
             return False
         except OSError:
             self._drop_client()
             return False
 
+    def close(self) -> None:
+        if self.client is not None:
+            self.client.close()
+        self.listen.close()
 
-def _serial_port(endpoint: Endpoint) -> Any:
-    class _Serial(mavutil.mavserial):  # type: ignore[misc]
-        """mavutil's serial port; a failed write raises instead of printing."""
 
-        def write(self, buf: bytes) -> bool:
-            return int(self.port.write(bytes(buf))) == len(buf)
+class _Serial(mavutil.mavserial):  # type: ignore[misc]
+    """mavutil's serial port (needs pyserial); a failed write raises instead of printing."""
 
-    return _Serial(endpoint.device, baud=endpoint.baud)
+    def write(self, buf: bytes) -> bool:
+        return int(self.port.write(bytes(buf))) == len(buf)
+
+
+@dataclass
+class WriteStats:
+    """What has been written to a link.
+
+    Attributes
+    ----------
+    sent
+        Messages handed to the OS.
+    dropped
+        Messages not sent: no peer known yet (``udpin:`` before a peer spoke, ``tcpin:``
+        before a client connected), or a full socket buffer.
+    bytes_sent
+        Bytes of the messages sent.
+    """
+
+    sent: int = 0
+    dropped: int = 0
+    bytes_sent: int = 0
+
+
+class CodecFile:
+    """The ``file`` a pymavlink codec writes its frames to: a `Connection`, outcomes counted."""
+
+    def __init__(self, connection: Connection) -> None:
+        self.connection = connection
+        self.stats = WriteStats()
+
+    def write(self, buf: Any) -> None:
+        """Write one encoded frame (called by the codec's ``*_send`` methods)."""
+        data = bytes(buf)
+        if self.connection.write(data):
+            self.stats.sent += 1
+            self.stats.bytes_sent += len(data)
+        else:
+            self.stats.dropped += 1
 
 
 class Connection:
@@ -261,8 +311,8 @@ class Connection:
         baud: int = DEFAULT_BAUD,
         connect_timeout: float = DEFAULT_CONNECT_TIMEOUT,
     ) -> None:
-        self.endpoint = endpoint if isinstance(endpoint, Endpoint) else parse_endpoint(
-            endpoint, baud
+        self.endpoint = (
+            endpoint if isinstance(endpoint, Endpoint) else parse_endpoint(endpoint, baud)
         )
         self._closed = False
         ep = self.endpoint
@@ -275,7 +325,7 @@ class Connection:
             elif ep.scheme == "tcpin":
                 self._port = _TcpServer(address)
             else:
-                self._port = _serial_port(ep)
+                self._port = _Serial(ep.device, baud=ep.baud)
         except ImportError:
             raise MavlinkLinkError(
                 f"cannot open MAVLink endpoint {ep.text!r}: serial links need the pyserial "
@@ -382,7 +432,5 @@ class Connection:
         if self._closed:
             return
         self._closed = True
-        try:
+        with contextlib.suppress(OSError, AttributeError):
             self._port.close()
-        except (OSError, AttributeError):
-            pass

@@ -31,6 +31,20 @@ MAV_AUTOPILOT_INVALID: int = int(_common.MAV_AUTOPILOT_INVALID)  # 8
 MAV_STATE_ACTIVE: int = int(_common.MAV_STATE_ACTIVE)  # 4
 
 
+def check_source_ids(system: int, component: int) -> None:
+    """Raise `MavlinkConfigError` unless system is in 1..255 and component in 0..255."""
+    if not (
+        isinstance(system, int)
+        and isinstance(component, int)
+        and 1 <= system <= 255
+        and 0 <= component <= 255
+    ):
+        raise MavlinkConfigError(
+            f"MAVLink source ids must be system 1..255, component 0..255, got "
+            f"({system!r}, {component!r})"
+        )
+
+
 def new_codec(file: Any, source_system: int, source_component: int) -> Any:
     """A MAVLink 2 codec (``common`` dialect) that writes to `file` and parses robustly.
 
@@ -47,12 +61,13 @@ def new_codec(file: Any, source_system: int, source_component: int) -> Any:
     pymavlink.dialects.v20.common.MAVLink
         Parser/encoder; with ``robust_parsing`` on, bad bytes come back as ``BAD_DATA``
         messages instead of exceptions.
+
+    Raises
+    ------
+    MavlinkConfigError
+        Ids out of range.
     """
-    if not (1 <= source_system <= 255 and 0 <= source_component <= 255):
-        raise MavlinkConfigError(
-            f"MAVLink source ids must be system 1..255, component 0..255, got "
-            f"({source_system}, {source_component})"
-        )
+    check_source_ids(source_system, source_component)
     codec = _common.MAVLink(file, srcSystem=source_system, srcComponent=source_component)
     codec.robust_parsing = True
     return codec

@@ -98,7 +98,7 @@ def _rot_z(a: float) -> Matrix:
 
 
 def _finite_scalars(what: str, *values: float) -> None:
-    if not all(math.isfinite(v) for v in values):
+    if not all(map(math.isfinite, values)):
         raise FrameError(f"{what} must be finite, got {tuple(float(v) for v in values)}")
 
 
@@ -106,7 +106,7 @@ def _vector3(value: ArrayLike, what: str) -> Vector:
     v = np.asarray(value, dtype=np.float64)
     if v.shape != (3,):
         raise FrameError(f"{what} must have shape (3,), got {v.shape}")
-    if not np.all(np.isfinite(v)):
+    if not all(map(math.isfinite, v.tolist())):
         raise FrameError(f"{what} must be finite, got {v.tolist()}")
     return v
 
@@ -134,12 +134,20 @@ def check_rotation(R: ArrayLike, what: str = "rotation") -> Matrix:
     M = np.asarray(R, dtype=np.float64)
     if M.shape != (3, 3):
         raise FrameError(f"{what} must have shape (3, 3), got {M.shape}")
-    if not np.all(np.isfinite(M)):
+    # plain floats: this runs on every sample, and numpy's overhead on 3x3 is ~10x the work
+    (a, b, c), (d, e, f), (g, h, i) = M.tolist()
+    if not all(map(math.isfinite, (a, b, c, d, e, f, g, h, i))):
         raise FrameError(f"{what} must be finite")
-    if (
-        np.abs(M @ M.T - np.eye(3)).max() > _ROTATION_TOLERANCE
-        or abs(np.linalg.det(M) - 1.0) > _ROTATION_TOLERANCE
-    ):
+    orthonormality = max(
+        abs(a * a + b * b + c * c - 1.0),
+        abs(d * d + e * e + f * f - 1.0),
+        abs(g * g + h * h + i * i - 1.0),
+        abs(a * d + b * e + c * f),
+        abs(a * g + b * h + c * i),
+        abs(d * g + e * h + f * i),
+    )
+    det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+    if orthonormality > _ROTATION_TOLERANCE or abs(det - 1.0) > _ROTATION_TOLERANCE:
         raise FrameError(f"{what} is not a proper rotation matrix")
     return M
 
@@ -184,7 +192,10 @@ def rotation_to_model_angles(R_enu_flu: ArrayLike) -> tuple[float, float, float]
     FrameError
         If `R_enu_flu` is not a proper rotation.
     """
-    R = check_rotation(R_enu_flu, "R_enu_flu")
+    return _model_angles(check_rotation(R_enu_flu, "R_enu_flu"))
+
+
+def _model_angles(R: Matrix) -> tuple[float, float, float]:
     cos_beta = math.hypot(R[0, 0], R[0, 1])
     beta = math.atan2(R[0, 2], cos_beta)
     if cos_beta > 1e-12:
@@ -210,8 +221,7 @@ def model_to_ned_frd(R_enu_flu: ArrayLike) -> Matrix:
     numpy.ndarray
         R_ned_frd (3, 3), FRD body -> NED world.
     """
-    R = check_rotation(R_enu_flu, "R_enu_flu")
-    return NED_FROM_ENU @ R @ FLU_FROM_FRD
+    return _swap_frames(check_rotation(R_enu_flu, "R_enu_flu"))
 
 
 def ned_frd_to_model(R_ned_frd: ArrayLike) -> Matrix:
@@ -227,8 +237,13 @@ def ned_frd_to_model(R_ned_frd: ArrayLike) -> Matrix:
     numpy.ndarray
         R_enu_flu (3, 3), FLU body -> ENU world.
     """
-    R = check_rotation(R_ned_frd, "R_ned_frd")
-    return NED_FROM_ENU @ R @ FLU_FROM_FRD
+    return _swap_frames(check_rotation(R_ned_frd, "R_ned_frd"))
+
+
+def _swap_frames(R: Matrix) -> Matrix:
+    """T @ R @ F: ENU/FLU <-> NED/FRD (both ways, T and F being self-inverse)."""
+    out: Matrix = NED_FROM_ENU @ R @ FLU_FROM_FRD
+    return out
 
 
 def frd_rates_from_body_flu(omega_flu: ArrayLike) -> Vector:
@@ -278,7 +293,10 @@ def ned_frd_euler(R_ned_frd: ArrayLike) -> tuple[float, float, float]:
         roll, yaw in (-pi, pi], pitch in [-pi/2, pi/2] [rad]. At ``|pitch| = pi/2`` yaw is set
         to 0 and roll carries the remaining rotation.
     """
-    R = check_rotation(R_ned_frd, "R_ned_frd")
+    return _ned_euler(check_rotation(R_ned_frd, "R_ned_frd"))
+
+
+def _ned_euler(R: Matrix) -> tuple[float, float, float]:
     cos_pitch = math.hypot(R[0, 0], R[1, 0])
     pitch = math.atan2(-R[2, 0], cos_pitch)
     if cos_pitch > 1e-12:
@@ -330,13 +348,14 @@ def normalize_quaternion(q_wxyz: ArrayLike, tolerance: float = QUATERNION_NORM_T
     q = np.asarray(q_wxyz, dtype=np.float64)
     if q.shape != (4,):
         raise FrameError(f"quaternion must have shape (4,), got {q.shape}")
-    if not np.all(np.isfinite(q)):
-        raise FrameError(f"quaternion must be finite, got {q.tolist()}")
-    norm = float(np.linalg.norm(q))
+    w, x, y, z = q.tolist()
+    if not all(map(math.isfinite, (w, x, y, z))):
+        raise FrameError(f"quaternion must be finite, got {[w, x, y, z]}")
+    norm = math.sqrt(w * w + x * x + y * y + z * z)
     if abs(norm - 1.0) > tolerance:
         raise FrameError(f"quaternion norm {norm:.6g} is not within {tolerance:g} of 1")
-    q = q / norm
-    return -q if q[0] < 0.0 else q
+    scale = (1.0 if w >= 0.0 else -1.0) / norm
+    return np.array([w * scale, x * scale, y * scale, z * scale])
 
 
 def quaternion_from_rotation(R: ArrayLike) -> Vector:
@@ -352,7 +371,10 @@ def quaternion_from_rotation(R: ArrayLike) -> Vector:
     numpy.ndarray
         (w, x, y, z) (4,), unit, w >= 0, such that ``rotation_from_quaternion(q) == R``.
     """
-    M = check_rotation(R)
+    return _quaternion(check_rotation(R))
+
+
+def _quaternion(M: Matrix) -> Vector:
     trace = M[0, 0] + M[1, 1] + M[2, 2]
     if trace > 0.0:
         s = 2.0 * math.sqrt(1.0 + trace)
@@ -485,8 +507,9 @@ def model_rates_from_body(
     _finite_scalars("model angles", alpha, beta, gamma)
     cb = math.cos(beta)
     if abs(cb) < min_cos_beta:
-        raise FrameError(f"Euler rates are singular at beta = {beta:.6g} rad (|cos beta| < "
-                         f"{min_cos_beta:g})")
+        raise FrameError(
+            f"Euler rates are singular at beta = {beta:.6g} rad (|cos beta| < {min_cos_beta:g})"
+        )
     cg, sg = math.cos(gamma), math.sin(gamma)
     alpha_dot = (cg * wx - sg * wy) / cb
     beta_dot = sg * wx + cg * wy
@@ -510,12 +533,10 @@ def attitude_from_rotation(R_enu_flu: ArrayLike, omega_flu: ArrayLike) -> NedAtt
     NedAttitude
         roll, pitch, yaw [rad] of R_ned_frd, (p, q, r) [rad/s] in FRD, quaternion (w, x, y, z).
     """
-    R_ned_frd = model_to_ned_frd(R_enu_flu)
-    roll, pitch, yaw = ned_frd_euler(R_ned_frd)
-    p, q, r = frd_rates_from_body_flu(omega_flu)
-    return NedAttitude(
-        roll, pitch, yaw, float(p), float(q), float(r), quaternion_from_rotation(R_ned_frd)
-    )
+    R_ned_frd = _swap_frames(check_rotation(R_enu_flu, "R_enu_flu"))
+    roll, pitch, yaw = _ned_euler(R_ned_frd)
+    p, q, r = frd_rates_from_body_flu(omega_flu).tolist()
+    return NedAttitude(roll, pitch, yaw, p, q, r, _quaternion(R_ned_frd))
 
 
 def attitude_from_model(
@@ -536,7 +557,10 @@ def attitude_from_model(
     NedAttitude
         (roll, pitch, yaw, p, q, r, quaternion), NED/FRD.
     """
-    return attitude_from_rotation(model_angles_to_rotation(alpha, beta, gamma), omega_flu)
+    R_ned_frd = _swap_frames(model_angles_to_rotation(alpha, beta, gamma))
+    roll, pitch, yaw = _ned_euler(R_ned_frd)
+    p, q, r = frd_rates_from_body_flu(omega_flu).tolist()
+    return NedAttitude(roll, pitch, yaw, p, q, r, _quaternion(R_ned_frd))
 
 
 def model_from_rotation(
@@ -565,7 +589,14 @@ def model_from_rotation(
     FrameError
         For non-finite input or at the Euler-rate singularity.
     """
-    alpha, beta, gamma = rotation_to_model_angles(ned_frd_to_model(R_ned_frd))
+    return _model_from_ned(check_rotation(R_ned_frd, "R_ned_frd"), pqr, min_cos_beta)
+
+
+def _model_from_ned(
+    R_ned_frd: Matrix, pqr: ArrayLike, min_cos_beta: float
+) -> tuple[Vector, Vector]:
+    """`model_from_rotation` for a rotation already known to be proper."""
+    alpha, beta, gamma = _model_angles(_swap_frames(R_ned_frd))
     omega_flu = body_flu_from_frd_rates(pqr)
     rates = model_rates_from_body(omega_flu, alpha, beta, gamma, min_cos_beta)
     return np.array([alpha, beta, gamma]), rates
@@ -598,9 +629,7 @@ def model_from_attitude(
     rates : numpy.ndarray
         (alpha_dot, beta_dot, gamma_dot) (3,) [rad/s].
     """
-    return model_from_rotation(
-        ned_frd_rotation_from_euler(roll, pitch, yaw), (p, q, r), min_cos_beta
-    )
+    return _model_from_ned(ned_frd_rotation_from_euler(roll, pitch, yaw), (p, q, r), min_cos_beta)
 
 
 def model_from_attitude_quaternion(
@@ -631,6 +660,4 @@ def model_from_attitude_quaternion(
     rates : numpy.ndarray
         (alpha_dot, beta_dot, gamma_dot) (3,) [rad/s].
     """
-    return model_from_rotation(
-        rotation_from_quaternion(q_wxyz, tolerance), (p, q, r), min_cos_beta
-    )
+    return _model_from_ned(rotation_from_quaternion(q_wxyz, tolerance), (p, q, r), min_cos_beta)

@@ -1,0 +1,544 @@
+"""The controller's end of the IMU link: parses MAVLink 2, filters, converts to the model's angles.
+
+`ImuReceiver.poll` reads what has arrived, parses HEARTBEAT, ATTITUDE and ATTITUDE_QUATERNION,
+drops (and counts) what must not reach the controller, and returns `AttitudeSample` objects in
+the model's coordinates (alpha, beta, gamma and their rates). Bad input never raises out of
+`poll` and never keeps it beyond its timeout; only a lost link (TCP peer gone, serial device
+unplugged) raises `MavlinkLinkError`, after which `open` / `try_open` reconnects.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, fields
+from types import TracebackType
+from typing import Any, Literal
+
+import numpy as np
+
+from drivers.mavlink import dialect, frames
+from drivers.mavlink.connection import (
+    DEFAULT_BAUD,
+    DEFAULT_CONNECT_TIMEOUT,
+    CodecFile,
+    Connection,
+    Endpoint,
+    parse_endpoint,
+)
+from drivers.mavlink.errors import FrameError, MavlinkConfigError, MavlinkLinkError
+
+SampleKind = Literal["attitude", "quaternion"]
+
+#: Slack on the angle range checks [rad]: float32(pi) is 8.7e-8 above pi.
+ANGLE_SLACK = 1e-6
+#: Default largest accepted body rate [rad/s]: 2000 deg/s, a common gyro full scale.
+DEFAULT_MAX_RATE = math.radians(2000.0)
+
+
+@dataclass(frozen=True)
+class AttitudeSample:
+    """One accepted attitude, in the model's coordinates.
+
+    Attributes
+    ----------
+    time_boot_s
+        The IMU's time since boot [s] (``time_boot_ms / 1000``).
+    received_monotonic
+        ``time.monotonic()`` when its bytes were read from the link [s].
+    angles
+        Platform angles (alpha, beta, gamma) (3,) [rad] (Rx Ry Rz, ENU world, FLU body).
+    rates
+        Their rates (alpha_dot, beta_dot, gamma_dot) (3,) [rad/s].
+    kind
+        ``"attitude"`` (ATTITUDE, Euler) or ``"quaternion"`` (ATTITUDE_QUATERNION).
+    system, component
+        MAVLink ids of the sender.
+    """
+
+    time_boot_s: float
+    received_monotonic: float
+    angles: frames.Vector
+    rates: frames.Vector
+    kind: SampleKind
+    system: int
+    component: int
+
+
+@dataclass(frozen=True)
+class HeartbeatInfo:
+    """The last accepted HEARTBEAT.
+
+    Attributes
+    ----------
+    system, component
+        Sender's ids.
+    mav_type, autopilot, base_mode, custom_mode, system_status, mavlink_version
+        The HEARTBEAT fields (MAV_TYPE, MAV_AUTOPILOT, MAV_MODE_FLAG bits, custom mode,
+        MAV_STATE, MAVLink version).
+    received_monotonic
+        ``time.monotonic()`` when it was read [s].
+    """
+
+    system: int
+    component: int
+    mav_type: int
+    autopilot: int
+    base_mode: int
+    custom_mode: int
+    system_status: int
+    mavlink_version: int
+    received_monotonic: float
+
+
+@dataclass
+class ReceiverStats:
+    """Named counters of an `ImuReceiver`; every byte or message lands in exactly one bucket.
+
+    Attributes
+    ----------
+    bytes_received
+        Bytes read from the link.
+    messages
+        Frames that parsed (CRC good), of any type, before filtering.
+    bad_data
+        Unparseable chunks: bad CRC, bad prefix/garbage, bad length, a frame cut off at the end
+        of a UDP datagram (pymavlink's ``BAD_DATA``).
+    bad_bytes
+        Bytes in those chunks.
+    ignored
+        Good frames of other message types (or unknown ids).
+    wrong_system, wrong_component
+        Good frames from another system / component than expected.
+    out_of_range
+        ATTITUDE / ATTITUDE_QUATERNION with NaN or inf, an angle out of range, a rate above
+        ``max_rate``, a non-unit quaternion, or at the Euler-rate singularity.
+    stale
+        Samples not newer than the newest accepted one of the same kind and sender (duplicate
+        or reordered ``time_boot_ms``).
+    clock_resets
+        Jumps of ``time_boot_ms`` backwards by more than ``max_clock_jump_s``: taken as an IMU
+        reboot, the sample is accepted.
+    heartbeats, attitudes, quaternions
+        Accepted HEARTBEAT, ATTITUDE, ATTITUDE_QUATERNION.
+    heartbeats_sent
+        HEARTBEATs this end handed to the OS.
+    read_limit_hits
+        Polls that stopped after ``max_reads_per_poll`` reads with data still waiting.
+    opens, link_losses
+        Successful opens; links lost while open (peer closed, device gone).
+    peer_disconnects
+        TCP clients that left a ``tcpin:`` receiver (it keeps listening for the next one).
+    """
+
+    bytes_received: int = 0
+    messages: int = 0
+    bad_data: int = 0
+    bad_bytes: int = 0
+    ignored: int = 0
+    wrong_system: int = 0
+    wrong_component: int = 0
+    out_of_range: int = 0
+    stale: int = 0
+    clock_resets: int = 0
+    heartbeats: int = 0
+    attitudes: int = 0
+    quaternions: int = 0
+    heartbeats_sent: int = 0
+    read_limit_hits: int = 0
+    opens: int = 0
+    link_losses: int = 0
+    peer_disconnects: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        """The counters by name (for telemetry and logs)."""
+        return {f.name: int(getattr(self, f.name)) for f in fields(self)}
+
+
+@dataclass(frozen=True)
+class ReceiverConfig:
+    """Settings of an `ImuReceiver`, validated on construction.
+
+    Attributes
+    ----------
+    endpoint
+        mavutil connection string: ``udpin:127.0.0.1:14550`` behind mavlink-router,
+        ``/dev/ttyUSB0`` for an IMU on a serial link, ``tcp:HOST:PORT``...
+    baud
+        Serial baud rate [bit/s] (e.g. 921600), unless the endpoint says ``DEVICE,BAUD``.
+    expected_system
+        Accept only this MAVLink system id; 0 accepts any.
+    expected_component
+        Accept only this component id; 0 accepts any (MAV_COMP_ID_IMU is 200).
+    max_clock_jump_s
+        A ``time_boot_ms`` this much older than the newest accepted is an IMU reboot [s].
+    quaternion_tolerance
+        Largest accepted | |q| - 1 | of ATTITUDE_QUATERNION before normalizing.
+    max_rate
+        Largest accepted |p|, |q|, |r| [rad/s].
+    min_cos_beta
+        Smallest accepted |cos(beta)| (Euler-rate singularity at beta = +-pi/2).
+    source_system, source_component
+        This end's ids on its own HEARTBEATs.
+    heartbeat_interval_s
+        Period of this end's HEARTBEAT, sent from `poll` [s]; None sends none. A heartbeat
+        also tells a ``udpout:`` peer (mavlink-router's server endpoints) where to send.
+    max_reads_per_poll
+        Reads after which `poll` returns even if more data waits (bounds its time under a
+        flood).
+    connect_timeout
+        TCP client connect timeout [s].
+    """
+
+    endpoint: str
+    baud: int = DEFAULT_BAUD
+    expected_system: int = 1
+    expected_component: int = 0
+    max_clock_jump_s: float = 1.0
+    quaternion_tolerance: float = frames.QUATERNION_NORM_TOLERANCE
+    max_rate: float = DEFAULT_MAX_RATE
+    min_cos_beta: float = frames.MIN_COS_BETA
+    source_system: int = 1
+    source_component: int = dialect.MAV_COMP_ID_ONBOARD_COMPUTER
+    heartbeat_interval_s: float | None = 1.0
+    max_reads_per_poll: int = 256
+    connect_timeout: float = DEFAULT_CONNECT_TIMEOUT
+    parsed_endpoint: Endpoint = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "parsed_endpoint", parse_endpoint(self.endpoint, self.baud))
+        for name, lo, hi in (("expected_system", 0, 255), ("expected_component", 0, 255)):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and lo <= value <= hi):
+                raise MavlinkConfigError(
+                    f"mavlink.{name} must be an integer in {lo}..{hi}, got {value!r}"
+                )
+        for name in (
+            "max_clock_jump_s",
+            "quaternion_tolerance",
+            "max_rate",
+            "min_cos_beta",
+            "connect_timeout",
+        ):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise MavlinkConfigError(f"mavlink.{name} must be a positive number, got {value!r}")
+        hb = self.heartbeat_interval_s
+        if hb is not None and not (isinstance(hb, int | float) and math.isfinite(hb) and hb > 0):
+            raise MavlinkConfigError(
+                f"mavlink.heartbeat_interval_s must be a positive number or None, got {hb!r}"
+            )
+        if not (isinstance(self.max_reads_per_poll, int) and self.max_reads_per_poll >= 1):
+            raise MavlinkConfigError(
+                f"mavlink.max_reads_per_poll must be an integer >= 1, got "
+                f"{self.max_reads_per_poll!r}"
+            )
+        dialect.check_source_ids(self.source_system, self.source_component)
+
+
+def _finite(*values: float) -> bool:
+    return all(map(math.isfinite, values))
+
+
+@dataclass
+class _Link:
+    """What exists while the receiver is open: the bytes, the codec's file, the codec."""
+
+    connection: Connection
+    file: CodecFile
+    codec: Any
+
+
+class ImuReceiver:
+    """Receives the IMU's attitude over MAVLink and hands it over in the model's coordinates.
+
+    Parameters
+    ----------
+    config
+        A `ReceiverConfig`, or just an endpoint string (defaults for the rest).
+    clock
+        Monotonic clock [s]; `time.monotonic` unless a test injects one.
+
+    Notes
+    -----
+    Construction opens nothing: call `open` (raises) or `try_open` (returns False and keeps
+    the one-line reason in `last_error`), or use the receiver as a context manager.
+    """
+
+    def __init__(
+        self, config: ReceiverConfig | str, clock: Callable[[], float] = time.monotonic
+    ) -> None:
+        self.config = config if isinstance(config, ReceiverConfig) else ReceiverConfig(config)
+        self.stats = ReceiverStats()
+        self.last_heartbeat: HeartbeatInfo | None = None
+        self.last_error: str | None = None
+        self._clock = clock
+        self._link: _Link | None = None
+        # newest accepted time_boot_ms [ms] per sender (system, component) and kind
+        self._newest: dict[tuple[int, int], dict[SampleKind, int]] = {}
+        self._next_heartbeat = -math.inf
+        self._peer_disconnects_before = 0  # from connections already closed
+
+    # ---- lifecycle ---------------------------------------------------------------------------
+    @property
+    def is_open(self) -> bool:
+        """True while the link is open."""
+        return self._link is not None
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        """(host, port) of this end's socket while open (handy with ``udpin:...:0``)."""
+        return None if self._link is None else self._link.connection.local_address
+
+    def open(self) -> None:
+        """Open the endpoint (a no-op when open).
+
+        Raises
+        ------
+        MavlinkLinkError
+            One line, e.g. ``cannot open MAVLink endpoint 'tcp:127.0.0.1:5760': [Errno 111]
+            Connection refused``; the daemon logs it and calls `open` again later.
+        """
+        if self._link is not None:
+            return
+        cfg = self.config
+        connection = Connection(
+            cfg.parsed_endpoint, baud=cfg.baud, connect_timeout=cfg.connect_timeout
+        )
+        file = CodecFile(connection)
+        codec = dialect.new_codec(file, cfg.source_system, cfg.source_component)
+        self._link = _Link(connection, file, codec)
+        self._next_heartbeat = -math.inf
+        self.last_error = None
+        self.stats.opens += 1
+
+    def try_open(self) -> bool:
+        """`open`, but return False (reason in `last_error`) instead of raising a link error."""
+        try:
+            self.open()
+        except MavlinkLinkError as exc:
+            self.last_error = str(exc)
+            return False
+        return True
+
+    def close(self) -> None:
+        """Close the link (idempotent); counters and clock state are kept."""
+        if self._link is not None:
+            self._peer_disconnects_before += self._link.connection.peer_disconnects
+            self._link.connection.close()
+        self._link = None
+
+    def __enter__(self) -> ImuReceiver:
+        self.open()
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    # ---- sending -----------------------------------------------------------------------------
+    def send_heartbeat(self) -> bool:
+        """Send this end's HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER) now.
+
+        Returns
+        -------
+        bool
+            False when it was dropped (a ``udpin:`` end that no peer has spoken to yet).
+        """
+        link = self._require_open()
+        sent_before = link.file.stats.sent
+        link.codec.heartbeat_send(
+            dialect.MAV_TYPE_ONBOARD_CONTROLLER,
+            dialect.MAV_AUTOPILOT_INVALID,
+            0,
+            0,
+            dialect.MAV_STATE_ACTIVE,
+        )
+        sent = link.file.stats.sent > sent_before
+        self.stats.heartbeats_sent += int(sent)
+        return sent
+
+    # ---- receiving ---------------------------------------------------------------------------
+    def poll(self, timeout: float = 0.0) -> list[AttitudeSample]:
+        """Read what has arrived and return the accepted attitude samples, oldest first.
+
+        Waits up to `timeout` [s] for the first accepted sample; once one is in, it drains
+        what is already waiting and returns without waiting further. ``poll(0)`` never blocks.
+
+        Returns
+        -------
+        list of AttitudeSample
+            Possibly empty. HEARTBEATs update `last_heartbeat`; everything is counted in
+            `stats`.
+
+        Raises
+        ------
+        MavlinkLinkError
+            Only when the link is not open or was lost (the receiver is then closed; `open`
+            again). Bad input never raises.
+        """
+        link = self._require_open()
+        connection = link.connection
+        deadline = self._clock() + max(0.0, timeout)
+        self._maybe_send_heartbeat()
+        samples: list[AttitudeSample] = []
+        reads = 0
+        while True:
+            try:
+                data = connection.read()
+            except MavlinkLinkError:
+                self.stats.link_losses += 1
+                self.close()
+                raise
+            if data:
+                reads += 1
+                self._feed(link, data, self._clock(), samples)
+                if reads < self.config.max_reads_per_poll:
+                    continue
+                if connection.wait(0.0):
+                    self.stats.read_limit_hits += 1
+                break
+            if samples:
+                break
+            remaining = deadline - self._clock()
+            if remaining <= 0.0:
+                break
+            connection.wait(remaining)
+        self.stats.peer_disconnects = self._peer_disconnects_before + connection.peer_disconnects
+        return samples
+
+    # ---- internals ---------------------------------------------------------------------------
+    def _require_open(self) -> _Link:
+        if self._link is None:
+            raise MavlinkLinkError(
+                f"MAVLink endpoint {self.config.endpoint!r} is not open (call open())"
+            )
+        return self._link
+
+    def _maybe_send_heartbeat(self) -> None:
+        interval = self.config.heartbeat_interval_s
+        if interval is None:
+            return
+        now = self._clock()
+        if now >= self._next_heartbeat:
+            self._next_heartbeat = now + interval
+            try:
+                self.send_heartbeat()
+            except MavlinkLinkError:
+                self.stats.link_losses += 1
+                self.close()
+                raise
+
+    def _feed(self, link: _Link, data: bytes, received: float, out: list[AttitudeSample]) -> None:
+        stats = self.stats
+        stats.bytes_received += len(data)
+        messages = link.codec.parse_buffer(data) or []
+        if link.connection.datagram:
+            left = dialect.discard_partial(link.codec)
+            if left:
+                stats.bad_data += 1
+                stats.bad_bytes += left
+        for msg in messages:
+            sample = self._accept(msg, received)
+            if sample is not None:
+                out.append(sample)
+
+    def _accept(self, msg: Any, received: float) -> AttitudeSample | None:
+        stats = self.stats
+        mtype = msg.get_type()
+        if mtype == "BAD_DATA":
+            stats.bad_data += 1
+            stats.bad_bytes += len(msg.data)
+            return None
+        stats.messages += 1
+        if mtype not in ("HEARTBEAT", "ATTITUDE", "ATTITUDE_QUATERNION"):
+            stats.ignored += 1
+            return None
+        system, component = int(msg.get_srcSystem()), int(msg.get_srcComponent())
+        cfg = self.config
+        if cfg.expected_system and system != cfg.expected_system:
+            stats.wrong_system += 1
+            return None
+        if cfg.expected_component and component != cfg.expected_component:
+            stats.wrong_component += 1
+            return None
+        if mtype == "HEARTBEAT":
+            self.last_heartbeat = HeartbeatInfo(
+                system,
+                component,
+                int(msg.type),
+                int(msg.autopilot),
+                int(msg.base_mode),
+                int(msg.custom_mode),
+                int(msg.system_status),
+                int(msg.mavlink_version),
+                received,
+            )
+            stats.heartbeats += 1
+            return None
+        kind: SampleKind = "attitude" if mtype == "ATTITUDE" else "quaternion"
+        converted = self._convert(msg, kind)
+        if converted is None:
+            stats.out_of_range += 1
+            return None
+        time_boot_ms = int(msg.time_boot_ms)
+        if not self._fresh((system, component), kind, time_boot_ms):
+            return None
+        if kind == "attitude":
+            stats.attitudes += 1
+        else:
+            stats.quaternions += 1
+        angles, rates = converted
+        angles.flags.writeable = False
+        rates.flags.writeable = False
+        return AttitudeSample(
+            time_boot_ms / 1000.0, received, angles, rates, kind, system, component
+        )
+
+    def _convert(self, msg: Any, kind: SampleKind) -> tuple[frames.Vector, frames.Vector] | None:
+        cfg = self.config
+        values: tuple[float, ...] = (
+            (msg.roll, msg.pitch, msg.yaw)
+            if kind == "attitude"
+            else (msg.q1, msg.q2, msg.q3, msg.q4)
+        )
+        rates = (msg.rollspeed, msg.pitchspeed, msg.yawspeed)
+        if not _finite(*values, *rates) or max(abs(v) for v in rates) > cfg.max_rate:
+            return None
+        try:
+            if kind == "attitude":
+                roll, pitch, yaw = values
+                if (
+                    abs(roll) > math.pi + ANGLE_SLACK
+                    or abs(pitch) > math.pi / 2 + ANGLE_SLACK
+                    or abs(yaw) > math.pi + ANGLE_SLACK
+                ):
+                    return None
+                return frames.model_from_attitude(
+                    roll, pitch, yaw, *rates, min_cos_beta=cfg.min_cos_beta
+                )
+            return frames.model_from_attitude_quaternion(
+                np.array(values, dtype=np.float64),
+                *rates,
+                tolerance=cfg.quaternion_tolerance,
+                min_cos_beta=cfg.min_cos_beta,
+            )
+        except FrameError:
+            return None
+
+    def _fresh(self, source: tuple[int, int], kind: SampleKind, time_boot_ms: int) -> bool:
+        newest = self._newest.setdefault(source, {})
+        last = newest.get(kind)
+        if last is not None and time_boot_ms <= last:
+            if (last - time_boot_ms) / 1000.0 <= self.config.max_clock_jump_s:
+                self.stats.stale += 1
+                return False
+            self.stats.clock_resets += 1  # the IMU rebooted: forget all its clocks
+            newest.clear()
+        newest[kind] = time_boot_ms
+        return True

@@ -1,0 +1,191 @@
+"""The emulated CAN drive nodes: the two mass drives, the yaw ESC and the arm.
+
+They follow the protocol of docs/can-protocol.md exactly as real drives would: they apply a
+command only while it is fresh, complete and enabled and the controller's heartbeat is alive;
+on a command timeout they output zero and flag it; an ESTOP stop latches zero output until the
+controller clears it. Their heartbeats report their state at a fixed rate. Everything is
+decided from the frames received and the time passed in (`now`), so the same object serves the
+real-time and the lockstep plant.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import can
+import numpy as np
+from numpy.typing import NDArray
+
+from drivers.can.assembly import AssembledCommand, CommandAssembler
+from drivers.can.errors import FrameError
+from drivers.can.estop import EstopLatch
+from drivers.can.frames import (
+    CommandFrame,
+    EstopFrame,
+    HeartbeatFrame,
+    Node,
+    NodeError,
+    NodeState,
+)
+from drivers.can.protocol import CanProtocol
+
+Vector = NDArray[np.float64]
+
+#: The nodes the plant plays, and which entries of u each one drives.
+DRIVE_NODES: dict[Node, tuple[int, ...]] = {
+    Node.YAW_ESC: (0,),
+    Node.MASS_DRIVE_X: (1,),
+    Node.MASS_DRIVE_Y: (2,),
+    Node.ARM: tuple(range(3, 10)),
+}
+
+
+@dataclass
+class NodeCounters:
+    """What the emulated nodes saw (cumulative)."""
+
+    commands_applied: int = 0
+    command_timeouts: int = 0
+    bad_frames: int = 0
+    controller_heartbeats: int = 0
+    estops: int = 0
+    states: dict[str, str] = field(default_factory=dict)
+
+
+class DriveNodes:
+    """All four drive nodes of the platform, as the plant plays them.
+
+    Parameters
+    ----------
+    protocol
+        The CAN protocol (the DBC).
+    command_timeout
+        A command older than this is not applied [s].
+    controller_timeout
+        The controller's heartbeat must be newer than this for commands to apply [s].
+    heartbeat_period
+        Period of each node's heartbeat [s].
+    """
+
+    def __init__(
+        self,
+        protocol: CanProtocol,
+        command_timeout: float,
+        controller_timeout: float,
+        heartbeat_period: float,
+    ) -> None:
+        self.protocol = protocol
+        self.assembler = CommandAssembler(protocol)
+        self.estop = EstopLatch()
+        self.command_timeout = command_timeout
+        self.controller_timeout = controller_timeout
+        self.heartbeat_period = heartbeat_period
+        self.counters = NodeCounters()
+        self._command: AssembledCommand | None = None
+        self._command_time = -np.inf
+        self._controller_hb_time = -np.inf
+        self._states = {node: NodeState.IDLE for node in DRIVE_NODES}
+        self._errors = {node: NodeError.NONE for node in DRIVE_NODES}
+        self._hb_counter = 0
+        self._next_hb = -np.inf
+        self._timed_out = False
+
+    # ---- input ----------------------------------------------------------------------
+    def feed(self, msg: can.Message, now: float) -> AssembledCommand | None:
+        """Take one received frame at time `now` [s]; returns a command when one completes.
+
+        Frames that are not for the drives (other nodes' feedback) are ignored; malformed or
+        unknown frames are counted and ignored.
+        """
+        try:
+            frame = self.protocol.decode(msg)
+        except FrameError:
+            self.counters.bad_frames += 1
+            return None
+        if isinstance(frame, CommandFrame):
+            done = self.assembler.feed(frame)
+            if done is not None:
+                self._command = done
+                self._command_time = now
+            return done
+        if isinstance(frame, HeartbeatFrame):
+            if frame.node == Node.CONTROLLER:
+                self._controller_hb_time = now
+                self.counters.controller_heartbeats += 1
+            return None
+        if isinstance(frame, EstopFrame):
+            self.counters.estops += 1
+            self.estop.feed(frame)
+        return None
+
+    # ---- output ---------------------------------------------------------------------
+    def output(self, now: float, clamped: NDArray[np.bool_] | None = None) -> Vector:
+        """The forces/torques the drives apply at `now` (10,) [N, N m], and update states.
+
+        `clamped` marks the entries the plant had to clamp last time (error bit2).
+        """
+        u = np.zeros(10)
+        cmd = self._command
+        fresh = cmd is not None and now - self._command_time <= self.command_timeout
+        controller_alive = now - self._controller_hb_time <= self.controller_timeout
+        timed_out = cmd is not None and not (fresh and controller_alive)
+        if timed_out and not self._timed_out:
+            self.counters.command_timeouts += 1
+        self._timed_out = timed_out
+        for node, idx in DRIVE_NODES.items():
+            err = NodeError.NONE
+            if timed_out:
+                err |= NodeError.COMMAND_TIMEOUT
+            if clamped is not None and bool(np.any(clamped[list(idx)])):
+                err |= NodeError.COMMAND_CLAMPED
+            if self.estop.latched:
+                state = NodeState.ESTOP
+            elif cmd is not None and fresh and controller_alive and bool(cmd.enabled[list(idx)].all()):
+                state = NodeState.OPERATIONAL
+                u[list(idx)] = cmd.u[list(idx)]
+            elif self._states[node] == NodeState.OPERATIONAL:
+                state = NodeState.STOPPING  # outputs go to zero within this period
+            else:
+                state = NodeState.IDLE
+            self._states[node] = state
+            self._errors[node] = err
+        if np.any(u != 0.0):
+            self.counters.commands_applied += 1
+        self.counters.states = {n.name.lower(): s.name.lower() for n, s in self._states.items()}
+        return u
+
+    def set_end_stop(self, node: Node, at_stop: bool) -> None:
+        """Flag (error bit1) that a mass sits on its end stop."""
+        if at_stop:
+            self._errors[node] |= NodeError.AT_END_STOP
+
+    def heartbeats(self, now: float) -> list[can.Message]:
+        """The nodes' heartbeat frames if one is due at `now` [s], else []."""
+        if now < self._next_hb:
+            return []
+        self._next_hb = now + self.heartbeat_period
+        counter = self._hb_counter
+        self._hb_counter = (counter + 1) % 256
+        return [
+            self.protocol.encode_heartbeat(node, self._states[node], counter, int(self._errors[node]))
+            for node in DRIVE_NODES
+        ]
+
+    @property
+    def command(self) -> AssembledCommand | None:
+        """The newest complete command."""
+        return self._command
+
+    def command_for(self, seq: int) -> AssembledCommand | None:
+        """The newest command if its seq is `seq` (lockstep), else None."""
+        cmd = self._command
+        return cmd if cmd is not None and cmd.seq == seq else None
+
+    @property
+    def own_ids(self) -> frozenset[int]:
+        """Arbitration ids these nodes transmit (feedback, heartbeats)."""
+        ids: set[int] = set()
+        for node in DRIVE_NODES:
+            ids |= set(self.protocol.transmit_ids(node))
+        ids.discard(0)  # ESTOP may come from anyone
+        return frozenset(ids)
