@@ -217,8 +217,12 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config(p)
     p.set_defaults(func=_cmd_tune)
 
+    from hil.daemon.cli import register as register_run
+    from hil.plant import register as register_plant
     from hil.telemetry.cli import register as register_telemetry
 
+    register_run(sub)
+    register_plant(sub)
     register_telemetry(sub)
     return parser
 

@@ -39,6 +39,7 @@ class ControllerConfig:
 
     law: str = "proposed"
     rate_hz: float = 200.0
+    timing: Literal["realtime", "lockstep"] = "realtime"
     use_com_form: bool = False
     gamma_des: float = 0.0
     qr_des: tuple[float, ...] = PAPER_QR_DES

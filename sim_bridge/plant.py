@@ -82,6 +82,7 @@ class MujocoPlant:
         self._ctrl_hi = self.model.actuator_ctrlrange[self._act, 1].copy()
         self._platform = self.model.body(PLATFORM_BODY).id
         self.saturation = SaturationCounts(np.zeros(NU, dtype=np.int64))
+        self._last_clamped = np.zeros(NU, dtype=bool)
         self._M = np.zeros((self.model.nv, self.model.nv))
         mujoco.mj_forward(self.model, self.data)
 
@@ -184,9 +185,14 @@ class MujocoPlant:
         bad = ~np.isfinite(u)
         u = np.where(bad, 0.0, u)
         clamped = np.clip(u, self._ctrl_lo, self._ctrl_hi)
-        self.saturation.per_actuator += (clamped != u) | bad
+        self._last_clamped = (clamped != u) | bad
+        self.saturation.per_actuator += self._last_clamped
         self.data.ctrl[self._act] = clamped
         return clamped
+
+    def saturation_mask(self) -> NDArray[np.bool_]:
+        """Which entries the last `apply` clamped (10,)."""
+        return self._last_clamped.copy()
 
     def step(self, n: int = 1) -> None:
         """Advance `n` physics steps."""

@@ -1,9 +1,410 @@
-"""Telemetry subcommands of ``hil`` (telemetry, record, plot); filled in by the telemetry work."""
+"""Telemetry subcommands of ``hil``: telemetry (live view), record, plot, command.
+
+Exit status: 0 on success; 1 when nothing was received in time or a command was refused;
+2 for a bad argument (one line, raised as `hil.errors.UsageError`).
+"""
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
+import queue
+import signal
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from types import FrameType
+from typing import TYPE_CHECKING, Any
+
+from hil.errors import UsageError
+from hil.telemetry.keys import DEFAULT_ENDPOINT
+
+if TYPE_CHECKING:
+    import zenoh
+
+DEFAULT_PLATFORM = "platform1"
+SECRET_ENV = "HIL_COMMAND_SECRET"
+#: ``--once`` waits this long after the first state for a timing message too [s].
+_ONCE_WAIT_S = 1.0
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     """Add the telemetry subcommands to the ``hil`` parser."""
+    p = sub.add_parser("telemetry", help="live view of a running daemon's telemetry (zenoh)")
+    _add_zenoh(p)
+    p.add_argument("--once", action="store_true", help="print one view and exit")
+    p.add_argument("--timeout", type=float, default=5.0,
+                   help="give up when nothing arrives within this many seconds (5)")
+    p.add_argument("--duration", type=float, help="stop after this many seconds")
+    p.set_defaults(func=_cmd_telemetry)
+
+    p = sub.add_parser("record", help="record the telemetry stream to MCAP (and CSV)")
+    _add_zenoh(p)
+    p.add_argument("--out", metavar="FILE", help="MCAP file to write")
+    p.add_argument("--csv", metavar="FILE", help="also export the states as log.csv columns")
+    p.add_argument("--export", metavar="MCAP",
+                   help="no recording: export an existing MCAP recording to --csv")
+    p.add_argument("--duration", type=float, help="stop after this many seconds "
+                   "(default: on Ctrl-C / SIGTERM)")
+    p.add_argument("--timeout", type=float, default=10.0,
+                   help="give up when nothing arrives within this many seconds (10)")
+    p.set_defaults(func=_cmd_record)
+
+    p = sub.add_parser("plot", help="paper-style figure of a recording (MCAP or CSV)")
+    p.add_argument("file", metavar="FILE", help="MCAP recording or log.csv")
+    p.add_argument("--out", metavar="PNG", help="figure to write (default: FILE with .png)")
+    p.add_argument("--title", help="figure title (default: platform and law)")
+    p.set_defaults(func=_cmd_plot)
+
+    p = sub.add_parser("command", help="send a signed command to a daemon "
+                       "(needs telemetry.commands_enabled)")
+    ops = p.add_subparsers(dest="op", required=True, parser_class=type(p))
+    st = ops.add_parser("set-targets", help="new arm and/or yaw targets")
+    st.add_argument("--qr-des", help="arm targets q1,..,q7 [rad]; pi/4 style allowed")
+    st.add_argument("--gamma-des", help="yaw target [rad]")
+    stop = ops.add_parser("stop", help="stop actuating (ESTOP on the bus) until resume")
+    resume = ops.add_parser("resume", help="clear an operator stop")
+    for q in (st, stop, resume):
+        _add_zenoh(q)
+        q.add_argument("--secret-file", metavar="FILE",
+                       help=f"file holding the shared secret (default: ${SECRET_ENV})")
+        q.add_argument("--timeout", type=float, default=3.0,
+                       help="how long to wait for the answer (3 s)")
+        q.set_defaults(func=_cmd_command)
+
+
+def _add_zenoh(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--connect", action="append", metavar="ENDPOINT",
+                   help=f"zenoh endpoint of the daemon or a router (default {DEFAULT_ENDPOINT});"
+                   " repeatable")
+    p.add_argument("--id", default=DEFAULT_PLATFORM, metavar="PLATFORM",
+                   help=f"platform id (default {DEFAULT_PLATFORM})")
+    p.add_argument("--mode", choices=("peer", "client"), default="peer",
+                   help="zenoh mode of this tool (peer; client for a router)")
+
+
+# ---- shared helpers ------------------------------------------------------------------------
+
+
+def _positive(value: float | None, name: str) -> None:
+    if value is not None and not (value > 0 and value < float("inf")):
+        raise UsageError(f"{name} must be a positive number of seconds, got {value}")
+
+
+def _open(args: argparse.Namespace) -> tuple[zenoh.Session, str]:
+    """Check the zenoh arguments and open the tool's session; (session, endpoints)."""
+    from hil.telemetry.errors import TelemetryError
+    from hil.telemetry.keys import check_platform_id
+    from hil.telemetry.session import check_endpoint, open_session, tool_settings
+
+    connect = args.connect or [DEFAULT_ENDPOINT]
+    try:
+        for ep in connect:
+            check_endpoint(ep, "--connect")
+        check_platform_id(args.id)
+        settings = tool_settings(connect, args.mode, platform_id=args.id)
+    except TelemetryError as exc:
+        raise UsageError(str(exc)) from None
+    return open_session(settings), ", ".join(connect)
+
+
+def _zcall(fn: Any) -> None:
+    from hil.telemetry.publisher import zcall
+
+    zcall(fn)
+
+
+def _close(session: zenoh.Session) -> None:
+    _zcall(session.close)
+
+
+def _fail(message: str) -> int:
+    print(f"hil: error: {message}", file=sys.stderr)
+    return 1
+
+
+@contextlib.contextmanager
+def _stop_on_signals() -> Iterator[threading.Event]:
+    """An event set by SIGINT or SIGTERM while inside the block (handlers restored after)."""
+    stop = threading.Event()
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def _no_data(what: str, platform: str, source: str, timeout: float) -> str:
+    return (f"no {what} from platform {platform!r} via {source} within {timeout:g} s "
+            "(is the daemon running with [telemetry] enabled, and the platform id right?)")
+
+
+# ---- hil telemetry ---------------------------------------------------------------------------
+
+
+def _cmd_telemetry(args: argparse.Namespace) -> int:
+    from hil.telemetry.client import query, subscribe
+    from hil.telemetry.errors import SchemaError
+    from hil.telemetry.keys import Keys
+    from hil.telemetry.live import LiveView, event_line
+    from hil.telemetry.schema import LIFECYCLE, STATE, STATUS, TIMING, decode
+
+    _positive(args.timeout, "--timeout")
+    _positive(args.duration, "--duration")
+    session, source = _open(args)
+    keys = Keys(args.id)
+    view = LiveView(args.id, source)
+    inbox: queue.SimpleQueue[bytes] = queue.SimpleQueue()
+    tty = sys.stdout.isatty() and not args.once
+    invalid = 0
+    try:
+        with _stop_on_signals() as stop:
+            sub = subscribe(session, keys, lambda key, data, t_ns: inbox.put(data))
+            start = time.monotonic()
+            status = query(session, keys.status, STATUS, timeout_s=min(1.0, args.timeout))
+            if status is not None:
+                view.update(status, time.monotonic())
+            next_draw = start
+            first_state: float | None = None
+            while not stop.is_set():
+                now = time.monotonic()
+                try:
+                    data = inbox.get(timeout=0.05)
+                except queue.Empty:
+                    data = None
+                if data is not None:
+                    try:
+                        msg = decode(data)
+                    except SchemaError as exc:
+                        invalid += 1
+                        if invalid == 1:
+                            print(f"hil telemetry: skipping an invalid payload: {exc}",
+                                  file=sys.stderr)
+                        continue
+                    view.update(msg, now)
+                    if not tty and not args.once and msg["schema"] == LIFECYCLE:
+                        print(f"event  {event_line(msg)}", flush=True)
+                if args.once and STATE in view.latest and first_state is None:
+                    first_state = now
+                if args.once and (
+                        (STATE in view.latest and TIMING in view.latest)
+                        or (first_state is not None and now - first_state > _ONCE_WAIT_S)
+                        or (view.any and now - start > args.timeout)):
+                    print("\n".join(view.render(now)))
+                    return 0
+                if not view.any and now - start > args.timeout:
+                    return _fail(_no_data("telemetry", args.id, source, args.timeout))
+                if args.duration is not None and now - start >= args.duration:
+                    break
+                if view.any and now >= next_draw:
+                    if tty:
+                        sys.stdout.write("\x1b[H\x1b[2J" + "\n".join(view.render(now)) + "\n")
+                        sys.stdout.flush()
+                        next_draw = now + 0.25
+                    else:
+                        print(view.summary(), flush=True)
+                        next_draw = now + 1.0
+            _zcall(sub.undeclare)
+    finally:
+        _close(session)
+    return 0
+
+
+# ---- hil record ------------------------------------------------------------------------------
+
+
+class _Counter:
+    """The progress line of ``hil record``: in place on a terminal, a line every 5 s otherwise."""
+
+    def __init__(self) -> None:
+        self._tty = sys.stderr.isatty()
+        self._next = 0.0
+
+    def __call__(self, elapsed: float, counts: dict[str, int], final: bool = False) -> None:
+        now = time.monotonic()
+        if not final and now < self._next:
+            return
+        self._next = now + (0.5 if self._tty else 5.0)
+        text = (f"record: {elapsed:6.1f} s, " + ", ".join(
+            f"{n} {name.split('.')[-1]}" for name, n in counts.items()))
+        if self._tty:
+            sys.stderr.write("\r" + text + ("\n" if final else ""))
+        else:
+            sys.stderr.write(text + "\n")
+        sys.stderr.flush()
+
+
+def _cmd_record(args: argparse.Namespace) -> int:
+    from hil.telemetry.recording import export_csv, is_mcap, read_recording
+
+    if args.export is not None:
+        if args.out is not None:
+            raise UsageError("--export converts an existing recording: give --csv, not --out")
+        if args.csv is None:
+            raise UsageError("--export needs --csv FILE")
+        if not is_mcap(args.export):
+            raise UsageError(f"--export {args.export}: not an MCAP file")
+        rows = export_csv(read_recording(args.export), args.csv)
+        print(f"wrote {args.csv} ({rows} rows)")
+        return 0
+    if args.out is None:
+        raise UsageError("--out FILE is required (or --export MCAP --csv FILE)")
+    _positive(args.duration, "--duration")
+    _positive(args.timeout, "--timeout")
+    out = Path(args.out)
+    if out.is_dir():
+        raise UsageError(f"--out {out} is a folder; give a file name such as run.mcap")
+    status = _record(args, out)
+    if status != 0:
+        return status
+    if args.csv is not None:
+        rows = export_csv(read_recording(out), args.csv)
+        print(f"wrote {args.csv} ({rows} rows)")
+    return 0
+
+
+def _record(args: argparse.Namespace, out: Path) -> int:
+    from hil.telemetry.client import query, subscribe
+    from hil.telemetry.errors import SchemaError
+    from hil.telemetry.keys import Keys
+    from hil.telemetry.recording import McapRecorder
+    from hil.telemetry.schema import CONFIG, STATUS, decode
+
+    session, source = _open(args)
+    keys = Keys(args.id)
+    inbox: queue.SimpleQueue[tuple[str, bytes, int]] = queue.SimpleQueue()
+    progress = _Counter()
+    invalid = 0
+    try:
+        rec = McapRecorder(out, args.id, {"connect": source})
+        with rec, _stop_on_signals() as stop:
+            sub = subscribe(session, keys, lambda key, data, t_ns: inbox.put((key, data, t_ns)))
+            start = time.monotonic()
+            config = query(session, keys.config, CONFIG, timeout_s=1.0)
+            if config is not None:
+                rec.add_config(config["config"])
+            status = query(session, keys.status, STATUS, timeout_s=1.0)
+            if status is not None:
+                rec.write(keys.status, status, time.time_ns())
+            while not stop.is_set():
+                now = time.monotonic()
+                elapsed = now - start
+                if args.duration is not None and elapsed >= args.duration:
+                    break
+                if sum(rec.counts.values()) == 0 and elapsed > args.timeout:
+                    break
+                try:
+                    key, data, t_ns = inbox.get(timeout=0.05)
+                except queue.Empty:
+                    progress(elapsed, rec.counts)
+                    continue
+                try:
+                    rec.write(key, decode(data), t_ns)
+                except SchemaError as exc:
+                    invalid += 1
+                    if invalid == 1:
+                        print(f"hil record: skipping an invalid payload: {exc}",
+                              file=sys.stderr)
+                progress(elapsed, rec.counts)
+            _zcall(sub.undeclare)
+            # what arrived before the stop still goes in
+            while True:
+                try:
+                    key, data, t_ns = inbox.get_nowait()
+                except queue.Empty:
+                    break
+                with contextlib.suppress(SchemaError):
+                    rec.write(key, decode(data), t_ns)
+            progress(time.monotonic() - start, rec.counts, final=True)
+    finally:
+        _close(session)
+    if sum(rec.counts.values()) == 0:
+        out.unlink(missing_ok=True)
+        return _fail(_no_data("telemetry", args.id, source, args.timeout))
+    note = f", {invalid} invalid payloads skipped" if invalid else ""
+    print(f"wrote {out} ({sum(rec.counts.values())} messages{note})")
+    return 0
+
+
+# ---- hil plot --------------------------------------------------------------------------------
+
+
+def _cmd_plot(args: argparse.Namespace) -> int:
+    from hil.figures import plot_run
+    from hil.telemetry.recording import is_mcap, read_recording
+    from sim_bridge.truth_log import read_state_log
+
+    path = Path(args.file)
+    if not path.is_file():
+        raise UsageError(f"{path}: no such file")
+    targets = None
+    if is_mcap(path):
+        rec = read_recording(path)
+        log = rec.state_log()
+        targets = rec.targets()
+        title = args.title or f"{rec.platform or path.stem}: law {rec.law or '?'} (recorded)"
+    else:
+        try:
+            log = read_state_log(path)
+        except (ValueError, OSError, UnicodeDecodeError) as exc:
+            raise UsageError(f"{path}: not an MCAP recording nor a state log ({exc})") from None
+        title = args.title or path.stem
+    if len(log) == 0:
+        raise UsageError(f"{path}: no state samples to plot")
+    out = Path(args.out) if args.out else path.with_suffix(".png")
+    plot_run(log, out, title, targets)
+    print(f"wrote {out} ({len(log)} samples)")
+    return 0
+
+
+# ---- hil command -----------------------------------------------------------------------------
+
+
+def _secret(args: argparse.Namespace) -> str:
+    if args.secret_file is not None:
+        try:
+            text = Path(args.secret_file).read_text(encoding="utf-8")
+        except OSError as exc:
+            raise UsageError(f"--secret-file {args.secret_file}: {exc.strerror or exc}") from None
+        secret = text.rstrip("\r\n")
+    else:
+        secret = os.environ.get(SECRET_ENV, "")
+    if not secret:
+        raise UsageError(f"no command secret: give --secret-file FILE or set {SECRET_ENV}")
+    return secret
+
+
+def _cmd_command(args: argparse.Namespace) -> int:
+    from hil.cli import parse_angle, parse_list
+    from hil.telemetry.client import CommandClient
+
+    _positive(args.timeout, "--timeout")
+    secret = _secret(args)
+    qr_des = gamma_des = None
+    op = args.op
+    if args.op == "set-targets":
+        op = "set_targets"
+        if args.qr_des is None and args.gamma_des is None:
+            raise UsageError("set-targets needs --qr-des and/or --gamma-des")
+        if args.qr_des is not None:
+            qr_des = [float(v) for v in parse_list(args.qr_des, 7, "--qr-des")]
+        if args.gamma_des is not None:
+            gamma_des = parse_angle(args.gamma_des, "--gamma-des")
+    session, _ = _open(args)
+    try:
+        outcome = CommandClient(session, args.id, secret, args.timeout).send(
+            op, qr_des, gamma_des)
+    finally:
+        _close(session)
+    note = "" if outcome.authenticated else "  [answer not authenticated: wrong secret?]"
+    verdict = "accepted" if outcome.accepted else f"refused ({outcome.code})"
+    print(f"{op}: {verdict}: {outcome.reason}{note}")
+    return 0 if outcome.accepted else 1

@@ -1,0 +1,562 @@
+"""`hil run`: the controller daemon. A fixed-rate loop read -> update -> write around the law.
+
+- read: a snapshot of the inputs (`SensorHub`), assembled into (q, qdot);
+- update: the safety rules (`SafetyMonitor`) decide whether to actuate; if so the law
+  (`DampingController.update(t, period, q, qdot)`), otherwise a safe zero command;
+- write: the command frames (with the period's sequence counter), the controller heartbeat,
+  the systemd watchdog, telemetry.
+
+Timing: ``realtime`` runs on the monotonic clock at the control rate and counts overruns and
+deadline misses; ``lockstep`` (with a lockstep plant) computes one command per plant sample and
+takes its time from the sample count. SIGTERM/SIGINT end the loop: zero commands go out, then
+the daemon exits with status 0.
+"""
+
+from __future__ import annotations
+
+import gc
+import logging
+import math
+import signal
+import threading
+import time
+from dataclasses import dataclass
+from types import FrameType
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from controller.damping import ControlOutput, DampingController
+from controller.errors import ControllerError
+from drivers.can.frames import EstopAction, EstopReason, Node, NodeState
+from drivers.can.protocol import CanProtocol
+from drivers.mavlink.receiver import ReceiverConfig
+from hil.config import Config, as_dict
+from hil.daemon.lifecycle import Lifecycle, State
+from hil.daemon.notify import Notifier
+from hil.daemon.safety import InputsView, SafetyLimits, SafetyMonitor
+from hil.daemon.sensors import CanSettings, SensorHub, SensorView
+from hil.factory import build_controller
+from hil.telemetry.snapshot import CycleSnapshot, LifecycleEvent
+
+log = logging.getLogger("hil.daemon")
+
+Vector = NDArray[np.float64]
+
+_HB_STATE = {
+    State.STARTING: NodeState.BOOT,
+    State.WAITING: NodeState.IDLE,
+    State.RUNNING: NodeState.OPERATIONAL,
+    State.FAULT: NodeState.FAULT,
+    State.STOPPING: NodeState.STOPPING,
+}
+
+#: Lockstep: silence of the plant after which the inputs count as stale [s].
+LOCKSTEP_STALL_S = 1.0
+
+#: Faults that only mean "no data yet" while starting up.
+_STARTUP_FAULTS = {"imu_stale", "feedback_stale"}
+
+
+class Telemetry(Protocol):
+    """What the loop needs from telemetry (hil.telemetry.TelemetryService provides it)."""
+
+    def start(self) -> None: ...
+
+    def close(self) -> None: ...
+
+    def on_cycle(self, snap: CycleSnapshot) -> None: ...
+
+    def on_event(self, ev: LifecycleEvent) -> None: ...
+
+    def take_commands(self) -> list[Any]: ...
+
+
+@dataclass
+class LoopTiming:
+    """Counters of the loop's timing.
+
+    Attributes
+    ----------
+    cycles
+        Iterations so far.
+    overruns
+        Cycles whose work took longer than the period.
+    deadline_misses
+        Cycles that started more than one period after their deadline.
+    resends
+        Lockstep: commands sent again because the plant did not answer.
+    """
+
+    cycles: int = 0
+    overruns: int = 0
+    deadline_misses: int = 0
+    resends: int = 0
+
+
+def assemble_state(view: SensorView) -> tuple[Vector, Vector] | None:
+    """(q, qdot) (12,) each from the newest IMU and CAN feedback, or None if either is missing."""
+    fb, imu = view.feedback, view.imu
+    if fb is None or imu is None:
+        return None
+    q = np.concatenate([imu.angles, fb.qm, fb.qr])
+    qdot = np.concatenate([imu.rates, fb.qm_dot, fb.qr_dot])
+    return q, qdot
+
+
+class ControllerService:
+    """The daemon. Construct, then `run()` (blocks until stopped; returns the exit status)."""
+
+    def __init__(
+        self,
+        cfg: Config,
+        notifier: Notifier | None = None,
+        telemetry: Telemetry | None = None,
+        timing: str = "realtime",
+    ) -> None:
+        self.cfg = cfg
+        self.period = cfg.period
+        self.timing_mode = timing
+        self.controller: DampingController = build_controller(cfg)
+        self.protocol = CanProtocol()
+        c, m = cfg.can, cfg.mavlink
+        self.hub = SensorHub(
+            self.protocol,
+            CanSettings(c.interface, c.channel, c.bitrate, c.fd, dict(c.options)),
+            ReceiverConfig(
+                endpoint=m.url,
+                baud=m.baud,
+                expected_system=m.imu_system,
+                expected_component=m.imu_component,
+                max_clock_jump_s=m.max_clock_jump_s,
+                source_system=m.source_system,
+                source_component=m.source_component,
+            ),
+        )
+        s = cfg.safety
+        self.safety = SafetyMonitor(
+            SafetyLimits(
+                imu_timeout_s=s.imu_timeout_s,
+                feedback_timeout_s=s.feedback_timeout_s,
+                node_heartbeat_timeout_s=s.node_heartbeat_timeout_s,
+                max_tilt_rad=s.max_tilt_rad,
+            )
+        )
+        self.notifier = notifier or Notifier()
+        self.telemetry = telemetry
+        self.lifecycle = Lifecycle()
+        self.lifecycle.subscribe(self._on_transition)
+        self.timing = LoopTiming()
+        self._stop = threading.Event()
+        self._ready_sent = False
+        self._actuated_before = False
+        self._seq = 0
+        self._hb_counter = 0
+        self._next_hb = -math.inf
+        self._hb_period = 1.0 / s.heartbeat_rate_hz
+        self._started = time.monotonic()
+        self._t_sim = 0.0
+        self._last_out: ControlOutput | None = None
+        self._last_u = np.zeros(10)
+        self._last_frames: list[Any] = []
+        self._had_data = False
+        self._controller_error: str | None = None
+        self._estop_requested = False
+        self._estop_counter = 0
+        self._period_measured = self.period
+        self._compute_time = 0.0
+        self.commands_sent = 0
+
+    # ---- signals ------------------------------------------------------------------
+    def install_signal_handlers(self) -> None:
+        """SIGTERM and SIGINT stop the loop cleanly."""
+
+        def handler(signum: int, frame: FrameType | None) -> None:
+            del frame
+            if not self._stop.is_set():
+                log.info("received %s: stopping", signal.Signals(signum).name)
+            self._stop.set()
+
+        signal.signal(signal.SIGTERM, handler)
+        signal.signal(signal.SIGINT, handler)
+
+    def stop(self) -> None:
+        """Ask the loop to end (any thread)."""
+        self._stop.set()
+
+    # ---- lifecycle hooks ----------------------------------------------------------
+    def _on_transition(
+        self, new: State, old: State, faults: tuple[str, ...], reason: str
+    ) -> None:
+        if self.telemetry is not None:
+            self.telemetry.on_event(
+                LifecycleEvent(t=self._now_t(), state=new.value, previous=old.value,
+                               faults=faults, reason=reason)
+            )
+        self.notifier.status(self._status_line())
+
+    def _status_line(self) -> str:
+        st = self.lifecycle
+        if st.state == State.RUNNING:
+            return f"running: law {self.controller.law.name}, {1 / self.period:.0f} Hz"
+        if st.state == State.FAULT:
+            return "fault: " + ", ".join(st.faults)
+        if st.state == State.STARTING:
+            why = self.hub.can_waiting_reason or self.hub.imu_waiting_reason or "opening buses"
+            return f"starting: {why}"
+        if st.state == State.WAITING:
+            return "waiting for sensors: " + ", ".join(st.faults)
+        return st.state.value
+
+    def status(self) -> dict[str, Any]:
+        """The current status (the telemetry queryable answers it)."""
+        tg = self.controller.targets
+        return {
+            "state": self.lifecycle.state.value,
+            "faults": list(self.lifecycle.faults),
+            "law": self.controller.law.name,
+            "rate_hz": 1.0 / self.period,
+            "timing_mode": self.timing_mode,
+            "uptime": time.monotonic() - self._started,
+            "t": self._now_t(),
+            "cycles": self.timing.cycles,
+            "overruns": self.timing.overruns,
+            "deadline_misses": self.timing.deadline_misses,
+            "targets": {
+                "gamma_des": tg.gamma_des,
+                "qr_des": tg.qr_des.tolist(),
+                "qm_star": tg.qm_star.tolist(),
+            },
+            "counters": self.counters(),
+        }
+
+    def counters(self) -> dict[str, int]:
+        """Every cumulative counter of the daemon, flat."""
+        out = self.hub.link_counters()
+        out["saturations"] = int(self.controller.saturation_counts.sum())
+        out["rail_guard_steps"] = int(self.controller.rail_guard_counts.sum())
+        out["commands_sent"] = self.commands_sent
+        out["lockstep_resends"] = self.timing.resends
+        out["notify_errors"] = self.notifier.errors
+        return out
+
+    def config_dict(self) -> dict[str, Any]:
+        """The active configuration as plain data (without the command secret)."""
+        data: dict[str, Any] = as_dict(self.cfg)
+        data.get("telemetry", {}).pop("command_secret", None)
+        return dict(data)
+
+    def _now_t(self) -> float:
+        if self.timing_mode == "lockstep":
+            return self._t_sim
+        return time.monotonic() - self._started
+
+    # ---- one cycle ----------------------------------------------------------------
+    def _decide(
+        self, view: SensorView, now: float, sample_fresh: bool = False
+    ) -> tuple[State, tuple[str, ...]]:
+        """The state this cycle should be in, and the active faults.
+
+        `sample_fresh` (lockstep): the sample is new by its sequence number, so it counts as
+        fresh whatever its wall-clock age (the plant may have held it while we got ready).
+        """
+        if not view.can_open or not view.imu_open:
+            return State.STARTING, ()
+        phi = view.imu.angles[:2] if view.imu is not None else None
+        inputs = InputsView(
+            imu_age=None if view.imu is None else (
+                0.0 if sample_fresh else now - view.imu.received_monotonic
+            ),
+            feedback_age=None if view.feedback is None else (
+                0.0 if sample_fresh else now - view.feedback.t_newest
+            ),
+            node_ages={k: (None if t is None else now - t) for k, t in view.node_seen.items()},
+            node_states=view.node_states,
+            estop=view.estop,
+            phi=phi,
+        )
+        faults = list(self.safety.evaluate(inputs))
+        if self._controller_error is not None:
+            faults.append("controller_error")
+        if self._estop_requested:
+            faults.append("operator_stop")
+        found = tuple(sorted(set(faults)))
+        if not found:
+            self._had_data = True
+            return State.RUNNING, ()
+        if not self._had_data and set(found) <= _STARTUP_FAULTS | {
+            f for f in found if f.startswith("node_lost:")
+        }:
+            return State.WAITING, found
+        return State.FAULT, found
+
+    def _cycle(self, now: float, t: float, view: SensorView, sample_fresh: bool = False) -> None:
+        """read (done: `view`) -> update -> write, at controller time `t`."""
+        state, faults = self._decide(view, now, sample_fresh)
+        u = np.zeros(10)
+        out: ControlOutput | None = None
+        enable = False
+        if state == State.RUNNING:
+            qs = assemble_state(view)
+            assert qs is not None
+            try:
+                out = self.controller.update(t, self.period, *qs)
+            except ControllerError as exc:
+                self._controller_error = str(exc)
+                log.error("control law failed: %s", exc)
+                state, faults = State.FAULT, tuple(sorted({*faults, "controller_error"}))
+            else:
+                u, enable = out.u, True
+        reason = self._reason(state, faults)
+        self.lifecycle.set(state, reason, faults)
+        if state == State.RUNNING and not self._ready_sent:
+            self._ready_sent = True
+            self.notifier.ready(self._status_line())
+            log.info("ready: buses up and sensors fresh")
+        self._write(u, enable, now)
+        self._last_out = out
+        self._last_u = u
+        self._publish(t, view, out, u)
+
+    def _reason(self, state: State, faults: tuple[str, ...]) -> str:
+        if state == State.STARTING:
+            return self._status_line()
+        if state == State.RUNNING:
+            return "inputs fresh, actuating"
+        return ", ".join(faults)
+
+    def _write(self, u: Vector, enable: bool, now: float) -> None:
+        # The heartbeat goes first, so a drive that sees our first command has seen us alive.
+        self._heartbeat(now, force=enable and not self._actuated_before)
+        self._actuated_before = self._actuated_before or enable
+        frames = self.protocol.encode_commands(u, self._seq, enable=enable)
+        if self.hub.send(frames):
+            self.commands_sent += 1
+        self._last_frames = frames
+        self._seq = (self._seq + 1) % 256
+        self.notifier.pet_watchdog(now)
+        self.notifier.status(self._status_line())
+
+    def _heartbeat(self, now: float, force: bool = False) -> None:
+        if not force and now < self._next_hb:
+            return
+        self._next_hb = now + self._hb_period
+        state = _HB_STATE[self.lifecycle.state]
+        frame = self.protocol.encode_heartbeat(Node.CONTROLLER, state, self._hb_counter)
+        self._hb_counter = (self._hb_counter + 1) % 256
+        self.hub.send([frame])
+
+    def _publish(self, t: float, view: SensorView, out: ControlOutput | None, u: Vector) -> None:
+        if self.telemetry is None:
+            return
+        qs = assemble_state(view)
+        q, qdot = qs if qs is not None else (np.full(12, np.nan), np.full(12, np.nan))
+        tg = self.controller.targets
+        self.telemetry.on_cycle(
+            CycleSnapshot(
+                t=t,
+                cycle=self.timing.cycles,
+                state=self.lifecycle.state.value,
+                law=self.controller.law.name,
+                q=q.copy(),
+                qdot=qdot.copy(),
+                xc=out.xc.copy() if out is not None else np.full(2, np.nan),
+                xc_dot=out.xc_dot.copy() if out is not None else np.full(2, np.nan),
+                y_ddot_ref=out.y_ddot_ref.copy() if out is not None else np.zeros(10),
+                u=u.copy(),
+                gamma_des=tg.gamma_des,
+                qr_des=tg.qr_des.copy(),
+                qm_star=tg.qm_star.copy(),
+                period=self._period_measured,
+                compute_time=self._compute_time,
+                overruns=self.timing.overruns,
+                deadline_misses=self.timing.deadline_misses,
+                faults=self.lifecycle.faults,
+            )
+        )
+
+    def _service_commands(self) -> None:
+        """Apply the operator requests that telemetry validated (never blocks)."""
+        if self.telemetry is None:
+            return
+        for pending in self.telemetry.take_commands():
+            self._apply_command(pending)
+
+    def _apply_command(self, pending: Any) -> None:
+        """One operator request: ``set_targets``, ``stop`` or ``resume`` (see docs/telemetry.md)."""
+        op = pending.op
+        if op == "stop":
+            self._estop_requested = True
+            self.hub.send([self.protocol.encode_estop(
+                Node.CONTROLLER, EstopAction.STOP, EstopReason.OPERATOR, self._next_estop())])
+            log.warning("operator stop: ESTOP sent, zero commands until resume")
+            pending.reply(True, "stopped: zero commands until resume")
+        elif op == "resume":
+            if not self._estop_requested and not self.hub.estop.latched:
+                pending.reply(False, "not stopped")
+                return
+            self._estop_requested = False
+            self.hub.send([self.protocol.encode_estop(
+                Node.CONTROLLER, EstopAction.CLEAR, EstopReason.OPERATOR, self._next_estop())])
+            log.warning("operator resume: ESTOP cleared")
+            pending.reply(True, "resumed: actuating once the inputs are fresh")
+        elif op == "set_targets":
+            tg = self.controller.targets
+            qr = tg.qr_des if pending.qr_des is None else np.asarray(pending.qr_des, dtype=float)
+            gamma = tg.gamma_des if pending.gamma_des is None else float(pending.gamma_des)
+            try:
+                new = self.controller.targets_for(qr, gamma)
+            except ControllerError as exc:
+                pending.reply(False, str(exc))
+                return
+            self.controller.set_targets(new)
+            log.info(
+                "operator targets: gamma_des %.4f rad, qr_des %s, q_m* [%.4f, %.4f] m",
+                new.gamma_des, np.array2string(new.qr_des, precision=4), *new.qm_star,
+            )
+            pending.reply(True, f"targets set; q_m* = [{new.qm_star[0]:.4f}, {new.qm_star[1]:.4f}] m")
+        else:
+            pending.reply(False, f"unknown command {op!r}")
+
+    def _next_estop(self) -> int:
+        self._estop_counter = (self._estop_counter + 1) % 256
+        return self._estop_counter
+
+    # ---- loops --------------------------------------------------------------------
+    def run(self) -> int:
+        """Run until stopped; returns the exit status (0 after a clean stop)."""
+        log.info(
+            "starting: law %s, %.0f Hz %s, CAN %s:%s, IMU %s",
+            self.controller.law.name, 1 / self.period, self.timing_mode,
+            self.cfg.can.interface, self.cfg.can.channel, self.cfg.mavlink.url,
+        )
+        self.notifier.status("starting")
+        self.hub.start()
+        if self.telemetry is not None:
+            try:
+                self.telemetry.start()
+            except Exception as exc:  # telemetry is never worth the control loop
+                log.error("telemetry disabled: %s", str(exc).splitlines()[0])
+                self.telemetry = None
+        gc.collect()
+        gc.freeze()  # keep start-up garbage out of later collections (TESTBENCH pitfall)
+        try:
+            if self.timing_mode == "lockstep":
+                self._run_lockstep()
+            else:
+                self._run_realtime()
+        finally:
+            self._shutdown()
+        return 0
+
+    def _run_realtime(self) -> None:
+        period = self.period
+        next_start = time.monotonic()
+        last_start = next_start - period
+        while not self._stop.is_set():
+            now = time.monotonic()
+            delay = next_start - now
+            if delay > 0:
+                self._stop.wait(delay)
+                if self._stop.is_set():
+                    break
+                now = time.monotonic()
+            if now - next_start > period:
+                self.timing.deadline_misses += 1
+                next_start = now  # resynchronize instead of bursting to catch up
+            self._period_measured = now - last_start
+            last_start = now
+            view = self.hub.view()
+            self._cycle(now, now - self._started, view)
+            self._service_commands()
+            self._compute_time = time.monotonic() - now
+            if self._compute_time > period:
+                self.timing.overruns += 1
+            self.timing.cycles += 1
+            next_start += period
+
+    def _run_lockstep(self) -> None:
+        """One command per plant sample; see the module docstring of sim_bridge.process."""
+        period = self.period
+        resend_after = self.cfg.plant.lockstep_resend_s
+        answered: int | None = None  # seq of the sample last answered
+        imu_time_used = -math.inf  # stamp of the IMU sample last used [s]
+        last_send = time.monotonic()
+        last_start = time.monotonic()
+        version = self.hub.version
+        while not self._stop.is_set():
+            version = self.hub.version  # read before the view: no change can slip between
+            view = self.hub.view()
+            now = time.monotonic()
+            fb, imu = view.feedback, view.imu
+            # A sample is new when its feedback seq differs from the one answered and its IMU
+            # message is newer than the one used (both belong to the same plant step).
+            fresh = (
+                fb is not None
+                and fb.seq is not None
+                and fb.seq != answered
+                and imu is not None
+                and imu.time_boot_s > imu_time_used + 1e-6
+            )
+            if fresh and fb is not None and fb.seq is not None and imu is not None:
+                state, faults = self._decide(view, now, sample_fresh=True)
+                if state in (State.STARTING, State.WAITING):
+                    # Not ready: leave the sample unanswered (the plant holds and resends it),
+                    # so that the run starts with the law's first command, as offline.
+                    self.lifecycle.set(state, self._reason(state, faults), faults)
+                    self._heartbeat(now)
+                    self.notifier.pet_watchdog(now)
+                    self.notifier.status(self._status_line())
+                    self.hub.wait_for_change(version, 0.01)
+                    continue
+                self._t_sim = imu.time_boot_s  # the plant's simulated time
+                self._period_measured = now - last_start
+                last_start = now
+                self._seq = fb.seq
+                self._cycle(now, self._t_sim, view, sample_fresh=True)
+                self._service_commands()
+                answered = fb.seq
+                imu_time_used = imu.time_boot_s
+                last_send = time.monotonic()
+                self._compute_time = last_send - now
+                self.timing.cycles += 1
+                continue
+            if answered is not None and now - last_send > resend_after and self._last_frames:
+                self.hub.send(self._last_frames)  # the plant may have lost a command frame
+                self.timing.resends += 1
+                last_send = now
+            # Keep the lifecycle, heartbeat and watchdog alive while the plant is silent; a
+            # lockstep plant may pause between samples, so only a long silence is a fault.
+            if now - last_send > LOCKSTEP_STALL_S or answered is None:
+                state, faults = self._decide(view, now)
+                if state != State.RUNNING:
+                    self.lifecycle.set(state, self._reason(state, faults), faults)
+            self._heartbeat(now)
+            self.notifier.pet_watchdog(now)
+            self.notifier.status(self._status_line())
+            self.hub.wait_for_change(version, 0.01)
+
+    def _shutdown(self) -> None:
+        """Safe stop: zero commands on the bus, STOPPING=1, links closed."""
+        self.lifecycle.set(State.STOPPING, "stop requested", ())
+        self.notifier.stopping("stopping: sending zero commands")
+        now = time.monotonic()
+        self._heartbeat(now, force=True)
+        for _ in range(3):
+            frames = self.protocol.encode_commands(np.zeros(10), self._seq, enable=False)
+            self.hub.send(frames)
+            self._seq = (self._seq + 1) % 256
+            time.sleep(min(self.period, 0.01))
+        if self.telemetry is not None:
+            try:
+                self.telemetry.close()
+            except Exception as exc:
+                log.error("telemetry close failed: %s", str(exc).splitlines()[0])
+        self.hub.stop()
+        log.info(
+            "stopped after %d cycles (%d overruns, %d deadline misses, %d lockstep resends)",
+            self.timing.cycles, self.timing.overruns, self.timing.deadline_misses,
+            self.timing.resends,
+        )
+        self.notifier.close()

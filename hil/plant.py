@@ -1,0 +1,94 @@
+"""`hil plant`: the virtual plant process, configured from the same TOML as the daemon."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+from pathlib import Path
+from types import FrameType
+
+import numpy as np
+
+from hil.config import Config, load_config
+from hil.daemon.logs import setup_logging
+from hil.errors import HilError, UsageError
+from sim_bridge.errors import PlantError
+from sim_bridge.imu import ImuErrorModel
+from sim_bridge.process import PlantProcess, PlantSettings
+
+
+def plant_settings(
+    cfg: Config, duration: float | None, log_path: Path | None, mode: str | None = None
+) -> PlantSettings:
+    """The plant's settings from the configuration (sim_bridge knows nothing of `Config`)."""
+    p, c = cfg.plant, cfg.can
+    q0 = np.zeros(12)
+    q0[0], q0[1] = p.initial_roll, p.initial_pitch
+    chosen = mode or p.mode
+    if chosen not in ("realtime", "lockstep"):
+        raise UsageError(f"--mode must be realtime or lockstep, got {chosen!r}")
+    return PlantSettings(
+        params=cfg.plant_model,
+        period=cfg.period,
+        mode=chosen,  # type: ignore[arg-type]
+        duration=duration,
+        initial_q=tuple(float(v) for v in q0),
+        can_interface=c.interface,
+        can_channel=c.channel,
+        can_bitrate=c.bitrate,
+        can_fd=c.fd,
+        can_options=dict(c.options),
+        mavlink_url=p.mavlink_url,
+        imu_rate_hz=p.imu_rate_hz,
+        imu_message=p.imu_message,
+        imu_errors=ImuErrorModel(
+            angle_noise=p.imu_noise_rad,
+            rate_noise=p.imu_rate_noise_rad_s,
+            bias=p.imu_bias_rad,
+            latency=p.imu_latency_s,
+            seed=p.imu_seed,
+        ),
+        feedback_rate_hz=p.feedback_rate_hz,
+        heartbeat_rate_hz=p.heartbeat_rate_hz,
+        command_timeout_s=p.command_timeout_s,
+        controller_timeout_s=cfg.safety.node_heartbeat_timeout_s,
+        lockstep_resend_s=p.lockstep_resend_s,
+        joint_damping=p.joint_damping,
+        log_path=log_path,
+        log_decimation=p.log_decimation,
+    )
+
+
+def _cmd_plant(args: argparse.Namespace) -> int:
+    cfg = load_config(args.config)
+    setup_logging(cfg.logging.level)
+    if args.duration is not None and not args.duration > 0:
+        raise UsageError(f"--duration must be positive, got {args.duration}")
+    out = Path(args.out) if args.out else None
+    settings = plant_settings(cfg, args.duration, out / "plant_log.csv" if out else None, args.mode)
+    try:
+        proc = PlantProcess(settings)
+    except PlantError as exc:
+        raise HilError(str(exc)) from None
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        del signum, frame
+        proc.stop()
+
+    signal.signal(signal.SIGTERM, handler)
+    signal.signal(signal.SIGINT, handler)
+    try:
+        proc.run()
+    except PlantError as exc:
+        raise HilError(str(exc)) from None
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Add ``hil plant``."""
+    p = sub.add_parser("plant", help="the MuJoCo virtual plant playing the CAN drives and the IMU")
+    p.add_argument("--config", metavar="FILE", help="TOML configuration (the daemon's)")
+    p.add_argument("--mode", choices=("realtime", "lockstep"), help="overrides plant.mode")
+    p.add_argument("--duration", type=float, help="stop after this many simulated seconds")
+    p.add_argument("--out", metavar="DIR", help="write DIR/plant_log.csv (ground truth)")
+    p.set_defaults(func=_cmd_plant)

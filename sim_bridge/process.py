@@ -1,0 +1,353 @@
+"""`hil plant`: the virtual plant as a process that plays the hardware over the real buses.
+
+It runs the MuJoCo plant, takes the commands from CAN (as the drives would), applies them,
+publishes the drives' feedback frames and heartbeats, and acts as the platform's MAVLink IMU.
+Two timing modes:
+
+- ``realtime``: paced by the wall clock; the newest complete command is held (zero-order hold)
+  and drives output zero when commands are older than their timeout.
+- ``lockstep``: the plant publishes the sample of step k (feedback seq k mod 256, one IMU
+  message stamped with the simulated time) and advances one control period only once the
+  complete command with seq k has arrived, as PX4's lockstep simulation does; it resends the
+  sample when no command comes back in time (a lost frame), so it is deterministic and free to
+  run faster than real time. In lockstep the IMU sends one message per control period, stamped
+  with the step's simulated time (the daemon matches it to the feedback by that stamp), and
+  the transport latency setting is ignored.
+
+The plant writes its own ground truth to ``plant_log.csv`` (sim_bridge.truth_log).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from description.params import SystemParams
+from drivers.can.bus import CanEndpoint
+from drivers.can.errors import BusError
+from drivers.can.frames import Node
+from drivers.can.protocol import CanProtocol
+from drivers.mavlink.errors import MavlinkError
+from drivers.mavlink.sender import ImuSender
+from sim_bridge.drive_nodes import DriveNodes
+from sim_bridge.errors import PlantError
+from sim_bridge.imu import ImuEmulator, ImuErrorModel, ImuSample
+from sim_bridge.plant import MujocoPlant, steps_per_period
+from sim_bridge.truth_log import StateLogWriter
+
+log = logging.getLogger("hil.plant")
+
+Vector = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class PlantSettings:
+    """Everything the plant process needs (hil builds it from the configuration).
+
+    Attributes
+    ----------
+    params
+        The plant's true physical parameters.
+    period
+        Control period [s]: the lockstep step, and the pace of the real-time loop.
+    mode
+        ``"realtime"`` or ``"lockstep"``.
+    duration
+        Stop after this much simulated time [s]; None runs until stopped.
+    initial_q : (12,)
+        Initial state (at rest).
+    can_interface, can_channel, can_bitrate, can_fd, can_options
+        The python-can bus.
+    mavlink_url
+        Where the IMU sends (a pymavlink connection string, e.g. ``udpout:127.0.0.1:14550``).
+    imu_rate_hz, imu_message, imu_errors
+        IMU output rate, message kind (attitude, quaternion, both) and error model.
+    feedback_rate_hz
+        Rate of the drives' feedback frames in real time [Hz].
+    heartbeat_rate_hz
+        Rate of the nodes' heartbeats [Hz].
+    command_timeout_s
+        The drives output zero when the newest command is older than this [s].
+    controller_timeout_s
+        ... or when the controller's heartbeat is older than this [s].
+    lockstep_resend_s
+        Lockstep: resend the sample after this long without the matching command [s].
+    joint_damping
+        Viscous damping on every joint (model error the controller does not know) [SI].
+    log_path, log_decimation
+        Ground-truth log and its decimation (every n-th control period).
+    """
+
+    params: SystemParams
+    period: float
+    mode: Literal["realtime", "lockstep"]
+    duration: float | None
+    initial_q: tuple[float, ...] = (0.0,) * 12
+    can_interface: str = "socketcan"
+    can_channel: str | None = "vcan0"
+    can_bitrate: int | None = 1_000_000
+    can_fd: bool = False
+    can_options: dict[str, Any] = field(default_factory=dict)
+    mavlink_url: str = "udpout:127.0.0.1:14550"
+    imu_rate_hz: float = 200.0
+    imu_message: Literal["attitude", "quaternion", "both"] = "both"
+    imu_errors: ImuErrorModel = field(default_factory=ImuErrorModel)
+    feedback_rate_hz: float = 200.0
+    heartbeat_rate_hz: float = 10.0
+    command_timeout_s: float = 0.05
+    controller_timeout_s: float = 0.3
+    lockstep_resend_s: float = 0.05
+    joint_damping: float = 0.0
+    log_path: Path | None = None
+    log_decimation: int = 1
+
+
+@dataclass
+class PlantStats:
+    """What the plant process counted."""
+
+    steps: int = 0
+    samples_sent: int = 0
+    resends: int = 0
+    overruns: int = 0
+    imu_messages: int = 0
+    frames_received: int = 0
+
+
+class PlantProcess:
+    """The plant loop; `run()` blocks until the duration is reached or `stop()` is called."""
+
+    def __init__(self, settings: PlantSettings) -> None:
+        self.s = settings
+        self.n_sub = steps_per_period(settings.period)
+        self.plant = MujocoPlant(settings.params, joint_damping=settings.joint_damping)
+        self.plant.reset(np.asarray(settings.initial_q, dtype=float))
+        self.protocol = CanProtocol()
+        # In lockstep the drives judge the controller by its commands: one arrives for every
+        # step by construction, and wall-clock heartbeat timing would make runs depend on how
+        # fast the machine is. In real time the protocol's heartbeat rule applies.
+        self.nodes = DriveNodes(
+            self.protocol,
+            command_timeout=settings.command_timeout_s,
+            controller_timeout=(
+                math.inf if settings.mode == "lockstep" else settings.controller_timeout_s
+            ),
+            heartbeat_period=1.0 / settings.heartbeat_rate_hz,
+        )
+        errors = settings.imu_errors
+        if settings.mode == "lockstep" and errors.latency > 0:
+            # A lockstep sample belongs to its step (the daemon matches them by time), so
+            # transport latency is a real-time feature only.
+            log.warning("imu latency %.3f s is ignored in lockstep", errors.latency)
+            errors = replace(errors, latency=0.0)
+        self.imu = ImuEmulator(errors)
+        self.stats = PlantStats()
+        self._stop = threading.Event()
+        self._endpoint: CanEndpoint | None = None
+        self._sender: ImuSender | None = None
+        self._log: StateLogWriter | None = None
+        self._applied = np.zeros(10)
+        self._last_imu_heartbeat = -math.inf
+        self._last_imu_sample: ImuSample | None = None
+        self._pending_imu: ImuSample | None = None
+
+    # ---- lifecycle ------------------------------------------------------------------
+    def stop(self) -> None:
+        """Ask the loop to end (thread- and signal-safe)."""
+        self._stop.set()
+
+    def open(self) -> None:
+        """Open the CAN bus and the MAVLink link (raises PlantError with one line)."""
+        s = self.s
+        try:
+            self._endpoint = CanEndpoint.open(
+                s.can_interface,
+                s.can_channel,
+                own_ids=self.nodes.own_ids,
+                bitrate=s.can_bitrate,
+                fd=s.can_fd,
+                **s.can_options,
+            )
+        except BusError as exc:
+            raise PlantError(f"cannot open the CAN bus: {exc}") from None
+        try:
+            self._sender = ImuSender(s.mavlink_url)
+        except MavlinkError as exc:
+            self._endpoint.close()
+            raise PlantError(f"cannot open the IMU link {s.mavlink_url}: {exc}") from None
+        if s.log_path is not None:
+            self._log = StateLogWriter(s.log_path, decimation=s.log_decimation)
+
+    def close(self) -> None:
+        """Close buses and flush the log."""
+        if self._log is not None:
+            self._log.close()
+        if self._sender is not None:
+            self._sender.close()
+        if self._endpoint is not None:
+            self._endpoint.close()
+
+    # ---- I/O helpers ----------------------------------------------------------------
+    def _receive(self, timeout: float) -> None:
+        """Wait up to `timeout` [s] for a frame, then take everything already queued."""
+        assert self._endpoint is not None
+        msg = self._endpoint.recv(timeout=timeout)
+        if msg is None:
+            return
+        self.stats.frames_received += 1
+        self.nodes.feed(msg, time.monotonic())
+        for msg in self._endpoint.drain():
+            self.stats.frames_received += 1
+            self.nodes.feed(msg, time.monotonic())
+
+    def _send_feedback(self, seq: int) -> None:
+        assert self._endpoint is not None
+        p, u = self.plant, self._applied
+        frames = self.protocol.encode_feedback(
+            p.mass_positions(),
+            p.mass_velocities(),
+            u[1:3],
+            p.arm_positions(),
+            p.arm_velocities(),
+            u[3:10],
+            seq % 256,
+        )
+        self._endpoint.send(frames)
+        self.stats.samples_sent += 1
+
+    def _send_imu(self, sample: ImuSample) -> None:
+        assert self._sender is not None
+        kind = self.s.imu_message
+        if kind in ("attitude", "both"):
+            self._sender.send_attitude(sample.time_boot_ms, sample.rotation, sample.omega_body)
+        if kind in ("quaternion", "both"):
+            self._sender.send_attitude_quaternion(
+                sample.time_boot_ms, sample.rotation, sample.omega_body
+            )
+        self.stats.imu_messages += 1
+        self._last_imu_sample = sample
+
+    def _housekeeping(self, now: float) -> None:
+        """Heartbeats of the drive nodes (CAN) and of the IMU (MAVLink, 1 Hz)."""
+        assert self._endpoint is not None and self._sender is not None
+        frames = self.nodes.heartbeats(now)
+        if frames:
+            self._endpoint.send(frames)
+        if now - self._last_imu_heartbeat >= 1.0:
+            self._last_imu_heartbeat = now
+            self._sender.send_heartbeat()
+
+    def _apply(self, u: Vector) -> None:
+        p = self.plant
+        self._applied = p.apply(u)
+        travel = p.params.rail_travel
+        qm = p.mass_positions()
+        self.nodes.set_end_stop(Node.MASS_DRIVE_X, abs(qm[0]) >= travel - 1e-3)
+        self.nodes.set_end_stop(Node.MASS_DRIVE_Y, abs(qm[1]) >= travel - 1e-3)
+        if self._log is not None:
+            self._log.write(p.time, p.q(), p.qdot(), p.centre_of_mass()[:2], self._applied)
+
+    def _done(self) -> bool:
+        d = self.s.duration
+        return self._stop.is_set() or (d is not None and self.plant.time >= d - 1e-9)
+
+    # ---- loops ----------------------------------------------------------------------
+    def run(self) -> PlantStats:
+        """Open, run the configured mode until done, close; returns the counters."""
+        self.open()
+        try:
+            log.info(
+                "plant running: %s, %.0f Hz control, CAN %s, IMU -> %s",
+                self.s.mode, 1.0 / self.s.period, self._endpoint.label if self._endpoint else "?",
+                self.s.mavlink_url,
+            )
+            if self.s.mode == "lockstep":
+                self._run_lockstep()
+            else:
+                self._run_realtime()
+        finally:
+            self.close()
+        log.info(
+            "plant stopped at t = %.3f s: %d steps, %d resends, %d overruns, %d clamps",
+            self.plant.time, self.stats.steps, self.stats.resends, self.stats.overruns,
+            self.plant.saturation.total,
+        )
+        return self.stats
+
+    def _run_lockstep(self) -> None:
+        s, p = self.s, self.plant
+        k = 0
+        self._publish_lockstep(k)
+        while not self._done():
+            deadline = time.monotonic() + s.lockstep_resend_s
+            command = None
+            while command is None and not self._stop.is_set():
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    self.stats.resends += 1
+                    self._publish_lockstep(k, resend=True)
+                    deadline = time.monotonic() + s.lockstep_resend_s
+                    continue
+                self._receive(min(remaining, 0.01))
+                self._housekeeping(time.monotonic())
+                command = self.nodes.command_for(k % 256)
+            if command is None:
+                break
+            # The command of step k is fresh by construction; the drive rules (estop, enable,
+            # controller heartbeat) still apply.
+            self._apply(self.nodes.output(time.monotonic(), self.plant.saturation_mask()))
+            p.step(self.n_sub)
+            self.stats.steps += 1
+            k += 1
+            self._publish_lockstep(k)
+
+    def _publish_lockstep(self, k: int, resend: bool = False) -> None:
+        """Send the sample of step k: its feedback frames and its IMU message."""
+        if not resend:
+            self.imu.sample(self.plant)
+            self._pending_imu = self.imu.due(self.plant.time)[-1]
+        self._send_feedback(k)
+        if self._pending_imu is not None:
+            self._send_imu(self._pending_imu)
+
+    def _run_realtime(self) -> None:
+        s, p = self.s, self.plant
+        feedback_every = max(1, round(1.0 / (s.feedback_rate_hz * p.timestep)))
+        imu_every = max(1, round(1.0 / (s.imu_rate_hz * p.timestep)))
+        start = time.monotonic()
+        k = 0
+        step = 0
+        seq = 0
+        while not self._done():
+            now = time.monotonic()
+            self._receive(0.0)
+            self._housekeeping(now)
+            self._apply(self.nodes.output(now, self.plant.saturation_mask()))
+            for _ in range(self.n_sub):
+                p.step(1)
+                step += 1
+                if step % imu_every == 0:
+                    self.imu.sample(p)
+                for sample in self.imu.due(p.time):
+                    self._send_imu(sample)
+                if step % feedback_every == 0:
+                    self._send_feedback(seq)
+                    seq += 1
+            self.stats.steps += 1
+            k += 1
+            wake = start + k * s.period
+            delay = wake - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            elif delay < -s.period:
+                self.stats.overruns += 1
+                if delay < -5 * s.period:  # far behind: do not try to catch up in a burst
+                    start = time.monotonic() - k * s.period

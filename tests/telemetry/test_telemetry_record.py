@@ -1,0 +1,145 @@
+"""End to end: ``hil record`` from a fake loop to MCAP and CSV, and ``hil plot`` of both."""
+
+from __future__ import annotations
+
+import json
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from telemetry_fake_loop import synthetic
+from telemetry_helpers import Procs, finish, free_port
+
+from hil.telemetry.recording import read_recording
+from sim_bridge.truth_log import LOG_COLUMNS, Q_COLUMNS, QDOT_COLUMNS, U_COLUMNS, read_state_log
+
+pytestmark = [pytest.mark.e2e, pytest.mark.timeout(120)]
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def test_record_export_and_plot_round_trip(procs: Procs, port: int, tmp_path: Path) -> None:
+    procs.fake_loop(port, "--state-rate", "50", "--fault-every", "1.0")
+    mcap_path, csv_path = tmp_path / "run" / "rec.mcap", tmp_path / "rec.csv"
+    rc, out, err = finish(procs.hil(
+        "record", "--connect", f"tcp/127.0.0.1:{port}", "--out", str(mcap_path),
+        "--csv", str(csv_path), "--duration", "3"), timeout=60)
+    assert rc == 0, err
+    assert f"wrote {mcap_path}" in out and f"wrote {csv_path}" in out
+    assert "record:" in err  # progress on stderr
+
+    # the MCAP file as Foxglove sees it: JSON messages with JSON Schemas, one channel a topic
+    with mcap_path.open("rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        assert summary is not None
+        topics = {ch.topic: ch for ch in summary.channels.values()}
+        assert set(topics) >= {"hil/platform1/state", "hil/platform1/timing",
+                               "hil/platform1/lifecycle", "hil/platform1/status"}
+        for ch in topics.values():
+            assert ch.message_encoding == "json"
+            schema = summary.schemas[ch.schema_id]
+            assert schema.encoding == "jsonschema"
+            js = json.loads(schema.data)
+            assert js["title"] == f"hil.{ch.topic.rsplit('/', 1)[1]}"
+        counts = summary.statistics.channel_message_counts  # type: ignore[union-attr]
+        n_state = counts[topics["hil/platform1/state"].id]
+        assert 120 <= n_state <= 160, n_state  # 50 Hz for 3 s
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+    assert meta["hil.recording"]["platform"] == "platform1"
+    config = json.loads(meta["hil.config"]["json"])
+    assert config["controller"]["rate_hz"] == 200.0 and config["telemetry"]["state_rate_hz"] == 50
+
+    rec = read_recording(mcap_path)
+    assert rec.invalid == 0 and rec.platform == "platform1" and rec.law == "proposed"
+    assert len(rec.states) == n_state and len(rec.messages["hil.lifecycle"]) >= 2
+
+    # the CSV export has the log.csv columns and the fake loop's values
+    log = read_state_log(csv_path)
+    assert list(log.columns) == list(LOG_COLUMNS)
+    assert len(log) == n_state
+    assert np.all(np.diff(log.t) > 0)
+    np.testing.assert_allclose(np.diff(log.t), 0.02, atol=1e-6)  # 50 Hz on controller time
+    for i in range(0, len(log), 7):
+        ref = synthetic(float(log.t[i]))
+        row = {name: log[name][i] for name in LOG_COLUMNS}
+        np.testing.assert_allclose([row[c] for c in Q_COLUMNS], ref["q"], rtol=1e-8, atol=1e-9)
+        np.testing.assert_allclose([row[c] for c in QDOT_COLUMNS], ref["qdot"], rtol=1e-8,
+                                   atol=1e-9)
+        np.testing.assert_allclose([row["xc"], row["yc"]], ref["xc"], rtol=1e-8, atol=1e-9)
+        np.testing.assert_allclose([row[c] for c in U_COLUMNS], ref["u"], rtol=1e-8, atol=1e-9)
+
+    # the same data read straight from the MCAP file
+    direct = rec.state_log()
+    for name in LOG_COLUMNS:
+        np.testing.assert_allclose(direct[name], log[name], rtol=1e-8, atol=1e-6)
+    targets = rec.targets()
+    assert targets is not None
+    np.testing.assert_allclose(targets.qr_des, [np.pi / 4, np.pi / 2, 0, 0, 0, 0, 0])
+
+    # plots of both
+    rc, out, err = finish(procs.hil("plot", str(mcap_path)))
+    assert rc == 0, err
+    png = mcap_path.with_suffix(".png")
+    assert png.read_bytes()[:8] == PNG_MAGIC and png.stat().st_size > 20_000
+    assert f"({n_state} samples)" in out
+    rc, _, err = finish(procs.hil("plot", str(csv_path), "--out", str(tmp_path / "c.png"),
+                                  "--title", "from csv"))
+    assert rc == 0, err
+    assert (tmp_path / "c.png").read_bytes()[:8] == PNG_MAGIC
+
+    # export an existing recording again
+    again = tmp_path / "again.csv"
+    rc, out, err = finish(procs.hil("record", "--export", str(mcap_path), "--csv", str(again)))
+    assert rc == 0, err
+    assert again.read_text() == csv_path.read_text()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_record_stops_cleanly_on_a_signal(procs: Procs, port: int, tmp_path: Path,
+                                          sig: signal.Signals) -> None:
+    procs.fake_loop(port)
+    out_path = tmp_path / "sig.mcap"
+    p = procs.hil("record", "--connect", f"tcp/127.0.0.1:{port}", "--out", str(out_path))
+    time.sleep(3.5)  # start-up (about 1.5 s), then 2 s of recording
+    assert p.poll() is None
+    p.send_signal(sig)
+    rc, _out, err = finish(p, timeout=20)
+    assert rc == 0, err
+    rec = read_recording(out_path)  # finished: the summary is there and it reads back
+    assert len(rec.states) >= 10 and "Traceback" not in err
+
+
+def test_record_and_plot_refuse_bad_arguments(procs: Procs, tmp_path: Path) -> None:
+    bad_csv = tmp_path / "bad.csv"
+    bad_csv.write_text("a,b\n1,2\n")
+    cases = [
+        (["record"], "--out FILE is required"),
+        (["record", "--out", str(tmp_path / "x.mcap"), "--duration", "-1"],
+         "--duration must be a positive"),
+        (["record", "--out", str(tmp_path), "--duration", "1"], "is a folder"),
+        (["record", "--export", str(bad_csv), "--csv", str(tmp_path / "y.csv")],
+         "not an MCAP file"),
+        (["record", "--export", str(bad_csv)], "--export needs --csv"),
+        (["record", "--out", str(tmp_path / "x.mcap"), "--connect", "localhost"],
+         "--connect 'localhost' is not a zenoh endpoint"),
+        (["record", "--out", str(tmp_path / "x.mcap"), "--id", "a/b"], "not a plain key chunk"),
+        (["plot", str(tmp_path / "missing.mcap")], "no such file"),
+        (["plot", str(bad_csv)], "missing column 't'"),
+        (["plot"], "the following arguments are required: FILE"),
+    ]
+    for args, message in cases:
+        rc, _out, err = finish(procs.hil(*args))
+        assert rc == 2, (args, err)
+        assert err.count("\n") == 1 and err.startswith("hil: error: "), (args, err)
+        assert message in err, (args, err)
+
+
+def test_record_without_a_daemon_says_so(procs: Procs, tmp_path: Path) -> None:
+    out_path = tmp_path / "none.mcap"
+    rc, _out, err = finish(procs.hil("record", "--connect", f"tcp/127.0.0.1:{free_port()}",
+                                    "--out", str(out_path), "--timeout", "1"))
+    assert rc == 1 and "hil: error: no telemetry from platform 'platform1'" in err
+    assert not out_path.exists()
