@@ -7,8 +7,10 @@ differences; the slowest decay rate is ``-max Re(eig)`` [1/s].
 
 Procedure (what `hil tune` runs, and where the defaults in ``config/example.toml`` come from):
 
-1. Yaw and arm: critically damped PD, ``K = w^2``, ``D = 2 w`` (``w_gamma = w_r = 1`` rad/s: the arm
-   reaches its target in about 6 s, which keeps the masses' transient 0.2 m off the end stops).
+1. Yaw and arm: critically damped PD, ``K = w^2``, ``D = 2 w``; ``w = 1`` rad/s for yaw and for
+   joints 1 and 2, which carry the arm's weight out (the arm reaches its target in about 6 s,
+   which keeps the masses' transient 0.2 m off the end stops), ``w = 5`` rad/s for joints 3-7
+   (held stiff, so that the command's torque resolution leaves them no dead band).
 2. ``pfl`` (and the ``pfl`` term of ``pfl-pd``): place the roll/pitch poles of
    ``M_phiphi phi_ddot + D_phi phi_dot + K_phi phi = 0`` at natural frequency ``w_phi`` and
    damping ``zeta_phi`` using the model's M_phiphi at the equilibrium.
@@ -80,11 +82,19 @@ def pd_for(omega: float) -> tuple[float, float]:
     return 2.0 * omega, omega**2
 
 
-def default_output_gains(omega_gamma: float = 1.0, omega_r: float = 1.0) -> OutputGains:
-    """Step 1: critically damped yaw and arm."""
+def default_output_gains(
+    omega_gamma: float = 1.0,
+    omega_r: tuple[float, ...] = (1.0, 1.0, 5.0, 5.0, 5.0, 5.0, 5.0),
+) -> OutputGains:
+    """Step 1: critically damped yaw and arm, per joint."""
     dg, kg = pd_for(omega_gamma)
-    dr, kr = pd_for(omega_r)
-    return OutputGains(D_gamma=dg, K_gamma=kg, D_r=np.full(7, dr), K_r=np.full(7, kr))
+    pairs = [pd_for(w) for w in omega_r]
+    return OutputGains(
+        D_gamma=dg,
+        K_gamma=kg,
+        D_r=np.array([d for d, _ in pairs]),
+        K_r=np.array([k for _, k in pairs]),
+    )
 
 
 def phi_pole_placement(

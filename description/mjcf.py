@@ -133,7 +133,7 @@ def build_mjcf(params: SystemParams, timestep: float = PHYSICS_TIMESTEP) -> str:
         inertia = _cylinder_inertia(p.arm_link_masses[i], p.arm_link_radius, link_len)
         add(f'{indent}<body name="arm_link{i + 1}" {head}>')
         add(f'{indent}  <joint name="{ARM_JOINTS[i]}" type="hinge" axis="{axis}" '
-            f'range="{-lim:.12g} {lim:.12g}"/>')
+            f'range="{-lim:.12g} {lim:.12g}" armature="{p.arm_armature[i]:.12g}"/>')
         add(f'{indent}  <inertial pos="0 0 {link_len / 2:.12g}" '
             f'mass="{p.arm_link_masses[i]:.12g}" diaginertia="{_fmt(*inertia)}"/>')
         if link_len > 0:

@@ -50,6 +50,10 @@ class SystemParams:
         Mass of each of the seven links [kg] (15 kg in all by default).
     arm_link_radius
         Radius of the cylinder that gives each link its inertia [m].
+    arm_armature
+        Reflected rotor inertia of each joint drive [kg m^2] (rotor inertia times the gear
+        ratio squared: about 1.7e-5 kg m^2 x 160^2 = 0.4 kg m^2 for an LWR-class harmonic drive).
+        It dominates the inertia of the wrist joints about their own axes.
     arm_joint_limits
         Symmetric range of each arm joint [rad].
     mass_force_limit
@@ -78,6 +82,7 @@ class SystemParams:
     arm_segments: tuple[float, float, float, float] = (0.31, 0.40, 0.39, 0.078)
     arm_link_masses: tuple[float, ...] = (2.5, 2.5, 2.5, 2.5, 2.0, 2.0, 1.0)
     arm_link_radius: float = 0.06
+    arm_armature: tuple[float, ...] = (0.4, 0.4, 0.3, 0.3, 0.1, 0.1, 0.1)
     arm_joint_limits: tuple[float, ...] = field(default=_LWR_LIMITS)
     mass_force_limit: float = 300.0
     yaw_torque_limit: float = 50.0
@@ -117,6 +122,13 @@ class SystemParams:
                 raise DescriptionError(
                     f"model.{name} must be {size} positive finite numbers, got {list(value)!r}"
                 )
+        if len(self.arm_armature) != N_ARM or not all(
+            isinstance(v, int | float) and math.isfinite(v) and v >= 0 for v in self.arm_armature
+        ):
+            raise DescriptionError(
+                f"model.arm_armature must be {N_ARM} non-negative numbers, "
+                f"got {list(self.arm_armature)!r}"
+            )
         if not math.isfinite(self.arm_mount_depth) or self.arm_mount_depth < 0:
             raise DescriptionError(
                 f"model.arm_mount_depth must be >= 0, got {self.arm_mount_depth!r}"

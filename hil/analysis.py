@@ -36,10 +36,10 @@ QM_SWING = 4e-3  # [m] peak to peak
 QM_MEAN_TOL = 1e-2  # [m]
 #: "Keeps oscillating": the swing of the final window is at least this share of the one before.
 PERSIST_RATIO = 0.5
-OUTPUT_TOL = 2e-3  # [rad]
+OUTPUT_TOL = 5e-3  # [rad] (the wire's 0.01 N m torque step leaves ~3 mrad on the slow joints)
 
 #: Settling bands for the settling times [rad or m].
-SETTLE_BANDS = {"xc": 5e-3, "phi": 2e-3, "qm": 2e-3, "gamma": 2e-3, "qr": 2e-3}
+SETTLE_BANDS = {"xc": 5e-3, "phi": 2e-3, "qm": 2e-3, "gamma": 5e-3, "qr": 5e-3}
 
 
 @dataclass(frozen=True)

@@ -83,12 +83,20 @@ class Bench:
         return self.netns.wrap(argv) if self.netns is not None else list(argv)
 
     def start(
-        self, name: str, argv: Sequence[str], env: Mapping[str, str] | None = None
+        self,
+        name: str,
+        argv: Sequence[str],
+        env: Mapping[str, str] | None = None,
+        echo: bool = False,
     ) -> BenchProcess:
-        """Start `argv` as process `name`, its output to ``<out>/<name>.log``."""
+        """Start `argv` as process `name`, its output to ``<out>/<name>.log``.
+
+        With `echo` its output goes to this process's stdout instead (a live view).
+        """
         log_path = self.out_dir / f"{name}.log"
-        handle = log_path.open("wb")
-        self._handles.append(handle)
+        handle = None if echo else log_path.open("wb")
+        if handle is not None:
+            self._handles.append(handle)
         full_env = dict(os.environ)
         full_env.setdefault("PYTHONUNBUFFERED", "1")
         if env:

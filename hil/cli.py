@@ -218,11 +218,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_tune)
 
     from hil.daemon.cli import register as register_run
+    from hil.demo import register as register_demo
     from hil.plant import register as register_plant
     from hil.telemetry.cli import register as register_telemetry
 
     register_run(sub)
     register_plant(sub)
+    register_demo(sub)
     register_telemetry(sub)
     return parser
 

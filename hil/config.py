@@ -54,8 +54,8 @@ class OutputGainsConfig:
 
     D_gamma: float = 2.0
     K_gamma: float = 1.0
-    D_r: tuple[float, ...] = (2.0,) * 7
-    K_r: tuple[float, ...] = (1.0,) * 7
+    D_r: tuple[float, ...] = (2.0, 2.0, 10.0, 10.0, 10.0, 10.0, 10.0)
+    K_r: tuple[float, ...] = (1.0, 1.0, 25.0, 25.0, 25.0, 25.0, 25.0)
 
 
 @dataclass(frozen=True)
@@ -86,8 +86,8 @@ class MavlinkConfig:
 class SafetyConfig:
     """[safety]: when the loop stops actuating."""
 
-    imu_timeout_s: float = 0.05
-    feedback_timeout_s: float = 0.05
+    imu_timeout_s: float = 0.1
+    feedback_timeout_s: float = 0.1
     node_heartbeat_timeout_s: float = 0.3
     max_tilt_rad: float = 0.35
     heartbeat_rate_hz: float = 10.0
@@ -111,7 +111,7 @@ class PlantConfig:
     imu_seed: int = 1
     feedback_rate_hz: float = 200.0
     heartbeat_rate_hz: float = 10.0
-    command_timeout_s: float = 0.05
+    command_timeout_s: float = 0.1
     lockstep_resend_s: float = 0.05
     log_decimation: int = 1
 

@@ -19,6 +19,7 @@ The plant writes its own ground truth to ``plant_log.csv`` (sim_bridge.truth_log
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
 import threading
@@ -102,7 +103,7 @@ class PlantSettings:
     imu_errors: ImuErrorModel = field(default_factory=ImuErrorModel)
     feedback_rate_hz: float = 200.0
     heartbeat_rate_hz: float = 10.0
-    command_timeout_s: float = 0.05
+    command_timeout_s: float = 0.1
     controller_timeout_s: float = 0.3
     lockstep_resend_s: float = 0.05
     joint_damping: float = 0.0
@@ -263,6 +264,10 @@ class PlantProcess:
     def run(self) -> PlantStats:
         """Open, run the configured mode until done, close; returns the counters."""
         self.open()
+        # The plant's loop has the process to itself: no reader threads, so only the
+        # start-up heap needs keeping out of later collections (TESTBENCH: ~50 ms pauses).
+        gc.collect()
+        gc.freeze()
         try:
             log.info(
                 "plant running: %s, %.0f Hz control, CAN %s, IMU -> %s",

@@ -18,6 +18,7 @@ import gc
 import logging
 import math
 import signal
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -93,6 +94,20 @@ class LoopTiming:
     overruns: int = 0
     deadline_misses: int = 0
     resends: int = 0
+
+
+def realtime_tuning() -> None:
+    """Process settings for a Python control loop with reader threads beside it.
+
+    - The GIL switch interval drops from 5 ms to 0.5 ms: the loop waking from its sleep must
+      not wait a whole interval for a reader thread that holds the GIL (at 5 ms that alone
+      made cycles start a period late).
+    - `gc.freeze()` after start-up keeps the start-up heap out of later collections, which
+      paused a loop for ~50 ms here (TESTBENCH.md).
+    """
+    sys.setswitchinterval(0.0005)
+    gc.collect()
+    gc.freeze()
 
 
 def assemble_state(view: SensorView) -> tuple[Vector, Vector] | None:
@@ -439,8 +454,7 @@ class ControllerService:
             except Exception as exc:  # telemetry is never worth the control loop
                 log.error("telemetry disabled: %s", str(exc).splitlines()[0])
                 self.telemetry = None
-        gc.collect()
-        gc.freeze()  # keep start-up garbage out of later collections (TESTBENCH pitfall)
+        realtime_tuning()
         try:
             if self.timing_mode == "lockstep":
                 self._run_lockstep()

@@ -132,17 +132,29 @@ def test_commands_round_trip_within_half_a_resolution_step(proto: CanProtocol) -
     u = np.full(10, np.nan)
     for f in frames:
         u[list(f.u_index)] = f.values
-    np.testing.assert_allclose(u, U, atol=0.005 + 1e-9)  # 0.01 N / 0.01 N m per bit
+    np.testing.assert_allclose(u, U, atol=0.005 + 1e-9)  # 0.01 N / 0.01 N m per bit (yaw 0.002)
     assert proto.stats.frames_ok == 6 and proto.stats.clamped == 0
 
 
-def test_command_resolution_is_0_01(proto: CanProtocol) -> None:
+def test_command_resolution_is_0_01_and_0_002_in_yaw(proto: CanProtocol) -> None:
     u = np.zeros(10)
-    u[1], u[2], u[0] = 0.004, 0.006, -0.016  # mass x, mass y, yaw
+    u[1], u[2], u[0], u[3] = 0.004, 0.006, -0.0051, -0.016  # mass x, mass y, yaw, joint 1
     frames = {f.name: f for f in decode_all(proto, proto.encode_commands(u, 0))}
     assert frames["MASS_X_CMD"].values == (0.0,)
     assert frames["MASS_Y_CMD"].values[0] == pytest.approx(0.01)
-    assert frames["YAW_CMD"].values[0] == pytest.approx(-0.02)
+    assert frames["YAW_CMD"].values[0] == pytest.approx(-0.006)
+    assert frames["ARM_CMD_A"].values[0] == pytest.approx(-0.02)
+
+
+def test_yaw_torque_range_covers_the_esc_limit(proto: CanProtocol) -> None:
+    u = np.zeros(10)
+    u[0] = 50.0
+    frames = {f.name: f for f in decode_all(proto, proto.encode_commands(u, 0))}
+    assert frames["YAW_CMD"].values[0] == pytest.approx(50.0)
+    assert proto.stats.clamped == 0
+    u[0] = 70.0
+    proto.encode_commands(u, 1)
+    assert proto.stats.clamped == 1
 
 
 def test_disabled_commands_carry_zero_and_clear_the_flag(proto: CanProtocol) -> None:

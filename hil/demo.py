@@ -1,0 +1,256 @@
+"""`hil demo`: the whole HIL chain on the paper's scenario, ending with its figure and summary.
+
+The virtual plant, the controller daemon, a telemetry viewer and a recorder run as separate
+processes over the real protocols (CAN, MAVLink, zenoh). The bus is chosen by itself, and the
+demo says which: ``socketcan`` on vcan0 when this machine has one, otherwise ``udp_multicast``
+inside a private network namespace, otherwise python-can's in-process ``virtual`` bus (plant and
+daemon then share one process). The verdict is made from the plant's own ground truth
+(``plant_log.csv``); the viewer's lines are what a subscriber sees over zenoh.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import shutil
+import socket
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from hil.analysis import RunTargets, analyse, verdict
+from hil.chain import Bench, hil_command
+from hil.config import load_config
+from hil.errors import HilError, UsageError
+from hil.figures import plot_run
+from hil.netns import netns_available
+from hil.reproduce import LawOutcome, summary_markdown
+from sim_bridge.truth_log import read_state_log
+
+log = logging.getLogger("hil.demo")
+
+ZENOH_PORT = 7447
+MAVLINK_PORT = 14550
+
+
+@dataclass(frozen=True)
+class BusChoice:
+    """Which bus the demo runs on, and why."""
+
+    interface: str
+    channel: str
+    private_netns: bool
+    in_process: bool
+    why: str
+
+
+def vcan0_usable() -> bool:
+    """True when a SocketCAN vcan0 exists here and opens."""
+    if not Path("/sys/class/net/vcan0").exists():
+        return False
+    try:
+        sock = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)  # type: ignore[attr-defined]
+    except (OSError, AttributeError):
+        return False
+    sock.close()
+    return True
+
+
+def choose_bus(requested: str) -> BusChoice:
+    """The bus for `requested` ("auto", "socketcan", "udp_multicast", "virtual")."""
+    if requested in ("auto", "socketcan") and vcan0_usable():
+        return BusChoice("socketcan", "vcan0", False, False, "vcan0 is present")
+    if requested == "socketcan":
+        raise UsageError("--bus socketcan: this machine has no usable vcan0")
+    if requested in ("auto", "udp_multicast") and netns_available():
+        why = "no vcan0 here; udp_multicast inside a private network namespace"
+        return BusChoice("udp_multicast", "239.74.163.2", True, False, why)
+    if requested == "udp_multicast":
+        raise UsageError("--bus udp_multicast: cannot make a private network namespace here")
+    return BusChoice("virtual", "hil-demo", False, True,
+                     "no vcan0 and no network namespace; python-can's in-process virtual bus")
+
+
+def free_port() -> int:
+    """A free TCP/UDP port on 127.0.0.1 (for the host-network variants)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def demo_config(bus: BusChoice, mode: str, zenoh_port: int, mavlink_port: int) -> str:
+    """The TOML of the demo: the example defaults, with the demo's bus, ports and timing."""
+    return "\n".join(
+        [
+            "# written by `hil demo`; every other key has its default (config/example.toml)",
+            "[controller]",
+            'law = "proposed"',
+            f'timing = "{mode}"',
+            "[can]",
+            f'interface = "{bus.interface}"',
+            f'channel = "{bus.channel}"',
+            "[mavlink]",
+            f'url = "udpin:127.0.0.1:{mavlink_port}"',
+            "[plant]",
+            f'mode = "{mode}"',
+            f'mavlink_url = "udpout:127.0.0.1:{mavlink_port}"',
+            # one IMU message kind per period: lockstep runs are then bit-for-bit repeatable
+            'imu_message = "quaternion"',
+            "[telemetry]",
+            f'listen = ["tcp/127.0.0.1:{zenoh_port}"]',
+            "",
+        ]
+    )
+
+
+def _summarize(out: Path, title: str, source: str) -> tuple[bool, str]:
+    """Figure and summary.md from the plant's ground truth; returns (matches, observed)."""
+    import json
+
+    log_path = out / "plant_log.csv"
+    state_log = read_state_log(log_path)
+    info = json.loads((out / "targets.json").read_text(encoding="utf-8"))
+    targets = RunTargets(
+        gamma_des=info["gamma_des"], qr_des=np.array(info["qr_des"]),
+        qm_star=np.array(info["qm_star"]),
+    )
+    figure = plot_run(state_log, out / "proposed.png", "HIL chain, law proposed (plant's truth)",
+                      targets)
+    metrics = analyse(state_log, targets)
+    outcome = LawOutcome("proposed", targets, metrics, figure, log_path)
+    text = summary_markdown([outcome], title, source).replace("(proposed/proposed.png)",
+                                                              "(proposed.png)")
+    (out / "summary.md").write_text(text, encoding="utf-8")
+    v = verdict("proposed", metrics)
+    return v.matches, v.observed
+
+
+def _write_targets(cfg_path: Path, out: Path) -> None:
+    """Targets of the run (q_m* solved on the controller's model), for the figure."""
+    import json
+
+    from hil.factory import build_controller
+
+    ctrl = build_controller(load_config(cfg_path))
+    tg = ctrl.targets
+    (out / "targets.json").write_text(
+        json.dumps({"gamma_des": tg.gamma_des, "qr_des": tg.qr_des.tolist(),
+                    "qm_star": tg.qm_star.tolist()}) + "\n",
+        encoding="utf-8",
+    )
+
+
+def _run_in_process(cfg_path: Path, out: Path, duration: float) -> None:
+    """Plant and daemon as threads of this process on python-can's virtual bus."""
+    from hil.daemon.service import ControllerService
+    from hil.plant import plant_settings
+    from hil.telemetry.publisher import TelemetryService
+    from sim_bridge.process import PlantProcess
+
+    cfg = load_config(cfg_path)
+    plant = PlantProcess(plant_settings(cfg, duration, out / "plant_log.csv"))
+    service = ControllerService(cfg, timing=cfg.controller.timing)
+    service.telemetry = TelemetryService(cfg.telemetry, service.status, service.config_dict())
+    daemon = threading.Thread(target=service.run, name="daemon")
+    daemon.start()
+    try:
+        plant.run()
+    finally:
+        service.stop()
+        daemon.join(timeout=10)
+
+
+def run_demo(out_dir: str | Path, duration: float, mode: str, bus_request: str) -> int:
+    """Run the demo into `out_dir`; returns 0 when the plant's truth shows convergence."""
+    out = Path(out_dir)
+    if out.exists():
+        for name in ("plant_log.csv", "summary.md", "proposed.png", "telemetry.mcap"):
+            (out / name).unlink(missing_ok=True)
+    out.mkdir(parents=True, exist_ok=True)
+    bus = choose_bus(bus_request)
+    in_ns = bus.private_netns
+    zenoh_port = ZENOH_PORT if in_ns else free_port()
+    mavlink_port = MAVLINK_PORT if in_ns else free_port()
+    cfg_path = out / "demo.toml"
+    cfg_path.write_text(demo_config(bus, mode, zenoh_port, mavlink_port), encoding="utf-8")
+    load_config(cfg_path)  # validate before starting anything
+    _write_targets(cfg_path, out)
+    endpoint = f"tcp/127.0.0.1:{zenoh_port}"
+    print(f"demo: bus {bus.interface}:{bus.channel} ({bus.why})")
+    print(f"demo: {mode}, {duration:g} s of the paper's scenario (law proposed), output in {out}")
+    started = time.monotonic()
+    wall_limit = duration * (3.0 if mode == "lockstep" else 1.5) + 60.0
+    with Bench(out, private_netns=in_ns) as bench:
+        if bus.in_process:
+            worker = threading.Thread(
+                target=_run_in_process, args=(cfg_path, out, duration), name="chain"
+            )
+            worker.start()
+        else:
+            bench.start("plant", hil_command("plant", "--config", str(cfg_path),
+                                             "--duration", str(duration), "--out", str(out)))
+            bench.start("daemon", hil_command("run", "--config", str(cfg_path)))
+        if bench.netns is not None:
+            attach = (f"nsenter --net=/proc/{bench.netns.pid}/ns/net "
+                      f"{shutil.which('hil') or 'hil'} telemetry --connect {endpoint}")
+        else:
+            attach = f"hil telemetry --connect {endpoint}"
+        print(f"demo: telemetry on {endpoint}; to watch it from another terminal: {attach}")
+        bench.start("recorder", hil_command("record", "--connect", endpoint,
+                                            "--out", str(out / "telemetry.mcap"),
+                                            "--csv", str(out / "telemetry.csv")))
+        bench.start("viewer", hil_command("telemetry", "--connect", endpoint, "--timeout", "30"),
+                    echo=True)
+        if bus.in_process:
+            worker.join(timeout=wall_limit)
+            if worker.is_alive():
+                raise HilError("the in-process chain did not finish in time")
+        else:
+            rc = bench.wait("plant", timeout=wall_limit)
+            if rc is None:
+                raise HilError(f"the plant did not finish within {wall_limit:.0f} s; "
+                               f"see {out / 'plant.log'}")
+            if rc != 0:
+                raise HilError(f"the plant exited with status {rc}; see {out / 'plant.log'}")
+            daemon_rc = bench.terminate("daemon")
+            if daemon_rc != 0:
+                raise HilError(f"the daemon exited with status {daemon_rc}; see {out / 'daemon.log'}")
+        time.sleep(0.5)  # let the last telemetry reach the recorder
+        for name in ("recorder", "viewer"):
+            bench.terminate(name)
+    wall = time.monotonic() - started
+    title = "HIL demo: the paper's scenario through the whole chain"
+    source = (
+        f"Plant's ground truth (plant_log.csv), {duration:g} s simulated in {wall:.0f} s of wall "
+        f"time, {mode}, bus {bus.interface}:{bus.channel} ({bus.why}); telemetry recorded by a "
+        f"separate subscriber in telemetry.mcap / telemetry.csv."
+    )
+    matches, observed = _summarize(out, title, source)
+    print(f"demo: law proposed {'converged' if matches else 'DID NOT converge'}: {observed}")
+    print(f"demo: wrote {out / 'proposed.png'}, {out / 'summary.md'}, {out / 'telemetry.mcap'}")
+    return 0 if matches else 1
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from hil.daemon.logs import setup_logging
+
+    setup_logging("warning")
+    if not (args.duration > 0 and math.isfinite(args.duration)):
+        raise UsageError(f"--duration must be positive, got {args.duration}")
+    return run_demo(args.out, args.duration, args.mode, args.bus)
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Add ``hil demo``."""
+    p = sub.add_parser("demo", help="the whole HIL chain on the paper's scenario (make demo)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--duration", type=float, default=60.0, help="simulated seconds (60)")
+    p.add_argument("--mode", choices=("realtime", "lockstep"), default="lockstep",
+                   help="plant timing: lockstep (deterministic, the default) or realtime")
+    p.add_argument("--bus", choices=("auto", "socketcan", "udp_multicast", "virtual"),
+                   default="auto", help="CAN bus (auto: vcan0, else udp in a netns, else virtual)")
+    p.set_defaults(func=_cmd_demo)
