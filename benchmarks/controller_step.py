@@ -1,6 +1,6 @@
 """Prints how long one controller update takes (dynamics + law + PFL), per law and per form.
 
-    .venv/bin/python benchmarks/controller_step.py [--steps N]
+.venv/bin/python benchmarks/controller_step.py [--steps N]
 """
 
 from __future__ import annotations

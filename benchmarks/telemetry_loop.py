@@ -60,21 +60,41 @@ def snapshot(k: int) -> CycleSnapshot:
     z = np.zeros
     rng = np.random.default_rng(k)
     return CycleSnapshot(
-        t=k * 0.005, cycle=k, state="running", law="proposed", q=rng.normal(size=12),
-        qdot=rng.normal(size=12), xc=z(2), xc_dot=z(2), y_ddot_ref=z(10), u=z(10),
-        gamma_des=0.0, qr_des=z(7), qm_star=z(2), period=0.005, compute_time=4e-4, overruns=0,
-        deadline_misses=0)
+        t=k * 0.005,
+        cycle=k,
+        state="running",
+        law="proposed",
+        q=rng.normal(size=12),
+        qdot=rng.normal(size=12),
+        xc=z(2),
+        xc_dot=z(2),
+        y_ddot_ref=z(10),
+        u=z(10),
+        gamma_des=0.0,
+        qr_des=z(7),
+        qm_star=z(2),
+        period=0.005,
+        compute_time=4e-4,
+        overruns=0,
+        deadline_misses=0,
+    )
 
 
 def pct(values: np.ndarray, unit: str, scale: float) -> str:
     p50, p90, p99 = np.percentile(values * scale, [50, 90, 99])
-    return (f"p50 {p50:8.2f} {unit}  p90 {p90:8.2f} {unit}  p99 {p99:8.2f} {unit}  "
-            f"max {values.max() * scale:8.2f} {unit}")
+    return (
+        f"p50 {p50:8.2f} {unit}  p90 {p90:8.2f} {unit}  p99 {p99:8.2f} {unit}  "
+        f"max {values.max() * scale:8.2f} {unit}"
+    )
 
 
 def bench_calls(port: int) -> None:
-    cfg = ZenohConfig(platform_id="bench", listen=(f"tcp/127.0.0.1:{port}",),
-                      state_rate_hz=1000.0, queue_size=4096)
+    cfg = ZenohConfig(
+        platform_id="bench",
+        listen=(f"tcp/127.0.0.1:{port}",),
+        state_rate_hz=1000.0,
+        queue_size=4096,
+    )
     snaps = [snapshot(k) for k in range(20000)]
     with TelemetryService(cfg, dict, {}) as svc:
         costs = np.zeros(len(snaps))
@@ -86,8 +106,10 @@ def bench_calls(port: int) -> None:
             if i % 1000 == 999:
                 time.sleep(0.05)  # let the publisher thread drain (4096-entry queue)
         time.sleep(0.2)
-        print(f"1. on_cycle + take_commands, tight loop ({len(snaps)} calls, drops "
-              f"{svc.drops}):\n   {pct(costs, 'us', 1e-3)}")
+        print(
+            f"1. on_cycle + take_commands, tight loop ({len(snaps)} calls, drops "
+            f"{svc.drops}):\n   {pct(costs, 'us', 1e-3)}"
+        )
 
 
 def bench_codec() -> None:
@@ -101,18 +123,22 @@ def bench_codec() -> None:
     for _ in range(n):
         decode(data, STATE)
     dec = (time.perf_counter() - t0) / n
-    print(f"2. hil.state payload: {len(data)} bytes; build + encode {enc * 1e6:.1f} us, "
-          f"decode + validate {dec * 1e6:.1f} us")
+    print(
+        f"2. hil.state payload: {len(data)} bytes; build + encode {enc * 1e6:.1f} us, "
+        f"decode + validate {dec * 1e6:.1f} us"
+    )
 
 
 def bench_latency(port: int, seconds: float) -> None:
-    cfg = ZenohConfig(platform_id="bench", listen=(f"tcp/127.0.0.1:{port}",),
-                      state_rate_hz=200.0)
+    cfg = ZenohConfig(platform_id="bench", listen=(f"tcp/127.0.0.1:{port}",), state_rate_hz=200.0)
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "lat.json"
         with TelemetryService(cfg, dict, {}) as svc:
-            child = subprocess.Popen([sys.executable, "-c", CHILD, str(port), str(seconds + 2),
-                                      str(out)], stdout=subprocess.PIPE, text=True)
+            child = subprocess.Popen(
+                [sys.executable, "-c", CHILD, str(port), str(seconds + 2), str(out)],
+                stdout=subprocess.PIPE,
+                text=True,
+            )
             assert child.stdout is not None
             child.stdout.readline()
             time.sleep(0.5)
@@ -126,25 +152,43 @@ def bench_latency(port: int, seconds: float) -> None:
                 svc.on_cycle(snapshot(k))
             child.wait(seconds + 10)
         lat = np.array(json.loads(out.read_text()))
-    print(f"3. on_cycle -> subscriber in another process, 200 Hz ({lat.size}/{n} received):"
-          f"\n   {pct(lat, 'ms', 1e3)}")
+    print(
+        f"3. on_cycle -> subscriber in another process, 200 Hz ({lat.size}/{n} received):"
+        f"\n   {pct(lat, 'ms', 1e3)}"
+    )
 
 
 def bench_loop(port: int, seconds: float) -> None:
     print(f"4. fake 200 Hz loop, {seconds:g} s, how late cycles start:")
     with tempfile.TemporaryDirectory() as tmp:
-        for name, extra in (("no telemetry", ["--no-telemetry"]),
-                            ("telemetry 20 Hz", []),
-                            ("telemetry 200 Hz", ["--state-rate", "200"])):
+        for name, extra in (
+            ("no telemetry", ["--no-telemetry"]),
+            ("telemetry 20 Hz", []),
+            ("telemetry 200 Hz", ["--state-rate", "200"]),
+        ):
             stats = Path(tmp) / "s.json"
-            subprocess.run([sys.executable, str(FAKE_LOOP), "--port", str(port), "--duration",
-                            str(seconds), "--stats", str(stats), *extra], check=True,
-                           stdout=subprocess.DEVNULL)
+            subprocess.run(
+                [
+                    sys.executable,
+                    str(FAKE_LOOP),
+                    "--port",
+                    str(port),
+                    "--duration",
+                    str(seconds),
+                    "--stats",
+                    str(stats),
+                    *extra,
+                ],
+                check=True,
+                stdout=subprocess.DEVNULL,
+            )
             s = json.loads(stats.read_text())
-            print(f"   {name:17s} late p50 {s['late_p50'] * 1e3:6.3f} ms  p90 "
-                  f"{s['late_p90'] * 1e3:6.3f} ms  p99 {s['late_p99'] * 1e3:7.3f} ms  "
-                  f">1 ms {s['late_over_1ms']:6.1%}  call p50 {s['call_ns_p50'] / 1e3:5.1f} us"
-                  f"  p99 {s['call_ns_p99'] / 1e3:6.1f} us")
+            print(
+                f"   {name:17s} late p50 {s['late_p50'] * 1e3:6.3f} ms  p90 "
+                f"{s['late_p90'] * 1e3:6.3f} ms  p99 {s['late_p99'] * 1e3:7.3f} ms  "
+                f">1 ms {s['late_over_1ms']:6.1%}  call p50 {s['call_ns_p50'] / 1e3:5.1f} us"
+                f"  p99 {s['call_ns_p99'] / 1e3:6.1f} us"
+            )
 
 
 def main() -> int:

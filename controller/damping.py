@@ -170,7 +170,8 @@ class DampingController:
         if bad.size:
             i = int(bad[0])
             raise ControllerError(
-                f"qr_des[{i + 1}] = {qr[i]:.4f} rad is outside the joint limit +-{limits[i]:.4f} rad"
+                f"qr_des[{i + 1}] = {qr[i]:.4f} rad is outside the joint limit "
+                f"+-{limits[i]:.4f} rad"
             )
         qm_star = balancing_mass_position(self.dynamics, qr, gamma_des)
         return Targets(gamma_des=float(gamma_des), qr_des=qr.copy(), qm_star=qm_star)

@@ -108,8 +108,8 @@ class PlatformDynamics:
 
     def mass_matrix(self, q: Vector) -> Matrix:
         """M(q), shape (12, 12), as a new array."""
-        M = pin.crba(self.model, self.data, q)
-        return np.triu(M) + np.triu(M, 1).T
+        M = np.array(pin.crba(self.model, self.data, q), dtype=np.float64)
+        return np.asarray(np.triu(M) + np.triu(M, 1).T, dtype=np.float64)
 
     def gravity(self, q: Vector) -> Vector:
         """g(q), shape (12,), as a new array [N, N m]."""

@@ -1,4 +1,4 @@
-"""The balancing point q_m*: where the masses cancel the arm's gravity torque on a level platform."""
+"""The balancing point q_m*: where the masses cancel the arm's gravity on a level platform."""
 
 from __future__ import annotations
 

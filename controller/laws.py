@@ -37,7 +37,7 @@ GainValue = float | Sequence[float]
 
 
 def diag_gain(value: Any, name: str, size: int = 2, positive: bool = True) -> Matrix:
-    """A diagonal gain matrix (size, size) from a number or `size` numbers; names `name` on error."""
+    """Diagonal gain (size, size) from a number or `size` numbers; names `name` on error."""
     if isinstance(value, bool):
         raise GainError(f"{name} must be a number or a list of {size} numbers, got {value!r}")
     if isinstance(value, int | float):
@@ -222,7 +222,9 @@ def make_law(law: str, gains: Mapping[str, GainValue], where: str = "gains") -> 
     factory, names = _LAWS[law]
     unknown = sorted(set(gains) - set(names))
     if unknown:
-        raise GainError(f"{where}.{unknown[0]}: not a gain of law {law!r} (takes {', '.join(names)})")
+        raise GainError(
+            f"{where}.{unknown[0]}: not a gain of law {law!r} (takes {', '.join(names)})"
+        )
     missing = [n for n in names if n not in gains]
     if missing:
         raise GainError(f"{where}.{missing[0]}: missing, law {law!r} needs it")

@@ -73,7 +73,7 @@ def decay_rate(A: Matrix) -> float:
 
 def slowest_modes(A: Matrix, count: int = 4) -> NDArray[np.complex128]:
     """The `count` eigenvalues of A with the largest real part."""
-    ev = np.linalg.eigvals(A)
+    ev = np.asarray(np.linalg.eigvals(A), dtype=np.complex128)
     return ev[np.argsort(-ev.real)][:count]
 
 

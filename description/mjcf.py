@@ -20,8 +20,13 @@ import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-from description.names import ACTUATORS, ARM_JOINTS, PLATFORM_BODY, PLATFORM_CENTRE_SITE
-from description.names import SUSPENSION_SITE
+from description.names import (
+    ACTUATORS,
+    ARM_JOINTS,
+    PLATFORM_BODY,
+    PLATFORM_CENTRE_SITE,
+    SUSPENSION_SITE,
+)
 from description.params import N_ARM, SystemParams
 
 #: Physics step of the plant [s]; the control period must be an integer multiple of it.
@@ -80,9 +85,7 @@ def build_mjcf(params: SystemParams, timestep: float = PHYSICS_TIMESTEP) -> str:
     add('  <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>')
     # RK4: the plant is frictionless and smooth, and the undamped swing of the motivating
     # example must not be damped or excited by the integrator (see docs/model.md).
-    add(
-        f'  <option timestep="{timestep:.12g}" integrator="RK4" gravity="0 0 {-p.gravity:.12g}"/>'
-    )
+    add(f'  <option timestep="{timestep:.12g}" integrator="RK4" gravity="0 0 {-p.gravity:.12g}"/>')
     add("  <default>")
     add('    <geom contype="0" conaffinity="0" group="1"/>')
     add('    <joint damping="0" armature="0" frictionloss="0"/>')
@@ -97,24 +100,34 @@ def build_mjcf(params: SystemParams, timestep: float = PHYSICS_TIMESTEP) -> str:
     for name, axis in (("roll", "1 0 0"), ("pitch", "0 1 0")):
         add(f'    <body name="{name}_gimbal" pos="0 0 0">')
         add(f'      <joint name="{name}" type="hinge" axis="{axis}"/>')
-        add(f'      <inertial pos="0 0 0" mass="{p.gimbal_mass:.12g}" '
-            f'diaginertia="{_fmt(*gimbal_i)}"/>')
+        add(
+            f'      <inertial pos="0 0 0" mass="{p.gimbal_mass:.12g}" '
+            f'diaginertia="{_fmt(*gimbal_i)}"/>'
+        )
     add(f'    <body name="{PLATFORM_BODY}" pos="0 0 0">')
     add('      <joint name="yaw" type="hinge" axis="0 0 1"/>')
-    add(f'      <inertial pos="0 0 {-length:.12g}" mass="{p.platform_mass:.12g}" '
-        f'diaginertia="{_fmt(*plat_i)}"/>')
-    add(f'      <geom name="wire" type="capsule" fromto="0 0 0 0 0 {-length + pz / 2:.12g}" '
-        'size="0.005" rgba=".3 .3 .3 1"/>')
-    add(f'      <geom name="deck" type="box" pos="0 0 {-length:.12g}" '
-        f'size="{_fmt(px / 2, py / 2, pz / 2)}" rgba=".6 .6 .7 1"/>')
+    add(
+        f'      <inertial pos="0 0 {-length:.12g}" mass="{p.platform_mass:.12g}" '
+        f'diaginertia="{_fmt(*plat_i)}"/>'
+    )
+    add(
+        f'      <geom name="wire" type="capsule" fromto="0 0 0 0 0 {-length + pz / 2:.12g}" '
+        'size="0.005" rgba=".3 .3 .3 1"/>'
+    )
+    add(
+        f'      <geom name="deck" type="box" pos="0 0 {-length:.12g}" '
+        f'size="{_fmt(px / 2, py / 2, pz / 2)}" rgba=".6 .6 .7 1"/>'
+    )
     add(f'      <site name="{PLATFORM_CENTRE_SITE}" pos="0 0 {-length:.12g}" size="0.02"/>')
     for axis, name, mass, inertia, height in (
         ("1 0 0", "mass_x", p.mass_x, mass_x_i, p.rail_height_x),
         ("0 1 0", "mass_y", p.mass_y, mass_y_i, p.rail_height_y),
     ):
         add(f'      <body name="{name}" pos="0 0 {-length + height:.12g}">')
-        add(f'        <joint name="{name}" type="slide" axis="{axis}" '
-            f'range="{-travel:.12g} {travel:.12g}"/>')
+        add(
+            f'        <joint name="{name}" type="slide" axis="{axis}" '
+            f'range="{-travel:.12g} {travel:.12g}"/>'
+        )
         add(f'        <inertial pos="0 0 0" mass="{mass:.12g}" diaginertia="{_fmt(*inertia)}"/>')
         add(f'        <geom type="box" size="{_fmt(s / 2, s / 2, s / 2)}" rgba=".8 .3 .2 1"/>')
         add("      </body>")
@@ -132,13 +145,19 @@ def build_mjcf(params: SystemParams, timestep: float = PHYSICS_TIMESTEP) -> str:
         link_len = lengths[i]
         inertia = _cylinder_inertia(p.arm_link_masses[i], p.arm_link_radius, link_len)
         add(f'{indent}<body name="arm_link{i + 1}" {head}>')
-        add(f'{indent}  <joint name="{ARM_JOINTS[i]}" type="hinge" axis="{axis}" '
-            f'range="{-lim:.12g} {lim:.12g}" armature="{p.arm_armature[i]:.12g}"/>')
-        add(f'{indent}  <inertial pos="0 0 {link_len / 2:.12g}" '
-            f'mass="{p.arm_link_masses[i]:.12g}" diaginertia="{_fmt(*inertia)}"/>')
+        add(
+            f'{indent}  <joint name="{ARM_JOINTS[i]}" type="hinge" axis="{axis}" '
+            f'range="{-lim:.12g} {lim:.12g}" armature="{p.arm_armature[i]:.12g}"/>'
+        )
+        add(
+            f'{indent}  <inertial pos="0 0 {link_len / 2:.12g}" '
+            f'mass="{p.arm_link_masses[i]:.12g}" diaginertia="{_fmt(*inertia)}"/>'
+        )
         if link_len > 0:
-            add(f'{indent}  <geom type="capsule" fromto="0 0 0 0 0 {link_len:.12g}" '
-                f'size="{p.arm_link_radius:.12g}" rgba="1 .55 0 1"/>')
+            add(
+                f'{indent}  <geom type="capsule" fromto="0 0 0 0 0 {link_len:.12g}" '
+                f'size="{p.arm_link_radius:.12g}" rgba="1 .55 0 1"/>'
+            )
         indent += "  "
     add(f'{indent}<site name="flange" pos="0 0 {lengths[-1]:.12g}" size="0.02"/>')
     for _ in range(N_ARM):
@@ -152,8 +171,10 @@ def build_mjcf(params: SystemParams, timestep: float = PHYSICS_TIMESTEP) -> str:
     limits = (p.yaw_torque_limit, p.mass_force_limit, p.mass_force_limit, *p.arm_torque_limits)
     targets = ("yaw", "mass_x", "mass_y", *ARM_JOINTS)
     for name, joint, limit in zip(ACTUATORS, targets, limits, strict=True):
-        add(f'    <motor name="{name}" joint="{joint}" gear="1" '
-            f'ctrlrange="{-limit:.12g} {limit:.12g}"/>')
+        add(
+            f'    <motor name="{name}" joint="{joint}" gear="1" '
+            f'ctrlrange="{-limit:.12g} {limit:.12g}"/>'
+        )
     add("  </actuator>")
     add("</mujoco>")
     assert math.isfinite(length)

@@ -1,4 +1,4 @@
-"""Names and order of the generalized coordinates, shared by the plant, the controller and the logs."""
+"""Names and order of the generalized coordinates, shared by plant, controller and logs."""
 
 from __future__ import annotations
 

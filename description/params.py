@@ -107,7 +107,9 @@ class SystemParams:
         for name in positive:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise DescriptionError(f"model.{name} must be a positive finite number, got {value!r}")
+                raise DescriptionError(
+                    f"model.{name} must be a positive finite number, got {value!r}"
+                )
         for name, size in (
             ("platform_size", 3),
             ("arm_segments", 4),

@@ -61,8 +61,8 @@ def _add_config(p: argparse.ArgumentParser) -> None:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from controller.laws import check_law_name
     from controller.errors import UnknownLawError
+    from controller.laws import check_law_name
     from hil.config import load_config
     from hil.progress import Progress
     from hil.simulate import Scenario, simulate
@@ -74,7 +74,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     except UnknownLawError as exc:
         raise UsageError(str(exc)) from None
     qr = parse_list(args.qr_des, 7, "--qr-des") if args.qr_des else np.array(cfg.controller.qr_des)
-    gamma = parse_angle(args.gamma_des, "--gamma-des") if args.gamma_des else cfg.controller.gamma_des
+    gamma = (
+        parse_angle(args.gamma_des, "--gamma-des") if args.gamma_des else cfg.controller.gamma_des
+    )
     if args.duration <= 0 or not math.isfinite(args.duration):
         raise UsageError(f"--duration must be positive, got {args.duration}")
     scenario = Scenario(
@@ -84,11 +86,17 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         initial_roll=parse_angle(args.initial_roll, "--initial-roll"),
         initial_pitch=parse_angle(args.initial_pitch, "--initial-pitch"),
     )
-    for name, value in (("--initial-roll", scenario.initial_roll),
-                        ("--initial-pitch", scenario.initial_pitch)):
+    for name, value in (
+        ("--initial-roll", scenario.initial_roll),
+        ("--initial-pitch", scenario.initial_pitch),
+    ):
         if abs(value) > 0.5:
-            raise UsageError(f"{name} = {value:g} rad: more than 0.5 rad is outside the model's range")
-    res = simulate(cfg, law, scenario, args.out, progress=Progress(f"simulate {law}"))
+            raise UsageError(
+                f"{name} = {value:g} rad: more than 0.5 rad is outside the model's range"
+            )
+    res = simulate(
+        cfg, law, scenario, args.out, progress=Progress(f"simulate {law}"), wire=args.wire
+    )
     m = res.metrics
     print(f"law {law}: wrote {res.log_path} and {res.figure_path}")
     print(
@@ -101,10 +109,11 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
     from hil.analysis import verdict
     from hil.config import load_config
     from hil.reproduce import PAPER_SCENARIO, reproduce
-    from dataclasses import replace
 
     cfg = load_config(args.config)
     if args.duration <= 0 or not math.isfinite(args.duration):
@@ -133,11 +142,11 @@ def _cmd_equilibrium(args: argparse.Namespace) -> int:
 def _cmd_tune(args: argparse.Namespace) -> int:
     from controller.laws import make_law
     from controller.tuning import (
+        closed_loop_matrix,
         default_output_gains,
         linearized_rate,
         phi_pole_placement,
         slowest_modes,
-        closed_loop_matrix,
         tune_proposed,
     )
     from hil.config import load_config
@@ -151,7 +160,11 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     phi = phi_pole_placement(dyn, tg, omega=args.omega_phi, zeta=args.zeta_phi)
     prog = Progress("tune proposed", unit="evaluations")
     res = tune_proposed(
-        dyn, tg, og, separation=args.separation, max_evaluations=args.evaluations,
+        dyn,
+        tg,
+        og,
+        separation=args.separation,
+        max_evaluations=args.evaluations,
         progress=lambda n, r: prog(n, args.evaluations) if n % 20 == 0 else None,
     )
     prog(res.evaluations, res.evaluations)
@@ -159,8 +172,12 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     laws = {
         "pfl": {"D_phi": phi["D_phi"][0], "K_phi": phi["K_phi"][0]},
         "com-only": {"D_c": g["D"] * g["D_c"], "K_c": g["D"] * g["K_c"]},
-        "pfl-pd": {"D_phi": phi["D_phi"][0], "K_phi": phi["K_phi"][0],
-                   "D_m": g["D_m"], "K_m": g["K_m"]},
+        "pfl-pd": {
+            "D_phi": phi["D_phi"][0],
+            "K_phi": phi["K_phi"][0],
+            "D_m": g["D_m"],
+            "K_m": g["K_m"],
+        },
         "proposed": g,
     }
     print("# gains from `hil tune` (linearization at the equilibrium of the configured targets)")
@@ -169,10 +186,11 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     print(f"K_r = [{', '.join(f'{v:g}' for v in og.K_r)}]")
     for law, gains in laws.items():
         rate = linearized_rate(dyn, make_law(law, gains), og, tg)
-        modes = slowest_modes(closed_loop_matrix(
-            type(ctrl)(dyn, make_law(law, gains), og, tg)), 2)
-        print(f"\n[gains.{law}]  # slowest decay {rate:.4f} 1/s; slowest modes "
-              + ", ".join(f"{z.real:+.4f}{z.imag:+.4f}j" for z in modes))
+        modes = slowest_modes(closed_loop_matrix(type(ctrl)(dyn, make_law(law, gains), og, tg)), 2)
+        print(
+            f"\n[gains.{law}]  # slowest decay {rate:.4f} 1/s; slowest modes "
+            + ", ".join(f"{z.real:+.4f}{z.imag:+.4f}j" for z in modes)
+        )
         for k, v in gains.items():
             print(f"{k} = {v:.6g}")
     return 0
@@ -190,6 +208,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gamma-des", help="yaw target [rad]")
     p.add_argument("--initial-roll", default="0", help="initial roll [rad]")
     p.add_argument("--initial-pitch", default="0", help="initial pitch [rad]")
+    p.add_argument(
+        "--wire",
+        action="store_true",
+        help="pass sensing and commands through the CAN/MAVLink encodings",
+    )
     _add_config(p)
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.set_defaults(func=_cmd_simulate)
@@ -207,13 +230,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_equilibrium)
 
     p = sub.add_parser("tune", help="design the default gains from the linearized closed loop")
-    p.add_argument("--separation", type=float, default=10.0,
-                   help="min(D_c, K_c) >= separation * max(D_m, K_m) (10)")
+    p.add_argument(
+        "--separation",
+        type=float,
+        default=10.0,
+        help="min(D_c, K_c) >= separation * max(D_m, K_m) (10)",
+    )
     p.add_argument("--omega-phi", type=float, default=1.0, help="pfl roll/pitch poles [rad/s]")
     p.add_argument("--zeta-phi", type=float, default=0.7, help="pfl roll/pitch damping ratio")
     p.add_argument("--evaluations", type=int, default=600, help="search budget (600)")
-    p.add_argument("--keep-output-gains", action="store_true",
-                   help="use the config's yaw/arm gains instead of the documented defaults")
+    p.add_argument(
+        "--keep-output-gains",
+        action="store_true",
+        help="use the config's yaw/arm gains instead of the documented defaults",
+    )
     _add_config(p)
     p.set_defaults(func=_cmd_tune)
 

@@ -205,7 +205,10 @@ def _check_value(value: Any, tp: Any, where: str) -> Any:
             return tuple(_check_value(v, args[0], f"{where}[{i}]") for i, v in enumerate(value))
         if len(value) != len(args):
             raise ConfigError(f"{where} must have {len(args)} entries, got {len(value)}")
-        return tuple(_check_value(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(value, args, strict=True)))
+        return tuple(
+            _check_value(v, a, f"{where}[{i}]")
+            for i, (v, a) in enumerate(zip(value, args, strict=True))
+        )
     if origin in (Mapping, dict) or tp is Mapping:
         if not isinstance(value, Mapping):
             raise ConfigError(f"{where} must be a table, got {value!r}")
@@ -244,7 +247,9 @@ def _non_negative(value: float, where: str) -> None:
 def _validate(cfg: Config) -> None:
     c = cfg.controller
     if c.law not in LAW_NAMES:
-        raise ConfigError(f"controller.law: unknown law {c.law!r}; choose one of {', '.join(LAW_NAMES)}")
+        raise ConfigError(
+            f"controller.law: unknown law {c.law!r}; choose one of {', '.join(LAW_NAMES)}"
+        )
     _positive(c.rate_hz, "controller.rate_hz")
     _positive(c.rail_brake_m_s2, "controller.rail_brake_m_s2")
     if not 0 <= c.rail_margin_m < cfg.model.rail_travel:
@@ -283,12 +288,22 @@ def _validate(cfg: Config) -> None:
         for i, v in enumerate(values):
             _positive(v, f"gains.{name}[{i}]")
     s = cfg.safety
-    for name in ("imu_timeout_s", "feedback_timeout_s", "node_heartbeat_timeout_s",
-                 "max_tilt_rad", "heartbeat_rate_hz"):
+    for name in (
+        "imu_timeout_s",
+        "feedback_timeout_s",
+        "node_heartbeat_timeout_s",
+        "max_tilt_rad",
+        "heartbeat_rate_hz",
+    ):
         _positive(getattr(s, name), f"safety.{name}")
     p = cfg.plant
-    for name in ("imu_rate_hz", "feedback_rate_hz", "heartbeat_rate_hz", "command_timeout_s",
-                 "lockstep_resend_s"):
+    for name in (
+        "imu_rate_hz",
+        "feedback_rate_hz",
+        "heartbeat_rate_hz",
+        "command_timeout_s",
+        "lockstep_resend_s",
+    ):
         _positive(getattr(p, name), f"plant.{name}")
     for name in ("joint_damping", "imu_noise_rad", "imu_rate_noise_rad_s", "imu_latency_s"):
         _non_negative(getattr(p, name), f"plant.{name}")
@@ -344,13 +359,13 @@ def config_from_mapping(data: Mapping[str, Any]) -> Config:
     gains = dict(data.get("gains", {}))
     if not isinstance(data.get("gains", {}), Mapping):
         raise ConfigError("gains must be a table")
-    law_gains = {k: dict(v) for k, v in DEFAULT_LAW_GAINS.items()}
+    law_gains: dict[str, dict[str, Any]] = {k: dict(v) for k, v in DEFAULT_LAW_GAINS.items()}
     for law in LAW_NAMES:
         if law in gains:
             table = gains.pop(law)
             if not isinstance(table, Mapping):
                 raise ConfigError(f"gains.{law} must be a table")
-            merged = dict(law_gains[law])
+            merged: dict[str, Any] = dict(law_gains[law])
             for k, v in table.items():
                 if k not in gain_names(law):
                     raise ConfigError(

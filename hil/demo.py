@@ -71,8 +71,13 @@ def choose_bus(requested: str) -> BusChoice:
         return BusChoice("udp_multicast", "239.74.163.2", True, False, why)
     if requested == "udp_multicast":
         raise UsageError("--bus udp_multicast: cannot make a private network namespace here")
-    return BusChoice("virtual", "hil-demo", False, True,
-                     "no vcan0 and no network namespace; python-can's in-process virtual bus")
+    return BusChoice(
+        "virtual",
+        "hil-demo",
+        False,
+        True,
+        "no vcan0 and no network namespace; python-can's in-process virtual bus",
+    )
 
 
 def free_port() -> int:
@@ -115,15 +120,18 @@ def _summarize(out: Path, title: str, source: str) -> tuple[bool, str]:
     state_log = read_state_log(log_path)
     info = json.loads((out / "targets.json").read_text(encoding="utf-8"))
     targets = RunTargets(
-        gamma_des=info["gamma_des"], qr_des=np.array(info["qr_des"]),
+        gamma_des=info["gamma_des"],
+        qr_des=np.array(info["qr_des"]),
         qm_star=np.array(info["qm_star"]),
     )
-    figure = plot_run(state_log, out / "proposed.png", "HIL chain, law proposed (plant's truth)",
-                      targets)
+    figure = plot_run(
+        state_log, out / "proposed.png", "HIL chain, law proposed (plant's truth)", targets
+    )
     metrics = analyse(state_log, targets)
     outcome = LawOutcome("proposed", targets, metrics, figure, log_path)
-    text = summary_markdown([outcome], title, source).replace("(proposed/proposed.png)",
-                                                              "(proposed.png)")
+    text = summary_markdown([outcome], title, source).replace(
+        "(proposed/proposed.png)", "(proposed.png)"
+    )
     (out / "summary.md").write_text(text, encoding="utf-8")
     v = verdict("proposed", metrics)
     return v.matches, v.observed
@@ -138,8 +146,14 @@ def _write_targets(cfg_path: Path, out: Path) -> None:
     ctrl = build_controller(load_config(cfg_path))
     tg = ctrl.targets
     (out / "targets.json").write_text(
-        json.dumps({"gamma_des": tg.gamma_des, "qr_des": tg.qr_des.tolist(),
-                    "qm_star": tg.qm_star.tolist()}) + "\n",
+        json.dumps(
+            {
+                "gamma_des": tg.gamma_des,
+                "qr_des": tg.qr_des.tolist(),
+                "qm_star": tg.qm_star.tolist(),
+            }
+        )
+        + "\n",
         encoding="utf-8",
     )
 
@@ -191,20 +205,42 @@ def run_demo(out_dir: str | Path, duration: float, mode: str, bus_request: str) 
             )
             worker.start()
         else:
-            bench.start("plant", hil_command("plant", "--config", str(cfg_path),
-                                             "--duration", str(duration), "--out", str(out)))
+            bench.start(
+                "plant",
+                hil_command(
+                    "plant",
+                    "--config",
+                    str(cfg_path),
+                    "--duration",
+                    str(duration),
+                    "--out",
+                    str(out),
+                ),
+            )
             bench.start("daemon", hil_command("run", "--config", str(cfg_path)))
         if bench.netns is not None:
-            attach = (f"nsenter --net=/proc/{bench.netns.pid}/ns/net "
-                      f"{shutil.which('hil') or 'hil'} telemetry --connect {endpoint}")
+            attach = (
+                f"nsenter --net=/proc/{bench.netns.pid}/ns/net "
+                f"{shutil.which('hil') or 'hil'} telemetry --connect {endpoint}"
+            )
         else:
             attach = f"hil telemetry --connect {endpoint}"
         print(f"demo: telemetry on {endpoint}; to watch it from another terminal: {attach}")
-        bench.start("recorder", hil_command("record", "--connect", endpoint,
-                                            "--out", str(out / "telemetry.mcap"),
-                                            "--csv", str(out / "telemetry.csv")))
-        bench.start("viewer", hil_command("telemetry", "--connect", endpoint, "--timeout", "30"),
-                    echo=True)
+        bench.start(
+            "recorder",
+            hil_command(
+                "record",
+                "--connect",
+                endpoint,
+                "--out",
+                str(out / "telemetry.mcap"),
+                "--csv",
+                str(out / "telemetry.csv"),
+            ),
+        )
+        bench.start(
+            "viewer", hil_command("telemetry", "--connect", endpoint, "--timeout", "30"), echo=True
+        )
         if bus.in_process:
             worker.join(timeout=wall_limit)
             if worker.is_alive():
@@ -212,13 +248,16 @@ def run_demo(out_dir: str | Path, duration: float, mode: str, bus_request: str) 
         else:
             rc = bench.wait("plant", timeout=wall_limit)
             if rc is None:
-                raise HilError(f"the plant did not finish within {wall_limit:.0f} s; "
-                               f"see {out / 'plant.log'}")
+                raise HilError(
+                    f"the plant did not finish within {wall_limit:.0f} s; see {out / 'plant.log'}"
+                )
             if rc != 0:
                 raise HilError(f"the plant exited with status {rc}; see {out / 'plant.log'}")
             daemon_rc = bench.terminate("daemon")
             if daemon_rc != 0:
-                raise HilError(f"the daemon exited with status {daemon_rc}; see {out / 'daemon.log'}")
+                raise HilError(
+                    f"the daemon exited with status {daemon_rc}; see {out / 'daemon.log'}"
+                )
         time.sleep(0.5)  # let the last telemetry reach the recorder
         for name in ("recorder", "viewer"):
             bench.terminate(name)
@@ -249,8 +288,16 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser("demo", help="the whole HIL chain on the paper's scenario (make demo)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--duration", type=float, default=60.0, help="simulated seconds (60)")
-    p.add_argument("--mode", choices=("realtime", "lockstep"), default="lockstep",
-                   help="plant timing: lockstep (deterministic, the default) or realtime")
-    p.add_argument("--bus", choices=("auto", "socketcan", "udp_multicast", "virtual"),
-                   default="auto", help="CAN bus (auto: vcan0, else udp in a netns, else virtual)")
+    p.add_argument(
+        "--mode",
+        choices=("realtime", "lockstep"),
+        default="lockstep",
+        help="plant timing: lockstep (deterministic, the default) or realtime",
+    )
+    p.add_argument(
+        "--bus",
+        choices=("auto", "socketcan", "udp_multicast", "virtual"),
+        default="auto",
+        help="CAN bus (auto: vcan0, else udp in a netns, else virtual)",
+    )
     p.set_defaults(func=_cmd_demo)

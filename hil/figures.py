@@ -7,10 +7,10 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
 
-from hil.analysis import RunTargets  # noqa: E402
-from sim_bridge.truth_log import StateLog  # noqa: E402
+from hil.analysis import RunTargets
+from sim_bridge.truth_log import StateLog
 
 
 def plot_run(

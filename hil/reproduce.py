@@ -46,7 +46,8 @@ def summary_markdown(outcomes: Sequence[LawOutcome], title: str, source: str) ->
     w = outcomes[0].metrics.window if outcomes else 0.0
     lines += [
         f"Final errors are the largest absolute values over the last {w:.0f} s; a settling time "
-        "is when the quantity last left its band (x_c 5 mm, phi 2 mrad, q_m 2 mm, yaw and arm 5 mrad).",
+        "is when the quantity last left its band (x_c 5 mm, phi 2 mrad, q_m 2 mm, yaw and arm "
+        "5 mrad).",
         "",
         "| law | max abs x_c [m] | max abs phi [rad] | max abs q_m - q_m* [m] | q_m swing [m] | "
         "yaw err [rad] | arm err [rad] | settle x_c [s] | settle phi [s] | settle q_m [s] |",

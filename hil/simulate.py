@@ -21,6 +21,7 @@ from hil.analysis import RunMetrics, RunTargets, analyse
 from hil.config import Config
 from hil.factory import build_controller
 from hil.figures import plot_run
+from hil.wire_loop import WireModel
 from sim_bridge.plant import MujocoPlant, steps_per_period
 from sim_bridge.truth_log import StateLogWriter, read_state_log
 
@@ -96,8 +97,13 @@ def simulate(
     scenario: Scenario,
     out_dir: str | Path,
     progress: ProgressFn | None = None,
+    wire: bool = False,
 ) -> SimResult:
-    """Run `law` on `scenario` and write the log, run.json and figure into `out_dir`."""
+    """Run `law` on `scenario` and write the log, run.json and figure into `out_dir`.
+
+    With `wire` the controller's inputs and outputs pass through the chain's wire encodings
+    (`hil.wire_loop.WireModel`), as in a lockstep HIL run.
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     ctrl = build_controller(cfg, law, np.asarray(scenario.qr_des), scenario.gamma_des)
@@ -106,15 +112,22 @@ def simulate(
     plant.reset(scenario.initial_state())
     period = cfg.period
     n_sub = steps_per_period(period, plant.timestep)
-    n_steps = int(round(scenario.duration / period))
+    n_steps = round(scenario.duration / period)
     log_path = out / "log.csv"
     started = time.monotonic()
+    wire_model = WireModel() if wire else None
+    applied = np.zeros(10)
     with StateLogWriter(log_path) as log:
         for k in range(n_steps + 1):
             t = k * period
+            if wire_model is not None:
+                q_in, v_in = wire_model.sense(plant, applied)
+            else:
+                q_in, v_in = plant.q(), plant.qdot()
+            command = ctrl.update(t, period, q_in, v_in)
+            u = command.u if wire_model is None else wire_model.actuate(command.u)
             q, v = plant.q(), plant.qdot()
-            command = ctrl.update(t, period, q, v)
-            applied = plant.apply(command.u)
+            applied = plant.apply(u)
             log.write(t, q, v, plant.centre_of_mass()[:2], applied)
             if k == n_steps:
                 break
@@ -137,6 +150,7 @@ def simulate(
             "initial_roll": scenario.initial_roll,
             "initial_pitch": scenario.initial_pitch,
             "rate_hz": cfg.controller.rate_hz,
+            "wire": wire,
             "controller_saturations": int(ctrl.saturation_counts.sum()),
             "plant_saturations": plant.saturation.total,
             "rail_guard_steps": ctrl.rail_guard_counts.tolist(),

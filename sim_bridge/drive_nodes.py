@@ -140,7 +140,12 @@ class DriveNodes:
                 err |= NodeError.COMMAND_CLAMPED
             if self.estop.latched:
                 state = NodeState.ESTOP
-            elif cmd is not None and fresh and controller_alive and bool(cmd.enabled[list(idx)].all()):
+            elif (
+                cmd is not None
+                and fresh
+                and controller_alive
+                and bool(cmd.enabled[list(idx)].all())
+            ):
                 state = NodeState.OPERATIONAL
                 u[list(idx)] = cmd.u[list(idx)]
             elif self._states[node] == NodeState.OPERATIONAL:
@@ -167,7 +172,9 @@ class DriveNodes:
         counter = self._hb_counter
         self._hb_counter = (counter + 1) % 256
         return [
-            self.protocol.encode_heartbeat(node, self._states[node], counter, int(self._errors[node]))
+            self.protocol.encode_heartbeat(
+                node, self._states[node], counter, int(self._errors[node])
+            )
             for node in DRIVE_NODES
         ]
 

@@ -92,7 +92,7 @@ class ImuEmulator:
         if e.rate_noise > 0:
             omega = omega + self._rng.normal(scale=e.rate_noise, size=3)
         t = plant.time
-        self._queue.append((t + e.latency, ImuSample(int(round(t * 1000.0)), R, omega)))
+        self._queue.append((t + e.latency, ImuSample(round(t * 1000.0), R, omega)))
         self.samples += 1
 
     def due(self, time: float) -> list[ImuSample]:

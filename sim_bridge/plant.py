@@ -158,7 +158,7 @@ class MujocoPlant:
     def mass_matrix(self) -> Matrix:
         """MuJoCo's joint-space inertia (12, 12), in the paper's order."""
         mujoco.mj_fullM(self.model, self.data, self._M)
-        return self._M[np.ix_(self._vadr, self._vadr)].copy()
+        return np.array(self._M[np.ix_(self._vadr, self._vadr)], dtype=np.float64)
 
     def bias_forces(self) -> Vector:
         """C qdot + g as MuJoCo computes it (12,)."""
@@ -172,7 +172,7 @@ class MujocoPlant:
 
     def actuator_limits(self) -> Vector:
         """Symmetric limit of each actuator (10,) [N, N m]."""
-        return self._ctrl_hi.copy()
+        return np.array(self._ctrl_hi, dtype=np.float64)
 
     # ---- acting -----------------------------------------------------------------------
     def apply(self, u: Vector) -> Vector:

@@ -271,7 +271,9 @@ class PlantProcess:
         try:
             log.info(
                 "plant running: %s, %.0f Hz control, CAN %s, IMU -> %s",
-                self.s.mode, 1.0 / self.s.period, self._endpoint.label if self._endpoint else "?",
+                self.s.mode,
+                1.0 / self.s.period,
+                self._endpoint.label if self._endpoint else "?",
                 self.s.mavlink_url,
             )
             if self.s.mode == "lockstep":
@@ -282,7 +284,10 @@ class PlantProcess:
             self.close()
         log.info(
             "plant stopped at t = %.3f s: %d steps, %d resends, %d overruns, %d clamps",
-            self.plant.time, self.stats.steps, self.stats.resends, self.stats.overruns,
+            self.plant.time,
+            self.stats.steps,
+            self.stats.resends,
+            self.stats.overruns,
             self.plant.saturation.total,
         )
         return self.stats

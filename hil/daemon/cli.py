@@ -29,7 +29,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     """Add ``hil run``."""
     p = sub.add_parser("run", help="the controller daemon (systemd Type=notify service)")
     p.add_argument("--config", metavar="FILE", required=True, help="TOML configuration")
-    p.add_argument("--log-level", choices=("debug", "info", "warning", "error"),
-                   help="overrides logging.level")
+    p.add_argument(
+        "--log-level", choices=("debug", "info", "warning", "error"), help="overrides logging.level"
+    )
     p.add_argument("--no-telemetry", action="store_true", help="do not start zenoh telemetry")
     p.set_defaults(func=_cmd_run)

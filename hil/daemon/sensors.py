@@ -213,8 +213,13 @@ class SensorHub:
         while not self._stop.is_set():
             try:
                 endpoint = CanEndpoint.open(
-                    s.interface, s.channel, own_ids=own, stats=self.protocol.stats,
-                    bitrate=s.bitrate, fd=s.fd, **s.options,
+                    s.interface,
+                    s.channel,
+                    own_ids=own,
+                    stats=self.protocol.stats,
+                    bitrate=s.bitrate,
+                    fd=s.fd,
+                    **s.options,
                 )
             except BusError as exc:
                 self.can_waiting_reason = str(exc)

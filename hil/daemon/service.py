@@ -201,13 +201,16 @@ class ControllerService:
         self._stop.set()
 
     # ---- lifecycle hooks ----------------------------------------------------------
-    def _on_transition(
-        self, new: State, old: State, faults: tuple[str, ...], reason: str
-    ) -> None:
+    def _on_transition(self, new: State, old: State, faults: tuple[str, ...], reason: str) -> None:
         if self.telemetry is not None:
             self.telemetry.on_event(
-                LifecycleEvent(t=self._now_t(), state=new.value, previous=old.value,
-                               faults=faults, reason=reason)
+                LifecycleEvent(
+                    t=self._now_t(),
+                    state=new.value,
+                    previous=old.value,
+                    faults=faults,
+                    reason=reason,
+                )
             )
         self.notifier.status(self._status_line())
 
@@ -222,7 +225,7 @@ class ControllerService:
             return f"starting: {why}"
         if st.state == State.WAITING:
             return "waiting for sensors: " + ", ".join(st.faults)
-        return st.state.value
+        return str(st.state.value)
 
     def status(self) -> dict[str, Any]:
         """The current status (the telemetry queryable answers it)."""
@@ -280,12 +283,12 @@ class ControllerService:
             return State.STARTING, ()
         phi = view.imu.angles[:2] if view.imu is not None else None
         inputs = InputsView(
-            imu_age=None if view.imu is None else (
-                0.0 if sample_fresh else now - view.imu.received_monotonic
-            ),
-            feedback_age=None if view.feedback is None else (
-                0.0 if sample_fresh else now - view.feedback.t_newest
-            ),
+            imu_age=None
+            if view.imu is None
+            else (0.0 if sample_fresh else now - view.imu.received_monotonic),
+            feedback_age=None
+            if view.feedback is None
+            else (0.0 if sample_fresh else now - view.feedback.t_newest),
             node_ages={k: (None if t is None else now - t) for k, t in view.node_seen.items()},
             node_states=view.node_states,
             estop=view.estop,
@@ -403,8 +406,13 @@ class ControllerService:
         op = pending.op
         if op == "stop":
             self._estop_requested = True
-            self.hub.send([self.protocol.encode_estop(
-                Node.CONTROLLER, EstopAction.STOP, EstopReason.OPERATOR, self._next_estop())])
+            self.hub.send(
+                [
+                    self.protocol.encode_estop(
+                        Node.CONTROLLER, EstopAction.STOP, EstopReason.OPERATOR, self._next_estop()
+                    )
+                ]
+            )
             log.warning("operator stop: ESTOP sent, zero commands until resume")
             pending.reply(True, "stopped: zero commands until resume")
         elif op == "resume":
@@ -412,8 +420,13 @@ class ControllerService:
                 pending.reply(False, "not stopped")
                 return
             self._estop_requested = False
-            self.hub.send([self.protocol.encode_estop(
-                Node.CONTROLLER, EstopAction.CLEAR, EstopReason.OPERATOR, self._next_estop())])
+            self.hub.send(
+                [
+                    self.protocol.encode_estop(
+                        Node.CONTROLLER, EstopAction.CLEAR, EstopReason.OPERATOR, self._next_estop()
+                    )
+                ]
+            )
             log.warning("operator resume: ESTOP cleared")
             pending.reply(True, "resumed: actuating once the inputs are fresh")
         elif op == "set_targets":
@@ -428,9 +441,13 @@ class ControllerService:
             self.controller.set_targets(new)
             log.info(
                 "operator targets: gamma_des %.4f rad, qr_des %s, q_m* [%.4f, %.4f] m",
-                new.gamma_des, np.array2string(new.qr_des, precision=4), *new.qm_star,
+                new.gamma_des,
+                np.array2string(new.qr_des, precision=4),
+                *new.qm_star,
             )
-            pending.reply(True, f"targets set; q_m* = [{new.qm_star[0]:.4f}, {new.qm_star[1]:.4f}] m")
+            pending.reply(
+                True, f"targets set; q_m* = [{new.qm_star[0]:.4f}, {new.qm_star[1]:.4f}] m"
+            )
         else:
             pending.reply(False, f"unknown command {op!r}")
 
@@ -443,8 +460,12 @@ class ControllerService:
         """Run until stopped; returns the exit status (0 after a clean stop)."""
         log.info(
             "starting: law %s, %.0f Hz %s, CAN %s:%s, IMU %s",
-            self.controller.law.name, 1 / self.period, self.timing_mode,
-            self.cfg.can.interface, self.cfg.can.channel, self.cfg.mavlink.url,
+            self.controller.law.name,
+            1 / self.period,
+            self.timing_mode,
+            self.cfg.can.interface,
+            self.cfg.can.channel,
+            self.cfg.mavlink.url,
         )
         self.notifier.status("starting")
         self.hub.start()
@@ -492,7 +513,6 @@ class ControllerService:
 
     def _run_lockstep(self) -> None:
         """One command per plant sample; see the module docstring of sim_bridge.process."""
-        period = self.period
         resend_after = self.cfg.plant.lockstep_resend_s
         answered: int | None = None  # seq of the sample last answered
         imu_time_used = -math.inf  # stamp of the IMU sample last used [s]
@@ -567,10 +587,14 @@ class ControllerService:
                 self.telemetry.close()
             except Exception as exc:
                 log.error("telemetry close failed: %s", str(exc).splitlines()[0])
+        counters = {k: v for k, v in self.counters().items() if v}
         self.hub.stop()
         log.info(
             "stopped after %d cycles (%d overruns, %d deadline misses, %d lockstep resends)",
-            self.timing.cycles, self.timing.overruns, self.timing.deadline_misses,
+            self.timing.cycles,
+            self.timing.overruns,
+            self.timing.deadline_misses,
             self.timing.resends,
         )
+        log.info("counters: %s", " ".join(f"{k}={v}" for k, v in sorted(counters.items())))
         self.notifier.close()

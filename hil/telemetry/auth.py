@@ -134,8 +134,10 @@ class ReplayGuard:
         if not NONCE_MIN <= len(nonce) <= NONCE_MAX:
             return f"nonce must have {NONCE_MIN} to {NONCE_MAX} characters, got {len(nonce)}"
         if not math.isfinite(timestamp) or abs(now - timestamp) > self.max_skew_s:
-            return (f"timestamp {timestamp:.3f} is {now - timestamp:+.3f} s from the daemon's "
-                    f"clock (allowed +-{self.max_skew_s:g} s; clocks in sync?)")
+            return (
+                f"timestamp {timestamp:.3f} is {now - timestamp:+.3f} s from the daemon's "
+                f"clock (allowed +-{self.max_skew_s:g} s; clocks in sync?)"
+            )
         if nonce in self._seen:
             return "nonce seen before: a replayed request"
         self._seen[nonce] = now
@@ -150,4 +152,3 @@ class ReplayGuard:
             if seen_at >= horizon:
                 break
             del self._seen[nonce]
-

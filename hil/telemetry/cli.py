@@ -36,8 +36,12 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser("telemetry", help="live view of a running daemon's telemetry (zenoh)")
     _add_zenoh(p)
     p.add_argument("--once", action="store_true", help="print one view and exit")
-    p.add_argument("--timeout", type=float, default=5.0,
-                   help="give up when nothing arrives within this many seconds (5)")
+    p.add_argument(
+        "--timeout",
+        type=float,
+        default=5.0,
+        help="give up when nothing arrives within this many seconds (5)",
+    )
     p.add_argument("--duration", type=float, help="stop after this many seconds")
     p.set_defaults(func=_cmd_telemetry)
 
@@ -45,12 +49,18 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     _add_zenoh(p)
     p.add_argument("--out", metavar="FILE", help="MCAP file to write")
     p.add_argument("--csv", metavar="FILE", help="also export the states as log.csv columns")
-    p.add_argument("--export", metavar="MCAP",
-                   help="no recording: export an existing MCAP recording to --csv")
-    p.add_argument("--duration", type=float, help="stop after this many seconds "
-                   "(default: on Ctrl-C / SIGTERM)")
-    p.add_argument("--timeout", type=float, default=10.0,
-                   help="give up when nothing arrives within this many seconds (10)")
+    p.add_argument(
+        "--export", metavar="MCAP", help="no recording: export an existing MCAP recording to --csv"
+    )
+    p.add_argument(
+        "--duration", type=float, help="stop after this many seconds (default: on Ctrl-C / SIGTERM)"
+    )
+    p.add_argument(
+        "--timeout",
+        type=float,
+        default=10.0,
+        help="give up when nothing arrives within this many seconds (10)",
+    )
     p.set_defaults(func=_cmd_record)
 
     p = sub.add_parser("plot", help="paper-style figure of a recording (MCAP or CSV)")
@@ -59,8 +69,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--title", help="figure title (default: platform and law)")
     p.set_defaults(func=_cmd_plot)
 
-    p = sub.add_parser("command", help="send a signed command to a daemon "
-                       "(needs telemetry.commands_enabled)")
+    p = sub.add_parser(
+        "command", help="send a signed command to a daemon (needs telemetry.commands_enabled)"
+    )
     ops = p.add_subparsers(dest="op", required=True, parser_class=type(p))
     st = ops.add_parser("set-targets", help="new arm and/or yaw targets")
     st.add_argument("--qr-des", help="arm targets q1,..,q7 [rad]; pi/4 style allowed")
@@ -69,21 +80,36 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     resume = ops.add_parser("resume", help="clear an operator stop")
     for q in (st, stop, resume):
         _add_zenoh(q)
-        q.add_argument("--secret-file", metavar="FILE",
-                       help=f"file holding the shared secret (default: ${SECRET_ENV})")
-        q.add_argument("--timeout", type=float, default=3.0,
-                       help="how long to wait for the answer (3 s)")
+        q.add_argument(
+            "--secret-file",
+            metavar="FILE",
+            help=f"file holding the shared secret (default: ${SECRET_ENV})",
+        )
+        q.add_argument(
+            "--timeout", type=float, default=3.0, help="how long to wait for the answer (3 s)"
+        )
         q.set_defaults(func=_cmd_command)
 
 
 def _add_zenoh(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--connect", action="append", metavar="ENDPOINT",
-                   help=f"zenoh endpoint of the daemon or a router (default {DEFAULT_ENDPOINT});"
-                   " repeatable")
-    p.add_argument("--id", default=DEFAULT_PLATFORM, metavar="PLATFORM",
-                   help=f"platform id (default {DEFAULT_PLATFORM})")
-    p.add_argument("--mode", choices=("peer", "client"), default="peer",
-                   help="zenoh mode of this tool (peer; client for a router)")
+    p.add_argument(
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
+        help=f"zenoh endpoint of the daemon or a router (default {DEFAULT_ENDPOINT}); repeatable",
+    )
+    p.add_argument(
+        "--id",
+        default=DEFAULT_PLATFORM,
+        metavar="PLATFORM",
+        help=f"platform id (default {DEFAULT_PLATFORM})",
+    )
+    p.add_argument(
+        "--mode",
+        choices=("peer", "client"),
+        default="peer",
+        help="zenoh mode of this tool (peer; client for a router)",
+    )
 
 
 # ---- shared helpers ------------------------------------------------------------------------
@@ -143,8 +169,10 @@ def _stop_on_signals() -> Iterator[threading.Event]:
 
 
 def _no_data(what: str, platform: str, source: str, timeout: float) -> str:
-    return (f"no {what} from platform {platform!r} via {source} within {timeout:g} s "
-            "(is the daemon running with [telemetry] enabled, and the platform id right?)")
+    return (
+        f"no {what} from platform {platform!r} via {source} within {timeout:g} s "
+        "(is the daemon running with [telemetry] enabled, and the platform id right?)"
+    )
 
 
 # ---- hil telemetry ---------------------------------------------------------------------------
@@ -186,8 +214,10 @@ def _cmd_telemetry(args: argparse.Namespace) -> int:
                     except SchemaError as exc:
                         invalid += 1
                         if invalid == 1:
-                            print(f"hil telemetry: skipping an invalid payload: {exc}",
-                                  file=sys.stderr)
+                            print(
+                                f"hil telemetry: skipping an invalid payload: {exc}",
+                                file=sys.stderr,
+                            )
                         continue
                     view.update(msg, now)
                     if not tty and not args.once and msg["schema"] == LIFECYCLE:
@@ -195,9 +225,10 @@ def _cmd_telemetry(args: argparse.Namespace) -> int:
                 if args.once and STATE in view.latest and first_state is None:
                     first_state = now
                 if args.once and (
-                        (STATE in view.latest and TIMING in view.latest)
-                        or (first_state is not None and now - first_state > _ONCE_WAIT_S)
-                        or (view.any and now - start > args.timeout)):
+                    (STATE in view.latest and TIMING in view.latest)
+                    or (first_state is not None and now - first_state > _ONCE_WAIT_S)
+                    or (view.any and now - start > args.timeout)
+                ):
                     print("\n".join(view.render(now)))
                     return 0
                 if not view.any and now - start > args.timeout:
@@ -233,8 +264,9 @@ class _Counter:
         if not final and now < self._next:
             return
         self._next = now + (0.5 if self._tty else 5.0)
-        text = (f"record: {elapsed:6.1f} s, " + ", ".join(
-            f"{n} {name.split('.')[-1]}" for name, n in counts.items()))
+        text = f"record: {elapsed:6.1f} s, " + ", ".join(
+            f"{n} {name.split('.')[-1]}" for name, n in counts.items()
+        )
         if self._tty:
             sys.stderr.write("\r" + text + ("\n" if final else ""))
         else:
@@ -311,8 +343,7 @@ def _record(args: argparse.Namespace, out: Path) -> int:
                 except SchemaError as exc:
                     invalid += 1
                     if invalid == 1:
-                        print(f"hil record: skipping an invalid payload: {exc}",
-                              file=sys.stderr)
+                        print(f"hil record: skipping an invalid payload: {exc}", file=sys.stderr)
                 progress(elapsed, rec.counts)
             _zcall(sub.undeclare)
             # what arrived before the stop still goes in
@@ -400,8 +431,7 @@ def _cmd_command(args: argparse.Namespace) -> int:
             gamma_des = parse_angle(args.gamma_des, "--gamma-des")
     session, _ = _open(args)
     try:
-        outcome = CommandClient(session, args.id, secret, args.timeout).send(
-            op, qr_des, gamma_des)
+        outcome = CommandClient(session, args.id, secret, args.timeout).send(op, qr_des, gamma_des)
     finally:
         _close(session)
     note = "" if outcome.authenticated else "  [answer not authenticated: wrong secret?]"

@@ -40,8 +40,9 @@ def subscribe(session: zenoh.Session, keys: Keys, sink: Sink) -> zenoh.Subscribe
     return session.declare_subscriber(keys.streams, callback)
 
 
-def query(session: zenoh.Session, key: str, expected: str,
-          timeout_s: float = 2.0) -> dict[str, Any] | None:
+def query(
+    session: zenoh.Session, key: str, expected: str, timeout_s: float = 2.0
+) -> dict[str, Any] | None:
     """Ask a queryable once; the first valid answer, or None when nothing valid came.
 
     Parameters
@@ -174,8 +175,12 @@ def send_command(
     deadline = time.monotonic() + timeout_s
     while True:
         remaining = deadline - time.monotonic()
-        replies = session.get(keys.command, payload=payload, timeout=max(remaining, 0.05),
-                              encoding=zenoh.Encoding(MESSAGES[SIGNED].zenoh_encoding))
+        replies = session.get(
+            keys.command,
+            payload=payload,
+            timeout=max(remaining, 0.05),
+            encoding=zenoh.Encoding(MESSAGES[SIGNED].zenoh_encoding),
+        )
         answered = False
         for reply in replies:
             answered = True
@@ -209,7 +214,7 @@ def send_command(
 
 
 class CommandClient:
-    """Sends ``set_targets``, ``stop`` and ``resume`` to one platform, signed with the shared secret.
+    """Sends ``set_targets``, ``stop``, ``resume`` to one platform, signed with the secret.
 
     Parameters
     ----------
@@ -223,22 +228,31 @@ class CommandClient:
         How long each request waits for its answer [s].
     """
 
-    def __init__(self, session: zenoh.Session, platform_id: str, secret: str,
-                 timeout_s: float = 3.0) -> None:
+    def __init__(
+        self, session: zenoh.Session, platform_id: str, secret: str, timeout_s: float = 3.0
+    ) -> None:
         self.session = session
         self.keys = Keys(platform_id)
         self.secret = secret
         self.timeout_s = timeout_s
 
-    def send(self, op: str, qr_des: Sequence[float] | None = None,
-             gamma_des: float | None = None) -> CommandOutcome:
+    def send(
+        self, op: str, qr_des: Sequence[float] | None = None, gamma_des: float | None = None
+    ) -> CommandOutcome:
         """Sign and send one request; the daemon's answer."""
         fields = command_fields(self.keys.platform_id, op, qr_des=qr_des, gamma_des=gamma_des)
-        return send_command(self.session, self.keys, command_payload(self.secret, fields),
-                            self.secret, fields["nonce"], self.timeout_s)
+        return send_command(
+            self.session,
+            self.keys,
+            command_payload(self.secret, fields),
+            self.secret,
+            fields["nonce"],
+            self.timeout_s,
+        )
 
-    def set_targets(self, qr_des: Sequence[float] | None = None,
-                    gamma_des: float | None = None) -> CommandOutcome:
+    def set_targets(
+        self, qr_des: Sequence[float] | None = None, gamma_des: float | None = None
+    ) -> CommandOutcome:
         """Ask for new arm targets [rad] and/or yaw target [rad]."""
         return self.send("set_targets", qr_des, gamma_des)
 
@@ -249,4 +263,3 @@ class CommandClient:
     def resume(self) -> CommandOutcome:
         """Clear an operator stop."""
         return self.send("resume")
-

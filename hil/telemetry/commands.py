@@ -145,8 +145,10 @@ class PendingCommand:
         return True
 
     def __repr__(self) -> str:
-        return (f"PendingCommand(op={self.op!r}, qr_des={self.qr_des!r}, "
-                f"gamma_des={self.gamma_des!r}, nonce={self.nonce!r})")
+        return (
+            f"PendingCommand(op={self.op!r}, qr_des={self.qr_des!r}, "
+            f"gamma_des={self.gamma_des!r}, nonce={self.nonce!r})"
+        )
 
 
 class CommandGate:
@@ -213,15 +215,23 @@ class CommandGate:
             return Rejection("malformed", str(exc))
         nonce, op = body["nonce"], body["op"]
         if body["platform"] != self.platform_id:
-            return Rejection("invalid", f"request is for platform {body['platform']!r}, this is "
-                             f"{self.platform_id!r}", nonce, op)
+            return Rejection(
+                "invalid",
+                f"request is for platform {body['platform']!r}, this is {self.platform_id!r}",
+                nonce,
+                op,
+            )
         stale = self.replay.check(nonce, body["timestamp"], self._wall())
         if stale is not None:
             return Rejection("replayed", stale, nonce, op)
         now = self._mono()
         if now - self._last_admitted < self.min_interval_s:
-            return Rejection("rate_limited", f"too fast: at most one command every "
-                             f"{self.min_interval_s:g} s", nonce, op)
+            return Rejection(
+                "rate_limited",
+                f"too fast: at most one command every {self.min_interval_s:g} s",
+                nonce,
+                op,
+            )
         self._last_admitted = now
         problem = self._check_op(body)
         if problem is not None:
@@ -252,8 +262,7 @@ class CommandGate:
                 if not math.isfinite(v):
                     return f"qr_des[{i}] = {v} is not finite"
                 if abs(v) > lim:
-                    return (f"qr_des[{i}] = {v:g} rad is outside the joint limit "
-                            f"+-{lim:.4f} rad")
+                    return f"qr_des[{i}] = {v:g} rad is outside the joint limit +-{lim:.4f} rad"
         if isinstance(gamma, float):
             if not math.isfinite(gamma):
                 return f"gamma_des = {gamma} is not finite"

@@ -16,8 +16,10 @@ _FORBIDDEN = set("/*$?# ")
 def check_platform_id(platform_id: str) -> str:
     """Return `platform_id` if it is one plain key chunk, else raise `TelemetryError`."""
     if not platform_id or any(ch in _FORBIDDEN for ch in platform_id):
-        raise TelemetryError(f"platform id {platform_id!r} is not a plain key chunk "
-                             "(no '/', '*', '$', '?', '#' or spaces)")
+        raise TelemetryError(
+            f"platform id {platform_id!r} is not a plain key chunk "
+            "(no '/', '*', '$', '?', '#' or spaces)"
+        )
     return platform_id
 
 

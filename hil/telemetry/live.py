@@ -27,8 +27,9 @@ def _ms(v: Any) -> str:
 def event_line(ev: dict[str, Any]) -> str:
     """One line for a ``hil.lifecycle`` payload."""
     faults = ", ".join(ev["faults"]) or "none"
-    return (f"t={ev['t']:.3f} s  {ev['previous']} -> {ev['state']}  faults: {faults}  "
-            f"({ev['reason']})")
+    return (
+        f"t={ev['t']:.3f} s  {ev['previous']} -> {ev['state']}  faults: {faults}  ({ev['reason']})"
+    )
 
 
 class LiveView:
@@ -82,28 +83,36 @@ class LiveView:
             faults = ", ".join(head["faults"]) or "none"
             parts.append(f"{head['state']} law={head['law'] or '-'} faults={faults}")
         if st is not None:
-            parts.append(f"t={st['t']:.3f}s cycle={st['cycle']} phi=[{_vec(st['phi'])}] rad "
-                         f"xc=[{_vec(st['xc'])}] m")
+            parts.append(
+                f"t={st['t']:.3f}s cycle={st['cycle']} phi=[{_vec(st['phi'])}] rad "
+                f"xc=[{_vec(st['xc'])}] m"
+            )
         tm = self.latest.get(TIMING)
         if tm is not None:
-            parts.append(f"period={_ms(tm['period_mean'])}ms(max {_ms(tm['period_max'])}) "
-                         f"overruns={tm['overruns']} misses={tm['deadline_misses']} "
-                         f"drops={tm['drops']}")
+            parts.append(
+                f"period={_ms(tm['period_mean'])}ms(max {_ms(tm['period_max'])}) "
+                f"overruns={tm['overruns']} misses={tm['deadline_misses']} "
+                f"drops={tm['drops']}"
+            )
         return " ".join(parts)
 
     def render(self, now: float, stale_after_s: float = 2.0) -> list[str]:
         """The full view, one string per line, at monotonic time `now` [s]."""
         age = now - self.last_receive
-        fresh = "no data yet" if math.isnan(age) else (
-            f"last message {age:.1f} s ago" + ("  (STALE)" if age > stale_after_s else ""))
+        fresh = (
+            "no data yet"
+            if math.isnan(age)
+            else (f"last message {age:.1f} s ago" + ("  (STALE)" if age > stale_after_s else ""))
+        )
         lines = [f"hil telemetry: {self.platform_id} via {self.source}   {fresh}", ""]
         st = self.latest.get(STATE)
         status = self.latest.get(STATUS)
         head = st or status
         if head is not None:
             faults = ", ".join(head["faults"]) or "none"
-            lines.append(f"state   {head['state']:<20} law {head['law'] or '-':<10} "
-                         f"faults: {faults}")
+            lines.append(
+                f"state   {head['state']:<20} law {head['law'] or '-':<10} faults: {faults}"
+            )
         if st is not None:
             q, qd = st["q"], st["qdot"]
             lines += [
@@ -130,12 +139,16 @@ class LiveView:
             ]
         if status is not None:
             counters = ", ".join(f"{k}={v}" for k, v in sorted(status["counters"].items()))
-            lines.append(f"status  uptime {status['uptime']:.0f} s  commands "
-                         f"{'on' if status['commands_enabled'] else 'off'}  "
-                         f"counters: {counters or '-'}")
-        lines.append(f"stream  {self.received[STATE]} state, {self.received[TIMING]} timing, "
-                     f"{self.received[STATUS]} status, {self.received[LIFECYCLE]} lifecycle "
-                     f"messages; {self.gaps} lost on the way")
+            lines.append(
+                f"status  uptime {status['uptime']:.0f} s  commands "
+                f"{'on' if status['commands_enabled'] else 'off'}  "
+                f"counters: {counters or '-'}"
+            )
+        lines.append(
+            f"stream  {self.received[STATE]} state, {self.received[TIMING]} timing, "
+            f"{self.received[STATUS]} status, {self.received[LIFECYCLE]} lifecycle "
+            f"messages; {self.gaps} lost on the way"
+        )
         if self.events:
             lines.append("events")
             lines += [f"  {event_line(ev)}" for ev in self.events]

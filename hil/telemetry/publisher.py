@@ -192,9 +192,15 @@ class TelemetryService:
         self._poll = poll_interval_s
         self._command_timeout = command_timeout_s
         self._gate = (
-            CommandGate(cfg.platform_id, cfg.command_secret, cfg.command_rate_limit_hz,
-                        _joint_limits(config), max_skew_s=command_max_skew_s)
-            if cfg.commands_enabled else None
+            CommandGate(
+                cfg.platform_id,
+                cfg.command_secret,
+                cfg.command_rate_limit_hz,
+                _joint_limits(config),
+                max_skew_s=command_max_skew_s,
+            )
+            if cfg.commands_enabled
+            else None
         )
         # ---- shared with the loop (appends and pops only) ----
         self._active = False
@@ -202,7 +208,8 @@ class TelemetryService:
         self._event_seq = 0
         self._cycles: deque[tuple[int, float, CycleSnapshot]] = deque(maxlen=cfg.queue_size)
         self._events: deque[tuple[int, float, LifecycleEvent]] = deque(
-            maxlen=max(cfg.queue_size, _MIN_EVENT_QUEUE))
+            maxlen=max(cfg.queue_size, _MIN_EVENT_QUEUE)
+        )
         self._commands: deque[PendingCommand] = deque(maxlen=_COMMAND_QUEUE)
         self._replies: deque[PendingCommand] = deque()
         # ---- shared with zenoh's callback threads (appends only) ----
@@ -347,11 +354,17 @@ class TelemetryService:
         cc, prio = zenoh.CongestionControl, zenoh.Priority
         for topic, name in (("state", STATE), ("timing", TIMING), ("status", STATUS)):
             self._publishers[topic] = session.declare_publisher(
-                self.keys.key(topic), encoding=zenoh.Encoding(MESSAGES[name].zenoh_encoding),
-                congestion_control=cc.DROP, priority=prio.DATA)
+                self.keys.key(topic),
+                encoding=zenoh.Encoding(MESSAGES[name].zenoh_encoding),
+                congestion_control=cc.DROP,
+                priority=prio.DATA,
+            )
         self._publishers["lifecycle"] = session.declare_publisher(
-            self.keys.lifecycle, encoding=zenoh.Encoding(MESSAGES[LIFECYCLE].zenoh_encoding),
-            congestion_control=cc.BLOCK, priority=prio.INTERACTIVE_HIGH)
+            self.keys.lifecycle,
+            encoding=zenoh.Encoding(MESSAGES[LIFECYCLE].zenoh_encoding),
+            congestion_control=cc.BLOCK,
+            priority=prio.INTERACTIVE_HIGH,
+        )
         served = [("status", self.keys.status), ("config", self.keys.config)]
         if self._gate is not None:
             served.append(("command", self.keys.command))
@@ -387,8 +400,11 @@ class TelemetryService:
         self._guard(self._publish_timing, now)
         self._guard(self._publish_status, now)
         for o in self._outstanding:
-            reason = ("the daemon is shutting down (not applied)" if o.pending.claim() else
-                      "the daemon is shutting down before the loop answered (outcome unknown)")
+            reason = (
+                "the daemon is shutting down (not applied)"
+                if o.pending.claim()
+                else "the daemon is shutting down before the loop answered (outcome unknown)"
+            )
             try:
                 self._reply(o.query, o.pending.nonce, o.pending.op, False, "unavailable", reason)
             except Exception:
@@ -504,13 +520,26 @@ class TelemetryService:
             try:
                 if kind == "status":
                     payload = encode(STATUS, self._status_fields())
-                    query.reply(self.keys.status, payload,
-                                encoding=zenoh.Encoding(MESSAGES[STATUS].zenoh_encoding))
+                    query.reply(
+                        self.keys.status,
+                        payload,
+                        encoding=zenoh.Encoding(MESSAGES[STATUS].zenoh_encoding),
+                    )
                 elif kind == "config":
-                    payload = encode(CONFIG, {"platform": self.keys.platform_id, "seq": 0,
-                                              "wall_time": time.time(), "config": self._config})
-                    query.reply(self.keys.config, payload,
-                                encoding=zenoh.Encoding(MESSAGES[CONFIG].zenoh_encoding))
+                    payload = encode(
+                        CONFIG,
+                        {
+                            "platform": self.keys.platform_id,
+                            "seq": 0,
+                            "wall_time": time.time(),
+                            "config": self._config,
+                        },
+                    )
+                    query.reply(
+                        self.keys.config,
+                        payload,
+                        encoding=zenoh.Encoding(MESSAGES[CONFIG].zenoh_encoding),
+                    )
                 else:
                     self._command(query, now)
                     continue  # the command's query is answered later (or already dropped)
@@ -531,16 +560,29 @@ class TelemetryService:
         self._outstanding.append(_Outstanding(pending, query, now + self._command_timeout))
         self._commands.append(pending)
 
-    def _reply(self, query: zenoh.Query, nonce: str, op: str, accepted: bool, code: str,
-               reason: str) -> None:
+    def _reply(
+        self, query: zenoh.Query, nonce: str, op: str, accepted: bool, code: str, reason: str
+    ) -> None:
         assert self._gate is not None
         try:
-            payload = seal(self._gate.secret, COMMAND_REPLY, {
-                "platform": self.keys.platform_id, "wall_time": time.time(), "nonce": nonce,
-                "op": op, "accepted": accepted, "code": code, "reason": reason,
-            })
-            query.reply(self.keys.command, payload,
-                        encoding=zenoh.Encoding(MESSAGES[COMMAND_REPLY].zenoh_encoding))
+            payload = seal(
+                self._gate.secret,
+                COMMAND_REPLY,
+                {
+                    "platform": self.keys.platform_id,
+                    "wall_time": time.time(),
+                    "nonce": nonce,
+                    "op": op,
+                    "accepted": accepted,
+                    "code": code,
+                    "reason": reason,
+                },
+            )
+            query.reply(
+                self.keys.command,
+                payload,
+                encoding=zenoh.Encoding(MESSAGES[COMMAND_REPLY].zenoh_encoding),
+            )
         finally:
             zcall(query.drop)
 
@@ -552,8 +594,14 @@ class TelemetryService:
                 if o.pending is pending:
                     del self._outstanding[i]
                     accepted, reason = pending.outcome or (False, "")
-                    self._reply(o.query, pending.nonce, pending.op, accepted,
-                                "accepted" if accepted else "rejected", reason)
+                    self._reply(
+                        o.query,
+                        pending.nonce,
+                        pending.op,
+                        accepted,
+                        "accepted" if accepted else "rejected",
+                        reason,
+                    )
                     break
 
     def _expire_commands(self, now: float) -> None:
@@ -563,10 +611,14 @@ class TelemetryService:
                 keep.append(o)
                 continue
             if o.pending.claim():
-                reason = (f"timeout: the control loop did not take the command within "
-                          f"{self._command_timeout:g} s (not applied)")
+                reason = (
+                    f"timeout: the control loop did not take the command within "
+                    f"{self._command_timeout:g} s (not applied)"
+                )
             else:
-                reason = (f"timeout: the control loop took the command but did not answer "
-                          f"within {self._command_timeout:g} s (outcome unknown)")
+                reason = (
+                    f"timeout: the control loop took the command but did not answer "
+                    f"within {self._command_timeout:g} s (outcome unknown)"
+                )
             self._reply(o.query, o.pending.nonce, o.pending.op, False, "timeout", reason)
         self._outstanding = keep

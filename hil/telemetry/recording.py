@@ -72,8 +72,9 @@ class McapRecorder:
         More ``hil.recording`` entries (e.g. the endpoints).
     """
 
-    def __init__(self, path: str | Path, platform_id: str,
-                 metadata: Mapping[str, str] | None = None) -> None:
+    def __init__(
+        self, path: str | Path, platform_id: str, metadata: Mapping[str, str] | None = None
+    ) -> None:
         self.path = Path(path)
         self.platform_id = platform_id
         try:
@@ -87,9 +88,14 @@ class McapRecorder:
         self._schemas: dict[str, int] = {}
         self.counts: dict[str, int] = {name: 0 for name in RECORDED}
         self._closed = False
-        self._writer.add_metadata("hil.recording", {
-            "platform": platform_id, "schema_version": str(SCHEMA_VERSION),
-            **dict(metadata or {})})
+        self._writer.add_metadata(
+            "hil.recording",
+            {
+                "platform": platform_id,
+                "schema_version": str(SCHEMA_VERSION),
+                **dict(metadata or {}),
+            },
+        )
 
     def add_config(self, config: Mapping[str, Any]) -> None:
         """Store the daemon's active configuration (``hil.config`` payload's ``config``)."""
@@ -101,11 +107,12 @@ class McapRecorder:
             sid = self._schemas.get(name)
             if sid is None:
                 sid = self._writer.register_schema(
-                    name=name, encoding="jsonschema",
-                    data=json.dumps(json_schema(name)).encode("utf-8"))
+                    name=name,
+                    encoding="jsonschema",
+                    data=json.dumps(json_schema(name)).encode("utf-8"),
+                )
                 self._schemas[name] = sid
-            ch = self._writer.register_channel(topic=topic, message_encoding="json",
-                                               schema_id=sid)
+            ch = self._writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
             self._channels[topic] = ch
         return ch
 
@@ -125,8 +132,9 @@ class McapRecorder:
         if name not in self.counts:
             return
         wall = msg.get("wall_time")
-        publish_ns = (int(wall * 1e9) if isinstance(wall, float) and math.isfinite(wall)
-                      else log_time_ns)
+        publish_ns = (
+            int(wall * 1e9) if isinstance(wall, float) and math.isfinite(wall) else log_time_ns
+        )
         seq = msg.get("seq", 0)
         self._writer.add_message(
             channel_id=self._channel(topic, name),

@@ -129,10 +129,20 @@ def _header() -> tuple[Field, ...]:
     return (
         *_id_fields(),
         Field("platform", "str", "-", "Platform id (`telemetry.platform_id`)."),
-        Field("seq", "int", "-", "Per-topic message counter of the publisher, from 0; a gap "
-              "means messages were lost on the way (decimation does not make gaps)."),
-        Field("wall_time", "float", "s", "UNIX time when the daemon produced the data "
-              "(the cycle was handed over, the event happened, the status was built)."),
+        Field(
+            "seq",
+            "int",
+            "-",
+            "Per-topic message counter of the publisher, from 0; a gap "
+            "means messages were lost on the way (decimation does not make gaps).",
+        ),
+        Field(
+            "wall_time",
+            "float",
+            "s",
+            "UNIX time when the daemon produced the data "
+            "(the cycle was handed over, the event happened, the status was built).",
+        ),
     )
 
 
@@ -144,8 +154,13 @@ def _latest_cycle() -> tuple[Field, ...]:
 
 
 def _drops() -> Field:
-    return Field("drops", "int", "-", "Cycles the telemetry queue dropped (oldest first) "
-                 "because the publisher thread fell behind (cumulative).")
+    return Field(
+        "drops",
+        "int",
+        "-",
+        "Cycles the telemetry queue dropped (oldest first) "
+        "because the publisher thread fell behind (cumulative).",
+    )
 
 
 def _event_drops() -> Field:
@@ -156,39 +171,78 @@ _Q_ORDER = "[alpha, beta, gamma, qm_x, qm_y, q1..q7]"
 _Y_ORDER = "[gamma, qm_x, qm_y, q1..q7]"
 
 STATE_MSG = Message(
-    STATE, "state", "every control cycle, decimated to `state_rate_hz` (controller time)",
+    STATE,
+    "state",
+    "every control cycle, decimated to `state_rate_hz` (controller time)",
     "The measured state, the targets, the reference accelerations and the commands of one "
     "control cycle.",
     (
         *_header(),
-        Field("t", "float", "s", "Controller time: seconds since the loop started (real "
-              "time), or the plant's simulated time in lockstep."),
+        Field(
+            "t",
+            "float",
+            "s",
+            "Controller time: seconds since the loop started (real "
+            "time), or the plant's simulated time in lockstep.",
+        ),
         Field("cycle", "int", "-", "Loop iteration counter."),
-        Field("state", "str", "-", "Lifecycle state: starting, waiting_for_sensors, running, "
-              "fault, stopping."),
+        Field(
+            "state",
+            "str",
+            "-",
+            "Lifecycle state: starting, waiting_for_sensors, running, fault, stopping.",
+        ),
         Field("law", "str", "-", "Active mass law (pfl, com-only, pfl-pd, proposed)."),
-        Field("q", "float[]", "rad, m", f"Measured generalized coordinates {_Q_ORDER}: "
-              "platform roll/pitch/yaw [rad], mass positions [m], arm joints [rad].", 12),
+        Field(
+            "q",
+            "float[]",
+            "rad, m",
+            f"Measured generalized coordinates {_Q_ORDER}: "
+            "platform roll/pitch/yaw [rad], mass positions [m], arm joints [rad].",
+            12,
+        ),
         Field("qdot", "float[]", "rad/s, m/s", f"Their rates, same order {_Q_ORDER}.", 12),
-        Field("xc", "float[]", "m", "World x-y centre of mass relative to the suspension "
-              "point [x_c, y_c].", 2),
+        Field(
+            "xc",
+            "float[]",
+            "m",
+            "World x-y centre of mass relative to the suspension point [x_c, y_c].",
+            2,
+        ),
         Field("xc_dot", "float[]", "m/s", "Its rate.", 2),
         Field("phi", "float[]", "rad", "Platform tilt [alpha, beta] (q[0:2]).", 2),
         Field("phi_dot", "float[]", "rad/s", "Its rate (qdot[0:2]).", 2),
         Field("gamma_des", "float", "rad", "Yaw target."),
         Field("qr_des", "float[]", "rad", "Arm joint targets [q1..q7].", 7),
-        Field("qm_star", "float[]", "m", "Balancing mass position q_m* [qm_x, qm_y] the law "
-              "drives the masses to.", 2),
-        Field("y_ddot_ref", "float[]", "rad/s^2, m/s^2", "Reference accelerations of the "
-              f"actuated coordinates {_Y_ORDER}.", 10),
-        Field("u", "float[]", "N m, N", "Command sent [tau_yaw N m, f_mx N, f_my N, "
-              "tau_1..7 N m]; zeros when not actuating.", 10),
+        Field(
+            "qm_star",
+            "float[]",
+            "m",
+            "Balancing mass position q_m* [qm_x, qm_y] the law drives the masses to.",
+            2,
+        ),
+        Field(
+            "y_ddot_ref",
+            "float[]",
+            "rad/s^2, m/s^2",
+            f"Reference accelerations of the actuated coordinates {_Y_ORDER}.",
+            10,
+        ),
+        Field(
+            "u",
+            "float[]",
+            "N m, N",
+            "Command sent [tau_yaw N m, f_mx N, f_my N, tau_1..7 N m]; zeros when not actuating.",
+            10,
+        ),
         Field("faults", "str[]", "-", "Active fault names (empty when healthy)."),
     ),
 )
 
 TIMING_MSG = Message(
-    TIMING, "timing", "every 1/`timing_rate_hz` seconds (wall time)",
+    TIMING,
+    "timing",
+    "every 1/`timing_rate_hz` seconds (wall time)",
     "Loop period statistics over the last interval, from every cycle telemetry saw (cycles "
     "the queue dropped are missing from the statistics and counted in `drops`).",
     (
@@ -196,21 +250,30 @@ TIMING_MSG = Message(
         *_latest_cycle(),
         Field("interval", "float", "s", "Wall time covered by these statistics."),
         Field("cycles", "int", "-", "Cycles seen in the interval."),
-        Field("period_nominal", "float", "s", "Configured period 1/controller.rate_hz (NaN "
-              "when unknown)."),
+        Field(
+            "period_nominal",
+            "float",
+            "s",
+            "Configured period 1/controller.rate_hz (NaN when unknown).",
+        ),
         Field("period_min", "float", "s", "Shortest measured period (NaN when no cycle)."),
         Field("period_mean", "float", "s", "Mean measured period (NaN when no cycle)."),
         Field("period_max", "float", "s", "Longest measured period (NaN when no cycle)."),
-        Field("period_std", "float", "s", "Standard deviation of the period (NaN when no "
-              "cycle)."),
-        Field("compute_mean", "float", "s", "Mean time of read + update + write (NaN when no "
-              "cycle)."),
+        Field("period_std", "float", "s", "Standard deviation of the period (NaN when no cycle)."),
+        Field(
+            "compute_mean", "float", "s", "Mean time of read + update + write (NaN when no cycle)."
+        ),
         Field("compute_max", "float", "s", "Longest read + update + write (NaN when no cycle)."),
-        Field("overruns", "int", "-", "Cycles whose work took longer than the period "
-              "(cumulative)."),
+        Field(
+            "overruns", "int", "-", "Cycles whose work took longer than the period (cumulative)."
+        ),
         Field("overruns_new", "int", "-", "Overruns during this interval."),
-        Field("deadline_misses", "int", "-", "Cycles that started later than one period after "
-              "their deadline (cumulative)."),
+        Field(
+            "deadline_misses",
+            "int",
+            "-",
+            "Cycles that started later than one period after their deadline (cumulative).",
+        ),
         Field("deadline_misses_new", "int", "-", "Deadline misses during this interval."),
         _drops(),
         Field("drops_new", "int", "-", "Drops during this interval."),
@@ -219,7 +282,9 @@ TIMING_MSG = Message(
 )
 
 LIFECYCLE_MSG = Message(
-    LIFECYCLE, "lifecycle", "on every change of lifecycle state or faults, never decimated",
+    LIFECYCLE,
+    "lifecycle",
+    "on every change of lifecycle state or faults, never decimated",
     "A change of lifecycle state or of the active faults.",
     (
         *_header(),
@@ -232,7 +297,9 @@ LIFECYCLE_MSG = Message(
 )
 
 STATUS_MSG = Message(
-    STATUS, "status", "every 1/`status_rate_hz` seconds, and as the answer of the queryable "
+    STATUS,
+    "status",
+    "every 1/`status_rate_hz` seconds, and as the answer of the queryable "
     "`hil/<platform_id>/status`",
     "The daemon's current status and the publisher's own counters.",
     (
@@ -240,22 +307,38 @@ STATUS_MSG = Message(
         Field("state", "str", "-", "Lifecycle state."),
         Field("law", "str", "-", "Active mass law (empty before the first cycle)."),
         Field("faults", "str[]", "-", "Active fault names."),
-        Field("counters", "map[str,int]", "-", "Cumulative counters of the daemon (bus "
-              "statistics, saturations, rail guard steps, ...)."),
+        Field(
+            "counters",
+            "map[str,int]",
+            "-",
+            "Cumulative counters of the daemon (bus "
+            "statistics, saturations, rail guard steps, ...).",
+        ),
         Field("uptime", "float", "s", "Time since the daemon (or its telemetry) started."),
         *_latest_cycle(),
         _drops(),
         _event_drops(),
-        Field("published", "map[str,int]", "-", "Messages published so far, per topic "
-              "(state, timing, lifecycle, status)."),
+        Field(
+            "published",
+            "map[str,int]",
+            "-",
+            "Messages published so far, per topic (state, timing, lifecycle, status).",
+        ),
         Field("commands_enabled", "bool", "-", "Whether the command queryable is declared."),
-        Field("detail", "map", "-", "Every other entry of the daemon's status (free form).",
-              optional=True),
+        Field(
+            "detail",
+            "map",
+            "-",
+            "Every other entry of the daemon's status (free form).",
+            optional=True,
+        ),
     ),
 )
 
 CONFIG_MSG = Message(
-    CONFIG, "config", "as the answer of the queryable `hil/<platform_id>/config`",
+    CONFIG,
+    "config",
+    "as the answer of the queryable `hil/<platform_id>/config`",
     "The active configuration of the daemon, as the TOML file's tables (secrets replaced by "
     "`<redacted>`).",
     (
@@ -265,38 +348,70 @@ CONFIG_MSG = Message(
 )
 
 SIGNED_MSG = Message(
-    SIGNED, None, "the payload of a query on `hil/<platform_id>/command`, and of its reply",
+    SIGNED,
+    None,
+    "the payload of a query on `hil/<platform_id>/command`, and of its reply",
     "An authenticated envelope: `body` is the MessagePack encoding of a `hil.command` (request) "
     "or `hil.command_reply` (answer); `hmac` is HMAC-SHA256(secret, body), the secret being "
     "the UTF-8 bytes of `telemetry.command_secret`.",
     (
         *_id_fields(),
         Field("body", "bytes", "-", "The signed bytes, exactly as they were encoded."),
-        Field("hmac", "bytes", "-", "HMAC-SHA256 of `body` with the shared secret (32 bytes); "
-              "empty when the signer has no secret."),
+        Field(
+            "hmac",
+            "bytes",
+            "-",
+            "HMAC-SHA256 of `body` with the shared secret (32 bytes); "
+            "empty when the signer has no secret.",
+        ),
     ),
 )
 
 COMMAND_MSG = Message(
-    COMMAND, None, "inside a `hil.signed` envelope, as the query payload",
+    COMMAND,
+    None,
+    "inside a `hil.signed` envelope, as the query payload",
     "A request to the control loop.",
     (
         *_id_fields(),
         Field("platform", "str", "-", "Platform id the request is meant for (must match)."),
         Field("op", "str", "-", "`set_targets`, `stop` or `resume`."),
-        Field("timestamp", "float", "s", "UNIX time when the request was made; refused when "
-              "it differs from the daemon's clock by more than the allowed skew (5 s)."),
-        Field("nonce", "str", "-", "16 to 64 characters, unique per request (e.g. 32 hex "
-              "digits of a random 128-bit number); a nonce seen before is refused."),
-        Field("qr_des", "float[]", "rad", "set_targets: new arm targets [q1..q7], finite and "
-              "inside the joint limits.", 7, optional=True),
-        Field("gamma_des", "float", "rad", "set_targets: new yaw target, finite, in [-pi, pi].",
-              optional=True),
+        Field(
+            "timestamp",
+            "float",
+            "s",
+            "UNIX time when the request was made; refused when "
+            "it differs from the daemon's clock by more than the allowed skew (5 s).",
+        ),
+        Field(
+            "nonce",
+            "str",
+            "-",
+            "16 to 64 characters, unique per request (e.g. 32 hex "
+            "digits of a random 128-bit number); a nonce seen before is refused.",
+        ),
+        Field(
+            "qr_des",
+            "float[]",
+            "rad",
+            "set_targets: new arm targets [q1..q7], finite and inside the joint limits.",
+            7,
+            optional=True,
+        ),
+        Field(
+            "gamma_des",
+            "float",
+            "rad",
+            "set_targets: new yaw target, finite, in [-pi, pi].",
+            optional=True,
+        ),
     ),
 )
 
 COMMAND_REPLY_MSG = Message(
-    COMMAND_REPLY, None, "inside a `hil.signed` envelope, as the reply to a command query",
+    COMMAND_REPLY,
+    None,
+    "inside a `hil.signed` envelope, as the reply to a command query",
     "The outcome of a command.",
     (
         *_id_fields(),
@@ -305,8 +420,13 @@ COMMAND_REPLY_MSG = Message(
         Field("nonce", "str", "-", "The request's nonce (empty when it could not be read)."),
         Field("op", "str", "-", "The request's op (empty when it could not be read)."),
         Field("accepted", "bool", "-", "True when the control loop applied the command."),
-        Field("code", "str", "-", "accepted, malformed, unauthorised, replayed, rate_limited, "
-              "invalid, rejected (by the loop), timeout or unavailable."),
+        Field(
+            "code",
+            "str",
+            "-",
+            "accepted, malformed, unauthorised, replayed, rate_limited, "
+            "invalid, rejected (by the loop), timeout or unavailable.",
+        ),
         Field("reason", "str", "-", "One line saying why."),
     ),
 )
@@ -314,8 +434,16 @@ COMMAND_REPLY_MSG = Message(
 #: Every message, by schema name.
 MESSAGES: dict[str, Message] = {
     m.name: m
-    for m in (STATE_MSG, TIMING_MSG, LIFECYCLE_MSG, STATUS_MSG, CONFIG_MSG, SIGNED_MSG,
-              COMMAND_MSG, COMMAND_REPLY_MSG)
+    for m in (
+        STATE_MSG,
+        TIMING_MSG,
+        LIFECYCLE_MSG,
+        STATUS_MSG,
+        CONFIG_MSG,
+        SIGNED_MSG,
+        COMMAND_MSG,
+        COMMAND_REPLY_MSG,
+    )
 }
 #: The messages published (or answered) under ``hil/<platform_id>/<key>``.
 TOPIC_MESSAGES: dict[str, Message] = {m.key: m for m in MESSAGES.values() if m.key is not None}
@@ -572,8 +700,11 @@ DOC_END = "<!-- schema:end -->"
 
 def markdown() -> str:
     """The Markdown tables of every message (the generated part of docs/telemetry.md)."""
-    lines = [f"Schema version: **{SCHEMA_VERSION}**. Encoding: `{MEDIA_TYPE}` "
-             "(MessagePack map, string keys).", ""]
+    lines = [
+        f"Schema version: **{SCHEMA_VERSION}**. Encoding: `{MEDIA_TYPE}` "
+        "(MessagePack map, string keys).",
+        "",
+    ]
     for msg in MESSAGES.values():
         where = f"`hil/<platform_id>/{msg.key}`" if msg.key else "command channel"
         lines += [
@@ -624,8 +755,7 @@ def _main(argv: list[str]) -> int:
         print(f"{argv[1]}: {'updated' if changed else 'up to date'}")
         return 0
     if argv:
-        print("usage: python -m hil.telemetry.schema [--update docs/telemetry.md]",
-              file=sys.stderr)
+        print("usage: python -m hil.telemetry.schema [--update docs/telemetry.md]", file=sys.stderr)
         return 2
     sys.stdout.write(markdown())
     return 0

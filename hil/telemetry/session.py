@@ -120,5 +120,6 @@ def open_session(cfg: ZenohConfig) -> zenoh.Session:
         return zenoh.open(conf)
     except zenoh.ZError as exc:
         where = ", ".join(cfg.listen if cfg.mode == "peer" else cfg.connect) or "no endpoint"
-        raise TelemetryError(f"cannot open zenoh session ({cfg.mode}, {where}): "
-                             f"{_one_line(exc)}") from None
+        raise TelemetryError(
+            f"cannot open zenoh session ({cfg.mode}, {where}): {_one_line(exc)}"
+        ) from None

@@ -63,11 +63,14 @@ class PeriodStats:
         if self._n:
             mean = self._sum / self._n
             var = max(0.0, self._sumsq / self._n - mean * mean)
-            period = {"period_min": self._min, "period_mean": mean, "period_max": self._max,
-                      "period_std": math.sqrt(var)}
+            period = {
+                "period_min": self._min,
+                "period_mean": mean,
+                "period_max": self._max,
+                "period_std": math.sqrt(var),
+            }
         else:
-            period = {"period_min": nan, "period_mean": nan, "period_max": nan,
-                      "period_std": nan}
+            period = {"period_min": nan, "period_mean": nan, "period_max": nan, "period_std": nan}
         out: dict[str, Any] = {
             "cycles": self.cycles,
             **period,

@@ -69,7 +69,14 @@ def test_model_is_the_issue_system(params: SystemParams, dynamics: PlatformDynam
     # Roll/pitch inertia about the suspension point ~ 45 kg * (10 m)^2.
     assert 4.3e3 < M[0, 0] < 4.7e3
     names = [dynamics.model.names[i] for i in range(1, dynamics.model.njoints)]
-    assert names == ["roll", "pitch", "yaw", "mass_x", "mass_y", *(f"arm_q{i}" for i in range(1, 8))]
+    assert names == [
+        "roll",
+        "pitch",
+        "yaw",
+        "mass_x",
+        "mass_y",
+        *(f"arm_q{i}" for i in range(1, 8)),
+    ]
 
 
 def test_rotation_order_is_roll_pitch_yaw(params: SystemParams) -> None:
@@ -78,9 +85,7 @@ def test_rotation_order_is_roll_pitch_yaw(params: SystemParams) -> None:
     q[:3] = [0.2, -0.1, 0.7]
     plant.reset(q)
     a, b, c = q[:3]
-    expected = (
-        pin.utils.rotate("x", a) @ pin.utils.rotate("y", b) @ pin.utils.rotate("z", c)
-    )
+    expected = pin.utils.rotate("x", a) @ pin.utils.rotate("y", b) @ pin.utils.rotate("z", c)
     np.testing.assert_allclose(plant.platform_rotation(), expected, atol=1e-12)
 
 

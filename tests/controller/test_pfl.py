@@ -29,7 +29,9 @@ def test_u_in_q_equals_u_in_qbar(index: int, dynamics: PlatformDynamics) -> None
 
 
 @pytest.mark.parametrize("index", range(4))
-def test_pfl_input_produces_the_reference_acceleration(index: int, dynamics: PlatformDynamics) -> None:
+def test_pfl_input_produces_the_reference_acceleration(
+    index: int, dynamics: PlatformDynamics
+) -> None:
     q, qdot = STATES[index]
     y_ddot_ref = np.linspace(-1.0, 1.0, 10)
     terms = dynamics.compute(q, qdot)

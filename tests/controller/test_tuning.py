@@ -26,12 +26,16 @@ def ctrl():  # type: ignore[no-untyped-def]
 def test_default_gains_give_the_paper_behaviours_in_the_linearization(ctrl) -> None:  # type: ignore[no-untyped-def]
     cfg = Config()
     dyn, tg, og = ctrl.dynamics, ctrl.targets, output_gains(cfg)
-    rates = {law: linearized_rate(dyn, make_law(law, cfg.law_gains[law]), og, tg)
-             for law in cfg.law_gains}
+    rates = {
+        law: linearized_rate(dyn, make_law(law, cfg.law_gains[law]), og, tg)
+        for law in cfg.law_gains
+    }
     # proposed: exponentially stable, slowest decay about 0.25 1/s (settles in ~20-30 s).
     assert rates["proposed"] > 0.24
     # pfl: an undamped pair near the pendulum frequency (~1 rad/s): the masses swing forever.
-    modes = slowest_modes(closed_loop_matrix(type(ctrl)(dyn, make_law("pfl", cfg.law_gains["pfl"]), og, tg)), 2)
+    modes = slowest_modes(
+        closed_loop_matrix(type(ctrl)(dyn, make_law("pfl", cfg.law_gains["pfl"]), og, tg)), 2
+    )
     assert abs(modes[0].real) < 1e-4 and abs(abs(modes[0].imag) - 1.0) < 0.05
     # com-only: a zero eigenvalue (a continuum of equilibria: q_m drifts with x_c = 0).
     assert abs(rates["com-only"]) < 1e-3

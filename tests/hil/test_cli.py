@@ -34,8 +34,17 @@ def test_equilibrium_prints_qm_star() -> None:
 
 def test_simulate_writes_the_log_and_figure(tmp_path: Path) -> None:
     proc = hil(
-        "simulate", "--law", "proposed", "--duration", "2", "--initial-roll", "0.02",
-        "--gamma-des", "0.1", "--out", str(tmp_path),
+        "simulate",
+        "--law",
+        "proposed",
+        "--duration",
+        "2",
+        "--initial-roll",
+        "0.02",
+        "--gamma-des",
+        "0.1",
+        "--out",
+        str(tmp_path),
     )
     assert proc.returncode == 0, proc.stderr
     lines = (tmp_path / "log.csv").read_text().splitlines()
@@ -52,14 +61,26 @@ def test_simulate_writes_the_log_and_figure(tmp_path: Path) -> None:
     ("args", "fragment"),
     [
         (("simulate", "--law", "lqr", "--out", "x"), "unknown law 'lqr'; choose one of pfl"),
-        (("simulate", "--qr-des", "0,1,2", "--out", "x"), "--qr-des needs 7 comma-separated numbers"),
-        (("simulate", "--qr-des", "0,a,0,0,0,0,0", "--out", "x"), "--qr-des[2]: 'a' is not a number"),
-        (("simulate", "--qr-des", "0,3,0,0,0,0,0", "--out", "x"), "qr_des[2] = 3.0000 rad is outside the joint limit"),
+        (
+            ("simulate", "--qr-des", "0,1,2", "--out", "x"),
+            "--qr-des needs 7 comma-separated numbers",
+        ),
+        (
+            ("simulate", "--qr-des", "0,a,0,0,0,0,0", "--out", "x"),
+            "--qr-des[2]: 'a' is not a number",
+        ),
+        (
+            ("simulate", "--qr-des", "0,3,0,0,0,0,0", "--out", "x"),
+            "qr_des[2] = 3.0000 rad is outside the joint limit",
+        ),
         (("simulate", "--duration", "-1", "--out", "x"), "--duration must be positive"),
         (("simulate", "--duration", "soon", "--out", "x"), "invalid float value: 'soon'"),
         (("simulate", "--initial-roll", "2", "--out", "x"), "--initial-roll = 2 rad"),
         (("simulate",), "the following arguments are required: --out"),
-        (("equilibrium", "--qr-des", "0,pi/2,0,0,0,0,0", "--config", "missing.toml"), "cannot read config"),
+        (
+            ("equilibrium", "--qr-des", "0,pi/2,0,0,0,0,0", "--config", "missing.toml"),
+            "cannot read config",
+        ),
         (("fly",), "invalid choice: 'fly'"),
     ],
 )
@@ -84,8 +105,13 @@ def test_malformed_config(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize(
     ("text", "value"),
-    [("0.5", 0.5), ("pi", 3.141592653589793), ("-pi/2", -1.5707963267948966),
-     ("3*pi/4", 2.356194490192345), ("2pi", 6.283185307179586)],
+    [
+        ("0.5", 0.5),
+        ("pi", 3.141592653589793),
+        ("-pi/2", -1.5707963267948966),
+        ("3*pi/4", 2.356194490192345),
+        ("2pi", 6.283185307179586),
+    ],
 )
 def test_angles_accept_multiples_of_pi(text: str, value: float) -> None:
     assert parse_angle(text, "x") == pytest.approx(value)

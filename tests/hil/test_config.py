@@ -26,11 +26,17 @@ def test_plant_model_overrides_only_what_it_lists() -> None:
     ("data", "message"),
     [
         ({"controller": {"law": "lqr"}}, r"controller.law: unknown law 'lqr'"),
-        ({"controller": {"rate_hz": 300.0}}, r"controller.rate_hz = 300: the period must be an integer"),
+        (
+            {"controller": {"rate_hz": 300.0}},
+            r"controller.rate_hz = 300: the period must be an integer",
+        ),
         ({"controller": {"rate_hz": "fast"}}, r"controller.rate_hz must be a number"),
         ({"controller": {"speed": 1}}, r"controller.speed: unknown key"),
         ({"controller": {"qr_des": [0, 0, 0]}}, r"controller.qr_des must have 7 entries"),
-        ({"controller": {"qr_des": [0, 3.0, 0, 0, 0, 0, 0]}}, r"controller.qr_des\[1\] = 3 rad is outside"),
+        (
+            {"controller": {"qr_des": [0, 3.0, 0, 0, 0, 0, 0]}},
+            r"controller.qr_des\[1\] = 3 rad is outside",
+        ),
         ({"gains": {"proposed": {"K_c": -4}}}, r"gains.proposed.K_c must be positive"),
         ({"gains": {"proposed": {"Kc": 4}}}, r"gains.proposed.Kc: not a gain of law 'proposed'"),
         ({"gains": {"D_r": [1, 2]}}, r"gains.D_r must have 7 entries"),
@@ -38,8 +44,14 @@ def test_plant_model_overrides_only_what_it_lists() -> None:
         ({"model": {"plant": {"wire_lenght": 9}}}, r"model.plant: unknown key 'wire_lenght'"),
         ({"plant": {"mode": "turbo"}}, r"plant.mode must be one of 'realtime', 'lockstep'"),
         ({"safety": {"imu_timeout_s": 0}}, r"safety.imu_timeout_s must be positive"),
-        ({"telemetry": {"commands_enabled": True}}, r"telemetry.command_secret must be at least 16"),
-        ({"telemetry": {"listen": ["127.0.0.1"]}}, r"telemetry.listen\[0\] = '127.0.0.1' is not a zenoh"),
+        (
+            {"telemetry": {"commands_enabled": True}},
+            r"telemetry.command_secret must be at least 16",
+        ),
+        (
+            {"telemetry": {"listen": ["127.0.0.1"]}},
+            r"telemetry.listen\[0\] = '127.0.0.1' is not a zenoh",
+        ),
         ({"mavlink": {"imu_system": 300}}, r"mavlink.imu_system must be 0..255"),
         ({"cam": {}}, r"cam: unknown section"),
     ],

@@ -32,7 +32,9 @@ def test_rk4_keeps_the_free_swing_energy(params: SystemParams) -> None:
 def test_control_period_must_be_whole_physics_steps() -> None:
     assert steps_per_period(0.005) == 5
     assert steps_per_period(0.001) == 1
-    with pytest.raises(PlantError, match=r"0.0025 s is not an integer multiple of the physics step"):
+    with pytest.raises(
+        PlantError, match=r"0.0025 s is not an integer multiple of the physics step"
+    ):
         steps_per_period(0.0025)
     with pytest.raises(PlantError, match="must be positive"):
         steps_per_period(0.0)

@@ -56,23 +56,37 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--secret", default="")
     ap.add_argument("--rate-limit", type=float, default=5.0)
     ap.add_argument("--commands", choices=("apply", "ignore", "hold"), default="apply")
-    ap.add_argument("--status-delay", type=float, default=0.0,
-                    help="status_fn sleeps this long [s] (a stalled publisher thread)")
-    ap.add_argument("--fault-every", type=float, default=0.0,
-                    help="toggle a fault every this many seconds (lifecycle events)")
+    ap.add_argument(
+        "--status-delay",
+        type=float,
+        default=0.0,
+        help="status_fn sleeps this long [s] (a stalled publisher thread)",
+    )
+    ap.add_argument(
+        "--fault-every",
+        type=float,
+        default=0.0,
+        help="toggle a fault every this many seconds (lifecycle events)",
+    )
     ap.add_argument("--no-telemetry", action="store_true")
     ap.add_argument("--stats", type=Path)
-    ap.add_argument("--wait-for", type=Path,
-                    help="after READY, start the loop only once this file exists")
+    ap.add_argument(
+        "--wait-for", type=Path, help="after READY, start the loop only once this file exists"
+    )
     args = ap.parse_args(argv)
 
     cfg = Config()
     zcfg = ZenohConfig(
-        platform_id=args.id, listen=(f"tcp/127.0.0.1:{args.port}",),
-        state_rate_hz=args.state_rate, timing_rate_hz=args.timing_rate,
-        status_rate_hz=args.status_rate, queue_size=args.queue_size,
-        commands_enabled=bool(args.secret), command_secret=args.secret,
-        command_rate_limit_hz=args.rate_limit)
+        platform_id=args.id,
+        listen=(f"tcp/127.0.0.1:{args.port}",),
+        state_rate_hz=args.state_rate,
+        timing_rate_hz=args.timing_rate,
+        status_rate_hz=args.status_rate,
+        queue_size=args.queue_size,
+        commands_enabled=bool(args.secret),
+        command_secret=args.secret,
+        command_rate_limit_hz=args.rate_limit,
+    )
     active = as_dict(cfg)
     active["controller"]["rate_hz"] = args.rate
     active["telemetry"] = as_dict(zcfg)
@@ -82,9 +96,14 @@ def main(argv: list[str] | None = None) -> int:
     def status_fn() -> dict[str, Any]:
         if args.status_delay:
             time.sleep(args.status_delay)
-        return {"state": live["state"], "faults": list(live["faults"]), "law": "proposed",
-                "counters": {"cycles": live["cycle"], "saturations": 0},
-                "uptime": time.monotonic() - started, "loop": "fake"}
+        return {
+            "state": live["state"],
+            "faults": list(live["faults"]),
+            "law": "proposed",
+            "counters": {"cycles": live["cycle"], "saturations": 0},
+            "uptime": time.monotonic() - started,
+            "loop": "fake",
+        }
 
     svc = None if args.no_telemetry else TelemetryService(zcfg, status_fn, active)
     if svc is not None:
@@ -137,11 +156,26 @@ def main(argv: list[str] | None = None) -> int:
         s = synthetic(t)
         qm_star = np.array([0.01 * float(qr_des.sum()), -0.02 * gamma_des])
         snap = CycleSnapshot(
-            t=t, cycle=k, state=state, law="proposed", q=s["q"], qdot=s["qdot"], xc=s["xc"],
-            xc_dot=s["xc_dot"], y_ddot_ref=s["y_ddot_ref"], u=s["u"], gamma_des=gamma_des,
-            qr_des=qr_des.copy(), qm_star=qm_star, period=start - prev,
-            compute_time=time.perf_counter() - start, overruns=overruns,
-            deadline_misses=misses, faults=faults, counters={"cycles": k})
+            t=t,
+            cycle=k,
+            state=state,
+            law="proposed",
+            q=s["q"],
+            qdot=s["qdot"],
+            xc=s["xc"],
+            xc_dot=s["xc_dot"],
+            y_ddot_ref=s["y_ddot_ref"],
+            u=s["u"],
+            gamma_des=gamma_des,
+            qr_des=qr_des.copy(),
+            qm_star=qm_star,
+            period=start - prev,
+            compute_time=time.perf_counter() - start,
+            overruns=overruns,
+            deadline_misses=misses,
+            faults=faults,
+            counters={"cycles": k},
+        )
         c0 = time.perf_counter_ns()
         pending = []
         if svc is not None:
@@ -157,8 +191,11 @@ def main(argv: list[str] | None = None) -> int:
                 p.reply(True, "stopping")
                 stop["now"] = True
             elif p.gamma_des is not None and abs(p.gamma_des) > FAKE_LIMIT_GAMMA:
-                p.reply(False, f"balancing mass position would leave the rails at gamma_des "
-                        f"{p.gamma_des:g} rad")
+                p.reply(
+                    False,
+                    f"balancing mass position would leave the rails at gamma_des "
+                    f"{p.gamma_des:g} rad",
+                )
             else:
                 if p.gamma_des is not None:
                     gamma_des = p.gamma_des

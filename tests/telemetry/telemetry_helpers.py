@@ -34,8 +34,9 @@ class Procs:
     def __init__(self) -> None:
         self.started: list[subprocess.Popen[str]] = []
 
-    def start(self, args: list[str], env: dict[str, str] | None = None,
-              **kw: Any) -> subprocess.Popen[str]:
+    def start(
+        self, args: list[str], env: dict[str, str] | None = None, **kw: Any
+    ) -> subprocess.Popen[str]:
         env = {**(os.environ if env is None else env), "PYTHONUNBUFFERED": "1"}
         kw.setdefault("stdout", subprocess.PIPE)
         kw.setdefault("stderr", subprocess.PIPE)
@@ -49,8 +50,9 @@ class Procs:
         return p
 
     def probe(self, port: int, out: Path, *extra: str) -> subprocess.Popen[str]:
-        p = self.start([str(PROBE), "--connect", f"tcp/127.0.0.1:{port}", "--out", str(out),
-                        *extra])
+        p = self.start(
+            [str(PROBE), "--connect", f"tcp/127.0.0.1:{port}", "--out", str(out), *extra]
+        )
         wait_line(p, "READY", 20.0)
         return p
 

@@ -33,8 +33,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args(argv)
 
-    seen: dict[str, Any] = {"counts": {}, "invalid": [], "state": [], "timing": [],
-                            "lifecycle": [], "status": [], "encodings": {}}
+    seen: dict[str, Any] = {
+        "counts": {},
+        "invalid": [],
+        "state": [],
+        "timing": [],
+        "lifecycle": [],
+        "status": [],
+        "encodings": {},
+    }
     lock = threading.Lock()
 
     def callback(sample: zenoh.Sample) -> None:
@@ -50,8 +57,23 @@ def main(argv: list[str] | None = None) -> int:
             seen["counts"][topic] = seen["counts"].get(topic, 0) + 1
             seen["encodings"][topic] = str(sample.encoding)
             if topic == "state":
-                seen["state"].append({k: msg[k] for k in ("seq", "t", "cycle", "q", "qdot",
-                                                           "xc", "u", "phi", "state", "law")})
+                seen["state"].append(
+                    {
+                        k: msg[k]
+                        for k in (
+                            "seq",
+                            "t",
+                            "cycle",
+                            "q",
+                            "qdot",
+                            "xc",
+                            "u",
+                            "phi",
+                            "state",
+                            "law",
+                        )
+                    }
+                )
             elif topic in ("timing", "lifecycle", "status"):
                 seen[topic].append(msg)
         if args.sleep:

@@ -40,21 +40,27 @@ def session(port: int) -> Iterator[zenoh.Session]:
 
 def _loop(procs: Procs, port: int, tmp: Path, *extra: str) -> tuple[Any, Path]:
     stats = tmp / "loop.json"
-    p = procs.fake_loop(port, "--secret", SECRET, "--rate-limit", "20", "--stats", str(stats),
-                        *extra)
+    p = procs.fake_loop(
+        port, "--secret", SECRET, "--rate-limit", "20", "--stats", str(stats), *extra
+    )
     time.sleep(0.3)
     return p, stats
 
 
-def _send(session: zenoh.Session, fields: dict[str, Any], secret: str | None = SECRET,
-          payload: bytes | None = None) -> CommandOutcome:
+def _send(
+    session: zenoh.Session,
+    fields: dict[str, Any],
+    secret: str | None = SECRET,
+    payload: bytes | None = None,
+) -> CommandOutcome:
     time.sleep(GAP)
     data = command_payload(secret, fields) if payload is None else payload
     return send_command(session, KEYS, data, SECRET, fields.get("nonce", ""), timeout_s=4.0)
 
 
 def test_good_commands_reach_the_loop_and_its_answer_comes_back(
-        procs: Procs, port: int, tmp_path: Path, session: zenoh.Session) -> None:
+    procs: Procs, port: int, tmp_path: Path, session: zenoh.Session
+) -> None:
     loop, stats = _loop(procs, port, tmp_path)
     client = CommandClient(session, "platform1", SECRET)
     qr = [0.5, 1.0, -0.5, 0.2, 0.0, -0.3, 0.1]
@@ -77,7 +83,8 @@ def test_good_commands_reach_the_loop_and_its_answer_comes_back(
 
 
 def test_bad_and_unauthorised_requests_are_refused(
-        procs: Procs, port: int, tmp_path: Path, session: zenoh.Session) -> None:
+    procs: Procs, port: int, tmp_path: Path, session: zenoh.Session
+) -> None:
     loop, stats = _loop(procs, port, tmp_path)
     limits = SystemParams().arm_joint_limits
 
@@ -108,10 +115,12 @@ def test_bad_and_unauthorised_requests_are_refused(
     out = _send(session, fields, payload=payload)  # the same bytes again
     assert (out.code, out.reason) == ("replayed", "nonce seen before: a replayed request")
 
-    first = send_command(session, KEYS, command_payload(SECRET, g := f(gamma_des=0.3)), SECRET,
-                         g["nonce"])
-    second = send_command(session, KEYS, command_payload(SECRET, h := f(gamma_des=0.35)), SECRET,
-                          h["nonce"])
+    first = send_command(
+        session, KEYS, command_payload(SECRET, g := f(gamma_des=0.3)), SECRET, g["nonce"]
+    )
+    second = send_command(
+        session, KEYS, command_payload(SECRET, h := f(gamma_des=0.35)), SECRET, h["nonce"]
+    )
     assert first.accepted and second.code == "rate_limited"
     assert second.reason == "too fast: at most one command every 0.05 s"
 
@@ -124,24 +133,33 @@ def test_bad_and_unauthorised_requests_are_refused(
     assert s["final_gamma_des"] == 0.3
 
 
-@pytest.mark.parametrize(("mode", "reason"), [
-    ("ignore", "timeout: the control loop did not take the command within 1 s (not applied)"),
-    ("hold", "timeout: the control loop took the command but did not answer within 1 s "
-             "(outcome unknown)"),
-])
-def test_a_loop_that_does_not_answer_times_out(procs: Procs, port: int, tmp_path: Path,
-                                               session: zenoh.Session, mode: str,
-                                               reason: str) -> None:
+@pytest.mark.parametrize(
+    ("mode", "reason"),
+    [
+        ("ignore", "timeout: the control loop did not take the command within 1 s (not applied)"),
+        (
+            "hold",
+            "timeout: the control loop took the command but did not answer within 1 s "
+            "(outcome unknown)",
+        ),
+    ],
+)
+def test_a_loop_that_does_not_answer_times_out(
+    procs: Procs, port: int, tmp_path: Path, session: zenoh.Session, mode: str, reason: str
+) -> None:
     _loop(procs, port, tmp_path, "--commands", mode)
     t0 = time.monotonic()
     out = CommandClient(session, "platform1", SECRET).set_targets(gamma_des=0.1)
-    assert (out.accepted, out.code, out.reason, out.authenticated) == (False, "timeout", reason,
-                                                                       True)
+    assert (out.accepted, out.code, out.reason, out.authenticated) == (
+        False,
+        "timeout",
+        reason,
+        True,
+    )
     assert 0.9 < time.monotonic() - t0 < 3.0
 
 
-def test_no_command_channel_unless_enabled(procs: Procs, port: int,
-                                           session: zenoh.Session) -> None:
+def test_no_command_channel_unless_enabled(procs: Procs, port: int, session: zenoh.Session) -> None:
     procs.fake_loop(port)  # no secret: commands disabled
     time.sleep(0.3)
     with pytest.raises(TelemetryError, match="no answer from hil/platform1/command"):
@@ -152,8 +170,20 @@ def test_hil_command(procs: Procs, port: int, tmp_path: Path) -> None:
     loop, stats = _loop(procs, port, tmp_path)
     ep = ["--connect", f"tcp/127.0.0.1:{port}"]
     env_secret = {**os.environ, "HIL_COMMAND_SECRET": SECRET}
-    p = procs.start(["-m", "hil.cli", "command", "set-targets", "--gamma-des", "pi/8",
-                     "--qr-des", "pi/4,pi/2,0,0,0,0,-pi/4", *ep], env=env_secret)
+    p = procs.start(
+        [
+            "-m",
+            "hil.cli",
+            "command",
+            "set-targets",
+            "--gamma-des",
+            "pi/8",
+            "--qr-des",
+            "pi/4,pi/2,0,0,0,0,-pi/4",
+            *ep,
+        ],
+        env=env_secret,
+    )
     rc, out, err = finish(p)
     assert rc == 0, err
     assert out == "set_targets: accepted: targets set\n"
@@ -171,8 +201,9 @@ def test_hil_command(procs: Procs, port: int, tmp_path: Path) -> None:
         (["command", "set-targets", "--gamma-des", "abc", *ep], "--gamma-des: 'abc' is not"),
         (["command", "jump", *ep], "invalid choice: 'jump'"),
     ]:
-        p = procs.start(["-m", "hil.cli", *args],
-                        env=env_none if "no command secret" in message else env_secret)
+        p = procs.start(
+            ["-m", "hil.cli", *args], env=env_none if "no command secret" in message else env_secret
+        )
         rc, out, err = finish(p)
         assert rc == 2 and err.count("\n") == 1 and message in err, (args, err)
     good = tmp_path / "good.secret"
@@ -183,5 +214,4 @@ def test_hil_command(procs: Procs, port: int, tmp_path: Path) -> None:
     assert rc == 0, err
     s = read_json(stats)
     assert s["final_gamma_des"] == pytest.approx(math.pi / 8)
-    assert s["final_qr_des"] == pytest.approx([math.pi / 4, math.pi / 2, 0, 0, 0, 0,
-                                               -math.pi / 4])
+    assert s["final_qr_des"] == pytest.approx([math.pi / 4, math.pi / 2, 0, 0, 0, 0, -math.pi / 4])

@@ -37,8 +37,7 @@ def clocks() -> tuple[Clock, Clock]:
 @pytest.fixture
 def gate(clocks: tuple[Clock, Clock]) -> CommandGate:
     wall, mono = clocks
-    return CommandGate("p1", SECRET, 5.0, LIMITS, max_skew_s=5.0, wall_clock=wall,
-                       monotonic=mono)
+    return CommandGate("p1", SECRET, 5.0, LIMITS, max_skew_s=5.0, wall_clock=wall, monotonic=mono)
 
 
 def _req(wall: Clock, **kw: Any) -> dict[str, Any]:
@@ -76,8 +75,10 @@ def test_unauthorised(gate: CommandGate, clocks: tuple[Clock, Clock]) -> None:
     wall, mono = clocks
     fields = _req(wall, gamma_des=0.1)
     assert _code(_check(gate, mono, command_payload(None, fields))) == "unauthorised"
-    assert _code(_check(gate, mono, command_payload("wrong-secret-0123456789", fields))) \
+    assert (
+        _code(_check(gate, mono, command_payload("wrong-secret-0123456789", fields)))
         == "unauthorised"
+    )
     # a valid signature over other bytes: the body was changed on the way
     body = encode(COMMAND, fields)
     tampered = encode(COMMAND, {**fields, "gamma_des": 0.9})
@@ -116,8 +117,10 @@ def test_invalid_values(gate: CommandGate, clocks: tuple[Clock, Clock]) -> None:
         (_req(wall, gamma_des=math.inf), "not finite"),
         (_req(wall, gamma_des=3.2), r"outside \[-pi, pi\]"),
         (_req(wall, qr_des=[0.0, 0.0, math.nan, 0, 0, 0, 0]), "qr_des[2] = nan is not finite"),
-        (_req(wall, qr_des=[0.0, 0.0, 0.0, LIMITS[3] + 1e-6, 0, 0, 0]),
-         "qr_des[3] = 2.0944 rad is outside the joint limit"),
+        (
+            _req(wall, qr_des=[0.0, 0.0, 0.0, LIMITS[3] + 1e-6, 0, 0, 0]),
+            "qr_des[3] = 2.0944 rad is outside the joint limit",
+        ),
         (_req(wall, qr_des=[-LIMITS[0] - 0.1, 0, 0, 0, 0, 0, 0]), "qr_des[0]"),
         (_req(wall), "set_targets needs qr_des and/or gamma_des"),
         (_req(wall, op="stop", gamma_des=0.0), "stop takes no targets"),
@@ -152,19 +155,22 @@ def test_replays_and_stale_requests(gate: CommandGate, clocks: tuple[Clock, Cloc
 
 def test_rate_limit(gate: CommandGate, clocks: tuple[Clock, Clock]) -> None:
     wall, mono = clocks
-    assert isinstance(gate.check(command_payload(SECRET, _req(wall, gamma_des=0.0))),
-                      CommandRequest)
+    assert isinstance(
+        gate.check(command_payload(SECRET, _req(wall, gamma_des=0.0))), CommandRequest
+    )
     mono.now += 0.19  # limit 5 Hz: 0.2 s between requests
     out = gate.check(command_payload(SECRET, _req(wall, gamma_des=0.0)))
     assert _code(out) == "rate_limited" and "0.2 s" in out.reason  # type: ignore[union-attr]
     mono.now += 0.02  # 0.21 s after the admitted one (the refused one does not count)
-    assert isinstance(gate.check(command_payload(SECRET, _req(wall, gamma_des=0.0))),
-                      CommandRequest)
+    assert isinstance(
+        gate.check(command_payload(SECRET, _req(wall, gamma_des=0.0))), CommandRequest
+    )
     # unauthenticated requests do not use up the rate
     mono.now += 0.25
     gate.check(command_payload("bad-secret-0123456789", _req(wall, gamma_des=0.0)))
-    assert isinstance(gate.check(command_payload(SECRET, _req(wall, gamma_des=0.0))),
-                      CommandRequest)
+    assert isinstance(
+        gate.check(command_payload(SECRET, _req(wall, gamma_des=0.0))), CommandRequest
+    )
 
 
 def test_no_secret_refuses_everything(clocks: tuple[Clock, Clock]) -> None:
@@ -187,8 +193,15 @@ def test_replay_guard_forgets_after_twice_the_skew() -> None:
 
 def test_unseal_reports_authenticity() -> None:
     key = SECRET.encode()
-    fields = {"platform": "p1", "wall_time": 1.0, "nonce": "n" * 32, "op": "stop",
-              "accepted": True, "code": "accepted", "reason": "ok"}
+    fields = {
+        "platform": "p1",
+        "wall_time": 1.0,
+        "nonce": "n" * 32,
+        "op": "stop",
+        "accepted": True,
+        "code": "accepted",
+        "reason": "ok",
+    }
     body, ok = unseal(seal(key, "hil.command_reply", fields), key, "hil.command_reply")
     assert ok and body["reason"] == "ok"
     body, ok = unseal(seal(key, "hil.command_reply", fields), b"other", "hil.command_reply")

@@ -29,13 +29,32 @@ pytestmark = [pytest.mark.e2e, pytest.mark.timeout(180)]
 RUN_S = "4"
 
 
-def _run(procs: Procs, port: int, tmp: Path, name: str, loop_args: list[str],
-         probe_args: list[str] | None) -> tuple[dict[str, Any], dict[str, Any] | None]:
+def _run(
+    procs: Procs,
+    port: int,
+    tmp: Path,
+    name: str,
+    loop_args: list[str],
+    probe_args: list[str] | None,
+) -> tuple[dict[str, Any], dict[str, Any] | None]:
     """One measured run of the fake loop; with a probe process connected first if asked."""
     stats, go = tmp / f"{name}.json", tmp / f"{name}.go"
-    loop = procs.start([str(FAKE_LOOP), "--port", str(port), "--duration", RUN_S,
-                        "--stats", str(stats), "--state-rate", "200", "--wait-for", str(go),
-                        *loop_args])
+    loop = procs.start(
+        [
+            str(FAKE_LOOP),
+            "--port",
+            str(port),
+            "--duration",
+            RUN_S,
+            "--stats",
+            str(stats),
+            "--state-rate",
+            "200",
+            "--wait-for",
+            str(go),
+            *loop_args,
+        ]
+    )
     wait_line(loop, "READY", 20.0)
     probe = None
     if probe_args is not None:
@@ -53,9 +72,11 @@ def _run(procs: Procs, port: int, tmp: Path, name: str, loop_args: list[str],
 
 
 def _check_loop(name: str, s: dict[str, Any], base: dict[str, Any]) -> None:
-    print(f"{name:8s} late p50 {s['late_p50'] * 1e3:.3f} ms, >1ms {s['late_over_1ms']:.3f}, "
-          f"call p50 {s['call_ns_p50'] / 1e3:.1f} us p99 {s['call_ns_p99'] / 1e3:.1f} us, "
-          f"drops {s['drops']}, published {s['published']}")
+    print(
+        f"{name:8s} late p50 {s['late_p50'] * 1e3:.3f} ms, >1ms {s['late_over_1ms']:.3f}, "
+        f"call p50 {s['call_ns_p50'] / 1e3:.1f} us p99 {s['call_ns_p99'] / 1e3:.1f} us, "
+        f"drops {s['drops']}, published {s['published']}"
+    )
     assert s["call_ns_p50"] < 50e3, (name, s)
     assert s["call_ns_p99"] < 500e3, (name, s)
     assert s["late_p50"] <= base["late_p50"] + 0.5e-3, (name, s, base)
@@ -64,15 +85,15 @@ def _check_loop(name: str, s: dict[str, Any], base: dict[str, Any]) -> None:
     assert s["published"]["state"] + s["drops"] == s["cycles"], (name, s)
 
 
-def test_loop_timing_with_no_slow_and_stalled_listeners(procs: Procs, port: int,
-                                                         tmp_path: Path) -> None:
+def test_loop_timing_with_no_slow_and_stalled_listeners(
+    procs: Procs, port: int, tmp_path: Path
+) -> None:
     absent, _ = _run(procs, port, tmp_path, "absent", [], None)
     assert absent["cycles"] == 801 and absent["drops"] == 0
     _check_loop("absent", absent, absent)
 
     # (b) a subscriber that sleeps 20 ms in its callback: it can take 50 of the 200 samples/s
-    slow, seen = _run(procs, port, tmp_path, "slow", ["--fault-every", "1.0"],
-                      ["--sleep", "0.02"])
+    slow, seen = _run(procs, port, tmp_path, "slow", ["--fault-every", "1.0"], ["--sleep", "0.02"])
     _check_loop("slow", slow, absent)
     assert seen is not None and seen["invalid"] == []
     got = seen["counts"]["state"]
@@ -81,9 +102,14 @@ def test_loop_timing_with_no_slow_and_stalled_listeners(procs: Procs, port: int,
     assert seqs == sorted(seqs)  # late (queued or dropped by zenoh), never out of order
 
     # (c) a publisher thread that stalls 0.3 s at every status (2 Hz) with a 16-entry queue
-    stalled, seen = _run(procs, port, tmp_path, "stalled",
-                         ["--status-delay", "0.3", "--status-rate", "2", "--queue-size", "16"],
-                         [])
+    stalled, seen = _run(
+        procs,
+        port,
+        tmp_path,
+        "stalled",
+        ["--status-delay", "0.3", "--status-rate", "2", "--queue-size", "16"],
+        [],
+    )
     _check_loop("stalled", stalled, absent)
     assert stalled["drops"] > 200, stalled  # >= 3 stalls of 60 cycles minus the 16 kept
     assert seen is not None

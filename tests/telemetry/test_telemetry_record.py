@@ -23,9 +23,20 @@ PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 def test_record_export_and_plot_round_trip(procs: Procs, port: int, tmp_path: Path) -> None:
     procs.fake_loop(port, "--state-rate", "50", "--fault-every", "1.0")
     mcap_path, csv_path = tmp_path / "run" / "rec.mcap", tmp_path / "rec.csv"
-    rc, out, err = finish(procs.hil(
-        "record", "--connect", f"tcp/127.0.0.1:{port}", "--out", str(mcap_path),
-        "--csv", str(csv_path), "--duration", "3"), timeout=60)
+    rc, out, err = finish(
+        procs.hil(
+            "record",
+            "--connect",
+            f"tcp/127.0.0.1:{port}",
+            "--out",
+            str(mcap_path),
+            "--csv",
+            str(csv_path),
+            "--duration",
+            "3",
+        ),
+        timeout=60,
+    )
     assert rc == 0, err
     assert f"wrote {mcap_path}" in out and f"wrote {csv_path}" in out
     assert "record:" in err  # progress on stderr
@@ -36,8 +47,12 @@ def test_record_export_and_plot_round_trip(procs: Procs, port: int, tmp_path: Pa
         summary = reader.get_summary()
         assert summary is not None
         topics = {ch.topic: ch for ch in summary.channels.values()}
-        assert set(topics) >= {"hil/platform1/state", "hil/platform1/timing",
-                               "hil/platform1/lifecycle", "hil/platform1/status"}
+        assert set(topics) >= {
+            "hil/platform1/state",
+            "hil/platform1/timing",
+            "hil/platform1/lifecycle",
+            "hil/platform1/status",
+        }
         for ch in topics.values():
             assert ch.message_encoding == "json"
             schema = summary.schemas[ch.schema_id]
@@ -66,8 +81,9 @@ def test_record_export_and_plot_round_trip(procs: Procs, port: int, tmp_path: Pa
         ref = synthetic(float(log.t[i]))
         row = {name: log[name][i] for name in LOG_COLUMNS}
         np.testing.assert_allclose([row[c] for c in Q_COLUMNS], ref["q"], rtol=1e-8, atol=1e-9)
-        np.testing.assert_allclose([row[c] for c in QDOT_COLUMNS], ref["qdot"], rtol=1e-8,
-                                   atol=1e-9)
+        np.testing.assert_allclose(
+            [row[c] for c in QDOT_COLUMNS], ref["qdot"], rtol=1e-8, atol=1e-9
+        )
         np.testing.assert_allclose([row["xc"], row["yc"]], ref["xc"], rtol=1e-8, atol=1e-9)
         np.testing.assert_allclose([row[c] for c in U_COLUMNS], ref["u"], rtol=1e-8, atol=1e-9)
 
@@ -85,8 +101,9 @@ def test_record_export_and_plot_round_trip(procs: Procs, port: int, tmp_path: Pa
     png = mcap_path.with_suffix(".png")
     assert png.read_bytes()[:8] == PNG_MAGIC and png.stat().st_size > 20_000
     assert f"({n_state} samples)" in out
-    rc, _, err = finish(procs.hil("plot", str(csv_path), "--out", str(tmp_path / "c.png"),
-                                  "--title", "from csv"))
+    rc, _, err = finish(
+        procs.hil("plot", str(csv_path), "--out", str(tmp_path / "c.png"), "--title", "from csv")
+    )
     assert rc == 0, err
     assert (tmp_path / "c.png").read_bytes()[:8] == PNG_MAGIC
 
@@ -98,8 +115,9 @@ def test_record_export_and_plot_round_trip(procs: Procs, port: int, tmp_path: Pa
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
-def test_record_stops_cleanly_on_a_signal(procs: Procs, port: int, tmp_path: Path,
-                                          sig: signal.Signals) -> None:
+def test_record_stops_cleanly_on_a_signal(
+    procs: Procs, port: int, tmp_path: Path, sig: signal.Signals
+) -> None:
     procs.fake_loop(port)
     out_path = tmp_path / "sig.mcap"
     p = procs.hil("record", "--connect", f"tcp/127.0.0.1:{port}", "--out", str(out_path))
@@ -117,14 +135,20 @@ def test_record_and_plot_refuse_bad_arguments(procs: Procs, tmp_path: Path) -> N
     bad_csv.write_text("a,b\n1,2\n")
     cases = [
         (["record"], "--out FILE is required"),
-        (["record", "--out", str(tmp_path / "x.mcap"), "--duration", "-1"],
-         "--duration must be a positive"),
+        (
+            ["record", "--out", str(tmp_path / "x.mcap"), "--duration", "-1"],
+            "--duration must be a positive",
+        ),
         (["record", "--out", str(tmp_path), "--duration", "1"], "is a folder"),
-        (["record", "--export", str(bad_csv), "--csv", str(tmp_path / "y.csv")],
-         "not an MCAP file"),
+        (
+            ["record", "--export", str(bad_csv), "--csv", str(tmp_path / "y.csv")],
+            "not an MCAP file",
+        ),
         (["record", "--export", str(bad_csv)], "--export needs --csv"),
-        (["record", "--out", str(tmp_path / "x.mcap"), "--connect", "localhost"],
-         "--connect 'localhost' is not a zenoh endpoint"),
+        (
+            ["record", "--out", str(tmp_path / "x.mcap"), "--connect", "localhost"],
+            "--connect 'localhost' is not a zenoh endpoint",
+        ),
         (["record", "--out", str(tmp_path / "x.mcap"), "--id", "a/b"], "not a plain key chunk"),
         (["plot", str(tmp_path / "missing.mcap")], "no such file"),
         (["plot", str(bad_csv)], "missing column 't'"),
@@ -139,7 +163,16 @@ def test_record_and_plot_refuse_bad_arguments(procs: Procs, tmp_path: Path) -> N
 
 def test_record_without_a_daemon_says_so(procs: Procs, tmp_path: Path) -> None:
     out_path = tmp_path / "none.mcap"
-    rc, _out, err = finish(procs.hil("record", "--connect", f"tcp/127.0.0.1:{free_port()}",
-                                    "--out", str(out_path), "--timeout", "1"))
+    rc, _out, err = finish(
+        procs.hil(
+            "record",
+            "--connect",
+            f"tcp/127.0.0.1:{free_port()}",
+            "--out",
+            str(out_path),
+            "--timeout",
+            "1",
+        )
+    )
     assert rc == 1 and "hil: error: no telemetry from platform 'platform1'" in err
     assert not out_path.exists()

@@ -52,8 +52,11 @@ def _value(f: Field, i: int) -> Any:
 
 def _sample(name: str) -> dict[str, Any]:
     msg = MESSAGES[name]
-    return {f.name: _value(f, i) for i, f in enumerate(msg.fields)
-            if f.name not in ("schema", "version")}
+    return {
+        f.name: _value(f, i)
+        for i, f in enumerate(msg.fields)
+        if f.name not in ("schema", "version")
+    }
 
 
 @pytest.mark.parametrize("name", list(MESSAGES))
@@ -87,17 +90,25 @@ def test_refusals_name_the_problem() -> None:
         (msgpack.packb([1, 2]), "not a map"),
         (msgpack.packb({"version": 1}), "no string 'schema'"),
         (msgpack.packb({"schema": "hil.nope", "version": 1}), "unknown schema 'hil.nope'"),
-        (msgpack.packb({**state, "version": 2}), "hil.state version 2: this decoder reads "
-                                                 "version 1"),
+        (
+            msgpack.packb({**state, "version": 2}),
+            "hil.state version 2: this decoder reads version 1",
+        ),
         (msgpack.packb({**state, "version": True}), "version True"),
         (msgpack.packb({**state, "q": [0.0] * 11}), r"hil.state.q: expected 12 elements, got 11"),
-        (msgpack.packb({**state, "q": [0.0] * 11 + ["x"]}), r"hil.state.q\[11\]: expected a "
-                                                            "number"),
+        (
+            msgpack.packb({**state, "q": [0.0] * 11 + ["x"]}),
+            r"hil.state.q\[11\]: expected a "
+            "number",
+        ),
         (msgpack.packb({**state, "cycle": True}), "hil.state.cycle: expected an integer"),
         (msgpack.packb({**state, "cycle": 1.5}), "hil.state.cycle: expected an integer"),
         (msgpack.packb({**state, "t": False}), "hil.state.t: expected a number"),
-        (msgpack.packb({**state, "faults": ["a", 3]}), r"hil.state.faults\[1\]: expected a "
-                                                       "string"),
+        (
+            msgpack.packb({**state, "faults": ["a", 3]}),
+            r"hil.state.faults\[1\]: expected a "
+            "string",
+        ),
     ]
     for data, message in cases:
         with pytest.raises(SchemaError, match=message):
@@ -131,11 +142,26 @@ def test_optional_field_may_be_absent() -> None:
 def _snapshot() -> CycleSnapshot:
     r = np.arange
     return CycleSnapshot(
-        t=1.25, cycle=250, state="running", law="proposed", q=r(12) * 0.1, qdot=r(12) * -0.2,
-        xc=np.array([1e-3, -2e-3]), xc_dot=np.array([3e-3, 4e-3]), y_ddot_ref=r(10) * 0.01,
-        u=r(10) * 1.5, gamma_des=0.3, qr_des=r(7) * 0.05, qm_star=np.array([0.12, -0.03]),
-        period=0.005, compute_time=0.0007, overruns=2, deadline_misses=1,
-        faults=("imu_timeout",), counters={"rx": 5})
+        t=1.25,
+        cycle=250,
+        state="running",
+        law="proposed",
+        q=r(12) * 0.1,
+        qdot=r(12) * -0.2,
+        xc=np.array([1e-3, -2e-3]),
+        xc_dot=np.array([3e-3, 4e-3]),
+        y_ddot_ref=r(10) * 0.01,
+        u=r(10) * 1.5,
+        gamma_des=0.3,
+        qr_des=r(7) * 0.05,
+        qm_star=np.array([0.12, -0.03]),
+        period=0.005,
+        compute_time=0.0007,
+        overruns=2,
+        deadline_misses=1,
+        faults=("imu_timeout",),
+        counters={"rx": 5},
+    )
 
 
 def test_state_payload_from_a_snapshot() -> None:
@@ -156,7 +182,12 @@ def test_lifecycle_payload_from_an_event() -> None:
     ev = LifecycleEvent(2.5, "fault", "running", ("imu_timeout",), "no IMU for 0.05 s")
     out = decode(encode("hil.lifecycle", lifecycle_fields(ev, "p1", 3, 1.0)), "hil.lifecycle")
     assert (out["state"], out["previous"], out["faults"], out["reason"], out["t"]) == (
-        "fault", "running", ["imu_timeout"], "no IMU for 0.05 s", 2.5)
+        "fault",
+        "running",
+        ["imu_timeout"],
+        "no IMU for 0.05 s",
+        2.5,
+    )
 
 
 def test_json_form_turns_nan_into_null_and_back() -> None:
@@ -189,7 +220,8 @@ def test_docs_hold_the_generated_tables() -> None:
     block = text.split(DOC_BEGIN, 1)[1].split(DOC_END, 1)[0]
     assert block.strip() == markdown().strip(), (
         "docs/telemetry.md is out of date: run "
-        "python -m hil.telemetry.schema --update docs/telemetry.md")
+        "python -m hil.telemetry.schema --update docs/telemetry.md"
+    )
     for msg in MESSAGES.values():
         for f in msg.fields:
             assert f"| `{f.name}` |" in block

@@ -37,10 +37,24 @@ def snapshot(k: int, t: float | None = None) -> CycleSnapshot:
     t = k * PERIOD if t is None else t
     s = synthetic(t)
     return CycleSnapshot(
-        t=t, cycle=k, state="running", law="proposed", q=s["q"], qdot=s["qdot"], xc=s["xc"],
-        xc_dot=s["xc_dot"], y_ddot_ref=s["y_ddot_ref"], u=s["u"], gamma_des=0.0,
-        qr_des=np.zeros(7), qm_star=np.zeros(2), period=PERIOD, compute_time=1e-4,
-        overruns=0, deadline_misses=0)
+        t=t,
+        cycle=k,
+        state="running",
+        law="proposed",
+        q=s["q"],
+        qdot=s["qdot"],
+        xc=s["xc"],
+        xc_dot=s["xc_dot"],
+        y_ddot_ref=s["y_ddot_ref"],
+        u=s["u"],
+        gamma_des=0.0,
+        qr_des=np.zeros(7),
+        qm_star=np.zeros(2),
+        period=PERIOD,
+        compute_time=1e-4,
+        overruns=0,
+        deadline_misses=0,
+    )
 
 
 class Listener:
@@ -76,8 +90,7 @@ class Listener:
 
 
 def _cfg(port: int, **kw: Any) -> ZenohConfig:
-    base = ZenohConfig(listen=(f"tcp/127.0.0.1:{port}",), status_rate_hz=10.0,
-                       timing_rate_hz=10.0)
+    base = ZenohConfig(listen=(f"tcp/127.0.0.1:{port}",), status_rate_hz=10.0, timing_rate_hz=10.0)
     return replace(base, **kw)
 
 
@@ -85,11 +98,14 @@ def _cfg(port: int, **kw: Any) -> ZenohConfig:
 def make(port: int) -> Iterator[Callable[..., tuple[TelemetryService, Listener]]]:
     made: list[tuple[TelemetryService, Listener]] = []
 
-    def factory(status_fn: Callable[[], Mapping[str, Any]] = dict,
-                config: Mapping[str, Any] | None = None, **kw: Any
-                ) -> tuple[TelemetryService, Listener]:
-        svc = TelemetryService(_cfg(port, **kw), status_fn,
-                               as_dict(Config()) if config is None else config)
+    def factory(
+        status_fn: Callable[[], Mapping[str, Any]] = dict,
+        config: Mapping[str, Any] | None = None,
+        **kw: Any,
+    ) -> tuple[TelemetryService, Listener]:
+        svc = TelemetryService(
+            _cfg(port, **kw), status_fn, as_dict(Config()) if config is None else config
+        )
         svc.start()
         listener = Listener(port)
         made.append((svc, listener))
@@ -106,7 +122,7 @@ def make(port: int) -> Iterator[Callable[..., tuple[TelemetryService, Listener]]
 def _feed(svc: TelemetryService, snaps: list[CycleSnapshot], batch: int = 25) -> None:
     """Hand cycles over faster than real time, in batches the queue can hold."""
     for i in range(0, len(snaps), batch):
-        for s in snaps[i:i + batch]:
+        for s in snaps[i : i + batch]:
             svc.on_cycle(s)
         time.sleep(0.02)
 
@@ -183,9 +199,15 @@ def test_a_stalled_publisher_thread_drops_and_counts_never_blocks_the_loop(make:
 def test_lifecycle_events_are_all_published_in_order(make: Any) -> None:
     svc, lis = make()
     for i in range(50):
-        svc.on_event(LifecycleEvent(i * 0.1, "fault" if i % 2 else "running",
-                                    "running" if i % 2 else "fault", ("f",) if i % 2 else (),
-                                    f"change {i}"))
+        svc.on_event(
+            LifecycleEvent(
+                i * 0.1,
+                "fault" if i % 2 else "running",
+                "running" if i % 2 else "fault",
+                ("f",) if i % 2 else (),
+                f"change {i}",
+            )
+        )
     assert lis.wait(lambda: len(lis.of("hil.lifecycle")) >= 50)
     evs = lis.of("hil.lifecycle")
     assert [e["reason"] for e in evs] == [f"change {i}" for i in range(50)]
@@ -196,15 +218,25 @@ def test_lifecycle_events_are_all_published_in_order(make: Any) -> None:
 def test_status_and_config_queryables(make: Any, port: int) -> None:
     cfg = as_dict(Config())
     cfg["telemetry"]["command_secret"] = "a-very-secret-value-123"
-    status = {"state": "running", "law": "pfl", "faults": ["rail_guard"],
-              "counters": {"can_rx": 12, "bad": "x"}, "uptime": 42.5, "bus": "vcan0"}
+    status = {
+        "state": "running",
+        "law": "pfl",
+        "faults": ["rail_guard"],
+        "counters": {"can_rx": 12, "bad": "x"},
+        "uptime": 42.5,
+        "bus": "vcan0",
+    }
     svc, lis = make(lambda: status, cfg)
     svc.on_cycle(snapshot(7))
     time.sleep(0.1)
     st = query(lis.session, lis.keys.status, STATUS)
     assert st is not None
-    assert (st["state"], st["law"], st["faults"], st["uptime"]) == ("running", "pfl",
-                                                                     ["rail_guard"], 42.5)
+    assert (st["state"], st["law"], st["faults"], st["uptime"]) == (
+        "running",
+        "pfl",
+        ["rail_guard"],
+        42.5,
+    )
     assert st["counters"] == {"can_rx": 12}  # a non-integer counter is left out
     assert st["detail"] == {"bus": "vcan0"} and st["cycle"] == 7
     assert st["commands_enabled"] is False
@@ -218,8 +250,7 @@ def test_status_and_config_queryables(make: Any, port: int) -> None:
     assert str(replies[0].ok.encoding) == "application/msgpack;hil.config/1"  # type: ignore[union-attr]
 
 
-def test_status_falls_back_on_the_latest_cycle_and_reports_a_failing_status_fn(
-        make: Any) -> None:
+def test_status_falls_back_on_the_latest_cycle_and_reports_a_failing_status_fn(make: Any) -> None:
     def broken() -> dict[str, Any]:
         raise RuntimeError("bus gone")
 
@@ -275,8 +306,11 @@ def test_a_taken_port_is_one_line(port: int) -> None:
 def test_no_multicast_no_gossip_in_any_session(port: int) -> None:
     from hil.telemetry.session import config_dict, zenoh_config
 
-    for cfg in (_cfg(port), tool_settings([f"tcp/127.0.0.1:{port}"]),
-                tool_settings(["tcp/192.0.2.1:7447"], mode="client")):
+    for cfg in (
+        _cfg(port),
+        tool_settings([f"tcp/127.0.0.1:{port}"]),
+        tool_settings(["tcp/192.0.2.1:7447"], mode="client"),
+    ):
         d = config_dict(cfg)
         assert d["scouting"] == {"multicast": {"enabled": False}, "gossip": {"enabled": False}}
         zc = zenoh_config(cfg)

@@ -18,8 +18,17 @@ pytestmark = [pytest.mark.e2e, pytest.mark.timeout(120)]
 
 
 def test_a_subscriber_process_decodes_the_stream(procs: Procs, port: int, tmp_path: Path) -> None:
-    loop = procs.fake_loop(port, "--fault-every", "1.0", "--state-rate", "20",
-                           "--timing-rate", "2", "--status-rate", "1")
+    loop = procs.fake_loop(
+        port,
+        "--fault-every",
+        "1.0",
+        "--state-rate",
+        "20",
+        "--timing-rate",
+        "2",
+        "--status-rate",
+        "1",
+    )
     probe = procs.probe(port, tmp_path / "seen.json", "--duration", "3")
     rc, _, err = finish(probe)
     assert rc == 0, err
@@ -49,8 +58,7 @@ def test_a_subscriber_process_decodes_the_stream(procs: Procs, port: int, tmp_pa
     for a, b in itertools.pairwise(events):
         assert b["previous"] == a["state"] and b["seq"] == a["seq"] + 1
     assert {e["state"] for e in events} == {"running", "fault"}
-    assert all(e["faults"] == (["imu_timeout"] if e["state"] == "fault" else [])
-               for e in events)
+    assert all(e["faults"] == (["imu_timeout"] if e["state"] == "fault" else []) for e in events)
 
     for tm in seen["timing"]:
         assert tm["period_nominal"] == 0.005 and tm["drops"] == 0 and tm["event_drops"] == 0
@@ -89,8 +97,10 @@ def test_hil_telemetry_once_and_lines(procs: Procs, port: int) -> None:
 def test_hil_telemetry_refreshes_in_place_on_a_terminal(procs: Procs, port: int) -> None:
     procs.fake_loop(port)
     master, slave = pty.openpty()
-    p = procs.start(["-m", "hil.cli", "telemetry", "--connect", f"tcp/127.0.0.1:{port}",
-                     "--duration", "2"], stdout=slave)
+    p = procs.start(
+        ["-m", "hil.cli", "telemetry", "--connect", f"tcp/127.0.0.1:{port}", "--duration", "2"],
+        stdout=slave,
+    )
     os.close(slave)
     chunks = []
     while True:
@@ -113,15 +123,27 @@ def test_hil_telemetry_refreshes_in_place_on_a_terminal(procs: Procs, port: int)
 def test_hil_telemetry_says_so_when_nothing_comes(procs: Procs, port: int) -> None:
     nobody = free_port()
     t0 = time.monotonic()
-    rc, out, err = finish(procs.hil("telemetry", "--connect", f"tcp/127.0.0.1:{nobody}",
-                                    "--timeout", "1"))
+    rc, out, err = finish(
+        procs.hil("telemetry", "--connect", f"tcp/127.0.0.1:{nobody}", "--timeout", "1")
+    )
     assert rc == 1 and out == ""
-    assert err.count("\n") == 1 and err.startswith("hil: error: no telemetry from platform "
-                                                   "'platform1' via tcp/127.0.0.1:")
+    assert err.count("\n") == 1 and err.startswith(
+        "hil: error: no telemetry from platform 'platform1' via tcp/127.0.0.1:"
+    )
     assert time.monotonic() - t0 < 10
     procs.fake_loop(port)
-    rc, _, err = finish(procs.hil("telemetry", "--connect", f"tcp/127.0.0.1:{port}",
-                                  "--id", "platform2", "--timeout", "1", "--once"))
+    rc, _, err = finish(
+        procs.hil(
+            "telemetry",
+            "--connect",
+            f"tcp/127.0.0.1:{port}",
+            "--id",
+            "platform2",
+            "--timeout",
+            "1",
+            "--once",
+        )
+    )
     assert rc == 1 and "'platform2'" in err
 
 
@@ -138,8 +160,8 @@ def test_sockets_stay_on_loopback(procs: Procs, port: int, tmp_path: Path) -> No
     assert loop_socks and probe_socks
     # columns: netid state recv-q send-q local peer process
     assert [s for s in loop_socks if s[1] == "LISTEN"] == [
-        s for s in loop_socks if s[1] == "LISTEN" and s[0] == "tcp" and s[4] ==
-        f"127.0.0.1:{port}"]
+        s for s in loop_socks if s[1] == "LISTEN" and s[0] == "tcp" and s[4] == f"127.0.0.1:{port}"
+    ]
     assert len([s for s in loop_socks if s[1] == "LISTEN"]) == 1
     assert [s for s in probe_socks if s[1] == "LISTEN"] == []
     for s in loop_socks + probe_socks:

@@ -1,0 +1,64 @@
+"""The offline loop's stand-in for the buses: the chain's codecs without the sockets.
+
+`WireModel` passes the controller's inputs and outputs through exactly the encodings the HIL
+chain uses (the DBC for CAN, MAVLink's float32 ATTITUDE_QUATERNION for the IMU), so that
+``hil simulate --wire`` shows what the wire's resolution does to the closed loop, and a
+lockstep chain run can be compared against it sample for sample.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from drivers.can.assembly import CommandAssembler, FeedbackAssembler
+from drivers.can.protocol import CanProtocol
+from drivers.mavlink import frames
+from sim_bridge.plant import MujocoPlant
+
+Vector = NDArray[np.float64]
+
+
+class WireModel:
+    """Sensing and actuation through the wire formats, one control period at a time."""
+
+    def __init__(self) -> None:
+        self.protocol = CanProtocol()
+        self.feedback = FeedbackAssembler(self.protocol)
+        self.commands = CommandAssembler(self.protocol)
+        self.seq = 0
+
+    def sense(self, plant: MujocoPlant, applied: Vector) -> tuple[Vector, Vector]:
+        """(q, qdot) (12,) as the daemon would read them from the plant's CAN frames and IMU."""
+        msgs = self.protocol.encode_feedback(
+            plant.mass_positions(),
+            plant.mass_velocities(),
+            applied[1:3],
+            plant.arm_positions(),
+            plant.arm_velocities(),
+            applied[3:10],
+            self.seq,
+        )
+        sample = None
+        for msg in msgs:
+            frame = self.protocol.decode(msg)
+            sample = self.feedback.feed(frame, 0.0)  # type: ignore[arg-type]
+        assert sample is not None
+        att = frames.attitude_from_rotation(
+            plant.platform_rotation(), plant.platform_angular_velocity_body()
+        )
+        q32 = np.asarray(att.quaternion, dtype=np.float32).astype(np.float64)
+        rates32 = [float(np.float32(v)) for v in (att.p, att.q, att.r)]
+        angles, rates = frames.model_from_attitude_quaternion(q32, *rates32)
+        q = np.concatenate([angles, sample.qm, sample.qr])
+        qdot = np.concatenate([rates, sample.qm_dot, sample.qr_dot])
+        return q, qdot
+
+    def actuate(self, u: Vector) -> Vector:
+        """The command (10,) as the drives receive it from the six command frames."""
+        done = None
+        for msg in self.protocol.encode_commands(u, self.seq):
+            done = self.commands.feed(self.protocol.decode(msg))  # type: ignore[arg-type]
+        assert done is not None
+        self.seq = (self.seq + 1) % 256
+        return np.asarray(done.u)

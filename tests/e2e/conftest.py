@@ -1,0 +1,63 @@
+"""Helpers of the end-to-end tests: bench configs and the private-namespace requirement."""
+
+from __future__ import annotations
+
+import socket
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+
+from hil.netns import netns_available
+
+
+@pytest.fixture(scope="session")
+def netns_ok() -> None:
+    """Skip unless a private network namespace can be made (udp_multicast must not leave it)."""
+    if not netns_available():
+        pytest.skip("cannot make a private network namespace here (needs unshare -n, nsenter)")
+
+
+def free_tcp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def bench_config(
+    mode: str,
+    interface: str = "udp_multicast",
+    channel: str = "239.74.163.2",
+    mavlink_port: int = 14550,
+    zenoh_port: int = 7447,
+    telemetry: bool = False,
+    extra: str = "",
+) -> str:
+    """A chain configuration: both ends on the same bus, IMU on 127.0.0.1."""
+    return f"""
+[controller]
+timing = "{mode}"
+[can]
+interface = "{interface}"
+channel = "{channel}"
+[mavlink]
+url = "udpin:127.0.0.1:{mavlink_port}"
+[plant]
+mode = "{mode}"
+mavlink_url = "udpout:127.0.0.1:{mavlink_port}"
+imu_message = "quaternion"
+[telemetry]
+enabled = {"true" if telemetry else "false"}
+listen = ["tcp/127.0.0.1:{zenoh_port}"]
+{extra}
+"""
+
+
+@pytest.fixture
+def write_config(tmp_path: Path) -> Callable[..., Path]:
+    def write(**kwargs: object) -> Path:
+        path = tmp_path / "bench.toml"
+        path.write_text(bench_config(**kwargs))  # type: ignore[arg-type]
+        return path
+
+    return write

@@ -1,0 +1,56 @@
+"""A short lockstep chain over SocketCAN on a real vcan0 (the production bus path).
+
+Runs where a vcan0 exists: natively, or in CI inside the vcan-guest (`tools/run-vcan-lane`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hil.chain import Bench, hil_command
+from sim_bridge.truth_log import read_state_log
+from tests.e2e.conftest import bench_config
+
+pytestmark = [
+    pytest.mark.vcan,
+    pytest.mark.skipif(
+        not Path("/sys/class/net/vcan0").exists(),
+        reason="no SocketCAN vcan0 here; run `tools/run-vcan-lane` (vcan-guest) or "
+        "`ip link add dev vcan0 type vcan && ip link set up vcan0`",
+    ),
+]
+
+
+@pytest.mark.timeout(900)
+def test_lockstep_chain_over_socketcan_vcan0(tmp_path: Path) -> None:
+    cfg = tmp_path / "vcan.toml"
+    # In the emulated guest a CAN round trip takes ~25 ms: resend only after a second.
+    cfg.write_text(
+        bench_config("lockstep", interface="socketcan", channel="vcan0").replace(
+            "[plant]\n", "[plant]\nlockstep_resend_s = 1.0\n"
+        )
+    )
+    duration = 1.0
+    with Bench(tmp_path, private_netns=False) as bench:
+        bench.start(
+            "plant",
+            hil_command(
+                "plant", "--config", str(cfg), "--duration", str(duration), "--out", str(tmp_path)
+            ),
+        )
+        bench.start("daemon", hil_command("run", "--config", str(cfg)))
+        rc = bench.wait("plant", timeout=800)
+        assert rc == 0, bench.processes["plant"].log_text()[-2000:]
+        assert bench.terminate("daemon") == 0, bench.processes["daemon"].log_text()[-2000:]
+    log = read_state_log(tmp_path / "plant_log.csv")
+    assert len(log) == 200
+    # The law acted from the first step: the arm rises towards q_r^des (q2 -> pi/2) ...
+    assert log["q2"][-1] > 0.1
+    # ... and the masses move out against it, as in the offline run's first second.
+    assert log["qm_x"][-1] > 0.05 and np.all(np.isfinite(log["u_mx"]))
+    assert np.count_nonzero(log["u_mx"]) == 200
+    daemon = (tmp_path / "daemon.log").read_text()
+    assert "CAN bus socketcan:vcan0 open" in daemon
