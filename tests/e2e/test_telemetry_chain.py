@@ -1,0 +1,96 @@
+"""Telemetry of the real daemon in a running chain: record, plot, query, commands.
+
+Plant, daemon, recorder, viewer and command client are separate processes in one private
+network namespace; zenoh runs on its 127.0.0.1.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hil.chain import Bench, hil_command
+from hil.telemetry.recording import read_recording
+from sim_bridge.truth_log import read_state_log
+
+pytestmark = [pytest.mark.e2e, pytest.mark.usefixtures("netns_ok")]
+
+SECRET = "correct horse battery staple"
+ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+def run_tool(bench: Bench, name: str, *args: str, env: dict[str, str] | None = None) -> tuple[int, str]:
+    proc = bench.start(name, hil_command(*args, "--connect", ENDPOINT), env=env)
+    rc = bench.wait(name, timeout=60)
+    assert rc is not None, f"{name} hung"
+    return rc, proc.log_text()
+
+
+def test_a_subscriber_records_the_daemons_stream_and_commands_are_checked(
+    tmp_path: Path, write_config: Callable[..., Path]
+) -> None:
+    cfg = write_config(mode="lockstep", telemetry=True)
+    text = cfg.read_text().replace(
+        "[telemetry]\nenabled = true\n",
+        f'[telemetry]\nenabled = true\ncommands_enabled = true\ncommand_secret = "{SECRET}"\n'
+        "state_rate_hz = 200.0\n",
+    )
+    cfg.write_text(text.replace("[plant]\n", "[plant]\nlockstep_resend_s = 0.2\n"))
+    (tmp_path / "secret").write_text(SECRET + "\n")
+    (tmp_path / "wrong").write_text("not the secret at all\n")
+    rec = tmp_path / "rec.mcap"
+    with Bench(tmp_path, private_netns=True) as bench:
+        bench.start("recorder", hil_command("record", "--connect", ENDPOINT, "--out", str(rec),
+                                            "--csv", str(tmp_path / "rec.csv"), "--timeout", "60"))
+        bench.start("plant", hil_command("plant", "--config", str(cfg), "--duration", "30",
+                                         "--out", str(tmp_path)))
+        bench.start("daemon", hil_command("run", "--config", str(cfg)))
+        # The viewer attaches to the running daemon and sees it running the proposed law.
+        rc, out = run_tool(bench, "viewer", "telemetry", "--once", "--timeout", "60")
+        assert rc == 0, out
+        assert "running" in out and "proposed" in out
+        # Unauthorised: refused, nothing applied.
+        rc, out = run_tool(bench, "cmd_wrong", "command", "set-targets", "--gamma-des", "0.5",
+                           "--secret-file", str(tmp_path / "wrong"))
+        assert rc == 1 and "refused" in out, out
+        # Out of the joint limits: refused by the channel's validation, with the reason.
+        rc, out = run_tool(bench, "cmd_limits", "command", "set-targets", "--qr-des",
+                           "0,3,0,0,0,0,0", "--secret-file", str(tmp_path / "secret"))
+        assert rc == 1 and "outside the joint limit" in out, out
+        # A good request: accepted, the loop applies it and answers with the new q_m*.
+        rc, out = run_tool(bench, "cmd_good", "command", "set-targets", "--gamma-des", "0.2",
+                           "--secret-file", str(tmp_path / "secret"))
+        assert rc == 0 and "accepted" in out and "q_m*" in out, out
+        t_command = time.monotonic()
+        assert bench.wait("plant", timeout=240) == 0
+        assert bench.terminate("daemon") == 0
+        time.sleep(0.5)
+        assert bench.terminate("recorder") == 0
+    assert time.monotonic() > t_command
+    truth = read_state_log(tmp_path / "plant_log.csv")
+    # The yaw went to the commanded 0.2 rad (it was 0 before the command).
+    assert truth["gamma"][-1] == pytest.approx(0.2, abs=5e-3)
+    assert np.min(truth["gamma"][:100]) > -0.01 and np.max(truth["gamma"][:100]) < 0.01
+    # The recording holds what the daemon saw: every state at 200 Hz, the plant's truth
+    # through the wire (float32 attitude, 1 um / 1 urad CAN positions).
+    recorded = read_state_log(tmp_path / "rec.csv")
+    assert len(recorded) > 0.9 * len(truth)
+    idx = np.searchsorted(truth.t, recorded.t)
+    ok = (idx < len(truth)) & (np.abs(truth.t[np.minimum(idx, len(truth) - 1)] - recorded.t) < 1e-6)
+    assert ok.mean() > 0.9
+    i = idx[ok]
+    for col, tol in (("alpha", 1e-5), ("beta", 1e-5), ("gamma", 1e-5), ("qm_x", 2e-6),
+                     ("q2", 2e-6)):
+        np.testing.assert_allclose(recorded[col][ok], truth[col][i], atol=tol, err_msg=col)
+    recording = read_recording(rec)
+    assert recording.state_log().t.size == len(recorded)
+    # And the paper-style figure from the recording.
+    rc_plot = Bench(tmp_path / "plot", private_netns=False)
+    with rc_plot as plot_bench:
+        plot_bench.start("plot", hil_command("plot", str(rec), "--out", str(tmp_path / "rec.png")))
+        assert plot_bench.wait("plot", timeout=120) == 0
+    assert (tmp_path / "rec.png").stat().st_size > 20_000
