@@ -52,8 +52,12 @@ class Lifecycle:
         old = self.state
         self.state, self.faults = state, faults
         self.transitions += 1
+        listed = ", ".join(faults) or "none"
         if state == old:
-            log.warning("faults now %s: %s", ", ".join(faults) or "none", reason)
+            if reason == listed:
+                log.warning("faults now %s", listed)
+            else:
+                log.warning("faults now %s: %s", listed, reason)
         else:
             level = logging.WARNING if state == State.FAULT else logging.INFO
             log.log(level, "state %s -> %s: %s", old.value, state.value, reason)

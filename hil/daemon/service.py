@@ -406,13 +406,7 @@ class ControllerService:
         op = pending.op
         if op == "stop":
             self._estop_requested = True
-            self.hub.send(
-                [
-                    self.protocol.encode_estop(
-                        Node.CONTROLLER, EstopAction.STOP, EstopReason.OPERATOR, self._next_estop()
-                    )
-                ]
-            )
+            self._send_estop(EstopAction.STOP)
             log.warning("operator stop: ESTOP sent, zero commands until resume")
             pending.reply(True, "stopped: zero commands until resume")
         elif op == "resume":
@@ -420,13 +414,7 @@ class ControllerService:
                 pending.reply(False, "not stopped")
                 return
             self._estop_requested = False
-            self.hub.send(
-                [
-                    self.protocol.encode_estop(
-                        Node.CONTROLLER, EstopAction.CLEAR, EstopReason.OPERATOR, self._next_estop()
-                    )
-                ]
-            )
+            self._send_estop(EstopAction.CLEAR)
             log.warning("operator resume: ESTOP cleared")
             pending.reply(True, "resumed: actuating once the inputs are fresh")
         elif op == "set_targets":
@@ -451,9 +439,13 @@ class ControllerService:
         else:
             pending.reply(False, f"unknown command {op!r}")
 
-    def _next_estop(self) -> int:
+    def _send_estop(self, action: EstopAction) -> None:
+        """An operator ESTOP frame (stop or clear) with the next rolling counter."""
         self._estop_counter = (self._estop_counter + 1) % 256
-        return self._estop_counter
+        frame = self.protocol.encode_estop(
+            Node.CONTROLLER, action, EstopReason.OPERATOR, self._estop_counter
+        )
+        self.hub.send([frame])
 
     # ---- loops --------------------------------------------------------------------
     def run(self) -> int:

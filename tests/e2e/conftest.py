@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from hil.chain import Bench, hil_command
 from hil.netns import netns_available
 
 
@@ -61,3 +62,20 @@ def write_config(tmp_path: Path) -> Callable[..., Path]:
         return path
 
     return write
+
+
+def run_chain(
+    cfg: Path, out: Path, duration: float, wall_limit: float, private_netns: bool = True
+) -> None:
+    """Plant and daemon as processes for `duration` simulated seconds; both must end with 0."""
+    with Bench(out, private_netns=private_netns) as bench:
+        bench.start(
+            "plant",
+            hil_command(
+                "plant", "--config", str(cfg), "--duration", str(duration), "--out", str(out)
+            ),
+        )
+        bench.start("daemon", hil_command("run", "--config", str(cfg)))
+        rc = bench.wait("plant", timeout=wall_limit)
+        assert rc == 0, bench.processes["plant"].log_text()[-2000:]
+        assert bench.terminate("daemon") == 0, bench.processes["daemon"].log_text()[-2000:]

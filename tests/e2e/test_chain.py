@@ -15,28 +15,15 @@ import numpy as np
 import pytest
 
 from hil.analysis import RunTargets, analyse
-from hil.chain import Bench, hil_command
+from hil.chain import hil_command
 from hil.config import load_config
 from hil.factory import build_controller
 from sim_bridge.truth_log import REQUIRED_COLUMNS, read_state_log
+from tests.e2e.conftest import run_chain
 
 pytestmark = [pytest.mark.e2e, pytest.mark.usefixtures("netns_ok")]
 
 COMPARED = ("alpha", "beta", "gamma", "qm_x", "qm_y", *(f"q{i}" for i in range(1, 8)), "xc", "yc")
-
-
-def run_chain(cfg: Path, out: Path, duration: float, wall_limit: float) -> None:
-    with Bench(out, private_netns=True) as bench:
-        bench.start(
-            "plant",
-            hil_command(
-                "plant", "--config", str(cfg), "--duration", str(duration), "--out", str(out)
-            ),
-        )
-        bench.start("daemon", hil_command("run", "--config", str(cfg)))
-        rc = bench.wait("plant", timeout=wall_limit)
-        assert rc == 0, bench.processes["plant"].log_text()[-2000:]
-        assert bench.terminate("daemon") == 0, bench.processes["daemon"].log_text()[-2000:]
 
 
 def offline(cfg: Path, out: Path, duration: float, wire: bool) -> Path:

@@ -7,15 +7,17 @@ every CAN frame.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import os
+import re
 import signal
 import socket
 import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -115,28 +117,34 @@ def start_probe(bench: Bench) -> Path:
     raise AssertionError("the bus probe did not start")
 
 
-@pytest.mark.e2e
-@pytest.mark.usefixtures("netns_ok")
-def test_notify_watchdog_and_sigterm_leaves_zero_commands(tmp_path: Path) -> None:
+@contextlib.contextmanager
+def observed_bench(tmp_path: Path) -> Iterator[tuple[Path, FakeSystemd, Bench, Path]]:
+    """A real-time bench config, a fake systemd, a bench in a namespace and its bus probe."""
     cfg = tmp_path / "bench.toml"
     cfg.write_text(bench_config("realtime"))
     systemd = FakeSystemd(tmp_path / "notify.sock")
-    env = {"NOTIFY_SOCKET": str(systemd.path), "WATCHDOG_USEC": "400000"}
     try:
         with Bench(tmp_path, private_netns=True) as bench:
-            probe = start_probe(bench)
-            bench.start("plant", hil_command("plant", "--config", str(cfg), "--out", str(tmp_path)))
-            daemon = bench.start("daemon", hil_command("run", "--config", str(cfg)), env=env)
-            t_ready = systemd.wait_for("READY", timeout=60)
-            time.sleep(3.0)
-            t_term = time.monotonic()
-            daemon.popen.send_signal(signal.SIGTERM)
-            assert daemon.popen.wait(timeout=10) == 0, daemon.log_text()[-2000:]
-            time.sleep(0.3)
-            bench.terminate("probe")
-            bench.terminate("plant")
+            yield cfg, systemd, bench, start_probe(bench)
     finally:
         systemd.close()
+
+
+@pytest.mark.e2e
+@pytest.mark.usefixtures("netns_ok")
+def test_notify_watchdog_and_sigterm_leaves_zero_commands(tmp_path: Path) -> None:
+    with observed_bench(tmp_path) as (cfg, systemd, bench, probe):
+        bench.start("plant", hil_command("plant", "--config", str(cfg), "--out", str(tmp_path)))
+        env = {"NOTIFY_SOCKET": str(systemd.path), "WATCHDOG_USEC": "400000"}
+        daemon = bench.start("daemon", hil_command("run", "--config", str(cfg)), env=env)
+        t_ready = systemd.wait_for("READY", timeout=60)
+        time.sleep(3.0)
+        t_term = time.monotonic()
+        daemon.popen.send_signal(signal.SIGTERM)
+        assert daemon.popen.wait(timeout=10) == 0, daemon.log_text()[-2000:]
+        time.sleep(0.3)
+        bench.terminate("probe")
+        bench.terminate("plant")
     # READY=1 came with a STATUS line, after the buses were up and the sensors fresh.
     ready_msgs = [m for _, m in systemd.messages if "READY=1" in m]
     assert len(ready_msgs) == 1 and "STATUS=running: law proposed, 200 Hz" in ready_msgs[0]
@@ -163,33 +171,26 @@ def test_notify_watchdog_and_sigterm_leaves_zero_commands(tmp_path: Path) -> Non
 @pytest.mark.e2e
 @pytest.mark.usefixtures("netns_ok")
 def test_stale_sensors_stop_the_actuation_until_fresh_data_returns(tmp_path: Path) -> None:
-    cfg = tmp_path / "bench.toml"
-    cfg.write_text(bench_config("realtime"))
-    systemd = FakeSystemd(tmp_path / "notify.sock")
-    try:
-        with Bench(tmp_path, private_netns=True) as bench:
-            probe = start_probe(bench)
-            plant = bench.start(
-                "plant", hil_command("plant", "--config", str(cfg), "--out", str(tmp_path))
-            )
-            bench.start(
-                "daemon",
-                hil_command("run", "--config", str(cfg)),
-                env={"NOTIFY_SOCKET": str(systemd.path)},
-            )
-            systemd.wait_for("READY", timeout=60)
-            time.sleep(1.0)
-            t_freeze = time.monotonic()
-            os.kill(plant.pid, signal.SIGSTOP)  # the plant (our child) goes silent
-            time.sleep(1.0)
-            t_thaw = time.monotonic()
-            os.kill(plant.pid, signal.SIGCONT)
-            time.sleep(2.0)
-            t_end = time.monotonic()
-            assert bench.terminate("daemon") == 0
-            bench.terminate("probe")
-    finally:
-        systemd.close()
+    with observed_bench(tmp_path) as (cfg, systemd, bench, probe):
+        plant = bench.start(
+            "plant", hil_command("plant", "--config", str(cfg), "--out", str(tmp_path))
+        )
+        bench.start(
+            "daemon",
+            hil_command("run", "--config", str(cfg)),
+            env={"NOTIFY_SOCKET": str(systemd.path)},
+        )
+        systemd.wait_for("READY", timeout=60)
+        time.sleep(1.0)
+        t_freeze = time.monotonic()
+        os.kill(plant.pid, signal.SIGSTOP)  # the plant (our child) goes silent
+        time.sleep(1.0)
+        t_thaw = time.monotonic()
+        os.kill(plant.pid, signal.SIGCONT)
+        time.sleep(2.0)
+        t_end = time.monotonic()
+        assert bench.terminate("daemon") == 0
+        bench.terminate("probe")
     cmds = commands(read_probe(probe))
     frozen = [c for t, c in cmds if t_freeze + 0.3 <= t <= t_thaw]
     assert len(frozen) > 50  # the loop kept running at its rate, sending ...
@@ -197,7 +198,9 @@ def test_stale_sensors_stop_the_actuation_until_fresh_data_returns(tmp_path: Pat
     resumed = [c for t, c in cmds if t_thaw + 1.0 <= t <= t_end]
     assert resumed and all(c.enable for c in resumed)
     log = (tmp_path / "daemon.log").read_text()
-    assert "state running -> fault: feedback_stale, imu_stale" in log
+    # Whichever input is noticed first, both end up stale, then fresh again.
+    assert re.search(r"state running -> fault: (feedback_stale|imu_stale)", log)
+    assert re.search(r"faults now feedback_stale, imu_stale|fault: feedback_stale, imu_stale", log)
     assert "state fault -> running" in log
     assert any(s.startswith("fault: feedback_stale") for _, s in systemd.fields("STATUS"))
 

@@ -23,7 +23,9 @@ SECRET = "correct horse battery staple"
 ENDPOINT = "tcp/127.0.0.1:7447"
 
 
-def run_tool(bench: Bench, name: str, *args: str, env: dict[str, str] | None = None) -> tuple[int, str]:
+def run_tool(
+    bench: Bench, name: str, *args: str, env: dict[str, str] | None = None
+) -> tuple[int, str]:
     proc = bench.start(name, hil_command(*args, "--connect", ENDPOINT), env=env)
     rc = bench.wait(name, timeout=60)
     assert rc is not None, f"{name} hung"
@@ -44,26 +46,64 @@ def test_a_subscriber_records_the_daemons_stream_and_commands_are_checked(
     (tmp_path / "wrong").write_text("not the secret at all\n")
     rec = tmp_path / "rec.mcap"
     with Bench(tmp_path, private_netns=True) as bench:
-        bench.start("recorder", hil_command("record", "--connect", ENDPOINT, "--out", str(rec),
-                                            "--csv", str(tmp_path / "rec.csv"), "--timeout", "60"))
-        bench.start("plant", hil_command("plant", "--config", str(cfg), "--duration", "30",
-                                         "--out", str(tmp_path)))
+        bench.start(
+            "recorder",
+            hil_command(
+                "record",
+                "--connect",
+                ENDPOINT,
+                "--out",
+                str(rec),
+                "--csv",
+                str(tmp_path / "rec.csv"),
+                "--timeout",
+                "60",
+            ),
+        )
+        bench.start(
+            "plant",
+            hil_command("plant", "--config", str(cfg), "--duration", "30", "--out", str(tmp_path)),
+        )
         bench.start("daemon", hil_command("run", "--config", str(cfg)))
         # The viewer attaches to the running daemon and sees it running the proposed law.
         rc, out = run_tool(bench, "viewer", "telemetry", "--once", "--timeout", "60")
         assert rc == 0, out
         assert "running" in out and "proposed" in out
         # Unauthorised: refused, nothing applied.
-        rc, out = run_tool(bench, "cmd_wrong", "command", "set-targets", "--gamma-des", "0.5",
-                           "--secret-file", str(tmp_path / "wrong"))
+        rc, out = run_tool(
+            bench,
+            "cmd_wrong",
+            "command",
+            "set-targets",
+            "--gamma-des",
+            "0.5",
+            "--secret-file",
+            str(tmp_path / "wrong"),
+        )
         assert rc == 1 and "refused" in out, out
         # Out of the joint limits: refused by the channel's validation, with the reason.
-        rc, out = run_tool(bench, "cmd_limits", "command", "set-targets", "--qr-des",
-                           "0,3,0,0,0,0,0", "--secret-file", str(tmp_path / "secret"))
+        rc, out = run_tool(
+            bench,
+            "cmd_limits",
+            "command",
+            "set-targets",
+            "--qr-des",
+            "0,3,0,0,0,0,0",
+            "--secret-file",
+            str(tmp_path / "secret"),
+        )
         assert rc == 1 and "outside the joint limit" in out, out
         # A good request: accepted, the loop applies it and answers with the new q_m*.
-        rc, out = run_tool(bench, "cmd_good", "command", "set-targets", "--gamma-des", "0.2",
-                           "--secret-file", str(tmp_path / "secret"))
+        rc, out = run_tool(
+            bench,
+            "cmd_good",
+            "command",
+            "set-targets",
+            "--gamma-des",
+            "0.2",
+            "--secret-file",
+            str(tmp_path / "secret"),
+        )
         assert rc == 0 and "accepted" in out and "q_m*" in out, out
         t_command = time.monotonic()
         assert bench.wait("plant", timeout=240) == 0
@@ -83,8 +123,13 @@ def test_a_subscriber_records_the_daemons_stream_and_commands_are_checked(
     ok = (idx < len(truth)) & (np.abs(truth.t[np.minimum(idx, len(truth) - 1)] - recorded.t) < 1e-6)
     assert ok.mean() > 0.9
     i = idx[ok]
-    for col, tol in (("alpha", 1e-5), ("beta", 1e-5), ("gamma", 1e-5), ("qm_x", 2e-6),
-                     ("q2", 2e-6)):
+    for col, tol in (
+        ("alpha", 1e-5),
+        ("beta", 1e-5),
+        ("gamma", 1e-5),
+        ("qm_x", 2e-6),
+        ("q2", 2e-6),
+    ):
         np.testing.assert_allclose(recorded[col][ok], truth[col][i], atol=tol, err_msg=col)
     recording = read_recording(rec)
     assert recording.state_log().t.size == len(recorded)

@@ -10,9 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil.chain import Bench, hil_command
 from sim_bridge.truth_log import read_state_log
-from tests.e2e.conftest import bench_config
+from tests.e2e.conftest import bench_config, run_chain
 
 pytestmark = [
     pytest.mark.vcan,
@@ -33,18 +32,7 @@ def test_lockstep_chain_over_socketcan_vcan0(tmp_path: Path) -> None:
             "[plant]\n", "[plant]\nlockstep_resend_s = 1.0\n"
         )
     )
-    duration = 1.0
-    with Bench(tmp_path, private_netns=False) as bench:
-        bench.start(
-            "plant",
-            hil_command(
-                "plant", "--config", str(cfg), "--duration", str(duration), "--out", str(tmp_path)
-            ),
-        )
-        bench.start("daemon", hil_command("run", "--config", str(cfg)))
-        rc = bench.wait("plant", timeout=800)
-        assert rc == 0, bench.processes["plant"].log_text()[-2000:]
-        assert bench.terminate("daemon") == 0, bench.processes["daemon"].log_text()[-2000:]
+    run_chain(cfg, tmp_path, 1.0, wall_limit=800, private_netns=False)
     log = read_state_log(tmp_path / "plant_log.csv")
     assert len(log) == 200
     # The law acted from the first step: the arm rises towards q_r^des (q2 -> pi/2) ...

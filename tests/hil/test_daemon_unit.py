@@ -13,7 +13,7 @@ import pytest
 from drivers.can.assembly import FeedbackSample
 from drivers.can.frames import Node
 from drivers.mavlink.receiver import AttitudeSample
-from hil.config import Config, CanConfig
+from hil.config import CanConfig, Config
 from hil.daemon.lifecycle import State
 from hil.daemon.logs import JournalFormatter
 from hil.daemon.notify import Notifier
@@ -27,18 +27,47 @@ def service() -> ControllerService:
     return ControllerService(cfg)
 
 
-def view(now: float, imu_age: float = 0.0, fb_age: float = 0.0, hb_age: float = 0.0,
-         phi: tuple[float, float] = (0.0, 0.0), estop: bool = False) -> SensorView:
-    imu = AttitudeSample(time_boot_s=1.0, received_monotonic=now - imu_age,
-                         angles=np.array([*phi, 0.0]), rates=np.zeros(3), kind="quaternion",
-                         system=1, component=200)
-    fb = FeedbackSample(qm=np.zeros(2), qm_dot=np.zeros(2), qm_force=np.zeros(2),
-                        qr=np.zeros(7), qr_dot=np.zeros(7), qr_tau=np.zeros(7), seq=3,
-                        node_seq={Node.ARM: 3}, t_oldest=now - fb_age, t_newest=now - fb_age)
+def view(
+    now: float,
+    imu_age: float = 0.0,
+    fb_age: float = 0.0,
+    hb_age: float = 0.0,
+    phi: tuple[float, float] = (0.0, 0.0),
+    estop: bool = False,
+) -> SensorView:
+    imu = AttitudeSample(
+        time_boot_s=1.0,
+        received_monotonic=now - imu_age,
+        angles=np.array([*phi, 0.0]),
+        rates=np.zeros(3),
+        kind="quaternion",
+        system=1,
+        component=200,
+    )
+    fb = FeedbackSample(
+        qm=np.zeros(2),
+        qm_dot=np.zeros(2),
+        qm_force=np.zeros(2),
+        qr=np.zeros(7),
+        qr_dot=np.zeros(7),
+        qr_tau=np.zeros(7),
+        seq=3,
+        node_seq={Node.ARM: 3},
+        t_oldest=now - fb_age,
+        t_newest=now - fb_age,
+    )
     nodes = ("mass_drive_x", "mass_drive_y", "yaw_esc", "arm")
-    return SensorView(can_open=True, imu_open=True, feedback=fb, feedback_completed=now,
-                      imu=imu, imu_count=1, node_seen={n: now - hb_age for n in nodes},
-                      node_states={n: "operational" for n in nodes}, estop=estop)
+    return SensorView(
+        can_open=True,
+        imu_open=True,
+        feedback=fb,
+        feedback_completed=now,
+        imu=imu,
+        imu_count=1,
+        node_seen={n: now - hb_age for n in nodes},
+        node_states={n: "operational" for n in nodes},
+        estop=estop,
+    )
 
 
 def test_state_is_assembled_from_imu_and_can(service: ControllerService) -> None:
@@ -79,8 +108,13 @@ def test_operator_commands(service: ControllerService) -> None:
     assert p.answer is not None and p.answer[0] and "q_m* = [-0.4269, 0.4269]" in p.answer[1]
     assert service.controller.targets.gamma_des == 0.3
     # An arm posture whose balance point lies beyond the rails is refused by the loop.
-    short = ControllerService(replace(Config(), can=CanConfig(interface="virtual", channel="u2"),
-                                      model=replace(Config().model, rail_travel=0.5)))
+    short = ControllerService(
+        replace(
+            Config(),
+            can=CanConfig(interface="virtual", channel="u2"),
+            model=replace(Config().model, rail_travel=0.5),
+        )
+    )
     p = Pending("set_targets", qr_des=(0.0, 1.5707963, 0, 0, 0, 0, 0))
     short._apply_command(p)
     assert p.answer == (False, p.answer[1]) and "outside the rails (+-0.5 m)" in p.answer[1]
