@@ -15,6 +15,7 @@ import logging
 import math
 import shutil
 import socket
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -218,13 +219,11 @@ def run_demo(out_dir: str | Path, duration: float, mode: str, bus_request: str) 
                 ),
             )
             bench.start("daemon", hil_command("run", "--config", str(cfg_path)))
+        hil_exe = Path(sys.executable).with_name("hil")
+        tool = str(hil_exe) if hil_exe.exists() else (shutil.which("hil") or "hil")
+        attach = f"{tool} telemetry --connect {endpoint}"
         if bench.netns is not None:
-            attach = (
-                f"nsenter --net=/proc/{bench.netns.pid}/ns/net "
-                f"{shutil.which('hil') or 'hil'} telemetry --connect {endpoint}"
-            )
-        else:
-            attach = f"hil telemetry --connect {endpoint}"
+            attach = f"nsenter --net=/proc/{bench.netns.pid}/ns/net {attach}"
         print(f"demo: telemetry on {endpoint}; to watch it from another terminal: {attach}")
         bench.start(
             "recorder",
