@@ -12,9 +12,8 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 
@@ -28,7 +27,6 @@ class BenchProcess:
     name: str
     popen: subprocess.Popen[bytes]
     log_path: Path
-    started: float = field(default_factory=time.monotonic)
 
     @property
     def pid(self) -> int:

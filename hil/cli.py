@@ -143,8 +143,8 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     from controller.laws import make_law
     from controller.tuning import (
         closed_loop_matrix,
+        decay_rate,
         default_output_gains,
-        linearized_rate,
         phi_pole_placement,
         slowest_modes,
         tune_proposed,
@@ -185,8 +185,8 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     print(f"D_r = [{', '.join(f'{v:g}' for v in og.D_r)}]")
     print(f"K_r = [{', '.join(f'{v:g}' for v in og.K_r)}]")
     for law, gains in laws.items():
-        rate = linearized_rate(dyn, make_law(law, gains), og, tg)
-        modes = slowest_modes(closed_loop_matrix(type(ctrl)(dyn, make_law(law, gains), og, tg)), 2)
+        A = closed_loop_matrix(type(ctrl)(dyn, make_law(law, gains), og, tg))
+        rate, modes = decay_rate(A), slowest_modes(A, 2)
         print(
             f"\n[gains.{law}]  # slowest decay {rate:.4f} 1/s; slowest modes "
             + ", ".join(f"{z.real:+.4f}{z.imag:+.4f}j" for z in modes)

@@ -18,8 +18,11 @@ from typing import Any, Literal, get_args, get_origin
 from controller.errors import ControllerError
 from controller.laws import LAW_NAMES, gain_names, make_law
 from description.errors import DescriptionError
+from description.mjcf import PHYSICS_TIMESTEP
 from description.params import SystemParams
 from hil.errors import ConfigError
+from sim_bridge.errors import PlantError
+from sim_bridge.plant import steps_per_period
 
 PAPER_QR_DES = (math.pi / 4, math.pi / 2, 0.0, 0.0, 0.0, 0.0, 0.0)
 
@@ -263,14 +266,13 @@ def _validate(cfg: Config) -> None:
             raise ConfigError(
                 f"controller.qr_des[{i}] = {v:g} rad is outside the joint limit +-{lim:.4f} rad"
             )
-    from description.mjcf import PHYSICS_TIMESTEP
-
-    steps = cfg.period / PHYSICS_TIMESTEP
-    if abs(steps - round(steps)) > 1e-9 * steps or round(steps) < 1:
+    try:
+        steps_per_period(cfg.period)
+    except PlantError:
         raise ConfigError(
             f"controller.rate_hz = {c.rate_hz:g}: the period must be an integer number of "
             f"{PHYSICS_TIMESTEP * 1e3:g} ms physics steps"
-        )
+        ) from None
     for law in LAW_NAMES:
         if law not in cfg.law_gains:
             raise ConfigError(f"gains.{law}: missing")

@@ -21,15 +21,14 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
-from hil.analysis import RunTargets, analyse, verdict
+from hil.analysis import analyse, verdict
 from hil.chain import Bench, hil_command
 from hil.config import load_config
 from hil.errors import HilError, UsageError
 from hil.figures import plot_run
 from hil.netns import netns_available
 from hil.reproduce import LawOutcome, summary_markdown
+from hil.simulate import read_run_targets, write_run_info
 from sim_bridge.truth_log import read_state_log
 
 log = logging.getLogger("hil.demo")
@@ -115,47 +114,33 @@ def demo_config(bus: BusChoice, mode: str, zenoh_port: int, mavlink_port: int) -
 
 def _summarize(out: Path, title: str, source: str) -> tuple[bool, str]:
     """Figure and summary.md from the plant's ground truth; returns (matches, observed)."""
-    import json
-
     log_path = out / "plant_log.csv"
     state_log = read_state_log(log_path)
-    info = json.loads((out / "targets.json").read_text(encoding="utf-8"))
-    targets = RunTargets(
-        gamma_des=info["gamma_des"],
-        qr_des=np.array(info["qr_des"]),
-        qm_star=np.array(info["qm_star"]),
-    )
+    targets = read_run_targets(out / "run.json")
+    assert targets is not None, "run.json is written before the chain starts"
     figure = plot_run(
         state_log, out / "proposed.png", "HIL chain, law proposed (plant's truth)", targets
     )
     metrics = analyse(state_log, targets)
     outcome = LawOutcome("proposed", targets, metrics, figure, log_path)
-    text = summary_markdown([outcome], title, source).replace(
-        "(proposed/proposed.png)", "(proposed.png)"
-    )
-    (out / "summary.md").write_text(text, encoding="utf-8")
+    (out / "summary.md").write_text(summary_markdown([outcome], title, source, out), "utf-8")
     v = verdict("proposed", metrics)
     return v.matches, v.observed
 
 
 def _write_targets(cfg_path: Path, out: Path) -> None:
-    """Targets of the run (q_m* solved on the controller's model), for the figure."""
-    import json
-
+    """run.json with the targets (q_m* solved on the controller's model), for the figure."""
     from hil.factory import build_controller
 
-    ctrl = build_controller(load_config(cfg_path))
-    tg = ctrl.targets
-    (out / "targets.json").write_text(
-        json.dumps(
-            {
-                "gamma_des": tg.gamma_des,
-                "qr_des": tg.qr_des.tolist(),
-                "qm_star": tg.qm_star.tolist(),
-            }
-        )
-        + "\n",
-        encoding="utf-8",
+    tg = build_controller(load_config(cfg_path)).targets
+    write_run_info(
+        out / "run.json",
+        {
+            "law": "proposed",
+            "gamma_des": tg.gamma_des,
+            "qr_des": tg.qr_des.tolist(),
+            "qm_star": tg.qm_star.tolist(),
+        },
     )
 
 

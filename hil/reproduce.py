@@ -31,8 +31,8 @@ def _fmt_time(value: float | None) -> str:
     return "never" if value is None else f"{value:.1f}"
 
 
-def summary_markdown(outcomes: Sequence[LawOutcome], title: str, source: str) -> str:
-    """The summary table and verdicts for `outcomes`."""
+def summary_markdown(outcomes: Sequence[LawOutcome], title: str, source: str, base: Path) -> str:
+    """The summary table and verdicts for `outcomes`; figure links relative to folder `base`."""
     lines = [f"# {title}", "", source, ""]
     if outcomes:
         tg = outcomes[0].targets
@@ -65,7 +65,8 @@ def summary_markdown(outcomes: Sequence[LawOutcome], title: str, source: str) ->
     for o in outcomes:
         v = verdict(o.law, o.metrics)
         lines.append(f"| {o.law} | {v.expected} | {v.observed} | {'yes' if v.matches else 'NO'} |")
-    lines += ["", "Figures: " + ", ".join(f"[{o.law}]({o.law}/{o.figure.name})" for o in outcomes)]
+    links = [f"[{o.law}]({o.figure.relative_to(base).as_posix()})" for o in outcomes]
+    lines += ["", "Figures: " + ", ".join(links)]
     return "\n".join(lines) + "\n"
 
 
@@ -87,6 +88,7 @@ def reproduce(
         f"Scenario: {scenario.duration:g} s from rest, control at "
         f"{cfg.controller.rate_hz:g} Hz, physics at 1 kHz (RK4). "
         f"Expected behaviours: " + "; ".join(f"{k}: {v}" for k, v in EXPECTED.items()) + ".",
+        out,
     )
     (out / "summary.md").write_text(text, encoding="utf-8")
     return outcomes

@@ -10,7 +10,7 @@ real-time and the lockstep plant.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import can
 import numpy as np
@@ -49,7 +49,6 @@ class NodeCounters:
     bad_frames: int = 0
     controller_heartbeats: int = 0
     estops: int = 0
-    states: dict[str, str] = field(default_factory=dict)
 
 
 class DriveNodes:
@@ -156,7 +155,6 @@ class DriveNodes:
             self._errors[node] = err
         if np.any(u != 0.0):
             self.counters.commands_applied += 1
-        self.counters.states = {n.name.lower(): s.name.lower() for n, s in self._states.items()}
         return u
 
     def set_end_stop(self, node: Node, at_stop: bool) -> None:

@@ -80,7 +80,6 @@ class ImuEmulator:
         self._rng = np.random.default_rng(errors.seed)
         self._bias_rot = _small_rotation(*errors.bias)
         self._queue: deque[tuple[float, ImuSample]] = deque()
-        self.samples = 0
 
     def sample(self, plant: MujocoPlant) -> None:
         """Measure the plant now and queue the sample for transmission after the latency."""
@@ -93,7 +92,6 @@ class ImuEmulator:
             omega = omega + self._rng.normal(scale=e.rate_noise, size=3)
         t = plant.time
         self._queue.append((t + e.latency, ImuSample(round(t * 1000.0), R, omega)))
-        self.samples += 1
 
     def due(self, time: float) -> list[ImuSample]:
         """Samples to transmit at simulated `time` [s]."""

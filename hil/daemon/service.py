@@ -172,8 +172,6 @@ class ControllerService:
         self._hb_period = 1.0 / s.heartbeat_rate_hz
         self._started = time.monotonic()
         self._t_sim = 0.0
-        self._last_out: ControlOutput | None = None
-        self._last_u = np.zeros(10)
         self._last_frames: list[Any] = []
         self._had_data = False
         self._controller_error: str | None = None
@@ -333,8 +331,6 @@ class ControllerService:
             self.notifier.ready(self._status_line())
             log.info("ready: buses up and sensors fresh")
         self._write(u, enable, now)
-        self._last_out = out
-        self._last_u = u
         self._publish(t, view, out, u)
 
     def _reason(self, state: State, faults: tuple[str, ...]) -> str:
@@ -510,7 +506,6 @@ class ControllerService:
         imu_time_used = -math.inf  # stamp of the IMU sample last used [s]
         last_send = time.monotonic()
         last_start = time.monotonic()
-        version = self.hub.version
         while not self._stop.is_set():
             version = self.hub.version  # read before the view: no change can slip between
             view = self.hub.view()
