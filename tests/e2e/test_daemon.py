@@ -283,7 +283,10 @@ bus.shutdown()
 def test_bad_frames_and_messages_are_counted_and_ignored(
     tmp_path: Path, write_config: Callable[..., Path]
 ) -> None:
-    cfg = write_config(mode="realtime")
+    # Lockstep: a scheduler pause of the loaded test machine cannot trip the staleness rule
+    # (real time on this VM saw one 0.1 s pause in some full-suite runs), so any fault would be
+    # the bad input's doing. The staleness rule itself has its own test above.
+    cfg = write_config(mode="lockstep")
     # A time_boot_ms far in the past would count as an IMU reboot (accepted); with a long
     # reboot threshold the injected one is plainly stale.
     cfg.write_text(
@@ -297,7 +300,7 @@ def test_bad_frames_and_messages_are_counted_and_ignored(
     with Bench(tmp_path, private_netns=True) as bench:
         bench.start(
             "plant",
-            hil_command("plant", "--config", str(cfg), "--duration", "14", "--out", str(tmp_path)),
+            hil_command("plant", "--config", str(cfg), "--duration", "40", "--out", str(tmp_path)),
         )
         bench.start("daemon", hil_command("run", "--config", str(cfg)))
         time.sleep(4.0)
@@ -307,7 +310,7 @@ def test_bad_frames_and_messages_are_counted_and_ignored(
             env={"PYTHONPATH": str(Path(__file__).resolve().parents[2])},
         )
         assert bench.wait("injector", timeout=30) == 0, bench.processes["injector"].log_text()
-        assert bench.wait("plant", timeout=60) == 0
+        assert bench.wait("plant", timeout=120) == 0
         assert bench.terminate("daemon") == 0
     log = (tmp_path / "daemon.log").read_text()
     counters = dict(item.split("=") for item in log.split("counters: ")[-1].split())
