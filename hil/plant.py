@@ -12,13 +12,18 @@ import numpy as np
 from hil.config import Config, load_config
 from hil.daemon.logs import setup_logging
 from hil.errors import HilError, UsageError
+from hil.offline_imu import imu_error_model
 from sim_bridge.errors import PlantError
-from sim_bridge.imu import ImuErrorModel
+from sim_bridge.faults import FaultEvent, load_fault_script
 from sim_bridge.process import PlantProcess, PlantSettings
 
 
 def plant_settings(
-    cfg: Config, duration: float | None, log_path: Path | None, mode: str | None = None
+    cfg: Config,
+    duration: float | None,
+    log_path: Path | None,
+    mode: str | None = None,
+    faults: tuple[FaultEvent, ...] = (),
 ) -> PlantSettings:
     """The plant's settings from the configuration (sim_bridge knows nothing of `Config`)."""
     p, c = cfg.plant, cfg.can
@@ -41,13 +46,7 @@ def plant_settings(
         mavlink_url=p.mavlink_url,
         imu_rate_hz=p.imu_rate_hz,
         imu_message=p.imu_message,
-        imu_errors=ImuErrorModel(
-            angle_noise=p.imu_noise_rad,
-            rate_noise=p.imu_rate_noise_rad_s,
-            bias=p.imu_bias_rad,
-            latency=p.imu_latency_s,
-            seed=p.imu_seed,
-        ),
+        imu_errors=imu_error_model(p),
         feedback_rate_hz=p.feedback_rate_hz,
         heartbeat_rate_hz=p.heartbeat_rate_hz,
         command_timeout_s=p.command_timeout_s,
@@ -56,6 +55,8 @@ def plant_settings(
         joint_damping=p.joint_damping,
         log_path=log_path,
         log_decimation=p.log_decimation,
+        faults=faults,
+        fault_seed=p.imu_seed,
     )
 
 
@@ -65,7 +66,13 @@ def _cmd_plant(args: argparse.Namespace) -> int:
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be positive, got {args.duration}")
     out = Path(args.out) if args.out else None
-    settings = plant_settings(cfg, args.duration, out / "plant_log.csv" if out else None, args.mode)
+    try:
+        faults = load_fault_script(args.faults) if args.faults else ()
+    except PlantError as exc:
+        raise UsageError(str(exc)) from None
+    settings = plant_settings(
+        cfg, args.duration, out / "plant_log.csv" if out else None, args.mode, faults
+    )
     try:
         proc = PlantProcess(settings)
     except PlantError as exc:
@@ -91,4 +98,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--mode", choices=("realtime", "lockstep"), help="overrides plant.mode")
     p.add_argument("--duration", type=float, help="stop after this many simulated seconds")
     p.add_argument("--out", metavar="DIR", help="write DIR/plant_log.csv (ground truth)")
+    p.add_argument(
+        "--faults", metavar="FILE", help="a fault script to inject (TOML, sim_bridge.faults)"
+    )
     p.set_defaults(func=_cmd_plant)

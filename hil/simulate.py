@@ -1,9 +1,13 @@
 """The offline closed loop: the MuJoCo plant and the controller in one process, no buses.
 
-The controller reads the plant's exact state each control period and its command is held for
-the period (zero-order hold), exactly as the HIL chain does in lockstep but without wire
-quantization. Writes ``log.csv`` (the plant's ground truth), ``run.json`` (what was run) and the
-paper-style figure.
+The controller reads the plant's state each control period and its command is held for the
+period (zero-order hold), exactly as the HIL chain does in lockstep but without wire
+quantization. The platform's attitude and rates come through the configured IMU
+(`hil.offline_imu`: the virtual plant's bias, noise and latency model, seeded by
+``plant.imu_seed``; with none of them the controller reads the exact state); masses and arm are
+read exactly (or through the CAN encodings with ``wire``). `run_closed_loop` runs it in
+memory (``hil campaign`` calls it); `simulate` also writes ``log.csv`` (the plant's ground
+truth, never the measurements), ``run.json`` (what was run) and the paper-style figure.
 """
 
 from __future__ import annotations
@@ -14,20 +18,29 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
+from description.names import NQ, NU, QP
 from hil.analysis import RunMetrics, RunTargets, analyse
 from hil.config import Config
 from hil.factory import build_controller
 from hil.figures import plot_run
+from hil.offline_imu import OfflineImu, imu_error_model, is_perfect
 from hil.wire_loop import WireModel
 from sim_bridge.plant import MujocoPlant, steps_per_period
-from sim_bridge.truth_log import StateLogWriter, read_state_log
+from sim_bridge.truth_log import LOG_COLUMNS, StateLog, StateLogWriter, read_state_log
 
 Vector = NDArray[np.float64]
 
 ProgressFn = Callable[[float, float], None]
+
+# Where q, x_c, qdot and u sit in a row of LOG_COLUMNS.
+_Q = slice(1, 1 + NQ)
+_XC = slice(1 + NQ, 3 + NQ)
+_QDOT = slice(3 + NQ, 3 + 2 * NQ)
+_U = slice(3 + 2 * NQ, 3 + 2 * NQ + NU)
 
 
 @dataclass(frozen=True)
@@ -57,6 +70,52 @@ class Scenario:
         q0[0] = self.initial_roll
         q0[1] = self.initial_pitch
         return q0
+
+
+@dataclass(frozen=True)
+class ClosedLoopRun:
+    """One offline run, in memory.
+
+    Attributes
+    ----------
+    law
+        The law's name.
+    log
+        The plant's ground truth, one row per control period (the ``log.csv`` columns, full
+        precision).
+    measured : (N, 6)
+        What the controller read of the platform at each row: roll, pitch, yaw [rad] and their
+        rates [rad/s].
+    targets
+        What the controller drove to (q_m* on its own model).
+    gains
+        The law's gains.
+    actuator_limits : (10,)
+        The plant's actuator limits [N, N m], in the command's order.
+    rail_travel
+        The plant's rail travel [m].
+    controller_saturations, plant_saturations
+        Clamped commands, counted by the controller and by the plant.
+    rail_guard_steps : (2,)
+        Steps in which the rail guard acted, per mass.
+    divergence_warnings
+        Times MuJoCo found the state diverged and reset it (0 on a sane run).
+    wall_time
+        Wall-clock time of the loop [s].
+    """
+
+    law: str
+    log: StateLog
+    measured: NDArray[np.float64]
+    targets: RunTargets
+    gains: dict[str, list[float]]
+    actuator_limits: Vector
+    rail_travel: float
+    controller_saturations: int
+    plant_saturations: int
+    rail_guard_steps: list[int]
+    divergence_warnings: int
+    wall_time: float
 
 
 @dataclass(frozen=True)
@@ -91,6 +150,97 @@ def read_run_targets(path: Path) -> RunTargets | None:
     )
 
 
+def _divergence_warnings(plant: MujocoPlant) -> int:
+    """How often MuJoCo found the state diverged (bad qpos, qvel or qacc) and reset it."""
+    kinds = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL)
+    return sum(
+        int(plant.data.warning[int(k)].number) for k in (*kinds, mujoco.mjtWarning.mjWARN_BADQACC)
+    )
+
+
+def run_closed_loop(
+    cfg: Config,
+    law: str,
+    scenario: Scenario,
+    progress: ProgressFn | None = None,
+    wire: bool = False,
+) -> ClosedLoopRun:
+    """Run `law` on `scenario` against the plant ``cfg.plant_model`` and keep it in memory.
+
+    The controller uses ``cfg.model``; the IMU applies ``cfg.plant``'s error model
+    (`hil.offline_imu`). With `wire` the controller's inputs and outputs pass through the
+    chain's wire encodings (`hil.wire_loop.WireModel`), as in a lockstep HIL run; the IMU's
+    errors apply before the MAVLink encoding.
+    """
+    ctrl = build_controller(cfg, law, np.asarray(scenario.qr_des), scenario.gamma_des)
+    tg = ctrl.targets
+    plant = MujocoPlant(cfg.plant_model, joint_damping=cfg.plant.joint_damping)
+    plant.reset(scenario.initial_state())
+    errors = imu_error_model(cfg.plant)
+    imu = None if is_perfect(errors) else OfflineImu(errors)
+    period = cfg.period
+    n_sub = steps_per_period(period, plant.timestep)
+    n_steps = round(scenario.duration / period)
+    rows = np.empty((n_steps + 1, len(LOG_COLUMNS)))
+    measured = np.empty((n_steps + 1, 6))
+    started = time.monotonic()
+    wire_model = WireModel() if wire else None
+    applied = np.zeros(NU)
+    for k in range(n_steps + 1):
+        t = k * period
+        q, v = plant.q(), plant.qdot()
+        reading = None if imu is None else imu.read(plant)
+        if wire_model is not None:
+            sample = None if reading is None else reading.sample
+            q_in, v_in = wire_model.sense(plant, applied, sample)
+        elif reading is not None:
+            q_in, v_in = q.copy(), v.copy()
+            q_in[QP], v_in[QP] = reading.angles, reading.rates
+        else:
+            q_in, v_in = q, v
+        measured[k, :3], measured[k, 3:] = q_in[QP], v_in[QP]
+        command = ctrl.update(t, period, q_in, v_in)
+        u = command.u if wire_model is None else wire_model.actuate(command.u)
+        applied = plant.apply(u)
+        rows[k, 0] = t
+        rows[k, _Q], rows[k, _XC], rows[k, _QDOT], rows[k, _U] = (
+            q,
+            plant.centre_of_mass()[:2],
+            v,
+            applied,
+        )
+        if k == n_steps:
+            break
+        plant.step(n_sub)
+        if progress is not None and k % 200 == 0:
+            progress(t, scenario.duration)
+    if progress is not None:
+        progress(scenario.duration, scenario.duration)
+    log = StateLog({name: rows[:, i].copy() for i, name in enumerate(LOG_COLUMNS)})
+    return ClosedLoopRun(
+        law=law,
+        log=log,
+        measured=measured,
+        targets=RunTargets(gamma_des=tg.gamma_des, qr_des=tg.qr_des, qm_star=tg.qm_star),
+        gains=ctrl.law.gains(),
+        actuator_limits=plant.actuator_limits(),
+        rail_travel=cfg.plant_model.rail_travel,
+        controller_saturations=int(ctrl.saturation_counts.sum()),
+        plant_saturations=plant.saturation.total,
+        rail_guard_steps=[int(n) for n in ctrl.rail_guard_counts],
+        divergence_warnings=_divergence_warnings(plant),
+        wall_time=time.monotonic() - started,
+    )
+
+
+def write_state_log(log: StateLog, path: Path) -> None:
+    """Write an in-memory `log` as a ``log.csv`` (`sim_bridge.truth_log` format)."""
+    rows = log.stack(LOG_COLUMNS)
+    with StateLogWriter(path) as writer:
+        for row in rows:
+            writer.write(float(row[0]), row[_Q], row[_QDOT], row[_XC], row[_U])
+
+
 def simulate(
     cfg: Config,
     law: str,
@@ -101,48 +251,20 @@ def simulate(
 ) -> SimResult:
     """Run `law` on `scenario` and write the log, run.json and figure into `out_dir`.
 
-    With `wire` the controller's inputs and outputs pass through the chain's wire encodings
-    (`hil.wire_loop.WireModel`), as in a lockstep HIL run.
+    See `run_closed_loop` for the loop, the IMU and `wire`.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    ctrl = build_controller(cfg, law, np.asarray(scenario.qr_des), scenario.gamma_des)
-    tg = ctrl.targets
-    plant = MujocoPlant(cfg.plant_model, joint_damping=cfg.plant.joint_damping)
-    plant.reset(scenario.initial_state())
-    period = cfg.period
-    n_sub = steps_per_period(period, plant.timestep)
-    n_steps = round(scenario.duration / period)
+    run = run_closed_loop(cfg, law, scenario, progress=progress, wire=wire)
     log_path = out / "log.csv"
-    started = time.monotonic()
-    wire_model = WireModel() if wire else None
-    applied = np.zeros(10)
-    with StateLogWriter(log_path) as log:
-        for k in range(n_steps + 1):
-            t = k * period
-            if wire_model is not None:
-                q_in, v_in = wire_model.sense(plant, applied)
-            else:
-                q_in, v_in = plant.q(), plant.qdot()
-            command = ctrl.update(t, period, q_in, v_in)
-            u = command.u if wire_model is None else wire_model.actuate(command.u)
-            q, v = plant.q(), plant.qdot()
-            applied = plant.apply(u)
-            log.write(t, q, v, plant.centre_of_mass()[:2], applied)
-            if k == n_steps:
-                break
-            plant.step(n_sub)
-            if progress is not None and k % 200 == 0:
-                progress(t, scenario.duration)
-    if progress is not None:
-        progress(scenario.duration, scenario.duration)
-    wall = time.monotonic() - started
-    targets = RunTargets(gamma_des=tg.gamma_des, qr_des=tg.qr_des, qm_star=tg.qm_star)
+    write_state_log(run.log, log_path)
+    tg = run.targets
+    p = cfg.plant
     write_run_info(
         out / "run.json",
         {
             "law": law,
-            "gains": ctrl.law.gains(),
+            "gains": run.gains,
             "gamma_des": tg.gamma_des,
             "qr_des": tg.qr_des.tolist(),
             "qm_star": tg.qm_star.tolist(),
@@ -151,21 +273,28 @@ def simulate(
             "initial_pitch": scenario.initial_pitch,
             "rate_hz": cfg.controller.rate_hz,
             "wire": wire,
-            "controller_saturations": int(ctrl.saturation_counts.sum()),
-            "plant_saturations": plant.saturation.total,
-            "rail_guard_steps": ctrl.rail_guard_counts.tolist(),
+            "imu": {
+                "noise_rad": p.imu_noise_rad,
+                "rate_noise_rad_s": p.imu_rate_noise_rad_s,
+                "bias_rad": list(p.imu_bias_rad),
+                "latency_s": p.imu_latency_s,
+                "seed": p.imu_seed,
+            },
+            "controller_saturations": run.controller_saturations,
+            "plant_saturations": run.plant_saturations,
+            "rail_guard_steps": run.rail_guard_steps,
         },
     )
     state_log = read_state_log(log_path)
-    figure = plot_run(state_log, out / f"{law}.png", f"law: {law}", targets)
+    figure = plot_run(state_log, out / f"{law}.png", f"law: {law}", tg)
     return SimResult(
         law=law,
         out_dir=out,
         log_path=log_path,
         figure_path=figure,
-        targets=targets,
-        metrics=analyse(state_log, targets),
-        wall_time=wall,
-        controller_saturations=int(ctrl.saturation_counts.sum()),
-        plant_saturations=plant.saturation.total,
+        targets=tg,
+        metrics=analyse(state_log, tg),
+        wall_time=run.wall_time,
+        controller_saturations=run.controller_saturations,
+        plant_saturations=run.plant_saturations,
     )

@@ -14,6 +14,7 @@ from numpy.typing import NDArray
 from drivers.can.assembly import CommandAssembler, FeedbackAssembler
 from drivers.can.protocol import CanProtocol
 from drivers.mavlink import frames
+from sim_bridge.imu import ImuSample
 from sim_bridge.plant import MujocoPlant
 
 Vector = NDArray[np.float64]
@@ -28,8 +29,14 @@ class WireModel:
         self.commands = CommandAssembler(self.protocol)
         self.seq = 0
 
-    def sense(self, plant: MujocoPlant, applied: Vector) -> tuple[Vector, Vector]:
-        """(q, qdot) (12,) as the daemon would read them from the plant's CAN frames and IMU."""
+    def sense(
+        self, plant: MujocoPlant, applied: Vector, imu: ImuSample | None = None
+    ) -> tuple[Vector, Vector]:
+        """(q, qdot) (12,) as the daemon would read them from the plant's CAN frames and IMU.
+
+        `imu` is the emulated IMU's sample to send (`hil.offline_imu`); None sends the plant's
+        exact orientation and body rates (a perfect IMU).
+        """
         msgs = self.protocol.encode_feedback(
             plant.mass_positions(),
             plant.mass_velocities(),
@@ -44,9 +51,12 @@ class WireModel:
             frame = self.protocol.decode(msg)
             sample = self.feedback.feed(frame, 0.0)  # type: ignore[arg-type]
         assert sample is not None
-        att = frames.attitude_from_rotation(
-            plant.platform_rotation(), plant.platform_angular_velocity_body()
-        )
+        if imu is None:
+            att = frames.attitude_from_rotation(
+                plant.platform_rotation(), plant.platform_angular_velocity_body()
+            )
+        else:
+            att = frames.attitude_from_rotation(imu.rotation, imu.omega_body)
         q32 = np.asarray(att.quaternion, dtype=np.float32).astype(np.float64)
         rates32 = [float(np.float32(v)) for v in (att.p, att.q, att.r)]
         angles, rates = frames.model_from_attitude_quaternion(q32, *rates32)

@@ -93,6 +93,10 @@ class ImuEmulator:
         t = plant.time
         self._queue.append((t + e.latency, ImuSample(round(t * 1000.0), R, omega)))
 
+    def oldest_pending(self) -> ImuSample | None:
+        """The oldest sample still waiting out its latency, or None (it stays queued)."""
+        return self._queue[0][1] if self._queue else None
+
     def due(self, time: float) -> list[ImuSample]:
         """Samples to transmit at simulated `time` [s]."""
         out = []

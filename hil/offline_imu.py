@@ -1,0 +1,101 @@
+"""The offline loop's IMU: the virtual plant's IMU error model, sampled once per control period.
+
+There is one IMU model, `sim_bridge.imu.ImuEmulator` (bias, white noise on the attitude and on
+the body rates, latency); the plant process and ``hil simulate`` both use it with the same
+settings (``[plant]`` imu_noise_rad, imu_rate_noise_rad_s, imu_bias_rad, imu_latency_s) and the
+same seed (imu_seed), built by `imu_error_model`.
+
+Offline, the IMU is sampled once per control period, at the control step, exactly as the
+lockstep plant does (so the noise sequence of a seed is the lockstep chain's). The latency is a
+delay of the sampled values by ``imu_latency_s`` **rounded up to whole control periods** (the
+emulator's queue releases a sample taken at ``t_s`` once ``t_s + latency <= t``): at 200 Hz,
+20 ms is 4 periods and 7 ms becomes 10 ms. Before the first delayed sample is due, the
+controller reads the first sample (the platform is taken to have rested in its initial state).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from drivers.mavlink.frames import model_rates_from_body, rotation_to_model_angles
+from hil.config import PlantConfig
+from sim_bridge.imu import ImuEmulator, ImuErrorModel, ImuSample
+from sim_bridge.plant import MujocoPlant
+
+Vector = NDArray[np.float64]
+
+
+def imu_error_model(p: PlantConfig) -> ImuErrorModel:
+    """The IMU error model of ``[plant]`` (the plant process and the offline loop use it)."""
+    return ImuErrorModel(
+        angle_noise=p.imu_noise_rad,
+        rate_noise=p.imu_rate_noise_rad_s,
+        bias=p.imu_bias_rad,
+        latency=p.imu_latency_s,
+        seed=p.imu_seed,
+    )
+
+
+def is_perfect(errors: ImuErrorModel) -> bool:
+    """True when the model adds nothing: no noise, no bias, no latency."""
+    return (
+        errors.angle_noise == 0.0
+        and errors.rate_noise == 0.0
+        and errors.latency == 0.0
+        and all(b == 0.0 for b in errors.bias)
+    )
+
+
+@dataclass(frozen=True)
+class ImuReading:
+    """What the controller gets from the IMU at one control step.
+
+    Attributes
+    ----------
+    sample
+        The emulator's sample: rotation (3, 3) world ENU <- platform FLU and FLU body rates.
+    angles : (3,)
+        Roll, pitch, yaw (alpha, beta, gamma) of ``sample.rotation`` [rad].
+    rates : (3,)
+        (alpha_dot, beta_dot, gamma_dot) from the body rates [rad/s].
+    """
+
+    sample: ImuSample
+    angles: Vector
+    rates: Vector
+
+
+class OfflineImu:
+    """Samples the plant through `ImuEmulator` at each control step and returns what is due.
+
+    Parameters
+    ----------
+    errors
+        The error model (see `imu_error_model`); its seed makes the noise reproducible.
+    """
+
+    def __init__(self, errors: ImuErrorModel) -> None:
+        self.errors = errors
+        self._emulator = ImuEmulator(errors)
+        self._latest: ImuReading | None = None
+
+    def read(self, plant: MujocoPlant) -> ImuReading:
+        """Sample `plant` now and return the newest sample whose latency has elapsed."""
+        self._emulator.sample(plant)
+        due = self._emulator.due(plant.time)
+        if due:
+            self._latest = self._reading(due[-1])
+        elif self._latest is None:
+            first = self._emulator.oldest_pending()
+            assert first is not None  # sampled just above
+            self._latest = self._reading(first)
+        return self._latest
+
+    @staticmethod
+    def _reading(sample: ImuSample) -> ImuReading:
+        alpha, beta, gamma = rotation_to_model_angles(sample.rotation)
+        rates = model_rates_from_body(sample.omega_body, alpha, beta, gamma)
+        return ImuReading(sample, np.array([alpha, beta, gamma]), rates)
