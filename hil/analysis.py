@@ -20,7 +20,7 @@ What the paper reports, per law (section 4):
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -189,3 +189,219 @@ def verdict(law: str, m: RunMetrics) -> Verdict:
     else:
         raise ValueError(f"unknown law {law!r}")
     return Verdict(law=law, expected=EXPECTED[law], observed=observed, matches=ok)
+
+
+# ---- the "settled" judgement (issue 7) -------------------------------------------------------
+#
+# Judged on the plant's ground truth, sample by sample. A run is *settled* at time t when
+#
+# - the true tilt is level: |alpha| and |beta| below ``SETTLED_TILT`` plus the IMU bias's share of
+#   that axis (a law that levels the platform per the IMU leaves the tilt error equal to the
+#   bias; `tilt_allowance`);
+# - the masses are still: each q_m moved less than ``SETTLED_STILL`` peak to peak over the
+#   trailing ``STILL_WINDOW`` (so no time before ``STILL_WINDOW`` into the run is settled);
+# - yaw and every arm joint are within ``SETTLED_OUTPUT`` of their targets;
+# - the true CoM is under the pivot: |(x_c, y_c)| (Euclidean) below ``SETTLED_XC``.
+#
+# The settling time is the earliest time from which the run stays settled to its end (None if
+# the last sample is not settled). *Unstable* (`judge`): a non-finite state, MuJoCo's divergence
+# reset, |phi| beyond ``UNSTABLE_TILT`` at any time, or a tilt envelope still growing at the end
+# (the peak |phi| of the last ``STILL_WINDOW`` above ``GROWTH_RATIO`` times that of the window
+# before, and above the settled tilt band, so that noise on a settled platform never counts).
+# *End-stop contact*: |q_m| within ``END_STOP_MARGIN`` of the rail travel at any logged sample
+# (the MJCF's rail is a joint limit at +-travel; the plant reports no contact of its own).
+
+SETTLED_TILT = 1e-3  # [rad]
+SETTLED_STILL = 5e-3  # [m] peak to peak
+STILL_WINDOW = 10.0  # [s]
+SETTLED_OUTPUT = 5e-3  # [rad]
+SETTLED_XC = 2e-3  # [m]
+UNSTABLE_TILT = 0.35  # [rad] (the daemon's default safety.max_tilt_rad)
+GROWTH_RATIO = 1.2
+END_STOP_MARGIN = 1e-3  # [m]
+
+
+def tilt_allowance(imu_bias: Vector | tuple[float, ...], gamma: float = 0.0) -> Vector:
+    """What an IMU bias adds to the settled tilt band, per axis (alpha, beta) (2,) [rad].
+
+    The bias (roll, pitch, yaw) (3,) [rad] is a body-frame rotation of the IMU; a platform
+    levelled per the IMU at yaw `gamma` [rad] is truly tilted by the roll/pitch bias turned by
+    the yaw, so each axis gets the magnitude of its component.
+    """
+    b = np.asarray(imu_bias, dtype=float)
+    c, s = np.cos(gamma), np.sin(gamma)
+    turned = np.array([c * b[0] - s * b[1], s * b[0] + c * b[1]], dtype=np.float64)
+    return np.abs(turned)
+
+
+def sliding_range(x: Vector, width: int) -> tuple[Vector, Vector]:
+    """Max and min of `x` (N,) over each trailing window of `width` samples.
+
+    Returns two (N,) arrays; entry i covers x[i - width + 1 .. i], or x[0 .. i] while i is
+    shorter than the window (van Herk / Gil-Werman: two block-wise running maxima, O(N)).
+    """
+    n = x.size
+    w = max(1, min(int(width), n))
+
+    def running_max(v: Vector) -> Vector:
+        pad = (-n) % w
+        blocks = np.concatenate([v, np.full(pad, -np.inf)]).reshape(-1, w)
+        g = np.maximum.accumulate(blocks, axis=1).ravel()
+        h = np.maximum.accumulate(blocks[:, ::-1], axis=1)[:, ::-1].ravel()
+        out = np.empty(n)
+        out[: w - 1] = np.maximum.accumulate(v[: w - 1])
+        j = np.arange(n - w + 1)
+        out[w - 1 :] = np.maximum(h[j], g[j + w - 1])
+        return out
+
+    return running_max(x), -running_max(-x)
+
+
+@dataclass(frozen=True)
+class SettleLimits:
+    """What the judgement compares against (from the plant and the configuration).
+
+    Attributes
+    ----------
+    qm_star_true : (2,)
+        The true plant's balancing mass position [m] (NaN where it has none within the rails).
+    rail_travel
+        The plant's rail travel [m].
+    actuator_limits : (10,)
+        The plant's actuator limits [N, N m], command order.
+    tilt_allowance : (2,)
+        Added to ``SETTLED_TILT`` per axis [rad] (`tilt_allowance`).
+    """
+
+    qm_star_true: Vector
+    rail_travel: float
+    actuator_limits: Vector
+    tilt_allowance: Vector = field(default_factory=lambda: np.zeros(2))
+
+
+@dataclass(frozen=True)
+class Judgement:
+    """Issue 7's reading of one run (units rad, m, s; "final" = the last ``STILL_WINDOW``).
+
+    Attributes
+    ----------
+    settled
+        The last sample is settled.
+    settling_time
+        Earliest time from which the run stays settled [s]; None if it ends unsettled.
+    unstable
+        See the module notes; `unstable_reason` says which rule (empty when stable).
+    end_stop
+        A mass came within ``END_STOP_MARGIN`` of an end stop.
+    qm_peak : (2,)
+        Largest |q_m| per axis over the run [m].
+    actuator_peak : (10,)
+        Largest |u| over the run as a share of each actuator's limit [-] (1 = at the limit).
+    final_tilt : (2,)
+        Largest |alpha|, |beta| [rad].
+    final_xc
+        Largest |(x_c, y_c)| [m].
+    final_qm_err : (2,)
+        Largest |q_m - q_m*_true| per axis [m].
+    final_gamma_err, final_qr_err
+        Largest yaw error and arm error (over the joints) [rad].
+    """
+
+    settled: bool
+    settling_time: float | None
+    unstable: bool
+    unstable_reason: str
+    end_stop: bool
+    qm_peak: Vector
+    actuator_peak: Vector
+    final_tilt: Vector
+    final_xc: float
+    final_qm_err: Vector
+    final_gamma_err: float
+    final_qr_err: float
+
+    @property
+    def at_force_limit(self) -> bool:
+        """Some actuator reached its limit."""
+        return bool(np.any(self.actuator_peak >= 1.0 - 1e-9))
+
+
+def settled_mask(
+    log: StateLog, targets: RunTargets, allowance: Vector | None = None
+) -> NDArray[np.bool_]:
+    """Which samples of `log` are settled (N,) (definition in the module notes)."""
+    t = log.t
+    allow = np.zeros(2) if allowance is None else np.asarray(allowance, dtype=float)
+    phi = np.abs(log.stack(["alpha", "beta"]))
+    ok = np.all(phi < SETTLED_TILT + allow, axis=1)
+    ok &= np.hypot(log["xc"], log["yc"]) < SETTLED_XC
+    ok &= np.abs(log["gamma"] - targets.gamma_des) < SETTLED_OUTPUT
+    qr = log.stack([f"q{i}" for i in range(1, 8)])
+    ok &= np.all(np.abs(qr - targets.qr_des) < SETTLED_OUTPUT, axis=1)
+    dt = float(np.median(np.diff(t))) if t.size > 1 else 1.0
+    width = round(STILL_WINDOW / dt) + 1
+    for name in ("qm_x", "qm_y"):
+        hi, lo = sliding_range(log[name], width)
+        ok &= hi - lo < SETTLED_STILL
+    ok &= t >= t[0] + STILL_WINDOW - 1e-9
+    return np.asarray(ok, dtype=bool)
+
+
+def settling_time_of(t: Vector, settled: NDArray[np.bool_]) -> float | None:
+    """Earliest time from which `settled` (N,) holds to the end [s]; None if the end is not."""
+    if settled.size == 0 or not settled[-1]:
+        return None
+    unsettled = np.flatnonzero(~settled)
+    return float(t[0] if unsettled.size == 0 else t[int(unsettled[-1]) + 1])
+
+
+def _instability(log: StateLog, band: float, divergence_warnings: int) -> str:
+    """Why the run is unstable, or "" (rules in the module notes)."""
+    state = np.column_stack([v for k, v in log.columns.items() if k != "t"])
+    if not np.all(np.isfinite(state)):
+        return "non-finite state"
+    if divergence_warnings:
+        return f"the physics diverged ({divergence_warnings} MuJoCo resets)"
+    tilt = np.abs(log.stack(["alpha", "beta"])).max(axis=1)
+    if tilt.max() > UNSTABLE_TILT:
+        return f"tilt {tilt.max():.3f} rad beyond {UNSTABLE_TILT:g} rad"
+    t = log.t
+    last = t >= t[-1] - STILL_WINDOW
+    before = (t >= t[-1] - 2 * STILL_WINDOW) & ~last
+    if t[-1] - t[0] >= 2 * STILL_WINDOW and before.any():
+        peak, peak_before = float(tilt[last].max()), float(tilt[before].max())
+        if peak > band and peak > GROWTH_RATIO * peak_before:
+            return f"tilt envelope growing ({peak_before:.2e} -> {peak:.2e} rad)"
+    return ""
+
+
+def judge(
+    log: StateLog, targets: RunTargets, limits: SettleLimits, divergence_warnings: int = 0
+) -> Judgement:
+    """Issue 7's judgement of `log` (the plant's truth) against `targets` and `limits`."""
+    t = log.t
+    if t.size < 2:
+        raise ValueError("the log has fewer than two rows")
+    allow = np.asarray(limits.tilt_allowance, dtype=float)
+    ok = settled_mask(log, targets, allow)
+    final = t >= t[-1] - STILL_WINDOW
+    qm = log.stack(["qm_x", "qm_y"])
+    u = np.abs(log.stack(["u_yaw", "u_mx", "u_my", *(f"u{i}" for i in range(1, 8))]))
+    qr = log.stack([f"q{i}" for i in range(1, 8)])
+    reason = _instability(log, SETTLED_TILT + float(allow.max()), divergence_warnings)
+    with np.errstate(invalid="ignore"):
+        qm_peak = np.nanmax(np.abs(qm), axis=0)
+        return Judgement(
+            settled=bool(ok[-1]),
+            settling_time=settling_time_of(t, ok),
+            unstable=bool(reason),
+            unstable_reason=reason,
+            end_stop=bool(np.any(qm_peak >= limits.rail_travel - END_STOP_MARGIN)),
+            qm_peak=qm_peak,
+            actuator_peak=u.max(axis=0) / np.asarray(limits.actuator_limits, dtype=float),
+            final_tilt=np.abs(log.stack(["alpha", "beta"])[final]).max(axis=0),
+            final_xc=float(np.hypot(log["xc"], log["yc"])[final].max()),
+            final_qm_err=np.abs(qm[final] - limits.qm_star_true).max(axis=0),
+            final_gamma_err=float(np.abs(log["gamma"][final] - targets.gamma_des).max()),
+            final_qr_err=float(np.abs(qr[final] - targets.qr_des).max()),
+        )

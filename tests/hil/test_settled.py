@@ -1,0 +1,152 @@
+"""The "settled" judgement of issue 7 (hil.analysis.judge) on synthetic logs."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+import pytest
+
+from hil.analysis import (
+    RunTargets,
+    SettleLimits,
+    judge,
+    settled_mask,
+    sliding_range,
+    tilt_allowance,
+)
+from sim_bridge.truth_log import LOG_COLUMNS, StateLog
+
+QR_DES = np.array([math.pi / 4, math.pi / 2, 0.0, 0.0, 0.0, 0.0, 0.0])
+QM_STAR = np.array([-0.43, 0.43])
+TARGETS = RunTargets(gamma_des=0.0, qr_des=QR_DES, qm_star=np.array([-0.42, 0.42]))
+LIMITS_U = np.array([50.0, 300.0, 300.0, 176.0, 176.0, 100.0, 100.0, 100.0, 38.0, 38.0])
+
+Column = Callable[[np.ndarray], np.ndarray]
+
+
+def make_log(duration: float, rate: float = 20.0, **columns: Column) -> StateLog:
+    """A log at rest on target (masses at QM_STAR, arm at QR_DES), with `columns` overridden."""
+    t = np.arange(round(duration * rate) + 1) / rate
+    data = {name: np.zeros_like(t) for name in LOG_COLUMNS}
+    data["t"] = t
+    data["qm_x"], data["qm_y"] = np.full_like(t, QM_STAR[0]), np.full_like(t, QM_STAR[1])
+    for i, v in enumerate(QR_DES, start=1):
+        data[f"q{i}"] = np.full_like(t, v)
+    for name, fn in columns.items():
+        data[name] = np.asarray(fn(t), dtype=float) * np.ones_like(t)
+    return StateLog(data)
+
+
+def limits(allowance: tuple[float, float] = (0.0, 0.0), travel: float = 0.8) -> SettleLimits:
+    return SettleLimits(
+        qm_star_true=QM_STAR,
+        rail_travel=travel,
+        actuator_limits=LIMITS_U,
+        tilt_allowance=np.array(allowance),
+    )
+
+
+def test_settling_time_is_when_it_stays_settled() -> None:
+    # tilt 5 mrad until t = 12 s, then 0.5 mrad: settled from 12 s (the masses were still)
+    log = make_log(30.0, alpha=lambda t: np.where(t < 12.0, 5e-3, 5e-4))
+    j = judge(log, TARGETS, limits())
+    assert j.settled and j.settling_time == pytest.approx(12.0)
+    assert not j.unstable and not j.end_stop
+    # a single excursion at 20 s restarts the clock
+    log = make_log(30.0, alpha=lambda t: np.where((t < 12.0) | (np.abs(t - 20.0) < 0.01), 5e-3, 0))
+    assert judge(log, TARGETS, limits()).settling_time == pytest.approx(20.05)
+
+
+def test_nothing_is_settled_before_the_stillness_window() -> None:
+    j = judge(make_log(30.0), TARGETS, limits())
+    assert j.settling_time == pytest.approx(10.0)
+    assert judge(make_log(8.0), TARGETS, limits()).settling_time is None
+
+
+def test_masses_must_be_still_over_the_trailing_ten_seconds() -> None:
+    # a 1 cm step of mass x at 20 s: settled only once the window has left it, at 30 s
+    step = make_log(40.0, qm_x=lambda t: QM_STAR[0] + np.where(t < 20.0, 0.01, 0.0))
+    assert judge(step, TARGETS, limits()).settling_time == pytest.approx(30.0)
+    # 4 mm peak to peak is still
+    wobble = make_log(40.0, qm_y=lambda t: QM_STAR[1] + 2e-3 * np.sin(t))
+    assert judge(wobble, TARGETS, limits()).settling_time == pytest.approx(10.0)
+    # 6 mm is not
+    wobble = make_log(40.0, qm_y=lambda t: QM_STAR[1] + 3e-3 * np.sin(t))
+    j = judge(wobble, TARGETS, limits())
+    assert j.settling_time is None and not j.settled
+    assert j.final_qm_err == pytest.approx([0.0, 3e-3], abs=1e-5)
+
+
+def test_the_imu_bias_widens_the_tilt_band_on_its_axis() -> None:
+    tilted = make_log(20.0, alpha=lambda t: 2.5e-3 + 0 * t)
+    assert judge(tilted, TARGETS, limits()).settling_time is None
+    j = judge(tilted, TARGETS, limits(allowance=(2e-3, 0.0)))
+    assert j.settling_time == pytest.approx(10.0)
+    assert j.final_tilt == pytest.approx([2.5e-3, 0.0])
+    assert judge(tilted, TARGETS, limits(allowance=(0.0, 2e-3))).settling_time is None
+    assert tilt_allowance((2e-3, -1e-3, 5e-3)) == pytest.approx([2e-3, 1e-3])
+    assert tilt_allowance((2e-3, 0.0, 0.0), math.pi / 2) == pytest.approx([0.0, 2e-3])
+
+
+def test_yaw_arm_and_com_bands() -> None:
+    assert judge(make_log(20.0, gamma=lambda t: 4e-3 + 0 * t), TARGETS, limits()).settled
+    assert not judge(make_log(20.0, gamma=lambda t: 6e-3 + 0 * t), TARGETS, limits()).settled
+    j = judge(make_log(20.0, q2=lambda t: QR_DES[1] + 6e-3 + 0 * t), TARGETS, limits())
+    assert not j.settled and j.final_qr_err == pytest.approx(6e-3)
+    # |x_c| is the Euclidean norm: 1.5 mm on each axis is 2.1 mm
+    j = judge(
+        make_log(20.0, xc=lambda t: 1.5e-3 + 0 * t, yc=lambda t: 1.5e-3 + 0 * t), TARGETS, limits()
+    )
+    assert not j.settled and j.final_xc == pytest.approx(math.hypot(1.5e-3, 1.5e-3))
+    assert judge(make_log(20.0, xc=lambda t: 1.9e-3 + 0 * t), TARGETS, limits()).settled
+
+
+def test_unstable_rules() -> None:
+    growing = make_log(60.0, alpha=lambda t: 1e-3 * np.exp(0.05 * t) * np.sin(t))
+    j = judge(growing, TARGETS, limits())
+    assert j.unstable and "growing" in j.unstable_reason
+    decaying = make_log(60.0, alpha=lambda t: 1e-1 * np.exp(-0.05 * t) * np.sin(t))
+    assert not judge(decaying, TARGETS, limits()).unstable
+    # noise on a level platform is not a growing envelope, however it fluctuates
+    rng = np.random.default_rng(3)
+    noisy = make_log(60.0, alpha=lambda t: np.where(t > 40, 6e-4, 1e-4) * rng.normal(size=t.size))
+    assert not judge(noisy, TARGETS, limits()).unstable
+    big = make_log(20.0, beta=lambda t: 0.4 * np.sin(t))
+    assert "beyond 0.35" in judge(big, TARGETS, limits()).unstable_reason
+    nan = make_log(20.0, qm_x=lambda t: np.where(t > 15, np.nan, 0.0))
+    assert judge(nan, TARGETS, limits()).unstable_reason == "non-finite state"
+    assert (
+        "diverged"
+        in judge(make_log(20.0), TARGETS, limits(), divergence_warnings=1).unstable_reason
+    )
+
+
+def test_end_stop_peaks_and_forces() -> None:
+    near = make_log(20.0, qm_x=lambda t: np.where(np.abs(t - 3) < 0.01, 0.7995, QM_STAR[0]))
+    j = judge(near, TARGETS, limits())
+    assert j.end_stop and j.qm_peak == pytest.approx([0.7995, 0.43])
+    clear = make_log(20.0, qm_x=lambda t: np.where(np.abs(t - 3) < 0.01, 0.79, QM_STAR[0]))
+    assert not judge(clear, TARGETS, limits()).end_stop
+    j = judge(make_log(20.0, u_mx=lambda t: 150 * np.sin(t)), TARGETS, limits())
+    assert j.actuator_peak[1] == pytest.approx(0.5, abs=1e-3) and not j.at_force_limit
+    j = judge(make_log(20.0, u_my=lambda t: np.where(t < 1, -300.0, 0.0)), TARGETS, limits())
+    assert j.actuator_peak[2] == pytest.approx(1.0) and j.at_force_limit
+
+
+def test_final_mass_error_is_against_the_true_balancing_point() -> None:
+    log = make_log(20.0, qm_x=lambda t: -0.425 + 0 * t)
+    j = judge(log, TARGETS, limits())
+    assert j.final_qm_err == pytest.approx([5e-3, 0.0])  # not the model's q_m* (-0.42, 0.42)
+
+
+def test_settled_mask_and_sliding_range() -> None:
+    rng = np.random.default_rng(0)
+    for n, w in ((100, 7), (101, 10), (5, 10), (50, 1)):
+        x = rng.normal(size=n)
+        hi, lo = sliding_range(x, w)
+        assert np.array_equal(hi, [x[max(0, i - w + 1) : i + 1].max() for i in range(n)])
+        assert np.array_equal(lo, [x[max(0, i - w + 1) : i + 1].min() for i in range(n)])
+    mask = settled_mask(make_log(12.0), TARGETS)
+    assert mask.sum() == 41  # 10 s .. 12 s at 20 Hz
