@@ -94,6 +94,11 @@ class SafetyConfig:
     node_heartbeat_timeout_s: float = 0.3
     max_tilt_rad: float = 0.35
     heartbeat_rate_hz: float = 10.0
+    bridge_s: float = 0.2
+    hold_timeout_s: float = 10.0
+    stop_hold_s: float = 0.3
+    hold_stiffness: float = 25.0
+    hold_damping: float = 10.0
 
 
 @dataclass(frozen=True)
@@ -296,8 +301,12 @@ def _validate(cfg: Config) -> None:
         "node_heartbeat_timeout_s",
         "max_tilt_rad",
         "heartbeat_rate_hz",
+        "hold_stiffness",
+        "hold_damping",
     ):
         _positive(getattr(s, name), f"safety.{name}")
+    for name in ("bridge_s", "hold_timeout_s", "stop_hold_s"):
+        _non_negative(getattr(s, name), f"safety.{name}")
     p = cfg.plant
     for name in (
         "imu_rate_hz",

@@ -3,9 +3,12 @@
 They follow the protocol of docs/can-protocol.md exactly as real drives would: they apply a
 command only while it is fresh, complete and enabled and the controller's heartbeat is alive;
 on a command timeout they output zero and flag it; an ESTOP stop latches zero output until the
-controller clears it. Their heartbeats report their state at a fixed rate. Everything is
-decided from the frames received and the time passed in (`now`), so the same object serves the
-real-time and the lockstep plant.
+controller clears it. Their heartbeats report their state at a fixed rate. The mass drives and
+the arm hold a brake whenever they are not operational (command timeout, disabled commands, the
+controller's heartbeat in state stopping, e-stop, idle): `brakes` says which, and the plant
+applies them (sim_bridge.plant). Only a fresh, complete, enabled command releases a brake.
+Everything is decided from the frames received and the time passed in (`now`), so the same
+object serves the real-time and the lockstep plant.
 """
 
 from __future__ import annotations
@@ -49,6 +52,7 @@ class NodeCounters:
     bad_frames: int = 0
     controller_heartbeats: int = 0
     estops: int = 0
+    controller_stopping: int = 0
 
 
 class DriveNodes:
@@ -83,6 +87,7 @@ class DriveNodes:
         self._command: AssembledCommand | None = None
         self._command_time = -np.inf
         self._controller_hb_time = -np.inf
+        self._controller_state = NodeState.BOOT
         self._states = {node: NodeState.IDLE for node in DRIVE_NODES}
         self._errors = {node: NodeError.NONE for node in DRIVE_NODES}
         self._hb_counter = 0
@@ -111,6 +116,9 @@ class DriveNodes:
             if frame.node == Node.CONTROLLER:
                 self._controller_hb_time = now
                 self.counters.controller_heartbeats += 1
+                if frame.state == NodeState.STOPPING != self._controller_state:
+                    self.counters.controller_stopping += 1
+                self._controller_state = frame.state
             return None
         if isinstance(frame, EstopFrame):
             self.counters.estops += 1
@@ -127,6 +135,7 @@ class DriveNodes:
         cmd = self._command
         fresh = cmd is not None and now - self._command_time <= self.command_timeout
         controller_alive = now - self._controller_hb_time <= self.controller_timeout
+        controller_stopping = self._controller_state == NodeState.STOPPING
         timed_out = cmd is not None and not (fresh and controller_alive)
         if timed_out and not self._timed_out:
             self.counters.command_timeouts += 1
@@ -143,6 +152,7 @@ class DriveNodes:
                 cmd is not None
                 and fresh
                 and controller_alive
+                and not controller_stopping
                 and bool(cmd.enabled[list(idx)].all())
             ):
                 state = NodeState.OPERATIONAL
@@ -156,6 +166,15 @@ class DriveNodes:
         if np.any(u != 0.0):
             self.counters.commands_applied += 1
         return u
+
+    def brakes(self) -> NDArray[np.bool_]:
+        """Which entries of u (10,) are braked: every mass and arm entry of a node that is not
+        operational (the yaw ESC has no brake)."""
+        out = np.zeros(10, dtype=bool)
+        for node, idx in DRIVE_NODES.items():
+            if node != Node.YAW_ESC and self._states[node] != NodeState.OPERATIONAL:
+                out[list(idx)] = True
+        return out
 
     def set_end_stop(self, node: Node, at_stop: bool) -> None:
         """Flag (error bit1) that a mass sits on its end stop."""

@@ -4,6 +4,16 @@ Built from the one system description (`description.mjcf`) with the plant's own 
 it never reads the controller's model. Commands are actuator forces/torques in the paper's
 order u = [tau_yaw, tau_mx, tau_my, tau_1..tau_7], clamped to the actuator limits, and every
 clamp is counted.
+
+Brakes: the mass drives and the arm joints have holding brakes, modelled as what a spring-applied
+friction brake is, dry friction with a holding limit: MuJoCo's joint friction loss
+(`dof_frictionloss`) on the braked joint, at the drive's holding force or torque (its actuator
+limit by default: 300 N per mass, 176/176/100/100/100/38/38 N m on the arm). Below the limit the
+joint does not move (the constraint is made stiff, solref 2 ms, and the no-slip pass removes
+the creep of the soft constraint: measured 0.09 mrad in 3 s on arm joint 2 under its 59 N m
+gravity load); above it, it slips against the holding force, as a real brake does. A brake
+engages `brake_engage_s` of simulated time after it is requested (a real one takes tens of
+milliseconds) and releases at once. The yaw propeller has no brake.
 """
 
 from __future__ import annotations
@@ -67,8 +77,10 @@ class MujocoPlant:
         params: SystemParams,
         timestep: float = PHYSICS_TIMESTEP,
         joint_damping: float = 0.0,
+        brake_engage_s: float = 0.02,
     ) -> None:
         self.params = params
+        self.brake_engage_s = brake_engage_s
         self.model = mujoco.MjModel.from_xml_string(build_mjcf(params, timestep=timestep))
         if joint_damping:
             self.model.dof_damping[:] = joint_damping
@@ -84,6 +96,19 @@ class MujocoPlant:
         self.saturation = SaturationCounts(np.zeros(NU, dtype=np.int64))
         self._last_clamped = np.zeros(NU, dtype=bool)
         self._M = np.zeros((self.model.nv, self.model.nv))
+        # Brakes act on u's entries 1..9 (masses, arm): generalized coordinates 3..11.
+        self._brake_dofs = self._vadr[2 + np.arange(1, NU)]
+        self.brake_holding = self.actuator_limits()[1:].copy()
+        self.model.dof_solref[self._brake_dofs] = (2 * timestep, 1.0)
+        self.model.dof_solimp[self._brake_dofs] = (0.99, 0.999, 0.001, 0.5, 2.0)
+        self.model.opt.noslip_iterations = 10
+        self._brake_request = np.zeros(NU, dtype=bool)
+        self._brake_since = np.full(NU, np.inf)
+        self._brake_on = np.zeros(NU, dtype=bool)
+        #: Times each brake engaged.
+        self.brake_engagements = np.zeros(NU, dtype=np.int64)
+        #: External wrench on the platform: force (3,) [N] and torque (3,) [N m], world frame.
+        self.external_wrench = np.zeros(6)
         mujoco.mj_forward(self.model, self.data)
 
     # ---- time -------------------------------------------------------------------------
@@ -194,6 +219,54 @@ class MujocoPlant:
         """Which entries the last `apply` clamped (10,)."""
         return self._last_clamped.copy()
 
+    def set_brakes(self, request: NDArray[np.bool_]) -> None:
+        """Ask for the brakes of u's entries (10,) (entry 0, yaw, has none and is ignored).
+
+        A newly requested brake engages `brake_engage_s` later (simulated time); a brake no
+        longer requested releases at once.
+        """
+        req = np.asarray(request, dtype=bool).copy()
+        req[0] = False
+        new = req & ~self._brake_request
+        self._brake_since[new] = self.time
+        self._brake_since[~req] = np.inf
+        self._brake_request = req
+        self._update_brakes()
+
+    def brakes_engaged(self) -> NDArray[np.bool_]:
+        """Which brakes hold now (10,) (entry 0 always False)."""
+        return self._brake_on.copy()
+
+    def _update_brakes(self) -> None:
+        on = self._brake_request & (self.time - self._brake_since >= self.brake_engage_s - 1e-12)
+        if np.array_equal(on, self._brake_on):
+            return
+        self.brake_engagements += on & ~self._brake_on
+        self._brake_on = on
+        self.model.dof_frictionloss[self._brake_dofs] = np.where(on[1:], self.brake_holding, 0.0)
+
+    def set_external_wrench(self, force: Vector, torque: Vector) -> None:
+        """An external force (3,) [N] and torque (3,) [N m] on the platform (world frame)."""
+        self.external_wrench[:3] = force
+        self.external_wrench[3:] = torque
+        self.data.xfrc_applied[self._platform] = self.external_wrench
+
+    def add_arm_payload(self, mass: float) -> None:
+        """Add `mass` [kg] at the arm's last body (a picked-up payload; negative drops it)."""
+        body = self.model.body(self._tool_body()).id
+        self.model.body_mass[body] = max(1e-6, float(self.model.body_mass[body]) + mass)
+        mujoco.mj_setConst(self.model, self.data)
+
+    def _tool_body(self) -> int:
+        """Id of the arm's last body (the one its seventh joint moves)."""
+        return int(self.model.jnt_bodyid[self.model.joint(JOINTS[-1]).id])
+
     def step(self, n: int = 1) -> None:
-        """Advance `n` physics steps."""
-        mujoco.mj_step(self.model, self.data, nstep=n)
+        """Advance `n` physics steps (brakes engage on the step their delay ends)."""
+        if not self._brake_request.any() or np.array_equal(self._brake_on, self._brake_request):
+            mujoco.mj_step(self.model, self.data, nstep=n)
+            return
+        for _ in range(n):
+            self._update_brakes()
+            mujoco.mj_step(self.model, self.data)
+        self._update_brakes()

@@ -14,7 +14,9 @@ Two timing modes:
   with the step's simulated time (the daemon matches it to the feedback by that stamp), and
   the transport latency setting is ignored.
 
-The plant writes its own ground truth to ``plant_log.csv`` (sim_bridge.truth_log).
+The plant writes its own ground truth to ``plant_log.csv`` (sim_bridge.truth_log), with a last
+column ``brakes``: the bit mask of the engaged brakes (bit i for u's entry i). A fault script
+(sim_bridge.faults) acts on what the plant sends and receives and on its physics.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
+import can
 import numpy as np
 from numpy.typing import NDArray
 
@@ -38,8 +41,9 @@ from drivers.can.frames import Node
 from drivers.can.protocol import CanProtocol
 from drivers.mavlink.errors import MavlinkError
 from drivers.mavlink.sender import ImuSender
-from sim_bridge.drive_nodes import DriveNodes
+from sim_bridge.drive_nodes import DRIVE_NODES, DriveNodes
 from sim_bridge.errors import PlantError
+from sim_bridge.faults import FaultEvent, FaultInjector
 from sim_bridge.imu import ImuEmulator, ImuErrorModel, ImuSample
 from sim_bridge.plant import MujocoPlant, steps_per_period
 from sim_bridge.truth_log import StateLogWriter
@@ -85,6 +89,10 @@ class PlantSettings:
         Viscous damping on every joint (model error the controller does not know) [SI].
     log_path, log_decimation
         Ground-truth log and its decimation (every n-th control period).
+    faults, fault_seed
+        The fault script (sim_bridge.faults) and the seed of its random choices.
+    brake_engage_s
+        Delay between a drive asking for its brake and the brake holding [s] (simulated).
     """
 
     params: SystemParams
@@ -109,6 +117,9 @@ class PlantSettings:
     joint_damping: float = 0.0
     log_path: Path | None = None
     log_decimation: int = 1
+    faults: tuple[FaultEvent, ...] = ()
+    fault_seed: int = 1
+    brake_engage_s: float = 0.02
 
 
 @dataclass
@@ -129,7 +140,12 @@ class PlantProcess:
     def __init__(self, settings: PlantSettings) -> None:
         self.s = settings
         self.n_sub = steps_per_period(settings.period)
-        self.plant = MujocoPlant(settings.params, joint_damping=settings.joint_damping)
+        self.plant = MujocoPlant(
+            settings.params,
+            joint_damping=settings.joint_damping,
+            brake_engage_s=settings.brake_engage_s,
+        )
+        self.faults = FaultInjector(settings.faults, seed=settings.fault_seed)
         self.plant.reset(np.asarray(settings.initial_q, dtype=float))
         self.protocol = CanProtocol()
         # In lockstep the drives judge the controller by its commands: one arrives for every
@@ -156,6 +172,7 @@ class PlantProcess:
         self._sender: ImuSender | None = None
         self._log: StateLogWriter | None = None
         self._applied = np.zeros(10)
+        self._brakes_asked = np.zeros(10, dtype=bool)
         self._last_imu_heartbeat = -math.inf
         self._last_imu_sample: ImuSample | None = None
         self._pending_imu: ImuSample | None = None
@@ -185,7 +202,9 @@ class PlantProcess:
             self._endpoint.close()
             raise PlantError(f"cannot open the IMU link {s.mavlink_url}: {exc}") from None
         if s.log_path is not None:
-            self._log = StateLogWriter(s.log_path, decimation=s.log_decimation)
+            self._log = StateLogWriter(
+                s.log_path, decimation=s.log_decimation, extra_columns=("brakes",)
+            )
 
     def close(self) -> None:
         """Close buses and flush the log."""
@@ -203,11 +222,17 @@ class PlantProcess:
         msg = self._endpoint.recv(timeout=timeout)
         if msg is None:
             return
-        self.stats.frames_received += 1
-        self.nodes.feed(msg, time.monotonic())
-        for msg in self._endpoint.drain():
+        for m in (msg, *self._endpoint.drain()):
             self.stats.frames_received += 1
-            self.nodes.feed(msg, time.monotonic())
+            if self.faults.rx(m):
+                self.nodes.feed(m, time.monotonic())
+
+    def _send(self, frames: list[can.Message]) -> None:
+        """Send through the fault script (frames may be lost, corrupted or held)."""
+        assert self._endpoint is not None
+        out = self.faults.tx(frames, time.monotonic())
+        if out:
+            self._endpoint.send(out)
 
     def _send_feedback(self, seq: int) -> None:
         assert self._endpoint is not None
@@ -221,11 +246,29 @@ class PlantProcess:
             u[3:10],
             seq % 256,
         )
-        self._endpoint.send(frames)
+        self._send(frames)
         self.stats.samples_sent += 1
+        forger = self.faults.second_sender()
+        if forger is not None:
+            node, offset = forger
+            qm, qr = p.mass_positions(), p.arm_positions()
+            if node.startswith("MASS"):
+                qm = qm + offset
+            else:
+                qr = qr + offset
+            forged = self.protocol.encode_feedback(
+                qm, p.mass_velocities(), u[1:3], qr, p.arm_velocities(), u[3:10], seq % 256
+            )
+            ids = set(self.protocol.transmit_ids(Node[node])) - {0x700 + int(Node[node])}
+            mine = [f for f in forged if f.arbitration_id in ids]
+            self._endpoint.send(mine)  # another sender: not through this node's faults
+            self.faults.count_forged(len(mine))
 
-    def _send_imu(self, sample: ImuSample) -> None:
+    def _send_imu(self, measured: ImuSample) -> None:
         assert self._sender is not None
+        sample = self.faults.imu(measured)
+        if sample is None:
+            return
         kind = self.s.imu_message
         if kind in ("attitude", "both"):
             self._sender.send_attitude(sample.time_boot_ms, sample.rotation, sample.omega_body)
@@ -241,20 +284,41 @@ class PlantProcess:
         assert self._endpoint is not None and self._sender is not None
         frames = self.nodes.heartbeats(now)
         if frames:
-            self._endpoint.send(frames)
+            self._send(frames)
+        late = self.faults.due(now)
+        if late:
+            self._endpoint.send(late)
         if now - self._last_imu_heartbeat >= 1.0:
             self._last_imu_heartbeat = now
             self._sender.send_heartbeat()
 
     def _apply(self, u: Vector) -> None:
         p = self.plant
+        self.faults.advance(p.time)
+        force, torque = self.faults.wrench()
+        p.set_external_wrench(force, torque)
+        payload = self.faults.payload_change()
+        if payload:
+            p.add_arm_payload(payload)
+        brakes = self.nodes.brakes()
+        if not np.array_equal(brakes, self._brakes_asked):
+            self._brakes_asked = brakes
+            held = [n.name.lower() for n, idx in DRIVE_NODES.items() if brakes[idx[0]]]
+            log.info("brakes at t = %.3f s: %s", p.time, ", ".join(held) or "released")
+        p.set_brakes(brakes)
         self._applied = p.apply(u)
         travel = p.params.rail_travel
         qm = p.mass_positions()
         self.nodes.set_end_stop(Node.MASS_DRIVE_X, abs(qm[0]) >= travel - 1e-3)
         self.nodes.set_end_stop(Node.MASS_DRIVE_Y, abs(qm[1]) >= travel - 1e-3)
         if self._log is not None:
-            self._log.write(p.time, p.q(), p.qdot(), p.centre_of_mass()[:2], self._applied)
+            mask = float(np.dot(p.brakes_engaged(), 1 << np.arange(10)))
+            self._log.write(p.time, p.q(), p.qdot(), p.centre_of_mass()[:2], self._applied, (mask,))
+
+    def _until_due(self) -> float:
+        """Seconds until the next delayed frame is due (0.01 when none)."""
+        nxt = self.faults.next_due()
+        return 0.01 if nxt is None else max(0.0, nxt - time.monotonic())
 
     def _done(self) -> bool:
         d = self.s.duration
@@ -306,7 +370,7 @@ class PlantProcess:
                     self._publish_lockstep(k, resend=True)
                     deadline = time.monotonic() + s.lockstep_resend_s
                     continue
-                self._receive(min(remaining, 0.01))
+                self._receive(min(remaining, 0.01, self._until_due()))
                 self._housekeeping(time.monotonic())
                 command = self.nodes.command_for(k % 256)
             if command is None:
@@ -322,6 +386,7 @@ class PlantProcess:
     def _publish_lockstep(self, k: int, resend: bool = False) -> None:
         """Send the sample of step k: its feedback frames and its IMU message."""
         if not resend:
+            self.faults.advance(self.plant.time)
             self.imu.sample(self.plant)
             self._pending_imu = self.imu.due(self.plant.time)[-1]
         self._send_feedback(k)

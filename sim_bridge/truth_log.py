@@ -44,18 +44,23 @@ LOG_COLUMNS: tuple[str, ...] = (*REQUIRED_COLUMNS, *QDOT_COLUMNS, *U_COLUMNS)
 class StateLogWriter:
     """Writes state rows to a CSV file; a context manager that flushes on exit."""
 
-    def __init__(self, path: str | Path, decimation: int = 1) -> None:
+    def __init__(
+        self, path: str | Path, decimation: int = 1, extra_columns: Sequence[str] = ()
+    ) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._fh: IO[str] = self.path.open("w", newline="", encoding="utf-8")
         self._writer = csv.writer(self._fh)
-        self._writer.writerow(LOG_COLUMNS)
+        self._writer.writerow((*LOG_COLUMNS, *extra_columns))
+        self._extra = len(extra_columns)
         self._decimation = max(1, int(decimation))
         self._count = 0
         self.rows = 0
 
-    def write(self, t: float, q: Vector, qdot: Vector, xc: Vector, u: Vector) -> None:
-        """Log one step (every `decimation`-th call is written)."""
+    def write(
+        self, t: float, q: Vector, qdot: Vector, xc: Vector, u: Vector, extra: Sequence[float] = ()
+    ) -> None:
+        """Log one step (every `decimation`-th call is written); `extra` fills the extra columns."""
         self._count += 1
         if (self._count - 1) % self._decimation:
             return
@@ -64,6 +69,7 @@ class StateLogWriter:
         row += [f"{v:.9g}" for v in xc[:2]]
         row += [f"{v:.9g}" for v in qdot[:NQ]]
         row += [f"{v:.9g}" for v in u[:NU]]
+        row += [f"{v:.9g}" for v in extra[: self._extra]]
         self._writer.writerow(row)
         self.rows += 1
 

@@ -14,20 +14,25 @@ class State(enum.Enum):
 
     starting              opening the buses
     waiting_for_sensors   buses open, waiting until IMU and CAN feedback are fresh
-    running               actuating
-    fault                 a safety rule tripped: zero commands until the cause clears
-    stopping              SIGTERM/SIGINT received: zero commands, then exit
+    running               actuating (the law; short gaps of an input are bridged)
+    holding               a fault that leaves the arm and mass positions trustworthy, or the
+                          controlled stop: gravity-compensated hold of the last good positions
+    fault                 a safety rule tripped: disabled zero commands (the drives brake)
+                          until the cause clears
+    stopping              SIGTERM/SIGINT received, hold done: the controller's heartbeat says
+                          stopping and disabled zeros go out (the drives brake), then exit
     """
 
     STARTING = "starting"
     WAITING = "waiting_for_sensors"
     RUNNING = "running"
+    HOLDING = "holding"
     FAULT = "fault"
     STOPPING = "stopping"
 
 
 #: States in which the daemon sends non-zero commands.
-ACTUATING = frozenset({State.RUNNING})
+ACTUATING = frozenset({State.RUNNING, State.HOLDING})
 
 Listener = Callable[[State, State, tuple[str, ...], str], None]
 
@@ -59,7 +64,7 @@ class Lifecycle:
             else:
                 log.warning("faults now %s: %s", listed, reason)
         else:
-            level = logging.WARNING if state == State.FAULT else logging.INFO
+            level = logging.WARNING if state in (State.FAULT, State.HOLDING) else logging.INFO
             log.log(level, "state %s -> %s: %s", old.value, state.value, reason)
         for listener in self._listeners:
             listener(state, old, faults, reason)

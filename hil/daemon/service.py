@@ -1,15 +1,19 @@
 """`hil run`: the controller daemon. A fixed-rate loop read -> update -> write around the law.
 
 - read: a snapshot of the inputs (`SensorHub`), assembled into (q, qdot);
-- update: the safety rules (`SafetyMonitor`) decide whether to actuate; if so the law
-  (`DampingController.update(t, period, q, qdot)`), otherwise a safe zero command;
-- write: the command frames (with the period's sequence counter), the controller heartbeat,
-  the systemd watchdog, telemetry.
+- update: the safety rules (`SafetyMonitor`) name the faults, the reaction policy
+  (`hil.daemon.policy`) says what to do: the law (`DampingController.update(t, period, q,
+  qdot)`), the law on held inputs (a bridged gap), a gravity-compensated hold
+  (`controller.hold.GravityHold`), or disabled zeros (the drives brake);
+- write: the command frames (with the period's sequence counter), the controller heartbeat
+  (on a fixed grid), the systemd watchdog, telemetry.
 
-Timing: ``realtime`` runs on the monotonic clock at the control rate and counts overruns and
-deadline misses; ``lockstep`` (with a lockstep plant) computes one command per plant sample and
-takes its time from the sample count. SIGTERM/SIGINT end the loop: zero commands go out, then
-the daemon exits with status 0.
+Timing: ``realtime`` runs on the monotonic clock at the control rate, on a fixed grid of
+period starts; it counts overruns (work longer than a period), deadline misses (cycles that
+started more than a period late) and skipped periods (grid periods that never ran).
+``lockstep`` (with a lockstep plant) computes one command per plant sample and takes its time
+from the plant. SIGTERM/SIGINT: a controlled stop, the hold for `safety.stop_hold_s`, then the
+heartbeat says stopping and disabled zeros go out (the drives brake), then exit status 0.
 """
 
 from __future__ import annotations
@@ -30,12 +34,14 @@ from numpy.typing import NDArray
 
 from controller.damping import ControlOutput, DampingController
 from controller.errors import ControllerError
+from controller.hold import GravityHold
 from drivers.can.frames import EstopAction, EstopReason, Node, NodeState
 from drivers.can.protocol import CanProtocol
 from drivers.mavlink.receiver import ReceiverConfig
 from hil.config import Config, as_dict
 from hil.daemon.lifecycle import Lifecycle, State
 from hil.daemon.notify import Notifier
+from hil.daemon.policy import FaultEpisode, PolicyLimits, Reaction, react
 from hil.daemon.safety import InputsView, SafetyLimits, SafetyMonitor
 from hil.daemon.sensors import CanSettings, SensorHub, SensorView
 from hil.factory import build_controller
@@ -49,12 +55,18 @@ _HB_STATE = {
     State.STARTING: NodeState.BOOT,
     State.WAITING: NodeState.IDLE,
     State.RUNNING: NodeState.OPERATIONAL,
+    State.HOLDING: NodeState.OPERATIONAL,
     State.FAULT: NodeState.FAULT,
     State.STOPPING: NodeState.STOPPING,
 }
 
 #: Lockstep: silence of the plant after which the inputs count as stale [s].
 LOCKSTEP_STALL_S = 1.0
+
+#: Lockstep: how long a new feedback sample waits for its IMU message [s], when the previous
+#: sample had one, and when it did not (an IMU already missing is not waited for long).
+LOCKSTEP_IMU_GRACE_S = 0.05
+LOCKSTEP_IMU_GRACE_MISSING_S = 0.005
 
 #: Faults that only mean "no data yet" while starting up.
 _STARTUP_FAULTS = {"imu_stale", "feedback_stale"}
@@ -86,14 +98,29 @@ class LoopTiming:
         Cycles whose work took longer than the period.
     deadline_misses
         Cycles that started more than one period after their deadline.
+    skipped_periods
+        Periods of the fixed grid that never ran (the loop woke too late for them).
     resends
         Lockstep: commands sent again because the plant did not answer.
+    bridged_cycles
+        Cycles that ran the law on a held (late) input.
+    hold_cycles
+        Cycles of the gravity-compensated hold.
+    brake_cycles
+        Cycles that sent disabled zeros because of a fault (the drives brake).
+    lockstep_imu_missing
+        Lockstep: samples answered without an IMU message of their own.
     """
 
     cycles: int = 0
     overruns: int = 0
     deadline_misses: int = 0
+    skipped_periods: int = 0
     resends: int = 0
+    bridged_cycles: int = 0
+    hold_cycles: int = 0
+    brake_cycles: int = 0
+    lockstep_imu_missing: int = 0
 
 
 def realtime_tuning() -> None:
@@ -158,6 +185,17 @@ class ControllerService:
                 max_tilt_rad=s.max_tilt_rad,
             )
         )
+        self.policy = PolicyLimits(bridge_s=s.bridge_s, hold_timeout_s=s.hold_timeout_s)
+        self.hold = GravityHold(
+            self.controller.dynamics,
+            self.controller.limits,
+            stiffness=s.hold_stiffness,
+            damping=s.hold_damping,
+        )
+        self.episode = FaultEpisode()
+        self._stop_hold_s = s.stop_hold_s
+        self._stop_at: tuple[float, float] | None = None  # (controller t, monotonic) of stop
+        self._hold_episodes = 0
         self.notifier = notifier or Notifier()
         self.telemetry = telemetry
         self.lifecycle = Lifecycle()
@@ -223,6 +261,8 @@ class ControllerService:
             return f"starting: {why}"
         if st.state == State.WAITING:
             return "waiting for sensors: " + ", ".join(st.faults)
+        if st.state == State.HOLDING:
+            return "holding: " + (", ".join(st.faults) or "stop requested")
         return str(st.state.value)
 
     def status(self) -> dict[str, Any]:
@@ -239,6 +279,7 @@ class ControllerService:
             "cycles": self.timing.cycles,
             "overruns": self.timing.overruns,
             "deadline_misses": self.timing.deadline_misses,
+            "skipped_periods": self.timing.skipped_periods,
             "targets": {
                 "gamma_des": tg.gamma_des,
                 "qr_des": tg.qr_des.tolist(),
@@ -254,6 +295,14 @@ class ControllerService:
         out["rail_guard_steps"] = int(self.controller.rail_guard_counts.sum())
         out["commands_sent"] = self.commands_sent
         out["lockstep_resends"] = self.timing.resends
+        out["skipped_periods"] = self.timing.skipped_periods
+        out["deadline_misses"] = self.timing.deadline_misses
+        out["bridged_cycles"] = self.timing.bridged_cycles
+        out["fault_episodes"] = self.episode.count
+        out["hold_episodes"] = self._hold_episodes
+        out["hold_cycles"] = self.timing.hold_cycles
+        out["brake_cycles"] = self.timing.brake_cycles
+        out["lockstep_imu_missing"] = self.timing.lockstep_imu_missing
         out["notify_errors"] = self.notifier.errors
         return out
 
@@ -270,12 +319,17 @@ class ControllerService:
 
     # ---- one cycle ----------------------------------------------------------------
     def _decide(
-        self, view: SensorView, now: float, sample_fresh: bool = False
+        self,
+        view: SensorView,
+        now: float,
+        sample_fresh: bool = False,
+        imu_age: float | None = None,
     ) -> tuple[State, tuple[str, ...]]:
-        """The state this cycle should be in, and the active faults.
+        """The state the safety rules ask for (running or fault), and the active faults.
 
         `sample_fresh` (lockstep): the sample is new by its sequence number, so it counts as
-        fresh whatever its wall-clock age (the plant may have held it while we got ready).
+        fresh whatever its wall-clock age (the plant may have held it while we got ready);
+        `imu_age` (lockstep) then gives the IMU's age in simulated time [s].
         """
         if not view.can_open or not view.imu_open:
             return State.STARTING, ()
@@ -283,7 +337,11 @@ class ControllerService:
         inputs = InputsView(
             imu_age=None
             if view.imu is None
-            else (0.0 if sample_fresh else now - view.imu.received_monotonic),
+            else (
+                (imu_age if imu_age is not None else 0.0)
+                if sample_fresh
+                else now - view.imu.received_monotonic
+            ),
             feedback_age=None
             if view.feedback is None
             else (0.0 if sample_fresh else now - view.feedback.t_newest),
@@ -307,14 +365,27 @@ class ControllerService:
             return State.WAITING, found
         return State.FAULT, found
 
-    def _cycle(self, now: float, t: float, view: SensorView, sample_fresh: bool = False) -> None:
+    def _cycle(
+        self,
+        now: float,
+        t: float,
+        view: SensorView,
+        sample_fresh: bool = False,
+        imu_age: float | None = None,
+    ) -> None:
         """read (done: `view`) -> update -> write, at controller time `t`."""
-        state, faults = self._decide(view, now, sample_fresh)
+        state, faults = self._decide(view, now, sample_fresh, imu_age)
         u = np.zeros(10)
         out: ControlOutput | None = None
         enable = False
-        if state == State.RUNNING:
-            qs = assemble_state(view)
+        reaction = Reaction.BRAKE
+        if state in (State.RUNNING, State.FAULT):
+            age = self.episode.age(bool(faults), t)
+            reaction = react(faults, age, self.policy)
+            if self._stop_at is not None and reaction in (Reaction.ACT, Reaction.BRIDGE):
+                reaction = Reaction.HOLD  # the controlled stop
+        qs = assemble_state(view)
+        if reaction in (Reaction.ACT, Reaction.BRIDGE):
             assert qs is not None
             try:
                 out = self.controller.update(t, self.period, *qs)
@@ -322,9 +393,36 @@ class ControllerService:
                 self._controller_error = str(exc)
                 log.error("control law failed: %s", exc)
                 state, faults = State.FAULT, tuple(sorted({*faults, "controller_error"}))
+                reaction = Reaction.BRAKE
             else:
                 u, enable = out.u, True
-        reason = self._reason(state, faults)
+                state = State.RUNNING
+                self.hold.release()
+                if reaction == Reaction.BRIDGE:
+                    self.timing.bridged_cycles += 1
+                    faults = ()  # bridged: the episode is counted, not a state change
+        elif reaction == Reaction.HOLD:
+            assert qs is not None
+            try:
+                if not self.hold.holding:
+                    self.hold.capture(qs[0])
+                    self._hold_episodes += 1
+                attitude_fresh = not any(f.startswith("imu_") for f in faults)
+                u, enable = self.hold.update(*qs, attitude_fresh=attitude_fresh), True
+            except ControllerError as exc:
+                log.error("hold failed: %s", exc)
+                reaction = Reaction.BRAKE
+            else:
+                state = State.HOLDING
+                self.timing.hold_cycles += 1
+        if reaction == Reaction.BRAKE:
+            self.hold.release()
+            if state in (State.RUNNING, State.FAULT, State.HOLDING):
+                state = State.FAULT
+                self.timing.brake_cycles += 1
+        if self._stop_at is not None and state == State.HOLDING and not faults:
+            faults = ()
+        reason = self._reason(state, faults, t)
         self.lifecycle.set(state, reason, faults)
         if state == State.RUNNING and not self._ready_sent:
             self._ready_sent = True
@@ -333,12 +431,16 @@ class ControllerService:
         self._write(u, enable, now)
         self._publish(t, view, out, u)
 
-    def _reason(self, state: State, faults: tuple[str, ...]) -> str:
+    def _reason(self, state: State, faults: tuple[str, ...], t: float | None = None) -> str:
+        at = "" if t is None else f" at t = {t:.3f} s"
         if state == State.STARTING:
             return self._status_line()
         if state == State.RUNNING:
-            return "inputs fresh, actuating"
-        return ", ".join(faults)
+            return "inputs fresh, actuating" + at
+        if state == State.HOLDING:
+            why = ", ".join(faults) or "stop requested"
+            return f"{why}: holding arm and masses{at}"
+        return ", ".join(faults) + at
 
     def _write(self, u: Vector, enable: bool, now: float) -> None:
         # The heartbeat goes first, so a drive that sees our first command has seen us alive.
@@ -353,9 +455,18 @@ class ControllerService:
         self.notifier.status(self._status_line())
 
     def _heartbeat(self, now: float, force: bool = False) -> None:
+        """The controller's heartbeat when due on its fixed grid (or now, with `force`).
+
+        The grid is kept (next = previous + period), so the rate is the nominal one however
+        late each cycle is; after a stall longer than a period the grid skips ahead instead of
+        sending a burst.
+        """
         if not force and now < self._next_hb:
             return
-        self._next_hb = now + self._hb_period
+        if now - self._next_hb > self._hb_period or force:
+            self._next_hb = now + self._hb_period
+        else:
+            self._next_hb += self._hb_period
         state = _HB_STATE[self.lifecycle.state]
         frame = self.protocol.encode_heartbeat(Node.CONTROLLER, state, self._hb_counter)
         self._hb_counter = (self._hb_counter + 1) % 256
@@ -473,21 +584,48 @@ class ControllerService:
             self._shutdown()
         return 0
 
+    def _stop_done(self, t: float) -> bool:
+        """Whether the controlled stop is over (call once per cycle; False while not stopping).
+
+        The stop holds for `safety.stop_hold_s` of controller time (at most that plus 1 s of
+        wall time, for a lockstep plant that went away), and ends at once when the daemon is
+        not actuating (nothing to hold).
+        """
+        if not self._stop.is_set():
+            return False
+        wall = time.monotonic()
+        if self._stop_at is None:
+            self._stop_at = (t, wall)
+            if self.lifecycle.state in (State.RUNNING, State.HOLDING) and self._stop_hold_s > 0:
+                log.info("controlled stop: holding for %.3f s, then brakes", self._stop_hold_s)
+                return False
+            return True
+        if self.lifecycle.state not in (State.RUNNING, State.HOLDING):
+            return True
+        t0, wall0 = self._stop_at
+        return t - t0 >= self._stop_hold_s - 1e-9 or wall - wall0 >= self._stop_hold_s + 0.2
+
     def _run_realtime(self) -> None:
         period = self.period
         next_start = time.monotonic()
         last_start = next_start - period
-        while not self._stop.is_set():
+        while not self._stop_done(time.monotonic() - self._started):
             now = time.monotonic()
             delay = next_start - now
             if delay > 0:
-                self._stop.wait(delay)
                 if self._stop.is_set():
-                    break
+                    time.sleep(delay)
+                else:
+                    self._stop.wait(delay)
                 now = time.monotonic()
-            if now - next_start > period:
+            late = now - next_start
+            if late > period:
+                # Stay on the grid: the periods the loop slept through are skipped (counted),
+                # the next one starts on its own grid point.
+                skipped = int(late // period)
                 self.timing.deadline_misses += 1
-                next_start = now  # resynchronize instead of bursting to catch up
+                self.timing.skipped_periods += skipped
+                next_start += skipped * period
             self._period_measured = now - last_start
             last_start = now
             view = self.hub.view()
@@ -500,28 +638,42 @@ class ControllerService:
             next_start += period
 
     def _run_lockstep(self) -> None:
-        """One command per plant sample; see the module docstring of sim_bridge.process."""
+        """One command per plant sample; see the module docstring of sim_bridge.process.
+
+        A sample is new when its feedback seq differs from the one answered. Its IMU message
+        (same plant step, stamped with the step's simulated time) normally comes with it; when
+        it does not within `LOCKSTEP_IMU_GRACE_S`, the sample is answered without it: time
+        advances by one period, the IMU's age is counted in simulated time, and the safety
+        rules and the policy see a late IMU as in real time (bridge, then hold).
+        """
         resend_after = self.cfg.plant.lockstep_resend_s
         answered: int | None = None  # seq of the sample last answered
         imu_time_used = -math.inf  # stamp of the IMU sample last used [s]
+        imu_had = True  # the previous sample had its IMU message
+        seen_seq: int | None = None  # seq of the new sample first seen at `seen_at`
+        seen_at = 0.0
         last_send = time.monotonic()
         last_start = time.monotonic()
-        while not self._stop.is_set():
+        while not self._stop_done(self._t_sim):
             version = self.hub.version  # read before the view: no change can slip between
             view = self.hub.view()
             now = time.monotonic()
             fb, imu = view.feedback, view.imu
-            # A sample is new when its feedback seq differs from the one answered and its IMU
-            # message is newer than the one used (both belong to the same plant step).
-            fresh = (
-                fb is not None
-                and fb.seq is not None
-                and fb.seq != answered
-                and imu is not None
-                and imu.time_boot_s > imu_time_used + 1e-6
-            )
+            fresh = fb is not None and fb.seq is not None and fb.seq != answered and imu is not None
             if fresh and fb is not None and fb.seq is not None and imu is not None:
-                state, faults = self._decide(view, now, sample_fresh=True)
+                t_next = self._t_sim + self.period if answered is not None else imu.time_boot_s
+                imu_new = imu.time_boot_s > max(imu_time_used, t_next - self.period / 2) + 1e-6
+                if not imu_new:
+                    if seen_seq != fb.seq:
+                        seen_seq, seen_at = fb.seq, now
+                    grace = LOCKSTEP_IMU_GRACE_S if imu_had else LOCKSTEP_IMU_GRACE_MISSING_S
+                    if answered is None or now - seen_at < grace:
+                        self._heartbeat(now)
+                        self.notifier.pet_watchdog(now)
+                        self.hub.wait_for_change(version, 0.002 if answered is not None else 0.01)
+                        continue
+                imu_age = max(0.0, t_next - imu.time_boot_s)
+                state, faults = self._decide(view, now, sample_fresh=True, imu_age=imu_age)
                 if state in (State.STARTING, State.WAITING):
                     # Not ready: leave the sample unanswered (the plant holds and resends it),
                     # so that the run starts with the law's first command, as offline.
@@ -531,14 +683,17 @@ class ControllerService:
                     self.notifier.status(self._status_line())
                     self.hub.wait_for_change(version, 0.01)
                     continue
-                self._t_sim = imu.time_boot_s  # the plant's simulated time
+                self._t_sim = max(t_next, imu.time_boot_s)  # the plant's simulated time
                 self._period_measured = now - last_start
                 last_start = now
                 self._seq = fb.seq
-                self._cycle(now, self._t_sim, view, sample_fresh=True)
+                if not imu_new:
+                    self.timing.lockstep_imu_missing += 1
+                imu_had = imu_new
+                self._cycle(now, self._t_sim, view, sample_fresh=True, imu_age=imu_age)
                 self._service_commands()
                 answered = fb.seq
-                imu_time_used = imu.time_boot_s
+                imu_time_used = max(imu_time_used, imu.time_boot_s)
                 last_send = time.monotonic()
                 self._compute_time = last_send - now
                 self.timing.cycles += 1

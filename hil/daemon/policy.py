@@ -1,0 +1,101 @@
+"""The reaction to faults: act, bridge a short gap, hold where we are, or brake.
+
+`hil.daemon.safety` says *what* is wrong (the fault names); this module says *what to do*
+about it, as a pure function of the active faults and of how long the episode has lasted:
+
+========= ===================================================================================
+act       no fault: the damping law
+bridge    only late inputs (``imu_stale``, ``feedback_stale``, ``node_lost:*``) for at most
+          `PolicyLimits.bridge_s`: the law keeps running on the newest samples (held), counted
+hold      every fault leaves the arm and mass positions trustworthy (IMU faults, ``tilt_limit``,
+          ``node_lost:*``), for at most `PolicyLimits.hold_timeout_s` after the bridge: a
+          gravity-compensated hold of the last good positions (controller.hold)
+brake     anything else, or a hold that lasted too long: disabled zero commands, on which the
+          drives engage their holding brakes (docs/can-protocol.md)
+========= ===================================================================================
+
+A fault name this module does not know is braked: new rules are safe by default.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+#: Faults that only say an input is late.
+LATE_INPUT_FAULTS = frozenset({"imu_stale", "feedback_stale"})
+
+
+class Reaction(enum.Enum):
+    """What the loop does this cycle."""
+
+    ACT = "act"
+    BRIDGE = "bridge"
+    HOLD = "hold"
+    BRAKE = "brake"
+
+
+@dataclass(frozen=True)
+class PolicyLimits:
+    """Time limits of the reactions [s].
+
+    Attributes
+    ----------
+    bridge_s
+        Longest episode of late inputs bridged by running the law on held samples.
+    hold_timeout_s
+        Longest hold after the bridge; then the drives brake.
+    """
+
+    bridge_s: float = 0.2
+    hold_timeout_s: float = 10.0
+
+
+def is_late_input(fault: str) -> bool:
+    """Whether `fault` only says that an input is late (bridgeable)."""
+    return fault in LATE_INPUT_FAULTS or fault.startswith("node_lost:")
+
+
+def allows_hold(fault: str) -> bool:
+    """Whether the positions of arm and masses are still trustworthy under `fault`.
+
+    The hold needs fresh CAN feedback and drives that take commands: IMU faults (any
+    ``imu_*``), the tilt limit and a lost heartbeat of one node allow it; feedback faults,
+    e-stops, operator stops and controller errors do not.
+    """
+    return fault.startswith("imu_") or fault == "tilt_limit" or fault.startswith("node_lost:")
+
+
+def react(faults: Iterable[str], episode_age: float, limits: PolicyLimits) -> Reaction:
+    """The reaction to the active `faults`, `episode_age` [s] after the episode began."""
+    active = tuple(faults)
+    if not active:
+        return Reaction.ACT
+    if all(is_late_input(f) for f in active) and episode_age <= limits.bridge_s:
+        return Reaction.BRIDGE
+    if all(allows_hold(f) for f in active) and (
+        episode_age <= limits.bridge_s + limits.hold_timeout_s
+    ):
+        return Reaction.HOLD
+    return Reaction.BRAKE
+
+
+class FaultEpisode:
+    """Tracks when the current run of consecutive faulty cycles began."""
+
+    def __init__(self) -> None:
+        self.onset = math.nan
+        #: Episodes seen so far.
+        self.count = 0
+
+    def age(self, faulty: bool, t: float) -> float:
+        """Seconds since the episode began at time `t` [s] (0 on its first cycle, nan if none)."""
+        if not faulty:
+            self.onset = math.nan
+            return math.nan
+        if math.isnan(self.onset):
+            self.onset = t
+            self.count += 1
+        return t - self.onset
