@@ -47,9 +47,17 @@ def _box_inertia(mass: float, sx: float, sy: float, sz: float) -> tuple[float, f
 
 
 def _cylinder_inertia(mass: float, radius: float, length: float) -> tuple[float, float, float]:
-    """Diagonal inertia of a solid cylinder along z [kg m^2]."""
-    ixx = mass * (3.0 * radius**2 + length**2) / 12.0
-    return (ixx, ixx, 0.5 * mass * radius**2)
+    """Diagonal inertia of a solid cylinder along z [kg m^2].
+
+    A disc (length 0, the wrist link) sits exactly on the triangle inequality A + B >= C, which
+    MuJoCo checks on the written 12-digit values: where that rounding breaks it (e.g. a link
+    mass of 1.8199 kg), C is written a hair (1e-11) below A + B.
+    """
+    ixx = float(_fmt(mass * (3.0 * radius**2 + length**2) / 12.0))
+    izz = float(_fmt(0.5 * mass * radius**2))
+    if izz > 2.0 * ixx:
+        izz = 2.0 * ixx * (1.0 - 1e-11)
+    return (ixx, ixx, izz)
 
 
 def arm_joint_offsets(params: SystemParams) -> tuple[float, ...]:

@@ -247,6 +247,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config(p)
     p.set_defaults(func=_cmd_tune)
 
+    from hil.campaign import register as register_campaign
     from hil.daemon.cli import register as register_run
     from hil.demo import register as register_demo
     from hil.plant import register as register_plant
@@ -256,6 +257,7 @@ def build_parser() -> argparse.ArgumentParser:
     register_plant(sub)
     register_demo(sub)
     register_telemetry(sub)
+    register_campaign(sub)
     return parser
 
 

@@ -1,0 +1,299 @@
+"""``hil campaign``: N offline runs on perturbed plants, on a local process pool or a Dask cluster.
+
+Each run draws its plant and IMU within the bounds (`hil.campaign_bounds`), runs the offline
+closed loop in memory against the configuration's controller model (`hil.simulate`), and is
+judged by issue 7's settled definition (`hil.analysis.judge`); `hil.campaign_report` writes
+the table, the per-run CSV and the figure. Execution is a
+`concurrent.futures.ProcessPoolExecutor` (``--workers``, spawned processes; ``--workers 1``
+runs in this process) or, with ``--dask tcp://HOST:PORT``, an existing Dask distributed
+scheduler (the optional extra ``campaign``). Both give the same rows for the same seed: a run
+depends only on (seed, index). This module imports nothing heavy until a campaign runs, so
+``hil --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import shlex
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from hil.errors import HilError, UsageError
+
+if TYPE_CHECKING:
+    from hil.campaign_bounds import CampaignBounds
+    from hil.campaign_report import CampaignInfo, CampaignSummary
+    from hil.campaign_run import Row
+    from hil.config import Config
+    from hil.simulate import Scenario
+
+ProgressFn = Callable[[float, float], None]
+
+
+@dataclass(frozen=True)
+class CampaignResult:
+    """The rows (one per run, by index) and how they were obtained."""
+
+    rows: list[Row]
+    engine: str
+    wall_time: float
+
+
+def _pool(
+    cfg: Config,
+    law: str,
+    scenario: Scenario,
+    bounds: CampaignBounds,
+    runs: int,
+    seed: int,
+    workers: int,
+    progress: ProgressFn | None,
+) -> list[Row]:
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from multiprocessing import get_context
+
+    from hil.campaign_run import run_one
+
+    rows: list[Row] = []
+    if workers == 1:
+        for i in range(runs):
+            rows.append(run_one(cfg, law, scenario, bounds, seed, i))
+            if progress is not None:
+                progress(len(rows), runs)
+        return rows
+    # spawn: a fresh interpreter per worker, whatever threads this process runs
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"))
+    try:
+        futures = [pool.submit(run_one, cfg, law, scenario, bounds, seed, i) for i in range(runs)]
+        for fut in as_completed(futures):
+            rows.append(fut.result())
+            if progress is not None:
+                progress(len(rows), runs)
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+    return rows
+
+
+def _dask(
+    address: str,
+    cfg: Config,
+    law: str,
+    scenario: Scenario,
+    bounds: CampaignBounds,
+    runs: int,
+    seed: int,
+    progress: ProgressFn | None,
+) -> list[Row]:
+    try:
+        from distributed import Client, as_completed
+    except ImportError:
+        raise UsageError(
+            "--dask needs the optional extra 'campaign': pip install 'pendulum-hil[campaign]'"
+        ) from None
+    from hil.campaign_run import run_one
+
+    try:
+        client = Client(address, timeout=10, set_as_default=False)  # type: ignore[no-untyped-call]
+    except (OSError, TimeoutError) as exc:
+        raise HilError(f"cannot reach the Dask scheduler at {address}: {exc}") from None
+    rows: list[Row] = []
+    with client:
+        futures = [
+            client.submit(run_one, cfg, law, scenario, bounds, seed, i, pure=False)
+            for i in range(runs)
+        ]
+        # the client's own loop: as_completed would look for a default client otherwise
+        for fut in as_completed(futures, loop=client.loop):  # type: ignore[no-untyped-call]
+            rows.append(fut.result())
+            if progress is not None:
+                progress(len(rows), runs)
+    return rows
+
+
+def run_campaign(
+    cfg: Config,
+    law: str,
+    scenario: Scenario,
+    bounds: CampaignBounds,
+    runs: int,
+    seed: int,
+    workers: int = 1,
+    dask: str | None = None,
+    progress: ProgressFn | None = None,
+) -> CampaignResult:
+    """Run `runs` perturbed plants (indices 0..runs-1 of campaign `seed`); rows by index.
+
+    Raises
+    ------
+    ConfigError
+        For an unknown law, impossible targets, or bounds that give an invalid plant.
+    HilError
+        If the Dask scheduler cannot be reached.
+    """
+    import numpy as np
+
+    from hil.campaign_bounds import check_bounds
+    from hil.factory import build_controller
+
+    build_controller(cfg, law, np.asarray(scenario.qr_des), scenario.gamma_des)
+    check_bounds(cfg, bounds)
+    started = time.monotonic()
+    if dask is not None:
+        rows = _dask(dask, cfg, law, scenario, bounds, runs, seed, progress)
+        engine = f"Dask scheduler {dask}"
+    else:
+        rows = _pool(cfg, law, scenario, bounds, runs, seed, workers, progress)
+        engine = "this process" if workers == 1 else f"process pool of {workers} workers"
+    rows.sort(key=lambda r: int(r["index"]))
+    return CampaignResult(rows=rows, engine=engine, wall_time=time.monotonic() - started)
+
+
+# ---- command line -------------------------------------------------------------------------
+
+
+def _cmd_campaign(args: argparse.Namespace) -> int:
+    from controller.errors import UnknownLawError
+    from controller.laws import check_law_name
+    from hil.campaign_bounds import load_bounds
+    from hil.campaign_report import CampaignInfo, write_report
+    from hil.cli import parse_angle
+    from hil.config import load_config
+    from hil.progress import Progress
+    from hil.simulate import Scenario
+
+    cfg = load_config(args.config)
+    law = args.law or cfg.controller.law
+    try:
+        check_law_name(law)
+    except UnknownLawError as exc:
+        raise UsageError(str(exc)) from None
+    if args.runs < 1:
+        raise UsageError(f"--runs must be at least 1, got {args.runs}")
+    for name, value in (("--duration", args.duration), ("--settle-by", args.settle_by)):
+        if not (value > 0 and math.isfinite(value)):
+            raise UsageError(f"{name} must be positive, got {value}")
+    workers = (os.cpu_count() or 1) if args.workers is None else args.workers
+    if workers < 1:
+        raise UsageError(f"--workers must be at least 1, got {workers}")
+    if args.dask is not None and "://" not in args.dask:
+        raise UsageError(
+            f"--dask wants a scheduler address such as tcp://127.0.0.1:8786, got {args.dask!r}"
+        )
+    scenario = Scenario(
+        duration=args.duration,
+        gamma_des=cfg.controller.gamma_des,
+        qr_des=tuple(cfg.controller.qr_des),
+        initial_roll=parse_angle(args.initial_roll, "--initial-roll"),
+        initial_pitch=parse_angle(args.initial_pitch, "--initial-pitch"),
+    )
+    for name, value in (
+        ("--initial-roll", scenario.initial_roll),
+        ("--initial-pitch", scenario.initial_pitch),
+    ):
+        if abs(value) > 0.5:
+            raise UsageError(
+                f"{name} = {value:g} rad: more than 0.5 rad is outside the model's range"
+            )
+    bounds = load_bounds(args.bounds)
+    result = run_campaign(
+        cfg,
+        law,
+        scenario,
+        bounds,
+        runs=args.runs,
+        seed=args.seed,
+        workers=min(workers, args.runs),
+        dask=args.dask,
+        progress=Progress(f"campaign {law}", unit="runs"),
+    )
+    info = CampaignInfo(
+        law=law,
+        runs=args.runs,
+        duration=args.duration,
+        seed=args.seed,
+        settle_by=args.settle_by,
+        initial_roll=scenario.initial_roll,
+        initial_pitch=scenario.initial_pitch,
+        engine=result.engine,
+        wall_time=result.wall_time,
+        bounds=bounds.as_dict(),
+        rail_travel=cfg.plant_model.rail_travel,
+        command=_command(args, law),
+    )
+    out = Path(args.out)
+    summary = write_report(info, result.rows, out)
+    _print_summary(summary, info, out)
+    return 0
+
+
+def _command(args: argparse.Namespace, law: str) -> str:
+    """The command line that reproduces the campaign's rows (engine options left out)."""
+    parts = ["hil", "campaign", "--runs", str(args.runs), "--duration", f"{args.duration:g}"]
+    parts += ["--seed", str(args.seed), "--law", law]
+    for flag, value in (
+        ("--initial-roll", args.initial_roll),
+        ("--initial-pitch", args.initial_pitch),
+        ("--bounds", args.bounds),
+        ("--config", args.config),
+    ):
+        if value is not None and value != "0":
+            parts += [flag, str(value)]
+    return " ".join(shlex.quote(p) for p in [*parts, "--out", str(args.out)])
+
+
+def _print_summary(s: CampaignSummary, info: CampaignInfo, out: Path) -> None:
+    med, p90, mx = s.settling_time
+
+    def sec(v: float) -> str:
+        return "not settled" if math.isinf(v) else f"{v:.1f} s"
+
+    print(
+        f"{s.runs} runs, law {info.law}, {info.duration:g} s each, {info.engine}, "
+        f"{info.wall_time:.1f} s wall"
+    )
+    print(
+        f"settled within {info.settle_by:g} s: {s.settled_in_time}/{s.runs} "
+        f"({100.0 * s.settled_share:.1f} %); unstable {s.unstable}; failed {s.failed}; "
+        f"end-stop contacts {s.end_stop}; actuator at its limit {s.at_force_limit}"
+    )
+    print(
+        f"settling time median/p90/max: {sec(med)} / {sec(p90)} / {sec(mx)}; "
+        f"peak |q_m| max {s.qm_peak[2]:.3f} m; final tilt p90 {s.final_tilt[1] * 1e3:.2f} mrad, "
+        f"final |q_m - q_m*_true| p90 {s.final_qm_err[1] * 1e3:.1f} mm, "
+        f"final arm error p90 {s.final_qr_err[1] * 1e3:.2f} mrad"
+    )
+    print(f"wrote {out / 'campaign.md'}, {out / 'campaign.csv'} and {out / 'campaign.png'}")
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Add ``hil campaign``."""
+    p = sub.add_parser(
+        "campaign",
+        help="many offline runs on perturbed plants and IMUs: settled share, settling times",
+    )
+    p.add_argument("--runs", type=int, default=200, help="number of perturbed plants (200)")
+    p.add_argument("--duration", type=float, default=60.0, help="simulated seconds per run (60)")
+    p.add_argument("--seed", type=int, default=1, help="campaign seed; run i draws from (seed, i)")
+    p.add_argument("--law", help="the controller's law (default: the config's controller.law)")
+    p.add_argument("--initial-roll", default="0", help="initial roll of every run [rad]")
+    p.add_argument("--initial-pitch", default="0", help="initial pitch of every run [rad]")
+    p.add_argument(
+        "--settle-by", type=float, default=60.0, help="settled counts up to this time [s] (60)"
+    )
+    p.add_argument(
+        "--bounds", metavar="FILE", help="TOML with a [campaign] table of ranges (docs/campaign.md)"
+    )
+    p.add_argument(
+        "--workers", type=int, help="local worker processes (default: the CPU count; 1: inline)"
+    )
+    p.add_argument(
+        "--dask", metavar="ADDRESS", help="run on this Dask scheduler, e.g. tcp://127.0.0.1:8786"
+    )
+    p.add_argument("--config", metavar="FILE", help="TOML configuration (see config/example.toml)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.set_defaults(func=_cmd_campaign)
