@@ -24,6 +24,12 @@ demo: $(STAMP)
 reproduce: $(STAMP)
 	$(BIN)/hil reproduce --out $(OUT)/reproduce
 
+# issue 7's campaign: 200 perturbed plants and IMUs, 60 s of the paper's scenario each
+# (several minutes; not part of `make test`); docs/campaign.md
+.PHONY: campaign
+campaign: $(STAMP)
+	$(BIN)/hil campaign --runs 200 --duration 60 --out $(OUT)/campaign
+
 lint: $(STAMP)
 	$(BIN)/ruff check description controller drivers sim_bridge hil tests benchmarks
 	$(BIN)/lint-imports
