@@ -20,6 +20,7 @@ from controller.laws import LAW_NAMES, gain_names, make_law
 from description.errors import DescriptionError
 from description.mjcf import PHYSICS_TIMESTEP
 from description.params import SystemParams
+from hil.config_ranges import check_ranges, show
 from hil.errors import ConfigError
 from sim_bridge.errors import PlantError
 from sim_bridge.plant import steps_per_period
@@ -79,10 +80,14 @@ class MavlinkConfig:
     url: str = "udpin:127.0.0.1:14550"
     baud: int = 57600
     imu_system: int = 1
-    imu_component: int = 0
+    imu_component: int = 200
     source_system: int = 190
     source_component: int = 191
     max_clock_jump_s: float = 1.0
+    max_clock_step_s: float = 0.1
+    reboot_confirm_samples: int = 10
+    signing_key_file: str = ""
+    imu_peer: str = "127.0.0.1"
 
 
 @dataclass(frozen=True)
@@ -99,6 +104,11 @@ class SafetyConfig:
     stop_hold_s: float = 0.3
     hold_stiffness: float = 25.0
     hold_damping: float = 10.0
+    feedback_rate_hz: float = 200.0
+    imu_frozen_samples: int = 100
+    fault_hold_s: float = 0.5
+    max_recoveries: int = 3
+    recovery_window_s: float = 10.0
 
 
 @dataclass(frozen=True)
@@ -182,33 +192,33 @@ def _check_value(value: Any, tp: Any, where: str) -> Any:
     origin = get_origin(tp)
     if tp is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{where} must be true or false, got {value!r}")
+            raise ConfigError(f"{where} must be true or false, got {show(value)}")
         return value
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{where} must be an integer, got {value!r}")
+            raise ConfigError(f"{where} must be an integer, got {show(value)}")
         return value
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"{where} must be a number, got {value!r}")
+            raise ConfigError(f"{where} must be a number, got {show(value)}")
         if not math.isfinite(value):
-            raise ConfigError(f"{where} must be finite, got {value!r}")
+            raise ConfigError(f"{where} must be finite, got {show(value)}")
         return float(value)
     if tp is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{where} must be a string, got {value!r}")
+            raise ConfigError(f"{where} must be a string, got {show(value)}")
         return value
     if origin is Literal:
         choices = get_args(tp)
         if value not in choices:
             raise ConfigError(
-                f"{where} must be one of {', '.join(map(repr, choices))}, got {value!r}"
+                f"{where} must be one of {', '.join(map(repr, choices))}, got {show(value)}"
             )
         return value
     if origin is tuple:
         args = get_args(tp)
         if not isinstance(value, list | tuple):
-            raise ConfigError(f"{where} must be a list, got {value!r}")
+            raise ConfigError(f"{where} must be a list, got {show(value)}")
         if len(args) == 2 and args[1] is Ellipsis:
             return tuple(_check_value(v, args[0], f"{where}[{i}]") for i, v in enumerate(value))
         if len(value) != len(args):
@@ -219,7 +229,7 @@ def _check_value(value: Any, tp: Any, where: str) -> Any:
         )
     if origin in (Mapping, dict) or tp is Mapping:
         if not isinstance(value, Mapping):
-            raise ConfigError(f"{where} must be a table, got {value!r}")
+            raise ConfigError(f"{where} must be a table, got {show(value)}")
         return dict(value)
     raise ConfigError(f"{where}: unsupported type {tp!r}")  # pragma: no cover
 
@@ -232,7 +242,7 @@ def _section(cls: type[Any], data: Any, where: str) -> Any:
     names = {f.name for f in fields(cls)}
     for key in data:
         if key not in names:
-            raise ConfigError(f"{where}.{key}: unknown key")
+            raise ConfigError(f"{where}.{show(key)[1:-1]}: unknown key")
     kwargs = {}
     for f in fields(cls):
         if f.name in data:
@@ -345,6 +355,7 @@ def _validate(cfg: Config) -> None:
     _positive(m.baud, "mavlink.baud")
     _positive(m.max_clock_jump_s, "mavlink.max_clock_jump_s")
     _positive(cfg.can.bitrate, "can.bitrate")
+    check_ranges(cfg)
 
 
 _SECTIONS: dict[str, type[Any]] = {
@@ -358,12 +369,25 @@ _SECTIONS: dict[str, type[Any]] = {
 }
 
 
+def _check_model_shapes(data: Mapping[str, Any], where: str) -> None:
+    """A list where [model] has a vector, a number where it has a scalar (else one line)."""
+    defaults = SystemParams()
+    for key, value in data.items():
+        default = getattr(defaults, key, None) if isinstance(key, str) else None
+        if isinstance(default, tuple) and not isinstance(value, list):
+            raise ConfigError(
+                f"{where}.{key} must be a list of {len(default)} numbers, got {show(value)}"
+            )
+        if isinstance(default, int | float) and isinstance(value, list | dict):
+            raise ConfigError(f"{where}.{key} must be a number, got {show(value)}")
+
+
 def config_from_mapping(data: Mapping[str, Any]) -> Config:
     """Validate a parsed TOML document into a `Config`."""
     kwargs: dict[str, Any] = {}
     for key in data:
         if key not in (*_SECTIONS, "gains", "model"):
-            raise ConfigError(f"{key}: unknown section")
+            raise ConfigError(f"{show(key)[1:-1]}: unknown section")
     for key, cls in _SECTIONS.items():
         if key in data:
             kwargs[key] = _section(cls, data[key], key)
@@ -392,6 +416,9 @@ def config_from_mapping(data: Mapping[str, Any]) -> Config:
         raise ConfigError("model must be a table")
     model_data = dict(model_data)
     plant_data = model_data.pop("plant", None)
+    _check_model_shapes(model_data, "model")
+    if isinstance(plant_data, Mapping):
+        _check_model_shapes(plant_data, "model.plant")
     try:
         kwargs["model"] = SystemParams.from_mapping(model_data, "model")
         if plant_data is None:
@@ -409,21 +436,44 @@ def config_from_mapping(data: Mapping[str, Any]) -> Config:
     return cfg
 
 
+#: Largest configuration file read [bytes]; a longer one (or ``/dev/zero``) is refused.
+MAX_CONFIG_BYTES = 1 << 20
+
+
+def _read_text(p: Path) -> str:
+    """The file's text: at most `MAX_CONFIG_BYTES`, UTF-8, no NUL bytes."""
+    try:
+        with p.open("rb") as fh:
+            raw = fh.read(MAX_CONFIG_BYTES + 1)
+    except OSError as exc:
+        raise ConfigError(f"cannot read config {p}: {exc.strerror or exc}") from None
+    if len(raw) > MAX_CONFIG_BYTES:
+        raise ConfigError(f"{p}: config larger than {MAX_CONFIG_BYTES >> 20} MiB")
+    if raw.startswith((b"\xff\xfe", b"\xfe\xff")):
+        raise ConfigError(f"{p}: config is UTF-16; save it as UTF-8 TOML")
+    if b"\x00" in raw:
+        raise ConfigError(f"{p}: config is a binary file, not UTF-8 TOML text")
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        bad = show(raw[exc.start : exc.start + 4])
+        raise ConfigError(f"{p}: config is not UTF-8 text (byte {exc.start}: {bad})") from None
+
+
 def load_config(path: str | Path | None) -> Config:
-    """Load and validate `path` (TOML); the defaults when `path` is None."""
+    """Load and validate `path` (TOML, UTF-8, at most 1 MiB); the defaults when `path` is None."""
     if path is None:
         cfg = Config()
         _validate(cfg)
         return cfg
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(f"cannot read config {p}: {exc.strerror or exc}") from None
+    text = _read_text(p)
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{p}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ConfigError(f"{p}: not valid TOML: nested too deeply") from None
     try:
         return config_from_mapping(data)
     except ConfigError as exc:

@@ -9,9 +9,11 @@ from types import FrameType
 
 import numpy as np
 
+from drivers.mavlink.errors import MavlinkError
+from drivers.mavlink.keys import load_signing_key
 from hil.config import Config, load_config
 from hil.daemon.logs import setup_logging
-from hil.errors import HilError, UsageError
+from hil.errors import ConfigError, HilError, UsageError
 from hil.offline_imu import imu_error_model
 from sim_bridge.errors import PlantError
 from sim_bridge.faults import FaultEvent, load_fault_script
@@ -44,6 +46,7 @@ def plant_settings(
         can_fd=c.fd,
         can_options=dict(c.options),
         mavlink_url=p.mavlink_url,
+        mavlink_signing_key=_signing_key(cfg),
         imu_rate_hz=p.imu_rate_hz,
         imu_message=p.imu_message,
         imu_errors=imu_error_model(p),
@@ -60,12 +63,33 @@ def plant_settings(
     )
 
 
+def _signing_key(cfg: Config) -> bytes | None:
+    """The IMU's MAVLink signing key: the daemon's key file (`mavlink.signing_key_file`)."""
+    path = cfg.mavlink.signing_key_file
+    if not path:
+        return None
+    try:
+        return load_signing_key(path)
+    except MavlinkError as exc:
+        raise ConfigError(f"mavlink: {exc}") from None
+
+
+def _out_dir(text: str) -> Path:
+    """`--out` as a folder, created if needed; one line when it cannot be."""
+    out = Path(text)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"--out {str(out)[:80]!r}: {exc.strerror or exc}") from None
+    return out
+
+
 def _cmd_plant(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     setup_logging(cfg.logging.level)
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be positive, got {args.duration}")
-    out = Path(args.out) if args.out else None
+    out = _out_dir(args.out) if args.out else None
     try:
         faults = load_fault_script(args.faults) if args.faults else ()
     except PlantError as exc:

@@ -73,6 +73,8 @@ class PlantSettings:
         The python-can bus.
     mavlink_url
         Where the IMU sends (a pymavlink connection string, e.g. ``udpout:127.0.0.1:14550``).
+    mavlink_signing_key
+        32-byte MAVLink 2 key the IMU signs every message with (None: unsigned).
     imu_rate_hz, imu_message, imu_errors
         IMU output rate, message kind (attitude, quaternion, both) and error model.
     feedback_rate_hz
@@ -106,6 +108,7 @@ class PlantSettings:
     can_fd: bool = False
     can_options: dict[str, Any] = field(default_factory=dict)
     mavlink_url: str = "udpout:127.0.0.1:14550"
+    mavlink_signing_key: bytes | None = field(default=None, repr=False)
     imu_rate_hz: float = 200.0
     imu_message: Literal["attitude", "quaternion", "both"] = "both"
     imu_errors: ImuErrorModel = field(default_factory=ImuErrorModel)
@@ -197,7 +200,7 @@ class PlantProcess:
         except BusError as exc:
             raise PlantError(f"cannot open the CAN bus: {exc}") from None
         try:
-            self._sender = ImuSender(s.mavlink_url)
+            self._sender = ImuSender(s.mavlink_url, signing_key=s.mavlink_signing_key)
         except MavlinkError as exc:
             self._endpoint.close()
             raise PlantError(f"cannot open the IMU link {s.mavlink_url}: {exc}") from None

@@ -11,14 +11,15 @@ from __future__ import annotations
 
 import math
 from collections import OrderedDict
-from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field
 from typing import Generic, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
 from drivers.can.frames import CommandFrame, FeedbackFrame, Node
+from drivers.can.plausibility import FeedbackPlausibility
 from drivers.can.protocol import CanProtocol
 from drivers.can.sequence import seq_delta
 from drivers.can.stats import LinkStats
@@ -37,10 +38,14 @@ class SetProgress(Generic[T]):
         False for a duplicate or a late frame (counted), True otherwise.
     complete
         The complete set (frame name -> item) when this frame completed it, else None.
+    conflict
+        The frame repeats a sequence number already received for its name with another
+        payload: a second sender on the bus (counted in ``stats.conflicts``).
     """
 
     accepted: bool
     complete: dict[str, T] | None
+    conflict: bool = False
 
 
 class SeqSetTracker(Generic[T]):
@@ -52,6 +57,9 @@ class SeqSetTracker(Generic[T]):
         The frame names that make a complete set.
     stats
         Counters to update.
+    same
+        Whether two items of one frame name and ``seq`` carry the same payload (``==`` by
+        default); a repeat that differs is a conflict, not a duplicate.
     window
         How many incomplete sequence numbers are kept at once; a frame older than the newest
         complete set by up to this many is "late", one older still means the sender restarted
@@ -64,7 +72,13 @@ class SeqSetTracker(Generic[T]):
     are added to ``stats.seq_gaps``. The counter wraps (255 -> 0 is one step).
     """
 
-    def __init__(self, names: Iterable[str], stats: LinkStats, window: int = 4) -> None:
+    def __init__(
+        self,
+        names: Iterable[str],
+        stats: LinkStats,
+        window: int = 4,
+        same: Callable[[T, T], bool] | None = None,
+    ) -> None:
         self.names = frozenset(names)
         if not self.names:
             raise ValueError("a frame set needs at least one frame name")
@@ -73,6 +87,8 @@ class SeqSetTracker(Generic[T]):
         self.stats = stats
         self.window = window
         self._pending: dict[int, dict[str, T]] = {}
+        self._done: OrderedDict[int, dict[str, T]] = OrderedDict()  # newest complete sets
+        self._same: Callable[[T, T], bool] = same if same is not None else _equal
         self.last_complete: int | None = None
 
     def feed(self, name: str, seq: int, item: T) -> SetProgress[T]:
@@ -82,6 +98,10 @@ class SeqSetTracker(Generic[T]):
         if self.last_complete is not None:
             age = seq_delta(seq, self.last_complete)
             if -self.window <= age <= 0:
+                earlier = self._done.get(seq, {}).get(name)
+                if earlier is not None and not self._same(earlier, item):
+                    self.stats.conflicts += 1
+                    return SetProgress(False, None, conflict=True)
                 if age == 0:
                     self.stats.duplicates += 1
                 else:
@@ -91,9 +111,13 @@ class SeqSetTracker(Generic[T]):
                 self.stats.resyncs += 1
                 self.stats.incomplete += len(self._pending)
                 self._pending.clear()
+                self._done.clear()
                 self.last_complete = None
         frames = self._pending.setdefault(seq, {})
         if name in frames:
+            if not self._same(frames[name], item):
+                self.stats.conflicts += 1
+                return SetProgress(False, None, conflict=True)
             self.stats.duplicates += 1
             return SetProgress(False, None)
         frames[name] = item
@@ -107,6 +131,10 @@ class SeqSetTracker(Generic[T]):
         if self.last_complete is not None:
             self.stats.seq_gaps += max(0, seq_delta(seq, self.last_complete) - 1)
         self.last_complete = seq
+        self._done[seq] = frames
+        self._done.move_to_end(seq)
+        while len(self._done) > self.window + 1:
+            self._done.popitem(last=False)
         return SetProgress(True, frames)
 
     def _trim(self, newest: int) -> None:
@@ -114,6 +142,14 @@ class SeqSetTracker(Generic[T]):
             oldest = min(self._pending, key=lambda s: seq_delta(s, newest))
             del self._pending[oldest]
             self.stats.incomplete += 1
+
+
+def _equal(a: object, b: object) -> bool:
+    return a == b
+
+
+def _same_frame(a: tuple[FeedbackFrame, float], b: tuple[FeedbackFrame, float]) -> bool:
+    return a[0] == b[0]
 
 
 @dataclass(frozen=True, slots=True)
@@ -212,7 +248,11 @@ class FeedbackSample:
     node_seq
         Each sending node's counter for the frames used.
     t_oldest, t_newest
-        Receive times of the oldest and the newest frame used [s] (the caller's clock).
+        Receive times of the oldest and the newest frame used [s] (the caller's clock). The
+        age of the feedback is that of its oldest frame: the newest set of the node that sent
+        last longest ago.
+    node_t
+        Receive time of each node's newest frame used [s].
     """
 
     qm: FloatArray
@@ -225,6 +265,7 @@ class FeedbackSample:
     node_seq: Mapping[Node, int]
     t_oldest: float
     t_newest: float
+    node_t: Mapping[Node, float] = field(default_factory=dict)
 
 
 @dataclass(frozen=True, slots=True)
@@ -253,6 +294,15 @@ class FeedbackAssembler:
         Incomplete sets kept at once per node (see :class:`SeqSetTracker`).
     history
         Complete sets kept per node for :meth:`sample`.
+    plausibility
+        When given, each complete set is checked (:class:`FeedbackPlausibility`) and one that
+        fails is not used (``implausible`` says when, per node).
+
+    Attributes
+    ----------
+    implausible, conflicts
+        Receive time [s] of each node's newest implausible set, and of its newest frame that
+        repeated a ``seq`` with another payload (a second sender); absent: never.
     """
 
     def __init__(
@@ -261,12 +311,17 @@ class FeedbackAssembler:
         stats: LinkStats | None = None,
         window: int = 4,
         history: int = 16,
+        plausibility: FeedbackPlausibility | None = None,
     ) -> None:
         self.stats = stats if stats is not None else protocol.stats
         self._groups = protocol.feedback_groups
         self._trackers: dict[Node, SeqSetTracker[tuple[FeedbackFrame, float]]] = {
-            node: SeqSetTracker(names, self.stats, window) for node, names in self._groups.items()
+            node: SeqSetTracker(names, self.stats, window, same=_same_frame)
+            for node, names in self._groups.items()
         }
+        self.plausibility = plausibility
+        self.implausible: dict[Node, float] = {}
+        self.conflicts: dict[Node, float] = {}
         self._history: dict[Node, OrderedDict[int, _GroupSet]] = {
             node: OrderedDict() for node in self._groups
         }
@@ -285,10 +340,17 @@ class FeedbackAssembler:
             complete set; None otherwise (also for duplicates and late frames, counted).
         """
         progress = self._trackers[frame.sender].feed(frame.name, frame.seq, (frame, t_rx))
+        if progress.conflict:
+            self.conflicts[frame.sender] = t_rx
         if progress.accepted:
             self._last_rx[frame.name] = max(self._last_rx[frame.name], t_rx)
         done = progress.complete
         if done is None:
+            return None
+        if self.plausibility is not None and not self.plausibility.check(
+            frame.seq, [f for f, _ in done.values()]
+        ):
+            self.implausible[frame.sender] = t_rx
             return None
         hist = self._history[frame.sender]
         hist[frame.seq] = _GroupSet(frame.seq, tuple(done.values()))
@@ -334,7 +396,9 @@ class FeedbackAssembler:
         qm, qm_dot, qm_force = np.zeros(nm), np.zeros(nm), np.zeros(nm)
         qr, qr_dot, qr_tau = np.zeros(nr), np.zeros(nr), np.zeros(nr)
         times = []
-        for s in sets:
+        node_t: dict[Node, float] = {}
+        for node, s in zip(self._history, sets, strict=True):
+            node_t[node] = max(t for _, t in s.frames)
             for f, t in s.frames:
                 pos, vel, eff = (qm, qm_dot, qm_force) if f.part == "mass" else (qr, qr_dot, qr_tau)
                 pos[f.index], vel[f.index], eff[f.index] = f.position, f.velocity, f.effort
@@ -351,4 +415,5 @@ class FeedbackAssembler:
             node_seq={node: s.seq for node, s in zip(self._history, sets, strict=True)},
             t_oldest=min(times),
             t_newest=max(times),
+            node_t=node_t,
         )

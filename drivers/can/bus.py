@@ -306,6 +306,11 @@ class CanEndpoint:
             remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
             try:
                 msg = bus.recv(remaining)
+            except can.CanOperationError as exc:
+                if UNDECODABLE_MARK not in str(exc):
+                    raise self._error(f"receive failed: {_describe(exc)}") from exc
+                self.stats.undecodable += 1  # one bad datagram on udp_multicast: skip it
+                continue
             except can.CanError as exc:
                 raise self._error(f"receive failed: {_describe(exc)}") from exc
             if msg is None:
@@ -371,6 +376,10 @@ def _is_backpressure(exc: can.CanError) -> bool:
         return True
     # python-can's socketcan reports a socket that stayed unwritable with this text only.
     return "buffer full" in str(exc).lower()
+
+
+#: What python-can's udp_multicast says of a datagram that is not a packed CAN message.
+UNDECODABLE_MARK = "could not unpack"
 
 
 def _describe(exc: BaseException) -> str:

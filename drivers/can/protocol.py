@@ -86,6 +86,9 @@ class CanProtocol:
         self.stats = stats if stats is not None else LinkStats()
         #: Names (``FRAME.signal``) of the values clamped by the latest encode call.
         self.last_clamped: tuple[str, ...] = ()
+        #: u (10,) as put on the wire by the newest `encode_commands` call (clamped; zeros
+        #: when disabled), or None before the first: what the drives were told to apply.
+        self.last_command: FloatArray | None = None
 
     # ----- the protocol's shape, from the DBC -------------------------------------------------
 
@@ -161,14 +164,17 @@ class CanProtocol:
         seq = _counter(seq, "seq")
         clamped: list[str] = []
         out = []
+        sent = np.zeros(self.nu)
         for spec in self.spec.commands:
             values: dict[str, float] = {"seq": seq, "flags": FLAG_ENABLE if enable else 0}
             for (signal, _), i in zip(
                 COMMAND_BINDING[spec.name], self.spec.command_index[spec.name], strict=True
             ):
                 values[signal] = self._clamp(spec, signal, vec[i], clamped) if enable else 0.0
+                sent[i] = values[signal]
             out.append(self._encode(spec, values))
         self._record_clamped(clamped)
+        self.last_command = sent
         return out
 
     def encode_mass_state(

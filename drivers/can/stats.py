@@ -27,13 +27,18 @@ class LinkStats:
     seq_gaps
         Sequence numbers missing between two consecutive complete frame sets.
     duplicates
-        Frames received twice for the same sequence number.
+        Frames received twice for the same sequence number, with the same payload.
+    conflicts
+        Frames repeating a sequence number already received for their name with another
+        payload: a second sender of that id on the bus.
     incomplete
         Frame sets dropped before all their frames arrived.
     late
         Frames for a sequence number older than the newest complete set.
     resyncs
         Times a sender's counter jumped back far enough to mean a restart.
+    undecodable
+        Datagrams on a network bus (udp_multicast) that were no CAN frame at all, skipped.
     own_dropped
         Received frames with one of the endpoint's own ids (multicast loopback), dropped.
     send_retries
@@ -49,9 +54,11 @@ class LinkStats:
     clamped: int = 0
     seq_gaps: int = 0
     duplicates: int = 0
+    conflicts: int = 0
     incomplete: int = 0
     late: int = 0
     resyncs: int = 0
+    undecodable: int = 0
     own_dropped: int = 0
     send_retries: int = 0
     send_dropped: int = 0

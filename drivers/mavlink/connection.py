@@ -145,6 +145,49 @@ def _one_line(exc: BaseException) -> str:
     return lines[0] if lines else type(exc).__name__
 
 
+def peer_matches(peer: str, address: tuple[str, int] | None) -> bool:
+    """True when a datagram from `address` (host, port) passes the filter `peer`.
+
+    `peer` is ``""`` (anyone), ``HOST`` or ``HOST:PORT``; HOST is compared as text, so give
+    the numeric address the datagrams come from (e.g. ``127.0.0.1``).
+    """
+    if not peer:
+        return True
+    if address is None:
+        return False
+    host, sep, port = peer.rpartition(":")
+    if not sep:
+        return address[0] == peer
+    return address[0] == host and str(address[1]) == port
+
+
+class _Udp(mavutil.mavudp):  # type: ignore[misc]
+    """mavutil's UDP socket that remembers each datagram's source and learns only allowed peers.
+
+    A ``udpin:`` end sends its replies (our heartbeats) to every peer it has heard from; a
+    datagram from a peer that fails the filter is still returned (the receiver counts and drops
+    it) but does not make that peer a client.
+    """
+
+    def __init__(self, address: str, input: bool, peer: str) -> None:
+        self.allowed_peer = peer
+        self.last_source: tuple[str, int] | None = None
+        super().__init__(address, input=input)
+
+    def recv(self, n: int | None = None) -> bytes:
+        try:
+            data, addr = self.port.recvfrom(mavutil.UDP_MAX_PACKET_LEN)
+        except OSError as exc:
+            if exc.errno in (errno.EAGAIN, errno.EWOULDBLOCK, errno.ECONNREFUSED):
+                return b""
+            raise
+        self.last_source = (str(addr[0]), int(addr[1]))
+        if self.udp_server and peer_matches(self.allowed_peer, self.last_source):
+            self.clients.add(addr)
+            self.clients_last_alive[addr] = time.time()
+        return bytes(data)
+
+
 class _TcpClient(mavutil.mavtcp):  # type: ignore[misc]
     """mavutil's TCP client: one connection attempt with a timeout, errors instead of prints."""
 
@@ -295,6 +338,9 @@ class Connection:
         Serial baud rate [bit/s] when the string carries none.
     connect_timeout
         How long a TCP client waits for the connection [s].
+    peer
+        UDP only: ``""``, ``HOST`` or ``HOST:PORT`` of the one peer whose datagrams count
+        (`source_allowed` tells after each `read`).
 
     Raises
     ------
@@ -310,7 +356,11 @@ class Connection:
         endpoint: str | Endpoint,
         baud: int = DEFAULT_BAUD,
         connect_timeout: float = DEFAULT_CONNECT_TIMEOUT,
+        peer: str = "",
     ) -> None:
+        self.peer = peer
+        #: False when the last datagram read came from a peer that fails the `peer` filter.
+        self.source_allowed = True
         self.endpoint = (
             endpoint if isinstance(endpoint, Endpoint) else parse_endpoint(endpoint, baud)
         )
@@ -319,7 +369,7 @@ class Connection:
         address = f"{ep.host}:{ep.port}"
         try:
             if ep.scheme in ("udpin", "udpout"):
-                self._port: Any = mavutil.mavudp(address, input=ep.scheme == "udpin")
+                self._port: Any = _Udp(address, input=ep.scheme == "udpin", peer=peer)
             elif ep.scheme == "tcp":
                 self._port = _TcpClient(address, connect_timeout)
             elif ep.scheme == "tcpin":
@@ -383,6 +433,8 @@ class Connection:
             raise MavlinkLinkError(
                 f"MAVLink link {self.endpoint.text!r} lost: {_one_line(exc)}"
             ) from None
+        if data and isinstance(self._port, _Udp):
+            self.source_allowed = peer_matches(self.peer, self._port.last_source)
         return bytes(data) if data else b""
 
     def wait(self, timeout: float) -> bool:

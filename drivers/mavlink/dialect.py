@@ -10,6 +10,9 @@ accepts MAVLink 1 frames.
 
 from __future__ import annotations
 
+import hashlib
+import hmac
+import time
 from typing import Any
 
 from pymavlink.dialects.v20 import common as _common
@@ -45,6 +48,65 @@ def check_source_ids(system: int, component: int) -> None:
         )
 
 
+#: Length of a MAVLink 2 signing key [bytes] (SHA-256 secret).
+SIGNING_KEY_LEN = 32
+#: 2015-01-01T00:00:00Z, the epoch of MAVLink 2 signing timestamps [s since the Unix epoch].
+SIGNING_EPOCH_UNIX_S = 1420070400
+#: BAD_DATA reason pymavlink gives a frame whose signature is missing or wrong.
+SIGNATURE_REJECTED = "Invalid signature"
+
+
+def signing_timestamp(unix_time_s: float | None = None) -> int:
+    """MAVLink 2 signing timestamp: 10 us units since 2015-01-01 UTC (the spec's clock)."""
+    now = time.time() if unix_time_s is None else unix_time_s
+    return max(0, int((now - SIGNING_EPOCH_UNIX_S) * 100_000))
+
+
+class _Codec(_common.MAVLink):  # type: ignore[misc]
+    """pymavlink's codec with the signature checked before the stream's timestamp is advanced.
+
+    pymavlink 2.4 records a frame's signing timestamp before it compares the signature, so one
+    forged frame with a bad signature and a timestamp far in the future made every later good
+    frame of that stream "old" and rejected. Here a frame must carry a good signature first.
+    """
+
+    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
+        key = self.signing.secret_key
+        assert key is not None
+        digest = hashlib.sha256(bytes(key) + bytes(msgbuf[:-6])).digest()[:6]
+        if not hmac.compare_digest(digest, bytes(msgbuf[-6:])):
+            return False
+        return bool(super().check_signature(msgbuf, srcSystem, srcComponent))
+
+
+def enable_signing(codec: Any, key: bytes, link_id: int = 0) -> None:
+    """Sign every frame `codec` sends and reject unsigned or badly signed frames it parses.
+
+    Parameters
+    ----------
+    codec
+        A codec from `new_codec`.
+    key
+        The 32-byte secret shared by both ends.
+    link_id
+        MAVLink 2 link id stamped on outgoing signatures (0..255).
+
+    Raises
+    ------
+    MavlinkConfigError
+        A key of another length.
+    """
+    if len(key) != SIGNING_KEY_LEN:
+        raise MavlinkConfigError(
+            f"a MAVLink signing key has {SIGNING_KEY_LEN} bytes, this one has {len(key)}"
+        )
+    codec.signing.secret_key = bytes(key)
+    codec.signing.sign_outgoing = True
+    codec.signing.link_id = int(link_id)
+    codec.signing.timestamp = signing_timestamp()
+    codec.signing.allow_unsigned_callback = None
+
+
 def new_codec(file: Any, source_system: int, source_component: int) -> Any:
     """A MAVLink 2 codec (``common`` dialect) that writes to `file` and parses robustly.
 
@@ -68,7 +130,7 @@ def new_codec(file: Any, source_system: int, source_component: int) -> Any:
         Ids out of range.
     """
     check_source_ids(source_system, source_component)
-    codec = _common.MAVLink(file, srcSystem=source_system, srcComponent=source_component)
+    codec = _Codec(file, srcSystem=source_system, srcComponent=source_component)
     codec.robust_parsing = True
     return codec
 

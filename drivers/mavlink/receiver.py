@@ -55,6 +55,9 @@ class AttitudeSample:
         ``"attitude"`` (ATTITUDE, Euler) or ``"quaternion"`` (ATTITUDE_QUATERNION).
     system, component
         MAVLink ids of the sender.
+    repeats
+        How many accepted samples of this kind and sender before this one carried exactly the
+        same angles and rates (0 when they changed): a frozen sensor counts up.
     """
 
     time_boot_s: float
@@ -64,6 +67,7 @@ class AttitudeSample:
     kind: SampleKind
     system: int
     component: int
+    repeats: int = 0
 
 
 @dataclass(frozen=True)
@@ -111,15 +115,24 @@ class ReceiverStats:
         Good frames of other message types (or unknown ids).
     wrong_system, wrong_component
         Good frames from another system / component than expected.
+    wrong_peer
+        UDP datagrams from another address than ``peer`` (their frames are not parsed).
+    unsigned, bad_signature
+        With signing on: frames without a signature (MAVLink 1 included), and frames whose
+        signature or signing timestamp is wrong (a zero signature, another key, a replay).
     out_of_range
         ATTITUDE / ATTITUDE_QUATERNION with NaN or inf, an angle out of range, a rate above
         ``max_rate``, a non-unit quaternion, or at the Euler-rate singularity.
     stale
         Samples not newer than the newest accepted one of the same kind and sender (duplicate
         or reordered ``time_boot_ms``).
+    clock_jumps
+        Samples rejected because their ``time_boot_ms`` left the sender's clock: ahead of it by
+        more than ``max_clock_step_s`` beyond the time elapsed on this end, or behind it by more
+        than ``max_clock_jump_s`` (a reboot candidate not yet confirmed).
     clock_resets
-        Jumps of ``time_boot_ms`` backwards by more than ``max_clock_jump_s``: taken as an IMU
-        reboot, the sample is accepted.
+        New clocks trusted: ``reboot_confirm_samples`` consecutive consistent samples on the
+        new clock while the old one stayed silent (an IMU reboot).
     heartbeats, attitudes, quaternions
         Accepted HEARTBEAT, ATTITUDE, ATTITUDE_QUATERNION.
     heartbeats_sent
@@ -139,8 +152,12 @@ class ReceiverStats:
     ignored: int = 0
     wrong_system: int = 0
     wrong_component: int = 0
+    wrong_peer: int = 0
+    unsigned: int = 0
+    bad_signature: int = 0
     out_of_range: int = 0
     stale: int = 0
+    clock_jumps: int = 0
     clock_resets: int = 0
     heartbeats: int = 0
     attitudes: int = 0
@@ -172,7 +189,20 @@ class ReceiverConfig:
     expected_component
         Accept only this component id; 0 accepts any (MAV_COMP_ID_IMU is 200).
     max_clock_jump_s
-        A ``time_boot_ms`` this much older than the newest accepted is an IMU reboot [s].
+        A ``time_boot_ms`` this much older than the newest accepted is a reboot candidate [s];
+        less is a reordered or duplicate sample (dropped as stale).
+    max_clock_step_s
+        Largest lead of ``time_boot_ms`` over the time elapsed on this end since the newest
+        accepted sample [s]; a sample further ahead is rejected (a forward jump).
+    reboot_confirm_samples
+        Consecutive consistent samples on a new clock (after a jump) before it is trusted, with
+        none on the old clock meanwhile.
+    signing_key
+        32-byte MAVLink 2 signing key: when set, only frames signed with it are accepted and
+        this end signs its own; None accepts unsigned frames (and does not check signatures).
+    peer
+        UDP: ``""`` (any), ``HOST`` or ``HOST:PORT`` of the only address datagrams are
+        accepted from.
     quaternion_tolerance
         Largest accepted | |q| - 1 | of ATTITUDE_QUATERNION before normalizing.
     max_rate
@@ -196,6 +226,10 @@ class ReceiverConfig:
     expected_system: int = 1
     expected_component: int = 0
     max_clock_jump_s: float = 1.0
+    max_clock_step_s: float = 0.1
+    reboot_confirm_samples: int = 10
+    signing_key: bytes | None = field(default=None, repr=False)
+    peer: str = ""
     quaternion_tolerance: float = frames.QUATERNION_NORM_TOLERANCE
     max_rate: float = DEFAULT_MAX_RATE
     min_cos_beta: float = frames.MIN_COS_BETA
@@ -216,6 +250,7 @@ class ReceiverConfig:
                 )
         for name in (
             "max_clock_jump_s",
+            "max_clock_step_s",
             "quaternion_tolerance",
             "max_rate",
             "min_cos_beta",
@@ -229,6 +264,16 @@ class ReceiverConfig:
             raise MavlinkConfigError(
                 f"mavlink.heartbeat_interval_s must be a positive number or None, got {hb!r}"
             )
+        if not (isinstance(self.reboot_confirm_samples, int) and self.reboot_confirm_samples >= 1):
+            raise MavlinkConfigError(
+                f"mavlink.reboot_confirm_samples must be an integer >= 1, got "
+                f"{self.reboot_confirm_samples!r}"
+            )
+        if self.signing_key is not None and len(self.signing_key) != dialect.SIGNING_KEY_LEN:
+            raise MavlinkConfigError(
+                f"mavlink signing key must have {dialect.SIGNING_KEY_LEN} bytes, "
+                f"got {len(self.signing_key)}"
+            )
         if not (isinstance(self.max_reads_per_poll, int) and self.max_reads_per_poll >= 1):
             raise MavlinkConfigError(
                 f"mavlink.max_reads_per_poll must be an integer >= 1, got "
@@ -239,6 +284,27 @@ class ReceiverConfig:
 
 def _finite(*values: float) -> bool:
     return all(map(math.isfinite, values))
+
+
+@dataclass
+class _Clock:
+    """The trusted clock of one (sender, kind), and a candidate new clock after a jump.
+
+    Attributes
+    ----------
+    boot_ms, rx
+        ``time_boot_ms`` [ms] and receive time [s] of the newest accepted sample.
+    candidate
+        (time_boot_ms, receive time, consistent samples so far) of a new clock, or None.
+    values, repeats
+        The newest accepted values and how many accepted samples before it had the same.
+    """
+
+    boot_ms: int
+    rx: float
+    candidate: tuple[int, float, int] | None = None
+    values: tuple[float, ...] = ()
+    repeats: int = 0
 
 
 @dataclass
@@ -275,10 +341,11 @@ class ImuReceiver:
         self.last_error: str | None = None
         self._clock = clock
         self._link: _Link | None = None
-        # newest accepted time_boot_ms [ms] per sender (system, component) and kind
-        self._newest: dict[tuple[int, int], dict[SampleKind, int]] = {}
+        # the trusted clock per sender (system, component) and kind
+        self._clocks: dict[tuple[int, int], dict[SampleKind, _Clock]] = {}
         self._next_heartbeat = -math.inf
         self._peer_disconnects_before = 0  # from connections already closed
+        self._bad_sigs_seen = 0
 
     # ---- lifecycle ---------------------------------------------------------------------------
     @property
@@ -304,11 +371,17 @@ class ImuReceiver:
             return
         cfg = self.config
         connection = Connection(
-            cfg.parsed_endpoint, baud=cfg.baud, connect_timeout=cfg.connect_timeout
+            cfg.parsed_endpoint,
+            baud=cfg.baud,
+            connect_timeout=cfg.connect_timeout,
+            peer=cfg.peer,
         )
         file = CodecFile(connection)
         codec = dialect.new_codec(file, cfg.source_system, cfg.source_component)
+        if cfg.signing_key is not None:
+            dialect.enable_signing(codec, cfg.signing_key)
         self._link = _Link(connection, file, codec)
+        self._bad_sigs_seen = 0
         self._next_heartbeat = -math.inf
         self.last_error = None
         self.stats.opens += 1
@@ -437,16 +510,31 @@ class ImuReceiver:
     def _feed(self, link: _Link, data: bytes, received: float, out: list[AttitudeSample]) -> None:
         stats = self.stats
         stats.bytes_received += len(data)
-        messages = link.codec.parse_buffer(data) or []
+        if not link.connection.source_allowed:
+            stats.wrong_peer += 1
+            return
+        codec = link.codec
+        signing = codec.signing
+        msg = codec.parse_char(data)
+        while msg is not None:
+            bad_sigs = signing.badsig_count
+            if msg.get_type() == "BAD_DATA" and msg.reason == dialect.SIGNATURE_REJECTED:
+                # pymavlink counts a bad signature in badsig_count before it rejects the frame
+                if signing.badsig_count > self._bad_sigs_seen:
+                    stats.bad_signature += 1
+                else:
+                    stats.unsigned += 1
+            else:
+                sample = self._accept(msg, received)
+                if sample is not None:
+                    out.append(sample)
+            self._bad_sigs_seen = bad_sigs
+            msg = codec.parse_char(b"")
         if link.connection.datagram:
-            left = dialect.discard_partial(link.codec)
+            left = dialect.discard_partial(codec)
             if left:
                 stats.bad_data += 1
                 stats.bad_bytes += left
-        for msg in messages:
-            sample = self._accept(msg, received)
-            if sample is not None:
-                out.append(sample)
 
     def _accept(self, msg: Any, received: float) -> AttitudeSample | None:
         stats = self.stats
@@ -487,17 +575,21 @@ class ImuReceiver:
             stats.out_of_range += 1
             return None
         time_boot_ms = int(msg.time_boot_ms)
-        if not self._fresh((system, component), kind, time_boot_ms):
+        angles, rates = converted
+        values = (*angles.tolist(), *rates.tolist())
+        clock = self._fresh((system, component), kind, time_boot_ms, received)
+        if clock is None:
             return None
+        clock.repeats = clock.repeats + 1 if values == clock.values else 0
+        clock.values = values
         if kind == "attitude":
             stats.attitudes += 1
         else:
             stats.quaternions += 1
-        angles, rates = converted
         angles.flags.writeable = False
         rates.flags.writeable = False
         return AttitudeSample(
-            time_boot_ms / 1000.0, received, angles, rates, kind, system, component
+            time_boot_ms / 1000.0, received, angles, rates, kind, system, component, clock.repeats
         )
 
     def _convert(self, msg: Any, kind: SampleKind) -> tuple[frames.Vector, frames.Vector] | None:
@@ -531,14 +623,48 @@ class ImuReceiver:
         except FrameError:
             return None
 
-    def _fresh(self, source: tuple[int, int], kind: SampleKind, time_boot_ms: int) -> bool:
-        newest = self._newest.setdefault(source, {})
-        last = newest.get(kind)
-        if last is not None and time_boot_ms <= last:
-            if (last - time_boot_ms) / 1000.0 <= self.config.max_clock_jump_s:
-                self.stats.stale += 1
-                return False
-            self.stats.clock_resets += 1  # the IMU rebooted: forget all its clocks
-            newest.clear()
-        newest[kind] = time_boot_ms
-        return True
+    def _fresh(
+        self, source: tuple[int, int], kind: SampleKind, time_boot_ms: int, received: float
+    ) -> _Clock | None:
+        """The sender's clock if this sample continues it (or a confirmed new one), else None.
+
+        Rules, with d = time_boot advance - receive-time advance since the newest accepted:
+        behind by up to ``max_clock_jump_s``: stale (reordered, duplicate); d above
+        ``max_clock_step_s``, or behind by more than ``max_clock_jump_s``: a jump, rejected and
+        the start of a candidate clock, trusted after ``reboot_confirm_samples`` consistent
+        samples if the old clock sends nothing meanwhile.
+        """
+        cfg = self.config
+        clocks = self._clocks.setdefault(source, {})
+        clock = clocks.get(kind)
+        if clock is None:
+            clock = clocks[kind] = _Clock(time_boot_ms, received)
+            return clock
+        if self._continues(clock.boot_ms, clock.rx, time_boot_ms, received):
+            clock.boot_ms, clock.rx, clock.candidate = time_boot_ms, received, None
+            return clock
+        cand = clock.candidate
+        if cand is not None and self._continues(cand[0], cand[1], time_boot_ms, received):
+            count = cand[2] + 1
+            if count >= cfg.reboot_confirm_samples:
+                self.stats.clock_resets += 1  # a new clock (IMU reboot): forget the old ones
+                clocks.clear()
+                clock = clocks[kind] = _Clock(time_boot_ms, received)
+                return clock
+            clock.candidate = (time_boot_ms, received, count)
+            self.stats.clock_jumps += 1
+            return None
+        behind_s = (clock.boot_ms - time_boot_ms) / 1000.0
+        if 0.0 <= behind_s <= cfg.max_clock_jump_s:
+            self.stats.stale += 1
+            return None
+        clock.candidate = (time_boot_ms, received, 1)
+        self.stats.clock_jumps += 1
+        return None
+
+    def _continues(self, last_ms: int, last_rx: float, time_boot_ms: int, received: float) -> bool:
+        """Newer than `last_ms` and ahead of it by at most the elapsed time + the step bound."""
+        if time_boot_ms <= last_ms:
+            return False
+        lead = (time_boot_ms - last_ms) / 1000.0 - max(0.0, received - last_rx)
+        return lead <= self.config.max_clock_step_s

@@ -67,6 +67,9 @@ class ImuSender:
         Serial baud rate [bit/s] when the endpoint is a serial device.
     connect_timeout
         TCP client connect timeout [s].
+    signing_key
+        32-byte MAVLink 2 signing key: every frame is signed with it (the receiver's key must
+        be the same); None sends unsigned frames.
 
     Raises
     ------
@@ -83,6 +86,7 @@ class ImuSender:
         mav_type: int = dialect.MAV_TYPE_GENERIC,
         baud: int = DEFAULT_BAUD,
         connect_timeout: float = DEFAULT_CONNECT_TIMEOUT,
+        signing_key: bytes | None = None,
     ) -> None:
         self.source_system = source_system
         self.source_component = source_component
@@ -91,6 +95,8 @@ class ImuSender:
         self._connection = Connection(endpoint, baud=baud, connect_timeout=connect_timeout)
         self._file = CodecFile(self._connection)
         self._codec = dialect.new_codec(self._file, source_system, source_component)
+        if signing_key is not None:
+            dialect.enable_signing(self._codec, signing_key)
         #: Messages sent and dropped, bytes sent.
         self.stats: SenderStats = self._file.stats
 

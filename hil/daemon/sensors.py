@@ -9,20 +9,35 @@ snapshot; in lockstep it may wait on `SensorHub.changed` for new data with a tim
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from drivers.can.assembly import FeedbackAssembler, FeedbackSample
 from drivers.can.bus import CanEndpoint
 from drivers.can.errors import BusError, FrameError
-from drivers.can.estop import EstopLatch
-from drivers.can.frames import EstopFrame, FeedbackFrame, HeartbeatFrame, Node, NodeState
+from drivers.can.frames import (
+    EstopAction,
+    EstopFrame,
+    FeedbackFrame,
+    HeartbeatFrame,
+    Node,
+    NodeState,
+)
+from drivers.can.plausibility import AxisLimits, FeedbackPlausibility
 from drivers.can.protocol import CanProtocol
 from drivers.mavlink.errors import MavlinkError
+from drivers.mavlink.keys import load_signing_key
 from drivers.mavlink.receiver import AttitudeSample, ImuReceiver, ReceiverConfig
+from hil.config import Config
+from hil.daemon.safety import InputChecks
+from hil.errors import ConfigError
 
 log = logging.getLogger("hil.sensors")
 
@@ -31,6 +46,79 @@ DRIVE_NODES = (Node.MASS_DRIVE_X, Node.MASS_DRIVE_Y, Node.YAW_ESC, Node.ARM)
 
 #: How often "waiting for ..." is repeated while a link stays down [s].
 WAIT_LOG_INTERVAL = 10.0
+
+#: Entries of u = [yaw, mass x, mass y, tau1..7] whose applied effort each node reports.
+EFFORT_INDEX: dict[Node, tuple[int, ...]] = {
+    Node.MASS_DRIVE_X: (1,),
+    Node.MASS_DRIVE_Y: (2,),
+    Node.ARM: tuple(range(3, 10)),
+}
+#: Commands this recent count when the applied effort is compared with them [s].
+EFFORT_WINDOW_S = 0.25
+#: Slack of that comparison: absolute [N, N m] and relative to the largest recent command.
+EFFORT_TOLERANCE = 1.0
+EFFORT_TOLERANCE_REL = 0.05
+#: After an operator resume, heartbeats still saying ``estop`` are ignored this long [s]
+#: (the nodes go to idle on the clear, and say so in their next heartbeat, 100 ms later).
+ESTOP_RESUME_GRACE_S = 0.25
+
+#: Plausible motion of the feedback axes: masses (end-stop impacts included) and joints.
+MASS_MAX_VELOCITY = 10.0  # [m/s]: 300 N on 10 kg over the 1.6 m rail reaches 9.8 m/s
+MASS_MAX_ACCELERATION = 200.0  # [m/s^2]
+JOINT_MAX_VELOCITY = 20.0  # [rad/s]
+JOINT_MAX_ACCELERATION = 1000.0  # [rad/s^2]
+END_STOP_MARGIN = 0.05  # [m] or [rad] beyond the travel or the joint limit
+POSITION_TOLERANCE = 0.005  # [m] or [rad]
+VELOCITY_TOLERANCE = 0.05  # [m/s] or [rad/s]
+
+
+class DaemonEstop:
+    """The daemon's emergency-stop latch: any stop latches it, only an operator resume ends it.
+
+    ESTOP frames with action stop, and heartbeats of a drive in state ``estop``, latch it. An
+    ESTOP clear on the bus (whoever sent it) does not release the daemon: it is counted in
+    `clears_ignored`, and only `operator_resume` (the operator's ``resume`` command) does.
+
+    Attributes
+    ----------
+    latched
+        True while stopped.
+    source
+        What latched it (``"estop frame from MASS_DRIVE_X"``, ``"heartbeat of arm"``).
+    clears_ignored, stops
+        Counters.
+    """
+
+    def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
+        self.latched = False
+        self.source: str | None = None
+        self.clears_ignored = 0
+        self.stops = 0
+        self._clock = clock
+        self._resumed_at = -math.inf
+
+    def feed(self, frame: EstopFrame) -> bool:
+        """Apply one ESTOP frame; return whether the latch is set afterwards."""
+        if frame.action == EstopAction.STOP:
+            self._latch(f"estop frame from {frame.source_node.name}")
+        else:
+            self.clears_ignored += 1
+        return self.latched
+
+    def node_state(self, node: Node, state: NodeState) -> None:
+        """A drive's heartbeat state; ``estop`` latches (after the grace time of a resume)."""
+        if state == NodeState.ESTOP and self._clock() - self._resumed_at > ESTOP_RESUME_GRACE_S:
+            self._latch(f"heartbeat of {node.name.lower()}")
+
+    def operator_resume(self) -> None:
+        """Release the latch (the operator's resume)."""
+        self.latched, self.source = False, None
+        self._resumed_at = self._clock()
+
+    def _latch(self, source: str) -> None:
+        if not self.latched:
+            self.latched, self.source = True, source
+            self.stops += 1
 
 
 @dataclass(frozen=True)
@@ -70,6 +158,8 @@ class SensorView:
         Each drive node's last reported state name.
     estop
         The ESTOP latch is set.
+    checks
+        What the plausibility checks found.
     """
 
     can_open: bool
@@ -81,6 +171,75 @@ class SensorView:
     node_seen: dict[str, float | None]
     node_states: dict[str, str]
     estop: bool
+    checks: InputChecks = field(default_factory=InputChecks)
+
+
+def receiver_config(cfg: Config) -> ReceiverConfig:
+    """The IMU receiver's settings from ``[mavlink]``, its signing key read from its file.
+
+    Raises
+    ------
+    ConfigError
+        A bad endpoint, ids, or key file (the message never shows the key).
+    """
+    m = cfg.mavlink
+    try:
+        key = load_signing_key(m.signing_key_file) if m.signing_key_file else None
+        return ReceiverConfig(
+            endpoint=m.url,
+            baud=m.baud,
+            expected_system=m.imu_system,
+            expected_component=m.imu_component,
+            max_clock_jump_s=m.max_clock_jump_s,
+            max_clock_step_s=m.max_clock_step_s,
+            reboot_confirm_samples=m.reboot_confirm_samples,
+            signing_key=key,
+            peer=m.imu_peer,
+            source_system=m.source_system,
+            source_component=m.source_component,
+        )
+    except MavlinkError as exc:
+        raise ConfigError(f"mavlink: {exc}") from None
+
+
+def feedback_plausibility(cfg: Config, protocol: CanProtocol) -> FeedbackPlausibility:
+    """The feedback checks for the model's rails and joint limits (`cfg.model`)."""
+    m = cfg.model
+    limits: dict[str, AxisLimits] = {}
+    for name in protocol.feedback_frames:
+        if name.startswith("MASS_"):
+            travel = m.rail_travel + END_STOP_MARGIN
+            limits[name] = AxisLimits(
+                -travel,
+                travel,
+                MASS_MAX_VELOCITY,
+                MASS_MAX_ACCELERATION,
+                POSITION_TOLERANCE,
+                VELOCITY_TOLERANCE,
+            )
+        else:
+            index = int(name.split("_J")[1].split("_")[0]) - 1
+            limit = m.arm_joint_limits[index] + END_STOP_MARGIN
+            limits[name] = AxisLimits(
+                -limit,
+                limit,
+                JOINT_MAX_VELOCITY,
+                JOINT_MAX_ACCELERATION,
+                POSITION_TOLERANCE,
+                VELOCITY_TOLERANCE,
+            )
+    return FeedbackPlausibility(limits, 1.0 / cfg.safety.feedback_rate_hz)
+
+
+def sensor_hub(cfg: Config, protocol: CanProtocol) -> SensorHub:
+    """The daemon's `SensorHub` for `cfg` (fails fast on a permanent configuration error)."""
+    c = cfg.can
+    return SensorHub(
+        protocol,
+        CanSettings(c.interface, c.channel, c.bitrate, c.fd, dict(c.options)),
+        receiver_config(cfg),
+        plausibility=feedback_plausibility(cfg, protocol),
+    )
 
 
 class SensorHub:
@@ -92,13 +251,18 @@ class SensorHub:
         can: CanSettings,
         imu: ReceiverConfig,
         clock: Callable[[], float] = time.monotonic,
+        plausibility: FeedbackPlausibility | None = None,
     ) -> None:
         self.protocol = protocol
         self.can_settings = can
         self.imu_config = imu
         self.clock = clock
-        self.feedback = FeedbackAssembler(protocol)
-        self.estop = EstopLatch()
+        self.feedback = FeedbackAssembler(protocol, plausibility=plausibility)
+        self.estop = DaemonEstop(clock)
+        self._commands: deque[tuple[float, Any]] = deque(maxlen=256)
+        self._last_command: Any = None
+        self._foreign: dict[Node, float] = {}
+        self._imu_clock_jump: float | None = None
         self.changed = threading.Condition()
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -112,7 +276,13 @@ class SensorHub:
         self._node_states: dict[Node, NodeState] = {}
         self._threads: list[threading.Thread] = []
         self._version = 0
-        self.counters: dict[str, int] = {"can_bad_frames": 0, "can_reopen": 0, "imu_reopen": 0}
+        self.counters: dict[str, int] = {
+            "can_bad_frames": 0,
+            "can_reopen": 0,
+            "imu_reopen": 0,
+            "foreign_commands": 0,
+            "estop_clears_ignored": 0,
+        }
         self.can_waiting_reason: str | None = None
         self.imu_waiting_reason: str | None = None
 
@@ -146,6 +316,10 @@ class SensorHub:
             endpoint = self._endpoint
         if endpoint is None:
             return False
+        command = self.protocol.last_command
+        if command is not None and command is not self._last_command:
+            self._last_command = command  # the commands in `frames` (the newest encoded)
+            self._commands.append((self.clock(), command))
         try:
             endpoint.send(frames)
         except BusError as exc:
@@ -153,9 +327,27 @@ class SensorHub:
             return False
         return True
 
+    def operator_resume(self) -> None:
+        """The operator resumed: release the daemon's e-stop latch (see `DaemonEstop`)."""
+        with self._lock:
+            self.estop.operator_resume()
+            self._node_states.clear()
+
     def view(self) -> SensorView:
         """A snapshot of everything received so far."""
+        now = self.clock()
         with self._lock:
+            imu = self._imu
+            checks = InputChecks(
+                now=now,
+                imu_repeats=imu.repeats if imu is not None else 0,
+                imu_clock_jump=self._imu_clock_jump,
+                feedback_implausible={
+                    n.name.lower(): t for n, t in self.feedback.implausible.items()
+                },
+                feedback_conflict={n.name.lower(): t for n, t in self.feedback.conflicts.items()},
+                foreign_command={n.name.lower(): t for n, t in self._foreign.items()},
+            )
             return SensorView(
                 can_open=self._endpoint is not None,
                 imu_open=self._receiver is not None,
@@ -170,6 +362,7 @@ class SensorHub:
                     if n in self._node_states
                 },
                 estop=self.estop.latched,
+                checks=checks,
             )
 
     @property
@@ -191,6 +384,9 @@ class SensorHub:
         if receiver is not None:
             out.update({f"imu_{k}": v for k, v in receiver.stats.as_dict().items()})
         out.update(self.counters)
+        checks = self.feedback.plausibility
+        if checks is not None:
+            out.update({f"feedback_implausible_{k}": v for k, v in checks.rejected.items()})
         return out
 
     # ---- threads --------------------------------------------------------------------
@@ -253,20 +449,48 @@ class SensorHub:
                 self.counters["can_bad_frames"] += 1
                 continue
             if isinstance(frame, FeedbackFrame):
-                sample = self.feedback.feed(frame, now)
+                with self._lock:
+                    sample = self.feedback.feed(frame, now)
                 if sample is not None:
+                    foreign = self._foreign_command(frame.sender, sample, now)
                     with self._lock:
                         self._feedback_sample = sample
                         self._feedback_completed = now
+                        if foreign:
+                            self._foreign[frame.sender] = now
                     self._notify()
             elif isinstance(frame, HeartbeatFrame):
                 if frame.node in DRIVE_NODES:
                     with self._lock:
                         self._node_seen[frame.node] = now
                         self._node_states[frame.node] = frame.state
+                        self.estop.node_state(frame.node, frame.state)
             elif isinstance(frame, EstopFrame):
-                self.estop.feed(frame)
+                with self._lock:
+                    self.estop.feed(frame)
+                    self.counters["estop_clears_ignored"] = self.estop.clears_ignored
                 self._notify()
+
+    def _foreign_command(self, node: Node, sample: FeedbackSample, now: float) -> bool:
+        """Whether `node`'s applied effort in `sample` fits none of our recent commands.
+
+        Each effort must lie between 0 (a drive that stopped or brakes) and a command sent in
+        the last `EFFORT_WINDOW_S`, within `EFFORT_TOLERANCE` + `EFFORT_TOLERANCE_REL` times
+        the largest of them; anything else was commanded by someone else.
+        """
+        index = EFFORT_INDEX.get(node)
+        if index is None:
+            return False
+        recent = [u for t, u in list(self._commands) if now - t <= EFFORT_WINDOW_S]
+        cmds = np.array([u[list(index)] for u in recent]).reshape(-1, len(index))
+        lo = np.minimum(0.0, cmds.min(axis=0, initial=0.0))
+        hi = np.maximum(0.0, cmds.max(axis=0, initial=0.0))
+        tol = EFFORT_TOLERANCE + EFFORT_TOLERANCE_REL * np.maximum(np.abs(lo), np.abs(hi))
+        effort = np.concatenate([sample.qm_force, sample.qr_tau])[[i - 1 for i in index]]
+        bad = bool(np.any((effort < lo - tol) | (effort > hi + tol)))
+        if bad:
+            self.counters["foreign_commands"] += 1
+        return bad
 
     def _imu_loop(self) -> None:
         last_log = -1e18
@@ -284,8 +508,13 @@ class SensorHub:
             with self._lock:
                 self._receiver = receiver
             try:
+                jumps = receiver.stats.clock_jumps
                 while not self._stop.is_set():
                     samples = receiver.poll(0.05)
+                    if receiver.stats.clock_jumps != jumps:
+                        jumps = receiver.stats.clock_jumps
+                        with self._lock:
+                            self._imu_clock_jump = self.clock()
                     if samples:
                         with self._lock:
                             self._imu = samples[-1]

@@ -37,13 +37,12 @@ from controller.errors import ControllerError
 from controller.hold import GravityHold
 from drivers.can.frames import EstopAction, EstopReason, Node, NodeState
 from drivers.can.protocol import CanProtocol
-from drivers.mavlink.receiver import ReceiverConfig
 from hil.config import Config, as_dict
 from hil.daemon.lifecycle import Lifecycle, State
 from hil.daemon.notify import Notifier
 from hil.daemon.policy import FaultEpisode, PolicyLimits, Reaction, react
 from hil.daemon.safety import InputsView, SafetyLimits, SafetyMonitor
-from hil.daemon.sensors import CanSettings, SensorHub, SensorView
+from hil.daemon.sensors import SensorView, sensor_hub
 from hil.factory import build_controller
 from hil.telemetry.snapshot import CycleSnapshot, LifecycleEvent
 
@@ -162,20 +161,7 @@ class ControllerService:
         self.timing_mode = timing
         self.controller: DampingController = build_controller(cfg)
         self.protocol = CanProtocol()
-        c, m = cfg.can, cfg.mavlink
-        self.hub = SensorHub(
-            self.protocol,
-            CanSettings(c.interface, c.channel, c.bitrate, c.fd, dict(c.options)),
-            ReceiverConfig(
-                endpoint=m.url,
-                baud=m.baud,
-                expected_system=m.imu_system,
-                expected_component=m.imu_component,
-                max_clock_jump_s=m.max_clock_jump_s,
-                source_system=m.source_system,
-                source_component=m.source_component,
-            ),
-        )
+        self.hub = sensor_hub(cfg, self.protocol)
         s = cfg.safety
         self.safety = SafetyMonitor(
             SafetyLimits(
@@ -183,6 +169,10 @@ class ControllerService:
                 feedback_timeout_s=s.feedback_timeout_s,
                 node_heartbeat_timeout_s=s.node_heartbeat_timeout_s,
                 max_tilt_rad=s.max_tilt_rad,
+                imu_frozen_samples=s.imu_frozen_samples,
+                fault_hold_s=s.fault_hold_s,
+                max_recoveries=s.max_recoveries,
+                recovery_window_s=s.recovery_window_s,
             )
         )
         self.policy = PolicyLimits(bridge_s=s.bridge_s, hold_timeout_s=s.hold_timeout_s)
@@ -344,11 +334,12 @@ class ControllerService:
             ),
             feedback_age=None
             if view.feedback is None
-            else (0.0 if sample_fresh else now - view.feedback.t_newest),
+            else (0.0 if sample_fresh else now - view.feedback.t_oldest),
             node_ages={k: (None if t is None else now - t) for k, t in view.node_seen.items()},
             node_states=view.node_states,
             estop=view.estop,
             phi=phi,
+            checks=view.checks,
         )
         faults = list(self.safety.evaluate(inputs))
         if self._controller_error is not None:
@@ -521,6 +512,7 @@ class ControllerService:
                 pending.reply(False, "not stopped")
                 return
             self._estop_requested = False
+            self.hub.operator_resume()
             self._send_estop(EstopAction.CLEAR)
             log.warning("operator resume: ESTOP cleared")
             pending.reply(True, "resumed: actuating once the inputs are fresh")

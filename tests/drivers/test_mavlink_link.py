@@ -278,25 +278,29 @@ def test_stale_backwards_and_reboot_timestamps(rx: ImuReceiver) -> None:
             tx.send_attitude(t_ms, (0.1, 0.2, 0.3), np.zeros(3))
         # the quaternion stream has a clock of its own: same time as ATTITUDE is not stale
         tx.send_attitude_quaternion(10, (0.1, 0.2, 0.3), np.zeros(3))
+        # the new clock goes on, the old one stays silent: trusted at its 10th sample (50 ms)
+        for t_ms in range(15, 60, 5):
+            tx.send_attitude(t_ms, (0.1, 0.2, 0.3), np.zeros(3))
     got = collect(rx, 6)
     times_ms = [round(s.time_boot_s * 1000) for s in got]
     # 1005 (older), 1010 (duplicate), 100 (0.92 s back: within max_clock_jump_s=1) are stale;
-    # 5 is 1.015 s back: an IMU reboot, accepted and counted as a clock reset
-    assert times_ms == [1000, 1010, 1020, 5, 10, 10]
-    assert [s.kind for s in got][-1] == "quaternion"
-    assert rx.stats.stale == 3 and rx.stats.clock_resets == 1
+    # 5 is 1.015 s back: a reboot candidate, rejected with the next 8 (clock_jumps = 9) until
+    # its 10th consistent sample (50) makes it the clock (a clock reset)
+    assert times_ms == [1000, 1010, 1020, 10, 50, 55]
+    assert [s.kind for s in got][3] == "quaternion"
+    assert rx.stats.stale == 3 and rx.stats.clock_jumps == 9 and rx.stats.clock_resets == 1
     assert drain(rx) == []
 
 
 def test_configurable_clock_jump() -> None:
-    rx = make_receiver(max_clock_jump_s=0.05)
+    rx = make_receiver(max_clock_jump_s=0.05, reboot_confirm_samples=2)
     try:
         with ImuSender(f"udpout:{LOCAL}:{port_of(rx)}") as tx:
-            for t_ms in (1000, 960, 900):
+            for t_ms in (1000, 960, 900, 905):
                 tx.send_attitude(t_ms, (0.1, 0.2, 0.3), np.zeros(3))
         got = collect(rx, 2)
-        assert [round(s.time_boot_s * 1000) for s in got] == [1000, 900]
-        assert rx.stats.stale == 1 and rx.stats.clock_resets == 1
+        assert [round(s.time_boot_s * 1000) for s in got] == [1000, 905]
+        assert rx.stats.stale == 1 and rx.stats.clock_jumps == 1 and rx.stats.clock_resets == 1
     finally:
         rx.close()
 

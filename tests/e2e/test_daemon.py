@@ -287,12 +287,12 @@ def test_bad_frames_and_messages_are_counted_and_ignored(
     # (real time on this VM saw one 0.1 s pause in some full-suite runs), so any fault would be
     # the bad input's doing. The staleness rule itself has its own test above.
     cfg = write_config(mode="lockstep")
-    # A time_boot_ms far in the past would count as an IMU reboot (accepted); with a long
-    # reboot threshold the injected one is plainly stale.
+    # A time_boot_ms far in the past would be a reboot candidate (a clock jump, a fault);
+    # with the longest reboot threshold (60 s) the injected one is plainly stale.
     cfg.write_text(
         cfg.read_text().replace(
             'url = "udpin:127.0.0.1:14550"\n',
-            'url = "udpin:127.0.0.1:14550"\nmax_clock_jump_s = 1000.0\n',
+            'url = "udpin:127.0.0.1:14550"\nmax_clock_jump_s = 60.0\n',
         )
     )
     injector = tmp_path / "inject.py"

@@ -11,14 +11,16 @@ import numpy as np
 import pytest
 
 from drivers.can.assembly import FeedbackSample
-from drivers.can.frames import Node
+from drivers.can.frames import EstopAction, EstopFrame, EstopReason, Node, NodeState
 from drivers.mavlink.receiver import AttitudeSample
 from hil.config import CanConfig, Config
 from hil.daemon.lifecycle import State
 from hil.daemon.logs import JournalFormatter
 from hil.daemon.notify import Notifier
-from hil.daemon.sensors import SensorView
+from hil.daemon.safety import InputChecks, InputsView, SafetyLimits, SafetyMonitor
+from hil.daemon.sensors import DaemonEstop, SensorView, receiver_config
 from hil.daemon.service import ControllerService, assemble_state
+from hil.errors import ConfigError
 
 
 @pytest.fixture(scope="module")
@@ -159,3 +161,129 @@ def test_journal_lines_carry_the_priority_and_no_timestamp() -> None:
     fmt = JournalFormatter("%(name)s: %(message)s")
     rec = logging.LogRecord("hil.daemon", logging.WARNING, __file__, 1, "late by %d ms", (7,), None)
     assert fmt.format(rec) == "<4>hil.daemon: late by 7 ms"
+
+
+# ---- input plausibility and links (docs/operations.md "Input plausibility and links") -------
+
+
+def inputs(checks: InputChecks) -> InputsView:
+    nodes = ("mass_drive_x", "mass_drive_y", "yaw_esc", "arm")
+    return InputsView(
+        imu_age=0.0,
+        feedback_age=0.0,
+        node_ages={n: 0.0 for n in nodes},
+        node_states={n: "operational" for n in nodes},
+        estop=False,
+        phi=np.zeros(2),
+        checks=checks,
+    )
+
+
+LIMITS = SafetyLimits(0.1, 0.1, 0.3, 0.35)  # defaults: 100 samples, 0.5 s, 3 per 10 s
+
+
+def test_each_input_cause_has_its_own_fault_with_its_numbers() -> None:
+    now = 50.0
+    rules = SafetyMonitor(LIMITS)
+
+    def faults(**kw: object) -> tuple[str, ...]:
+        return rules._rules(inputs(InputChecks(now=now, **kw)))  # type: ignore[arg-type]
+
+    assert faults() == ()
+    assert faults(imu_repeats=98) == ()  # 99 identical samples in a row
+    assert faults(imu_repeats=99) == ("imu_frozen",)  # the 100th (PX4's rule)
+    assert faults(imu_clock_jump=now - 0.49) == ("imu_clock_jump",)
+    assert faults(imu_clock_jump=now - 0.51) == ()  # held 0.5 s after the last jump
+    assert faults(feedback_implausible={"mass_drive_x": now - 0.2}) == (
+        "feedback_implausible:mass_drive_x",
+    )
+    assert faults(feedback_conflict={"arm": now}) == ("feedback_conflict:arm",)
+    assert faults(foreign_command={"mass_drive_y": now - 0.5}) == ("foreign_command:mass_drive_y",)
+    assert faults(foreign_command={"mass_drive_y": now - 0.6}) == ()
+
+
+def test_recoveries_are_rate_limited_but_late_inputs_are_not() -> None:
+    rules = SafetyMonitor(LIMITS)
+    out = []
+    for k in range(5):  # a fault at t = 2k, gone at 2k + 1
+        t = 2.0 * k
+        out.append(rules.evaluate(inputs(InputChecks(now=t, feedback_conflict={"arm": t}))))
+        out.append(rules.evaluate(inputs(InputChecks(now=t + 1.0))))
+    held = ("fault_flapping", "feedback_conflict:arm")
+    assert out[1::2] == [(), (), (), held, held]  # recoveries at t = 1, 3, 5; then held
+    # the oldest recovery (t = 1) leaves the 10 s window at t = 11
+    assert rules.evaluate(inputs(InputChecks(now=10.9))) != ()
+    assert rules.evaluate(inputs(InputChecks(now=11.1))) == ()
+    # a storm of late inputs alone (bridged by the policy) is never held
+    late = SafetyMonitor(LIMITS)
+    for k in range(20):
+        stale = replace(inputs(InputChecks(now=0.1 * k)), imu_age=0.2)
+        assert late.evaluate(stale) == ("imu_stale",)
+        assert late.evaluate(inputs(InputChecks(now=0.1 * k + 0.05))) == ()
+
+
+def test_daemon_estop_latch_needs_the_operator() -> None:
+    t = [0.0]
+    latch = DaemonEstop(lambda: t[0])
+    clear = EstopFrame(Node.CONTROLLER, EstopAction.CLEAR, EstopReason.OPERATOR, 1)
+    stop = EstopFrame(Node.ARM, EstopAction.STOP, EstopReason.SENSOR_STALE, 1)
+    assert not latch.feed(clear) and latch.clears_ignored == 1
+    assert latch.feed(stop) and latch.source == "estop frame from ARM"
+    assert latch.feed(clear) and latch.clears_ignored == 2  # a clear on the bus: still stopped
+    latch.operator_resume()
+    assert not latch.latched
+    t[0] = 0.2  # within 0.25 s of the resume: an estop heartbeat is the nodes' old state
+    latch.node_state(Node.ARM, NodeState.ESTOP)
+    assert not latch.latched
+    t[0] = 0.3
+    latch.node_state(Node.ARM, NodeState.ESTOP)  # a spoofed or real estop heartbeat latches
+    assert latch.latched and latch.source == "heartbeat of arm"
+    for _ in range(50):  # 50 Hz of spoofed heartbeats: one stop, no flapping
+        latch.node_state(Node.ARM, NodeState.OPERATIONAL)
+    assert latch.latched and latch.stops == 2
+
+
+def test_applied_effort_must_match_a_recent_command(service: ControllerService) -> None:
+    hub = service.hub
+    now = hub.clock()
+    u = np.zeros(10)
+    u[1] = 5.0  # our few newtons on the x mass
+    hub._commands.append((now, u))
+
+    def fb(force_x: float, tau1: float = 0.0) -> FeedbackSample:
+        sample = view(now).feedback
+        assert sample is not None
+        return replace(sample, qm_force=np.array([force_x, 0.0]), qr_tau=np.array([tau1, *[0] * 6]))
+
+    assert not hub._foreign_command(Node.MASS_DRIVE_X, fb(5.0), now)
+    assert not hub._foreign_command(Node.MASS_DRIVE_X, fb(0.0), now)  # stopped or braking
+    assert not hub._foreign_command(Node.MASS_DRIVE_X, fb(6.2), now)  # 1 N + 5 %
+    assert hub._foreign_command(Node.MASS_DRIVE_X, fb(100.0), now)  # a foreign 100 N
+    assert hub._foreign_command(Node.MASS_DRIVE_X, fb(-2.0), now)  # the other way
+    assert hub._foreign_command(Node.ARM, fb(5.0, tau1=20.0), now)
+    # 0.25 s later our 5 N command is no longer recent: only a stopped drive (0 N) fits
+    assert hub._foreign_command(Node.MASS_DRIVE_X, fb(5.0), now + 0.3)
+    assert not hub._foreign_command(Node.MASS_DRIVE_X, fb(0.0), now + 0.3)
+
+
+def test_one_nodes_old_feedback_is_stale_even_when_the_others_are_new(
+    service: ControllerService,
+) -> None:
+    now = 200.0
+    v = view(now)
+    assert v.feedback is not None
+    old = replace(v, feedback=replace(v.feedback, t_oldest=now - 2.0, t_newest=now))
+    assert "feedback_stale" in service._decide(old, now)[1]
+
+
+def test_mavlink_settings_fail_fast_and_never_show_the_key(tmp_path: Path) -> None:
+    key = tmp_path / "imu.key"
+    key.write_text("00" * 31 + "zz\n")
+    key.chmod(0o600)
+    cfg = replace(Config(), mavlink=replace(Config().mavlink, signing_key_file=str(key)))
+    with pytest.raises(ConfigError, match=r"mavlink: MAVLink signing key .* 64 hex digits") as e:
+        receiver_config(cfg)
+    assert "zz" not in str(e.value)
+    key.write_text("ab" * 32)
+    rc = receiver_config(cfg)
+    assert rc.signing_key == bytes.fromhex("ab" * 32) and "abab" not in repr(rc)
