@@ -193,21 +193,28 @@ def verdict(law: str, m: RunMetrics) -> Verdict:
 
 # ---- the "settled" judgement (issue 7) -------------------------------------------------------
 #
-# Judged on the plant's ground truth, sample by sample. A run is *settled* at time t when
+# Judged on the plant's ground truth, sample by sample. A run *ends settled* when at its last
+# sample
 #
 # - the true tilt is level: |alpha| and |beta| below ``SETTLED_TILT`` plus the IMU bias's share of
 #   that axis (a law that levels the platform per the IMU leaves the tilt error equal to the
 #   bias; `tilt_allowance`);
-# - the masses are still: each q_m moved less than ``SETTLED_STILL`` peak to peak over the
-#   trailing ``STILL_WINDOW`` (so no time before ``STILL_WINDOW`` into the run is settled);
 # - yaw and every arm joint are within ``SETTLED_OUTPUT`` of their targets;
-# - the true CoM is under the pivot: |(x_c, y_c)| (Euclidean) below ``SETTLED_XC``.
+# - the true CoM is under the pivot: |(x_c, y_c)| (Euclidean) below ``SETTLED_XC``;
+# - the masses are still: each q_m moved less than ``SETTLED_STILL`` peak to peak over the
+#   trailing ``STILL_WINDOW`` (so a run shorter than that never ends settled).
 #
-# The settling time is the earliest time from which the run stays settled to its end (None if
-# the last sample is not settled). *Unstable* (`judge`): a non-finite state, MuJoCo's divergence
-# reset, |phi| beyond ``UNSTABLE_TILT`` at any time, or a tilt envelope still growing at the end
-# (the peak |phi| of the last ``STILL_WINDOW`` above ``GROWTH_RATIO`` times that of the window
-# before, and above the settled tilt band, so that noise on a settled platform never counts).
+# The settling time is the earliest time t_s from which the three instantaneous bands hold to
+# the end and the masses are still in every ``STILL_WINDOW`` window that starts at or after t_s
+# (the run's trailing window covers the last ``STILL_WINDOW``); None if the run does not end
+# settled. So it is the time the masses stopped, not that time plus the 10 s it takes to see
+# that they did: on the nominal plant `proposed` settles at 26.1 s by this rule (issue 7 quotes
+# 25.9 s), 36.1 s if the 10 s of watching were added.
+#
+# *Unstable* (`judge`): a non-finite state, MuJoCo's divergence reset, |phi| beyond
+# ``UNSTABLE_TILT`` at any time, or a tilt envelope still growing at the end (the peak |phi| of
+# the last ``STILL_WINDOW`` above ``GROWTH_RATIO`` times that of the window before, and above
+# the settled tilt band, so that noise on a settled platform never counts).
 # *End-stop contact*: |q_m| within ``END_STOP_MARGIN`` of the rail travel at any logged sample
 # (the MJCF's rail is a joint limit at +-travel; the plant reports no contact of its own).
 
@@ -286,7 +293,7 @@ class Judgement:
     Attributes
     ----------
     settled
-        The last sample is settled.
+        The run ends settled.
     settling_time
         Earliest time from which the run stays settled [s]; None if it ends unsettled.
     unstable
@@ -329,7 +336,12 @@ class Judgement:
 def settled_mask(
     log: StateLog, targets: RunTargets, allowance: Vector | None = None
 ) -> NDArray[np.bool_]:
-    """Which samples of `log` are settled (N,) (definition in the module notes)."""
+    """Which samples of `log` (N,) count as settled from there on (see the module notes).
+
+    Sample i: the tilt, x_c, yaw and arm bands hold at i, and the masses are still over the
+    ``STILL_WINDOW`` that starts at i (over the run's trailing window for the last
+    ``STILL_WINDOW``). All False for a run shorter than ``STILL_WINDOW``.
+    """
     t = log.t
     allow = np.zeros(2) if allowance is None else np.asarray(allowance, dtype=float)
     phi = np.abs(log.stack(["alpha", "beta"]))
@@ -340,10 +352,13 @@ def settled_mask(
     ok &= np.all(np.abs(qr - targets.qr_des) < SETTLED_OUTPUT, axis=1)
     dt = float(np.median(np.diff(t))) if t.size > 1 else 1.0
     width = round(STILL_WINDOW / dt) + 1
+    if t[-1] - t[0] < STILL_WINDOW - 1e-9:
+        return np.zeros(t.size, dtype=bool)
+    # the window starting at i is the trailing window ending at i + width - 1
+    ends = np.minimum(np.arange(t.size) + width - 1, t.size - 1)
     for name in ("qm_x", "qm_y"):
         hi, lo = sliding_range(log[name], width)
-        ok &= hi - lo < SETTLED_STILL
-    ok &= t >= t[0] + STILL_WINDOW - 1e-9
+        ok &= (hi - lo)[ends] < SETTLED_STILL
     return np.asarray(ok, dtype=bool)
 
 

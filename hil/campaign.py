@@ -216,7 +216,7 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
         runs=args.runs,
         duration=args.duration,
         seed=args.seed,
-        settle_by=args.settle_by,
+        settle_by=min(args.settle_by, args.duration),  # no run settles after its end
         initial_roll=scenario.initial_roll,
         initial_pitch=scenario.initial_pitch,
         engine=result.engine,

@@ -139,9 +139,9 @@ def _triple(values: tuple[float, float, float], scale: float, unit: str, digits:
             return "not settled"
         if math.isnan(v):
             return "-"
-        return f"{v * scale:.{digits}f}"
+        return f"{v * scale:.{digits}f} {unit}"
 
-    return " / ".join(one(v) for v in values) + f" {unit}"
+    return " / ".join(one(v) for v in values)
 
 
 def markdown(info: CampaignInfo, s: CampaignSummary, rows: Sequence[Row]) -> str:
@@ -168,13 +168,13 @@ def markdown(info: CampaignInfo, s: CampaignSummary, rows: Sequence[Row]) -> str
         f"| end-stop contacts | {s.end_stop} |",
         f"| runs with an actuator at its limit | {s.at_force_limit} |",
         f"| settling time, median / p90 / max | {_triple(s.settling_time, 1.0, 's', 1)} |",
-        f"| peak mass travel max|q_m|, median / p90 / max | {_triple(s.qm_peak, 1.0, 'm', 3)} "
+        f"| peak mass travel max \\|q_m\\|, median / p90 / max | {_triple(s.qm_peak, 1.0, 'm', 3)} "
         f"(rails +-{info.rail_travel:g} m) |",
-        f"| final tilt max(|alpha|, |beta|) | {_triple(s.final_tilt, 1e3, 'mrad')} |",
-        f"| final |q_m - q_m*_true| | {_triple(s.final_qm_err, 1e3, 'mm')} |",
-        f"| final arm error max|q_r - q_r_des| | {_triple(s.final_qr_err, 1e3, 'mrad')} |",
+        f"| final tilt max(\\|alpha\\|, \\|beta\\|) | {_triple(s.final_tilt, 1e3, 'mrad')} |",
+        f"| final \\|q_m - q_m*_true\\| | {_triple(s.final_qm_err, 1e3, 'mm')} |",
+        f"| final arm error max \\|q_r - q_r_des\\| | {_triple(s.final_qr_err, 1e3, 'mrad')} |",
         f"| final yaw error | {_triple(s.final_gamma_err, 1e3, 'mrad')} |",
-        f"| final |x_c| | {_triple(s.final_xc, 1e3, 'mm')} |",
+        f"| final \\|x_c\\| | {_triple(s.final_xc, 1e3, 'mm')} |",
         "",
     ]
     late = [
@@ -240,12 +240,17 @@ def plot_campaign(info: CampaignInfo, rows: Sequence[Row], path: Path) -> Path:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     fig, axes = plt.subplots(2, 2, figsize=(10.0, 7.5))
     ts = settling_times(rows)
     ax = axes[0, 0]
     done = ts[np.isfinite(ts)]
-    ax.hist(done, bins=20, color="C0")
+    if done.size:
+        ax.hist(done, bins=20, range=(0.0, info.duration), color="C0")
+    else:
+        ax.text(0.5, 0.5, "no run settled", transform=ax.transAxes, ha="center")
+    ax.set_xlim(0.0, info.duration)
     ax.axvline(info.settle_by, color="k", ls="--", lw=0.8)
     ax.set_title(f"settling time ({int(np.sum(~np.isfinite(ts)))} of {len(rows)} not settled)")
     ax.set_xlabel("settling time [s]")
@@ -282,6 +287,7 @@ def plot_campaign(info: CampaignInfo, rows: Sequence[Row], path: Path) -> Path:
     ax.legend(fontsize=8)
     for ax in axes.ravel():
         ax.grid(True, lw=0.3)
+        ax.yaxis.set_major_locator(MaxNLocator(integer=True))
     fig.suptitle(f"campaign: {len(rows)} plants, law {info.law}, {info.duration:g} s")
     fig.tight_layout()
     fig.savefig(path, dpi=100)

@@ -141,7 +141,7 @@ def test_campaign_writes_its_report(tmp_path: Path, capsys: pytest.CaptureFixtur
     status, out, err = _hil([*args, "--out", str(tmp_path)], capsys)
     assert status == 0, err
     assert "campaign " in err and "3.0/3.0 runs" in err  # the progress bar is on stderr
-    assert "settled within 60 s: 0/3 (0.0 %); unstable 0; failed 0" in out
+    assert "settled within 1 s: 0/3 (0.0 %); unstable 0; failed 0" in out
     rows = _read_csv(tmp_path / "campaign.csv")
     assert [r["index"] for r in rows] == ["0", "1", "2"]
     direct = run_one(CFG, LAW, SHORT, CampaignBounds(), 4, 1)

@@ -59,19 +59,23 @@ def test_settling_time_is_when_it_stays_settled() -> None:
     assert judge(log, TARGETS, limits()).settling_time == pytest.approx(20.05)
 
 
-def test_nothing_is_settled_before_the_stillness_window() -> None:
+def test_a_run_shorter_than_the_stillness_window_never_settles() -> None:
     j = judge(make_log(30.0), TARGETS, limits())
-    assert j.settling_time == pytest.approx(10.0)
+    assert j.settled and j.settling_time == 0.0  # at rest from the start
     assert judge(make_log(8.0), TARGETS, limits()).settling_time is None
 
 
 def test_masses_must_be_still_over_the_trailing_ten_seconds() -> None:
-    # a 1 cm step of mass x at 20 s: settled only once the window has left it, at 30 s
+    # a 1 cm step of mass x at 20 s: settled from the step on (the masses stopped there)
     step = make_log(40.0, qm_x=lambda t: QM_STAR[0] + np.where(t < 20.0, 0.01, 0.0))
-    assert judge(step, TARGETS, limits()).settling_time == pytest.approx(30.0)
+    assert judge(step, TARGETS, limits()).settling_time == pytest.approx(20.0)
+    # ... but a step within the last 10 s leaves the run unsettled: the trailing window sees it
+    late = make_log(40.0, qm_x=lambda t: QM_STAR[0] + np.where(t < 35.0, 0.01, 0.0))
+    assert judge(late, TARGETS, limits()).settling_time is None
+    assert not judge(late, TARGETS, limits()).settled
     # 4 mm peak to peak is still
     wobble = make_log(40.0, qm_y=lambda t: QM_STAR[1] + 2e-3 * np.sin(t))
-    assert judge(wobble, TARGETS, limits()).settling_time == pytest.approx(10.0)
+    assert judge(wobble, TARGETS, limits()).settling_time == 0.0
     # 6 mm is not
     wobble = make_log(40.0, qm_y=lambda t: QM_STAR[1] + 3e-3 * np.sin(t))
     j = judge(wobble, TARGETS, limits())
@@ -83,7 +87,7 @@ def test_the_imu_bias_widens_the_tilt_band_on_its_axis() -> None:
     tilted = make_log(20.0, alpha=lambda t: 2.5e-3 + 0 * t)
     assert judge(tilted, TARGETS, limits()).settling_time is None
     j = judge(tilted, TARGETS, limits(allowance=(2e-3, 0.0)))
-    assert j.settling_time == pytest.approx(10.0)
+    assert j.settling_time == 0.0
     assert j.final_tilt == pytest.approx([2.5e-3, 0.0])
     assert judge(tilted, TARGETS, limits(allowance=(0.0, 2e-3))).settling_time is None
     assert tilt_allowance((2e-3, -1e-3, 5e-3)) == pytest.approx([2e-3, 1e-3])
@@ -148,5 +152,5 @@ def test_settled_mask_and_sliding_range() -> None:
         hi, lo = sliding_range(x, w)
         assert np.array_equal(hi, [x[max(0, i - w + 1) : i + 1].max() for i in range(n)])
         assert np.array_equal(lo, [x[max(0, i - w + 1) : i + 1].min() for i in range(n)])
-    mask = settled_mask(make_log(12.0), TARGETS)
-    assert mask.sum() == 41  # 10 s .. 12 s at 20 Hz
+    assert settled_mask(make_log(12.0), TARGETS).sum() == 241  # at rest: every sample
+    assert settled_mask(make_log(9.0), TARGETS).sum() == 0
