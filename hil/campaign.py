@@ -18,7 +18,7 @@ import math
 import os
 import shlex
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -44,51 +44,49 @@ class CampaignResult:
     wall_time: float
 
 
-def _pool(
-    cfg: Config,
-    law: str,
-    scenario: Scenario,
-    bounds: CampaignBounds,
-    runs: int,
-    seed: int,
-    workers: int,
-    progress: ProgressFn | None,
-) -> list[Row]:
+@dataclass(frozen=True)
+class _Job:
+    """What every run of a campaign shares; run i is ``run_one(*job.args(i))``."""
+
+    cfg: Config
+    law: str
+    scenario: Scenario
+    bounds: CampaignBounds
+    runs: int
+    seed: int
+
+    def args(self, index: int) -> tuple[Config, str, Scenario, CampaignBounds, int, int]:
+        return (self.cfg, self.law, self.scenario, self.bounds, self.seed, index)
+
+
+def _collect(results: Iterable[Row], runs: int, progress: ProgressFn | None) -> list[Row]:
+    """The rows as they come, reporting progress."""
+    rows: list[Row] = []
+    for row in results:
+        rows.append(row)
+        if progress is not None:
+            progress(len(rows), runs)
+    return rows
+
+
+def _pool(job: _Job, workers: int, progress: ProgressFn | None) -> list[Row]:
     from concurrent.futures import ProcessPoolExecutor, as_completed
     from multiprocessing import get_context
 
     from hil.campaign_run import run_one
 
-    rows: list[Row] = []
     if workers == 1:
-        for i in range(runs):
-            rows.append(run_one(cfg, law, scenario, bounds, seed, i))
-            if progress is not None:
-                progress(len(rows), runs)
-        return rows
+        return _collect((run_one(*job.args(i)) for i in range(job.runs)), job.runs, progress)
     # spawn: a fresh interpreter per worker, whatever threads this process runs
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"))
     try:
-        futures = [pool.submit(run_one, cfg, law, scenario, bounds, seed, i) for i in range(runs)]
-        for fut in as_completed(futures):
-            rows.append(fut.result())
-            if progress is not None:
-                progress(len(rows), runs)
+        futures = [pool.submit(run_one, *job.args(i)) for i in range(job.runs)]
+        return _collect((f.result() for f in as_completed(futures)), job.runs, progress)
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
-    return rows
 
 
-def _dask(
-    address: str,
-    cfg: Config,
-    law: str,
-    scenario: Scenario,
-    bounds: CampaignBounds,
-    runs: int,
-    seed: int,
-    progress: ProgressFn | None,
-) -> list[Row]:
+def _dask(job: _Job, address: str, progress: ProgressFn | None) -> list[Row]:
     try:
         from distributed import Client, as_completed
     except ImportError:
@@ -101,18 +99,11 @@ def _dask(
         client = Client(address, timeout=10, set_as_default=False)  # type: ignore[no-untyped-call]
     except (OSError, TimeoutError) as exc:
         raise HilError(f"cannot reach the Dask scheduler at {address}: {exc}") from None
-    rows: list[Row] = []
     with client:
-        futures = [
-            client.submit(run_one, cfg, law, scenario, bounds, seed, i, pure=False)
-            for i in range(runs)
-        ]
+        futures = [client.submit(run_one, *job.args(i), pure=False) for i in range(job.runs)]
         # the client's own loop: as_completed would look for a default client otherwise
-        for fut in as_completed(futures, loop=client.loop):  # type: ignore[no-untyped-call]
-            rows.append(fut.result())
-            if progress is not None:
-                progress(len(rows), runs)
-    return rows
+        done = as_completed(futures, loop=client.loop)  # type: ignore[no-untyped-call]
+        return _collect((f.result() for f in done), job.runs, progress)
 
 
 def run_campaign(
@@ -143,11 +134,12 @@ def run_campaign(
     build_controller(cfg, law, np.asarray(scenario.qr_des), scenario.gamma_des)
     check_bounds(cfg, bounds)
     started = time.monotonic()
+    job = _Job(cfg, law, scenario, bounds, runs, seed)
     if dask is not None:
-        rows = _dask(dask, cfg, law, scenario, bounds, runs, seed, progress)
+        rows = _dask(job, dask, progress)
         engine = f"Dask scheduler {dask}"
     else:
-        rows = _pool(cfg, law, scenario, bounds, runs, seed, workers, progress)
+        rows = _pool(job, workers, progress)
         engine = "this process" if workers == 1 else f"process pool of {workers} workers"
     rows.sort(key=lambda r: int(r["index"]))
     return CampaignResult(rows=rows, engine=engine, wall_time=time.monotonic() - started)
@@ -157,21 +149,15 @@ def run_campaign(
 
 
 def _cmd_campaign(args: argparse.Namespace) -> int:
-    from controller.errors import UnknownLawError
-    from controller.laws import check_law_name
     from hil.campaign_bounds import load_bounds
     from hil.campaign_report import CampaignInfo, write_report
-    from hil.cli import parse_angle
+    from hil.cli import checked_law, initial_tilt
     from hil.config import load_config
     from hil.progress import Progress
     from hil.simulate import Scenario
 
     cfg = load_config(args.config)
-    law = args.law or cfg.controller.law
-    try:
-        check_law_name(law)
-    except UnknownLawError as exc:
-        raise UsageError(str(exc)) from None
+    law = checked_law(args.law or cfg.controller.law)
     if args.runs < 1:
         raise UsageError(f"--runs must be at least 1, got {args.runs}")
     for name, value in (("--duration", args.duration), ("--settle-by", args.settle_by)):
@@ -184,21 +170,14 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
         raise UsageError(
             f"--dask wants a scheduler address such as tcp://127.0.0.1:8786, got {args.dask!r}"
         )
+    roll, pitch = initial_tilt(args)
     scenario = Scenario(
         duration=args.duration,
         gamma_des=cfg.controller.gamma_des,
         qr_des=tuple(cfg.controller.qr_des),
-        initial_roll=parse_angle(args.initial_roll, "--initial-roll"),
-        initial_pitch=parse_angle(args.initial_pitch, "--initial-pitch"),
+        initial_roll=roll,
+        initial_pitch=pitch,
     )
-    for name, value in (
-        ("--initial-roll", scenario.initial_roll),
-        ("--initial-pitch", scenario.initial_pitch),
-    ):
-        if abs(value) > 0.5:
-            raise UsageError(
-                f"{name} = {value:g} rad: more than 0.5 rad is outside the model's range"
-            )
     bounds = load_bounds(args.bounds)
     result = run_campaign(
         cfg,

@@ -24,11 +24,8 @@ from hil.simulate import ClosedLoopRun, Scenario, run_closed_loop
 
 Row = dict[str, Any]
 
-#: The sampled plant and IMU of a run, in CSV order (values of the plant, SI units).
-PARAM_COLUMNS: tuple[str, ...] = (
-    "index",
-    "seed",
-    *(f"arm_mass_{i}" for i in range(1, N_ARM + 1)),
+#: The drawn scalar parameters of the plant (`SystemParams` fields) [kg, m].
+PLANT_KEYS = (
     "mass_x",
     "mass_y",
     "platform_mass",
@@ -36,6 +33,13 @@ PARAM_COLUMNS: tuple[str, ...] = (
     "rail_height_x",
     "rail_height_y",
     "arm_mount_depth",
+)
+#: The sampled plant and IMU of a run, in CSV order (values of the plant, SI units).
+PARAM_COLUMNS: tuple[str, ...] = (
+    "index",
+    "seed",
+    *(f"arm_mass_{i}" for i in range(1, N_ARM + 1)),
+    *PLANT_KEYS,
     "imu_noise_rad",
     "imu_rate_noise_rad_s",
     "imu_bias_roll",
@@ -90,15 +94,7 @@ def _params(cfg: Config, seed: int, index: int) -> Row:
     m, p = cfg.plant_model, cfg.plant
     row: Row = {"index": index, "seed": seed}
     row.update({f"arm_mass_{i}": v for i, v in enumerate(m.arm_link_masses, start=1)})
-    for key in (
-        "mass_x",
-        "mass_y",
-        "platform_mass",
-        "wire_length",
-        "rail_height_x",
-        "rail_height_y",
-        "arm_mount_depth",
-    ):
+    for key in PLANT_KEYS:
         row[key] = float(getattr(m, key))
     row["imu_noise_rad"] = p.imu_noise_rad
     row["imu_rate_noise_rad_s"] = p.imu_rate_noise_rad_s

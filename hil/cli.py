@@ -49,6 +49,30 @@ def parse_list(text: str, count: int, what: str) -> np.ndarray:
     return np.array([parse_angle(p, f"{what}[{i + 1}]") for i, p in enumerate(parts)])
 
 
+def checked_law(name: str) -> str:
+    """`name` if a law has it; otherwise a `UsageError` that lists the laws."""
+    from controller.errors import UnknownLawError
+    from controller.laws import check_law_name
+
+    try:
+        check_law_name(name)
+    except UnknownLawError as exc:
+        raise UsageError(str(exc)) from None
+    return name
+
+
+def initial_tilt(args: argparse.Namespace) -> tuple[float, float]:
+    """``--initial-roll`` and ``--initial-pitch`` [rad], each within the model's 0.5 rad."""
+    roll = parse_angle(args.initial_roll, "--initial-roll")
+    pitch = parse_angle(args.initial_pitch, "--initial-pitch")
+    for name, value in (("--initial-roll", roll), ("--initial-pitch", pitch)):
+        if abs(value) > 0.5:
+            raise UsageError(
+                f"{name} = {value:g} rad: more than 0.5 rad is outside the model's range"
+            )
+    return roll, pitch
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors and exit status 2."""
 
@@ -61,39 +85,26 @@ def _add_config(p: argparse.ArgumentParser) -> None:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from controller.errors import UnknownLawError
-    from controller.laws import check_law_name
     from hil.config import load_config
     from hil.progress import Progress
     from hil.simulate import Scenario, simulate
 
     cfg = load_config(args.config)
-    law = args.law or cfg.controller.law
-    try:
-        check_law_name(law)
-    except UnknownLawError as exc:
-        raise UsageError(str(exc)) from None
+    law = checked_law(args.law or cfg.controller.law)
     qr = parse_list(args.qr_des, 7, "--qr-des") if args.qr_des else np.array(cfg.controller.qr_des)
     gamma = (
         parse_angle(args.gamma_des, "--gamma-des") if args.gamma_des else cfg.controller.gamma_des
     )
     if args.duration <= 0 or not math.isfinite(args.duration):
         raise UsageError(f"--duration must be positive, got {args.duration}")
+    roll, pitch = initial_tilt(args)
     scenario = Scenario(
         duration=args.duration,
         gamma_des=gamma,
         qr_des=tuple(float(v) for v in qr),
-        initial_roll=parse_angle(args.initial_roll, "--initial-roll"),
-        initial_pitch=parse_angle(args.initial_pitch, "--initial-pitch"),
+        initial_roll=roll,
+        initial_pitch=pitch,
     )
-    for name, value in (
-        ("--initial-roll", scenario.initial_roll),
-        ("--initial-pitch", scenario.initial_pitch),
-    ):
-        if abs(value) > 0.5:
-            raise UsageError(
-                f"{name} = {value:g} rad: more than 0.5 rad is outside the model's range"
-            )
     res = simulate(
         cfg, law, scenario, args.out, progress=Progress(f"simulate {law}"), wire=args.wire
     )
@@ -261,11 +272,21 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _make_out_dir(text: str) -> None:
+    """Create ``--out`` (and its parents) before any work; one line when it cannot be."""
+    try:
+        Path(text).mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"--out {text[:80]!r}: {exc.strerror or exc}") from None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``hil``; returns the exit status."""
     try:
         parser = build_parser()
         args = parser.parse_args(argv)
+        if getattr(args, "out", None):
+            _make_out_dir(str(args.out))
         status: int = args.func(args)
         return status
     except HilError as exc:
