@@ -41,7 +41,12 @@ pytest: $(STAMP)
 vcan-test: $(STAMP)
 	bash tools/run-vcan-lane
 
-test: lint pytest vcan-test
+# the systemd unit's exposure <= 3.5 (skipped, saying so, without systemd-analyze)
+.PHONY: unit-check
+unit-check:
+	bash tools/check-unit
+
+test: lint unit-check pytest vcan-test
 
 clean:
 	rm -rf $(OUT) .pytest_cache .mypy_cache .ruff_cache

@@ -74,22 +74,12 @@ def _signing_key(cfg: Config) -> bytes | None:
         raise ConfigError(f"mavlink: {exc}") from None
 
 
-def _out_dir(text: str) -> Path:
-    """`--out` as a folder, created if needed; one line when it cannot be."""
-    out = Path(text)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UsageError(f"--out {str(out)[:80]!r}: {exc.strerror or exc}") from None
-    return out
-
-
 def _cmd_plant(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     setup_logging(cfg.logging.level)
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be positive, got {args.duration}")
-    out = _out_dir(args.out) if args.out else None
+    out = Path(args.out) if args.out else None  # made by hil.cli.main
     try:
         faults = load_fault_script(args.faults) if args.faults else ()
     except PlantError as exc:

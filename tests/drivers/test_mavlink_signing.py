@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from drivers.mavlink import dialect
 from drivers.mavlink.errors import MavlinkConfigError
@@ -207,3 +209,40 @@ def test_key_file_hex_or_raw_and_its_errors_never_show_the_key(tmp_path: Path) -
     os.chmod(raw, 0o600)
     with pytest.raises(MavlinkConfigError, match="32 bytes"):
         ReceiverConfig("udpin:127.0.0.1:0", signing_key=b"short")
+
+
+def _mutations() -> st.SearchStrategy[bytes]:
+    good = signed_frame(KEY, 10)
+    return st.one_of(
+        st.binary(max_size=300),
+        st.builds(
+            lambda i, b: good[:i] + bytes([b]) + good[i + 1 :],
+            st.integers(0, len(good) - 1),
+            st.integers(0, 255),
+        ),
+        st.builds(lambda n: good[:n], st.integers(0, len(good))),
+    )
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.lists(_mutations(), min_size=1, max_size=5), st.booleans())
+def test_property_the_receive_path_never_raises_and_passes_only_sane_samples(
+    datagrams: list[bytes], signing: bool
+) -> None:
+    rx = ImuReceiver(ReceiverConfig(f"udpin:{LOCAL}:0", signing_key=KEY if signing else None))
+    rx.open()
+    try:
+        link = rx._link
+        assert link is not None
+        out: list[AttitudeSample] = []
+        for i, data in enumerate(datagrams):
+            rx._feed(link, data, float(i), out)
+        st_ = rx.stats
+        assert st_.bytes_received == sum(map(len, datagrams))
+        for s in out:
+            assert np.all(np.isfinite(s.angles)) and np.all(np.isfinite(s.rates))
+            assert (s.system, s.component) == (1, 200) or rx.config.expected_component == 0
+        if signing:
+            assert st_.attitudes + st_.quaternions <= 1  # only the one good signed frame
+    finally:
+        rx.close()
