@@ -86,7 +86,7 @@ def _pool(job: _Job, workers: int, progress: ProgressFn | None) -> list[Row]:
         pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _dask(job: _Job, address: str, progress: ProgressFn | None) -> list[Row]:
+def _dask(job: _Job, address: str, timeout: float, progress: ProgressFn | None) -> list[Row]:
     try:
         from distributed import Client, as_completed
     except ImportError:
@@ -96,7 +96,7 @@ def _dask(job: _Job, address: str, progress: ProgressFn | None) -> list[Row]:
     from hil.campaign_run import run_one
 
     try:
-        client = Client(address, timeout=10, set_as_default=False)  # type: ignore[no-untyped-call]
+        client = Client(address, timeout=timeout, set_as_default=False)  # type: ignore[no-untyped-call]
     except (OSError, TimeoutError) as exc:
         raise HilError(f"cannot reach the Dask scheduler at {address}: {exc}") from None
     with client:
@@ -116,8 +116,12 @@ def run_campaign(
     workers: int = 1,
     dask: str | None = None,
     progress: ProgressFn | None = None,
+    dask_timeout: float = 10.0,
 ) -> CampaignResult:
     """Run `runs` perturbed plants (indices 0..runs-1 of campaign `seed`); rows by index.
+
+    `workers` local processes, or the Dask scheduler at address `dask` (connecting for at most
+    `dask_timeout` [s]).
 
     Raises
     ------
@@ -136,7 +140,7 @@ def run_campaign(
     started = time.monotonic()
     job = _Job(cfg, law, scenario, bounds, runs, seed)
     if dask is not None:
-        rows = _dask(job, dask, progress)
+        rows = _dask(job, dask, dask_timeout, progress)
         engine = f"Dask scheduler {dask}"
     else:
         rows = _pool(job, workers, progress)

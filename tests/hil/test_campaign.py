@@ -210,15 +210,15 @@ def test_dask_cluster_gives_the_process_pool_rows(
     assert "Dask scheduler tcp://127.0.0.1:" in (tmp_path / "campaign.md").read_text()
 
 
-def test_an_unreachable_scheduler_is_one_line(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
+def test_an_unreachable_scheduler_is_an_error() -> None:
     pytest.importorskip("distributed")
     import socket
+
+    from hil.errors import HilError
 
     with socket.socket() as s:  # a port nobody listens on
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    args = ["campaign", "--runs", "1", "--duration", "1", "--dask", f"tcp://127.0.0.1:{port}"]
-    status, _, err = _hil([*args, "--out", str(tmp_path)], capsys)
-    assert status == 2 and err.startswith("hil: error: cannot reach the Dask scheduler")
+    address = f"tcp://127.0.0.1:{port}"
+    with pytest.raises(HilError, match=f"cannot reach the Dask scheduler at {address}"):
+        run_campaign(CFG, LAW, SHORT, CampaignBounds(), 1, 1, dask=address, dask_timeout=0.5)
