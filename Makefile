@@ -8,7 +8,7 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed-stamp
 OUT     ?= out
 
-.PHONY: demo test install lint pytest vcan-test reproduce clean
+.PHONY: demo test install lint pytest vcan-test reproduce soak clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -37,6 +37,10 @@ lint: $(STAMP)
 
 pytest: $(STAMP)
 	$(BIN)/python -m pytest
+
+# minutes of lockstep with seeded random faults and gusts (HIL_SOAK_S, HIL_SOAK_SEED)
+soak: $(STAMP)
+	HIL_SOAK=1 $(BIN)/python -m pytest -m slow -s tests/e2e/test_faults_soak.py
 
 vcan-test: $(STAMP)
 	bash tools/run-vcan-lane

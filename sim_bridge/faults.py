@@ -216,7 +216,8 @@ def random_script(
 ) -> tuple[FaultEvent, ...]:
     """A seeded random script for a soak: short faults and gusts, none in the last `quiet_tail`.
 
-    Each event lasts 0.05 to 1 s (IMU and CAN faults) or 0.5 to 3 s (gusts of up to 30 N).
+    Each event lasts 0.05 to 1 s (IMU and CAN faults) or 0.5 to 3 s (gusts of up to 8 N and
+    2 N m: at 10 m below the pivot, what the masses can balance).
     """
     rng = np.random.default_rng(seed)
     kinds = ("imu_dropout", "imu_freeze", "can_loss", "can_delay", "gust", "gust")
@@ -226,7 +227,7 @@ def random_script(
         kind = str(rng.choice(kinds))
         start = float(np.round(rng.uniform(1.0, latest), 3))
         if kind == "gust":
-            f = rng.uniform(-30.0, 30.0, size=2)
+            f = rng.uniform(-8.0, 8.0, size=2)
             ev = FaultEvent(
                 kind,
                 start,

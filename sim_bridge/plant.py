@@ -252,10 +252,14 @@ class MujocoPlant:
         self.data.xfrc_applied[self._platform] = self.external_wrench
 
     def add_arm_payload(self, mass: float) -> None:
-        """Add `mass` [kg] at the arm's last body (a picked-up payload; negative drops it)."""
-        body = self.model.body(self._tool_body()).id
+        """Add `mass` [kg] at the arm's last body (a picked-up payload; negative drops it).
+
+        The mass sits at the body's centre of mass (its inertia about it is unchanged); MuJoCo
+        computes the composite inertias from `body_mass` at every step, so nothing else needs
+        recomputing (`mj_setConst` would also reset the state to qpos0).
+        """
+        body = self._tool_body()
         self.model.body_mass[body] = max(1e-6, float(self.model.body_mass[body]) + mass)
-        mujoco.mj_setConst(self.model, self.data)
 
     def _tool_body(self) -> int:
         """Id of the arm's last body (the one its seventh joint moves)."""

@@ -307,7 +307,12 @@ class PlantProcess:
         if not np.array_equal(brakes, self._brakes_asked):
             self._brakes_asked = brakes
             held = [n.name.lower() for n, idx in DRIVE_NODES.items() if brakes[idx[0]]]
-            log.info("brakes at t = %.3f s: %s", p.time, ", ".join(held) or "released")
+            log.info(
+                "brakes at t = %.3f s (monotonic %.3f s): %s",
+                p.time,
+                time.monotonic(),
+                ", ".join(held) or "released",
+            )
         p.set_brakes(brakes)
         self._applied = p.apply(u)
         travel = p.params.rail_travel

@@ -40,7 +40,7 @@ from drivers.can.protocol import CanProtocol
 from hil.config import Config, as_dict
 from hil.daemon.lifecycle import Lifecycle, State
 from hil.daemon.notify import Notifier
-from hil.daemon.policy import FaultEpisode, PolicyLimits, Reaction, react
+from hil.daemon.policy import FaultEpisode, PolicyLimits, Reaction, allows_hold, react
 from hil.daemon.safety import InputsView, SafetyLimits, SafetyMonitor
 from hil.daemon.sensors import SensorView, sensor_hub
 from hil.factory import build_controller
@@ -374,7 +374,9 @@ class ControllerService:
             age = self.episode.age(bool(faults), t)
             reaction = react(faults, age, self.policy)
             if self._stop_at is not None and reaction in (Reaction.ACT, Reaction.BRIDGE):
-                reaction = Reaction.HOLD  # the controlled stop
+                # the controlled stop: hold, if the positions can be trusted
+                ok = all(allows_hold(f) for f in faults)
+                reaction = Reaction.HOLD if ok else Reaction.BRAKE
         qs = assemble_state(view)
         if reaction in (Reaction.ACT, Reaction.BRIDGE):
             assert qs is not None

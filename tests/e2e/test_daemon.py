@@ -165,7 +165,9 @@ def test_notify_watchdog_and_sigterm_leaves_zero_commands(tmp_path: Path) -> Non
     assert len(last) == 6
     assert all(not c.enable and all(v == 0.0 for v in c.values) for c in last.values())
     log = (tmp_path / "daemon.log").read_text()
-    assert "received SIGTERM: stopping" in log and "state running -> stopping" in log
+    assert "received SIGTERM: stopping" in log
+    # the controlled stop: hold arm and masses (safety.stop_hold_s), then stopping (brakes)
+    assert "state running -> holding" in log and "state holding -> stopping" in log
 
 
 @pytest.mark.e2e
@@ -192,7 +194,8 @@ def test_stale_sensors_stop_the_actuation_until_fresh_data_returns(tmp_path: Pat
         assert bench.terminate("daemon") == 0
         bench.terminate("probe")
     cmds = commands(read_probe(probe))
-    frozen = [c for t, c in cmds if t_freeze + 0.3 <= t <= t_thaw]
+    # stale after 0.1 s, bridged 0.2 s (safety.bridge_s), then disabled zeros (drives brake)
+    frozen = [c for t, c in cmds if t_freeze + 0.4 <= t <= t_thaw]
     assert len(frozen) > 50  # the loop kept running at its rate, sending ...
     assert all(not c.enable and all(v == 0.0 for v in c.values) for c in frozen)  # ... zeros
     resumed = [c for t, c in cmds if t_thaw + 1.0 <= t <= t_end]

@@ -1,0 +1,68 @@
+"""The fault reaction policy and the gravity-compensated hold, without processes."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from controller.dynamics import PlatformDynamics
+from controller.hold import GravityHold
+from description.params import SystemParams
+from hil.daemon.policy import FaultEpisode, PolicyLimits, Reaction, react
+from sim_bridge.plant import MujocoPlant
+
+LIM = PolicyLimits(bridge_s=0.2, hold_timeout_s=10.0)
+
+
+@pytest.mark.parametrize(
+    ("faults", "age", "expected"),
+    [
+        ((), math.nan, Reaction.ACT),
+        (("imu_stale",), 0.0, Reaction.BRIDGE),
+        (("feedback_stale", "imu_stale"), 0.2, Reaction.BRIDGE),
+        (("node_lost:arm",), 0.1, Reaction.BRIDGE),
+        (("imu_stale",), 0.21, Reaction.HOLD),
+        (("node_lost:arm",), 0.3, Reaction.HOLD),
+        (("imu_frozen",), 0.0, Reaction.HOLD),
+        (("tilt_limit",), 5.0, Reaction.HOLD),
+        (("imu_stale",), 10.3, Reaction.BRAKE),
+        (("feedback_stale",), 0.3, Reaction.BRAKE),
+        (("estop",), 0.0, Reaction.BRAKE),
+        (("operator_stop",), 0.0, Reaction.BRAKE),
+        (("controller_error",), 0.0, Reaction.BRAKE),
+        (("feedback_conflict:arm",), 0.0, Reaction.BRAKE),
+        (("imu_stale", "estop"), 0.0, Reaction.BRAKE),
+        (("some_new_rule",), 0.0, Reaction.BRAKE),
+    ],
+)
+def test_reaction(faults: tuple[str, ...], age: float, expected: Reaction) -> None:
+    assert react(faults, age, LIM) == expected
+
+
+def test_episode_age() -> None:
+    ep = FaultEpisode()
+    assert math.isnan(ep.age(False, 1.0))
+    assert ep.age(True, 2.0) == 0.0 and ep.age(True, 2.5) == 0.5
+    assert math.isnan(ep.age(False, 3.0)) and ep.age(True, 4.0) == 0.0 and ep.count == 2
+
+
+def test_the_hold_keeps_the_arm_and_masses_where_they_were_in_the_plant() -> None:
+    params = SystemParams()
+    dyn = PlatformDynamics(params)
+    plant = MujocoPlant(params)
+    q0 = np.array([0.04, -0.02, 0.1, 0.3, -0.2, np.pi / 4, np.pi / 2, 0.2, -0.3, 0, 0.1, 0])
+    qd0 = np.zeros(12)
+    qd0[5:7] = 0.2  # the arm still moving when the hold begins
+    plant.reset(q0, qd0)
+    hold = GravityHold(dyn, plant.actuator_limits())
+    hold.capture(q0)
+    for k in range(600):  # 3 s at 200 Hz; the IMU lost for the second half
+        fresh = k < 300
+        u = hold.update(plant.q(), plant.qdot(), attitude_fresh=fresh)
+        plant.apply(u)
+        plant.step(5)
+    drift = np.abs(plant.q() - q0)
+    assert drift[3:5].max() < 5e-3 and drift[5:].max() < 0.02
+    assert u[0] == 0.0  # no yaw torque without a fresh attitude

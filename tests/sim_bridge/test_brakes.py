@@ -1,0 +1,95 @@
+"""The virtual drives' holding brakes: when they engage, that they hold, and what releases them."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from description.params import SystemParams
+from drivers.can.frames import Node, NodeState
+from drivers.can.protocol import CanProtocol
+from sim_bridge.drive_nodes import DriveNodes
+from sim_bridge.plant import MujocoPlant
+
+Q0 = np.array([0.05, 0.0, 0.0, 0.3, -0.3, np.pi / 4, np.pi / 2, 0, 0, 0, 0, 0])
+
+
+def test_an_engaged_brake_holds_arm_and_masses_against_gravity() -> None:
+    p = MujocoPlant(SystemParams())
+    p.reset(Q0)
+    p.apply(np.zeros(10))
+    p.set_brakes(np.ones(10, dtype=bool))
+    p.step(20)  # the 20 ms engagement delay: the arm falls freely meanwhile
+    q_fell = p.q()
+    p.step(30)  # the brake stops what was moving
+    q_engaged = p.q()
+    for _ in range(600):
+        p.step(5)  # 3 s with zero torque, the platform swinging at 0.05 rad
+    drift = np.abs(p.q() - q_engaged)
+    assert np.all(p.brakes_engaged()[1:]) and not p.brakes_engaged()[0]
+    assert drift[3:5].max() < 1e-4  # masses: < 0.1 mm
+    assert drift[5:].max() < 2e-4  # arm: < 0.2 mrad (joint 2 carries 59 N m of gravity)
+    assert np.abs(q_fell - Q0)[5:].max() < 5e-3  # what fell during the delay
+    assert np.abs(q_engaged - q_fell)[5:].max() < 5e-3  # and while the brake stopped it
+
+
+def test_a_released_brake_lets_go_and_a_brake_slips_above_its_holding_torque() -> None:
+    p = MujocoPlant(SystemParams())
+    p.reset(Q0)
+    p.set_brakes(np.ones(10, dtype=bool))
+    p.step(100)
+    p.set_brakes(np.zeros(10, dtype=bool))
+    q0 = p.q()
+    p.step(200)
+    assert abs(p.q()[6] - q0[6]) > 0.05  # joint 2 falls once released
+    weak = MujocoPlant(SystemParams())
+    weak.reset(Q0)
+    weak.brake_holding[:] = 1.0  # 1 N m / 1 N: far below the 59 N m gravity load of joint 2
+    weak.set_brakes(np.ones(10, dtype=bool))
+    q0 = weak.q()
+    weak.step(500)
+    assert abs(weak.q()[6] - q0[6]) > 0.05
+
+
+def _nodes() -> tuple[DriveNodes, CanProtocol]:
+    proto = CanProtocol()
+    return DriveNodes(
+        proto, command_timeout=0.1, controller_timeout=0.3, heartbeat_period=0.1
+    ), proto
+
+
+def _feed(nodes: DriveNodes, frames: list, now: float) -> None:  # type: ignore[type-arg]
+    for f in frames:
+        nodes.feed(f, now)
+
+
+def test_brakes_engage_unless_operational_and_release_only_on_enabled_commands() -> None:
+    nodes, proto = _nodes()
+    assert nodes.brakes()[1:].all() and not nodes.brakes()[0]  # idle at power-up: braked
+    _feed(nodes, [proto.encode_heartbeat(Node.CONTROLLER, NodeState.OPERATIONAL, 0)], 0.0)
+    _feed(nodes, proto.encode_commands(np.ones(10), 0, enable=False), 0.0)
+    nodes.output(0.0)
+    assert nodes.brakes()[1:].all()  # disabled commands do not release
+    _feed(nodes, proto.encode_commands(np.ones(10), 1, enable=True), 0.01)
+    u = nodes.output(0.01)
+    assert not nodes.brakes().any() and u[3] == 1.0  # enabled: released, applied
+    nodes.output(0.2)  # command timeout (0.1 s)
+    assert nodes.brakes()[1:].all()
+    _feed(nodes, proto.encode_commands(np.ones(10), 2, enable=True), 0.21)
+    nodes.output(0.21)
+    assert not nodes.brakes().any()
+    # the controller's heartbeat in state stopping brakes even with enabled commands
+    _feed(nodes, [proto.encode_heartbeat(Node.CONTROLLER, NodeState.STOPPING, 1)], 0.22)
+    _feed(nodes, proto.encode_commands(np.ones(10), 3, enable=True), 0.22)
+    assert not nodes.output(0.22).any() and nodes.brakes()[1:].all()
+    assert nodes.counters.controller_stopping == 1
+
+
+def test_a_payload_step_keeps_the_state_and_loads_the_arm() -> None:
+    p = MujocoPlant(SystemParams())
+    p.reset(Q0)
+    p.step(10)
+    q, g = p.q(), p.bias_forces()[6]
+    p.add_arm_payload(2.0)
+    assert np.array_equal(p.q(), q)
+    p.step(1)
+    assert abs(p.bias_forces()[6]) > abs(g) + 1.0  # joint 2 carries the payload's weight
