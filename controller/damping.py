@@ -202,6 +202,22 @@ class DampingController:
         owns time (ros2_control's convention) and so future laws may use them.
         """
         del t, period
+        out, _ = self.evaluate(q, qdot)
+        self.saturation_counts += out.saturated
+        return out
+
+    # ---- internal state (none here; `controller.robust` has some) -------------------
+    def state_vector(self) -> Vector:
+        """The controller's internal state z, shape (0,): the paper's laws are static."""
+        return np.zeros(0)
+
+    def set_state_vector(self, z: Vector) -> None:
+        """Set the internal state (nothing to set for a static law)."""
+        if np.asarray(z).size:
+            raise ControllerError("a static law has no internal state")
+
+    def evaluate(self, q: Vector, qdot: Vector) -> tuple[ControlOutput, Vector]:
+        """The command for (q, qdot) and dz/dt (empty), without counting saturations."""
         terms = self.dynamics.compute(q, qdot)
         y_ddot_ref = self.references(q, qdot, terms)
         if self.use_com_form:
@@ -211,13 +227,12 @@ class DampingController:
         if not np.all(np.isfinite(u_raw)):
             raise ControllerError("the control law produced a non-finite command")
         u = np.clip(u_raw, -self.limits, self.limits)
-        saturated = u != u_raw
-        self.saturation_counts += saturated
-        return ControlOutput(
+        out = ControlOutput(
             u=u,
             u_raw=u_raw,
             y_ddot_ref=y_ddot_ref,
             xc=terms.xc.copy(),
             xc_dot=terms.xc_dot.copy(),
-            saturated=saturated,
+            saturated=u != u_raw,
         )
+        return out, np.zeros(0)

@@ -203,22 +203,36 @@ _LAWS: dict[str, tuple[Callable[..., MassLaw], tuple[str, ...]]] = {
 #: The law names, in the paper's order of presentation.
 LAW_NAMES: tuple[str, ...] = ("pfl", "com-only", "pfl-pd", "proposed")
 
+#: The law built on ``proposed`` for real platforms (`controller.robust`), not in the paper.
+ROBUST_LAW = "robust"
+
+#: Every law a configuration may name: the paper's four, then the robust one.
+ALL_LAW_NAMES: tuple[str, ...] = (*LAW_NAMES, ROBUST_LAW)
+
 
 def gain_names(law: str) -> tuple[str, ...]:
     """The gains that law `law` takes."""
     check_law_name(law)
+    if law == ROBUST_LAW:
+        from controller.robust import ROBUST_GAIN_NAMES
+
+        return ROBUST_GAIN_NAMES
     return _LAWS[law][1]
 
 
 def check_law_name(law: str) -> None:
-    """Raise `UnknownLawError` unless `law` is one of `LAW_NAMES`."""
-    if law not in _LAWS:
-        raise UnknownLawError(f"unknown law {law!r}; choose one of {', '.join(LAW_NAMES)}")
+    """Raise `UnknownLawError` unless `law` is one of `ALL_LAW_NAMES`."""
+    if law not in ALL_LAW_NAMES:
+        raise UnknownLawError(f"unknown law {law!r}; choose one of {', '.join(ALL_LAW_NAMES)}")
 
 
-def make_law(law: str, gains: Mapping[str, GainValue], where: str = "gains") -> MassLaw:
+def make_law(law: str, gains: Mapping[str, Any], where: str = "gains") -> MassLaw:
     """Build the law named `law` from `gains` (numbers or pairs), naming a bad key on error."""
     check_law_name(law)
+    if law == ROBUST_LAW:
+        from controller.robust import RobustLaw
+
+        return RobustLaw.from_gains(gains, where)
     factory, names = _LAWS[law]
     unknown = sorted(set(gains) - set(names))
     if unknown:

@@ -164,6 +164,13 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     from hil.factory import build_controller, output_gains
     from hil.progress import Progress
 
+    if args.law == "robust":
+        from hil.analyze import cmd_tune_robust
+
+        return cmd_tune_robust(args)
+    if args.law != "proposed":
+        raise UsageError(f"--law: tune designs 'proposed' (and the paper's variations) or "
+                         f"'robust', got {args.law!r}")
     cfg = load_config(args.config)
     ctrl = build_controller(cfg, law="proposed")
     dyn, tg = ctrl.dynamics, ctrl.targets
@@ -205,6 +212,13 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         for k, v in gains.items():
             print(f"{k} = {v:.6g}")
     return 0
+
+
+def add_box_options(p: argparse.ArgumentParser) -> None:
+    """The uncertainty box's options (`hil.analyze`), without importing it at start-up."""
+    from hil.analyze import add_box_options as add
+
+    add(p)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -251,6 +265,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--zeta-phi", type=float, default=0.7, help="pfl roll/pitch damping ratio")
     p.add_argument("--evaluations", type=int, default=600, help="search budget (600)")
     p.add_argument(
+        "--law",
+        default="proposed",
+        help="proposed: the paper's laws at the nominal model (default); robust: the robust "
+        "law over the uncertainty set (see --relative, --absolute, --latency, --max-jitter)",
+    )
+    p.add_argument(
+        "--max-jitter",
+        type=float,
+        default=10.0,
+        help="robust: bound on the RMS mass motion per mrad of IMU noise [mm] (10)",
+    )
+    add_box_options(p)
+    p.add_argument(
         "--keep-output-gains",
         action="store_true",
         help="use the config's yaw/arm gains instead of the documented defaults",
@@ -258,6 +285,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config(p)
     p.set_defaults(func=_cmd_tune)
 
+    from hil.analyze import register as register_analyze
     from hil.campaign import register as register_campaign
     from hil.daemon.cli import register as register_run
     from hil.demo import register as register_demo
@@ -269,6 +297,7 @@ def build_parser() -> argparse.ArgumentParser:
     register_demo(sub)
     register_telemetry(sub)
     register_campaign(sub)
+    register_analyze(sub)
     return parser
 
 

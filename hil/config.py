@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any, Literal, get_args, get_origin
 
 from controller.errors import ControllerError
-from controller.laws import LAW_NAMES, gain_names, make_law
+from controller.laws import ALL_LAW_NAMES, gain_names, make_law
 from description.errors import DescriptionError
 from description.mjcf import PHYSICS_TIMESTEP
 from description.params import SystemParams
@@ -34,6 +34,22 @@ DEFAULT_LAW_GAINS: dict[str, dict[str, float]] = {
     "com-only": {"D_c": 250.0, "K_c": 10600.0},
     "pfl-pd": {"D_phi": 6340.0, "K_phi": 4530.0, "D_m": 6.4, "K_m": 1.4},
     "proposed": {"D": 1.9, "D_c": 130.0, "K_c": 5500.0, "D_m": 6.4, "K_m": 1.4},
+    "robust": {
+        "D": 1.9,
+        "D_c": 130.0,
+        "K_c": 5500.0,
+        "D_m": 6.4,
+        "K_m": 1.4,
+        "tau_b": 10.0,
+        "integral_ratio": 0.2,
+        "integral_limit": 0.3,
+        "integral_band": 0.3,
+        "est_attitude_noise": 1e-3,
+        "est_rate_noise": 1e-3,
+        "est_accel_noise": 0.01,
+        "est_disturbance_rate": 0.01,
+        "accel_limit": 10.0,
+    },
 }
 
 
@@ -264,9 +280,9 @@ def _non_negative(value: float, where: str) -> None:
 
 def _validate(cfg: Config) -> None:
     c = cfg.controller
-    if c.law not in LAW_NAMES:
+    if c.law not in ALL_LAW_NAMES:
         raise ConfigError(
-            f"controller.law: unknown law {c.law!r}; choose one of {', '.join(LAW_NAMES)}"
+            f"controller.law: unknown law {c.law!r}; choose one of {', '.join(ALL_LAW_NAMES)}"
         )
     _positive(c.rate_hz, "controller.rate_hz")
     _positive(c.rail_brake_m_s2, "controller.rail_brake_m_s2")
@@ -288,7 +304,7 @@ def _validate(cfg: Config) -> None:
             f"controller.rate_hz = {c.rate_hz:g}: the period must be an integer number of "
             f"{PHYSICS_TIMESTEP * 1e3:g} ms physics steps"
         ) from None
-    for law in LAW_NAMES:
+    for law in ALL_LAW_NAMES:
         if law not in cfg.law_gains:
             raise ConfigError(f"gains.{law}: missing")
         try:
@@ -391,11 +407,11 @@ def config_from_mapping(data: Mapping[str, Any]) -> Config:
     for key, cls in _SECTIONS.items():
         if key in data:
             kwargs[key] = _section(cls, data[key], key)
-    gains = dict(data.get("gains", {}))
     if not isinstance(data.get("gains", {}), Mapping):
         raise ConfigError("gains must be a table")
+    gains = dict(data.get("gains", {}))
     law_gains: dict[str, dict[str, Any]] = {k: dict(v) for k, v in DEFAULT_LAW_GAINS.items()}
-    for law in LAW_NAMES:
+    for law in ALL_LAW_NAMES:
         if law in gains:
             table = gains.pop(law)
             if not isinstance(table, Mapping):

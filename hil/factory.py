@@ -9,6 +9,7 @@ from controller.dynamics import PlatformDynamics
 from controller.errors import ControllerError
 from controller.laws import make_law
 from controller.rail_guard import RailGuard
+from controller.robust import RobustDampingController, RobustLaw
 from hil.config import Config
 from hil.errors import ConfigError
 
@@ -39,20 +40,31 @@ def build_controller(
         dyn = dynamics or PlatformDynamics(cfg.model)
         qr = np.asarray(cfg.controller.qr_des if qr_des is None else qr_des, dtype=float)
         gamma = cfg.controller.gamma_des if gamma_des is None else gamma_des
-        ctrl = DampingController(
-            dyn,
-            mass_law,
-            output_gains(cfg),
-            Targets(gamma_des=0.0, qr_des=np.zeros(7), qm_star=np.zeros(2)),
-            use_com_form=cfg.controller.use_com_form,
-            rail_guard=RailGuard(
+        guard = (
+            RailGuard(
                 travel=dyn.params.rail_travel,
                 margin=cfg.controller.rail_margin_m,
                 brake=cfg.controller.rail_brake_m_s2,
             )
             if cfg.controller.rail_guard
-            else None,
+            else None
         )
+        placeholder = Targets(gamma_des=0.0, qr_des=np.asarray(qr), qm_star=np.zeros(2))
+        ctrl: DampingController
+        if isinstance(mass_law, RobustLaw):
+            ctrl = RobustDampingController(
+                dyn, mass_law, output_gains(cfg), placeholder, rail_guard=guard,
+                sample_period=cfg.period,
+            )
+        else:
+            ctrl = DampingController(
+                dyn,
+                mass_law,
+                output_gains(cfg),
+                placeholder,
+                use_com_form=cfg.controller.use_com_form,
+                rail_guard=guard,
+            )
         ctrl.set_targets(ctrl.targets_for(qr, gamma))
     except ControllerError as exc:
         raise ConfigError(str(exc)) from None

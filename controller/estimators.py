@@ -1,0 +1,177 @@
+"""Estimators in front of the robust law: platform attitude from the IMU, and the balance offset.
+
+Neither is in the paper, which assumes exact states and an exact model. Both are written as
+continuous-time observers ``z_dot = f(z, inputs)`` integrated by the caller's period (explicit
+Euler; at 200 Hz the fastest observer pole, a few rad/s, is far inside its stability region), so
+that `controller.robust_tuning` can linearize the loop with them in it.
+
+`AttitudeObserver`
+    A steady-state Kalman filter per tilt axis on ``s = [phi, phi_dot, d]`` [rad, rad/s,
+    rad/s^2]: ``phi_ddot = a_model + d``, where ``a_model`` is the model's roll/pitch
+    acceleration under the command being applied (the masses' and arm's reactions are known to
+    the controller) and ``d`` a random-walk disturbance that absorbs the model's error (wire
+    length, masses, latency). It measures the IMU attitude and the gyro rates. With ``d`` in
+    the state, the estimate has no steady-state offset from the measurement whatever the model
+    error, so the law's equilibrium is the one of the measured attitude.
+`BalanceObserver`
+    A first-order low-pass of the model's CoM position x_c, expressed in the yaw frame: at rest
+    the true CoM hangs under the suspension point, so whatever x_c the model computes at rest
+    is the model's CoM error. Its estimate ``b`` moves the law's CoM origin and, through the
+    model's CoM sensitivity to the masses, the balancing mass position (`controller.robust`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from controller.errors import GainError
+
+Vector = NDArray[np.float64]
+Matrix = NDArray[np.float64]
+
+
+def kalman_gain(
+    attitude_noise: float,
+    rate_noise: float,
+    sample_period: float,
+    accel_noise: float,
+    disturbance_rate: float,
+) -> Matrix:
+    """Steady-state Kalman-Bucy gain L (3, 2) of one tilt axis.
+
+    Parameters
+    ----------
+    attitude_noise
+        1-sigma white noise of one attitude sample [rad].
+    rate_noise
+        1-sigma white noise of one gyro sample [rad/s].
+    sample_period
+        Time between samples [s]; a sample noise sigma becomes the spectral density
+        ``sigma^2 * sample_period``.
+    accel_noise
+        Spectral density (sqrt) of the unmodelled acceleration [rad/s^2/sqrt(Hz)].
+    disturbance_rate
+        Spectral density (sqrt) of the disturbance's random walk [rad/s^3/sqrt(Hz)].
+
+    Returns
+    -------
+    L : (3, 2)
+        ``s_dot = A s + b a_model + L (y - C s)`` with ``y = [phi, phi_dot]``.
+    """
+    from scipy.linalg import solve_continuous_are
+
+    for name, v in (
+        ("attitude_noise", attitude_noise),
+        ("rate_noise", rate_noise),
+        ("sample_period", sample_period),
+        ("accel_noise", accel_noise),
+        ("disturbance_rate", disturbance_rate),
+    ):
+        if not np.isfinite(v) or v <= 0:
+            raise GainError(f"estimator {name} must be positive and finite, got {v!r}")
+    A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]])
+    C = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    Q = np.diag([0.0, accel_noise**2, disturbance_rate**2])
+    R = np.diag([attitude_noise**2, rate_noise**2]) * sample_period
+    P = solve_continuous_are(A.T, C.T, Q, R)
+    return np.asarray(P @ C.T @ np.linalg.inv(R))
+
+
+@dataclass
+class AttitudeObserver:
+    """Roll/pitch estimate from IMU attitude and gyro with the model's acceleration.
+
+    Attributes
+    ----------
+    L : (3, 2)
+        Observer gain (`kalman_gain`), the same on both axes.
+    s : (3, 2)
+        State per axis (columns roll, pitch): phi [rad], phi_dot [rad/s], d [rad/s^2].
+    started
+        False until the first measurement initialises the state.
+    """
+
+    L: Matrix
+    s: Matrix
+    started: bool = False
+
+    @classmethod
+    def with_gain(cls, L: Matrix) -> AttitudeObserver:
+        return cls(L=np.asarray(L, dtype=float), s=np.zeros((3, 2)))
+
+    def reset(self) -> None:
+        """Forget the state; the next `start` takes the measurement as it is."""
+        self.s[:] = 0.0
+        self.started = False
+
+    def start(self, phi: Vector, phi_dot: Vector) -> None:
+        """Initialise from a measurement (2,) each, with no disturbance."""
+        self.s[0] = phi
+        self.s[1] = phi_dot
+        self.s[2] = 0.0
+        self.started = True
+
+    def derivative(self, phi_m: Vector, phi_dot_m: Vector, a_model: Vector) -> Matrix:
+        """ds/dt (3, 2) for measurements `phi_m`, `phi_dot_m` (2,) and model acceleration (2,)."""
+        s = self.s
+        innov = np.vstack([phi_m - s[0], phi_dot_m - s[1]])  # (2, 2): [phi, rate] x axis
+        ds = self.L @ innov
+        ds[0] += s[1]
+        ds[1] += a_model + s[2]
+        return np.asarray(ds)
+
+    def step(self, dt: float, phi_m: Vector, phi_dot_m: Vector, a_model: Vector) -> None:
+        """Advance the state by `dt` [s] (explicit Euler)."""
+        self.s += dt * self.derivative(phi_m, phi_dot_m, a_model)
+
+
+@dataclass
+class BalanceObserver:
+    """Low-pass estimate ``b`` (2,) [m] of the model's CoM error, in the yaw frame.
+
+    ``b_dot = (R(gamma)^T x_c - b) / tau``: at rest the true CoM is under the pivot, so the
+    model's x_c at rest is its error. Rotating into the yaw frame keeps ``b`` attached to the
+    platform, where the error lives (a heavier arm, a misplaced rail), when the yaw target moves.
+
+    Attributes
+    ----------
+    tau
+        Time constant [s].
+    b : (2,)
+        The estimate [m].
+    limit
+        |b| per axis is kept within this [m]; each step that needed it is counted in
+        `clamped` (an error this large is a wrong model, not a balance offset).
+    """
+
+    tau: float
+    b: Vector
+    limit: float
+    clamped: int = 0
+
+    @classmethod
+    def create(cls, tau: float, limit: float) -> BalanceObserver:
+        if not np.isfinite(tau) or tau <= 0:
+            raise GainError(f"balance estimator tau must be positive, got {tau!r}")
+        return cls(tau=float(tau), b=np.zeros(2), limit=float(limit))
+
+    def derivative(self, xc_yaw: Vector) -> Vector:
+        """db/dt (2,) [m/s] for the model's CoM `xc_yaw` (2,) [m] in the yaw frame."""
+        return np.asarray((xc_yaw - self.b) / self.tau)
+
+    def step(self, dt: float, xc_yaw: Vector) -> None:
+        """Advance by `dt` [s]; clamp to `limit` and count."""
+        self.b += dt * self.derivative(xc_yaw)
+        over = np.abs(self.b) > self.limit
+        if np.any(over):
+            self.clamped += 1
+            np.clip(self.b, -self.limit, self.limit, out=self.b)
+
+
+def yaw_rotation(gamma: float) -> Matrix:
+    """R(gamma) (2, 2): yaw frame to world x-y."""
+    c, s = np.cos(gamma), np.sin(gamma)
+    return np.array([[c, -s], [s, c]])

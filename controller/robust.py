@@ -1,0 +1,390 @@
+"""The robust law: the paper's proposed law made to fly on a platform that is not its model.
+
+Not one of the paper's four laws (those stay exactly as published in `controller.laws`); it is
+built on Theorem 2's law, ``eq:qm_ref_final``, and adds what a real platform needs
+(docs/control.md, "Flying a real platform"):
+
+1. **Attitude estimate** (`controller.estimators.AttitudeObserver`): the law reads roll, pitch
+   and their rates from a Kalman filter on the IMU attitude and gyro, driven by the model's
+   acceleration, instead of the raw samples, so that IMU noise does not become mass motion.
+2. **Balance offset** (`controller.estimators.BalanceObserver`): the model's CoM error ``b``
+   (yaw frame) is estimated from the model's x_c at rest. The law uses
+   ``x_c - R(gamma) b`` in place of x_c and the balancing point
+   ``q_m* + G b``, with ``G = (dx_c/dq_m)^-1 R(gamma_des)`` at the level target. At an
+   equilibrium of the loop ``b`` equals the model's x_c, so ``x_c - R b = 0``, the masses sit at
+   ``q_m* + G b`` and the model's x_c there at phi = 0 equals ``R b`` too: the platform is
+   level per the IMU, and since the true CoM is under the pivot at rest, the masses are at the
+   **true** balancing point.
+3. **Integral action** on yaw and arm, added as torques ``-Lambda_jj K_i,j int(e_j) dt``
+   (Lambda_jj: the model's effective inertia of joint j at the target), with
+   ``K_i,j = integral_ratio D_j K_j`` (Routh: the PID of each output is stable for ratios < 1).
+   It removes the sag that a wrong arm mass leaves under the PFL. The integral torque is kept
+   within ``integral_limit`` of each actuator's limit; steps that needed it are counted.
+4. **Swing mode** for large swings, where the linear law would ask for more stroke than the
+   rails have: the masses go to the ends of the available stroke (from the current balancing
+   point to the rail guard's soft limits) on the side that shifts the pendulum's equilibrium
+   against the CoM velocity (``delta = S e_m = -delta_max tanh(x_c_dot / v0)``): the
+   time-optimal damping of a pendulum whose equilibrium can be moved by +-delta_max. It runs while
+   the swing amplitude ``sqrt(x_c^2 + (x_c_dot / omega_p)^2)`` exceeds ``swing_enter`` and
+   hands back to the linear law below ``swing_exit`` (hysteresis).
+
+The observers' and integrators' state is explicit (`state_vector`) and its time derivative is
+returned beside the command by `RobustDampingController.evaluate`, so the loop with them can be
+linearized (`controller.robust_tuning`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+from numpy.typing import NDArray
+
+from controller.com_coordinates import com_coordinates
+from controller.damping import ControlOutput, DampingController, OutputGains, Targets
+from controller.dynamics import PlatformDynamics
+from controller.equilibrium import equilibrium_state
+from controller.errors import ControllerError, GainError
+from controller.estimators import (
+    AttitudeObserver,
+    BalanceObserver,
+    kalman_gain,
+    yaw_rotation,
+)
+from controller.laws import LawInputs, diag_gain
+from controller.pfl import B, pfl_input
+from controller.rail_guard import RailGuard
+from description.names import ACTUATED, NU, PHI, QM, QR, YAW
+
+Vector = NDArray[np.float64]
+Matrix = NDArray[np.float64]
+
+#: The robust law's gains: the proposed law's five (number or pair), then scalars.
+PROPOSED_PART = ("D", "D_c", "K_c", "D_m", "K_m")
+SCALAR_GAINS: dict[str, tuple[str, float, float]] = {
+    # name: (unit, lower bound (exclusive), upper bound (inclusive))
+    "tau_b": ("s", 0.0, 1e4),
+    "integral_ratio": ("1", 0.0, 0.99),
+    "integral_limit": ("1", 0.0, 1.0),
+    "integral_band": ("rad", 0.0, 10.0),
+    "est_attitude_noise": ("rad", 0.0, 1.0),
+    "est_rate_noise": ("rad/s", 0.0, 10.0),
+    "est_accel_noise": ("rad/s^2/sqrt(Hz)", 0.0, 1e3),
+    "est_disturbance_rate": ("rad/s^3/sqrt(Hz)", 0.0, 1e3),
+    "accel_limit": ("m/s^2", 0.0, 1e3),
+}
+ROBUST_GAIN_NAMES: tuple[str, ...] = (*PROPOSED_PART, *SCALAR_GAINS)
+
+#: Sample period the estimator's noise figures refer to when the loop gives none [s].
+_NOMINAL_SAMPLE = 0.005
+#: A gap longer than this between updates restarts the attitude observer [s].
+_RESTART_GAP = 0.25
+
+
+@dataclass(frozen=True)
+class RobustLaw:
+    """The robust law's mass reference and its gains (`controller.robust`).
+
+    Attributes
+    ----------
+    D, D_c, K_c, D_m, K_m : (2, 2)
+        Theorem 2's gains, in the same places of the same law.
+    scalars
+        The remaining gains by name (`SCALAR_GAINS` gives units and ranges).
+    """
+
+    D: Matrix
+    D_c: Matrix
+    K_c: Matrix
+    D_m: Matrix
+    K_m: Matrix
+    scalars: Mapping[str, float]
+    name: ClassVar[str] = "robust"
+    needs_com: ClassVar[bool] = True
+
+    def __getattr__(self, key: str) -> float:
+        try:
+            return float(self.__dict__["scalars"][key])
+        except KeyError:
+            raise AttributeError(key) from None
+
+    @classmethod
+    def from_gains(cls, gains: Mapping[str, Any], where: str = "gains.robust") -> RobustLaw:
+        """Validate `gains` (every name of `ROBUST_GAIN_NAMES`), naming a bad key on error."""
+        unknown = sorted(set(gains) - set(ROBUST_GAIN_NAMES))
+        if unknown:
+            raise GainError(
+                f"{where}.{unknown[0]}: not a gain of law 'robust' "
+                f"(takes {', '.join(ROBUST_GAIN_NAMES)})"
+            )
+        missing = [n for n in ROBUST_GAIN_NAMES if n not in gains]
+        if missing:
+            raise GainError(f"{where}.{missing[0]}: missing, law 'robust' needs it")
+        mats = {n: diag_gain(gains[n], f"{where}.{n}") for n in PROPOSED_PART}
+        scalars: dict[str, float] = {}
+        for n, (unit, lo, hi) in SCALAR_GAINS.items():
+            v = gains[n]
+            if isinstance(v, bool) or not isinstance(v, int | float):
+                raise GainError(f"{where}.{n} must be a number [{unit}], got {str(v)[:80]!r}")
+            fv = float(v)
+            if not (math.isfinite(fv) and lo < fv <= hi):
+                raise GainError(f"{where}.{n} must be in ({lo:g}, {hi:g}] {unit}, got {fv:g}")
+            scalars[n] = fv
+        return cls(scalars=scalars, **mats)
+
+    def mass_target(self, P: Matrix, xc: Vector, xc_dot: Vector, lo: Vector, hi: Vector) -> Vector:
+        """The masses' offset from the balancing point the law asks for (2,) [m].
+
+        ``e_d = clip(K_m^-1 P (D_c xc_dot + K_c xc), lo, hi)``: the quasi-static mass offset of
+        Theorem 2's law with the coupling ``M_cm^T`` replaced by `P` (2, 2) [1/m... see module],
+        kept within the stroke [lo, hi] (2,) each [m] that the rails leave.
+        """
+        demand = np.linalg.solve(self.K_m, P @ (self.D_c @ xc_dot + self.K_c @ xc))
+        return np.asarray(np.clip(demand, lo, hi))
+
+    def reference(self, e_target: Vector, e: Vector, e_dot: Vector) -> Vector:
+        """``qm_ddot_ref = D (K_m (e_d - e) - D_m e_dot)`` (2,) [m/s^2], within accel_limit.
+
+        Unclipped, this is ``D (P (D_c xc_dot + K_c xc) - D_m qm_dot - K_m (q_m - q_m*))``:
+        ``eq:qm_ref_final`` with ``M_cm^T`` replaced by P.
+        """
+        a = self.D @ (self.K_m @ (e_target - e) - self.D_m @ e_dot)
+        lim = self.accel_limit
+        return np.asarray(np.clip(a, -lim, lim))
+
+    def qm_ddot_ref(self, x: LawInputs) -> Vector:
+        """The law without the stroke: exactly ``eq:qm_ref_final`` on the inputs of `x`."""
+        assert x.com is not None, "this law needs the CoM coordinates"
+        coupling = x.com.M_cm.T @ (self.D_c @ x.terms.xc_dot + self.K_c @ x.terms.xc)
+        pd = self.D_m @ x.qdot[QM] + self.K_m @ (x.q[QM] - x.qm_star)
+        return np.asarray(self.D @ (coupling - pd))
+
+    def gains(self) -> dict[str, list[float]]:
+        out = {n: [float(v) for v in np.diag(getattr(self, n))] for n in PROPOSED_PART}
+        out.update({k: [v] for k, v in self.scalars.items()})
+        return out
+
+
+@dataclass
+class RobustDiagnostics:
+    """What the robust law knows beyond the command (for telemetry and tests).
+
+    Attributes
+    ----------
+    balance_offset : (2,)
+        The CoM error estimate b [m] (yaw frame).
+    qm_star : (2,)
+        The balancing point the law drives the masses to [m].
+    phi_estimate : (2,)
+        Estimated roll, pitch [rad].
+    disturbance : (2,)
+        The attitude observer's acceleration disturbance [rad/s^2].
+    stroke_limited, integral_clamped, restarts
+        Counters: steps where the mass target was cut to the stroke, steps where the integral
+        torque was limited, attitude observer restarts after a gap in the samples.
+    """
+
+    balance_offset: Vector
+    qm_star: Vector
+    phi_estimate: Vector
+    disturbance: Vector
+    stroke_limited: int
+    integral_clamped: int
+    restarts: int
+
+
+class RobustDampingController(DampingController):
+    """The proposed law with estimators, integral action and the stroke (module docstring).
+
+    Same interface as `DampingController`; `update` additionally advances the internal state by
+    `period`. Parameters as `DampingController`, with `law` a `RobustLaw` and `sample_period`
+    the IMU's sample period the estimator's noise figures refer to [s].
+    """
+
+    def __init__(
+        self,
+        dynamics: PlatformDynamics,
+        law: RobustLaw,
+        output_gains: OutputGains,
+        targets: Targets,
+        limits: Vector | None = None,
+        rail_guard: RailGuard | None = None,
+        sample_period: float = _NOMINAL_SAMPLE,
+    ) -> None:
+        super().__init__(dynamics, law, output_gains, targets, limits, False, rail_guard)
+        self.robust = law
+        L = kalman_gain(
+            law.est_attitude_noise,
+            law.est_rate_noise,
+            sample_period,
+            law.est_accel_noise,
+            law.est_disturbance_rate,
+        )
+        self.attitude = AttitudeObserver.with_gain(L)
+        self.balance = BalanceObserver.create(law.tau_b, limit=dynamics.params.rail_travel)
+        g = output_gains
+        self._D_out = np.concatenate([[g.D_gamma], g.D_r])
+        self._K_out = np.concatenate([[g.K_gamma], g.K_r])
+        self._K_i = law.integral_ratio * self._D_out * self._K_out
+        self.integral = np.zeros(8)  # int(e) dt of [gamma, q_r] [rad s]
+        self._out_idx = np.array([0, *range(3, NU)])  # u entries of yaw and arm
+        self.stroke_limited = 0
+        self.integral_clamped = 0
+        self.restarts = 0
+        self._t_last: float | None = None
+        self._last_over = False
+        self._last_cut = False
+        self._last_xc_yaw = np.zeros(2)
+        self._prepare_targets()
+
+    # ---- targets -----------------------------------------------------------------------
+    def set_targets(self, targets: Targets) -> None:
+        super().set_targets(targets)
+        if hasattr(self, "balance"):
+            self._prepare_targets()
+
+    def _prepare_targets(self) -> None:
+        """The CoM's lever from the masses, and the joints' effective inertia, at the target."""
+        tg = self.targets
+        q_eq = equilibrium_state(tg.qm_star, tg.qr_des, tg.gamma_des)
+        S = self.dynamics.com_jacobian(q_eq)[:2, QM]  # d x_c / d q_m at phi = 0 (world)
+        try:
+            self._P = -np.linalg.inv(S)
+        except np.linalg.LinAlgError:
+            raise ControllerError("the masses cannot move the CoM at this target") from None
+        self._G = -self._P @ yaw_rotation(tg.gamma_des)
+        M = self.dynamics.mass_matrix(q_eq)
+        lam = np.linalg.inv(np.linalg.inv(M)[ACTUATED, ACTUATED])
+        self._lam_out = np.diag(lam)[self._out_idx]
+        self._int_torque_limit = self.robust.integral_limit * self.limits[self._out_idx]
+        soft = self.dynamics.params.rail_travel - (
+            self.rail_guard.margin if self.rail_guard is not None else 0.0
+        )
+        self._soft = soft
+
+    def balancing_point(self) -> Vector:
+        """The balancing mass position the law drives to now, ``q_m* + G b`` (2,) [m]."""
+        return np.asarray(self.targets.qm_star + self._G @ self.balance.b)
+
+    # ---- state for linearization ---------------------------------------------------------
+    def state_vector(self) -> Vector:
+        """z = [attitude state (6, axis-major), b (2), integral (8)], shape (16,)."""
+        return np.concatenate([self.attitude.s.T.ravel(), self.balance.b, self.integral])
+
+    def set_state_vector(self, z: Vector) -> None:
+        """Set the internal state from `z` (16,) (see `state_vector`)."""
+        self.attitude.s[:] = np.asarray(z[:6]).reshape(2, 3).T
+        self.attitude.started = True
+        self.balance.b[:] = z[6:8]
+        self.integral[:] = z[8:16]
+
+    def reset(self) -> None:
+        """Restart the attitude observer at the next sample (b and integrals are kept)."""
+        self.attitude.reset()
+        self._t_last = None
+
+    # ---- the law -----------------------------------------------------------------------
+    def evaluate(self, q: Vector, qdot: Vector) -> tuple[ControlOutput, Vector]:
+        """The command for measurement (q, qdot) (12,) each, and dz/dt (16,).
+
+        q[PHI] and qdot[PHI] are the IMU's attitude and rates; the rest are the drives'
+        encoders. Does not change the internal state.
+        """
+        obs = self.attitude
+        if not obs.started:
+            obs.start(q[PHI], qdot[PHI])
+        qe = np.array(q, dtype=float)
+        ve = np.array(qdot, dtype=float)
+        qe[PHI] = obs.s[0]
+        ve[PHI] = obs.s[1]
+        terms = self.dynamics.compute(qe, ve)
+        R = yaw_rotation(float(qe[YAW]))
+        xc_corr = terms.xc - R @ self.balance.b
+        qm_star = self.balancing_point()
+        law = self.robust
+        lo = -self._soft - qm_star
+        hi = self._soft - qm_star
+        e = qe[QM] - qm_star
+        M_cm = com_coordinates(terms, ve).M_cm
+        demand = np.linalg.solve(law.K_m, M_cm.T @ (law.D_c @ terms.xc_dot + law.K_c @ xc_corr))
+        e_target = np.clip(demand, lo, hi)
+        self._last_cut = bool(np.any(e_target != demand))
+        qm_ref = law.reference(e_target, e, ve[QM])
+        tg, g = self.targets, self.gains
+        ref = np.empty(NU)
+        ref[0] = -g.D_gamma * ve[YAW] - g.K_gamma * (qe[YAW] - tg.gamma_des)
+        if self.rail_guard is not None:
+            qm_ref, guarded = self.rail_guard.limit(qe[QM], ve[QM], qm_ref)
+            self.rail_guard_counts += guarded
+        ref[1:3] = qm_ref
+        ref[3:] = -g.D_r * ve[QR] - g.K_r * (qe[QR] - tg.qr_des)
+        try:
+            u_raw = pfl_input(terms, ref)
+        except np.linalg.LinAlgError:
+            raise ControllerError("the PFL's inertia matrix is singular") from None
+        u_int = -self._lam_out * self._K_i * self.integral
+        over = np.abs(u_int) > self._int_torque_limit
+        u_int = np.clip(u_int, -self._int_torque_limit, self._int_torque_limit)
+        u_raw[self._out_idx] += u_int
+        if not np.all(np.isfinite(u_raw)):
+            raise ControllerError("the control law produced a non-finite command")
+        u = np.clip(u_raw, -self.limits, self.limits)
+        saturated = u != u_raw
+        # the internal state's derivative, with the command actually applied
+        acc = np.asarray(np.linalg.solve(terms.M, B @ u - terms.nle), dtype=np.float64)
+        dz = np.empty(16)
+        dz[:6] = obs.derivative(q[PHI], qdot[PHI], acc[PHI]).T.ravel()
+        self._last_xc_yaw = R.T @ self._balance_input(terms.xc)
+        dz[6:8] = self.balance.derivative(self._last_xc_yaw)
+        err = np.concatenate([[qe[YAW] - tg.gamma_des], qe[QR] - tg.qr_des])
+        # conditional integration: only near the target (the transient of a new target is the
+        # PD's job) and not further into a torque limit already reached (anti-windup)
+        hold = (np.abs(err) > law.integral_band) | (
+            over & (np.sign(err) == np.sign(self.integral))
+        )
+        dz[8:16] = np.where(hold, 0.0, err)
+        self._last_over = bool(np.any(over))
+        out = ControlOutput(
+            u=u,
+            u_raw=u_raw,
+            y_ddot_ref=ref,
+            xc=terms.xc.copy(),
+            xc_dot=terms.xc_dot.copy(),
+            saturated=saturated,
+        )
+        return out, dz
+
+    def _balance_input(self, xc: Vector) -> Vector:
+        """The model's CoM (2,) [m], world frame: what b averages."""
+        return xc
+
+    def update(self, t: float, period: float, q: Vector, qdot: Vector) -> ControlOutput:
+        """The command for measurement (q, qdot) at `t` [s]; advances the state by `period`."""
+        if self._t_last is not None and not 0.0 <= t - self._t_last <= _RESTART_GAP:
+            self.attitude.reset()
+            self.restarts += 1
+        self._t_last = t
+        out, dz = self.evaluate(q, qdot)
+        if period > 0:
+            self.attitude.s += period * dz[:6].reshape(2, 3).T
+            self.balance.step(period, self._last_xc_yaw)
+            self.integral += period * dz[8:16]
+        self.saturation_counts += out.saturated
+        self.stroke_limited += self._last_cut
+        self.integral_clamped += self._last_over
+        return out
+
+    def diagnostics(self) -> RobustDiagnostics:
+        """The estimates and counters now."""
+        return RobustDiagnostics(
+            balance_offset=self.balance.b.copy(),
+            qm_star=self.balancing_point(),
+            phi_estimate=self.attitude.s[0].copy(),
+            disturbance=self.attitude.s[2].copy(),
+            stroke_limited=self.stroke_limited,
+            integral_clamped=self.integral_clamped,
+            restarts=self.restarts,
+        )
