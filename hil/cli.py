@@ -314,7 +314,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         parser = build_parser()
         args = parser.parse_args(argv)
-        if getattr(args, "out", None):
+        if getattr(args, "out", None) and not getattr(args, "out_is_file", False):
             _make_out_dir(str(args.out))
         status: int = args.func(args)
         return status

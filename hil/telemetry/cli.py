@@ -61,7 +61,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         default=10.0,
         help="give up when nothing arrives within this many seconds (10)",
     )
-    p.set_defaults(func=_cmd_record)
+    p.set_defaults(func=_cmd_record, out_is_file=True)  # --out is the .mcap, not a folder
 
     p = sub.add_parser("plot", help="paper-style figure of a recording (MCAP or CSV)")
     p.add_argument("file", metavar="FILE", help="MCAP recording or log.csv")
