@@ -28,8 +28,17 @@ DBC_PATH = Path(__file__).with_name("pendulum_hil.dbc")
 #: Heartbeat id of a node = HEARTBEAT_BASE + node id (CANopen's convention).
 HEARTBEAT_BASE = 0x700
 
-#: Name of the emergency-stop frame.
+#: Name of CONTROLLER's emergency-stop frame (id 0, the only one whose clear is honoured).
 ESTOP_FRAME = "ESTOP"
+
+#: Each node's emergency-stop frame, on its own id (0x000 + node id; CONTROLLER's is 0).
+ESTOP_FRAMES: Mapping[str, str] = {
+    "ESTOP": "CONTROLLER",
+    "ESTOP_MASS_X": "MASS_DRIVE_X",
+    "ESTOP_MASS_Y": "MASS_DRIVE_Y",
+    "ESTOP_YAW": "YAW_ESC",
+    "ESTOP_ARM": "ARM",
+}
 
 #: Command frames: (signal, actuator) pairs, actuators named as in description.names.ACTUATORS.
 COMMAND_BINDING: Mapping[str, tuple[tuple[str, str], ...]] = {
@@ -224,7 +233,7 @@ class ProtocolSpec:
     def _frame_spec(self, msg: Any) -> FrameSpec:
         senders = tuple(msg.senders)
         kind: FrameKind
-        if msg.name == ESTOP_FRAME:
+        if msg.name in ESTOP_FRAMES:
             kind = "estop"
         elif msg.name in COMMAND_BINDING:
             kind = "command"
@@ -253,7 +262,7 @@ class ProtocolSpec:
         )
 
     def _check_binding(self) -> None:
-        wanted_frames = set(COMMAND_BINDING) | set(FEEDBACK_BINDING) | {ESTOP_FRAME}
+        wanted_frames = set(COMMAND_BINDING) | set(FEEDBACK_BINDING) | set(ESTOP_FRAMES)
         missing = wanted_frames - set(self.by_name)
         if missing:
             raise ProtocolDefinitionError(f"DBC lacks the frames {sorted(missing)}")
@@ -271,17 +280,26 @@ class ProtocolSpec:
             if hb is None or hb.kind != "heartbeat":
                 raise ProtocolDefinitionError(f"DBC has no heartbeat frame for {node.name}")
             _check_signals(hb, {"state", "counter", "error_code"})
-        _check_signals(self.frame(ESTOP_FRAME), {"source_node", "action", "reason", "counter"})
+        for name, sender in ESTOP_FRAMES.items():
+            spec = self.frame(name)
+            _check_signals(spec, {"source_node", "action", "reason", "counter"})
+            if spec.senders != (sender,):
+                raise ProtocolDefinitionError(f"{name} must be sent by {sender} alone")
         if self.frame(ESTOP_FRAME).frame_id != min(self.by_id):
             raise ProtocolDefinitionError("ESTOP must have the lowest id (highest priority)")
+        estop_ids = {self.frame(name).frame_id for name in ESTOP_FRAMES}
+        if max(estop_ids) > min(i for i in self.by_id if i not in estop_ids):
+            raise ProtocolDefinitionError("every ESTOP frame must win arbitration over the rest")
 
     def _check_value_tables(self) -> None:
-        estop = self.frame(ESTOP_FRAME)
-        tables: list[tuple[FrameSpec, str, dict[int, str]]] = [
-            (estop, "source_node", {int(n): n.name for n in Node}),
-            (estop, "action", _lower_names(EstopAction)),
-            (estop, "reason", _lower_names(EstopReason)),
-        ]
+        tables: list[tuple[FrameSpec, str, dict[int, str]]] = []
+        for name in ESTOP_FRAMES:
+            estop = self.frame(name)
+            tables += [
+                (estop, "source_node", {int(n): n.name for n in Node}),
+                (estop, "action", _lower_names(EstopAction)),
+                (estop, "reason", _lower_names(EstopReason)),
+            ]
         all_errors = sum(int(bit) for bit in NodeError)
         for spec in self.by_id.values():
             if spec.kind == "heartbeat":

@@ -22,7 +22,7 @@ from drivers.can.dbc import (
     COMMAND_BINDING,
     DBC_PATH,
     EFFORT_SIGNAL,
-    ESTOP_FRAME,
+    ESTOP_FRAMES,
     FrameSpec,
     feedback_slot,
     load_spec,
@@ -293,12 +293,13 @@ class CanProtocol:
     def encode_estop(
         self, source_node: Node, action: EstopAction, reason: EstopReason, counter: int
     ) -> can.Message:
-        """Encode an ESTOP frame (id 0x000).
+        """Encode the ESTOP frame of `source_node`, on its own id (0x000 + node id; 0 for
+        CONTROLLER).
 
         Parameters
         ----------
         source_node
-            The sender.
+            The sender; it picks the frame (each node has its own ESTOP id).
         action
             STOP latches every node in state estop; CLEAR (honoured only from CONTROLLER)
             releases it.
@@ -313,7 +314,9 @@ class CanProtocol:
             "reason": int(_enum(EstopReason, reason, "reason")),
             "counter": _counter(counter, "counter"),
         }
-        return self._encode(self.spec.frame(ESTOP_FRAME), values)
+        node = _enum(Node, source_node, "source_node")
+        name = next(n for n, sender in ESTOP_FRAMES.items() if sender == node.name)
+        return self._encode(self.spec.frame(name), values)
 
     # ----- decoder ---------------------------------------------------------------------------
 
@@ -329,7 +332,8 @@ class CanProtocol:
         FrameLengthError
             DLC or payload length not the DBC's (``stats.malformed``).
         SignalRangeError
-            A value outside its DBC range or VAL_ table (``stats.out_of_range``).
+            A value outside its DBC range or VAL_ table, or an ESTOP whose ``source_node`` is
+            not the node its id belongs to (``stats.out_of_range``).
         """
         try:
             frame = self._decode(msg)
@@ -409,8 +413,13 @@ class CanProtocol:
                 counter=int(v["counter"]),
                 error=NodeError(int(v["error_code"])),
             )
+        source = Node(int(v["source_node"]))
+        if source.name != ESTOP_FRAMES[spec.name]:
+            raise SignalRangeError(
+                spec.label, f"source_node = {source.name} on the ESTOP id of {spec.senders[0]}"
+            )
         return EstopFrame(
-            source_node=Node(int(v["source_node"])),
+            source_node=source,
             action=EstopAction(int(v["action"])),
             reason=EstopReason(int(v["reason"])),
             counter=int(v["counter"]),

@@ -53,8 +53,10 @@ EFFORT_INDEX: dict[Node, tuple[int, ...]] = {
     Node.MASS_DRIVE_Y: (2,),
     Node.ARM: tuple(range(3, 10)),
 }
-#: Commands this recent count when the applied effort is compared with them [s].
+#: Commands this recent count when the applied effort is compared with them [s]; when none
+#: is (a lockstep plant that held its step, a stalled loop), the last few commands count.
 EFFORT_WINDOW_S = 0.25
+EFFORT_LAST_COMMANDS = 8
 #: Slack of that comparison: absolute [N, N m] and relative to the largest recent command.
 EFFORT_TOLERANCE = 1.0
 EFFORT_TOLERANCE_REL = 0.05
@@ -404,6 +406,8 @@ class SensorHub:
 
     def _can_loop(self) -> None:
         s = self.can_settings
+        # ESTOP id 0 is ours, but it is read anyway: a clear on it from someone else (or our
+        # own echo on udp_multicast) is counted by DaemonEstop and releases nothing.
         own = self.protocol.transmit_ids(Node.CONTROLLER) - {0}
         last_log = -1e18
         while not self._stop.is_set():
@@ -475,13 +479,17 @@ class SensorHub:
         """Whether `node`'s applied effort in `sample` fits none of our recent commands.
 
         Each effort must lie between 0 (a drive that stopped or brakes) and a command sent in
-        the last `EFFORT_WINDOW_S`, within `EFFORT_TOLERANCE` + `EFFORT_TOLERANCE_REL` times
-        the largest of them; anything else was commanded by someone else.
+        the last `EFFORT_WINDOW_S` (or, when none was, one of the last `EFFORT_LAST_COMMANDS`),
+        within `EFFORT_TOLERANCE` + `EFFORT_TOLERANCE_REL` times the largest of them; anything
+        else was commanded by someone else.
         """
         index = EFFORT_INDEX.get(node)
         if index is None:
             return False
-        recent = [u for t, u in list(self._commands) if now - t <= EFFORT_WINDOW_S]
+        sent = list(self._commands)
+        recent = [u for t, u in sent if now - t <= EFFORT_WINDOW_S] or [
+            u for _, u in sent[-EFFORT_LAST_COMMANDS:]
+        ]
         cmds = np.array([u[list(index)] for u in recent]).reshape(-1, len(index))
         lo = np.minimum(0.0, cmds.min(axis=0, initial=0.0))
         hi = np.maximum(0.0, cmds.max(axis=0, initial=0.0))
@@ -490,6 +498,15 @@ class SensorHub:
         bad = bool(np.any((effort < lo - tol) | (effort > hi + tol)))
         if bad:
             self.counters["foreign_commands"] += 1
+            if now - self._foreign.get(node, -math.inf) > 1.0:  # once per episode
+                log.warning(
+                    "%s applies %s, not within [%s, %s] of our %d recent commands",
+                    node.name.lower(),
+                    np.array2string(effort, precision=2),
+                    np.array2string(lo, precision=2),
+                    np.array2string(hi, precision=2),
+                    len(recent),
+                )
         return bad
 
     def _imu_loop(self) -> None:

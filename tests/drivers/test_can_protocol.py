@@ -38,6 +38,10 @@ from drivers.can.stats import LinkStats
 # The layout the brief fixes: id -> (name, DLC, sender).
 EXPECTED_FRAMES = {
     0x000: ("ESTOP", 4),
+    0x011: ("ESTOP_MASS_X", 4),
+    0x012: ("ESTOP_MASS_Y", 4),
+    0x013: ("ESTOP_YAW", 4),
+    0x014: ("ESTOP_ARM", 4),
     0x101: ("MASS_X_CMD", 4),
     0x102: ("MASS_Y_CMD", 4),
     0x103: ("YAW_CMD", 4),
@@ -97,6 +101,10 @@ def test_node_ids_heartbeat_ids_and_estop_priority(proto: CanProtocol) -> None:
         assert proto.heartbeat_id(node) == 0x700 + int(node)
         assert proto.frame_name(proto.heartbeat_id(node)).endswith("_HB")
     assert proto.frame_id("ESTOP") == 0 == min(EXPECTED_FRAMES)
+    # one ESTOP id per node, 0x000 + node id (CONTROLLER's is 0), all before every other frame
+    for node in Node:
+        frame = proto.encode_estop(node, EstopAction.STOP, EstopReason.UNSPECIFIED, 0)
+        assert frame.arbitration_id == (0 if node == Node.CONTROLLER else int(node)) < 0x101
 
 
 def test_physics_fits_the_ranges(proto: CanProtocol) -> None:
@@ -113,10 +121,13 @@ def test_physics_fits_the_ranges(proto: CanProtocol) -> None:
 
 
 def test_transmit_ids_are_each_nodes_exclusive_frames(proto: CanProtocol) -> None:
-    assert proto.transmit_ids(Node.CONTROLLER) == {0x101, 0x102, 0x103, 0x104, 0x105, 0x106, 0x701}
-    assert proto.transmit_ids(Node.MASS_DRIVE_X) == {0x181, 0x711}
-    assert proto.transmit_ids(Node.ARM) == {*range(0x191, 0x198), 0x714}
-    assert 0x000 not in proto.transmit_ids(Node.CONTROLLER)  # ESTOP is everybody's
+    assert proto.transmit_ids(Node.CONTROLLER) == {
+        0x000,
+        *range(0x101, 0x107),
+        0x701,
+    }  # ESTOP id 0 is CONTROLLER's own
+    assert proto.transmit_ids(Node.MASS_DRIVE_X) == {0x011, 0x181, 0x711}
+    assert proto.transmit_ids(Node.ARM) == {0x014, *range(0x191, 0x198), 0x714}
 
 
 # ----- round trips --------------------------------------------------------------------------
@@ -255,7 +266,7 @@ def test_heartbeat_rejects_undefined_error_bits(proto: CanProtocol) -> None:
 
 def test_estop_round_trip(proto: CanProtocol) -> None:
     msg = proto.encode_estop(Node.YAW_ESC, EstopAction.STOP, EstopReason.TILT_LIMIT, counter=17)
-    assert msg.arbitration_id == 0 and msg.dlc == 4
+    assert msg.arbitration_id == 0x013 and msg.dlc == 4
     frame = proto.decode(msg)
     assert frame == EstopFrame(Node.YAW_ESC, EstopAction.STOP, EstopReason.TILT_LIMIT, 17)
 
@@ -326,6 +337,15 @@ def _raw(frame_id: int, data: bytes, **kw: object) -> can.Message:
             "out_of_range",
         ),
         (_raw(0x000, bytes([1, 1, 6, 0])), SignalRangeError, ["reason = 6"], "out_of_range"),
+        # a clear naming CONTROLLER, on the ARM's ESTOP id: not CONTROLLER's id, rejected
+        (
+            _raw(0x014, bytes([1, 0, 1, 0])),
+            SignalRangeError,
+            ["ESTOP_ARM", "source_node = CONTROLLER"],
+            "out_of_range",
+        ),
+        # and the ARM's name on CONTROLLER's id
+        (_raw(0x000, bytes([0x14, 1, 0, 0])), SignalRangeError, ["ESTOP"], "out_of_range"),
         # 0x100000 * 1e-6 m = 1.048576 m, past the +-1 m the rail allows.
         (
             _raw(0x181, bytes([0x00, 0x00, 0x10, 0, 0, 0, 0, 0])),

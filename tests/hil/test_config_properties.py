@@ -23,8 +23,12 @@ scalars = st.one_of(
     st.text(max_size=300),
 )
 values = st.recursive(
-    scalars, lambda inner: st.lists(inner, max_size=8) | st.dictionaries(st.text(max_size=8), inner, max_size=4), max_leaves=10
-)  # fmt: skip
+    scalars,
+    lambda inner: (
+        st.lists(inner, max_size=8) | st.dictionaries(st.text(max_size=8), inner, max_size=4)
+    ),
+    max_leaves=10,
+)
 documents = st.dictionaries(
     st.sampled_from(SECTIONS) | st.text(max_size=10),
     st.dictionaries(st.sampled_from(KEYS) | st.text(max_size=10), values, max_size=4) | values,

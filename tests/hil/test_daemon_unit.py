@@ -261,9 +261,13 @@ def test_applied_effort_must_match_a_recent_command(service: ControllerService) 
     assert hub._foreign_command(Node.MASS_DRIVE_X, fb(100.0), now)  # a foreign 100 N
     assert hub._foreign_command(Node.MASS_DRIVE_X, fb(-2.0), now)  # the other way
     assert hub._foreign_command(Node.ARM, fb(5.0, tau1=20.0), now)
-    # 0.25 s later our 5 N command is no longer recent: only a stopped drive (0 N) fits
-    assert hub._foreign_command(Node.MASS_DRIVE_X, fb(5.0), now + 0.3)
-    assert not hub._foreign_command(Node.MASS_DRIVE_X, fb(0.0), now + 0.3)
+    # no command in the last 0.25 s (a lockstep plant holding its step, a stalled loop): the
+    # last 8 commands count
+    assert not hub._foreign_command(Node.MASS_DRIVE_X, fb(5.0), now + 0.3)
+    assert hub._foreign_command(Node.MASS_DRIVE_X, fb(100.0), now + 0.3)
+    for k in range(10):  # newer commands in the window: the 5 N one no longer counts
+        hub._commands.append((now + 0.3 + 0.005 * k, np.zeros(10)))
+    assert hub._foreign_command(Node.MASS_DRIVE_X, fb(5.0), now + 0.36)
 
 
 def test_one_nodes_old_feedback_is_stale_even_when_the_others_are_new(
