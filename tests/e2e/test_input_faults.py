@@ -1,9 +1,9 @@
 """Untrusted inputs end to end: a signed IMU link under forgery, junk on the bench bus, a foreign
 commander and a forged e-stop clear, against the real plant and daemon processes.
 
-Plant and daemon run in lockstep (the foreign commander in real time) over udp_multicast in a private network namespace; an
-injector process in the same namespace plays the attacker once the daemon is ready. The
-figures are printed (``pytest -s``) and quoted in docs/operations.md.
+Plant and daemon run in lockstep (the foreign commander in real time) over udp_multicast in a
+private network namespace; an injector process in the same namespace plays the attacker once
+the daemon is ready. The figures are printed (``pytest -s``) and quoted in docs/operations.md.
 """
 
 from __future__ import annotations
