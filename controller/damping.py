@@ -190,7 +190,8 @@ class DampingController:
         qm_ref = self.law.qm_ddot_ref(LawInputs(q, qdot, tg.qm_star, terms, com))
         if self.rail_guard is not None:
             qm_ref, guarded = self.rail_guard.limit(q[QM], qdot[QM], qm_ref)
-            self.rail_guard_counts += guarded
+            if guarded.any():
+                self.rail_guard_counts += guarded
         ref[1:3] = qm_ref
         ref[3:] = -g.D_r * qdot[QR] - g.K_r * (q[QR] - tg.qr_des)
         return ref
@@ -203,7 +204,8 @@ class DampingController:
         """
         del t, period
         out, _ = self.evaluate(q, qdot)
-        self.saturation_counts += out.saturated
+        if out.saturated.any():
+            self.saturation_counts += out.saturated
         return out
 
     # ---- internal state (none here; `controller.robust` has some) -------------------
@@ -224,9 +226,10 @@ class DampingController:
             u_raw = pfl_input_com(com_coordinates(terms, qdot), y_ddot_ref)
         else:
             u_raw = pfl_input(terms, y_ddot_ref)
-        if not np.all(np.isfinite(u_raw)):
+        if not np.isfinite(u_raw).all():
             raise ControllerError("the control law produced a non-finite command")
-        u = np.clip(u_raw, -self.limits, self.limits)
+        limits = self.limits
+        u = np.minimum(np.maximum(u_raw, -limits), limits)  # np.clip, at a third of its cost
         out = ControlOutput(
             u=u,
             u_raw=u_raw,

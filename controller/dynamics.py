@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable
 
 import numpy as np
 import pinocchio as pin
@@ -17,12 +17,12 @@ Vector = NDArray[np.float64]
 Matrix = NDArray[np.float64]
 
 
-@dataclass
 class DynamicsTerms:
     """The terms of ``M(q) qddot + C(q, qdot) qdot + g(q) = tau`` at one state.
 
     The arrays are owned by the `PlatformDynamics` that filled them and are overwritten by its
-    next `PlatformDynamics.compute` call; copy them to keep them.
+    next `PlatformDynamics.compute` call; copy them to keep them. `C` and `g` are evaluated on
+    first read after each `compute` (the loop's usual laws need neither), the rest eagerly.
 
     Attributes
     ----------
@@ -44,16 +44,48 @@ class DynamicsTerms:
         Jacobian of `xc` with respect to q.
     Jc_dot_qdot : (2,)
         ``dJc/dt qdot`` [m/s^2]: the CoM acceleration at zero joint acceleration.
+    stamp
+        Number of `PlatformDynamics.compute` calls that filled these arrays (0: given).
     """
 
-    M: Matrix
-    C: Matrix
-    g: Vector
-    nle: Vector
-    xc: Vector
-    xc_dot: Vector
-    Jc: Matrix
-    Jc_dot_qdot: Vector
+    __slots__ = ("Jc", "Jc_dot_qdot", "M", "_C", "_fill", "_g", "nle", "stamp", "xc", "xc_dot")
+
+    def __init__(
+        self,
+        M: Matrix,
+        C: Matrix,
+        g: Vector,
+        nle: Vector,
+        xc: Vector,
+        xc_dot: Vector,
+        Jc: Matrix,
+        Jc_dot_qdot: Vector,
+    ) -> None:
+        self.M = M
+        self._C = C
+        self._g = g
+        self.nle = nle
+        self.xc = xc
+        self.xc_dot = xc_dot
+        self.Jc = Jc
+        self.Jc_dot_qdot = Jc_dot_qdot
+        self.stamp = 0
+        #: Fills `C` and `g` when set (`PlatformDynamics.compute` sets it; reading clears it).
+        self._fill: Callable[[], None] | None = None
+
+    @property
+    def C(self) -> Matrix:
+        """Coriolis matrix (12, 12) (class docstring)."""
+        if self._fill is not None:
+            self._fill()
+        return self._C
+
+    @property
+    def g(self) -> Vector:
+        """Generalized gravity (12,) [N, N m]."""
+        if self._fill is not None:
+            self._fill()
+        return self._g
 
 
 class PlatformDynamics:
@@ -61,7 +93,9 @@ class PlatformDynamics:
 
     pinocchio's split is kept: the `pinocchio.Model` is immutable and shared, the
     `pinocchio.Data` and every output array are allocated once here and reused by each
-    `compute` call, so the control loop allocates nothing large per cycle.
+    `compute` call, so the control loop allocates nothing large per cycle. `compute` runs only
+    the algorithms its eager terms need (CRBA, RNEA for the bias, the CoM pass and its
+    Jacobian); the Coriolis matrix and gravity wait until someone reads them.
     """
 
     def __init__(self, params: SystemParams) -> None:
@@ -73,6 +107,9 @@ class PlatformDynamics:
         self.model.gravity.linear = np.array([0.0, 0.0, -params.gravity])
         self.data: pin.Data = self.model.createData()
         self._zero = np.zeros(NQ)
+        self._q = np.zeros(NQ)
+        self._qdot = np.zeros(NQ)
+        self._count = 0
         self.terms = DynamicsTerms(
             M=np.zeros((NQ, NQ)),
             C=np.zeros((NQ, NQ)),
@@ -83,6 +120,11 @@ class PlatformDynamics:
             Jc=np.zeros((2, NQ)),
             Jc_dot_qdot=np.zeros(2),
         )
+        # pinocchio >= 3 fills the whole of data.M in CRBA; older ones the upper triangle only.
+        probe = np.linspace(-0.3, 0.3, NQ)
+        pin.crba(self.model, self.data, probe)
+        self._upper_only = not np.array_equal(self.data.M, self.data.M.T)
+        self._lower = np.tril_indices(NQ, -1)
 
     @property
     def joint_names(self) -> tuple[str, ...]:
@@ -92,19 +134,29 @@ class PlatformDynamics:
     def compute(self, q: Vector, qdot: Vector) -> DynamicsTerms:
         """Evaluate every term at (q [rad, m], qdot [rad/s, m/s]), both shape (12,)."""
         model, data, out = self.model, self.data, self.terms
-        pin.computeAllTerms(model, data, q, qdot)  # M (upper), nle, Jcom, com, vcom
-        out.M[:] = data.M
-        iu = np.triu_indices(NQ, 1)
-        out.M[(iu[1], iu[0])] = out.M[iu]
-        out.nle[:] = data.nle
-        out.Jc[:] = data.Jcom[:2]
-        out.xc[:] = data.com[0][:2]
-        out.xc_dot[:] = data.vcom[0][:2]
-        out.C[:] = pin.computeCoriolisMatrix(model, data, q, qdot)
-        out.g[:] = pin.computeGeneralizedGravity(model, data, q)
-        pin.centerOfMass(model, data, q, qdot, self._zero)
-        out.Jc_dot_qdot[:] = data.acom[0][:2]
+        pin.crba(model, data, q)
+        np.copyto(out.M, data.M)
+        if self._upper_only:
+            out.M[self._lower] = out.M.T[self._lower]
+        np.copyto(out.nle, pin.nonLinearEffects(model, data, q, qdot))
+        com = pin.centerOfMass(model, data, q, qdot, self._zero)  # also vcom, acom (qddot = 0)
+        np.copyto(out.xc, com[:2])
+        np.copyto(out.xc_dot, data.vcom[0][:2])
+        np.copyto(out.Jc_dot_qdot, data.acom[0][:2])
+        np.copyto(out.Jc, pin.jacobianCenterOfMass(model, data, False)[:2])
+        np.copyto(self._q, q)
+        np.copyto(self._qdot, qdot)
+        self._count += 1
+        out.stamp = self._count
+        out._fill = self._fill_coriolis_and_gravity
         return out
+
+    def _fill_coriolis_and_gravity(self) -> None:
+        """C and g of the last `compute` state into its terms."""
+        out = self.terms
+        out._fill = None
+        np.copyto(out._C, pin.computeCoriolisMatrix(self.model, self.data, self._q, self._qdot))
+        np.copyto(out._g, pin.computeGeneralizedGravity(self.model, self.data, self._q))
 
     def mass_matrix(self, q: Vector) -> Matrix:
         """M(q), shape (12, 12), as a new array."""

@@ -10,7 +10,11 @@ or in the CoM coordinates qbar (section 3),
     u = (B^T T^-1 Mbar^-1 T^-T B)^-1
         (B^T T^-1 (Mbar^-1 (Cbar qbar_dot + gbar) + Tdot qdot) + y_ddot_ref).
 
-Both are the same input; the q form is cheaper and is the one the loop uses.
+Both are the same input; the q form is cheaper and is the one the loop uses. With M split
+into the passive (roll, pitch: p) and actuated (a) blocks, ``(B^T M^-1 B)^-1`` is the Schur
+complement ``M_aa - M_ap M_pp^-1 M_pa`` and the q form reduces to one 2 x 2 solve:
+
+    qddot_p = -M_pp^-1 (M_pa y_ddot_ref + nle_p),   u = M_ap qddot_p + M_aa y_ddot_ref + nle_a.
 """
 
 from __future__ import annotations
@@ -20,7 +24,7 @@ from numpy.typing import NDArray
 
 from controller.com_coordinates import ComCoordinates
 from controller.dynamics import DynamicsTerms
-from description.names import ACTUATED, NQ
+from description.names import ACTUATED, NQ, PHI
 
 Vector = NDArray[np.float64]
 Matrix = NDArray[np.float64]
@@ -30,11 +34,19 @@ B: Matrix = np.vstack([np.zeros((2, NQ - 2)), np.eye(NQ - 2)])
 
 
 def pfl_input(terms: DynamicsTerms, y_ddot_ref: Vector) -> Vector:
-    """u (10,) from the joint-space form [N, N m]; `y_ddot_ref` is (10,)."""
-    M_inv = np.linalg.inv(terms.M)
-    Bt_Minv = M_inv[ACTUATED, :]
-    lam = Bt_Minv[:, ACTUATED]  # B^T M^-1 B
-    return np.asarray(np.linalg.solve(lam, Bt_Minv @ terms.nle + y_ddot_ref))
+    """u (10,) from the joint-space form [N, N m]; `y_ddot_ref` is (10,).
+
+    Raises `numpy.linalg.LinAlgError` when the roll-pitch inertia block is singular.
+    """
+    M = terms.M
+    w = M[:, ACTUATED] @ y_ddot_ref + terms.nle  # [M_pa y + nle_p, M_aa y + nle_a] (12,)
+    (m00, m01), (m10, m11) = M[PHI, PHI].tolist()
+    w0, w1 = w[:2].tolist()
+    det = m00 * m11 - m01 * m10
+    if det == 0.0:
+        raise np.linalg.LinAlgError("singular roll-pitch inertia")
+    a_p = np.array([(m01 * w1 - m11 * w0) / det, (m10 * w0 - m00 * w1) / det])  # qddot_p
+    return np.asarray(w[ACTUATED] + M[ACTUATED, PHI] @ a_p)
 
 
 def pfl_input_com(com: ComCoordinates, y_ddot_ref: Vector) -> Vector:

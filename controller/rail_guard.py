@@ -14,6 +14,7 @@ negative and it pulls the mass back. Every engagement is counted by the caller.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,13 +45,24 @@ class RailGuard:
     tau: float = 0.2
 
     def limit(self, qm: Vector, qm_dot: Vector, a_ref: Vector) -> tuple[Vector, NDArray[np.bool_]]:
-        """Return the guarded reference (2,) [m/s^2] and which axes were limited."""
+        """Return the guarded reference (2,) [m/s^2] and which axes were limited.
+
+        Per axis on Python floats (two axes: numpy's per-call cost would dominate).
+        """
         soft = self.travel - self.margin
-        d_up = soft - qm
-        d_lo = qm + soft
-        v_up = np.sign(d_up) * np.sqrt(2.0 * self.brake * np.abs(d_up))
-        v_lo = np.sign(d_lo) * np.sqrt(2.0 * self.brake * np.abs(d_lo))
-        a_max = (v_up - qm_dot) / self.tau
-        a_min = (-v_lo - qm_dot) / self.tau
-        guarded = np.minimum(np.maximum(a_ref, a_min), a_max)
-        return guarded, guarded != a_ref
+        two_brake, tau = 2.0 * self.brake, self.tau
+        guarded = [0.0, 0.0]
+        limited = [False, False]
+        for i, (x, v, a) in enumerate(
+            zip(qm.tolist(), qm_dot.tolist(), a_ref.tolist(), strict=True)
+        ):
+            d_up = soft - x
+            d_lo = x + soft
+            v_up = math.copysign(math.sqrt(two_brake * abs(d_up)), d_up)
+            v_lo = math.copysign(math.sqrt(two_brake * abs(d_lo)), d_lo)
+            a_max = (v_up - v) / tau
+            a_min = (-v_lo - v) / tau
+            g = min(max(a, a_min), a_max)
+            guarded[i] = g
+            limited[i] = g != a
+        return np.array(guarded), np.array(limited)
