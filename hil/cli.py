@@ -7,16 +7,18 @@ Every user error (bad argument, bad config, impossible target) is one line on st
 from __future__ import annotations
 
 import argparse
+import importlib
 import math
 import re
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import NoReturn
-
-import numpy as np
+from typing import TYPE_CHECKING, NoReturn
 
 from hil.errors import HilError, UsageError
+
+if TYPE_CHECKING:  # numpy is imported where it is used: `hil --help` needs none of it
+    import numpy as np
 
 _PI_TERM = re.compile(r"^([+-]?)(\d+(?:\.\d*)?|\.\d+)?\s*\*?\s*pi\s*(?:/\s*(\d+(?:\.\d*)?))?$")
 
@@ -43,6 +45,8 @@ def parse_angle(text: str, what: str) -> float:
 
 def parse_list(text: str, count: int, what: str) -> np.ndarray:
     """`count` comma-separated numbers (or multiples of pi)."""
+    import numpy as np
+
     parts = [p for p in text.split(",")]
     if len(parts) != count or any(not p.strip() for p in parts):
         raise UsageError(f"{what} needs {count} comma-separated numbers, got {text!r}")
@@ -85,6 +89,8 @@ def _add_config(p: argparse.ArgumentParser) -> None:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from hil.config import load_config
     from hil.progress import Progress
     from hil.simulate import Scenario, simulate
@@ -138,6 +144,8 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def _cmd_equilibrium(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from hil.config import load_config
     from hil.factory import build_controller
 
@@ -221,8 +229,53 @@ def add_box_options(p: argparse.ArgumentParser) -> None:
     add(p)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of ``hil`` (also used for the docs)."""
+#: The subcommands that other modules add, in ``hil --help`` order: name -> (the module whose
+#: ``register(sub)`` adds it, its help line). A module is imported only for its own subcommand
+#: (or for the full parser); ``hil --help`` lists the others by these lines, which
+#: tests/hil/test_cli_lazy.py keeps equal to the modules' own.
+OTHER_COMMANDS: dict[str, tuple[str, str]] = {
+    "run": ("hil.daemon.cli", "the controller daemon (systemd Type=notify service)"),
+    "plant": ("hil.plant", "the MuJoCo virtual plant playing the CAN drives and the IMU"),
+    "demo": ("hil.demo", "the whole HIL chain on the paper's scenario (make demo)"),
+    "telemetry": ("hil.telemetry.cli", "live view of a running daemon's telemetry (zenoh)"),
+    "record": ("hil.telemetry.cli", "record the telemetry stream to MCAP (and CSV)"),
+    "plot": ("hil.telemetry.cli", "paper-style figure of a recording (MCAP or CSV)"),
+    "command": (
+        "hil.telemetry.cli",
+        "send a signed command to a daemon (needs telemetry.commands_enabled)",
+    ),
+    "campaign": (
+        "hil.campaign",
+        "many offline runs on perturbed plants and IMUs: settled share, settling times",
+    ),
+    "analyze": (
+        "hil.analyze",
+        "linearize the loop over the uncertainty set (eigenvalues, noise gain)",
+    ),
+}
+
+
+def _add_other_commands(sub: argparse._SubParsersAction, only: str | None) -> None:  # type: ignore[type-arg]
+    """Register `OTHER_COMMANDS`: all (`only` None), or `only`'s module and stubs for the rest."""
+    wanted = [m for n, (m, _) in OTHER_COMMANDS.items() if only is None or n == only]
+    for module in dict.fromkeys(wanted):
+        importlib.import_module(module).register(sub)
+    for name, (_, help_line) in OTHER_COMMANDS.items():
+        if name not in sub.choices:
+            sub.add_parser(name, help=help_line, add_help=False)
+
+
+def _command_in(argv: Sequence[str]) -> str:
+    """The subcommand `argv` names ("" for none): the first word that is not an option."""
+    return next((a for a in argv if not a.startswith("-")), "")
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The argument parser of ``hil`` (also used for the docs).
+
+    `only`: build that subcommand of `OTHER_COMMANDS` in full and list the others by name and
+    help line without importing their modules ("": none in full); None: every one in full.
+    """
     parser = _Parser(prog="hil", description="pendulum-hil: oscillation damping controller service")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
@@ -285,19 +338,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config(p)
     p.set_defaults(func=_cmd_tune)
 
-    from hil.analyze import register as register_analyze
-    from hil.campaign import register as register_campaign
-    from hil.daemon.cli import register as register_run
-    from hil.demo import register as register_demo
-    from hil.plant import register as register_plant
-    from hil.telemetry.cli import register as register_telemetry
-
-    register_run(sub)
-    register_plant(sub)
-    register_demo(sub)
-    register_telemetry(sub)
-    register_campaign(sub)
-    register_analyze(sub)
+    _add_other_commands(sub, only)
     return parser
 
 
@@ -312,7 +353,8 @@ def _make_out_dir(text: str) -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``hil``; returns the exit status."""
     try:
-        parser = build_parser()
+        argv = sys.argv[1:] if argv is None else list(argv)
+        parser = build_parser(_command_in(argv))
         args = parser.parse_args(argv)
         if getattr(args, "out", None) and not getattr(args, "out_is_file", False):
             _make_out_dir(str(args.out))
