@@ -20,6 +20,7 @@ import cantools
 
 from description.names import ACTUATORS, ARM_JOINTS, JOINTS, QM
 from drivers.can.errors import ProtocolDefinitionError, UnknownFrameError
+from drivers.can.fastcodec import FrameCodec, compile_frame
 from drivers.can.frames import FLAG_ENABLE, EstopAction, EstopReason, Node, NodeError, NodeState
 
 #: The protocol's DBC file, shipped inside the package.
@@ -115,6 +116,9 @@ class FrameSpec:
         GenMsgCycleTime [s], or None for event frames.
     control_periodic
         True for frames sent once per control period (HilSchedule = ControlPeriod).
+    codec
+        The same layout precompiled (`drivers.can.fastcodec`): payload <-> raw integers at a
+        third of `message`'s cost, equal to it.
     """
 
     name: str
@@ -126,6 +130,7 @@ class FrameSpec:
     signals: Mapping[str, SignalSpec]
     cycle_time: float | None
     control_periodic: bool
+    codec: FrameCodec
 
     @property
     def label(self) -> str:
@@ -259,6 +264,7 @@ class ProtocolSpec:
             signals={s.name: _signal_spec(msg.name, s) for s in msg.signals},
             cycle_time=msg.cycle_time / 1000.0 if msg.cycle_time else None,
             control_periodic=schedule is not None and _enum_value(schedule) == "ControlPeriod",
+            codec=compile_frame(msg),
         )
 
     def _check_binding(self) -> None:
