@@ -28,6 +28,18 @@ class Chain:
     daemon_log: str
 
 
+#: The law the fault tests run (the paper's; docs/operations.md's figures are measured with it).
+LAW = "proposed"
+
+
+def pin_law(cfg: Path) -> Path:
+    """Set ``controller.law`` to `LAW` in the bench config `cfg` (whatever the default is)."""
+    text = cfg.read_text()
+    assert "[controller]\n" in text
+    cfg.write_text(text.replace("[controller]\n", f'[controller]\nlaw = "{LAW}"\n', 1))
+    return cfg
+
+
 def run_faulty_chain(
     cfg: Path, out: Path, duration: float, events: tuple[FaultEvent, ...], wall_limit: float
 ) -> Chain:

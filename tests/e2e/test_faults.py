@@ -16,7 +16,7 @@ import pytest
 
 from sim_bridge.faults import FaultEvent
 from tests.e2e.faults_bench import Chain as Run
-from tests.e2e.faults_bench import converged, motion, run_faulty_chain, transitions, window
+from tests.e2e.faults_bench import converged, motion, pin_law, run_faulty_chain, transitions, window
 
 pytestmark = [pytest.mark.e2e, pytest.mark.usefixtures("netns_ok")]
 
@@ -27,7 +27,7 @@ T_FAULT = 20.0
 def test_a_1s_imu_loss_holds_arm_and_masses_then_converges(
     tmp_path: Path, write_config: Callable[..., Path]
 ) -> None:
-    cfg = write_config(mode="lockstep")
+    cfg = pin_law(write_config(mode="lockstep"))
     run = run_faulty_chain(
         cfg,
         tmp_path,
@@ -64,7 +64,7 @@ def test_a_1s_imu_loss_holds_arm_and_masses_then_converges(
 def _run(
     tmp_path: Path, write_config: Callable[..., Path], *events: FaultEvent, duration: float = 45.0
 ) -> tuple[Path, Run]:
-    cfg = write_config(mode="lockstep")
+    cfg = pin_law(write_config(mode="lockstep"))
     return cfg, run_faulty_chain(cfg, tmp_path, duration, tuple(events), wall_limit=300)
 
 
@@ -186,7 +186,7 @@ def test_an_imu_bias_step_tilts_the_platform_by_the_bias(
 def _realtime(
     tmp_path: Path, write_config: Callable[..., Path], *events: FaultEvent, duration: float = 25.0
 ) -> Run:
-    cfg = write_config(mode="realtime")
+    cfg = pin_law(write_config(mode="realtime"))
     return run_faulty_chain(cfg, tmp_path, duration, tuple(events), wall_limit=duration + 90)
 
 

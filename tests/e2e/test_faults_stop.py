@@ -19,7 +19,7 @@ import pytest
 
 from hil.chain import Bench, hil_command
 from sim_bridge.truth_log import read_state_log
-from tests.e2e.faults_bench import motion
+from tests.e2e.faults_bench import motion, pin_law
 
 pytestmark = [pytest.mark.e2e, pytest.mark.usefixtures("netns_ok")]
 
@@ -52,7 +52,7 @@ def sim_time(events: list[tuple[float, float, str]], wall: float) -> float:
 def test_sigterm_and_sigkill_leave_arm_and_masses_held_and_a_restart_resumes(
     tmp_path: Path, write_config: Callable[..., Path]
 ) -> None:
-    cfg = write_config(mode="realtime")
+    cfg = pin_law(write_config(mode="realtime"))
     settle = 12.0  # the arm reaches its target within a few seconds
     with Bench(tmp_path, private_netns=True) as bench:
         bench.start("plant", hil_command("plant", "--config", str(cfg), "--out", str(tmp_path)))
