@@ -3,15 +3,20 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import can
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from drivers.can.frames import Node
 from sim_bridge.errors import PlantError
 from sim_bridge.faults import (
+    FAULT_KINDS,
+    FAULT_NODES,
     FaultEvent,
     FaultInjector,
     load_fault_script,
@@ -121,3 +126,55 @@ def test_physical_faults() -> None:
     assert inj.payload_change() == 0.0
     inj.advance(3.5)
     assert not inj.wrench()[0].any() and inj.payload_change() == -3.0
+
+
+_finite = st.floats(min_value=0.0, max_value=1e5, allow_nan=False)
+_small = st.floats(min_value=-1.0, max_value=1.0, allow_nan=False)
+_triple = st.tuples(_small, _small, _small)
+
+
+@st.composite
+def _events(draw: st.DrawFn) -> FaultEvent:
+    kind = draw(st.sampled_from(sorted(FAULT_KINDS)))
+    return FaultEvent(
+        kind,
+        draw(_finite),
+        draw(st.one_of(st.just(math.inf), _finite)),
+        rate=draw(st.floats(min_value=0.0, max_value=1.0)),
+        direction=draw(st.sampled_from(("tx", "rx", "both"))),
+        delay=draw(st.floats(min_value=0.0, max_value=10.0)),
+        bias=draw(_triple),
+        node=draw(st.sampled_from(FAULT_NODES)),
+        offset=draw(_small),
+        force=draw(_triple),
+        torque=draw(_triple),
+        mass=draw(_small),
+    )
+
+
+def _only_own(ev: FaultEvent) -> FaultEvent:
+    """The event with the parameters its kind does not take at their defaults."""
+    base = FaultEvent(ev.kind, ev.start, ev.duration)
+    return replace(base, **{k: getattr(ev, k) for k in FAULT_KINDS[ev.kind]})
+
+
+@given(st.lists(_events(), max_size=6))
+@settings(max_examples=60, deadline=None)
+def test_any_script_round_trips(tmp_path_factory: pytest.TempPathFactory, events: list) -> None:  # type: ignore[type-arg]
+    want = tuple(_only_own(e) for e in events)
+    path = tmp_path_factory.mktemp("s") / "f.toml"
+    path.write_text(script_toml(want))
+    assert load_fault_script(path) == want
+
+
+@given(st.text(max_size=200))
+@settings(max_examples=100, deadline=None)
+def test_any_text_is_a_script_or_one_line_error(
+    tmp_path_factory: pytest.TempPathFactory, text: str
+) -> None:
+    path = tmp_path_factory.mktemp("t") / "f.toml"
+    path.write_text(text, encoding="utf-8", errors="surrogatepass")
+    try:
+        load_fault_script(path)
+    except PlantError as exc:
+        assert "\n" not in str(exc)
