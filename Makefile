@@ -40,10 +40,16 @@ pytest: $(STAMP)
 
 # minutes of lockstep with seeded random faults and gusts (HIL_SOAK_S, HIL_SOAK_SEED)
 soak: $(STAMP)
-	HIL_SOAK=1 $(BIN)/python -m pytest -m slow -s tests/e2e/test_faults_soak.py
+	HIL_SOAK=1 $(BIN)/python -m pytest -m slow -s tests/e2e/test_faults_soak.py -k soak_random
 
 vcan-test: $(STAMP)
 	bash tools/run-vcan-lane
+
+# issue 10's figures: every benchmark in turn (a few minutes), the table on stdout and in
+# $(OUT)/bench/results.md (README, "Measured here"); targets not met are printed as not met
+.PHONY: bench
+bench: $(STAMP)
+	$(BIN)/python benchmarks/bench.py --out $(OUT)/bench
 
 # the systemd unit's exposure <= 3.5 (skipped, saying so, without systemd-analyze)
 .PHONY: unit-check

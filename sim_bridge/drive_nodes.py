@@ -200,6 +200,11 @@ class DriveNodes:
         """The newest complete command."""
         return self._command
 
+    @property
+    def command_time(self) -> float:
+        """When the newest complete command completed [s] (the `now` of its `feed`)."""
+        return float(self._command_time)
+
     def command_for(self, seq: int) -> AssembledCommand | None:
         """The newest command if its seq is `seq` (lockstep), else None."""
         cmd = self._command

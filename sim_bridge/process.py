@@ -383,9 +383,10 @@ class PlantProcess:
                 command = self.nodes.command_for(k % 256)
             if command is None:
                 break
-            # The command of step k is fresh by construction; the drive rules (estop, enable,
-            # controller heartbeat) still apply.
-            self._apply(self.nodes.output(time.monotonic(), self.plant.saturation_mask()))
+            # The command of step k is fresh by construction: judged at the time it completed,
+            # so a pause of this process cannot time it out (the run stays deterministic); the
+            # drive rules (estop, enable, controller heartbeat) still apply.
+            self._apply(self.nodes.output(self.nodes.command_time, self.plant.saturation_mask()))
             p.step(self.n_sub)
             self.stats.steps += 1
             k += 1
