@@ -15,11 +15,13 @@ built on Theorem 2's law, ``eq:qm_ref_final``, and adds what a real platform nee
    ``q_m* + G b`` and the model's x_c there at phi = 0 equals ``R b`` too: the platform is
    level per the IMU, and since the true CoM is under the pivot at rest, the masses are at the
    **true** balancing point.
-3. **Integral action** on yaw and arm, added as torques ``-Lambda_jj K_i,j int(e_j) dt``
-   (Lambda_jj: the model's effective inertia of joint j at the target), with
-   ``K_i,j = integral_ratio D_j K_j`` (Routh: the PID of each output is stable for ratios < 1).
-   It removes the sag that a wrong arm mass leaves under the PFL. The integral torque is kept
-   within ``integral_limit`` of each actuator's limit; steps that needed it are counted.
+3. **Integral action** on every output (yaw, masses, arm), added as torques and forces
+   ``-Lambda_jj K_i,j int(e_j) dt`` (Lambda_jj: the model's effective inertia of output j at the
+   target), with ``K_i,j = integral_ratio D_j K_j`` (Routh: the PID of each output is stable for
+   ratios < 1; for the masses D_j, K_j are D D_m and D K_m). It removes the sag that a wrong arm
+   mass leaves under the PFL, and the mass offset that a wrong rail force (an IMU bias tilts the
+   model's rails) would leave. The integral is kept within ``integral_limit`` of each
+   actuator's limit; steps that needed it are counted.
 4. **Swing mode** for large swings, where the linear law would ask for more stroke than the
    rails have: the masses go to the ends of the available stroke (from the current balancing
    point to the rail guard's soft limits) on the side that shifts the pendulum's equilibrium
@@ -57,7 +59,7 @@ from controller.estimators import (
 from controller.laws import LawInputs, diag_gain
 from controller.pfl import B, pfl_input
 from controller.rail_guard import RailGuard
-from description.names import ACTUATED, NU, PHI, QM, QR, YAW
+from description.names import ACTUATED, NQ, NU, PHI, QM, QR, YAW
 
 Vector = NDArray[np.float64]
 Matrix = NDArray[np.float64]
@@ -75,6 +77,10 @@ SCALAR_GAINS: dict[str, tuple[str, float, float]] = {
     "est_accel_noise": ("rad/s^2/sqrt(Hz)", 0.0, 1e3),
     "est_disturbance_rate": ("rad/s^3/sqrt(Hz)", 0.0, 1e3),
     "accel_limit": ("m/s^2", 0.0, 1e3),
+    "swing_enter": ("m", 0.0, 10.0),
+    "swing_exit": ("m", 0.0, 10.0),
+    "swing_speed": ("m/s", 0.0, 10.0),
+    "swing_omega": ("rad/s", 0.0, 100.0),
 }
 ROBUST_GAIN_NAMES: tuple[str, ...] = (*PROPOSED_PART, *SCALAR_GAINS)
 
@@ -133,6 +139,11 @@ class RobustLaw:
             if not (math.isfinite(fv) and lo < fv <= hi):
                 raise GainError(f"{where}.{n} must be in ({lo:g}, {hi:g}] {unit}, got {fv:g}")
             scalars[n] = fv
+        if scalars["swing_exit"] >= scalars["swing_enter"]:
+            raise GainError(
+                f"{where}: swing_exit ({scalars['swing_exit']:g} m) must be below swing_enter "
+                f"({scalars['swing_enter']:g} m)"
+            )
         return cls(scalars=scalars, **mats)
 
     def mass_target(self, P: Matrix, xc: Vector, xc_dot: Vector, lo: Vector, hi: Vector) -> Vector:
@@ -182,16 +193,20 @@ class RobustDiagnostics:
         Estimated roll, pitch [rad].
     disturbance : (2,)
         The attitude observer's acceleration disturbance [rad/s^2].
-    stroke_limited, integral_clamped, restarts
-        Counters: steps where the mass target was cut to the stroke, steps where the integral
-        torque was limited, attitude observer restarts after a gap in the samples.
+    swing_mode
+        The swing mode is on.
+    stroke_limited, swing_steps, integral_clamped, restarts
+        Counters: steps where the mass target was cut to the stroke, steps in swing mode,
+        steps where the integral torque was limited, attitude observer restarts after a gap.
     """
 
     balance_offset: Vector
     qm_star: Vector
     phi_estimate: Vector
     disturbance: Vector
+    swing_mode: bool
     stroke_limited: int
+    swing_steps: int
     integral_clamped: int
     restarts: int
 
@@ -226,11 +241,12 @@ class RobustDampingController(DampingController):
         self.attitude = AttitudeObserver.with_gain(L)
         self.balance = BalanceObserver.create(law.tau_b, limit=dynamics.params.rail_travel)
         g = output_gains
-        self._D_out = np.concatenate([[g.D_gamma], g.D_r])
-        self._K_out = np.concatenate([[g.K_gamma], g.K_r])
+        # PID on every output y = [gamma, q_m, q_r]: D, K of its PD, K_i = ratio D K (Routh)
+        self._D_out = np.concatenate([[g.D_gamma], np.diag(law.D @ law.D_m), g.D_r])
+        self._K_out = np.concatenate([[g.K_gamma], np.diag(law.D @ law.K_m), g.K_r])
         self._K_i = law.integral_ratio * self._D_out * self._K_out
-        self.integral = np.zeros(8)  # int(e) dt of [gamma, q_r] [rad s]
-        self._out_idx = np.array([0, *range(3, NU)])  # u entries of yaw and arm
+        self.integral = np.zeros(NU)  # int(e) dt of [gamma, q_m - q_m*, q_r] [rad s, m s]
+        self._out_idx = np.arange(NU)  # u entries with integral action: all
         self.stroke_limited = 0
         self.integral_clamped = 0
         self.restarts = 0
@@ -238,6 +254,10 @@ class RobustDampingController(DampingController):
         self._last_over = False
         self._last_cut = False
         self._last_xc_yaw = np.zeros(2)
+        self._swing = False
+        self._last_swing = False
+        self.swing_steps = 0
+        self._omega_p = math.sqrt(dynamics.params.gravity / dynamics.params.wire_length)
         self._prepare_targets()
 
     # ---- targets -----------------------------------------------------------------------
@@ -256,6 +276,17 @@ class RobustDampingController(DampingController):
         except np.linalg.LinAlgError:
             raise ControllerError("the masses cannot move the CoM at this target") from None
         self._G = -self._P @ yaw_rotation(tg.gamma_des)
+        # K_g = d g_phi / d x_c at the level target [N m / m]: the model's gravity error for a
+        # CoM error, which the PFL must not try to correct with the masses
+        h = 1e-4
+        dg = np.zeros((2, 2))
+        for k in range(2):
+            step = np.zeros(NQ)
+            step[QM.start + k] = h
+            dg[:, k] = (
+                self.dynamics.gravity(q_eq + step)[PHI] - self.dynamics.gravity(q_eq - step)[PHI]
+            ) / (2 * h)
+        self._K_g = dg @ np.linalg.inv(S)
         M = self.dynamics.mass_matrix(q_eq)
         lam = np.linalg.inv(np.linalg.inv(M)[ACTUATED, ACTUATED])
         self._lam_out = np.diag(lam)[self._out_idx]
@@ -271,15 +302,15 @@ class RobustDampingController(DampingController):
 
     # ---- state for linearization ---------------------------------------------------------
     def state_vector(self) -> Vector:
-        """z = [attitude state (6, axis-major), b (2), integral (8)], shape (16,)."""
+        """z = [attitude state (6, axis-major), b (2), integral (10)], shape (18,)."""
         return np.concatenate([self.attitude.s.T.ravel(), self.balance.b, self.integral])
 
     def set_state_vector(self, z: Vector) -> None:
-        """Set the internal state from `z` (16,) (see `state_vector`)."""
+        """Set the internal state from `z` (18,) (see `state_vector`)."""
         self.attitude.s[:] = np.asarray(z[:6]).reshape(2, 3).T
         self.attitude.started = True
         self.balance.b[:] = z[6:8]
-        self.integral[:] = z[8:16]
+        self.integral[:] = z[8:18]
 
     def reset(self) -> None:
         """Restart the attitude observer at the next sample (b and integrals are kept)."""
@@ -288,7 +319,7 @@ class RobustDampingController(DampingController):
 
     # ---- the law -----------------------------------------------------------------------
     def evaluate(self, q: Vector, qdot: Vector) -> tuple[ControlOutput, Vector]:
-        """The command for measurement (q, qdot) (12,) each, and dz/dt (16,).
+        """The command for measurement (q, qdot) (12,) each, and dz/dt (18,).
 
         q[PHI] and qdot[PHI] are the IMU's attitude and rates; the rest are the drives'
         encoders. Does not change the internal state.
@@ -302,17 +333,32 @@ class RobustDampingController(DampingController):
         ve[PHI] = obs.s[1]
         terms = self.dynamics.compute(qe, ve)
         R = yaw_rotation(float(qe[YAW]))
-        xc_corr = terms.xc - R @ self.balance.b
+        b_world = R @ self.balance.b
+        xc_corr = terms.xc - b_world
+        terms.nle[PHI] -= self._K_g @ b_world  # the model, corrected by its CoM error
         qm_star = self.balancing_point()
         law = self.robust
         lo = -self._soft - qm_star
         hi = self._soft - qm_star
         e = qe[QM] - qm_star
         M_cm = com_coordinates(terms, ve).M_cm
-        demand = np.linalg.solve(law.K_m, M_cm.T @ (law.D_c @ terms.xc_dot + law.K_c @ xc_corr))
-        e_target = np.clip(demand, lo, hi)
-        self._last_cut = bool(np.any(e_target != demand))
-        qm_ref = law.reference(e_target, e, ve[QM])
+        swing = self._swing_mode(R.T @ xc_corr, R.T @ terms.xc_dot)
+        if swing:
+            # full-stroke oscillation in the phase that takes energy out of the swing
+            mid, half = 0.5 * (hi + lo), 0.5 * (hi - lo)
+            push = np.tanh(np.sign(np.diag(M_cm)) * (R.T @ terms.xc_dot) / law.swing_speed)
+            e_target = mid - half * push
+            w = law.swing_omega
+            qm_ref = np.clip(
+                w * w * (e_target - e) - 2.0 * w * ve[QM], -law.accel_limit, law.accel_limit
+            )
+            self._last_cut = False
+        else:
+            demand = np.linalg.solve(law.K_m, M_cm.T @ (law.D_c @ terms.xc_dot + law.K_c @ xc_corr))
+            e_target = np.clip(demand, lo, hi)
+            self._last_cut = bool(np.any(e_target != demand))
+            qm_ref = law.reference(e_target, e, ve[QM])
+        self._last_swing = swing
         tg, g = self.targets, self.gains
         ref = np.empty(NU)
         ref[0] = -g.D_gamma * ve[YAW] - g.K_gamma * (qe[YAW] - tg.gamma_des)
@@ -335,17 +381,17 @@ class RobustDampingController(DampingController):
         saturated = u != u_raw
         # the internal state's derivative, with the command actually applied
         acc = np.asarray(np.linalg.solve(terms.M, B @ u - terms.nle), dtype=np.float64)
-        dz = np.empty(16)
+        dz = np.empty(18)
         dz[:6] = obs.derivative(q[PHI], qdot[PHI], acc[PHI]).T.ravel()
         self._last_xc_yaw = R.T @ self._balance_input(terms.xc)
         dz[6:8] = self.balance.derivative(self._last_xc_yaw)
-        err = np.concatenate([[qe[YAW] - tg.gamma_des], qe[QR] - tg.qr_des])
+        err = np.concatenate([[qe[YAW] - tg.gamma_des], e, qe[QR] - tg.qr_des])
         # conditional integration: only near the target (the transient of a new target is the
-        # PD's job) and not further into a torque limit already reached (anti-windup)
-        hold = (np.abs(err) > law.integral_band) | (
-            over & (np.sign(err) == np.sign(self.integral))
-        )
-        dz[8:16] = np.where(hold, 0.0, err)
+        # PD's job), not for the masses while the swing mode moves them on purpose, and not
+        # further into a torque limit already reached (anti-windup)
+        hold = (np.abs(err) > law.integral_band) | (over & (np.sign(err) == np.sign(self.integral)))
+        hold[1:3] |= swing
+        dz[8:18] = np.where(hold, 0.0, err)
         self._last_over = bool(np.any(over))
         out = ControlOutput(
             u=u,
@@ -356,6 +402,12 @@ class RobustDampingController(DampingController):
             saturated=saturated,
         )
         return out, dz
+
+    def _swing_mode(self, xc_yaw: Vector, xc_dot_yaw: Vector) -> bool:
+        """Whether the swing mode is on: hysteresis on the swing amplitude [m] per axis."""
+        amp = float(np.max(np.hypot(xc_yaw, xc_dot_yaw / self._omega_p)))
+        law = self.robust
+        return amp > (law.swing_exit if self._swing else law.swing_enter)
 
     def _balance_input(self, xc: Vector) -> Vector:
         """The model's CoM (2,) [m], world frame: what b averages."""
@@ -371,10 +423,12 @@ class RobustDampingController(DampingController):
         if period > 0:
             self.attitude.s += period * dz[:6].reshape(2, 3).T
             self.balance.step(period, self._last_xc_yaw)
-            self.integral += period * dz[8:16]
+            self.integral += period * dz[8:18]
         self.saturation_counts += out.saturated
         self.stroke_limited += self._last_cut
         self.integral_clamped += self._last_over
+        self.swing_steps += self._last_swing
+        self._swing = self._last_swing
         return out
 
     def diagnostics(self) -> RobustDiagnostics:
@@ -384,7 +438,9 @@ class RobustDampingController(DampingController):
             qm_star=self.balancing_point(),
             phi_estimate=self.attitude.s[0].copy(),
             disturbance=self.attitude.s[2].copy(),
+            swing_mode=self._swing,
             stroke_limited=self.stroke_limited,
+            swing_steps=self.swing_steps,
             integral_clamped=self.integral_clamped,
             restarts=self.restarts,
         )

@@ -5,7 +5,7 @@ the controller's model) closed by the robust controller with its internal state 
 integrators, `controller.robust`), and the IMU's latency as a first-order Padé approximation
 per measured channel (roll, pitch and their rates):
 
-    X = [q (12), qdot (12), z (16), p (4)],
+    X = [q (12), qdot (12), z (18), p (4)],
     X_dot = [qdot, FD_plant(q, qdot, B u), dz/dt, 2/T (y - p)],
     u, dz/dt = controller(y_delayed = 2 p - y, encoders),
 
@@ -130,7 +130,7 @@ def _loop_function(
 def _expected_state(
     ctrl: DampingController, plant: PlatformDynamics, q0: Vector, sweeps: int = 4
 ) -> Vector:
-    """The controller state z (16,) expected at the plant's rest at `q0` (Newton's start).
+    """The controller state z (18,) expected at the plant's rest at `q0` (Newton's start).
 
     b is the model's x_c there, the observer's disturbance cancels the model's acceleration, and
     the integrals supply the torques that the plant's gravity needs beyond the PFL's.
@@ -154,7 +154,7 @@ def _expected_state(
         z[5] += dz[4]
         if np.all(k > 0):
             missing = g_true[ctrl._out_idx] - out.u_raw[ctrl._out_idx]
-            z[8:16] -= missing / k
+            z[8:18] -= missing / k
     return z
 
 
@@ -312,7 +312,7 @@ def perturbed(model: SystemParams, name: str, sign: float, box: UncertaintySet) 
 class RobustReport:
     """The analysis of one gain set over a set of plants."""
 
-    gains: Mapping[str, float]
+    gains: Mapping[str, Any]
     analyses: tuple[LoopAnalysis, ...]
 
     @property
@@ -329,8 +329,8 @@ class RobustReport:
 
 
 def analyse_over(
-    build: Callable[[Mapping[str, float]], DampingController],
-    gains: Mapping[str, float],
+    build: Callable[[Mapping[str, Any]], DampingController],
+    gains: Mapping[str, Any],
     cases: Sequence[PlantCase],
     sample_period: float = 0.005,
 ) -> RobustReport:
@@ -342,18 +342,56 @@ def analyse_over(
     )
 
 
+def _split(name: str) -> tuple[str, int | None]:
+    """``"D_c:x"`` -> ("D_c", 0); ``"D"`` -> ("D", None)."""
+    if ":" in name:
+        base, axis = name.split(":", 1)
+        return base, {"x": 0, "y": 1}[axis]
+    return name, None
+
+
+def values_of(gains: Mapping[str, Any], names: Sequence[str]) -> list[float]:
+    """The values of `names` in `gains`; ``"K:x"``/``"K:y"`` pick one axis of a gain."""
+    out = []
+    for name in names:
+        base, axis = _split(name)
+        v = gains[base]
+        if axis is None:
+            out.append(float(np.max(v)))
+        else:
+            out.append(float(v[axis]) if isinstance(v, list | tuple) else float(v))
+    return out
+
+
+def with_values(
+    gains: Mapping[str, Any], names: Sequence[str], values: Sequence[float]
+) -> dict[str, Any]:
+    """A copy of `gains` with `names` set to `values` (per-axis names make pairs)."""
+    g: dict[str, Any] = dict(gains)
+    for name, value in zip(names, values, strict=True):
+        base, axis = _split(name)
+        if axis is None:
+            g[base] = float(value)
+        else:
+            old = g[base]
+            pair = list(old) if isinstance(old, list | tuple) else [float(old), float(old)]
+            pair[axis] = float(value)
+            g[base] = pair
+    return g
+
+
 @dataclass(frozen=True)
 class RobustTuneResult:
     """Outcome of `tune_robust`."""
 
-    gains: dict[str, float]
+    gains: dict[str, Any]
     report: RobustReport
     evaluations: int
 
 
 def tune_robust(
-    build: Callable[[Mapping[str, float]], DampingController],
-    start: Mapping[str, float],
+    build: Callable[[Mapping[str, Any]], DampingController],
+    start: Mapping[str, Any],
     tuned: Sequence[str],
     cases: Sequence[PlantCase],
     max_jitter: float = 0.01,
@@ -382,18 +420,18 @@ def tune_robust(
     from scipy.optimize import minimize
 
     count = 0
-    best: tuple[float, dict[str, float]] = (-np.inf, dict(start))
+    best: tuple[float, dict[str, Any]] = (-np.inf, dict(start))
 
-    def gains_of(logg: Vector) -> dict[str, float]:
-        g = dict(start)
-        g.update({k: float(v) for k, v in zip(tuned, np.exp(logg), strict=True)})
-        return g
+    def gains_of(logg: Vector) -> dict[str, Any]:
+        return with_values(start, tuned, [float(v) for v in np.exp(logg)])
 
     def objective(logg: Vector) -> float:
         nonlocal count, best
         count += 1
         g = gains_of(logg)
-        gap = np.log(separation * max(g["D_m"], g["K_m"])) - np.log(min(g["D_c"], g["K_c"]))
+        slow = max(np.max(g["D_m"]), np.max(g["K_m"]))
+        fast = min(np.min(g["D_c"]), np.min(g["K_c"]))
+        gap = np.log(separation * slow) - np.log(fast)
         penalty = 10.0 * max(0.0, float(gap))
         try:
             rep = analyse_over(build, g, cases, sample_period)
@@ -411,7 +449,7 @@ def tune_robust(
             progress(count, max(best[0], 0.0))
         return -score
 
-    x0 = np.log(np.asarray([start[k] for k in tuned], dtype=float))
+    x0 = np.log(np.asarray(values_of(start, tuned), dtype=float))
     minimize(
         objective,
         x0,

@@ -20,7 +20,7 @@ from typing import Any
 from hil.errors import UsageError
 
 #: The robust law's gains that `hil tune --law robust` searches over.
-TUNED_GAINS = ("D", "D_c", "K_c", "D_m", "K_m")
+TUNED_GAINS = ("D", "D_c:x", "D_c:y", "K_c", "D_m", "K_m")
 
 
 def _box(args: argparse.Namespace) -> Any:
@@ -163,8 +163,10 @@ def cmd_tune_robust(args: argparse.Namespace) -> int:
     for row in _table(res.report):
         print(f"# {row}" if row else "#")
     print("[gains.robust]")
-    for k in TUNED_GAINS:
-        print(f"{k} = {res.gains[k]:.4g}")
+    for k in dict.fromkeys(n.split(":")[0] for n in TUNED_GAINS):
+        v = res.gains[k]
+        text = f"[{', '.join(f'{x:.4g}' for x in v)}]" if isinstance(v, list) else f"{v:.4g}"
+        print(f"{k} = {text}")
     return 0 if res.report.worst_rate > 0 else 1
 
 
@@ -189,5 +191,3 @@ def register(sub: Any) -> None:
     p.add_argument("--config", metavar="FILE", help="TOML configuration (see config/example.toml)")
     p.add_argument("--out", metavar="DIR", help="also write analysis.md and eigenvalues.png here")
     p.set_defaults(func=cmd_analyze)
-
-

@@ -280,7 +280,10 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     p = sub.add_parser("simulate", help="offline closed loop of one law (MuJoCo plant)")
-    p.add_argument("--law", help="pfl, com-only, pfl-pd or proposed (default: the config's)")
+    p.add_argument(
+        "--law",
+        help="robust, or the paper's pfl, com-only, pfl-pd, proposed (default: the config's)",
+    )
     p.add_argument("--duration", type=float, default=60.0, help="simulated seconds (60)")
     p.add_argument("--qr-des", help="arm targets q1,..,q7 [rad]; pi/4 style allowed")
     p.add_argument("--gamma-des", help="yaw target [rad]")

@@ -29,26 +29,30 @@ PAPER_QR_DES = (math.pi / 4, math.pi / 2, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 #: Default gains of the four laws: the output of `hil tune` (see controller/tuning.py),
 #: rounded to two significant digits.
-DEFAULT_LAW_GAINS: dict[str, dict[str, float]] = {
+DEFAULT_LAW_GAINS: dict[str, dict[str, float | list[float]]] = {
     "pfl": {"D_phi": 6340.0, "K_phi": 4530.0},
     "com-only": {"D_c": 250.0, "K_c": 10600.0},
     "pfl-pd": {"D_phi": 6340.0, "K_phi": 4530.0, "D_m": 6.4, "K_m": 1.4},
     "proposed": {"D": 1.9, "D_c": 130.0, "K_c": 5500.0, "D_m": 6.4, "K_m": 1.4},
     "robust": {
-        "D": 1.9,
-        "D_c": 130.0,
-        "K_c": 5500.0,
-        "D_m": 6.4,
-        "K_m": 1.4,
+        "D": 1.0,
+        "D_c": [100.0, 30.0],
+        "K_c": 10.0,
+        "D_m": 0.7,
+        "K_m": 0.3,
         "tau_b": 10.0,
-        "integral_ratio": 0.2,
+        "integral_ratio": 0.1,
         "integral_limit": 0.3,
-        "integral_band": 0.3,
+        "integral_band": 3.2,
         "est_attitude_noise": 1e-3,
         "est_rate_noise": 1e-3,
         "est_accel_noise": 0.01,
         "est_disturbance_rate": 0.01,
         "accel_limit": 10.0,
+        "swing_enter": 0.05,
+        "swing_exit": 0.02,
+        "swing_speed": 0.01,
+        "swing_omega": 3.0,
     },
 }
 
@@ -57,7 +61,7 @@ DEFAULT_LAW_GAINS: dict[str, dict[str, float]] = {
 class ControllerConfig:
     """[controller]: which law, how fast, towards what."""
 
-    law: str = "proposed"
+    law: str = "robust"
     rate_hz: float = 200.0
     timing: Literal["realtime", "lockstep"] = "realtime"
     use_com_form: bool = False

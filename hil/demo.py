@@ -1,5 +1,10 @@
 """`hil demo`: the whole HIL chain on the paper's scenario, ending with its figure and summary.
 
+The demo flies the robust law (the default of `hil run`) on a plant that is *not* the
+controller's model (`DEMO_PLANT`: a heavier arm, lighter x mass, longer wire, a rail 5 mm higher)
+with a noisy, slightly biased IMU (`DEMO_IMU`), and judges the run by the plant's truth: level
+(per the IMU), the CoM under the pivot, the masses at the plant's **true** balancing point.
+
 The virtual plant, the controller daemon, a telemetry viewer and a recorder run as separate
 processes over the real protocols (CAN, MAVLink, zenoh). The bus is chosen by itself, and the
 demo says which: ``socketcan`` on vcan0 when this machine has one, otherwise ``udp_multicast``
@@ -21,13 +26,12 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from hil.analysis import analyse, verdict
+from hil.analysis import SettleLimits, judge, tilt_allowance
 from hil.chain import Bench, hil_command
 from hil.config import load_config
 from hil.errors import HilError, UsageError
 from hil.figures import plot_run
 from hil.netns import netns_available
-from hil.reproduce import LawOutcome, summary_markdown
 from hil.simulate import read_run_targets, write_run_info
 from sim_bridge.truth_log import read_state_log
 
@@ -35,6 +39,22 @@ log = logging.getLogger("hil.demo")
 
 ZENOH_PORT = 7447
 MAVLINK_PORT = 14550
+DEMO_LAW = "robust"
+
+#: How the demo's plant differs from the controller's model ([model.plant]).
+DEMO_PLANT = {
+    "arm_link_masses": [2.6, 2.6, 2.6, 2.6, 2.08, 2.08, 1.04],  # +4 %: 0.6 kg more arm
+    "mass_x": 9.7,  # -3 %
+    "wire_length": 10.2,  # +2 %
+    "platform_mass": 10.3,  # +3 %
+    "rail_height_x": 0.130,  # +5 mm
+}
+#: The demo's IMU errors ([plant]).
+DEMO_IMU = {
+    "imu_noise_rad": 5e-4,
+    "imu_rate_noise_rad_s": 5e-4,
+    "imu_bias_rad": [2e-4, -2e-4, 0.0],
+}
 
 
 @dataclass(frozen=True)
@@ -93,8 +113,10 @@ def demo_config(bus: BusChoice, mode: str, zenoh_port: int, mavlink_port: int) -
         [
             "# written by `hil demo`; every other key has its default (config/example.toml)",
             "[controller]",
-            'law = "proposed"',
+            f'law = "{DEMO_LAW}"',
             f'timing = "{mode}"',
+            "[model.plant]",
+            *(f"{k} = {v!r}" for k, v in DEMO_PLANT.items()),
             "[can]",
             f'interface = "{bus.interface}"',
             f'channel = "{bus.channel}"',
@@ -105,6 +127,7 @@ def demo_config(bus: BusChoice, mode: str, zenoh_port: int, mavlink_port: int) -
             f'mavlink_url = "udpout:127.0.0.1:{mavlink_port}"',
             # one IMU message kind per period: lockstep runs are then bit-for-bit repeatable
             'imu_message = "quaternion"',
+            *(f"{k} = {v!r}" for k, v in DEMO_IMU.items()),
             "[telemetry]",
             f'listen = ["tcp/127.0.0.1:{zenoh_port}"]',
             "",
@@ -112,20 +135,80 @@ def demo_config(bus: BusChoice, mode: str, zenoh_port: int, mavlink_port: int) -
     )
 
 
-def _summarize(out: Path, title: str, source: str) -> tuple[bool, str]:
-    """Figure and summary.md from the plant's ground truth; returns (matches, observed)."""
+def _summarize(out: Path, cfg_path: Path, title: str, source: str) -> tuple[bool, str]:
+    """Figure and summary.md from the plant's ground truth; returns (level, observed)."""
+    import numpy as np
+
+    from controller.dynamics import PlatformDynamics
+    from controller.equilibrium import balancing_mass_position
+    from sim_bridge.plant import MujocoPlant
+
+    cfg = load_config(cfg_path)
     log_path = out / "plant_log.csv"
     state_log = read_state_log(log_path)
     targets = read_run_targets(out / "run.json")
     assert targets is not None, "run.json is written before the chain starts"
-    figure = plot_run(
-        state_log, out / "proposed.png", "HIL chain, law proposed (plant's truth)", targets
+    true_qm = balancing_mass_position(
+        PlatformDynamics(cfg.plant_model), targets.qr_des, targets.gamma_des
     )
-    metrics = analyse(state_log, targets)
-    outcome = LawOutcome("proposed", targets, metrics, figure, log_path)
-    (out / "summary.md").write_text(summary_markdown([outcome], title, source, out), "utf-8")
-    v = verdict("proposed", metrics)
-    return v.matches, v.observed
+    limits = SettleLimits(
+        qm_star_true=true_qm,
+        rail_travel=cfg.plant_model.rail_travel,
+        actuator_limits=MujocoPlant(cfg.plant_model).actuator_limits(),
+        tilt_allowance=tilt_allowance(cfg.plant.imu_bias_rad, targets.gamma_des),
+    )
+    j = judge(state_log, targets, limits)
+    shown = type(targets)(targets.gamma_des, targets.qr_des, true_qm)
+    figure = plot_run(
+        state_log, out / f"{DEMO_LAW}.png", f"HIL chain, law {DEMO_LAW} (plant's truth)", shown
+    )
+    allowed = 1e-3 + float(np.max(limits.tilt_allowance))
+    level = float(np.max(j.final_tilt)) < allowed
+    centred = j.final_xc < 2e-3
+    on_target = j.final_qr_err < 5e-3 and j.final_gamma_err < 5e-3
+    ok = level and centred and on_target and not j.unstable and not j.end_stop
+    last = state_log.t >= state_log.t[-1] - 10.0
+    qm_mean = np.array([state_log["qm_x"][last].mean(), state_log["qm_y"][last].mean()])
+    observed = (
+        f"{'level' if level else 'NOT level'} (tilt {np.max(j.final_tilt) * 1e3:.2f} mrad, "
+        f"allowed {allowed * 1e3:.2f}), |x_c| {j.final_xc * 1e3:.2f} mm, masses within "
+        f"{np.max(j.final_qm_err) * 1e3:.0f} mm of the true balancing point, arm "
+        f"{j.final_qr_err * 1e3:.2f} mrad and yaw {j.final_gamma_err * 1e3:.2f} mrad off target"
+    )
+    settle = "never" if j.settling_time is None else f"{j.settling_time:.1f} s"
+    lines = [
+        f"# {title}",
+        "",
+        source,
+        "",
+        "The plant is not the controller's model (`[model.plant]`): "
+        + ", ".join(f"{k} = {v}" for k, v in DEMO_PLANT.items())
+        + "; the IMU has "
+        + ", ".join(f"{k} = {v}" for k, v in DEMO_IMU.items())
+        + ".",
+        "",
+        "| quantity | value |",
+        "|---|---|",
+        f"| balancing point on the controller's model | [{targets.qm_star[0]:.4f}, "
+        f"{targets.qm_star[1]:.4f}] m |",
+        f"| the plant's true balancing point | [{true_qm[0]:.4f}, {true_qm[1]:.4f}] m |",
+        f"| masses, mean of the last 10 s | [{qm_mean[0]:.4f}, {qm_mean[1]:.4f}] m |",
+        f"| largest distance from the true balancing point, last 10 s | "
+        f"{np.max(j.final_qm_err) * 1e3:.1f} mm (the masses still damp a "
+        f"{j.final_xc * 1e3:.2f} mm swing of the CoM) |",
+        f"| final tilt (last 10 s, true) | {np.max(j.final_tilt) * 1e3:.3f} mrad |",
+        f"| final \\|x_c\\| | {j.final_xc * 1e3:.3f} mm |",
+        f"| arm / yaw error | {j.final_qr_err * 1e3:.2f} / {j.final_gamma_err * 1e3:.2f} mrad |",
+        f"| peak \\|q_m\\| | {np.max(j.qm_peak):.3f} m (end stop {limits.rail_travel:g} m) |",
+        f"| settled (issue 7's definition) from | {settle} |",
+        "",
+        f"Verdict: {'OK' if ok else 'NOT OK'}: {observed}.",
+        "",
+        f"![run]({figure.name})",
+        "",
+    ]
+    (out / "summary.md").write_text("\n".join(lines), "utf-8")
+    return ok, observed
 
 
 def _write_targets(cfg_path: Path, out: Path) -> None:
@@ -136,7 +219,7 @@ def _write_targets(cfg_path: Path, out: Path) -> None:
     write_run_info(
         out / "run.json",
         {
-            "law": "proposed",
+            "law": DEMO_LAW,
             "gamma_des": tg.gamma_des,
             "qr_des": tg.qr_des.tolist(),
             "qm_star": tg.qm_star.tolist(),
@@ -168,7 +251,7 @@ def run_demo(out_dir: str | Path, duration: float, mode: str, bus_request: str) 
     """Run the demo into `out_dir`; returns 0 when the plant's truth shows convergence."""
     out = Path(out_dir)
     if out.exists():
-        for name in ("plant_log.csv", "summary.md", "proposed.png", "telemetry.mcap"):
+        for name in ("plant_log.csv", "summary.md", f"{DEMO_LAW}.png", "telemetry.mcap"):
             (out / name).unlink(missing_ok=True)
     out.mkdir(parents=True, exist_ok=True)
     bus = choose_bus(bus_request)
@@ -181,7 +264,10 @@ def run_demo(out_dir: str | Path, duration: float, mode: str, bus_request: str) 
     _write_targets(cfg_path, out)
     endpoint = f"tcp/127.0.0.1:{zenoh_port}"
     print(f"demo: bus {bus.interface}:{bus.channel} ({bus.why})")
-    print(f"demo: {mode}, {duration:g} s of the paper's scenario (law proposed), output in {out}")
+    print(
+        f"demo: {mode}, {duration:g} s of the paper's scenario (law {DEMO_LAW}, on a plant that "
+        f"is not the model, noisy IMU), output in {out}"
+    )
     started = time.monotonic()
     wall_limit = duration * (3.0 if mode == "lockstep" else 1.5) + 60.0
     with Bench(out, private_netns=in_ns) as bench:
@@ -252,9 +338,11 @@ def run_demo(out_dir: str | Path, duration: float, mode: str, bus_request: str) 
         f"time, {mode}, bus {bus.interface}:{bus.channel} ({bus.why}); telemetry recorded by a "
         f"separate subscriber in telemetry.mcap / telemetry.csv."
     )
-    matches, observed = _summarize(out, title, source)
-    print(f"demo: law proposed {'converged' if matches else 'DID NOT converge'}: {observed}")
-    print(f"demo: wrote {out / 'proposed.png'}, {out / 'summary.md'}, {out / 'telemetry.mcap'}")
+    matches, observed = _summarize(out, cfg_path, title, source)
+    print(f"demo: law {DEMO_LAW} {'converged' if matches else 'DID NOT converge'}: {observed}")
+    print(
+        f"demo: wrote {out / (DEMO_LAW + '.png')}, {out / 'summary.md'}, {out / 'telemetry.mcap'}"
+    )
     return 0 if matches else 1
 
 
@@ -271,7 +359,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     """Add ``hil demo``."""
     p = sub.add_parser("demo", help="the whole HIL chain on the paper's scenario (make demo)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    p.add_argument("--duration", type=float, default=60.0, help="simulated seconds (60)")
+    p.add_argument("--duration", type=float, default=120.0, help="simulated seconds (120)")
     p.add_argument(
         "--mode",
         choices=("realtime", "lockstep"),

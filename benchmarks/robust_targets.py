@@ -1,0 +1,195 @@
+"""Issue 7's target table for the robust law: each case run offline and judged by the truth.
+
+Runs `hil.simulate.run_closed_loop` (the plant's MuJoCo truth, the IMU's error model) for the
+nominal plant, each parameter at +-10 % (rails and arm mount +-1 cm), a noisy IMU and two large
+swings, judges every run with `hil.analysis.judge` against the plant's true balancing point, and
+prints a Markdown table (case, what was measured, target, met or not). The campaign row comes
+from `make campaign` (`hil campaign`), not from here.
+
+    .venv/bin/python benchmarks/robust_targets.py [--law robust] [--workers 2] [--out FILE]
+
+About 10 minutes on the project's 2-core machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from controller.dynamics import PlatformDynamics
+from controller.equilibrium import balancing_mass_position
+from hil.analysis import SettleLimits, judge, tilt_allowance
+from hil.config import config_from_mapping
+from hil.simulate import Scenario, run_closed_loop
+
+ARM = (2.5, 2.5, 2.5, 2.5, 2.0, 2.0, 1.0)
+PAPER_QR = (np.pi / 4, np.pi / 2, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class Case:
+    """One row: a plant, an IMU, a start, and how long."""
+
+    name: str
+    group: str
+    plant: dict[str, Any]
+    imu: dict[str, Any]
+    duration: float
+    roll: float = 0.0
+    pitch: float = 0.0
+
+
+def cases() -> list[Case]:
+    out = [Case("nominal", "nominal", {}, {}, 120.0)]
+    for name, value in (
+        ("arm_link_masses", ARM),
+        ("mass_x", 10.0),
+        ("mass_y", 10.0),
+        ("platform_mass", 10.0),
+        ("wire_length", 10.0),
+    ):
+        for f in (0.9, 1.1):
+            v = [m * f for m in value] if isinstance(value, tuple) else value * f
+            out.append(Case(f"{name} {(f - 1) * 100:+.0f} %", "single", {name: v}, {}, 120.0))
+    offsets = (("rail_height_x", 0.125), ("rail_height_y", 0.275), ("arm_mount_depth", 0.05))
+    for name, value in offsets:
+        for d in (-0.01, 0.01):
+            out.append(Case(f"{name} {d * 100:+.0f} cm", "single", {name: value + d}, {}, 120.0))
+    out.append(Case("IMU noise 1 mrad", "noise", {}, {"imu_noise_rad": 1e-3}, 120.0))
+    out.append(Case("swing 0.05 rad", "swing5", {}, {}, 150.0, 0.05, 0.05))
+    out.append(Case("swing 0.1 rad", "swing10", {}, {}, 150.0, 0.1, 0.1))
+    return out
+
+
+def run_case(case: Case, law: str) -> dict[str, Any]:
+    data: dict[str, Any] = {"controller": {"law": law}, "plant": dict(case.imu)}
+    if case.plant:
+        data["model"] = {"plant": dict(case.plant)}
+    cfg = config_from_mapping(data)
+    scen = Scenario(case.duration, 0.0, PAPER_QR, case.roll, case.pitch)
+    run = run_closed_loop(cfg, law, scen)
+    true_qm = balancing_mass_position(PlatformDynamics(cfg.plant_model), run.targets.qr_des)
+    lim = SettleLimits(
+        qm_star_true=true_qm,
+        rail_travel=run.rail_travel,
+        actuator_limits=run.actuator_limits,
+        tilt_allowance=tilt_allowance(cfg.plant.imu_bias_rad),
+    )
+    j = judge(run.log, run.targets, lim, run.divergence_warnings)
+    log = run.log
+    last = log.t >= log.t[-1] - 30.0
+    tilt_rms = float(np.sqrt(np.mean(log.stack(["alpha", "beta"])[last] ** 2)))
+    qm = log.stack(["qm_x", "qm_y"])[last]
+    jitter = float(np.sqrt(np.mean((qm - qm.mean(axis=0)) ** 2, axis=0)).max())
+    xc = np.hypot(log["xc"], log["yc"])
+    first, final = log.t <= 20.0, log.t >= log.t[-1] - 20.0
+    decay = (float(xc[first].max()) - float(xc[final].max())) / (float(log.t[-1]) - 20.0)
+    return {
+        "case": case.name,
+        "group": case.group,
+        "settle": j.settling_time,
+        "unstable": j.unstable,
+        "end_stop": j.end_stop,
+        "qm_peak": float(np.max(j.qm_peak)),
+        "force_peak": float(np.max(j.actuator_peak[1:3])),
+        "tilt": float(np.max(j.final_tilt)),
+        "xc": j.final_xc,
+        "qm_err": float(np.max(j.final_qm_err)),
+        "arm_err": j.final_qr_err,
+        "tilt_rms": tilt_rms,
+        "jitter": jitter,
+        "decay": decay,
+    }
+
+
+def _t(v: float | None) -> str:
+    return "not settled" if v is None else f"{v:.1f} s"
+
+
+def table(rows: list[dict[str, Any]]) -> list[str]:
+    by = {r["case"]: r for r in rows}
+    single = [r for r in rows if r["group"] == "single"]
+    nom, noise = by["nominal"], by["IMU noise 1 mrad"]
+    s5, s10 = by["swing 0.05 rad"], by["swing 0.1 rad"]
+    worst = max(single, key=lambda r: np.inf if r["settle"] is None else r["settle"])
+    out = [
+        "| case | measured | target | met |",
+        "|---|---|---|---|",
+        f"| nominal | settled at {_t(nom['settle'])}; tilt {nom['tilt'] * 1e3:.3f} mrad, masses "
+        f"{nom['qm_err'] * 1e3:.1f} mm from q_m* | <= 20 s | "
+        f"{'yes' if nom['settle'] is not None and nom['settle'] <= 20 else 'no'} |",
+        f"| each parameter +-10 %, rails/mount +-1 cm ({len(single)} plants) | "
+        f"{sum(r['settle'] is not None and r['settle'] <= 60 for r in single)} of {len(single)} "
+        f"settled by 60 s, {sum(r['settle'] is not None for r in single)} by "
+        f"120 s; slowest: {worst['case']} ({_t(worst['settle'])}); "
+        f"unstable {sum(r['unstable'] for r in single)} | <= 60 s, never unstable | "
+        f"{'yes' if all(r['settle'] is not None and r['settle'] <= 60 for r in single) else 'no'}"
+        f" (never unstable: {'yes' if not any(r['unstable'] for r in single) else 'no'}) |",
+        f"| IMU noise 1 mrad | tilt RMS {noise['tilt_rms'] * 1e3:.3f} mrad, mass RMS about its "
+        f"mean {noise['jitter'] * 1e3:.1f} mm (last 30 s) | < 1 mrad, < 1 cm | "
+        f"{'yes' if noise['tilt_rms'] < 1e-3 and noise['jitter'] < 0.01 else 'no'} |",
+    ]
+    for r, lim in ((s5, 40.0), (s10, 90.0)):
+        ok = r["settle"] is not None and r["settle"] <= lim and not r["end_stop"]
+        out.append(
+            f"| {r['case']} (roll = pitch) | {_t(r['settle'])}; x_c amplitude falls "
+            f"{r['decay'] * 1e3:.2f} mm/s; peak |q_m| {r['qm_peak']:.3f} m, end stop "
+            f"{'touched' if r['end_stop'] else 'never'}, mass force peak "
+            f"{r['force_peak'] * 100:.0f} % of the limit | <= {lim:.0f} s, no end stop | "
+            f"{'yes' if ok else 'no'} |"
+        )
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--law", default="robust")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--out", type=Path, help="also write the table and the per-case rows here")
+    args = ap.parse_args()
+    todo = cases()
+    rows: list[dict[str, Any]] = []
+    started = time.monotonic()
+    with ProcessPoolExecutor(max_workers=args.workers) as pool:
+        futures = [pool.submit(run_case, c, args.law) for c in todo]
+        for n, fut in enumerate(as_completed(futures), 1):
+            r = fut.result()
+            rows.append(r)
+            print(
+                f"[{n}/{len(todo)} {time.monotonic() - started:.0f} s] {r['case']}: settle "
+                f"{_t(r['settle'])}, tilt {r['tilt'] * 1e3:.3f} mrad, masses "
+                f"{r['qm_err'] * 1e3:.1f} mm off the true q_m*, peak |q_m| {r['qm_peak']:.3f} m",
+                file=sys.stderr,
+                flush=True,
+            )
+    order = {c.name: i for i, c in enumerate(todo)}
+    rows.sort(key=lambda r: order[r["case"]])
+    lines = table(rows)
+    detail = [
+        "",
+        "| case | settled at | final tilt [mrad] | final x_c [mm] | masses off true q_m* [mm] "
+        "| arm error [mrad] | peak q_m [m] |",
+        "|---|---|---|---|---|---|---|",
+        *(
+            f"| {r['case']} | {_t(r['settle'])} | {r['tilt'] * 1e3:.3f} | {r['xc'] * 1e3:.3f} | "
+            f"{r['qm_err'] * 1e3:.1f} | {r['arm_err'] * 1e3:.2f} | {r['qm_peak']:.3f} |"
+            for r in rows
+        ),
+    ]
+    print("\n".join(lines + detail))
+    if args.out:
+        args.out.write_text("\n".join(lines + detail) + "\n", encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
