@@ -182,10 +182,18 @@ class DriveNodes:
             self._errors[node] |= NodeError.AT_END_STOP
 
     def heartbeats(self, now: float) -> list[can.Message]:
-        """The nodes' heartbeat frames if one is due at `now` [s], else []."""
+        """The nodes' heartbeat frames if one is due at `now` [s], else [].
+
+        On a fixed grid (next = previous + period, as the controller's), so the rate is the
+        nominal one however late the plant's loop calls; after a stall longer than a period the
+        grid moves on instead of sending a burst.
+        """
         if now < self._next_hb:
             return []
-        self._next_hb = now + self.heartbeat_period
+        if now - self._next_hb > self.heartbeat_period:
+            self._next_hb = now + self.heartbeat_period
+        else:
+            self._next_hb += self.heartbeat_period
         counter = self._hb_counter
         self._hb_counter = (counter + 1) % 256
         return [

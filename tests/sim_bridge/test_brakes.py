@@ -1,4 +1,4 @@
-"""The virtual drives' holding brakes: when they engage, that they hold, and what releases them."""
+"""The virtual drives: holding brakes (when, how well, what releases them) and heartbeat grid."""
 
 from __future__ import annotations
 
@@ -93,3 +93,13 @@ def test_a_payload_step_keeps_the_state_and_loads_the_arm() -> None:
     assert np.array_equal(p.q(), q)
     p.step(1)
     assert abs(p.bias_forces()[6]) > abs(g) + 1.0  # joint 2 carries the payload's weight
+
+
+def test_drive_heartbeats_keep_their_grid() -> None:
+    nodes, _ = _nodes()
+    rng = np.random.default_rng(5)
+    sent, now = 0, 0.0
+    while now < 10.0:  # the plant's 200 Hz loop, each call 0 to 2 ms late
+        sent += bool(nodes.heartbeats(now))
+        now = round(now / 0.005 + 1) * 0.005 + rng.uniform(0.0, 0.002)
+    assert sent == 100  # 10 Hz, not 9.6 Hz
