@@ -45,6 +45,12 @@ soak: $(STAMP)
 vcan-test: $(STAMP)
 	bash tools/run-vcan-lane
 
+# issue 10's figures: every benchmark in turn (a few minutes), the table on stdout and in
+# $(OUT)/bench/results.md (README, "Measured here"); targets not met are printed as not met
+.PHONY: bench
+bench: $(STAMP)
+	$(BIN)/python benchmarks/bench.py --out $(OUT)/bench
+
 # the systemd unit's exposure <= 3.5 (skipped, saying so, without systemd-analyze)
 .PHONY: unit-check
 unit-check:

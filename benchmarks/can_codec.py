@@ -4,7 +4,11 @@ Run: ``.venv/bin/python benchmarks/can_codec.py [--periods 2000]``.
 
 Controller side: encode the six command frames, decode the nine feedback frames and assemble
 them; plant side: decode and assemble the six command frames, encode the nine feedback frames.
-Prints figures only (per period, and as a share of the 5 ms period at 200 Hz); asserts nothing.
+Then the codec layer alone, side by side in one loop: the controller's period (encode 6
+command payloads, decode 9 feedback payloads to raw integers) through cantools, as
+`CanProtocol` does today, and through the precompiled `FrameSpec.codec`
+(`drivers.can.fastcodec`). Prints figures only (per period, and as a share of the 5 ms period
+at 200 Hz); asserts nothing.
 """
 
 from __future__ import annotations
@@ -12,8 +16,11 @@ from __future__ import annotations
 import argparse
 import gc
 import time
+from pathlib import Path
+from typing import Any
 
 import numpy as np
+from bench_report import row, spread, write_rows
 
 from drivers.can.assembly import CommandAssembler, FeedbackAssembler
 from drivers.can.frames import CommandFrame, FeedbackFrame
@@ -28,6 +35,8 @@ def percentiles(us: np.ndarray) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--periods", type=int, default=2000)
+    parser.add_argument("--repeats", type=int, default=3, help="of the codec-layer comparison")
+    parser.add_argument("--json", type=Path, help="write the table rows for make bench here")
     args = parser.parse_args()
     proto = CanProtocol()
     commands, feedback = CommandAssembler(proto), FeedbackAssembler(proto)
@@ -67,6 +76,56 @@ def main() -> None:
     share = 100 * (np.median(ctrl) + np.median(plant)) / 5000.0
     print(f"  both sides together: {share:.1f} % of a 5 ms period (200 Hz), medians")
     print(f"  link stats: {proto.stats.as_dict()}")
+    layer = [codec_layer(proto, args.periods) for _ in range(args.repeats)]
+    print("codec layer, controller's period (encode 6 + decode 9), p50 per period:")
+    for k, (slow, fast) in enumerate(layer):
+        print(
+            f"  run {k + 1}: cantools {slow:6.1f} us, precompiled {fast:6.1f} us, "
+            f"{slow / fast:.1f}x"
+        )
+    c50 = float(np.median(ctrl))
+    write_rows(
+        args.json,
+        [
+            row("CAN codec per period, controller side (CanProtocol, cantools)", f"{c50:.0f} us"),
+            row(
+                "codec layer per period: cantools vs precompiled (p50)",
+                f"{spread([s for s, _ in layer], '{:.0f}')} vs "
+                f"{spread([f for _, f in layer], '{:.0f}')} us",
+            ),
+        ],
+    )
+
+
+def codec_layer(proto: CanProtocol, periods: int) -> tuple[float, float]:
+    """p50 [us] of one controller period's payload work: cantools, then precompiled."""
+    spec = proto.spec
+    u = np.linspace(-50.0, 50.0, 10)
+    qm, qr = np.array([0.1, -0.2]), np.linspace(-1.0, 1.0, 7)
+    cmd_values: list[tuple[Any, dict[str, float]]] = []
+    for m in proto.encode_commands(u, 7):
+        fs = spec.by_id[m.arbitration_id]
+        cmd_values.append((fs, fs.message.decode(bytes(m.data), decode_choices=False)))
+    fb = [
+        (spec.by_id[m.arbitration_id], bytes(m.data))
+        for m in proto.encode_feedback(qm, qm, qm, qr, qr, qr, 7)
+    ]
+    slow, fast = np.empty(periods), np.empty(periods)
+    clock = time.perf_counter_ns
+    for k in range(periods):
+        t0 = clock()
+        for fs, values in cmd_values:
+            fs.message.encode(values, scaling=True, strict=False)
+        for fs, data in fb:
+            fs.message.decode(data, decode_choices=False, scaling=False)
+        t1 = clock()
+        for fs, values in cmd_values:
+            fs.codec.encode(values)
+        for fs, data in fb:
+            fs.codec.decode_raw(data)
+        t2 = clock()
+        slow[k], fast[k] = (t1 - t0) / 1e3, (t2 - t1) / 1e3
+    return float(np.median(slow)), float(np.median(fast))
 
 
 if __name__ == "__main__":

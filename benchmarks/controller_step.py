@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import gc
-import json
 import os
 import time
 from collections.abc import Callable
@@ -23,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
+from bench_report import row, spread, write_rows
 from numpy.typing import NDArray
 
 from controller.damping import DampingController
@@ -140,7 +140,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=5000)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--per-law", action="store_true", help="also time every law and form")
-    parser.add_argument("--json", type=Path, help="write the repeats' figures here")
+    parser.add_argument("--json", type=Path, help="write the table rows for make bench here")
     args = parser.parse_args()
     print(f"proposed law, update vs lean reference side by side, {args.steps} calls each")
     runs = []
@@ -155,8 +155,34 @@ def main() -> None:
         )
     if args.per_law:
         per_law(args.steps)
-    if args.json is not None:
-        args.json.write_text(json.dumps({"runs": runs}, indent=1))
+    p99 = [r["update_p99_us"] for r in runs]
+    ratio = [r["ratio_p50"] for r in runs]
+    loads = spread([r["load_average_1min"] for r in runs], "{:.2f}")
+    write_rows(
+        args.json,
+        [
+            row(
+                "controller step p50 (proposed, update)",
+                f"{spread([r['update_p50_us'] for r in runs])} us "
+                f"(reference {spread([r['reference_p50_us'] for r in runs])} us)",
+                load=loads,
+            ),
+            row(
+                "controller step p99",
+                f"{spread(p99)} us",
+                "<= 100 us",
+                max(p99) <= 100.0,
+                loads,
+            ),
+            row(
+                "controller step / lean reference, p50",
+                spread(ratio, "{:.2f}"),
+                "<= 1.3",
+                max(ratio) <= 1.3,
+                loads,
+            ),
+        ],
+    )
 
 
 if __name__ == "__main__":

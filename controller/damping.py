@@ -229,7 +229,7 @@ class DampingController:
         if not np.isfinite(u_raw).all():
             raise ControllerError("the control law produced a non-finite command")
         limits = self.limits
-        u = np.minimum(np.maximum(u_raw, -limits), limits)  # np.clip, at a third of its cost
+        u = np.minimum(np.maximum(u_raw, -limits), limits)  # np.clip's result, at 60 % of its cost
         out = ControlOutput(
             u=u,
             u_raw=u_raw,
