@@ -26,19 +26,29 @@ from hil.netns import netns_available
 CONFIG = """
 [controller]
 law = "proposed"
-timing = "lockstep"
+timing = "{mode}"
+rate_hz = {rate}
 [can]
 interface = "udp_multicast"
 channel = "239.74.163.2"
 [mavlink]
 url = "udpin:127.0.0.1:14550"
 [plant]
-mode = "lockstep"
+mode = "{mode}"
 mavlink_url = "udpout:127.0.0.1:14550"
 imu_message = "quaternion"
+imu_rate_hz = {rate}
+feedback_rate_hz = {rate}
 [telemetry]
 enabled = false
 """
+
+
+def chain_config(mode: str, rate: float) -> str:
+    """The bench's configuration: `mode` lockstep or realtime, control and sensor `rate` [Hz]."""
+    return CONFIG.format(mode=mode, rate=rate)
+
+
 RATE_HZ = 200.0  # the configuration's default control rate
 
 
@@ -83,7 +93,7 @@ def main() -> None:
     speeds, cpus, loads = [], [], []
     with tempfile.TemporaryDirectory(prefix="hil-chain-bench-") as tmp:
         cfg = Path(tmp) / "chain.toml"
-        cfg.write_text(CONFIG)
+        cfg.write_text(chain_config("lockstep", RATE_HZ))
         for k in range(args.repeats):
             w1, c1 = one_run(cfg, Path(tmp) / f"short{k}", args.short)
             w2, c2 = one_run(cfg, Path(tmp) / f"long{k}", args.long)

@@ -25,29 +25,11 @@ import time
 from pathlib import Path
 
 from bench_report import row, spread, write_rows
+from chain_lockstep import chain_config
 
 from hil.chain import Bench, hil_command
 from hil.netns import netns_available
 
-CONFIG = """
-[controller]
-law = "proposed"
-timing = "realtime"
-rate_hz = {rate}
-[can]
-interface = "udp_multicast"
-channel = "239.74.163.2"
-[mavlink]
-url = "udpin:127.0.0.1:14550"
-[plant]
-mode = "realtime"
-mavlink_url = "udpout:127.0.0.1:14550"
-imu_message = "quaternion"
-imu_rate_hz = {rate}
-feedback_rate_hz = {rate}
-[telemetry]
-enabled = false
-"""
 STOPPED = re.compile(r"stopped after (\d+) cycles \((\d+) overruns, (\d+) deadline misses")
 SKIPPED = re.compile(r"skipped_periods=(\d+)")
 
@@ -102,7 +84,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="hil-rt-bench-") as tmp:
         for name, rate, n_hogs, prefix in cases:
             cfg = Path(tmp) / f"rt{rate}.toml"
-            cfg.write_text(CONFIG.format(rate=rate))
+            cfg.write_text(chain_config("realtime", rate))
             late, lost, loads = [], [], []
             for k in range(args.repeats):
                 started = hogs(n_hogs)
