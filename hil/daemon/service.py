@@ -413,8 +413,6 @@ class ControllerService:
             if state in (State.RUNNING, State.FAULT, State.HOLDING):
                 state = State.FAULT
                 self.timing.brake_cycles += 1
-        if self._stop_at is not None and state == State.HOLDING and not faults:
-            faults = ()
         reason = self._reason(state, faults, t)
         self.lifecycle.set(state, reason, faults)
         if state == State.RUNNING and not self._ready_sent:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -10,8 +11,12 @@ import pytest
 from controller.dynamics import PlatformDynamics
 from controller.hold import GravityHold
 from description.params import SystemParams
+from hil.config import CanConfig, Config
+from hil.daemon.lifecycle import State
 from hil.daemon.policy import FaultEpisode, PolicyLimits, Reaction, react
+from hil.daemon.service import ControllerService
 from sim_bridge.plant import MujocoPlant
+from tests.hil.test_daemon_unit import view
 
 LIM = PolicyLimits(bridge_s=0.2, hold_timeout_s=10.0)
 
@@ -66,3 +71,23 @@ def test_the_hold_keeps_the_arm_and_masses_where_they_were_in_the_plant() -> Non
     drift = np.abs(plant.q() - q0)
     assert drift[3:5].max() < 5e-3 and drift[5:].max() < 0.02
     assert u[0] == 0.0  # no yaw torque without a fresh attitude
+
+
+def test_the_loop_bridges_then_holds_then_resumes_on_a_lost_imu() -> None:
+    svc = ControllerService(replace(Config(), can=CanConfig(interface="virtual", channel="pol")))
+    sent: list[tuple[bool, float]] = []
+    svc._write = lambda u, enable, now: sent.append((enable, float(abs(u).sum())))  # type: ignore[method-assign]
+    svc._publish = lambda *a: None  # type: ignore[method-assign]
+    states = []
+    for k in range(200):  # 1 s at 200 Hz; the IMU silent from 0.25 s to 0.75 s
+        t = k * 0.005
+        age = 0.0 if t < 0.25 or t >= 0.75 else t - 0.25
+        svc._cycle(100.0 + t, t, view(100.0 + t, imu_age=age))
+        states.append(svc.lifecycle.state)
+    first_hold = states.index(State.HOLDING)
+    assert states[:first_hold] == [State.RUNNING] * first_hold
+    # stale after 0.1 s, bridged 0.2 s more: the hold begins 0.3 s after the last sample
+    assert first_hold * 0.005 == pytest.approx(0.25 + 0.3 + 0.005, abs=0.006)
+    assert states[-1] == State.RUNNING and all(e for e, _ in sent)  # never disabled
+    c = svc.counters()
+    assert c["bridged_cycles"] > 30 and c["hold_episodes"] == 1 and c["brake_cycles"] == 0
