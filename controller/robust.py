@@ -77,6 +77,8 @@ SCALAR_GAINS: dict[str, tuple[str, float, float]] = {
     "est_accel_noise": ("rad/s^2/sqrt(Hz)", 0.0, 1e3),
     "est_disturbance_rate": ("rad/s^3/sqrt(Hz)", 0.0, 1e3),
     "accel_limit": ("m/s^2", 0.0, 1e3),
+    "deadband": ("m", -1e-12, 1.0),
+    "shaping": ("1", -1e-12, 1.0),
     "swing_enter": ("m", 0.0, 10.0),
     "swing_exit": ("m", 0.0, 10.0),
     "swing_speed": ("m/s", 0.0, 10.0),
@@ -258,13 +260,27 @@ class RobustDampingController(DampingController):
         self._last_swing = False
         self.swing_steps = 0
         self._omega_p = math.sqrt(dynamics.params.gravity / dynamics.params.wire_length)
+        #: Start of the shaped move (yaw and arm, (8,)) and the time now, None before the first
+        #: update: the first update starts a move from where yaw and arm are measured.
+        #: The deadband applies (`controller.robust_tuning` switches it off to linearize the
+        #: law that acts outside it).
+        self.deadband_active = True
+        self._shape_from: Vector | None = None
+        self._shape_t: float | None = None
         self._prepare_targets()
 
     # ---- targets -----------------------------------------------------------------------
     def set_targets(self, targets: Targets) -> None:
-        super().set_targets(targets)
+        """Switch to new targets; yaw and arm move to them through the input shaper."""
         if hasattr(self, "balance"):
+            now = self._out_target()
+            super().set_targets(targets)
             self._prepare_targets()
+            if self._shape_t is not None:
+                self._shape_from = now
+                self._shape_t0 = self._shape_t
+        else:
+            super().set_targets(targets)
 
     def _prepare_targets(self) -> None:
         """The CoM's lever from the masses, and the joints' effective inertia, at the target."""
@@ -295,6 +311,29 @@ class RobustDampingController(DampingController):
             self.rail_guard.margin if self.rail_guard is not None else 0.0
         )
         self._soft = soft
+        # ZVD input shaper on the yaw and arm targets: three steps of 1/4, 1/2, 1/4 at 0, T/2,
+        # T of the model's pendulum period T = 2 pi sqrt(I_phiphi / (M g L_c)); a new target
+        # then leaves (almost) no swing at the pendulum frequency, robust to +-15 % error in T
+        com_z = float(self.dynamics.com(q_eq)[2])
+        p = self.dynamics.params
+        omega = math.sqrt(p.total_mass * p.gravity * abs(com_z) / float(M[0, 0]))
+        period = 2.0 * math.pi / omega
+        self._shaper = (
+            ((0.25, 0.0), (0.5, period / 2), (0.25, period))
+            if self.robust.shaping > 0
+            else ((1.0, 0.0),)
+        )
+        self._shape_t0 = 0.0
+
+    def _out_target(self) -> Vector:
+        """The yaw and arm targets (8,) [rad] the PD follows now (`shape_at`)."""
+        tg = self.targets
+        final = np.concatenate([[tg.gamma_des], tg.qr_des])
+        if self._shape_from is None or self._shape_t is None:
+            return final
+        tau = self._shape_t - self._shape_t0
+        share = sum(a for a, delay in self._shaper if tau >= delay)
+        return np.asarray(self._shape_from + share * (final - self._shape_from))
 
     def balancing_point(self) -> Vector:
         """The balancing mass position the law drives to now, ``q_m* + G b`` (2,) [m]."""
@@ -355,18 +394,20 @@ class RobustDampingController(DampingController):
             self._last_cut = False
         else:
             demand = np.linalg.solve(law.K_m, M_cm.T @ (law.D_c @ terms.xc_dot + law.K_c @ xc_corr))
+            demand *= self._deadband_scale(R.T @ xc_corr, R.T @ terms.xc_dot)
             e_target = np.clip(demand, lo, hi)
             self._last_cut = bool(np.any(e_target != demand))
             qm_ref = law.reference(e_target, e, ve[QM])
         self._last_swing = swing
-        tg, g = self.targets, self.gains
+        g = self.gains
+        out_target = self._out_target()  # [gamma, q_r] now, shaped
         ref = np.empty(NU)
-        ref[0] = -g.D_gamma * ve[YAW] - g.K_gamma * (qe[YAW] - tg.gamma_des)
+        ref[0] = -g.D_gamma * ve[YAW] - g.K_gamma * (qe[YAW] - out_target[0])
         if self.rail_guard is not None:
             qm_ref, guarded = self.rail_guard.limit(qe[QM], ve[QM], qm_ref)
             self.rail_guard_counts += guarded
         ref[1:3] = qm_ref
-        ref[3:] = -g.D_r * ve[QR] - g.K_r * (qe[QR] - tg.qr_des)
+        ref[3:] = -g.D_r * ve[QR] - g.K_r * (qe[QR] - out_target[1:])
         try:
             u_raw = pfl_input(terms, ref)
         except np.linalg.LinAlgError:
@@ -385,7 +426,7 @@ class RobustDampingController(DampingController):
         dz[:6] = obs.derivative(q[PHI], qdot[PHI], acc[PHI]).T.ravel()
         self._last_xc_yaw = R.T @ self._balance_input(terms.xc)
         dz[6:8] = self.balance.derivative(self._last_xc_yaw)
-        err = np.concatenate([[qe[YAW] - tg.gamma_des], e, qe[QR] - tg.qr_des])
+        err = np.concatenate([[qe[YAW] - out_target[0]], e, qe[QR] - out_target[1:]])
         # conditional integration: only near the target (the transient of a new target is the
         # PD's job), not for the masses while the swing mode moves them on purpose, and not
         # further into a torque limit already reached (anti-windup)
@@ -403,9 +444,22 @@ class RobustDampingController(DampingController):
         )
         return out, dz
 
+    def _amplitude(self, xc_yaw: Vector, xc_dot_yaw: Vector) -> Vector:
+        """The CoM's swing amplitude per axis, ``sqrt(x_c^2 + (x_c_dot / omega_p)^2)`` [m]."""
+        return np.asarray(np.hypot(xc_yaw, xc_dot_yaw / self._omega_p))
+
+    def _deadband_scale(self, xc_yaw: Vector, xc_dot_yaw: Vector) -> float:
+        """0 below the deadband's amplitude, 1 above twice it, linear between."""
+        band = self.robust.deadband
+        if band <= 0 or not self.deadband_active:
+            return 1.0
+        amp = float(np.max(self._amplitude(xc_yaw, xc_dot_yaw)))
+        scale = min(max(amp / band - 1.0, 0.0), 1.0)
+        return scale
+
     def _swing_mode(self, xc_yaw: Vector, xc_dot_yaw: Vector) -> bool:
         """Whether the swing mode is on: hysteresis on the swing amplitude [m] per axis."""
-        amp = float(np.max(np.hypot(xc_yaw, xc_dot_yaw / self._omega_p)))
+        amp = float(np.max(self._amplitude(xc_yaw, xc_dot_yaw)))
         law = self.robust
         return amp > (law.swing_exit if self._swing else law.swing_enter)
 
@@ -419,6 +473,10 @@ class RobustDampingController(DampingController):
             self.attitude.reset()
             self.restarts += 1
         self._t_last = t
+        if self._shape_from is None:
+            self._shape_from = np.concatenate([[q[YAW]], q[QR]])
+            self._shape_t0 = t
+        self._shape_t = t
         out, dz = self.evaluate(q, qdot)
         if period > 0:
             self.attitude.s += period * dz[:6].reshape(2, 3).T

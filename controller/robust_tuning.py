@@ -95,6 +95,7 @@ class LoopAnalysis:
     eigenvalues: NDArray[np.complex128]
     mass_jitter_per_mrad: float
     tilt_jitter_per_mrad: float
+    note: str = ""
 
 
 def _loop_function(
@@ -184,6 +185,8 @@ def analyse_loop(
     q0 = equilibrium_state(qm_true, tg.qr_des, tg.gamma_des)
     q0[PHI] = -np.asarray(case.imu_bias)
     saved = ctrl.state_vector()
+    if isinstance(ctrl, RobustDampingController):
+        ctrl.deadband_active = False  # linearize the law that acts outside the deadband
     np_ = NP if case.latency > 0 else 0
     f_n = _loop_function(ctrl, plant, case)
     zero2 = np.zeros(2)
@@ -213,8 +216,16 @@ def analyse_loop(
             else:
                 break
         if norm > 1e-6:
-            raise ControllerError(
-                f"{case.name}: no equilibrium of the loop found (residual {norm:.3g})"
+            # e.g. a mass pinned at the rail guard: no rest within the rails to linearize at
+            return LoopAnalysis(
+                case=case,
+                A=np.zeros((0, 0)),
+                x_eq=X,
+                rate=-np.inf,
+                eigenvalues=np.zeros(0, dtype=np.complex128),
+                mass_jitter_per_mrad=np.inf,
+                tilt_jitter_per_mrad=np.inf,
+                note=f"no equilibrium within the rails (residual {norm:.3g})",
             )
         A = _jacobian(f, X, h)
         Bn = np.zeros((X.size, 2))
@@ -224,6 +235,8 @@ def analyse_loop(
             Bn[:, k] = (f_n(X, e) - f_n(X, -e)) / 2e-6
     finally:
         ctrl.set_state_vector(saved)
+        if isinstance(ctrl, RobustDampingController):
+            ctrl.deadband_active = True
     ev = np.asarray(np.linalg.eigvals(A), dtype=np.complex128)
     ev = ev[np.argsort(-ev.real)]
     rate = float(-ev[0].real)

@@ -56,6 +56,9 @@ def _table(report: Any) -> list[str]:
         "|---|---|---|---|---|",
     ]
     for a in report.analyses:
+        if a.note:
+            rows.append(f"| {a.case.name} | not stable | {a.note} | - | - |")
+            continue
         ev = a.eigenvalues[0]
         rows.append(
             f"| {a.case.name} | {a.rate:+.4f} | {ev.real:+.4f}{ev.imag:+.4f}j | "
@@ -65,7 +68,8 @@ def _table(report: Any) -> list[str]:
     rows.append("")
     rows.append(
         f"worst plant: {w.case.name}, decay rate {w.rate:+.4f} 1/s "
-        f"({'stable' if w.rate > 0 else 'NOT STABLE'}); largest mass RMS per mrad of IMU noise "
+        f"({'stable' if w.rate > 0 else 'NOT STABLE'}{': ' + w.note if w.note else ''}); "
+        "largest mass RMS per mrad of IMU noise "
         f"{report.worst_jitter * 1e3:.2f} mm"
     )
     return rows
@@ -78,7 +82,7 @@ def _plot(report: Any, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     nominal = report.analyses[0]
-    worst = report.worst
+    worst = report.worst if report.worst.eigenvalues.size else nominal
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
     for ax, lim in zip(axes, (None, 1.5), strict=True):
         for a, style in ((nominal, "o"), (worst, "x")):

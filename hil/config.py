@@ -49,6 +49,8 @@ DEFAULT_LAW_GAINS: dict[str, dict[str, float | list[float]]] = {
         "est_accel_noise": 0.01,
         "est_disturbance_rate": 0.01,
         "accel_limit": 10.0,
+        "deadband": 1e-3,
+        "shaping": 1.0,
         "swing_enter": 0.05,
         "swing_exit": 0.02,
         "swing_speed": 0.01,
