@@ -33,10 +33,16 @@ def bench_config(
     zenoh_port: int = 7447,
     telemetry: bool = False,
     extra: str = "",
+    law: str = "proposed",
 ) -> str:
-    """A chain configuration: both ends on the same bus, IMU on 127.0.0.1."""
+    """A chain configuration: both ends on the same bus, IMU on 127.0.0.1.
+
+    The chain tests run the paper's `proposed` law unless told otherwise: their bounds are the
+    reproduction's (the robust law, the default of `hil run`, has its own chain test).
+    """
     return f"""
 [controller]
+law = "{law}"
 timing = "{mode}"
 [can]
 interface = "{interface}"

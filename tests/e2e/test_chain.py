@@ -26,11 +26,11 @@ pytestmark = [pytest.mark.e2e, pytest.mark.usefixtures("netns_ok")]
 COMPARED = ("alpha", "beta", "gamma", "qm_x", "qm_y", *(f"q{i}" for i in range(1, 8)), "xc", "yc")
 
 
-def offline(cfg: Path, out: Path, duration: float, wire: bool) -> Path:
+def offline(cfg: Path, out: Path, duration: float, wire: bool, law: str = "proposed") -> Path:
     args = [
         "simulate",
         "--law",
-        "proposed",
+        law,
         "--duration",
         str(duration),
         "--config",
@@ -86,6 +86,24 @@ def test_lockstep_chain_converges_and_matches_the_offline_loop(
     assert m.xc_max < 1e-4 and m.phi_max < 2e-4
     assert m.qm_err_max < 2e-3
     assert m.gamma_err_max < 5e-3 and m.qr_err_max < 5e-3
+
+
+def test_lockstep_chain_runs_the_robust_law_as_the_offline_loop_does(
+    tmp_path: Path, write_config: Callable[..., Path]
+) -> None:
+    """The robust law has state (observer, estimator, integrals, input shaper): the daemon must
+    feed it the same samples at the same times as the offline loop, sample for sample."""
+    cfg = write_config(mode="lockstep", law="robust")
+    duration = 20.0
+    run_chain(cfg, tmp_path / "chain", duration, wall_limit=240)
+    chain = read_state_log(tmp_path / "chain" / "plant_log.csv")
+    wire = read_state_log(offline(cfg, tmp_path / "wire", duration, wire=True, law="robust"))
+    n = len(chain)
+    assert n == int(duration / 0.005)
+    for col in COMPARED:
+        np.testing.assert_allclose(chain[col], wire[col][:n], rtol=0, atol=1e-8, err_msg=col)
+    daemon_log = (tmp_path / "chain" / "daemon.log").read_text()
+    assert "law robust" in daemon_log or "law=robust" in daemon_log
 
 
 def test_realtime_chain_converges_at_the_default_rate(
