@@ -30,6 +30,11 @@ reproduce: $(STAMP)
 campaign: $(STAMP)
 	$(BIN)/hil campaign --runs 200 --duration 60 --out $(OUT)/campaign
 
+# issue 7's target table for the robust law (about 10 minutes): docs/control.md
+.PHONY: robust-targets
+robust-targets: $(STAMP)
+	$(BIN)/python benchmarks/robust_targets.py --out $(OUT)/robust-targets.md
+
 lint: $(STAMP)
 	$(BIN)/ruff check description controller drivers sim_bridge hil tests benchmarks
 	$(BIN)/lint-imports

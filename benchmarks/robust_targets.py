@@ -142,7 +142,7 @@ def table(rows: list[dict[str, Any]]) -> list[str]:
         ok = r["settle"] is not None and r["settle"] <= lim and not r["end_stop"]
         out.append(
             f"| {r['case']} (roll = pitch) | {_t(r['settle'])}; x_c amplitude falls "
-            f"{r['decay'] * 1e3:.2f} mm/s; peak |q_m| {r['qm_peak']:.3f} m, end stop "
+            f"{r['decay'] * 1e3:.2f} mm/s; peak q_m {r['qm_peak']:.3f} m, end stop "
             f"{'touched' if r['end_stop'] else 'never'}, mass force peak "
             f"{r['force_peak'] * 100:.0f} % of the limit | <= {lim:.0f} s, no end stop | "
             f"{'yes' if ok else 'no'} |"
@@ -187,6 +187,7 @@ def main() -> int:
     ]
     print("\n".join(lines + detail))
     if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text("\n".join(lines + detail) + "\n", encoding="utf-8")
     return 0
 

@@ -226,11 +226,15 @@ class DampingController:
             u_raw = pfl_input_com(com_coordinates(terms, qdot), y_ddot_ref)
         else:
             u_raw = pfl_input(terms, y_ddot_ref)
+        return self.output(u_raw, y_ddot_ref, terms), np.zeros(0)
+
+    def output(self, u_raw: Vector, y_ddot_ref: Vector, terms: DynamicsTerms) -> ControlOutput:
+        """The step's `ControlOutput`: `u_raw` (10,) checked finite and clamped to the limits."""
         if not np.isfinite(u_raw).all():
             raise ControllerError("the control law produced a non-finite command")
         limits = self.limits
         u = np.minimum(np.maximum(u_raw, -limits), limits)  # np.clip's result, at 60 % of its cost
-        out = ControlOutput(
+        return ControlOutput(
             u=u,
             u_raw=u_raw,
             y_ddot_ref=y_ddot_ref,
@@ -238,4 +242,3 @@ class DampingController:
             xc_dot=terms.xc_dot.copy(),
             saturated=u != u_raw,
         )
-        return out, np.zeros(0)

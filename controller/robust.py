@@ -416,10 +416,8 @@ class RobustDampingController(DampingController):
         over = np.abs(u_int) > self._int_torque_limit
         u_int = np.clip(u_int, -self._int_torque_limit, self._int_torque_limit)
         u_raw[self._out_idx] += u_int
-        if not np.all(np.isfinite(u_raw)):
-            raise ControllerError("the control law produced a non-finite command")
-        u = np.clip(u_raw, -self.limits, self.limits)
-        saturated = u != u_raw
+        out = self.output(u_raw, ref, terms)
+        u = out.u
         # the internal state's derivative, with the command actually applied
         acc = np.asarray(np.linalg.solve(terms.M, B @ u - terms.nle), dtype=np.float64)
         dz = np.empty(18)
@@ -434,14 +432,6 @@ class RobustDampingController(DampingController):
         hold[1:3] |= swing
         dz[8:18] = np.where(hold, 0.0, err)
         self._last_over = bool(np.any(over))
-        out = ControlOutput(
-            u=u,
-            u_raw=u_raw,
-            y_ddot_ref=ref,
-            xc=terms.xc.copy(),
-            xc_dot=terms.xc_dot.copy(),
-            saturated=saturated,
-        )
         return out, dz
 
     def _amplitude(self, xc_yaw: Vector, xc_dot_yaw: Vector) -> Vector:
