@@ -36,6 +36,7 @@ def pin_law(cfg: Path) -> Path:
     """Set ``controller.law`` to `LAW` in the bench config `cfg` (whatever the default is)."""
     text = cfg.read_text()
     assert "[controller]\n" in text
+    text = re.sub(r'(?m)^law = "[^"]*"\n', "", text)
     cfg.write_text(text.replace("[controller]\n", f'[controller]\nlaw = "{LAW}"\n', 1))
     return cfg
 
