@@ -292,14 +292,36 @@ class UncertaintySet:
         )
 
     def corners(self, model: SystemParams) -> list[PlantCase]:
-        """The nominal plant with the latency, and each parameter at each bound alone."""
+        """The nominal plant with the latency, each parameter at each bound alone, and the two
+        combined corners (`combined`) with the latency."""
         cases = [PlantCase("nominal", model), PlantCase("latency", model, self.latency)]
         for name in self.names:
             for sign in (-1.0, 1.0):
                 cases.append(
                     PlantCase(_label(name, sign, self), perturbed(model, name, sign, self))
                 )
+        for sign in (1.0, -1.0):
+            cases.append(
+                PlantCase(
+                    f"combined{'+' if sign > 0 else '-'}", self.combined(model, sign), self.latency
+                )
+            )
         return cases
+
+    def combined(self, model: SystemParams, sign: float) -> SystemParams:
+        """Every mass and length at its bound at once, in the direction that moves the masses'
+        share of the CoM against the wire (sign +1: shorter wire, lighter platform and arm,
+        heavier masses; -1: the opposite): the corners where the model's CoM estimate is
+        most wrong about the masses' own motion (docs/control.md)."""
+        f = self.relative * sign
+        return replace(
+            model,
+            wire_length=model.wire_length * (1 - f),
+            platform_mass=model.platform_mass * (1 - f),
+            mass_x=model.mass_x * (1 + f),
+            mass_y=model.mass_y * (1 + f),
+            arm_link_masses=tuple(m * (1 - f) for m in model.arm_link_masses),
+        )
 
 
 def _label(name: str, sign: float, box: UncertaintySet) -> str:

@@ -22,6 +22,7 @@ from description.mjcf import PHYSICS_TIMESTEP
 from description.params import SystemParams
 from hil.config_ranges import check_ranges, show
 from hil.errors import ConfigError
+from hil.telemetry.settings import ZenohConfig as ZenohConfig  # [telemetry], physics-free
 from sim_bridge.errors import PlantError
 from sim_bridge.plant import steps_per_period
 
@@ -36,10 +37,10 @@ DEFAULT_LAW_GAINS: dict[str, dict[str, float | list[float]]] = {
     "proposed": {"D": 1.9, "D_c": 130.0, "K_c": 5500.0, "D_m": 6.4, "K_m": 1.4},
     "robust": {
         "D": 1.0,
-        "D_c": [100.0, 30.0],
+        "D_c": [70.0, 25.0],
         "K_c": 10.0,
-        "D_m": 0.7,
-        "K_m": 0.3,
+        "D_m": 1.0,
+        "K_m": 0.5,
         "tau_b": 10.0,
         "integral_ratio": 0.1,
         "integral_limit": 0.3,
@@ -154,24 +155,6 @@ class PlantConfig:
     command_timeout_s: float = 0.1
     lockstep_resend_s: float = 0.05
     log_decimation: int = 1
-
-
-@dataclass(frozen=True)
-class ZenohConfig:
-    """[telemetry]: zenoh publishing (loopback peer by default)."""
-
-    enabled: bool = True
-    platform_id: str = "platform1"
-    mode: Literal["peer", "client"] = "peer"
-    listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
-    connect: tuple[str, ...] = ()
-    state_rate_hz: float = 20.0
-    timing_rate_hz: float = 2.0
-    status_rate_hz: float = 1.0
-    queue_size: int = 256
-    commands_enabled: bool = False
-    command_secret: str = ""
-    command_rate_limit_hz: float = 5.0
 
 
 @dataclass(frozen=True)

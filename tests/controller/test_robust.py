@@ -26,7 +26,7 @@ def test_robust_is_a_fifth_law_beside_the_paper_four() -> None:
     assert gain_names("robust") == ROBUST_GAIN_NAMES
     law = make_law("robust", robust_gains())
     assert isinstance(law, RobustLaw)
-    assert law.gains()["D_c"] == [100.0, 30.0]
+    assert law.gains()["D_c"] == [70.0, 25.0]
 
 
 @pytest.mark.parametrize(
@@ -111,7 +111,7 @@ def test_linearized_loop_is_stable_on_every_plant_of_the_box() -> None:
     cfg = config_from_mapping({"controller": {"law": "robust"}})
     ctrl = build_controller(cfg)
     cases = UncertaintySet().corners(ctrl.dynamics.params)
-    assert len(cases) == 18
+    assert len(cases) == 20
 
     def build(gains: object) -> RobustDampingController:
         del gains
@@ -119,7 +119,7 @@ def test_linearized_loop_is_stable_on_every_plant_of_the_box() -> None:
 
     report = analyse_over(build, cfg.law_gains["robust"], cases)
     rates = {a.case.name: a.rate for a in report.analyses}
-    assert min(rates.values()) > 0.009, rates  # 0.0112 1/s worst (wire +10 %) when written
+    assert min(rates.values()) > 0.002, rates  # 0.0035 1/s worst (combined-) when written
     assert report.worst_jitter < 0.01  # < 1 cm of mass RMS per mrad of IMU noise
 
 
