@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 
 from controller.com_coordinates import ComCoordinates
 from controller.dynamics import DynamicsTerms
+from controller.errors import ModelError
 from description.names import ACTUATED, NQ, PHI
 
 Vector = NDArray[np.float64]
@@ -36,7 +37,7 @@ B: Matrix = np.vstack([np.zeros((2, NQ - 2)), np.eye(NQ - 2)])
 def pfl_input(terms: DynamicsTerms, y_ddot_ref: Vector) -> Vector:
     """u (10,) from the joint-space form [N, N m]; `y_ddot_ref` is (10,).
 
-    Raises `numpy.linalg.LinAlgError` when the roll-pitch inertia block is singular.
+    Raises `ModelError` (a `ControllerError`) when the roll-pitch inertia block is singular.
     """
     M = terms.M
     w = M[:, ACTUATED] @ y_ddot_ref + terms.nle  # [M_pa y + nle_p, M_aa y + nle_a] (12,)
@@ -44,15 +45,22 @@ def pfl_input(terms: DynamicsTerms, y_ddot_ref: Vector) -> Vector:
     w0, w1 = w[:2].tolist()
     det = m00 * m11 - m01 * m10
     if det == 0.0:
-        raise np.linalg.LinAlgError("singular roll-pitch inertia")
+        raise ModelError("the PFL's roll-pitch inertia block is singular")
     a_p = np.array([(m01 * w1 - m11 * w0) / det, (m10 * w0 - m00 * w1) / det])  # qddot_p
     return np.asarray(w[ACTUATED] + M[ACTUATED, PHI] @ a_p)
 
 
 def pfl_input_com(com: ComCoordinates, y_ddot_ref: Vector) -> Vector:
-    """u (10,) from the CoM-coordinate form of section 3 [N, N m]."""
+    """u (10,) from the CoM-coordinate form of section 3 [N, N m].
+
+    Raises `ModelError` (a `ControllerError`) when ``Mbar`` or ``B^T T^-1 Mbar^-1 T^-T B`` is
+    singular.
+    """
     Bt_Tinv = com.T_inv[ACTUATED, :]
-    Mbar_inv = np.linalg.inv(com.M_bar)
-    lam = Bt_Tinv @ Mbar_inv @ com.T_inv.T @ B
-    rhs = Bt_Tinv @ (Mbar_inv @ (com.C_bar_qbar_dot + com.g_bar) + com.Tdot_qdot) + y_ddot_ref
-    return np.asarray(np.linalg.solve(lam, rhs))
+    try:
+        Mbar_inv = np.linalg.inv(com.M_bar)
+        lam = Bt_Tinv @ Mbar_inv @ com.T_inv.T @ B
+        rhs = Bt_Tinv @ (Mbar_inv @ (com.C_bar_qbar_dot + com.g_bar) + com.Tdot_qdot) + y_ddot_ref
+        return np.asarray(np.linalg.solve(lam, rhs))
+    except np.linalg.LinAlgError as exc:
+        raise ModelError(f"the PFL's CoM-coordinate inertia is singular ({exc})") from None

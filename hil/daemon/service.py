@@ -203,6 +203,8 @@ class ControllerService:
         self._last_frames: list[Any] = []
         self._had_data = False
         self._controller_error: str | None = None
+        self._controller_error_t = -math.inf  # controller time of the last failure [s]
+        self._controller_error_hold_s = s.fault_hold_s
         self._estop_requested = False
         self._estop_counter = 0
         self._period_measured = self.period
@@ -378,12 +380,15 @@ class ControllerService:
                 ok = all(allows_hold(f) for f in faults)
                 reaction = Reaction.HOLD if ok else Reaction.BRAKE
         qs = assemble_state(view)
+        if faults == ("controller_error",) and qs is not None:
+            self._retry_controller(t, qs)
         if reaction in (Reaction.ACT, Reaction.BRIDGE):
             assert qs is not None
             try:
                 out = self.controller.update(t, self.period, *qs)
             except ControllerError as exc:
                 self._controller_error = str(exc)
+                self._controller_error_t = t
                 log.error("control law failed: %s", exc)
                 state, faults = State.FAULT, tuple(sorted({*faults, "controller_error"}))
                 reaction = Reaction.BRAKE
@@ -421,6 +426,24 @@ class ControllerService:
             log.info("ready: buses up and sensors fresh")
         self._write(u, enable, now)
         self._publish(t, view, out, u)
+
+    def _retry_controller(self, t: float, qs: tuple[Vector, Vector]) -> None:
+        """While braked for ``controller_error`` alone: evaluate the law again (its state
+        untouched, nothing applied). The fault clears once the law has evaluated without error
+        for `SafetyLimits.fault_hold_s` since its last failure; the next cycle acts again."""
+        try:
+            self.controller.evaluate(*qs)
+        except ControllerError as exc:
+            if str(exc) != self._controller_error:
+                log.error("control law failed: %s", exc)
+            self._controller_error = str(exc)
+            self._controller_error_t = t
+            return
+        if t - self._controller_error_t >= self._controller_error_hold_s:
+            log.warning(
+                "control law recovered (%s): controller_error cleared", self._controller_error
+            )
+            self._controller_error = None
 
     def _reason(self, state: State, faults: tuple[str, ...], t: float | None = None) -> str:
         at = "" if t is None else f" at t = {t:.3f} s"

@@ -4,7 +4,8 @@ Modules, one concept each:
 
 - `schema`: the wire schema (single source of truth), encoder and validating decoder;
 - `keys`: the key expressions ``hil/<platform_id>/...``;
-- `session`: the zenoh configuration built from `hil.config.ZenohConfig` (loopback by default);
+- `settings`: `ZenohConfig`, the ``[telemetry]`` section (no physics: `hil.config` re-exports it);
+- `session`: the zenoh configuration built from `ZenohConfig` (loopback by default);
 - `snapshot`: what the control loop hands over (`CycleSnapshot`, `LifecycleEvent`);
 - `payloads`: snapshots and events as payload maps;
 - `timing`: loop period statistics of one interval;

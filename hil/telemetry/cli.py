@@ -67,7 +67,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("file", metavar="FILE", help="MCAP recording or log.csv")
     p.add_argument("--out", metavar="PNG", help="figure to write (default: FILE with .png)")
     p.add_argument("--title", help="figure title (default: platform and law)")
-    p.set_defaults(func=_cmd_plot)
+    p.set_defaults(func=_cmd_plot, out_is_file=True)  # --out is the .png, not a folder
 
     p = sub.add_parser(
         "command", help="send a signed command to a daemon (needs telemetry.commands_enabled)"
@@ -414,7 +414,7 @@ def _secret(args: argparse.Namespace) -> str:
 
 
 def _cmd_command(args: argparse.Namespace) -> int:
-    from hil.cli import parse_angle, parse_list
+    from hil.cli_args import parse_angle, parse_list
     from hil.telemetry.client import CommandClient
 
     _positive(args.timeout, "--timeout")

@@ -33,7 +33,6 @@ from typing import Any
 
 import zenoh
 
-from hil.config import ZenohConfig
 from hil.telemetry.auth import seal
 from hil.telemetry.commands import CommandGate, CommandRequest, PendingCommand, Rejection
 from hil.telemetry.keys import Keys
@@ -49,6 +48,7 @@ from hil.telemetry.schema import (
     encode,
 )
 from hil.telemetry.session import open_session
+from hil.telemetry.settings import ZenohConfig
 from hil.telemetry.snapshot import CycleSnapshot, LifecycleEvent
 from hil.telemetry.timing import PeriodStats
 

@@ -21,9 +21,9 @@ from typing import Any
 
 import zenoh
 
-from hil.config import ZenohConfig
 from hil.telemetry.errors import TelemetryError
 from hil.telemetry.keys import DEFAULT_ENDPOINT
+from hil.telemetry.settings import ZenohConfig
 
 #: Reconnection back-off for ``connect`` endpoints that are not up yet [ms].
 _RETRY = {"period_init_ms": 250, "period_max_ms": 2000, "period_increase_factor": 2.0}

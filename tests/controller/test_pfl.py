@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+from typing import Any, cast
+
 import numpy as np
 import pytest
 
 from controller.com_coordinates import com_coordinates
 from controller.dynamics import PlatformDynamics
 from controller.equilibrium import balancing_mass_position, equilibrium_state
-from controller.errors import ModelError
+from controller.errors import ControllerError, ModelError
 from controller.pfl import B, pfl_input, pfl_input_com
 from tests.conftest import PAPER_QR_DES, random_states
 
@@ -88,3 +91,28 @@ def test_singular_com_jacobian_is_reported(dynamics: PlatformDynamics) -> None:
     terms = dynamics.compute(q, np.zeros(12))
     with pytest.raises(ModelError, match="singular"):
         com_coordinates(terms, np.zeros(12))
+
+
+def test_singular_pfl_solve_is_a_controller_error(dynamics: PlatformDynamics) -> None:
+    # A LinAlgError would escape the daemon's `except ControllerError` and end it.
+    q, qdot = STATES[0]
+    terms = dynamics.compute(q, qdot)
+    M = terms.M.copy()
+    M[:2, :2] = 0.0  # a singular roll-pitch block
+    singular = cast(Any, SimpleNamespace(M=M, nle=terms.nle.copy()))
+    with pytest.raises(ControllerError, match="singular"):
+        pfl_input(singular, np.zeros(10))
+    com = cast(
+        Any,
+        SimpleNamespace(
+            T_inv=np.eye(12),
+            M_bar=np.zeros((12, 12)),
+            C_bar_qbar_dot=np.zeros(12),
+            g_bar=np.zeros(12),
+            Tdot_qdot=np.zeros(12),
+        ),
+    )
+    with pytest.raises(ControllerError, match="singular") as info:
+        pfl_input_com(com, np.zeros(10))
+    assert isinstance(info.value, ModelError)
+    assert not isinstance(info.value, np.linalg.LinAlgError)

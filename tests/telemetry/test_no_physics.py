@@ -1,0 +1,69 @@
+"""The telemetry package and the operator tools load none of the physics (issue 9).
+
+An operator's laptop that only watches, records, plots or commands must not need MuJoCo or
+pinocchio. The import-linter contract in pyproject.toml keeps the static graph clean; these
+tests check what an interpreter really loads (package ``__init__`` files and lazy imports
+included), each in a fresh subprocess.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+#: Top-level packages (or modules) an operator tool must never load.
+PHYSICS = ("mujoco", "pinocchio", "controller", "hil.config", "hil.daemon")
+
+#: The only parts of sim_bridge allowed: the log.csv state-log format (numpy, no MuJoCo).
+SIM_BRIDGE_ALLOWED = {"sim_bridge", "sim_bridge.truth_log"}
+
+PROBE = """
+import importlib, json, pkgutil, sys
+import hil.telemetry
+from hil.cli import main
+for m in pkgutil.iter_modules(hil.telemetry.__path__, "hil.telemetry."):
+    importlib.import_module(m.name)
+for m in {extra!r}:  # what the tools import inside their functions
+    importlib.import_module(m)
+if sys.argv[1:]:
+    try:
+        main(sys.argv[1:])
+    except SystemExit as exc:
+        assert exc.code in (0, None), exc.code
+print(json.dumps(sorted(sys.modules)))
+"""
+
+#: Modules the operator tools import lazily (``hil plot`` draws with `hil.figures`).
+LAZY = ("hil.cli_args", "hil.figures", "hil.telemetry.recording", "sim_bridge.truth_log")
+
+
+def _loaded(*args: str) -> list[str]:
+    proc = subprocess.run(
+        [sys.executable, "-c", PROBE.format(extra=LAZY), *args],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 0, proc.stderr
+    loaded: list[str] = json.loads(proc.stdout.strip().splitlines()[-1])
+    return loaded
+
+
+def _physics(loaded: list[str]) -> list[str]:
+    bad = [m for m in loaded if any(m == p or m.startswith(p + ".") for p in PHYSICS)]
+    bad += [m for m in loaded if m.split(".")[0] == "sim_bridge" and m not in SIM_BRIDGE_ALLOWED]
+    return bad
+
+
+def test_every_telemetry_module_imports_none_of_the_physics() -> None:
+    loaded = _loaded()
+    assert "hil.telemetry.session" in loaded and "hil.telemetry.publisher" in loaded
+    assert _physics(loaded) == []
+
+
+@pytest.mark.parametrize("tool", ["telemetry", "record", "plot", "command"])
+def test_operator_tool_help_imports_none_of_the_physics(tool: str) -> None:
+    assert _physics(_loaded(tool, "--help")) == []
