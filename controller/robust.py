@@ -408,10 +408,7 @@ class RobustDampingController(DampingController):
             self.rail_guard_counts += guarded
         ref[1:3] = qm_ref
         ref[3:] = -g.D_r * ve[QR] - g.K_r * (qe[QR] - out_target[1:])
-        try:
-            u_raw = pfl_input(terms, ref)
-        except np.linalg.LinAlgError:
-            raise ControllerError("the PFL's inertia matrix is singular") from None
+        u_raw = pfl_input(terms, ref)  # a singular solve is a ModelError (a ControllerError)
         u_int = -self._lam_out * self._K_i * self.integral
         over = np.abs(u_int) > self._int_torque_limit
         u_int = np.clip(u_int, -self._int_torque_limit, self._int_torque_limit)
