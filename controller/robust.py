@@ -8,13 +8,13 @@ built on Theorem 2's law, ``eq:qm_ref_final``, and adds what a real platform nee
    and their rates from a Kalman filter on the IMU attitude and gyro, driven by the model's
    acceleration, instead of the raw samples, so that IMU noise does not become mass motion.
 2. **Balance offset** (`controller.estimators.BalanceObserver`): the model's CoM error ``b``
-   (yaw frame) is estimated from the model's x_c at rest. The law uses
-   ``x_c - R(gamma) b`` in place of x_c and the balancing point
-   ``q_m* + G b``, with ``G = (dx_c/dq_m)^-1 R(gamma_des)`` at the level target. At an
-   equilibrium of the loop ``b`` equals the model's x_c, so ``x_c - R b = 0``, the masses sit at
-   ``q_m* + G b`` and the model's x_c there at phi = 0 equals ``R b`` too: the platform is
-   level per the IMU, and since the true CoM is under the pivot at rest, the masses are at the
-   **true** balancing point.
+   (yaw frame) is estimated from the model's x_c at rest. The law uses ``x_c - R(gamma) b`` in
+   place of x_c, the balancing point ``q_m* + G b`` with ``G = (dx_c/dq_m)^-1 R(gamma_des)`` at
+   the level target, and takes the model's gravity error ``K_g R b`` out of the PFL's roll and
+   pitch gravity. At an equilibrium of the loop ``b`` equals the model's x_c, so
+   ``x_c - R b = 0``, the masses sit at ``q_m* + G b`` (their integral) and the model's x_c
+   there at phi = 0 equals ``R b`` too: the platform is level per the IMU, and since the true
+   CoM is under the pivot at rest, the masses are at the **true** balancing point.
 3. **Integral action** on every output (yaw, masses, arm), added as torques and forces
    ``-Lambda_jj K_i,j int(e_j) dt`` (Lambda_jj: the model's effective inertia of output j at the
    target), with ``K_i,j = integral_ratio D_j K_j`` (Routh: the PID of each output is stable for
@@ -22,13 +22,17 @@ built on Theorem 2's law, ``eq:qm_ref_final``, and adds what a real platform nee
    mass leaves under the PFL, and the mass offset that a wrong rail force (an IMU bias tilts the
    model's rails) would leave. The integral is kept within ``integral_limit`` of each
    actuator's limit; steps that needed it are counted.
-4. **Swing mode** for large swings, where the linear law would ask for more stroke than the
-   rails have: the masses go to the ends of the available stroke (from the current balancing
-   point to the rail guard's soft limits) on the side that shifts the pendulum's equilibrium
-   against the CoM velocity (``delta = S e_m = -delta_max tanh(x_c_dot / v0)``): the
-   time-optimal damping of a pendulum whose equilibrium can be moved by +-delta_max. It runs while
-   the swing amplitude ``sqrt(x_c^2 + (x_c_dot / omega_p)^2)`` exceeds ``swing_enter`` and
-   hands back to the linear law below ``swing_exit`` (hysteresis).
+4. **The stroke**: the mass reference is written as a target offset from the balancing point,
+   ``e_d = K_m^-1 Mbar_cm^T (D_c x_c_dot + K_c x_c)``, ``qm_ddot_ref = D (K_m (e_d - e) - D_m
+   e_dot)`` (unclipped, exactly ``eq:qm_ref_final``); e_d is kept within the stroke between the
+   balancing point and the rail guard's soft limits, the acceleration within ``accel_limit``.
+5. **Swing mode** for large swings (CoM swing amplitude ``sqrt(x_c^2 + (x_c_dot/omega_p)^2)``
+   above ``swing_enter``, back below ``swing_exit``): the masses run the whole stroke in the
+   phase that takes energy out of the swing through the coupling Mbar_cm,
+   ``e_d = mid - half tanh(sign(Mbar_cm) x_c_dot / swing_speed)``, tracked at ``swing_omega``.
+6. **Input shaping and deadband**: new yaw and arm targets are reached through a ZVD shaper on
+   the model's pendulum period (the move leaves little swing); CoM swings below ``deadband`` are
+   not chased (the masses would move 40 times as far).
 
 The observers' and integrators' state is explicit (`state_vector`) and its time derivative is
 returned beside the command by `RobustDampingController.evaluate`, so the loop with them can be
