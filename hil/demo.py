@@ -193,9 +193,9 @@ def _summarize(out: Path, cfg_path: Path, title: str, source: str) -> tuple[bool
         f"{targets.qm_star[1]:.4f}] m |",
         f"| the plant's true balancing point | [{true_qm[0]:.4f}, {true_qm[1]:.4f}] m |",
         f"| masses, mean of the last 10 s | [{qm_mean[0]:.4f}, {qm_mean[1]:.4f}] m |",
-        f"| largest distance from the true balancing point, last 10 s | "
-        f"{np.max(j.final_qm_err) * 1e3:.1f} mm (the masses still damp a "
-        f"{j.final_xc * 1e3:.2f} mm swing of the CoM) |",
+        f"| largest distance from the true (level) balancing point, last 10 s | "
+        f"{np.max(j.final_qm_err) * 1e3:.1f} mm (an IMU bias b moves the balance by about "
+        f"wire length x b / 0.22) |",
         f"| final tilt (last 10 s, true) | {np.max(j.final_tilt) * 1e3:.3f} mrad |",
         f"| final \\|x_c\\| | {j.final_xc * 1e3:.3f} mm |",
         f"| arm / yaw error | {j.final_qr_err * 1e3:.2f} / {j.final_gamma_err * 1e3:.2f} mrad |",
