@@ -264,11 +264,11 @@ class RobustDampingController(DampingController):
         self._last_swing = False
         self.swing_steps = 0
         self._omega_p = math.sqrt(dynamics.params.gravity / dynamics.params.wire_length)
-        #: Start of the shaped move (yaw and arm, (8,)) and the time now, None before the first
-        #: update: the first update starts a move from where yaw and arm are measured.
         #: The deadband applies (`controller.robust_tuning` switches it off to linearize the
         #: law that acts outside it).
         self.deadband_active = True
+        # start of the shaped move (yaw and arm, (8,)) and the time now; None before the first
+        # update, which starts a move from where yaw and arm are measured
         self._shape_from: Vector | None = None
         self._shape_t: float | None = None
         self._prepare_targets()
