@@ -39,7 +39,9 @@ def test_a_subscriber_records_the_daemons_stream_and_commands_are_checked(
     text = cfg.read_text().replace(
         "[telemetry]\nenabled = true\n",
         f'[telemetry]\nenabled = true\ncommands_enabled = true\ncommand_secret = "{SECRET}"\n'
-        "state_rate_hz = 200.0\n",
+        # the rate limit has its own tests (tests/telemetry); here the tools, which now start in
+        # 0.06 s, send their requests back to back
+        "state_rate_hz = 200.0\ncommand_rate_limit_hz = 100.0\n",
     )
     cfg.write_text(text.replace("[plant]\n", "[plant]\nlockstep_resend_s = 0.2\n"))
     (tmp_path / "secret").write_text(SECRET + "\n")
