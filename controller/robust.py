@@ -152,21 +152,20 @@ class RobustLaw:
             )
         return cls(scalars=scalars, **mats)
 
-    def mass_target(self, P: Matrix, xc: Vector, xc_dot: Vector, lo: Vector, hi: Vector) -> Vector:
+    def mass_demand(self, M_cm: Matrix, xc: Vector, xc_dot: Vector) -> Vector:
         """The masses' offset from the balancing point the law asks for (2,) [m].
 
-        ``e_d = clip(K_m^-1 P (D_c xc_dot + K_c xc), lo, hi)``: the quasi-static mass offset of
-        Theorem 2's law with the coupling ``M_cm^T`` replaced by `P` (2, 2) [1/m... see module],
-        kept within the stroke [lo, hi] (2,) each [m] that the rails leave.
+        ``e_d = K_m^-1 Mbar_cm^T (D_c xc_dot + K_c xc)`` for the coupling block `M_cm` (2, 2)
+        [kg], the CoM `xc` [m] and its velocity `xc_dot` [m/s] (2,) each: the quasi-static mass
+        offset of Theorem 2's law, before the caller keeps it within the stroke.
         """
-        demand = np.linalg.solve(self.K_m, P @ (self.D_c @ xc_dot + self.K_c @ xc))
-        return np.asarray(np.clip(demand, lo, hi))
+        return np.asarray(np.linalg.solve(self.K_m, M_cm.T @ (self.D_c @ xc_dot + self.K_c @ xc)))
 
     def reference(self, e_target: Vector, e: Vector, e_dot: Vector) -> Vector:
         """``qm_ddot_ref = D (K_m (e_d - e) - D_m e_dot)`` (2,) [m/s^2], within accel_limit.
 
-        Unclipped, this is ``D (P (D_c xc_dot + K_c xc) - D_m qm_dot - K_m (q_m - q_m*))``:
-        ``eq:qm_ref_final`` with ``M_cm^T`` replaced by P.
+        With `e_target` the unclipped `mass_demand`, this is ``eq:qm_ref_final``:
+        ``D (Mbar_cm^T (D_c xc_dot + K_c xc) - D_m qm_dot - K_m (q_m - q_m*))``.
         """
         a = self.D @ (self.K_m @ (e_target - e) - self.D_m @ e_dot)
         lim = self.accel_limit
@@ -252,7 +251,6 @@ class RobustDampingController(DampingController):
         self._K_out = np.concatenate([[g.K_gamma], np.diag(law.D @ law.K_m), g.K_r])
         self._K_i = law.integral_ratio * self._D_out * self._K_out
         self.integral = np.zeros(NU)  # int(e) dt of [gamma, q_m - q_m*, q_r] [rad s, m s]
-        self._out_idx = np.arange(NU)  # u entries with integral action: all
         self.stroke_limited = 0
         self.integral_clamped = 0
         self.restarts = 0
@@ -292,10 +290,10 @@ class RobustDampingController(DampingController):
         q_eq = equilibrium_state(tg.qm_star, tg.qr_des, tg.gamma_des)
         S = self.dynamics.com_jacobian(q_eq)[:2, QM]  # d x_c / d q_m at phi = 0 (world)
         try:
-            self._P = -np.linalg.inv(S)
+            S_inv = np.linalg.inv(S)
         except np.linalg.LinAlgError:
             raise ControllerError("the masses cannot move the CoM at this target") from None
-        self._G = -self._P @ yaw_rotation(tg.gamma_des)
+        self._G = S_inv @ yaw_rotation(tg.gamma_des)
         # K_g = d g_phi / d x_c at the level target [N m / m]: the model's gravity error for a
         # CoM error, which the PFL must not try to correct with the masses
         h = 1e-4
@@ -306,11 +304,11 @@ class RobustDampingController(DampingController):
             dg[:, k] = (
                 self.dynamics.gravity(q_eq + step)[PHI] - self.dynamics.gravity(q_eq - step)[PHI]
             ) / (2 * h)
-        self._K_g = dg @ np.linalg.inv(S)
+        self._K_g = dg @ S_inv
         M = self.dynamics.mass_matrix(q_eq)
         lam = np.linalg.inv(np.linalg.inv(M)[ACTUATED, ACTUATED])
-        self._lam_out = np.diag(lam)[self._out_idx]
-        self._int_torque_limit = self.robust.integral_limit * self.limits[self._out_idx]
+        self._lam_out = np.diag(lam)  # every output has integral action
+        self._int_torque_limit = self.robust.integral_limit * self.limits
         soft = self.dynamics.params.rail_travel - (
             self.rail_guard.margin if self.rail_guard is not None else 0.0
         )
@@ -397,7 +395,7 @@ class RobustDampingController(DampingController):
             )
             self._last_cut = False
         else:
-            demand = np.linalg.solve(law.K_m, M_cm.T @ (law.D_c @ terms.xc_dot + law.K_c @ xc_corr))
+            demand = law.mass_demand(M_cm, xc_corr, terms.xc_dot)
             demand *= self._deadband_scale(R.T @ xc_corr, R.T @ terms.xc_dot)
             e_target = np.clip(demand, lo, hi)
             self._last_cut = bool(np.any(e_target != demand))
@@ -416,14 +414,14 @@ class RobustDampingController(DampingController):
         u_int = -self._lam_out * self._K_i * self.integral
         over = np.abs(u_int) > self._int_torque_limit
         u_int = np.clip(u_int, -self._int_torque_limit, self._int_torque_limit)
-        u_raw[self._out_idx] += u_int
+        u_raw += u_int
         out = self.output(u_raw, ref, terms)
         u = out.u
         # the internal state's derivative, with the command actually applied
         acc = np.asarray(np.linalg.solve(terms.M, B @ u - terms.nle), dtype=np.float64)
         dz = np.empty(18)
         dz[:6] = obs.derivative(q[PHI], qdot[PHI], acc[PHI]).T.ravel()
-        self._last_xc_yaw = R.T @ self._balance_input(terms.xc)
+        self._last_xc_yaw = R.T @ terms.xc
         dz[6:8] = self.balance.derivative(self._last_xc_yaw)
         err = np.concatenate([[qe[YAW] - out_target[0]], e, qe[QR] - out_target[1:]])
         # conditional integration: only near the target (the transient of a new target is the
@@ -453,10 +451,6 @@ class RobustDampingController(DampingController):
         amp = float(np.max(self._amplitude(xc_yaw, xc_dot_yaw)))
         law = self.robust
         return amp > (law.swing_exit if self._swing else law.swing_enter)
-
-    def _balance_input(self, xc: Vector) -> Vector:
-        """The model's CoM (2,) [m], world frame: what b averages."""
-        return xc
 
     def update(self, t: float, period: float, q: Vector, qdot: Vector) -> ControlOutput:
         """The command for measurement (q, qdot) at `t` [s]; advances the state by `period`."""

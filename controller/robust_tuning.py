@@ -154,7 +154,7 @@ def _expected_state(
         z[2] += dz[1]  # d absorbs the model's roll acceleration
         z[5] += dz[4]
         if np.all(k > 0):
-            missing = g_true[ctrl._out_idx] - out.u_raw[ctrl._out_idx]
+            missing = g_true - out.u_raw
             z[8:18] -= missing / k
     return z
 
