@@ -10,13 +10,23 @@ OUT     ?= out
 
 .PHONY: demo test install lint pytest vcan-test reproduce soak clean
 
-$(STAMP): pyproject.toml
+# the tested versions (requirements.lock) as constraints: a fresh clone installs the same ones
+$(STAMP): pyproject.toml requirements.lock
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[dev]'
+	$(BIN)/pip install --quiet -c requirements.lock -e '.[dev]'
 	touch $(STAMP)
 
 install: $(STAMP)
+
+# rewrite requirements.lock from the venv's versions (after `make test` passed on them); the
+# comment lines at its top are kept
+.PHONY: lock
+lock: $(STAMP)
+	{ sed -n '/^#/p' requirements.lock; \
+	  $(BIN)/pip freeze --exclude-editable | grep -v '^pendulum-hil'; } > requirements.lock.new
+	mv requirements.lock.new requirements.lock
+	touch $(STAMP)
 
 demo: $(STAMP)
 	$(BIN)/hil demo --out $(OUT)/demo

@@ -1,7 +1,12 @@
 """The ``hil`` command line: one entry point, one subcommand per job.
 
 Every user error (bad argument, bad config, impossible target) is one line on stderr,
-``hil: error: ...``, and exit status 2; no traceback.
+``hil: error: ...``, and exit status 2; no traceback. So is a subcommand run on an install
+without its extra (`hil.extras`).
+
+Light at import: ``hil --help`` and ``hil <command> --help`` build their parsers without the
+physics (no MuJoCo, pinocchio, matplotlib); each command imports what it needs when it runs,
+and the subcommands of `OTHER_COMMANDS` come from their modules only when named.
 """
 
 from __future__ import annotations
@@ -9,6 +14,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import math
+import re
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -17,6 +23,7 @@ from typing import NoReturn
 from hil.cli_args import parse_angle as parse_angle
 from hil.cli_args import parse_list as parse_list
 from hil.errors import HilError, UsageError
+from hil.extras import missing_extra
 
 
 def checked_law(name: str) -> str:
@@ -43,10 +50,50 @@ def initial_tilt(args: argparse.Namespace) -> tuple[float, float]:
     return roll, pitch
 
 
+_EXPECTED_ONE = re.compile(r"^argument (\S+): expected one argument$")
+
+
 class _Parser(argparse.ArgumentParser):
-    """argparse with one-line errors and exit status 2."""
+    """argparse with one-line errors and exit status 2, and values that start with a minus.
+
+    argparse reads ``--qr-des -0.6,1.2,...`` as an option without its value (only plain
+    negative numbers pass); this parser gives such a word to the option before it when that
+    option takes one value and the word is none of the parser's options, as
+    ``--qr-des=-0.6,1.2,...`` does.
+    """
+
+    def parse_known_args(  # type: ignore[override]
+        self, args: Sequence[str] | None = None, namespace: argparse.Namespace | None = None
+    ) -> tuple[argparse.Namespace, list[str]]:
+        words = sys.argv[1:] if args is None else list(args)
+        return super().parse_known_args(self._join_minus_values(words), namespace)
+
+    def _join_minus_values(self, words: list[str]) -> list[str]:
+        """`words` with ``--opt -VALUE`` written ``--opt=-VALUE`` for this parser's options."""
+        options = self._option_string_actions
+        out: list[str] = []
+        i = 0
+        while i < len(words):
+            word = words[i]
+            if word == "--":
+                out.extend(words[i:])
+                break
+            action = options.get(word)
+            if action is not None and action.nargs is None and i + 1 < len(words):
+                value = words[i + 1]
+                if value.startswith("-") and value != "--" and value.split("=")[0] not in options:
+                    out.append(f"{word}={value}")
+                    i += 2
+                    continue
+            out.append(word)
+            i += 1
+        return out
 
     def error(self, message: str) -> NoReturn:
+        m = _EXPECTED_ONE.match(message)
+        if m:
+            option = m.group(1).split("/")[-1]
+            message += f" (a value that starts with '-' is written {option}=VALUE)"
         raise UsageError(f"{self.prog}: {message}")
 
 
@@ -143,8 +190,10 @@ def _cmd_tune(args: argparse.Namespace) -> int:
 
         return cmd_tune_robust(args)
     if args.law != "proposed":
-        raise UsageError(f"--law: tune designs 'proposed' (and the paper's variations) or "
-                         f"'robust', got {args.law!r}")
+        raise UsageError(
+            f"--law: tune designs 'proposed' (and the paper's variations) or "
+            f"'robust', got {args.law!r}"
+        )
     cfg = load_config(args.config)
     ctrl = build_controller(cfg, law="proposed")
     dyn, tg = ctrl.dynamics, ctrl.targets
@@ -201,7 +250,7 @@ def add_box_options(p: argparse.ArgumentParser) -> None:
 #: tests/hil/test_cli_lazy.py keeps equal to the modules' own.
 OTHER_COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("hil.daemon.cli", "the controller daemon (systemd Type=notify service)"),
-    "plant": ("hil.plant", "the MuJoCo virtual plant playing the CAN drives and the IMU"),
+    "plant": ("hil.plant_cli", "the MuJoCo virtual plant playing the CAN drives and the IMU"),
     "demo": ("hil.demo", "the whole HIL chain on the paper's scenario (make demo)"),
     "telemetry": ("hil.telemetry.cli", "live view of a running daemon's telemetry (zenoh)"),
     "record": ("hil.telemetry.cli", "record the telemetry stream to MCAP (and CSV)"),
@@ -321,9 +370,10 @@ def _make_out_dir(text: str) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``hil``; returns the exit status."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    command = _command_in(argv)
     try:
-        argv = sys.argv[1:] if argv is None else list(argv)
-        parser = build_parser(_command_in(argv))
+        parser = build_parser(command)
         args = parser.parse_args(argv)
         if getattr(args, "out", None) and not getattr(args, "out_is_file", False):
             _make_out_dir(str(args.out))
@@ -331,6 +381,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return status
     except HilError as exc:
         print(f"hil: error: {exc}", file=sys.stderr)
+        return 2
+    except ModuleNotFoundError as exc:
+        line = missing_extra(command, exc.name)
+        if line is None:
+            raise
+        print(f"hil: error: {line}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("hil: interrupted", file=sys.stderr)

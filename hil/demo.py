@@ -26,14 +26,11 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from hil.analysis import SettleLimits, judge, tilt_allowance
+# light at import (`hil demo --help`): the plant, the controller, the figures and numpy are
+# imported by the functions that use them
 from hil.chain import Bench, hil_command
-from hil.config import load_config
 from hil.errors import HilError, UsageError
-from hil.figures import plot_run
 from hil.netns import netns_available
-from hil.simulate import read_run_targets, write_run_info
-from sim_bridge.truth_log import read_state_log
 
 log = logging.getLogger("hil.demo")
 
@@ -141,7 +138,12 @@ def _summarize(out: Path, cfg_path: Path, title: str, source: str) -> tuple[bool
 
     from controller.dynamics import PlatformDynamics
     from controller.equilibrium import balancing_mass_position
+    from hil.analysis import SettleLimits, judge, tilt_allowance
+    from hil.config import load_config
+    from hil.figures import plot_run
+    from hil.simulate import read_run_targets
     from sim_bridge.plant import MujocoPlant
+    from sim_bridge.truth_log import read_state_log
 
     cfg = load_config(cfg_path)
     log_path = out / "plant_log.csv"
@@ -213,7 +215,9 @@ def _summarize(out: Path, cfg_path: Path, title: str, source: str) -> tuple[bool
 
 def _write_targets(cfg_path: Path, out: Path) -> None:
     """run.json with the targets (q_m* solved on the controller's model), for the figure."""
+    from hil.config import load_config
     from hil.factory import build_controller
+    from hil.simulate import write_run_info
 
     tg = build_controller(load_config(cfg_path)).targets
     write_run_info(
@@ -229,8 +233,9 @@ def _write_targets(cfg_path: Path, out: Path) -> None:
 
 def _run_in_process(cfg_path: Path, out: Path, duration: float) -> None:
     """Plant and daemon as threads of this process on python-can's virtual bus."""
+    from hil.config import load_config
     from hil.daemon.service import ControllerService
-    from hil.plant import plant_settings
+    from hil.plant_cli import plant_settings
     from hil.telemetry.publisher import TelemetryService
     from sim_bridge.process import PlantProcess
 
@@ -249,6 +254,8 @@ def _run_in_process(cfg_path: Path, out: Path, duration: float) -> None:
 
 def run_demo(out_dir: str | Path, duration: float, mode: str, bus_request: str) -> int:
     """Run the demo into `out_dir`; returns 0 when the plant's truth shows convergence."""
+    from hil.config import load_config
+
     out = Path(out_dir)
     if out.exists():
         for name in ("plant_log.csv", "summary.md", f"{DEMO_LAW}.png", "telemetry.mcap"):

@@ -5,13 +5,13 @@ from __future__ import annotations
 import argparse
 import logging
 
-from hil.config import load_config
-from hil.daemon.logs import setup_logging
-
 log = logging.getLogger("hil.daemon")
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    # imported here: `hil run --help` (and `hil --help`) need none of the daemon
+    from hil.config import load_config
+    from hil.daemon.logs import setup_logging
     from hil.daemon.service import ControllerService
 
     cfg = load_config(args.config)

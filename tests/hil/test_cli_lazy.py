@@ -7,20 +7,34 @@ import json
 import subprocess
 import sys
 
-import pytest
-
 from hil.cli import OTHER_COMMANDS, build_parser
 
-HEAVY = ("numpy", "mujoco", "pinocchio", "matplotlib", "zenoh", "can", "cantools", "pymavlink")
+HEAVY = (
+    "numpy",
+    "scipy",
+    "mujoco",
+    "pinocchio",
+    "matplotlib",
+    "zenoh",
+    "can",
+    "cantools",
+    "pymavlink",
+)
 
+# One interpreter runs ``hil --help`` and then every ``hil <command> --help`` in turn; after
+# each it notes the heavy modules loaded so far, so the first command to load one is named.
 PROBE = """
 import json, sys
 from hil.cli import main
-try:
-    main(sys.argv[1:])
-except SystemExit:
-    pass
-print(json.dumps(sorted(m for m in sys.modules if m.split(".")[0] in {heavy})))
+seen = []
+for argv in json.loads(sys.argv[1]):
+    try:
+        main(argv)
+    except SystemExit as exc:
+        assert exc.code == 0, (argv, exc.code)
+    loaded = sorted(m for m in sys.modules if m.split(".")[0] in {heavy})
+    seen.append([" ".join(argv), loaded])
+print(json.dumps(seen))
 """
 
 
@@ -38,16 +52,18 @@ def test_listing_lines_equal_the_modules_own() -> None:
     assert listed == full
 
 
-@pytest.mark.parametrize(
-    "args", [["--help"], ["simulate", "--help"], ["tune", "--help"], ["analyze", "--help"]]
-)
-def test_help_imports_none_of_the_physics(args: list[str]) -> None:
+def test_every_help_imports_none_of_the_physics() -> None:
+    commands = list(_helps(build_parser("")))
+    assert len(commands) >= 13 and {"simulate", "run", "plant", "demo", "plot"} <= set(commands)
+    argvs = [["--help"], *([name, "--help"] for name in commands)]
     code = PROBE.format(heavy=repr(set(HEAVY)))
     proc = subprocess.run(
-        [sys.executable, "-c", code, *args], capture_output=True, text=True, timeout=60
+        [sys.executable, "-c", code, json.dumps(argvs)], capture_output=True, text=True, timeout=120
     )
-    assert proc.returncode == 0, proc.stderr
-    assert json.loads(proc.stdout.strip().splitlines()[-1]) == []
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    seen = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert [argv for argv, _ in seen] == [" ".join(a) for a in argvs]
+    assert [(argv, loaded) for argv, loaded in seen if loaded] == []
 
 
 def test_each_subcommand_gets_its_full_parser() -> None:

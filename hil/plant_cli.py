@@ -1,4 +1,9 @@
-"""`hil plant`: the virtual plant process, configured from the same TOML as the daemon."""
+"""`hil plant`: the virtual plant process, configured from the same TOML as the daemon.
+
+The command line of `sim_bridge.plant` (the MuJoCo plant itself). Light at import: `register`
+and ``hil plant --help`` need none of the plant; MuJoCo and the drivers are imported when the
+plant runs.
+"""
 
 from __future__ import annotations
 
@@ -6,18 +11,14 @@ import argparse
 import signal
 from pathlib import Path
 from types import FrameType
+from typing import TYPE_CHECKING
 
-import numpy as np
-
-from drivers.mavlink.errors import MavlinkError
-from drivers.mavlink.keys import load_signing_key
-from hil.config import Config, load_config
-from hil.daemon.logs import setup_logging
 from hil.errors import ConfigError, HilError, UsageError
-from hil.offline_imu import imu_error_model
-from sim_bridge.errors import PlantError
-from sim_bridge.faults import FaultEvent, load_fault_script
-from sim_bridge.process import PlantProcess, PlantSettings
+
+if TYPE_CHECKING:
+    from hil.config import Config
+    from sim_bridge.faults import FaultEvent
+    from sim_bridge.process import PlantSettings
 
 
 def plant_settings(
@@ -28,6 +29,11 @@ def plant_settings(
     faults: tuple[FaultEvent, ...] = (),
 ) -> PlantSettings:
     """The plant's settings from the configuration (sim_bridge knows nothing of `Config`)."""
+    import numpy as np
+
+    from hil.offline_imu import imu_error_model
+    from sim_bridge.process import PlantSettings
+
     p, c = cfg.plant, cfg.can
     q0 = np.zeros(12)
     q0[0], q0[1] = p.initial_roll, p.initial_pitch
@@ -65,6 +71,9 @@ def plant_settings(
 
 def _signing_key(cfg: Config) -> bytes | None:
     """The IMU's MAVLink signing key: the daemon's key file (`mavlink.signing_key_file`)."""
+    from drivers.mavlink.errors import MavlinkError
+    from drivers.mavlink.keys import load_signing_key
+
     path = cfg.mavlink.signing_key_file
     if not path:
         return None
@@ -75,6 +84,12 @@ def _signing_key(cfg: Config) -> bytes | None:
 
 
 def _cmd_plant(args: argparse.Namespace) -> int:
+    from hil.config import load_config
+    from hil.daemon.logs import setup_logging
+    from sim_bridge.errors import PlantError
+    from sim_bridge.faults import load_fault_script
+    from sim_bridge.process import PlantProcess
+
     cfg = load_config(args.config)
     setup_logging(cfg.logging.level)
     if args.duration is not None and not args.duration > 0:
