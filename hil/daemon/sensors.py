@@ -32,6 +32,7 @@ from drivers.can.frames import (
 )
 from drivers.can.plausibility import AxisLimits, FeedbackPlausibility
 from drivers.can.protocol import CanProtocol
+from drivers.can.sequence import seq_delta
 from drivers.mavlink.errors import MavlinkError
 from drivers.mavlink.keys import load_signing_key
 from drivers.mavlink.receiver import AttitudeSample, ImuReceiver, ReceiverConfig
@@ -274,6 +275,8 @@ class SensorHub:
         self._feedback_completed: float | None = None
         self._imu: AttitudeSample | None = None
         self._imu_count = 0
+        self._frame_seq: int | None = None  # seq of the newest feedback frame decoded
+        self._frame_seq_t = -math.inf  # when a frame of that seq first arrived [s]
         self._node_seen: dict[Node, float] = {}
         self._node_states: dict[Node, NodeState] = {}
         self._threads: list[threading.Thread] = []
@@ -328,6 +331,22 @@ class SensorHub:
             log.warning("CAN send failed on %s: %s", self.can_settings.label, exc)
             return False
         return True
+
+    @property
+    def estop_latched(self) -> bool:
+        """The daemon's e-stop latch is set (see `DaemonEstop`)."""
+        return self.estop.latched
+
+    def progress(self) -> tuple[int, FeedbackSample | None]:
+        """(accepted IMU samples so far, newest complete feedback sample): cheaper than `view`."""
+        with self._lock:
+            return self._imu_count, self._feedback_sample
+
+    def feedback_frame_seq(self) -> tuple[int | None, float]:
+        """The seq of the newest feedback frame decoded (complete set or not, accepted or
+        refused), and when the first frame with that seq arrived [s]; (None, -inf) before."""
+        with self._lock:
+            return self._frame_seq, self._frame_seq_t
 
     def operator_resume(self) -> None:
         """The operator resumed: release the daemon's e-stop latch (see `DaemonEstop`)."""
@@ -454,6 +473,13 @@ class SensorHub:
                 continue
             if isinstance(frame, FeedbackFrame):
                 with self._lock:
+                    last = self._frame_seq
+                    if (
+                        last is None
+                        or seq_delta(frame.seq, last) > 0  # a newer sample
+                        or (frame.seq != last and now - self._frame_seq_t > 1.0)  # a restart
+                    ):
+                        self._frame_seq, self._frame_seq_t = frame.seq, now
                     sample = self.feedback.feed(frame, now)
                 if sample is not None:
                     foreign = self._foreign_command(frame.sender, sample, now)

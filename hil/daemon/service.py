@@ -22,7 +22,6 @@ import gc
 import logging
 import math
 import signal
-import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -35,13 +34,17 @@ from numpy.typing import NDArray
 from controller.damping import ControlOutput, DampingController
 from controller.errors import ControllerError
 from controller.hold import GravityHold
-from drivers.can.frames import EstopAction, EstopReason, Node, NodeState
+from drivers.can.frames import Node, NodeState
 from drivers.can.protocol import CanProtocol
+from drivers.realtime import PeriodGrid, RealtimeSettings, apply_realtime
 from hil.config import Config, as_dict
+from hil.daemon.commands import CommandHandler
+from hil.daemon.decision import classify, inputs_view, reaction_for
+from hil.daemon.latency import LatencyStats
 from hil.daemon.lifecycle import Lifecycle, State
 from hil.daemon.notify import Notifier
-from hil.daemon.policy import FaultEpisode, PolicyLimits, Reaction, allows_hold, react
-from hil.daemon.safety import InputsView, SafetyLimits, SafetyMonitor
+from hil.daemon.policy import FaultEpisode, PolicyLimits, Reaction
+from hil.daemon.safety import SafetyLimits, SafetyMonitor
 from hil.daemon.sensors import SensorView, sensor_hub
 from hil.factory import build_controller
 from hil.telemetry.snapshot import CycleSnapshot, LifecycleEvent
@@ -67,8 +70,16 @@ LOCKSTEP_STALL_S = 1.0
 LOCKSTEP_IMU_GRACE_S = 0.05
 LOCKSTEP_IMU_GRACE_MISSING_S = 0.005
 
-#: Faults that only mean "no data yet" while starting up.
-_STARTUP_FAULTS = {"imu_stale", "feedback_stale"}
+#: Lockstep: how long a sample whose feedback set the plausibility rules refused (a second
+#: sender, a corrupted frame whose resend conflicts) waits before it is answered anyway, with
+#: the command of the current reaction (it never completes, and an unanswered sample stalls
+#: the plant) [s].
+LOCKSTEP_REFUSED_GRACE_S = 0.005
+
+#: Real time: the cycle computes as soon as its sample set (a new IMU sample and a new
+#: feedback set of every node) is complete; at the latest this far into its period (the
+#: clock-grid fallback) on what it has [fraction of the period].
+SAMPLE_DEADLINE = 0.9
 
 
 class Telemetry(Protocol):
@@ -98,7 +109,11 @@ class LoopTiming:
     deadline_misses
         Cycles that started more than one period after their deadline.
     skipped_periods
-        Periods of the fixed grid that never ran (the loop woke too late for them).
+        Periods of the fixed grid that never ran (the loop woke too late for them): lost
+        periods, counted, never resynchronised away.
+    early_cycles
+        Real time: cycles that computed before their deadline because their sample set was
+        complete.
     resends
         Lockstep: commands sent again because the plant did not answer.
     bridged_cycles
@@ -109,31 +124,33 @@ class LoopTiming:
         Cycles that sent disabled zeros because of a fault (the drives brake).
     lockstep_imu_missing
         Lockstep: samples answered without an IMU message of their own.
+    lockstep_refused_answered
+        Lockstep: samples whose feedback set was refused, answered with the current reaction.
     """
 
     cycles: int = 0
     overruns: int = 0
     deadline_misses: int = 0
     skipped_periods: int = 0
+    early_cycles: int = 0
     resends: int = 0
     bridged_cycles: int = 0
     hold_cycles: int = 0
     brake_cycles: int = 0
     lockstep_imu_missing: int = 0
+    lockstep_refused_answered: int = 0
 
 
-def realtime_tuning() -> None:
-    """Process settings for a Python control loop with reader threads beside it.
-
-    - The GIL switch interval drops from 5 ms to 0.5 ms: the loop waking from its sleep must
-      not wait a whole interval for a reader thread that holds the GIL (at 5 ms that alone
-      made cycles start a period late).
-    - `gc.freeze()` after start-up keeps the start-up heap out of later collections, which
-      paused a loop for ~50 ms here (TESTBENCH.md).
-    """
-    sys.setswitchinterval(0.0005)
-    gc.collect()
-    gc.freeze()
+def realtime_settings(cfg: Config) -> RealtimeSettings:
+    """The scheduling the daemon asks for, from ``[controller]`` (``realtime_policy``,
+    ``realtime_priority``, ``realtime_cpus``, ``lock_memory``; time-sharing by default)."""
+    c = cfg.controller
+    return RealtimeSettings(
+        policy=getattr(c, "realtime_policy", "other"),
+        priority=int(getattr(c, "realtime_priority", 50)),
+        cpus=tuple(int(x) for x in getattr(c, "realtime_cpus", ())),
+        lock_memory=bool(getattr(c, "lock_memory", False)),
+    )
 
 
 def assemble_state(view: SensorView) -> tuple[Vector, Vector] | None:
@@ -205,8 +222,12 @@ class ControllerService:
         self._controller_error: str | None = None
         self._controller_error_t = -math.inf  # controller time of the last failure [s]
         self._controller_error_hold_s = s.fault_hold_s
-        self._estop_requested = False
-        self._estop_counter = 0
+        self.commands = CommandHandler(self.controller, self.protocol, self.hub)
+        self.realtime = realtime_settings(cfg)
+        self.latency = LatencyStats()
+        self._latency_imu_count = 0  # imu_count of the newest IMU sample measured
+        self._used_imu_count = 0  # real time: the sample set the last cycle computed on
+        self._used_feedback_t = -math.inf
         self._period_measured = self.period
         self._compute_time = 0.0
         self.commands_sent = 0
@@ -295,7 +316,11 @@ class ControllerService:
         out["hold_cycles"] = self.timing.hold_cycles
         out["brake_cycles"] = self.timing.brake_cycles
         out["lockstep_imu_missing"] = self.timing.lockstep_imu_missing
+        out["lockstep_refused_answered"] = self.timing.lockstep_refused_answered
+        out["lost_periods"] = self.timing.skipped_periods
+        out["early_cycles"] = self.timing.early_cycles
         out["notify_errors"] = self.notifier.errors
+        out.update({f"imu_to_command_{k}_us": v for k, v in self.latency.percentiles_us().items()})
         return out
 
     def config_dict(self) -> dict[str, Any]:
@@ -310,53 +335,31 @@ class ControllerService:
         return time.monotonic() - self._started
 
     # ---- one cycle ----------------------------------------------------------------
-    def _decide(
+    def assess(
         self,
         view: SensorView,
         now: float,
         sample_fresh: bool = False,
         imu_age: float | None = None,
     ) -> tuple[State, tuple[str, ...]]:
-        """The state the safety rules ask for (running or fault), and the active faults.
+        """The state the safety rules ask for (`hil.daemon.decision.classify`), and the faults.
 
-        `sample_fresh` (lockstep): the sample is new by its sequence number, so it counts as
-        fresh whatever its wall-clock age (the plant may have held it while we got ready);
-        `imu_age` (lockstep) then gives the IMU's age in simulated time [s].
+        Runs the (stateful) safety rules on `view` at monotonic time `now` [s]
+        (`hil.daemon.decision.inputs_view`, where `sample_fresh` and `imu_age` are explained)
+        and adds the daemon's own faults (``controller_error``, ``operator_stop``).
         """
-        if not view.can_open or not view.imu_open:
-            return State.STARTING, ()
-        phi = view.imu.angles[:2] if view.imu is not None else None
-        inputs = InputsView(
-            imu_age=None
-            if view.imu is None
-            else (
-                (imu_age if imu_age is not None else 0.0)
-                if sample_fresh
-                else now - view.imu.received_monotonic
-            ),
-            feedback_age=None
-            if view.feedback is None
-            else (0.0 if sample_fresh else now - view.feedback.t_oldest),
-            node_ages={k: (None if t is None else now - t) for k, t in view.node_seen.items()},
-            node_states=view.node_states,
-            estop=view.estop,
-            phi=phi,
-            checks=view.checks,
-        )
-        faults = list(self.safety.evaluate(inputs))
-        if self._controller_error is not None:
-            faults.append("controller_error")
-        if self._estop_requested:
-            faults.append("operator_stop")
-        found = tuple(sorted(set(faults)))
-        if not found:
+        links_open = view.can_open and view.imu_open
+        faults: list[str] = []
+        if links_open:
+            faults += self.safety.evaluate(inputs_view(view, now, sample_fresh, imu_age))
+            if self._controller_error is not None:
+                faults.append("controller_error")
+            if self.commands.stop_requested:
+                faults.append("operator_stop")
+        state, found = classify(links_open, faults, self._had_data)
+        if state == State.RUNNING:
             self._had_data = True
-            return State.RUNNING, ()
-        if not self._had_data and set(found) <= _STARTUP_FAULTS | {
-            f for f in found if f.startswith("node_lost:")
-        }:
-            return State.WAITING, found
-        return State.FAULT, found
+        return state, found
 
     def _cycle(
         self,
@@ -367,18 +370,12 @@ class ControllerService:
         imu_age: float | None = None,
     ) -> None:
         """read (done: `view`) -> update -> write, at controller time `t`."""
-        state, faults = self._decide(view, now, sample_fresh, imu_age)
+        state, faults = self.assess(view, now, sample_fresh, imu_age)
         u = np.zeros(10)
         out: ControlOutput | None = None
         enable = False
-        reaction = Reaction.BRAKE
-        if state in (State.RUNNING, State.FAULT):
-            age = self.episode.age(bool(faults), t)
-            reaction = react(faults, age, self.policy)
-            if self._stop_at is not None and reaction in (Reaction.ACT, Reaction.BRIDGE):
-                # the controlled stop: hold, if the positions can be trusted
-                ok = all(allows_hold(f) for f in faults)
-                reaction = Reaction.HOLD if ok else Reaction.BRAKE
+        age = self.episode.age(bool(faults), t) if state in (State.RUNNING, State.FAULT) else 0.0
+        reaction = reaction_for(state, faults, age, self.policy, stopping=self._stop_at is not None)
         qs = assemble_state(view)
         if faults == ("controller_error",) and qs is not None:
             self._retry_controller(t, qs)
@@ -425,7 +422,15 @@ class ControllerService:
             self.notifier.ready(self._status_line())
             log.info("ready: buses up and sensors fresh")
         self._write(u, enable, now)
+        self._measure_latency(view)
         self._publish(t, view, out, u)
+
+    def _measure_latency(self, view: SensorView) -> None:
+        """The IMU-to-command latency of the command just sent, if its IMU sample is new."""
+        imu = view.imu
+        if imu is not None and view.imu_count != self._latency_imu_count:
+            self._latency_imu_count = view.imu_count
+            self.latency.add(time.monotonic() - imu.received_monotonic)
 
     def _retry_controller(self, t: float, qs: tuple[Vector, Vector]) -> None:
         """While braked for ``controller_error`` alone: evaluate the law again (its state
@@ -517,57 +522,8 @@ class ControllerService:
 
     def _service_commands(self) -> None:
         """Apply the operator requests that telemetry validated (never blocks)."""
-        if self.telemetry is None:
-            return
-        for pending in self.telemetry.take_commands():
-            self._apply_command(pending)
-
-    def _apply_command(self, pending: Any) -> None:
-        """One operator request: ``set_targets``, ``stop`` or ``resume`` (see docs/telemetry.md)."""
-        op = pending.op
-        if op == "stop":
-            self._estop_requested = True
-            self._send_estop(EstopAction.STOP)
-            log.warning("operator stop: ESTOP sent, zero commands until resume")
-            pending.reply(True, "stopped: zero commands until resume")
-        elif op == "resume":
-            if not self._estop_requested and not self.hub.estop.latched:
-                pending.reply(False, "not stopped")
-                return
-            self._estop_requested = False
-            self.hub.operator_resume()
-            self._send_estop(EstopAction.CLEAR)
-            log.warning("operator resume: ESTOP cleared")
-            pending.reply(True, "resumed: actuating once the inputs are fresh")
-        elif op == "set_targets":
-            tg = self.controller.targets
-            qr = tg.qr_des if pending.qr_des is None else np.asarray(pending.qr_des, dtype=float)
-            gamma = tg.gamma_des if pending.gamma_des is None else float(pending.gamma_des)
-            try:
-                new = self.controller.targets_for(qr, gamma)
-            except ControllerError as exc:
-                pending.reply(False, str(exc))
-                return
-            self.controller.set_targets(new)
-            log.info(
-                "operator targets: gamma_des %.4f rad, qr_des %s, q_m* [%.4f, %.4f] m",
-                new.gamma_des,
-                np.array2string(new.qr_des, precision=4),
-                *new.qm_star,
-            )
-            pending.reply(
-                True, f"targets set; q_m* = [{new.qm_star[0]:.4f}, {new.qm_star[1]:.4f}] m"
-            )
-        else:
-            pending.reply(False, f"unknown command {op!r}")
-
-    def _send_estop(self, action: EstopAction) -> None:
-        """An operator ESTOP frame (stop or clear) with the next rolling counter."""
-        self._estop_counter = (self._estop_counter + 1) % 256
-        frame = self.protocol.encode_estop(
-            Node.CONTROLLER, action, EstopReason.OPERATOR, self._estop_counter
-        )
-        self.hub.send([frame])
+        if self.telemetry is not None:
+            self.commands.apply_all(self.telemetry.take_commands())
 
     # ---- loops --------------------------------------------------------------------
     def run(self) -> int:
@@ -582,6 +538,8 @@ class ControllerService:
             self.cfg.mavlink.url,
         )
         self.notifier.status("starting")
+        # Before the reader threads start: they inherit the policy (they wake the loop).
+        apply_realtime(self.realtime, log, freeze=False)
         self.hub.start()
         if self.telemetry is not None:
             try:
@@ -589,7 +547,8 @@ class ControllerService:
             except Exception as exc:  # telemetry is never worth the control loop
                 log.error("telemetry disabled: %s", str(exc).splitlines()[0])
                 self.telemetry = None
-        realtime_tuning()
+        gc.collect()  # the start-up heap out of later collections (drivers.realtime)
+        gc.freeze()
         try:
             if self.timing_mode == "lockstep":
                 self._run_lockstep()
@@ -621,36 +580,49 @@ class ControllerService:
         return t - t0 >= self._stop_hold_s - 1e-9 or wall - wall0 >= self._stop_hold_s + 0.2
 
     def _run_realtime(self) -> None:
-        period = self.period
-        next_start = time.monotonic()
-        last_start = next_start - period
+        """One cycle per period of a fixed grid (`drivers.realtime.PeriodGrid`).
+
+        A cycle computes as soon as its sample set is complete (PX4-style: a new IMU sample
+        and a new feedback set of every node since the previous cycle), and at the latest
+        `SAMPLE_DEADLINE` into its period on what it has. Periods that never ran are lost
+        periods (``skipped_periods``, ``lost_periods``).
+        """
+        grid = PeriodGrid(self.period, deadline=SAMPLE_DEADLINE * self.period)
         while not self._stop_done(time.monotonic() - self._started):
-            now = time.monotonic()
-            delay = next_start - now
-            if delay > 0:
-                if self._stop.is_set():
-                    time.sleep(delay)
-                else:
-                    self._stop.wait(delay)
-                now = time.monotonic()
-            late = now - next_start
-            if late > period:
-                # Stay on the grid: the periods the loop slept through are skipped (counted),
-                # the next one starts on its own grid point.
-                skipped = int(late // period)
-                self.timing.deadline_misses += 1
-                self.timing.skipped_periods += skipped
-                next_start += skipped * period
-            self._period_measured = now - last_start
-            last_start = now
+            # In the controlled stop the loop keeps its grid (the stop event is set by then).
+            stop = None if self._stop.is_set() else self._stop
+            now = grid.wait(stop, self._sample_set_ready)
+            self._period_measured = grid.started(now)
             view = self.hub.view()
+            self._used_imu_count = view.imu_count
+            if view.feedback is not None:
+                self._used_feedback_t = view.feedback.t_newest
             self._cycle(now, now - self._started, view)
             self._service_commands()
             self._compute_time = time.monotonic() - now
-            if self._compute_time > period:
+            if self._compute_time > self.period:
                 self.timing.overruns += 1
-            self.timing.cycles += 1
-            next_start += period
+            c = grid.counters
+            self.timing.cycles = c.cycles
+            self.timing.deadline_misses = c.late_starts
+            self.timing.skipped_periods = c.lost_periods
+            self.timing.early_cycles = c.early_starts
+
+    def _sample_set_ready(self, timeout: float) -> bool:
+        """Whether a new sample set is here, waiting up to `timeout` [s] for new inputs."""
+        version = self.hub.version
+        if self._sample_set_complete():
+            return True
+        self.hub.wait_for_change(version, timeout)
+        return self._sample_set_complete()
+
+    def _sample_set_complete(self) -> bool:
+        imu_count, fb = self.hub.progress()
+        return (
+            imu_count > self._used_imu_count
+            and fb is not None
+            and (fb.t_oldest > self._used_feedback_t)
+        )
 
     def _run_lockstep(self) -> None:
         """One command per plant sample; see the module docstring of sim_bridge.process.
@@ -688,7 +660,7 @@ class ControllerService:
                         self.hub.wait_for_change(version, 0.002 if answered is not None else 0.01)
                         continue
                 imu_age = max(0.0, t_next - imu.time_boot_s)
-                state, faults = self._decide(view, now, sample_fresh=True, imu_age=imu_age)
+                state, faults = self.assess(view, now, sample_fresh=True, imu_age=imu_age)
                 if state in (State.STARTING, State.WAITING):
                     # Not ready: leave the sample unanswered (the plant holds and resends it),
                     # so that the run starts with the law's first command, as offline.
@@ -713,6 +685,21 @@ class ControllerService:
                 self._compute_time = last_send - now
                 self.timing.cycles += 1
                 continue
+            refused = self._refused_sample(view, answered, now)
+            if refused is not None and imu is not None:
+                # Its feedback set never completes: answer it with the current reaction
+                # (the feedback faults brake), or the plant waits for it forever.
+                self._t_sim += self.period
+                self._seq = refused
+                imu_age = max(0.0, self._t_sim - imu.time_boot_s)
+                self._cycle(now, self._t_sim, view, sample_fresh=True, imu_age=imu_age)
+                self._service_commands()
+                answered = refused
+                imu_time_used = max(imu_time_used, imu.time_boot_s)
+                last_send = time.monotonic()
+                self.timing.lockstep_refused_answered += 1
+                self.timing.cycles += 1
+                continue
             if answered is not None and now - last_send > resend_after and self._last_frames:
                 self.hub.send(self._last_frames)  # the plant may have lost a command frame
                 self.timing.resends += 1
@@ -720,13 +707,34 @@ class ControllerService:
             # Keep the lifecycle, heartbeat and watchdog alive while the plant is silent; a
             # lockstep plant may pause between samples, so only a long silence is a fault.
             if now - last_send > LOCKSTEP_STALL_S or answered is None:
-                state, faults = self._decide(view, now)
+                state, faults = self.assess(view, now)
                 if state != State.RUNNING:
                     self.lifecycle.set(state, self._reason(state, faults), faults)
             self._heartbeat(now)
             self.notifier.pet_watchdog(now)
             self.notifier.status(self._status_line())
             self.hub.wait_for_change(version, 0.01)
+
+    def _refused_sample(self, view: SensorView, answered: int | None, now: float) -> int | None:
+        """Lockstep: the seq of a new sample whose feedback set was refused, once due.
+
+        A sample counts as refused when frames of a seq not yet answered arrived at least
+        `LOCKSTEP_REFUSED_GRACE_S` ago, its set is not complete, and the plausibility rules
+        refused a set (a conflicting repeat, an implausible set) since its first frame came.
+        A set that is merely incomplete (a lost frame) is not: the plant resends it.
+        """
+        if answered is None:
+            return None
+        seq, first = self.hub.feedback_frame_seq()
+        if seq is None or seq == answered or now - first < LOCKSTEP_REFUSED_GRACE_S:
+            return None
+        if view.feedback is not None and view.feedback.seq == seq:
+            return None  # complete: answered as a fresh sample
+        c = view.checks
+        refused_at = max(
+            [*c.feedback_conflict.values(), *c.feedback_implausible.values()], default=-math.inf
+        )
+        return seq if refused_at >= first else None
 
     def _shutdown(self) -> None:
         """Safe stop: zero commands on the bus, STOPPING=1, links closed."""

@@ -1,10 +1,10 @@
-"""The daemon's decisions without processes: lifecycle rules, operator commands, notify, logs."""
+"""The daemon without processes: its faults, input plausibility, notify, logs, estop latch."""
 
 from __future__ import annotations
 
 import logging
 import socket
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -78,62 +78,14 @@ def test_state_is_assembled_from_imu_and_can(service: ControllerService) -> None
     assert q[0] == 0.01 and q[1] == -0.02
 
 
-def test_safety_rules_decide_the_state(service: ControllerService) -> None:
+def test_the_service_adds_its_own_faults_to_the_rules(service: ControllerService) -> None:
     now = 100.0
-    assert service._decide(view(now), now) == (State.RUNNING, ())
-    state, faults = service._decide(view(now, imu_age=0.2), now)
-    assert state == State.FAULT and faults == ("imu_stale",)
-    assert service._decide(view(now, fb_age=0.2), now)[1] == ("feedback_stale",)
-    assert "node_lost:arm" in service._decide(view(now, hb_age=0.5), now)[1]
-    assert service._decide(view(now, phi=(0.4, 0.0)), now)[1] == ("tilt_limit",)
-    assert service._decide(view(now, estop=True), now)[1] == ("estop",)
-    # lockstep: a sample new by its sequence number is fresh whatever its age
-    assert service._decide(view(now, imu_age=5.0, fb_age=5.0), now, sample_fresh=True)[0] == (
-        State.RUNNING
-    )
-
-
-@dataclass
-class Pending:
-    op: str
-    qr_des: tuple[float, ...] | None = None
-    gamma_des: float | None = None
-    answer: tuple[bool, str] | None = None
-
-    def reply(self, accepted: bool, reason: str) -> None:
-        self.answer = (accepted, reason)
-
-
-def test_operator_commands(service: ControllerService) -> None:
-    p = Pending("set_targets", gamma_des=0.3)
-    service._apply_command(p)
-    assert p.answer is not None and p.answer[0] and "q_m* = [-0.4269, 0.4269]" in p.answer[1]
-    assert service.controller.targets.gamma_des == 0.3
-    # An arm posture whose balance point lies beyond the rails is refused by the loop.
-    short = ControllerService(
-        replace(
-            Config(),
-            can=CanConfig(interface="virtual", channel="u2"),
-            model=replace(Config().model, rail_travel=0.5),
-        )
-    )
-    p = Pending("set_targets", qr_des=(0.0, 1.5707963, 0, 0, 0, 0, 0))
-    short._apply_command(p)
-    assert p.answer == (False, p.answer[1]) and "outside the rails (+-0.5 m)" in p.answer[1]
-    assert short.controller.targets.qr_des[1] == pytest.approx(np.pi / 2)
-    assert short.controller.targets.qr_des[0] == pytest.approx(np.pi / 4)  # unchanged
-    # stop holds zero commands (fault operator_stop) until resume
-    p = Pending("stop")
-    service._apply_command(p)
-    assert p.answer is not None and p.answer[0]
-    assert "operator_stop" in service._decide(view(5.0), 5.0)[1]
-    p = Pending("resume")
-    service._apply_command(p)
-    assert p.answer is not None and p.answer[0]
-    assert service._decide(view(5.0), 5.0)[0] == State.RUNNING
-    p = Pending("resume")
-    service._apply_command(p)
-    assert p.answer == (False, "not stopped")
+    assert service.assess(view(now), now) == (State.RUNNING, ())
+    assert service.assess(view(now, imu_age=0.2), now) == (State.FAULT, ("imu_stale",))
+    service.commands.stop_requested = True  # an operator stop (tests/hil/test_daemon_commands)
+    assert service.assess(view(now), now) == (State.FAULT, ("operator_stop",))
+    service.commands.stop_requested = False
+    assert service.assess(view(now), now) == (State.RUNNING, ())
 
 
 def test_notifier_speaks_the_sd_notify_protocol(tmp_path: Path) -> None:
@@ -277,7 +229,7 @@ def test_one_nodes_old_feedback_is_stale_even_when_the_others_are_new(
     v = view(now)
     assert v.feedback is not None
     old = replace(v, feedback=replace(v.feedback, t_oldest=now - 2.0, t_newest=now))
-    assert "feedback_stale" in service._decide(old, now)[1]
+    assert "feedback_stale" in service.assess(old, now)[1]
 
 
 def test_mavlink_settings_fail_fast_and_never_show_the_key(tmp_path: Path) -> None:

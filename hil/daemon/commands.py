@@ -1,0 +1,124 @@
+"""The operator's commands to the daemon: ``set_targets``, ``stop`` and ``resume``.
+
+Telemetry authenticates and validates each request (docs/telemetry.md) and queues it; the loop
+hands them to `CommandHandler` once per cycle, which applies them and replies. A ``stop``
+sends an operator ESTOP frame and latches ``operator_stop`` (zero commands until a
+``resume``); a ``resume`` clears it, releases the daemon's e-stop latch and sends the ESTOP
+clear; ``set_targets`` asks the law for the targets (its own check of reachability).
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any, Protocol
+
+import numpy as np
+
+from controller.damping import DampingController
+from controller.errors import ControllerError
+from drivers.can.frames import EstopAction, EstopReason, Node
+from drivers.can.protocol import CanProtocol
+
+log = logging.getLogger("hil.daemon")
+
+
+class CommandBus(Protocol):
+    """What the handler needs of the daemon's inputs (`hil.daemon.sensors.SensorHub`)."""
+
+    @property
+    def estop_latched(self) -> bool: ...
+
+    def send(self, frames: list[Any]) -> bool: ...
+
+    def operator_resume(self) -> None: ...
+
+
+class PendingCommand(Protocol):
+    """One validated request (`hil.telemetry.commands`): its fields and its reply."""
+
+    op: str
+    qr_des: Any
+    gamma_des: Any
+
+    def reply(self, ok: bool, message: str) -> None: ...
+
+
+class CommandHandler:
+    """Applies the operator's requests.
+
+    Parameters
+    ----------
+    controller
+        The law whose targets ``set_targets`` changes.
+    protocol
+        Encodes the ESTOP frames.
+    bus
+        Sends them, and holds the daemon's e-stop latch.
+
+    Attributes
+    ----------
+    stop_requested
+        An operator ``stop`` is in force (the daemon adds the fault ``operator_stop``).
+    estop_counter
+        Rolling counter of the last ESTOP frame sent (0..255).
+    """
+
+    def __init__(self, controller: DampingController, protocol: CanProtocol, bus: CommandBus):
+        self.controller = controller
+        self.protocol = protocol
+        self.bus = bus
+        self.stop_requested = False
+        self.estop_counter = 0
+
+    def apply_all(self, pending: list[Any]) -> None:
+        """Apply each request in turn (never blocks)."""
+        for request in pending:
+            self.apply(request)
+
+    def apply(self, pending: PendingCommand) -> None:
+        """One request; it is answered through ``pending.reply(ok, message)``."""
+        op = pending.op
+        if op == "stop":
+            self.stop_requested = True
+            self.send_estop(EstopAction.STOP)
+            log.warning("operator stop: ESTOP sent, zero commands until resume")
+            pending.reply(True, "stopped: zero commands until resume")
+        elif op == "resume":
+            if not self.stop_requested and not self.bus.estop_latched:
+                pending.reply(False, "not stopped")
+                return
+            self.stop_requested = False
+            self.bus.operator_resume()
+            self.send_estop(EstopAction.CLEAR)
+            log.warning("operator resume: ESTOP cleared")
+            pending.reply(True, "resumed: actuating once the inputs are fresh")
+        elif op == "set_targets":
+            self._set_targets(pending)
+        else:
+            pending.reply(False, f"unknown command {op!r}")
+
+    def _set_targets(self, pending: PendingCommand) -> None:
+        tg = self.controller.targets
+        qr = tg.qr_des if pending.qr_des is None else np.asarray(pending.qr_des, dtype=float)
+        gamma = tg.gamma_des if pending.gamma_des is None else float(pending.gamma_des)
+        try:
+            new = self.controller.targets_for(qr, gamma)
+        except ControllerError as exc:
+            pending.reply(False, str(exc))
+            return
+        self.controller.set_targets(new)
+        log.info(
+            "operator targets: gamma_des %.4f rad, qr_des %s, q_m* [%.4f, %.4f] m",
+            new.gamma_des,
+            np.array2string(new.qr_des, precision=4),
+            *new.qm_star,
+        )
+        pending.reply(True, f"targets set; q_m* = [{new.qm_star[0]:.4f}, {new.qm_star[1]:.4f}] m")
+
+    def send_estop(self, action: EstopAction) -> None:
+        """An operator ESTOP frame (stop or clear) with the next rolling counter."""
+        self.estop_counter = (self.estop_counter + 1) % 256
+        frame = self.protocol.encode_estop(
+            Node.CONTROLLER, action, EstopReason.OPERATOR, self.estop_counter
+        )
+        self.bus.send([frame])
