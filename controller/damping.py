@@ -7,6 +7,7 @@ socket, and keeps no state between calls except its targets.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -156,6 +157,13 @@ class DampingController:
         self.saturation_counts = np.zeros(NU, dtype=np.int64)
         #: Number of steps the rail guard limited each mass's reference.
         self.rail_guard_counts = np.zeros(2, dtype=np.int64)
+        # per-step work buffers (`pd_reference`, `pfl_input`, `output`)
+        self._neg_limits = -self.limits
+        self._zeros_u = np.zeros(NU)
+        self._no_state = np.zeros(0)
+        self._pd_tmp = np.empty(NU)
+        self._pfl_work = PflWork()
+        self._pd_for: Targets | None = None
 
     # ---- targets -------------------------------------------------------------------
     def targets_for(self, qr_des: Vector, gamma_des: float) -> Targets:
@@ -181,19 +189,46 @@ class DampingController:
         self.targets = targets
 
     # ---- the law -------------------------------------------------------------------
+    def _pd_terms(self) -> tuple[Vector, Vector, Vector]:
+        """PD of yaw and arm on y = [gamma, q_m, q_r] (10,): its target, D and K (mass entries 0).
+
+        Rebuilt when `targets` is replaced (an identity check per step).
+        """
+        if self._pd_for is not self.targets:
+            g, tg = self.gains, self.targets
+            self._pd_target = np.concatenate([[tg.gamma_des], np.zeros(2), tg.qr_des])
+            self._pd_D = np.concatenate([[g.D_gamma], np.zeros(2), g.D_r])
+            self._pd_K = np.concatenate([[g.K_gamma], np.zeros(2), g.K_r])
+            self._pd_for = self.targets
+        return self._pd_target, self._pd_D, self._pd_K
+
+    def pd_reference(self, y: Vector, y_dot: Vector, target: Vector, out: Vector) -> Vector:
+        """``out = -D y_dot - K (y - target)`` (10,) for y = [gamma, q_m, q_r] [rad, m].
+
+        The mass entries come out 0 (their D and K are 0); the caller writes the mass law
+        there. Four ufuncs into `out` and one scratch buffer, nothing allocated.
+        """
+        _, D, K = self._pd_terms()
+        tmp = self._pd_tmp
+        np.subtract(y, target, out=out)
+        np.multiply(out, K, out=out)
+        np.multiply(y_dot, D, out=tmp)
+        np.add(out, tmp, out=out)
+        return np.negative(out, out=out)
+
     def references(self, q: Vector, qdot: Vector, terms: DynamicsTerms) -> Vector:
-        """y_ddot_ref (10,): yaw and arm PD, and the mass law's acceleration."""
-        g, tg = self.gains, self.targets
+        """y_ddot_ref (10,): yaw and arm PD, and the mass law's acceleration.
+
+        The CoM coordinates are built only for a law that reads them (``needs_com``).
+        """
+        target = self._pd_terms()[0]
+        ref = self.pd_reference(q[ACTUATED], qdot[ACTUATED], target, np.empty(NU))
         com = com_coordinates(terms, qdot) if self.law.needs_com else None
-        ref = np.empty(NU)
-        ref[0] = -g.D_gamma * qdot[YAW] - g.K_gamma * (q[YAW] - tg.gamma_des)
-        qm_ref = self.law.qm_ddot_ref(LawInputs(q, qdot, tg.qm_star, terms, com))
+        qm_ref = self.law.qm_ddot_ref(LawInputs(q, qdot, self.targets.qm_star, terms, com))
         if self.rail_guard is not None:
             qm_ref, guarded = self.rail_guard.limit(q[QM], qdot[QM], qm_ref)
-            if guarded.any():
-                self.rail_guard_counts += guarded
+            np.add(self.rail_guard_counts, guarded, out=self.rail_guard_counts)
         ref[1:3] = qm_ref
-        ref[3:] = -g.D_r * qdot[QR] - g.K_r * (q[QR] - tg.qr_des)
         return ref
 
     def update(self, t: float, period: float, q: Vector, qdot: Vector) -> ControlOutput:
@@ -204,8 +239,7 @@ class DampingController:
         """
         del t, period
         out, _ = self.evaluate(q, qdot)
-        if out.saturated.any():
-            self.saturation_counts += out.saturated
+        np.add(self.saturation_counts, out.saturated, out=self.saturation_counts)
         return out
 
     # ---- internal state (none here; `controller.robust` has some) -------------------
@@ -225,15 +259,19 @@ class DampingController:
         if self.use_com_form:
             u_raw = pfl_input_com(com_coordinates(terms, qdot), y_ddot_ref)
         else:
-            u_raw = pfl_input(terms, y_ddot_ref)
-        return self.output(u_raw, y_ddot_ref, terms), np.zeros(0)
+            u_raw = pfl_input(terms, y_ddot_ref, self._pfl_work)
+        return self.output(u_raw, y_ddot_ref, terms), self._no_state
 
     def output(self, u_raw: Vector, y_ddot_ref: Vector, terms: DynamicsTerms) -> ControlOutput:
-        """The step's `ControlOutput`: `u_raw` (10,) checked finite and clamped to the limits."""
-        if not np.isfinite(u_raw).all():
+        """The step's `ControlOutput`: `u_raw` (10,) checked finite and clamped to the limits.
+
+        `u_raw` and `y_ddot_ref` become the output's own arrays (the caller passes fresh ones).
+        """
+        # 0 * x is 0 for finite x and NaN for inf or NaN: one dot product checks all ten
+        if not math.isfinite(float(u_raw @ self._zeros_u)):
             raise ControllerError("the control law produced a non-finite command")
-        limits = self.limits
-        u = np.minimum(np.maximum(u_raw, -limits), limits)  # np.clip's result, at 60 % of its cost
+        u = np.maximum(u_raw, self._neg_limits)  # np.clip's result, at 60 % of its cost
+        np.minimum(u, self.limits, out=u)
         return ControlOutput(
             u=u,
             u_raw=u_raw,

@@ -34,20 +34,36 @@ Matrix = NDArray[np.float64]
 B: Matrix = np.vstack([np.zeros((2, NQ - 2)), np.eye(NQ - 2)])
 
 
-def pfl_input(terms: DynamicsTerms, y_ddot_ref: Vector) -> Vector:
+class PflWork:
+    """Scratch buffers of `pfl_input`, allocated once per caller (a controller keeps one)."""
+
+    __slots__ = ("a_p", "w")
+
+    def __init__(self) -> None:
+        self.w = np.empty(NQ)
+        self.a_p = np.empty(2)
+
+
+def pfl_input(terms: DynamicsTerms, y_ddot_ref: Vector, work: PflWork | None = None) -> Vector:
     """u (10,) from the joint-space form [N, N m]; `y_ddot_ref` is (10,).
 
+    `work` holds the intermediate vectors (a fresh set when None); u itself is a new array.
     Raises `ModelError` (a `ControllerError`) when the roll-pitch inertia block is singular.
     """
-    M = terms.M
-    w = M[:, ACTUATED] @ y_ddot_ref + terms.nle  # [M_pa y + nle_p, M_aa y + nle_a] (12,)
-    (m00, m01), (m10, m11) = M[PHI, PHI].tolist()
-    w0, w1 = w[:2].tolist()
+    if work is None:
+        work = PflWork()
+    M, w, a_p = terms.M, work.w, work.a_p
+    np.dot(M[:, ACTUATED], y_ddot_ref, out=w)
+    np.add(w, terms.nle, out=w)  # [M_pa y + nle_p, M_aa y + nle_a] (12,)
+    m00, m01, m10, m11 = M.item(0, 0), M.item(0, 1), M.item(1, 0), M.item(1, 1)
+    w0, w1 = w.item(0), w.item(1)
     det = m00 * m11 - m01 * m10
     if det == 0.0:
         raise ModelError("the PFL's roll-pitch inertia block is singular")
-    a_p = np.array([(m01 * w1 - m11 * w0) / det, (m10 * w0 - m00 * w1) / det])  # qddot_p
-    return np.asarray(w[ACTUATED] + M[ACTUATED, PHI] @ a_p)
+    a_p[0] = (m01 * w1 - m11 * w0) / det  # qddot_p
+    a_p[1] = (m10 * w0 - m00 * w1) / det
+    u = M[ACTUATED, PHI] @ a_p
+    return np.add(u, w[ACTUATED], out=u)
 
 
 def pfl_input_com(com: ComCoordinates, y_ddot_ref: Vector) -> Vector:
