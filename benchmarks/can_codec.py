@@ -3,12 +3,13 @@
 Run: ``.venv/bin/python benchmarks/can_codec.py [--periods 2000]``.
 
 Controller side: encode the six command frames, decode the nine feedback frames and assemble
-them; plant side: decode and assemble the six command frames, encode the nine feedback frames.
-Then the codec layer alone, side by side in one loop: the controller's period (encode 6
-command payloads, decode 9 feedback payloads to raw integers) through cantools, as
-`CanProtocol` does today, and through the precompiled `FrameSpec.codec`
-(`drivers.can.fastcodec`). Prints figures only (per period, and as a share of the 5 ms period
-at 200 Hz); asserts nothing.
+them, and decode the four drives' heartbeats (an upper bound: they come at their own, slower
+rate); plant side: decode and assemble the six command frames, encode the nine feedback
+frames. `CanProtocol` packs and unpacks through the precompiled `FrameSpec.codec`
+(`drivers.can.fastcodec`). Then the codec layer alone, side by side in one loop: the
+controller's payload work (encode 6 command payloads, decode 9 feedback payloads) through
+cantools and through the precompiled codec. Prints figures only (per period, and as a share of
+the 5 ms period at 200 Hz); asserts nothing.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ import numpy as np
 from bench_report import row, spread, write_rows
 
 from drivers.can.assembly import CommandAssembler, FeedbackAssembler
-from drivers.can.frames import CommandFrame, FeedbackFrame
+from drivers.can.frames import CommandFrame, FeedbackFrame, HeartbeatFrame, Node, NodeState
 from drivers.can.protocol import CanProtocol
 
 
@@ -43,12 +44,14 @@ def main() -> None:
     rng = np.random.default_rng(0)
     ctrl = np.zeros(args.periods)
     plant = np.zeros(args.periods)
+    drives = (Node.MASS_DRIVE_X, Node.MASS_DRIVE_Y, Node.YAW_ESC, Node.ARM)
     gc.collect()
     gc.freeze()
     for k in range(args.periods):
         seq = k % 256
         u = rng.uniform(-100.0, 100.0, 10)
         qm, qr = rng.uniform(-0.7, 0.7, 2), rng.uniform(-3.0, 3.0, 7)
+        hb_msgs = [proto.encode_heartbeat(n, NodeState.OPERATIONAL, seq) for n in drives]
 
         t0 = time.perf_counter_ns()
         cmd_msgs = proto.encode_commands(u, seq)
@@ -66,14 +69,17 @@ def main() -> None:
             assert isinstance(frame, FeedbackFrame)
             feedback.feed(frame, 0.0)
         assert feedback.has(seq)
+        for m in hb_msgs:
+            assert isinstance(proto.decode(m), HeartbeatFrame)
         t3 = time.perf_counter_ns()
         ctrl[k] = ((t1 - t0) + (t3 - t2)) / 1e3
         plant[k] = (t2 - t1) / 1e3
 
     print(f"CAN codec, {args.periods} control periods (6 command + 9 feedback frames each)")
-    print(f"  controller (encode 6, decode+assemble 9): {percentiles(ctrl)}")
+    print(f"  controller (encode 6, decode+assemble 9, 4 HB): {percentiles(ctrl)}")
     print(f"  plant      (decode+assemble 6, encode 9): {percentiles(plant)}")
     share = 100 * (np.median(ctrl) + np.median(plant)) / 5000.0
+    print(f"  controller alone: {100 * np.median(ctrl) / 5000.0:.1f} % of a 5 ms period (200 Hz)")
     print(f"  both sides together: {share:.1f} % of a 5 ms period (200 Hz), medians")
     print(f"  link stats: {proto.stats.as_dict()}")
     layer = [codec_layer(proto, args.periods) for _ in range(args.repeats)]
@@ -87,7 +93,10 @@ def main() -> None:
     write_rows(
         args.json,
         [
-            row("CAN codec per period, controller side (CanProtocol, cantools)", f"{c50:.0f} us"),
+            row(
+                "CAN codec per period, controller side (CanProtocol, precompiled)",
+                f"{c50:.0f} us",
+            ),
             row(
                 "codec layer per period: cantools vs precompiled (p50)",
                 f"{spread([s for s, _ in layer], '{:.0f}')} vs "

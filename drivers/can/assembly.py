@@ -326,6 +326,8 @@ class FeedbackAssembler:
             node: OrderedDict() for node in self._groups
         }
         self._history_len = history
+        #: Number of masses and of arm joints in a sample.
+        self._sizes = (protocol.spec.part_size("mass"), protocol.spec.part_size("arm"))
         self._last_rx: dict[str, float] = {
             name: -math.inf for names in self._groups.values() for name in names
         }
@@ -391,29 +393,35 @@ class FeedbackAssembler:
         return tuple(name for name, age in self.frame_age(now).items() if age > max_age)
 
     def _combine(self, sets: list[_GroupSet]) -> FeedbackSample:
-        nr = sum(1 for s in sets for f, _ in s.frames if f.part == "arm")
-        nm = sum(1 for s in sets for f, _ in s.frames if f.part == "mass")
-        qm, qm_dot, qm_force = np.zeros(nm), np.zeros(nm), np.zeros(nm)
-        qr, qr_dot, qr_tau = np.zeros(nr), np.zeros(nr), np.zeros(nr)
-        times = []
+        # plain lists, one numpy array each at the end: a sample is built up to three times a
+        # period (whenever a node's set completes), so it is kept cheap
+        nm, nr = self._sizes
+        mass = [[0.0] * nm, [0.0] * nm, [0.0] * nm]
+        arm = [[0.0] * nr, [0.0] * nr, [0.0] * nr]
+        t_oldest, t_newest = math.inf, -math.inf
         node_t: dict[Node, float] = {}
+        node_seq: dict[Node, int] = {}
         for node, s in zip(self._history, sets, strict=True):
-            node_t[node] = max(t for _, t in s.frames)
+            node_seq[node] = s.seq
+            newest = -math.inf
             for f, t in s.frames:
-                pos, vel, eff = (qm, qm_dot, qm_force) if f.part == "mass" else (qr, qr_dot, qr_tau)
+                pos, vel, eff = mass if f.part == "mass" else arm
                 pos[f.index], vel[f.index], eff[f.index] = f.position, f.velocity, f.effort
-                times.append(t)
-        seqs = {s.seq for s in sets}
+                newest = t if t > newest else newest
+                t_oldest = t if t < t_oldest else t_oldest
+            node_t[node] = newest
+            t_newest = newest if newest > t_newest else t_newest
+        seqs = set(node_seq.values())
         return FeedbackSample(
-            qm=qm,
-            qm_dot=qm_dot,
-            qm_force=qm_force,
-            qr=qr,
-            qr_dot=qr_dot,
-            qr_tau=qr_tau,
+            qm=np.array(mass[0]),
+            qm_dot=np.array(mass[1]),
+            qm_force=np.array(mass[2]),
+            qr=np.array(arm[0]),
+            qr_dot=np.array(arm[1]),
+            qr_tau=np.array(arm[2]),
             seq=seqs.pop() if len(seqs) == 1 else None,
-            node_seq={node: s.seq for node, s in zip(self._history, sets, strict=True)},
-            t_oldest=min(times),
-            t_newest=max(times),
+            node_seq=node_seq,
+            t_oldest=t_oldest,
+            t_newest=t_newest,
             node_t=node_t,
         )

@@ -117,8 +117,9 @@ class FrameSpec:
     control_periodic
         True for frames sent once per control period (HilSchedule = ControlPeriod).
     codec
-        The same layout precompiled (`drivers.can.fastcodec`): payload <-> raw integers at a
-        third of `message`'s cost, equal to it.
+        The same layout precompiled (`drivers.can.fastcodec`), with the DBC's ranges and VAL_
+        tables as its decode limits: what `CanProtocol` encodes and decodes with, equal to
+        `message` (the reference) at a fraction of its cost.
     """
 
     name: str
@@ -254,6 +255,8 @@ class ProtocolSpec:
             raise ProtocolDefinitionError(f"DBC frame {msg.name} must have exactly one sender")
         attrs = msg.dbc.attributes if msg.dbc is not None else {}
         schedule = attrs.get("HilSchedule")
+        signals = {s.name: _signal_spec(msg.name, s) for s in msg.signals}
+        limits = {n: (s.raw_min, s.raw_max, s.choices) for n, s in signals.items()}
         return FrameSpec(
             name=msg.name,
             frame_id=int(msg.frame_id),
@@ -261,10 +264,10 @@ class ProtocolSpec:
             kind=kind,
             senders=senders,
             message=msg,
-            signals={s.name: _signal_spec(msg.name, s) for s in msg.signals},
+            signals=signals,
             cycle_time=msg.cycle_time / 1000.0 if msg.cycle_time else None,
             control_periodic=schedule is not None and _enum_value(schedule) == "ControlPeriod",
-            codec=compile_frame(msg),
+            codec=compile_frame(msg, limits),
         )
 
     def _check_binding(self) -> None:

@@ -1,23 +1,27 @@
-"""The CAN codec: model vectors <-> python-can messages, through cantools and the DBC only.
+"""The CAN codec: model vectors <-> python-can messages, laid out by the DBC only.
 
 Encoders clamp physical values to the DBC's ranges and count it; the decoder rejects any frame
 that is not exactly as the DBC says, with one :class:`~drivers.can.errors.FrameError` subclass
-per kind of problem. The layout itself is read from the DBC by :mod:`drivers.can.dbc`.
+per kind of problem. The layout itself is read from the DBC by :mod:`drivers.can.dbc` (with
+cantools) and compiled at start-up by :mod:`drivers.can.fastcodec`: every payload is packed
+and unpacked by that generated code, equal to cantools bit for bit
+(tests/drivers/test_can_codec_reference.py), at a fraction of its cost (benchmarks/can_codec.py).
 """
 
 from __future__ import annotations
 
 import math
 import operator
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import can
-import cantools
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from description.names import ACTUATORS
 from drivers.can.dbc import (
     COMMAND_BINDING,
     DBC_PATH,
@@ -89,13 +93,39 @@ class CanProtocol:
         #: u (10,) as put on the wire by the newest `encode_commands` call (clamped; zeros
         #: when disabled), or None before the first: what the drives were told to apply.
         self.last_command: FloatArray | None = None
+        spec = self.spec
+        self._nu = sum(len(i) for i in spec.command_index.values())
+        # Precomputed once: the hot paths below only index tuples and call compiled codecs.
+        u_limits = []
+        for fs in spec.commands:
+            for (signal, _), i in zip(
+                COMMAND_BINDING[fs.name], spec.command_index[fs.name], strict=True
+            ):
+                sig = fs.signals[signal]
+                u_limits.append((i, sig.minimum, sig.maximum, f"{fs.name}.{signal}"))
+        #: (u index, lowest, highest, FRAME.signal) of every command, in frame order.
+        self._u_limits = tuple(u_limits)
+        self._cmd = tuple(_command_plan(fs, spec.command_index[fs.name]) for fs in spec.commands)
+        self._state = {fs.frame_id: _StatePlan(fs) for fs in spec.feedback}
+        self._mass_plans = tuple(
+            self._state[spec.feedback_frame("mass", i).frame_id]
+            for i in range(spec.part_size("mass"))
+        )
+        self._arm_plans = tuple(
+            self._state[spec.feedback_frame("arm", j).frame_id]
+            for j in range(spec.part_size("arm"))
+        )
+        self._decoders = {
+            fs.frame_id: _decode_plan(fs, spec.command_index.get(fs.name))
+            for fs in spec.by_id.values()
+        }
 
     # ----- the protocol's shape, from the DBC -------------------------------------------------
 
     @property
     def nu(self) -> int:
         """Length of the command vector u."""
-        return sum(len(i) for i in self.spec.command_index.values())
+        return self._nu
 
     @property
     def command_frames(self) -> tuple[str, ...]:
@@ -163,16 +193,18 @@ class CanProtocol:
         vec = _vector(u, self.nu, "u")
         seq = _counter(seq, "seq")
         clamped: list[str] = []
-        out = []
-        sent = np.zeros(self.nu)
-        for spec in self.spec.commands:
-            values: dict[str, float] = {"seq": seq, "flags": FLAG_ENABLE if enable else 0}
-            for (signal, _), i in zip(
-                COMMAND_BINDING[spec.name], self.spec.command_index[spec.name], strict=True
-            ):
-                values[signal] = self._clamp(spec, signal, vec[i], clamped) if enable else 0.0
-                sent[i] = values[signal]
-            out.append(self._encode(spec, values))
+        if enable:
+            x = vec.tolist()
+            for i, lo, hi, label in self._u_limits:
+                v = x[i]
+                if not lo <= v <= hi:  # also NaN: no comparison holds
+                    x[i] = _clamp_slow(v, lo, hi, label, clamped)
+            sent = np.array(x)
+        else:
+            x = [0.0] * self.nu
+            sent = np.zeros(self.nu)
+        x += (seq, FLAG_ENABLE if enable else 0)  # the slots of _CommandPlan.order
+        out = [_message(p.frame_id, p.length, p.pack(*[x[i] for i in p.order])) for p in self._cmd]
         self._record_clamped(clamped)
         self.last_command = sent
         return out
@@ -197,9 +229,9 @@ class CanProtocol:
         """
         if axis not in (0, 1):
             raise EncodeError(f"mass axis must be 0 (x) or 1 (y), got {axis!r}")
-        spec = self.spec.feedback_frame("mass", axis)
+        plan = self._state[self.spec.feedback_frame("mass", axis).frame_id]
         clamped: list[str] = []
-        msg = self._encode_state(spec, position, velocity, force, _counter(seq, "seq"), clamped)
+        msg = plan.encode(position, velocity, force, _counter(seq, "seq"), clamped)
         self._record_clamped(clamped)
         return msg
 
@@ -250,17 +282,9 @@ class CanProtocol:
         list of can.Message
             MASS_X_STATE, MASS_Y_STATE, ARM_J1_STATE..ARM_J7_STATE, in id order.
         """
-        n = self.spec.part_size("mass")
-        m, md = _vector(qm, n, "qm"), _vector(qm_dot, n, "qm_dot")
-        mf = _vector(qm_force, n, "qm_force")
         seq = _counter(seq, "seq")
         clamped: list[str] = []
-        out = [
-            self._encode_state(
-                self.spec.feedback_frame("mass", i), m[i], md[i], mf[i], seq, clamped
-            )
-            for i in range(n)
-        ]
+        out = self._part_frames(self._mass_plans, qm, qm_dot, qm_force, "qm", seq, clamped)
         out += self._arm_frames(qr, qr_dot, qr_tau, seq, clamped)
         self._record_clamped(clamped)
         return out
@@ -308,13 +332,13 @@ class CanProtocol:
         counter
             The sender's rolling ESTOP counter, 0..255.
         """
+        node = _enum(Node, source_node, "source_node")
         values = {
-            "source_node": int(_enum(Node, source_node, "source_node")),
+            "source_node": int(node),
             "action": int(_enum(EstopAction, action, "action")),
             "reason": int(_enum(EstopReason, reason, "reason")),
             "counter": _counter(counter, "counter"),
         }
-        node = _enum(Node, source_node, "source_node")
         name = next(n for n, sender in ESTOP_FRAMES.items() if sender == node.name)
         return self._encode(self.spec.frame(name), values)
 
@@ -322,6 +346,9 @@ class CanProtocol:
 
     def decode(self, msg: can.Message) -> Frame:
         """Decode a received frame into its typed value.
+
+        The payload goes through the frame's precompiled codec (`FrameSpec.codec`); only a
+        frame that fails a check takes the slower path that words the error.
 
         Raises
         ------
@@ -335,8 +362,22 @@ class CanProtocol:
             A value outside its DBC range or VAL_ table, or an ESTOP whose ``source_node`` is
             not the node its id belongs to (``stats.out_of_range``).
         """
+        plan = self._decoders.get(msg.arbitration_id)
+        data = msg.data
+        if (
+            plan is not None
+            and msg.dlc == plan.length
+            and len(data) == plan.length
+            and not (msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame or msg.is_fd)
+        ):
+            values = plan.decode(data)
+            if values is not None:
+                frame = plan.build(values)
+                if frame is not None:
+                    self.stats.frames_ok += 1
+                    return frame
         try:
-            frame = self._decode(msg)
+            self._reject(msg)
         except UnknownFrameError:
             self.stats.unknown_id += 1
             raise
@@ -346,10 +387,10 @@ class CanProtocol:
         except FrameError:
             self.stats.malformed += 1
             raise
-        self.stats.frames_ok += 1
-        return frame
+        raise AssertionError(f"{msg!r} failed the fast checks but none of the slow ones")
 
-    def _decode(self, msg: can.Message) -> Frame:
+    def _reject(self, msg: can.Message) -> None:
+        """Raise the `FrameError` that says why `msg` does not decode."""
         frame_id = msg.arbitration_id
         spec = self.spec.by_id.get(frame_id)
         label = spec.label if spec is not None else f"0x{frame_id:03X}"
@@ -369,10 +410,9 @@ class CanProtocol:
             raise FrameLengthError(
                 label, f"DLC {msg.dlc} with {len(msg.data)} data bytes, expected {spec.length}"
             )
-        raw = spec.message.decode(bytes(msg.data), decode_choices=False, scaling=False)
-        phys: dict[str, float] = {}
-        for name, sig in spec.signals.items():
-            value = int(raw[name])
+        raw = spec.codec.decode_raw(msg.data)
+        for name, value in zip(spec.codec.signals, raw, strict=True):
+            sig = spec.signals[name]
             if sig.choices is not None and value not in sig.choices:
                 raise SignalRangeError(label, f"{name} = {value} is not in its VAL_ table")
             if not sig.raw_min <= value <= sig.raw_max:
@@ -381,109 +421,196 @@ class CanProtocol:
                     label,
                     f"{name} = {shown:g} {sig.unit} outside [{sig.minimum:g}, {sig.maximum:g}]",
                 )
-            phys[name] = sig.conversion.raw_to_scaled(value, False)
-        return self._typed(spec, phys)
-
-    def _typed(self, spec: FrameSpec, v: Mapping[str, float]) -> Frame:
-        if spec.kind == "command":
-            binding = COMMAND_BINDING[spec.name]
-            return CommandFrame(
-                name=spec.name,
-                seq=int(v["seq"]),
-                enable=bool(int(v["flags"]) & FLAG_ENABLE),
-                u_index=self.spec.command_index[spec.name],
-                values=tuple(float(v[signal]) for signal, _ in binding),
-            )
-        if spec.kind == "feedback":
-            part, index = feedback_slot(spec.name)
-            return FeedbackFrame(
-                name=spec.name,
-                sender=Node[spec.senders[0]],
-                part=part,
-                index=index,
-                position=float(v["position"]),
-                velocity=float(v["velocity"]),
-                effort=float(v[EFFORT_SIGNAL[part]]),
-                seq=int(v["seq"]),
-            )
-        if spec.kind == "heartbeat":
-            return HeartbeatFrame(
-                node=Node[spec.senders[0]],
-                state=NodeState(int(v["state"])),
-                counter=int(v["counter"]),
-                error=NodeError(int(v["error_code"])),
-            )
-        source = Node(int(v["source_node"]))
-        if source.name != ESTOP_FRAMES[spec.name]:
+        if spec.kind == "estop":
+            source = Node(raw[spec.codec.signals.index("source_node")])
             raise SignalRangeError(
                 spec.label, f"source_node = {source.name} on the ESTOP id of {spec.senders[0]}"
             )
-        return EstopFrame(
-            source_node=source,
-            action=EstopAction(int(v["action"])),
-            reason=EstopReason(int(v["reason"])),
-            counter=int(v["counter"]),
-        )
 
     # ----- internals -------------------------------------------------------------------------
 
     def _arm_frames(
         self, qr: ArrayLike, qr_dot: ArrayLike, qr_tau: ArrayLike, seq: int, clamped: list[str]
     ) -> list[can.Message]:
-        n = self.spec.part_size("arm")
-        q, qd = _vector(qr, n, "qr"), _vector(qr_dot, n, "qr_dot")
-        tau = _vector(qr_tau, n, "qr_tau")
-        return [
-            self._encode_state(
-                self.spec.feedback_frame("arm", j), q[j], qd[j], tau[j], seq, clamped
-            )
-            for j in range(n)
-        ]
+        return self._part_frames(self._arm_plans, qr, qr_dot, qr_tau, "qr", seq, clamped)
 
-    def _encode_state(
+    def _part_frames(
         self,
-        spec: FrameSpec,
-        position: float,
-        velocity: float,
-        effort: float,
+        plans: Sequence[_StatePlan],
+        q: ArrayLike,
+        q_dot: ArrayLike,
+        effort: ArrayLike,
+        name: str,
         seq: int,
         clamped: list[str],
-    ) -> can.Message:
-        part, _ = feedback_slot(spec.name)
-        effort_signal = EFFORT_SIGNAL[part]
-        values = {
-            "position": self._clamp(spec, "position", position, clamped),
-            "velocity": self._clamp(spec, "velocity", velocity, clamped),
-            effort_signal: self._clamp(spec, effort_signal, effort, clamped),
-            "seq": seq,
-        }
-        return self._encode(spec, values)
-
-    def _clamp(self, spec: FrameSpec, signal: str, value: float, clamped: list[str]) -> float:
-        sig = spec.signals[signal]
-        x = float(value)
-        if not math.isfinite(x):
-            raise EncodeError(f"{spec.name}.{signal}: {x!r} is not a finite number")
-        if x < sig.minimum or x > sig.maximum:
-            clamped.append(f"{spec.name}.{signal}")
-            return min(max(x, sig.minimum), sig.maximum)
-        return x
+    ) -> list[can.Message]:
+        n = len(plans)
+        tau_name = f"{name}_force" if name == "qm" else f"{name}_tau"
+        p = _vector(q, n, name).tolist()
+        v = _vector(q_dot, n, f"{name}_dot").tolist()
+        e = _vector(effort, n, tau_name).tolist()
+        return [plans[i].encode(p[i], v[i], e[i], seq, clamped) for i in range(n)]
 
     def _record_clamped(self, clamped: Sequence[str]) -> None:
         self.last_clamped = tuple(clamped)
         self.stats.clamped += len(clamped)
 
     def _encode(self, spec: FrameSpec, values: Mapping[str, float]) -> can.Message:
-        # strict=False: every signal is supplied (the signal sets are checked at load) and
-        # every value is already clamped or validated; cantools' own check would double the
-        # cost of an encode.
+        # every signal is supplied (the signal sets are checked at load) and every value is
+        # already clamped or validated
         try:
-            data = spec.message.encode(dict(values), scaling=True, strict=False)
-        except (cantools.database.EncodeError, KeyError) as exc:
-            raise EncodeError(f"{spec.label}: {exc}") from None
-        return can.Message(
-            arbitration_id=spec.frame_id, is_extended_id=False, dlc=spec.length, data=data
+            data = spec.codec.encode(values)
+        except KeyError as exc:
+            raise EncodeError(f"{spec.label}: no value for signal {exc}") from None
+        return _message(spec.frame_id, spec.length, data)
+
+
+@dataclass(frozen=True, slots=True)
+class _CommandPlan:
+    """How one command frame is packed from the extended command vector.
+
+    ``order[k]`` is where the codec's k-th signal comes from in ``[u_0..u_9, seq, flags]``.
+    """
+
+    frame_id: int
+    length: int
+    pack: Callable[..., bytes]
+    order: tuple[int, ...]
+
+
+def _command_plan(spec: FrameSpec, u_index: tuple[int, ...]) -> _CommandPlan:
+    nu = len(ACTUATORS)
+    slot = {signal: i for (signal, _), i in zip(COMMAND_BINDING[spec.name], u_index, strict=True)}
+    slot |= {"seq": nu, "flags": nu + 1}
+    return _CommandPlan(
+        spec.frame_id, spec.length, spec.codec.pack, tuple(slot[s] for s in spec.codec.signals)
+    )
+
+
+class _StatePlan:
+    """How one feedback frame is packed: clamp limits, and the codec's signal order."""
+
+    __slots__ = ("frame_id", "length", "limits", "order", "pack")
+
+    def __init__(self, spec: FrameSpec) -> None:
+        part, _ = feedback_slot(spec.name)
+        physical = ("position", "velocity", EFFORT_SIGNAL[part])
+        self.frame_id, self.length, self.pack = spec.frame_id, spec.length, spec.codec.pack
+        #: (lowest, highest, FRAME.signal) of position, velocity, effort [SI units].
+        self.limits = tuple(
+            (spec.signals[s].minimum, spec.signals[s].maximum, f"{spec.name}.{s}") for s in physical
         )
+        slots = (*physical, "seq")
+        self.order = tuple(slots.index(s) for s in spec.codec.signals)
+
+    def encode(
+        self, position: float, velocity: float, effort: float, seq: int, clamped: list[str]
+    ) -> can.Message:
+        x = [position, velocity, effort, seq]
+        for k in range(3):
+            lo, hi, label = self.limits[k]
+            if not lo <= x[k] <= hi:  # also NaN: no comparison holds
+                x[k] = _clamp_slow(x[k], lo, hi, label, clamped)
+        return _message(self.frame_id, self.length, self.pack(*[x[i] for i in self.order]))
+
+
+@dataclass(frozen=True, slots=True)
+class _DecodePlan:
+    """One frame's fast decode: the compiled payload decoder and the typed-value builder.
+
+    ``build`` returns None for a frame the slow path must reject (an ESTOP whose source is
+    not the owner of its id).
+    """
+
+    length: int
+    decode: Callable[[bytes | bytearray], tuple[float, ...] | None]
+    build: Callable[[tuple[float, ...]], Frame | None]
+
+
+def _decode_plan(spec: FrameSpec, command_index: tuple[int, ...] | None) -> _DecodePlan:
+    at = {name: k for k, name in enumerate(spec.codec.signals)}
+    build: Callable[[tuple[float, ...]], Frame | None]
+    if spec.kind == "command":
+        assert command_index is not None
+        name, u_index = spec.name, command_index
+        seq_k, flags_k = at["seq"], at["flags"]
+        bound = tuple(at[signal] for signal, _ in COMMAND_BINDING[spec.name])
+
+        def build(v: tuple[float, ...]) -> Frame | None:
+            return CommandFrame(
+                name,
+                int(v[seq_k]),
+                bool(int(v[flags_k]) & FLAG_ENABLE),
+                u_index,
+                tuple([float(v[k]) for k in bound]),
+            )
+
+    elif spec.kind == "feedback":
+        part, index = feedback_slot(spec.name)
+        name, sender = spec.name, Node[spec.senders[0]]
+        pos_k, vel_k, eff_k, seq_k = (
+            at[s] for s in ("position", "velocity", EFFORT_SIGNAL[part], "seq")
+        )
+
+        def build(v: tuple[float, ...]) -> Frame | None:
+            return FeedbackFrame(
+                name,
+                sender,
+                part,
+                index,
+                float(v[pos_k]),
+                float(v[vel_k]),
+                float(v[eff_k]),
+                int(v[seq_k]),
+            )
+
+    elif spec.kind == "heartbeat":
+        node = Node[spec.senders[0]]
+        state_k, counter_k, error_k = (at[s] for s in ("state", "counter", "error_code"))
+
+        def build(v: tuple[float, ...]) -> Frame | None:
+            return HeartbeatFrame(
+                node, _STATES[int(v[state_k])], int(v[counter_k]), _ERRORS[int(v[error_k])]
+            )
+
+    else:
+        owner = int(Node[ESTOP_FRAMES[spec.name]])
+        src_k, action_k, reason_k, counter_k = (
+            at[s] for s in ("source_node", "action", "reason", "counter")
+        )
+
+        def build(v: tuple[float, ...]) -> Frame | None:
+            if int(v[src_k]) != owner:
+                return None
+            return EstopFrame(
+                _NODES[owner],
+                _ACTIONS[int(v[action_k])],
+                _REASONS[int(v[reason_k])],
+                int(v[counter_k]),
+            )
+
+    return _DecodePlan(spec.length, spec.codec.decode, build)
+
+
+#: Members of the protocol's enumerations by raw value (a dict lookup is cheaper than a call).
+_NODES = {int(m): m for m in Node}
+_STATES = {int(m): m for m in NodeState}
+_ACTIONS = {int(m): m for m in EstopAction}
+_REASONS = {int(m): m for m in EstopReason}
+_ERRORS = {bits: NodeError(bits) for bits in range(_ERROR_BITS + 1)}
+
+
+def _message(frame_id: int, length: int, data: bytes) -> can.Message:
+    return can.Message(arbitration_id=frame_id, is_extended_id=False, dlc=length, data=data)
+
+
+def _clamp_slow(value: float, lo: float, hi: float, label: str, clamped: list[str]) -> float:
+    """``value`` clamped to [lo, hi], named in ``clamped``; EncodeError when not finite."""
+    x = float(value)
+    if not math.isfinite(x):
+        raise EncodeError(f"{label}: {x!r} is not a finite number")
+    clamped.append(label)
+    return min(max(x, lo), hi)
 
 
 def _vector(x: ArrayLike, n: int, name: str) -> FloatArray:

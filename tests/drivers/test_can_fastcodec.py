@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from drivers.can.dbc import load_database
+from drivers.can.dbc import load_database, load_spec
 from drivers.can.errors import EncodeError, ProtocolDefinitionError
 from drivers.can.fastcodec import compile_database, compile_frame
 
@@ -69,3 +69,29 @@ def test_big_endian_signals_are_refused() -> None:
     message = cantools.database.load_string(dbc, database_format="dbc").messages[0]
     with pytest.raises(ProtocolDefinitionError, match="little-endian"):
         compile_frame(message)
+
+
+SPECS = sorted(load_spec().by_id.values(), key=lambda s: s.frame_id)
+
+
+@pytest.mark.parametrize("spec", SPECS, ids=lambda s: s.name)
+def test_checked_decode_scales_as_cantools_and_refuses_what_is_out_of_limits(spec: Any) -> None:
+    rng = np.random.default_rng(2000 + spec.frame_id)
+    refused = 0
+    for _ in range(300):
+        data = rng.bytes(spec.length)
+        raw = spec.message.decode(data, decode_choices=False, scaling=False)
+        inside = all(
+            s.raw_min <= raw[n] <= s.raw_max and (s.choices is None or raw[n] in s.choices)
+            for n, s in spec.signals.items()
+        )
+        got = spec.codec.decode(data)
+        if not inside:
+            assert got is None, data.hex()
+            refused += 1
+            continue
+        want = spec.message.decode(data, decode_choices=False, scaling=True)
+        assert got == tuple(want[s] for s in spec.codec.signals), data.hex()
+        assert spec.codec.pack(*got) == data  # and back, bit for bit
+    if any(s.raw_max - s.raw_min + 1 < 1 << 8 for s in spec.signals.values()):
+        assert refused > 0  # random bytes do leave a narrow range
