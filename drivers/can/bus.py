@@ -321,7 +321,18 @@ class CanEndpoint:
             return msg
 
     def drain(self, max_frames: int = 10_000) -> list[can.Message]:
-        """Return the frames already waiting (not this node's own), without blocking."""
+        """Return the frames already waiting (not this node's own), without blocking.
+
+        Parameters
+        ----------
+        max_frames
+            Stop after this many, even if more wait (bounds the call under a flood).
+
+        Returns
+        -------
+        list of can.Message
+            Oldest first; empty when nothing waits.
+        """
         out: list[can.Message] = []
         while len(out) < max_frames:
             msg = self.recv(0.0)
@@ -329,6 +340,68 @@ class CanEndpoint:
                 break
             out.append(msg)
         return out
+
+    def poll(self, timeout: float = 0.0, max_frames: int = 10_000) -> list[can.Message]:
+        """Wait up to ``timeout`` [s] for a frame, then return it and every frame already waiting.
+
+        The receive path of a loop that reads its sockets itself (no reader thread): wait on
+        :meth:`fileno` with ``select``/``selectors`` together with the loop's other sockets, or
+        call ``poll(0.0)`` once a cycle. Own frames are dropped and counted as in :meth:`recv`.
+
+        Parameters
+        ----------
+        timeout
+            Longest wait for the first frame [s]; 0 never blocks.
+        max_frames
+            Largest number of frames returned (see :meth:`drain`).
+
+        Returns
+        -------
+        list of can.Message
+            Oldest first; empty when none came within ``timeout``.
+
+        Raises
+        ------
+        BusError
+            When the bus is closed or fails.
+        """
+        first = self.recv(timeout)
+        if first is None:
+            return []
+        return [first, *self.drain(max_frames - 1)] if max_frames > 1 else [first]
+
+    @property
+    def selectable(self) -> bool:
+        """True when the bus has a file descriptor (:meth:`fileno`): socketcan, udp_multicast.
+
+        python-can's in-process ``virtual`` bus has none: poll it with ``poll(0.0)``.
+        """
+        return self._fileno() >= 0
+
+    def fileno(self) -> int:
+        """The bus's file descriptor, readable when a frame (maybe an own one) is waiting.
+
+        For ``select``, ``poll`` or ``selectors`` in a single-threaded loop; after it reports
+        readable, :meth:`poll` with timeout 0 returns what came (possibly nothing, if only own
+        frames or undecodable datagrams arrived). The descriptor stays the same while the
+        endpoint is open.
+
+        Raises
+        ------
+        BusError
+            When the endpoint is closed, or the interface has no file descriptor (python-can's
+            ``virtual`` bus; see :attr:`selectable`).
+        """
+        fd = self._fileno()
+        if fd < 0:
+            raise self._error("this interface has no file descriptor; call poll(0.0) instead")
+        return fd
+
+    def _fileno(self) -> int:
+        try:
+            return int(self._open_bus().fileno())
+        except NotImplementedError:  # BusABC's default: the backend has no descriptor
+            return -1
 
     def close(self) -> None:
         """Shut the bus down; idempotent."""

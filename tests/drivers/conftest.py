@@ -23,7 +23,7 @@ from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import pytest
 
@@ -35,6 +35,10 @@ ECHO_OFFSET = 0x400
 _CLONE_NEWNET = 0x40000000
 NETNS_SETUP = "ip link set lo up && ip route add 224.0.0.0/4 dev lo"
 T = TypeVar("T")
+
+
+def _here(fn: Callable[[], T]) -> T:
+    return fn()
 
 
 @dataclass
@@ -55,6 +59,9 @@ class Backend:
         Timing tolerance for this environment [s].
     pace
         Pause between frames a sender should keep [s].
+    inside
+        Runs a function where the bus lives (inside the private network namespace of
+        udp_multicast), e.g. to make a raw socket there.
     """
 
     name: str
@@ -63,6 +70,7 @@ class Backend:
     loops_back_own: bool
     slack: float
     pace: float
+    inside: Callable[[Callable[[], Any]], Any] = _here
 
 
 def _setns(fd: int) -> None:
@@ -195,7 +203,13 @@ def _udp_backend() -> Iterator[Backend]:
         except OSError as exc:
             pytest.skip(f"cannot enter the private network namespace: {exc}")
         yield Backend(
-            "udp_multicast", open_endpoint, ECHO_OFFSET, loops_back_own=True, slack=0.1, pace=0.0
+            "udp_multicast",
+            open_endpoint,
+            ECHO_OFFSET,
+            loops_back_own=True,
+            slack=0.1,
+            pace=0.0,
+            inside=lambda fn: _in_netns(pid, fn),
         )
 
 
