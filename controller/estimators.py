@@ -116,12 +116,31 @@ class AttitudeObserver:
 
     def derivative(self, phi_m: Vector, phi_dot_m: Vector, a_model: Vector) -> Matrix:
         """ds/dt (3, 2) for measurements `phi_m`, `phi_dot_m` (2,) and model acceleration (2,)."""
-        s = self.s
-        innov = np.vstack([phi_m - s[0], phi_dot_m - s[1]])  # (2, 2): [phi, rate] x axis
-        ds = self.L @ innov
-        ds[0] += s[1]
-        ds[1] += a_model + s[2]
-        return np.asarray(ds)
+        (p0, p1), (r0, r1), (a0, a1) = (
+            np.asarray(x, dtype=float).tolist() for x in (phi_m, phi_dot_m, a_model)
+        )
+        return np.array(self.derivative_xy(p0, p1, r0, r1, a0, a1)).reshape(2, 3).T
+
+    def derivative_xy(
+        self, p0: float, p1: float, r0: float, r1: float, a0: float, a1: float
+    ) -> list[float]:
+        """`derivative` on Python floats, axis-major: [phi, phi_dot, d] of roll, then of pitch.
+
+        Measured attitude (p0, p1) [rad], rates (r0, r1) [rad/s], model acceleration (a0, a1)
+        [rad/s^2]: ``s_dot = [phi_dot, a + d, 0] + L [phi_m - phi, phi_dot_m - phi_dot]``.
+        """
+        (l00, l01), (l10, l11), (l20, l21) = self.L.tolist()
+        (s00, s01), (s10, s11), (s20, s21) = self.s.tolist()
+        i0, j0 = p0 - s00, r0 - s10  # innovations of roll: attitude, rate
+        i1, j1 = p1 - s01, r1 - s11
+        return [
+            l00 * i0 + l01 * j0 + s10,
+            l10 * i0 + l11 * j0 + (a0 + s20),
+            l20 * i0 + l21 * j0,
+            l00 * i1 + l01 * j1 + s11,
+            l10 * i1 + l11 * j1 + (a1 + s21),
+            l20 * i1 + l21 * j1,
+        ]
 
     def step(self, dt: float, phi_m: Vector, phi_dot_m: Vector, a_model: Vector) -> None:
         """Advance the state by `dt` [s] (explicit Euler)."""
@@ -163,12 +182,16 @@ class BalanceObserver:
         return np.asarray((xc_yaw - self.b) / self.tau)
 
     def step(self, dt: float, xc_yaw: Vector) -> None:
-        """Advance by `dt` [s]; clamp to `limit` and count."""
-        self.b += dt * self.derivative(xc_yaw)
-        over = np.abs(self.b) > self.limit
-        if np.any(over):
+        """Advance by `dt` [s]; clamp to `limit` and count (on Python floats: two axes)."""
+        x0, x1 = np.asarray(xc_yaw, dtype=float).tolist()
+        b0, b1 = self.b.tolist()
+        tau, lim = self.tau, self.limit
+        b0 = b0 + dt * ((x0 - b0) / tau)
+        b1 = b1 + dt * ((x1 - b1) / tau)
+        if abs(b0) > lim or abs(b1) > lim:
             self.clamped += 1
-            np.clip(self.b, -self.limit, self.limit, out=self.b)
+            b0, b1 = min(max(b0, -lim), lim), min(max(b1, -lim), lim)
+        self.b[0], self.b[1] = b0, b1
 
 
 def yaw_rotation(gamma: float) -> Matrix:

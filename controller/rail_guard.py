@@ -45,24 +45,30 @@ class RailGuard:
     tau: float = 0.2
 
     def limit(self, qm: Vector, qm_dot: Vector, a_ref: Vector) -> tuple[Vector, NDArray[np.bool_]]:
-        """Return the guarded reference (2,) [m/s^2] and which axes were limited.
+        """Return the guarded reference (2,) [m/s^2] and which axes were limited."""
+        x0, x1 = qm.tolist()
+        v0, v1 = qm_dot.tolist()
+        a0, a1 = a_ref.tolist()
+        g0, g1, lim0, lim1 = self.limit_xy(x0, x1, v0, v1, a0, a1)
+        return np.array([g0, g1]), np.array([lim0, lim1])
 
-        Per axis on Python floats (two axes: numpy's per-call cost would dominate).
+    def limit_xy(
+        self, x0: float, x1: float, v0: float, v1: float, a0: float, a1: float
+    ) -> tuple[float, float, bool, bool]:
+        """`limit` on Python floats (two axes: numpy's per-call cost would dominate).
+
+        Positions (x0, x1) [m], velocities (v0, v1) [m/s], references (a0, a1) [m/s^2];
+        returns the guarded references and whether each axis was limited.
         """
+        g0 = self._axis(x0, v0, a0)
+        g1 = self._axis(x1, v1, a1)
+        return g0, g1, g0 != a0, g1 != a1
+
+    def _axis(self, x: float, v: float, a: float) -> float:
         soft = self.travel - self.margin
         two_brake, tau = 2.0 * self.brake, self.tau
-        guarded = [0.0, 0.0]
-        limited = [False, False]
-        for i, (x, v, a) in enumerate(
-            zip(qm.tolist(), qm_dot.tolist(), a_ref.tolist(), strict=True)
-        ):
-            d_up = soft - x
-            d_lo = x + soft
-            v_up = math.copysign(math.sqrt(two_brake * abs(d_up)), d_up)
-            v_lo = math.copysign(math.sqrt(two_brake * abs(d_lo)), d_lo)
-            a_max = (v_up - v) / tau
-            a_min = (-v_lo - v) / tau
-            g = min(max(a, a_min), a_max)
-            guarded[i] = g
-            limited[i] = g != a
-        return np.array(guarded), np.array(limited)
+        d_up = soft - x
+        d_lo = x + soft
+        v_up = math.copysign(math.sqrt(two_brake * abs(d_up)), d_up)
+        v_lo = math.copysign(math.sqrt(two_brake * abs(d_lo)), d_lo)
+        return min(max(a, (-v_lo - v) / tau), (v_up - v) / tau)

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from drivers.mavlink.frames import model_rates_from_body, rotation_to_model_angles
+from drivers.mavlink.attitude import model_rates_from_body, rotation_to_model_angles
 from hil.config import PlantConfig
 from sim_bridge.imu import ImuEmulator, ImuErrorModel, ImuSample
 from sim_bridge.plant import MujocoPlant

@@ -13,7 +13,7 @@ from numpy.typing import NDArray
 
 from drivers.can.assembly import CommandAssembler, FeedbackAssembler
 from drivers.can.protocol import CanProtocol
-from drivers.mavlink import frames
+from drivers.mavlink import attitude
 from sim_bridge.imu import ImuSample
 from sim_bridge.plant import MujocoPlant
 
@@ -52,14 +52,14 @@ class WireModel:
             sample = self.feedback.feed(frame, 0.0)  # type: ignore[arg-type]
         assert sample is not None
         if imu is None:
-            att = frames.attitude_from_rotation(
+            att = attitude.attitude_from_rotation(
                 plant.platform_rotation(), plant.platform_angular_velocity_body()
             )
         else:
-            att = frames.attitude_from_rotation(imu.rotation, imu.omega_body)
+            att = attitude.attitude_from_rotation(imu.rotation, imu.omega_body)
         q32 = np.asarray(att.quaternion, dtype=np.float32).astype(np.float64)
         rates32 = [float(np.float32(v)) for v in (att.p, att.q, att.r)]
-        angles, rates = frames.model_from_attitude_quaternion(q32, *rates32)
+        angles, rates = attitude.model_from_attitude_quaternion(q32, *rates32)
         q = np.concatenate([angles, sample.qm, sample.qr])
         qdot = np.concatenate([rates, sample.qm_dot, sample.qr_dot])
         return q, qdot

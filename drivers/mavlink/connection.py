@@ -437,6 +437,26 @@ class Connection:
             self.source_allowed = peer_matches(self.peer, self._port.last_source)
         return bytes(data) if data else b""
 
+    def fileno(self) -> int:
+        """The descriptor that turns readable when `read` has something: for ``select``.
+
+        A ``tcpin:`` server's changes when its client connects (the client's socket) or
+        leaves (the listening socket again): ask for it again after each `read`.
+
+        Raises
+        ------
+        MavlinkLinkError
+            When the link is closed or has no descriptor (a serial port outside Linux).
+        """
+        if self._closed:
+            raise MavlinkLinkError(f"MAVLink endpoint {self.endpoint.text!r} is closed")
+        fd = self._port.fd
+        if fd is None:
+            raise MavlinkLinkError(
+                f"MAVLink endpoint {self.endpoint.text!r} has no file descriptor; poll it"
+            )
+        return int(fd)
+
     def wait(self, timeout: float) -> bool:
         """Block until something can be read or `timeout` [s] passes; True if readable."""
         if self._closed:

@@ -18,7 +18,14 @@ from typing import Any, Literal
 
 import numpy as np
 
-from drivers.mavlink import dialect, frames
+from drivers.mavlink import dialect
+from drivers.mavlink.attitude import (
+    MIN_COS_BETA,
+    QUATERNION_NORM_TOLERANCE,
+    Vector,
+    model_from_attitude,
+    model_from_attitude_quaternion,
+)
 from drivers.mavlink.connection import (
     DEFAULT_BAUD,
     DEFAULT_CONNECT_TIMEOUT,
@@ -62,8 +69,8 @@ class AttitudeSample:
 
     time_boot_s: float
     received_monotonic: float
-    angles: frames.Vector
-    rates: frames.Vector
+    angles: Vector
+    rates: Vector
     kind: SampleKind
     system: int
     component: int
@@ -230,9 +237,9 @@ class ReceiverConfig:
     reboot_confirm_samples: int = 10
     signing_key: bytes | None = field(default=None, repr=False)
     peer: str = ""
-    quaternion_tolerance: float = frames.QUATERNION_NORM_TOLERANCE
+    quaternion_tolerance: float = QUATERNION_NORM_TOLERANCE
     max_rate: float = DEFAULT_MAX_RATE
-    min_cos_beta: float = frames.MIN_COS_BETA
+    min_cos_beta: float = MIN_COS_BETA
     source_system: int = 1
     source_component: int = dialect.MAV_COMP_ID_ONBOARD_COMPUTER
     heartbeat_interval_s: float | None = 1.0
@@ -437,11 +444,30 @@ class ImuReceiver:
         return sent
 
     # ---- receiving ---------------------------------------------------------------------------
+    def fileno(self) -> int:
+        """The link's file descriptor, readable when bytes wait: for a loop that ``select``s.
+
+        A loop that reads its sockets itself (no reader thread) waits on it together with its
+        other sockets and then calls ``poll()`` (timeout 0: never blocks). A ``tcpin:``
+        server's descriptor changes when its client connects or leaves, and every `open`
+        makes a new one: ask again after each `poll`.
+
+        Raises
+        ------
+        MavlinkLinkError
+            When the receiver is not open, or the link has no descriptor.
+        """
+        return self._require_open().connection.fileno()
+
     def poll(self, timeout: float = 0.0) -> list[AttitudeSample]:
         """Read what has arrived and return the accepted attitude samples, oldest first.
 
         Waits up to `timeout` [s] for the first accepted sample; once one is in, it drains
-        what is already waiting and returns without waiting further. ``poll(0)`` never blocks.
+        what is already waiting and returns without waiting further. ``poll()`` (timeout 0)
+        never blocks: it reads every pending datagram (at most ``max_reads_per_poll``) and
+        returns the samples they carried, the newest last; it is the receive path of a loop
+        without threads (see `fileno`), and the one the daemon's reader thread runs with a
+        timeout.
 
         Returns
         -------
@@ -592,7 +618,7 @@ class ImuReceiver:
             time_boot_ms / 1000.0, received, angles, rates, kind, system, component, clock.repeats
         )
 
-    def _convert(self, msg: Any, kind: SampleKind) -> tuple[frames.Vector, frames.Vector] | None:
+    def _convert(self, msg: Any, kind: SampleKind) -> tuple[Vector, Vector] | None:
         cfg = self.config
         values: tuple[float, ...] = (
             (msg.roll, msg.pitch, msg.yaw)
@@ -611,10 +637,8 @@ class ImuReceiver:
                     or abs(yaw) > math.pi + ANGLE_SLACK
                 ):
                     return None
-                return frames.model_from_attitude(
-                    roll, pitch, yaw, *rates, min_cos_beta=cfg.min_cos_beta
-                )
-            return frames.model_from_attitude_quaternion(
+                return model_from_attitude(roll, pitch, yaw, *rates, min_cos_beta=cfg.min_cos_beta)
+            return model_from_attitude_quaternion(
                 np.array(values, dtype=np.float64),
                 *rates,
                 tolerance=cfg.quaternion_tolerance,

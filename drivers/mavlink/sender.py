@@ -1,7 +1,7 @@
 """The IMU end of the link: encodes the platform's attitude as MAVLink 2 and sends it.
 
 Used by the virtual plant that emulates the IMU (and by tests and benchmarks). Attitudes are
-given in the model's frames (ENU world, FLU body) and converted by `drivers.mavlink.frames`;
+given in the model's frames (ENU world, FLU body) and converted by `drivers.mavlink.attitude`;
 the ``send_raw_*`` methods put NED/FRD values on the wire exactly as given, for fault
 injection (NaN, out-of-range angles, non-unit quaternions).
 """
@@ -13,7 +13,8 @@ from types import TracebackType
 import numpy as np
 from numpy.typing import ArrayLike
 
-from drivers.mavlink import dialect, frames
+from drivers.mavlink import dialect
+from drivers.mavlink.attitude import NedAttitude, attitude_from_model, attitude_from_rotation
 from drivers.mavlink.connection import (
     DEFAULT_BAUD,
     DEFAULT_CONNECT_TIMEOUT,
@@ -38,12 +39,12 @@ def _time_boot_ms(time_boot_ms: int) -> int:
     return t % TIME_BOOT_MS_MODULUS
 
 
-def _ned_attitude(attitude: ArrayLike, omega_flu: ArrayLike) -> frames.NedAttitude:
+def _ned_attitude(attitude: ArrayLike, omega_flu: ArrayLike) -> NedAttitude:
     a = np.asarray(attitude, dtype=np.float64)
     if a.shape == (3, 3):
-        return frames.attitude_from_rotation(a, omega_flu)
+        return attitude_from_rotation(a, omega_flu)
     if a.shape == (3,):
-        return frames.attitude_from_model(float(a[0]), float(a[1]), float(a[2]), omega_flu)
+        return attitude_from_model(float(a[0]), float(a[1]), float(a[2]), omega_flu)
     raise MavlinkConfigError(
         f"attitude must be R_enu_flu (3, 3) or (alpha, beta, gamma) (3,), got shape {a.shape}"
     )

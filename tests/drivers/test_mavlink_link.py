@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+import select
 import socket
 import subprocess
 import sys
@@ -17,7 +18,7 @@ import pytest
 
 from description.names import QP
 from description.params import SystemParams
-from drivers.mavlink import dialect, frames
+from drivers.mavlink import attitude, dialect
 from drivers.mavlink.errors import MavlinkConfigError, MavlinkLinkError
 from drivers.mavlink.link import (
     AttitudeSample,
@@ -115,7 +116,7 @@ def test_udp_round_trip_at_non_trivial_attitudes(rx: ImuReceiver, kind: str) -> 
     states = random_states(50, seed=11 if kind == "attitude" else 12)
     with ImuSender(f"udpout:{LOCAL}:{port_of(rx)}") as tx:
         for i, (angles, rates) in enumerate(states):
-            omega = frames.body_from_model_rates(rates, *angles)
+            omega = attitude.body_from_model_rates(rates, *angles)
             if kind == "attitude":
                 tx.send_attitude(1000 + i, angles, omega)
             else:
@@ -307,7 +308,7 @@ def test_configurable_clock_jump() -> None:
 
 def test_out_of_range_values_counted(rx: ImuReceiver) -> None:
     nan, inf = math.nan, math.inf
-    unit_q = frames.attitude_from_model(0.1, 0.2, 0.3, np.zeros(3)).quaternion
+    unit_q = attitude.attitude_from_model(0.1, 0.2, 0.3, np.zeros(3)).quaternion
     with ImuSender(f"udpout:{LOCAL}:{port_of(rx)}") as tx:
         tx.send_raw_attitude(1, nan, 0.0, 0.0, 0.0, 0.0, 0.0)
         tx.send_raw_attitude(2, 0.0, 0.0, 0.0, 0.0, inf, 0.0)
@@ -359,6 +360,50 @@ def test_flood_of_garbage_is_bounded_per_poll() -> None:
         assert len(got) == 1 and rx.stats.bad_data == 150
     finally:
         rx.close()
+
+
+def test_fileno_turns_readable_and_poll_returns_what_is_pending(rx: ImuReceiver) -> None:
+    """The thread-free receive path: select on fileno(), then poll() (timeout 0)."""
+    fd = rx.fileno()
+    assert select.select([fd], [], [], 0.0)[0] == []
+    assert rx.poll() == []
+    with ImuSender(f"udpout:{LOCAL}:{port_of(rx)}") as tx:
+        for i in range(5):
+            tx.send_attitude(100 + i, (0.1, -0.2, 0.3 + 0.1 * i), np.zeros(3))
+        got: list[AttitudeSample] = []
+        deadline = time.monotonic() + 3.0
+        while len(got) < 5 and time.monotonic() < deadline:
+            if select.select([fd], [], [], deadline - time.monotonic())[0]:
+                got += rx.poll()
+    assert [round(s.time_boot_s * 1000) for s in got] == [100, 101, 102, 103, 104]  # newest last
+    assert got[-1].angles[2] == pytest.approx(0.7, abs=WIRE_TOL)
+    assert select.select([fd], [], [], 0.0)[0] == []  # all read
+    assert rx.poll() == [] and rx.fileno() == fd
+
+
+def test_fileno_of_a_tcpin_receiver_follows_its_client() -> None:
+    rx = make_receiver(endpoint=f"tcpin:{LOCAL}:0")
+    try:
+        listening = rx.fileno()
+        with ImuSender(f"tcp:{LOCAL}:{port_of(rx)}") as tx:
+            assert select.select([listening], [], [], 3.0)[0] == [listening]  # a client waits
+            tx.send_attitude(7, (0.1, 0.2, 0.3), np.zeros(3))
+            got = collect(rx, 1)
+            assert [round(s.time_boot_s * 1000) for s in got] == [7]
+            assert rx.fileno() != listening  # the client's socket now
+        deadline = time.monotonic() + 3.0
+        while rx.stats.peer_disconnects == 0 and time.monotonic() < deadline:
+            rx.poll(0.05)
+        assert rx.fileno() == listening  # back to listening once the client left
+    finally:
+        rx.close()
+
+
+def test_fileno_of_a_closed_receiver_is_a_link_error() -> None:
+    rx = make_receiver()
+    rx.close()
+    with pytest.raises(MavlinkLinkError, match="not open"):
+        rx.fileno()
 
 
 def test_poll_on_a_closed_receiver_is_a_link_error() -> None:
@@ -584,5 +629,5 @@ def test_sender_in_another_process(rx: ImuReceiver) -> None:
         i = round(sample.time_boot_s * 1000) - 1
         angles = np.array([0.4 * np.sin(0.05 * i), -0.3 * np.cos(0.07 * i), 3.0 * np.sin(0.01 * i)])
         assert angle_error(sample.angles, angles) < WIRE_TOL
-        expected_rates = frames.model_rates_from_body(np.array([0.5, -0.25, 0.125]), *angles)
+        expected_rates = attitude.model_rates_from_body(np.array([0.5, -0.25, 0.125]), *angles)
         assert np.abs(sample.rates - expected_rates).max() < WIRE_TOL
