@@ -44,6 +44,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any, ClassVar
 
 import numpy as np
@@ -61,7 +62,7 @@ from controller.estimators import (
     yaw_rotation,
 )
 from controller.laws import LawInputs, diag_gain
-from controller.pfl import B, pfl_input
+from controller.pfl import pfl_input
 from controller.rail_guard import RailGuard
 from description.names import ACTUATED, NQ, NU, PHI, QM, QR, YAW
 
@@ -159,7 +160,30 @@ class RobustLaw:
         [kg], the CoM `xc` [m] and its velocity `xc_dot` [m/s] (2,) each: the quasi-static mass
         offset of Theorem 2's law, before the caller keeps it within the stroke.
         """
-        return np.asarray(np.linalg.solve(self.K_m, M_cm.T @ (self.D_c @ xc_dot + self.K_c @ xc)))
+        (m00, m01), (m10, m11) = np.asarray(M_cm, dtype=float).tolist()
+        x0, x1 = np.asarray(xc, dtype=float).tolist()
+        v0, v1 = np.asarray(xc_dot, dtype=float).tolist()
+        return np.array(self.mass_demand_xy(m00, m01, m10, m11, x0, x1, v0, v1))
+
+    def mass_demand_xy(
+        self,
+        m00: float,
+        m01: float,
+        m10: float,
+        m11: float,
+        x0: float,
+        x1: float,
+        v0: float,
+        v1: float,
+    ) -> tuple[float, float]:
+        """`mass_demand` on Python floats: M_cm's entries m_ij, x_c = (x0, x1), its rate (v0, v1).
+
+        The gains are diagonal (`diag_gain`), so ``K_m^-1`` is a division per axis.
+        """
+        (d_c0, d_c1), (k_c0, k_c1), (k_m0, k_m1) = self._diag_pairs[1:4]
+        f0 = d_c0 * v0 + k_c0 * x0
+        f1 = d_c1 * v1 + k_c1 * x1
+        return (m00 * f0 + m10 * f1) / k_m0, (m01 * f0 + m11 * f1) / k_m1
 
     def reference(self, e_target: Vector, e: Vector, e_dot: Vector) -> Vector:
         """``qm_ddot_ref = D (K_m (e_d - e) - D_m e_dot)`` (2,) [m/s^2], within accel_limit.
@@ -167,9 +191,32 @@ class RobustLaw:
         With `e_target` the unclipped `mass_demand`, this is ``eq:qm_ref_final``:
         ``D (Mbar_cm^T (D_c xc_dot + K_c xc) - D_m qm_dot - K_m (q_m - q_m*))``.
         """
-        a = self.D @ (self.K_m @ (e_target - e) - self.D_m @ e_dot)
-        lim = self.accel_limit
-        return np.asarray(np.clip(a, -lim, lim))
+        t0, t1 = np.asarray(e_target, dtype=float).tolist()
+        e0, e1 = np.asarray(e, dtype=float).tolist()
+        r0, r1 = np.asarray(e_dot, dtype=float).tolist()
+        return np.array(self.reference_xy(t0, t1, e0, e1, r0, r1))
+
+    def reference_xy(
+        self, t0: float, t1: float, e0: float, e1: float, r0: float, r1: float
+    ) -> tuple[float, float]:
+        """`reference` on Python floats: e_d = (t0, t1), e = (e0, e1), e_dot = (r0, r1)."""
+        (d0, d1), _, _, (k_m0, k_m1), (d_m0, d_m1) = self._diag_pairs
+        lim = self._accel_limit
+        a0 = d0 * (k_m0 * (t0 - e0) - d_m0 * r0)
+        a1 = d1 * (k_m1 * (t1 - e1) - d_m1 * r1)
+        return min(max(a0, -lim), lim), min(max(a1, -lim), lim)
+
+    @cached_property
+    def _diag_pairs(self) -> tuple[tuple[float, float], ...]:
+        """The diagonals of D, D_c, K_c, K_m, D_m as float pairs (the per-step forms read them)."""
+        return tuple(
+            (float(m[0, 0]), float(m[1, 1]))
+            for m in (self.D, self.D_c, self.K_c, self.K_m, self.D_m)
+        )
+
+    @cached_property
+    def _accel_limit(self) -> float:
+        return float(self.scalars["accel_limit"])
 
     def qm_ddot_ref(self, x: LawInputs) -> Vector:
         """The law without the stroke: exactly ``eq:qm_ref_final`` on the inputs of `x`."""
@@ -198,6 +245,11 @@ class RobustDiagnostics:
         Estimated roll, pitch [rad].
     disturbance : (2,)
         The attitude observer's acceleration disturbance [rad/s^2].
+def _sign(x: float) -> int:
+    """np.sign of a Python float: -1, 0 or 1."""
+    return (x > 0) - (x < 0)
+
+
     swing_mode
         The swing mode is on.
     stroke_limited, swing_steps, integral_clamped, restarts
@@ -251,6 +303,12 @@ class RobustDampingController(DampingController):
         self._K_out = np.concatenate([[g.K_gamma], np.diag(law.D @ law.K_m), g.K_r])
         self._K_i = law.integral_ratio * self._D_out * self._K_out
         self.integral = np.zeros(NU)  # int(e) dt of [gamma, q_m - q_m*, q_r] [rad s, m s]
+        # per-step work buffers (`evaluate`, `update`)
+        self._qe, self._ve, self._rhs = np.empty(NQ), np.empty(NQ), np.empty(NQ)
+        self._y_target, self._err = np.empty(NU), np.empty(NU)
+        self._u_int, self._tmp10, self._int_step = np.empty(NU), np.empty(NU), np.empty(NU)
+        self._over = np.zeros(NU, dtype=bool)
+        self._tmp8, self._ds = np.empty(NU - 2), np.empty((3, 2))
         self.stroke_limited = 0
         self.integral_clamped = 0
         self.restarts = 0
@@ -291,6 +349,13 @@ class RobustDampingController(DampingController):
         S = self.dynamics.com_jacobian(q_eq)[:2, QM]  # d x_c / d q_m at phi = 0 (world)
         try:
             S_inv = np.linalg.inv(S)
+        # the per-step forms of the above (`evaluate`)
+        self._neg_int_limit = -self._int_torque_limit
+        self._int_gain = -self._lam_out * self._K_i  # u_int = int_gain * integral
+        self._G_pairs = tuple(tuple(r) for r in self._G.tolist())
+        self._K_g_pairs = tuple(tuple(r) for r in self._K_g.tolist())
+        self._qm_star_pair = tuple(np.asarray(tg.qm_star, dtype=float).tolist())
+        self._final_out = np.concatenate([[tg.gamma_des], tg.qr_des])
         except np.linalg.LinAlgError:
             raise ControllerError("the masses cannot move the CoM at this target") from None
         self._G = S_inv @ yaw_rotation(tg.gamma_des)
@@ -318,6 +383,20 @@ class RobustDampingController(DampingController):
         # then leaves (almost) no swing at the pendulum frequency, robust to +-15 % error in T
         com_z = float(self.dynamics.com(q_eq)[2])
         p = self.dynamics.params
+    def _out_target_into(self, y_target: Vector) -> None:
+        """`_out_target` into entries 0 (yaw) and 3: (arm) of `y_target` (10,) [rad]."""
+        final = self._final_out
+        if self._shape_from is None or self._shape_t is None:
+            shaped = final
+        else:
+            tau = self._shape_t - self._shape_t0
+            share = sum(a for a, delay in self._shaper if tau >= delay)
+            shaped = np.subtract(final, self._shape_from, out=self._tmp8)
+            np.multiply(shaped, share, out=shaped)
+            np.add(shaped, self._shape_from, out=shaped)
+        y_target[0] = shaped[0]
+        y_target[3:] = shaped[1:]
+
         omega = math.sqrt(p.total_mass * p.gravity * abs(com_z) / float(M[0, 0]))
         period = 2.0 * math.pi / omega
         self._shaper = (
@@ -329,8 +408,7 @@ class RobustDampingController(DampingController):
 
     def _out_target(self) -> Vector:
         """The yaw and arm targets (8,) [rad] the PD follows now (`shape_at`)."""
-        tg = self.targets
-        final = np.concatenate([[tg.gamma_des], tg.qr_des])
+        final = self._final_out.copy()
         if self._shape_from is None or self._shape_t is None:
             return final
         tau = self._shape_t - self._shape_t0
@@ -363,94 +441,117 @@ class RobustDampingController(DampingController):
         """The command for measurement (q, qdot) (12,) each, and dz/dt (18,).
 
         q[PHI] and qdot[PHI] are the IMU's attitude and rates; the rest are the drives'
-        encoders. Does not change the internal state.
+        encoders. Does not change the internal state. The two-axis quantities (roll/pitch, the
+        masses, x_c) are worked on Python floats, the ten outputs in preallocated buffers.
         """
         obs = self.attitude
         if not obs.started:
             obs.start(q[PHI], qdot[PHI])
-        qe = np.array(q, dtype=float)
-        ve = np.array(qdot, dtype=float)
-        qe[PHI] = obs.s[0]
-        ve[PHI] = obs.s[1]
+        (p0, p1), (r0, r1), _ = obs.s.tolist()
+        qe, ve = self._qe, self._ve
+        np.copyto(qe, q)
+        np.copyto(ve, qdot)
+        qe[0], qe[1], ve[0], ve[1] = p0, p1, r0, r1
         terms = self.dynamics.compute(qe, ve)
-        R = yaw_rotation(float(qe[YAW]))
-        b_world = R @ self.balance.b
-        xc_corr = terms.xc - b_world
-        terms.nle[PHI] -= self._K_g @ b_world  # the model, corrected by its CoM error
-        qm_star = self.balancing_point()
         law = self.robust
-        lo = -self._soft - qm_star
-        hi = self._soft - qm_star
-        e = qe[QM] - qm_star
-        M_cm = com_coordinates(terms, ve).M_cm
-        swing = self._swing_mode(R.T @ xc_corr, R.T @ terms.xc_dot)
+        gamma = qe.item(YAW)
+        c, s = math.cos(gamma), math.sin(gamma)  # R(gamma), yaw frame to world
+        b0, b1 = self.balance.b.tolist()
+        bw0, bw1 = c * b0 - s * b1, s * b0 + c * b1  # b in the world
+        x0, x1 = terms.xc.tolist()
+        v0, v1 = terms.xc_dot.tolist()
+        xc0, xc1 = x0 - bw0, x1 - bw1  # x_c corrected by the CoM error
+        # the model, corrected by its CoM error: K_g b_world out of the roll/pitch gravity
+        (kg00, kg01), (kg10, kg11) = self._K_g_pairs
+        nle = terms.nle
+        nle[0] = nle.item(0) - (kg00 * bw0 + kg01 * bw1)
+        nle[1] = nle.item(1) - (kg10 * bw0 + kg11 * bw1)
+        (g00, g01), (g10, g11) = self._G_pairs
+        s0, s1 = self._qm_star_pair
+        qs0, qs1 = s0 + (g00 * b0 + g01 * b1), s1 + (g10 * b0 + g11 * b1)  # balancing point
+        soft = self._soft
+        lo0, lo1, hi0, hi1 = -soft - qs0, -soft - qs1, soft - qs0, soft - qs1
+            speed = law.swing_speed
+            t0 = mid0 - half0 * math.tanh(_sign(m00) * w0 / speed)
+            t1 = mid1 - half1 * math.tanh(_sign(m11) * w1 / speed)
+            w = law.swing_omega
+            a0 = min(max(w * w * (t0 - e0) - 2.0 * w * vm0, -lim), lim)
+            a1 = min(max(w * w * (t1 - e1) - 2.0 * w * vm1, -lim), lim)
+        qm0, qm1, vm0, vm1 = qe.item(3), qe.item(4), ve.item(3), ve.item(4)
+        e0, e1 = qm0 - qs0, qm1 - qs1
+        (m00, m01), (m10, m11) = com_coordinates(terms, ve).M_cm.tolist()
+        # x_c and its rate in the yaw frame, and the swing amplitude per axis
+        y0, y1 = c * xc0 + s * xc1, -s * xc0 + c * xc1
+        w0, w1 = c * v0 + s * v1, -s * v0 + c * v1
+        om = self._omega_p
+        amp = max(math.hypot(y0, w0 / om), math.hypot(y1, w1 / om))
+        swing = amp > (law.swing_exit if self._swing else law.swing_enter)
+        lim = law.accel_limit
         if swing:
             # full-stroke oscillation in the phase that takes energy out of the swing
-            mid, half = 0.5 * (hi + lo), 0.5 * (hi - lo)
-            push = np.tanh(np.sign(np.diag(M_cm)) * (R.T @ terms.xc_dot) / law.swing_speed)
-            e_target = mid - half * push
-            w = law.swing_omega
-            qm_ref = np.clip(
-                w * w * (e_target - e) - 2.0 * w * ve[QM], -law.accel_limit, law.accel_limit
+            mid0, mid1, half0, half1 = (
+                0.5 * (hi0 + lo0),
+                0.5 * (hi1 + lo1),
+                0.5 * (hi0 - lo0),
+                0.5 * (hi1 - lo1),
             )
             self._last_cut = False
         else:
-            demand = law.mass_demand(M_cm, xc_corr, terms.xc_dot)
-            demand *= self._deadband_scale(R.T @ xc_corr, R.T @ terms.xc_dot)
-            e_target = np.clip(demand, lo, hi)
-            self._last_cut = bool(np.any(e_target != demand))
-            qm_ref = law.reference(e_target, e, ve[QM])
+            d0, d1 = law.mass_demand_xy(m00, m01, m10, m11, xc0, xc1, v0, v1)
+            band = law.deadband
+            if band > 0 and self.deadband_active:
+                scale = min(max(amp / band - 1.0, 0.0), 1.0)
+                d0, d1 = d0 * scale, d1 * scale
+            t0, t1 = min(max(d0, lo0), hi0), min(max(d1, lo1), hi1)
+            self._last_cut = t0 != d0 or t1 != d1
+            a0, a1 = law.reference_xy(t0, t1, e0, e1, vm0, vm1)
         self._last_swing = swing
-        g = self.gains
-        out_target = self._out_target()  # [gamma, q_r] now, shaped
-        ref = np.empty(NU)
-        ref[0] = -g.D_gamma * ve[YAW] - g.K_gamma * (qe[YAW] - out_target[0])
+        # y = [gamma, q_m, q_r]: its target now (yaw and arm shaped, the masses' balancing
+        # point), the PD of yaw and arm, the mass reference in the middle
+        target = self._y_target
+        self._out_target_into(target)
+        target[1], target[2] = qs0, qs1
+        ref = self.pd_reference(qe[ACTUATED], ve[ACTUATED], target, np.empty(NU))
         if self.rail_guard is not None:
-            qm_ref, guarded = self.rail_guard.limit(qe[QM], ve[QM], qm_ref)
-            self.rail_guard_counts += guarded
-        ref[1:3] = qm_ref
-        ref[3:] = -g.D_r * ve[QR] - g.K_r * (qe[QR] - out_target[1:])
-        u_raw = pfl_input(terms, ref)  # a singular solve is a ModelError (a ControllerError)
-        u_int = -self._lam_out * self._K_i * self.integral
-        over = np.abs(u_int) > self._int_torque_limit
-        u_int = np.clip(u_int, -self._int_torque_limit, self._int_torque_limit)
+            a0, a1, g0, g1 = self.rail_guard.limit_xy(qm0, qm1, vm0, vm1, a0, a1)
+            self.rail_guard_counts[0] += g0
+            self.rail_guard_counts[1] += g1
+        ref[1], ref[2] = a0, a1
+        u_raw = pfl_input(terms, ref, self._pfl_work)  # a singular solve is a ModelError
+        # integral action, kept within its share of the actuator limits
+        u_int, over = self._u_int, self._over
+        np.multiply(self._int_gain, self.integral, out=u_int)
+        np.abs(u_int, out=self._tmp10)
+        np.greater(self._tmp10, self._int_torque_limit, out=over)
+        np.maximum(u_int, self._neg_int_limit, out=u_int)
+        np.minimum(u_int, self._int_torque_limit, out=u_int)
         u_raw += u_int
         out = self.output(u_raw, ref, terms)
-        u = out.u
-        # the internal state's derivative, with the command actually applied
-        acc = np.asarray(np.linalg.solve(terms.M, B @ u - terms.nle), dtype=np.float64)
+        # the internal state's derivative, with the command actually applied:
+        # M qddot = B u - nle, by the model's tree-sparse Cholesky
+        rhs = self._rhs
+        np.subtract(out.u, nle[ACTUATED], out=rhs[ACTUATED])
+        rhs[0], rhs[1] = -nle.item(0), -nle.item(1)
+        acc0, acc1 = self.dynamics.solve_mass(rhs)[:2].tolist()
         dz = np.empty(18)
-        dz[:6] = obs.derivative(q[PHI], qdot[PHI], acc[PHI]).T.ravel()
-        self._last_xc_yaw = R.T @ terms.xc
-        dz[6:8] = self.balance.derivative(self._last_xc_yaw)
-        err = np.concatenate([[qe[YAW] - out_target[0]], e, qe[QR] - out_target[1:]])
+        dz[:6] = obs.derivative_xy(q.item(0), q.item(1), qdot.item(0), qdot.item(1), acc0, acc1)
+        xy0, xy1 = c * x0 + s * x1, -s * x0 + c * x1  # the model's x_c in the yaw frame
+        self._last_xc_yaw[0], self._last_xc_yaw[1] = xy0, xy1
+        tau_b = self.balance.tau
+        dz[6], dz[7] = (xy0 - b0) / tau_b, (xy1 - b1) / tau_b
         # conditional integration: only near the target (the transient of a new target is the
         # PD's job), not for the masses while the swing mode moves them on purpose, and not
         # further into a torque limit already reached (anti-windup)
-        hold = (np.abs(err) > law.integral_band) | (over & (np.sign(err) == np.sign(self.integral)))
-        hold[1:3] |= swing
-        dz[8:18] = np.where(hold, 0.0, err)
-        self._last_over = bool(np.any(over))
+        err = np.subtract(qe[ACTUATED], target, out=self._err)  # [gamma, e, q_r] errors
+        band = law.integral_band
+        dz[8:] = [
+            0.0 if abs(x) > band or (o and _sign(x) == _sign(i)) else x
+            for x, o, i in zip(err.tolist(), over.tolist(), self.integral.tolist(), strict=True)
+        ]
+        if swing:
+            dz[9] = dz[10] = 0.0
+        self._last_over = bool(over.any())
         return out, dz
-
-    def _amplitude(self, xc_yaw: Vector, xc_dot_yaw: Vector) -> Vector:
-        """The CoM's swing amplitude per axis, ``sqrt(x_c^2 + (x_c_dot / omega_p)^2)`` [m]."""
-        return np.asarray(np.hypot(xc_yaw, xc_dot_yaw / self._omega_p))
-
-    def _deadband_scale(self, xc_yaw: Vector, xc_dot_yaw: Vector) -> float:
-        """0 below the deadband's amplitude, 1 above twice it, linear between."""
-        band = self.robust.deadband
-        if band <= 0 or not self.deadband_active:
-            return 1.0
-        amp = float(np.max(self._amplitude(xc_yaw, xc_dot_yaw)))
-        scale = min(max(amp / band - 1.0, 0.0), 1.0)
-        return scale
-
-    def _swing_mode(self, xc_yaw: Vector, xc_dot_yaw: Vector) -> bool:
-        """Whether the swing mode is on: hysteresis on the swing amplitude [m] per axis."""
-        amp = float(np.max(self._amplitude(xc_yaw, xc_dot_yaw)))
-        law = self.robust
-        return amp > (law.swing_exit if self._swing else law.swing_enter)
 
     def update(self, t: float, period: float, q: Vector, qdot: Vector) -> ControlOutput:
         """The command for measurement (q, qdot) at `t` [s]; advances the state by `period`."""
@@ -464,10 +565,13 @@ class RobustDampingController(DampingController):
         self._shape_t = t
         out, dz = self.evaluate(q, qdot)
         if period > 0:
-            self.attitude.s += period * dz[:6].reshape(2, 3).T
+            s = self.attitude.s
+            np.multiply(dz[:6].reshape(2, 3).T, period, out=self._ds)
+            np.add(s, self._ds, out=s)
             self.balance.step(period, self._last_xc_yaw)
-            self.integral += period * dz[8:18]
-        self.saturation_counts += out.saturated
+            np.multiply(dz[8:], period, out=self._int_step)
+            np.add(self.integral, self._int_step, out=self.integral)
+        np.add(self.saturation_counts, out.saturated, out=self.saturation_counts)
         self.stroke_limited += self._last_cut
         self.integral_clamped += self._last_over
         self.swing_steps += self._last_swing
