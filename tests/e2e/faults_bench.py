@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,8 +29,10 @@ class Chain:
     daemon_log: str
 
 
-#: The law the fault tests run (the paper's; docs/operations.md's figures are measured with it).
-LAW = "proposed"
+#: The law the fault tests run: the paper's by default (docs/operations.md's figures are measured
+#: with it; it settles the nominal plant fastest); ``HIL_FAULT_LAW=robust`` re-measures them with
+#: the service's default law (docs/operations.md gives both where they were measured).
+LAW = os.environ.get("HIL_FAULT_LAW", "proposed")
 
 
 def pin_law(cfg: Path) -> Path:
