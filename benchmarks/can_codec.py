@@ -26,6 +26,7 @@ from bench_report import row, spread, write_rows
 from drivers.can.assembly import CommandAssembler, FeedbackAssembler
 from drivers.can.frames import CommandFrame, FeedbackFrame, HeartbeatFrame, Node, NodeState
 from drivers.can.protocol import CanProtocol
+from drivers.can.sequence import wrap_seq
 
 
 def percentiles(us: np.ndarray) -> str:
@@ -48,7 +49,7 @@ def main() -> None:
     gc.collect()
     gc.freeze()
     for k in range(args.periods):
-        seq = k % 256
+        seq = wrap_seq(k)
         u = rng.uniform(-100.0, 100.0, 10)
         qm, qr = rng.uniform(-0.7, 0.7, 2), rng.uniform(-3.0, 3.0, 7)
         hb_msgs = [proto.encode_heartbeat(n, NodeState.OPERATIONAL, seq) for n in drives]

@@ -28,6 +28,7 @@ from drivers.can.bus import CanEndpoint
 from drivers.can.errors import FrameError
 from drivers.can.frames import CommandFrame, FeedbackFrame, Node
 from drivers.can.protocol import CanProtocol
+from drivers.can.sequence import wrap_seq
 
 _INSIDE = "PENDULUM_HIL_CAN_BENCH_NETNS"
 PLANT_NODES = (Node.MASS_DRIVE_X, Node.MASS_DRIVE_Y, Node.ARM)
@@ -81,7 +82,7 @@ def controller(args: argparse.Namespace) -> None:
             for k in range(args.periods):
                 while (left := start + k * period - time.monotonic()) > 0:
                     time.sleep(left)
-                seq = k % 256
+                seq = wrap_seq(k)
                 t0 = time.monotonic_ns()
                 ep.send(proto.encode_commands(u, seq))
                 deadline = time.monotonic() + min(period, 0.05)

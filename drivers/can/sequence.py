@@ -6,6 +6,11 @@ from __future__ import annotations
 SEQ_MODULO = 256
 
 
+def wrap_seq(count: int) -> int:
+    """The counter value of the ``count``-th period or sample (counting from 0): count mod 256."""
+    return count % SEQ_MODULO
+
+
 def next_seq(seq: int) -> int:
     """Return the counter value that follows ``seq`` (255 is followed by 0)."""
     return (seq + 1) % SEQ_MODULO

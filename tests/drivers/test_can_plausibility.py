@@ -16,6 +16,7 @@ from drivers.can.errors import FrameError
 from drivers.can.frames import FeedbackFrame, Node
 from drivers.can.plausibility import AxisLimits, FeedbackPlausibility
 from drivers.can.protocol import CanProtocol
+from drivers.can.sequence import wrap_seq
 from drivers.can.stats import LinkStats
 
 MASS = AxisLimits(-0.85, 0.85, 10.0, 200.0, 0.005, 0.05)
@@ -24,7 +25,7 @@ T = 0.005  # [s] the drives' sample period
 
 
 def mass_frame(seq: int, x: float, v: float, effort: float = 0.0) -> FeedbackFrame:
-    return FeedbackFrame("MASS_X_STATE", Node.MASS_DRIVE_X, "mass", 0, x, v, effort, seq % 256)
+    return FeedbackFrame("MASS_X_STATE", Node.MASS_DRIVE_X, "mass", 0, x, v, effort, wrap_seq(seq))
 
 
 def checker() -> FeedbackPlausibility:

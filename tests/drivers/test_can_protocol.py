@@ -32,7 +32,7 @@ from drivers.can.frames import (
     NodeState,
 )
 from drivers.can.protocol import CanProtocol
-from drivers.can.sequence import next_seq, seq_delta
+from drivers.can.sequence import next_seq, seq_delta, wrap_seq
 from drivers.can.stats import LinkStats
 
 # The layout the brief fixes: id -> (name, DLC, sender).
@@ -380,6 +380,9 @@ def test_malformed_frames_raise_one_line_naming_frame_and_problem(
 
 def test_seq_arithmetic_wraps() -> None:
     assert next_seq(255) == 0 and next_seq(7) == 8
+    assert (
+        wrap_seq(0) == 0 and wrap_seq(255) == 255 and wrap_seq(256) == 0 and wrap_seq(1001) == 233
+    )
     assert seq_delta(0, 255) == 1 and seq_delta(255, 0) == -1
     assert seq_delta(10, 250) == 16 and seq_delta(127, 0) == 127 and seq_delta(128, 0) == -128
 
