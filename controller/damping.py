@@ -17,6 +17,7 @@ from controller.com_coordinates import com_coordinates
 from controller.dynamics import DynamicsTerms, PlatformDynamics
 from controller.equilibrium import balancing_mass_position
 from controller.errors import ControllerError, GainError
+from controller.gains import DEFAULT_D_GAMMA, DEFAULT_D_R, DEFAULT_K_GAMMA, DEFAULT_K_R
 from controller.laws import LawInputs, MassLaw, diag_gain
 from controller.pfl import pfl_input, pfl_input_com
 from controller.rail_guard import RailGuard
@@ -39,10 +40,10 @@ class OutputGains:
         Arm joint damping and stiffness.
     """
 
-    D_gamma: float = 2.0
-    K_gamma: float = 1.0
-    D_r: Vector = field(default_factory=lambda: np.full(N_ARM, 4.0))
-    K_r: Vector = field(default_factory=lambda: np.full(N_ARM, 4.0))
+    D_gamma: float = DEFAULT_D_GAMMA
+    K_gamma: float = DEFAULT_K_GAMMA
+    D_r: Vector = field(default_factory=lambda: np.array(DEFAULT_D_R))
+    K_r: Vector = field(default_factory=lambda: np.array(DEFAULT_K_R))
 
     @classmethod
     def from_values(

@@ -17,7 +17,6 @@ Gains are diagonal (2, 2) matrices, given as a number (the same on both axes) or
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar, Protocol
@@ -28,33 +27,17 @@ from numpy.typing import NDArray
 from controller.com_coordinates import ComCoordinates
 from controller.dynamics import DynamicsTerms
 from controller.errors import GainError, UnknownLawError
+from controller.gains import ALL_LAW_NAMES as ALL_LAW_NAMES
+from controller.gains import LAW_GAIN_NAMES
+from controller.gains import LAW_NAMES as LAW_NAMES
+from controller.gains import ROBUST_LAW as ROBUST_LAW
+from controller.gains import diag_gain as diag_gain
 from description.names import PHI, QM
 
 Vector = NDArray[np.float64]
 Matrix = NDArray[np.float64]
 
 GainValue = float | Sequence[float]
-
-
-def diag_gain(value: Any, name: str, size: int = 2, positive: bool = True) -> Matrix:
-    """Diagonal gain (size, size) from a number or `size` numbers; names `name` on error."""
-    if isinstance(value, bool):
-        raise GainError(f"{name} must be a number or a list of {size} numbers, got {value!r}")
-    if isinstance(value, int | float):
-        values = [float(value)] * size
-    elif isinstance(value, Sequence) and not isinstance(value, str):
-        if len(value) != size or not all(
-            isinstance(v, int | float) and not isinstance(v, bool) for v in value
-        ):
-            raise GainError(f"{name} must be a number or a list of {size} numbers, got {value!r}")
-        values = [float(v) for v in value]
-    else:
-        raise GainError(f"{name} must be a number or a list of {size} numbers, got {value!r}")
-    for v in values:
-        if not math.isfinite(v) or (v <= 0 if positive else v < 0):
-            need = "positive" if positive else "non-negative"
-            raise GainError(f"{name} must be {need} and finite, got {value!r}")
-    return np.diag(values)
 
 
 @dataclass(frozen=True)
@@ -193,31 +176,18 @@ class ProposedLaw:
         }
 
 
-_LAWS: dict[str, tuple[Callable[..., MassLaw], tuple[str, ...]]] = {
-    PflLaw.name: (PflLaw, ("D_phi", "K_phi")),
-    ComOnlyLaw.name: (ComOnlyLaw, ("D_c", "K_c")),
-    PflPdLaw.name: (PflPdLaw, ("D_phi", "K_phi", "D_m", "K_m")),
-    ProposedLaw.name: (ProposedLaw, ("D", "D_c", "K_c", "D_m", "K_m")),
+_LAWS: dict[str, Callable[..., MassLaw]] = {
+    PflLaw.name: PflLaw,
+    ComOnlyLaw.name: ComOnlyLaw,
+    PflPdLaw.name: PflPdLaw,
+    ProposedLaw.name: ProposedLaw,
 }
-
-#: The law names, in the paper's order of presentation.
-LAW_NAMES: tuple[str, ...] = ("pfl", "com-only", "pfl-pd", "proposed")
-
-#: The law built on ``proposed`` for real platforms (`controller.robust`), not in the paper.
-ROBUST_LAW = "robust"
-
-#: Every law a configuration may name: the paper's four, then the robust one.
-ALL_LAW_NAMES: tuple[str, ...] = (*LAW_NAMES, ROBUST_LAW)
 
 
 def gain_names(law: str) -> tuple[str, ...]:
     """The gains that law `law` takes."""
     check_law_name(law)
-    if law == ROBUST_LAW:
-        from controller.robust import ROBUST_GAIN_NAMES
-
-        return ROBUST_GAIN_NAMES
-    return _LAWS[law][1]
+    return LAW_GAIN_NAMES[law]
 
 
 def check_law_name(law: str) -> None:
@@ -233,7 +203,7 @@ def make_law(law: str, gains: Mapping[str, Any], where: str = "gains") -> MassLa
         from controller.robust import RobustLaw
 
         return RobustLaw.from_gains(gains, where)
-    factory, names = _LAWS[law]
+    factory, names = _LAWS[law], LAW_GAIN_NAMES[law]
     unknown = sorted(set(gains) - set(names))
     if unknown:
         raise GainError(

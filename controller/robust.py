@@ -61,6 +61,7 @@ from controller.estimators import (
     kalman_gain,
     yaw_rotation,
 )
+from controller.gains import LAW_GAIN_NAMES, PROPOSED_PART, ROBUST_LAW, SCALAR_GAINS
 from controller.laws import LawInputs, diag_gain
 from controller.pfl import pfl_input
 from controller.rail_guard import RailGuard
@@ -69,27 +70,8 @@ from description.names import ACTUATED, NQ, NU, PHI, QM, QR, YAW
 Vector = NDArray[np.float64]
 Matrix = NDArray[np.float64]
 
-#: The robust law's gains: the proposed law's five (number or pair), then scalars.
-PROPOSED_PART = ("D", "D_c", "K_c", "D_m", "K_m")
-SCALAR_GAINS: dict[str, tuple[str, float, float]] = {
-    # name: (unit, lower bound (exclusive), upper bound (inclusive))
-    "tau_b": ("s", 0.0, 1e4),
-    "integral_ratio": ("1", 0.0, 0.99),
-    "integral_limit": ("1", 0.0, 1.0),
-    "integral_band": ("rad", 0.0, 10.0),
-    "est_attitude_noise": ("rad", 0.0, 1.0),
-    "est_rate_noise": ("rad/s", 0.0, 10.0),
-    "est_accel_noise": ("rad/s^2/sqrt(Hz)", 0.0, 1e3),
-    "est_disturbance_rate": ("rad/s^3/sqrt(Hz)", 0.0, 1e3),
-    "accel_limit": ("m/s^2", 0.0, 1e3),
-    "deadband": ("m", -1e-12, 1.0),
-    "shaping": ("1", -1e-12, 1.0),
-    "swing_enter": ("m", 0.0, 10.0),
-    "swing_exit": ("m", 0.0, 10.0),
-    "swing_speed": ("m/s", 0.0, 10.0),
-    "swing_omega": ("rad/s", 0.0, 100.0),
-}
-ROBUST_GAIN_NAMES: tuple[str, ...] = (*PROPOSED_PART, *SCALAR_GAINS)
+#: The robust law's gains (`controller.gains` holds the table, its ranges and defaults).
+ROBUST_GAIN_NAMES: tuple[str, ...] = LAW_GAIN_NAMES[ROBUST_LAW]
 
 #: Sample period the estimator's noise figures refer to when the loop gives none [s].
 _NOMINAL_SAMPLE = 0.005

@@ -23,10 +23,11 @@ milliradian of IMU noise, by Nelder-Mead on the logarithms of the gains.
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from msgspec.structs import replace
 from numpy.typing import NDArray
 
 from controller.damping import DampingController

@@ -35,6 +35,7 @@ from controller.damping import DampingController, OutputGains, Targets
 from controller.dynamics import PlatformDynamics
 from controller.equilibrium import equilibrium_state
 from controller.errors import ControllerError
+from controller.gains import ARM_OMEGA, YAW_OMEGA, pd_for
 from controller.laws import MassLaw, make_law
 from controller.pfl import B
 from description.names import NQ, PHI
@@ -77,14 +78,9 @@ def slowest_modes(A: Matrix, count: int = 4) -> NDArray[np.complex128]:
     return ev[np.argsort(-ev.real)][:count]
 
 
-def pd_for(omega: float) -> tuple[float, float]:
-    """Critically damped (D, K) for natural frequency `omega` [rad/s]."""
-    return 2.0 * omega, omega**2
-
-
 def default_output_gains(
-    omega_gamma: float = 1.0,
-    omega_r: tuple[float, ...] = (1.0, 1.0, 5.0, 5.0, 5.0, 5.0, 5.0),
+    omega_gamma: float = YAW_OMEGA,
+    omega_r: tuple[float, ...] = ARM_OMEGA,
 ) -> OutputGains:
     """Step 1: critically damped yaw and arm, per joint."""
     dg, kg = pd_for(omega_gamma)

@@ -20,6 +20,7 @@ import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 
+from description.errors import DescriptionError
 from description.names import (
     ACTUATORS,
     ARM_JOINTS,
@@ -31,6 +32,26 @@ from description.params import N_ARM, SystemParams
 
 #: Physics step of the plant [s]; the control period must be an integer multiple of it.
 PHYSICS_TIMESTEP = 0.001
+
+
+def steps_per_period(period: float, timestep: float = PHYSICS_TIMESTEP) -> int:
+    """Physics steps of `timestep` [s] in one control period `period` [s].
+
+    Raises
+    ------
+    DescriptionError
+        Unless `period` is positive and a whole number of steps.
+    """
+    if not (period > 0):
+        raise DescriptionError(f"control period must be positive, got {period!r} s")
+    ratio = period / timestep
+    n = round(ratio)
+    if n < 1 or abs(ratio - n) > 1e-9 * max(1.0, ratio):
+        raise DescriptionError(
+            f"control period {period:g} s is not an integer multiple of the physics step "
+            f"{timestep:g} s ({ratio:.6g} steps)"
+        )
+    return n
 
 
 def _fmt(*values: float) -> str:

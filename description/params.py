@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields, replace
-from typing import Any
+from typing import Annotated, Any
+
+import msgspec
 
 from description.errors import DescriptionError
 
@@ -18,8 +20,20 @@ _LWR_LIMITS = tuple(math.radians(170.0 if i % 2 == 0 else 120.0) for i in range(
 _LWR_TORQUES = (176.0, 176.0, 100.0, 100.0, 100.0, 38.0, 38.0)
 
 
-@dataclass(frozen=True)
-class SystemParams:
+def _between(lo: float, hi: float, doc: str) -> msgspec.Meta:
+    """Constraint ``lo < value <= hi``, described by `doc` (with its unit)."""
+    return msgspec.Meta(gt=lo, le=hi, description=doc)
+
+
+_Length = Annotated[float, msgspec.Meta(gt=0.0, le=100.0)]
+_LinkMass = Annotated[float, msgspec.Meta(gt=0.0, le=1e3)]
+_Armature = Annotated[float, msgspec.Meta(ge=0.0, le=1e3)]
+_JointLimit = Annotated[float, msgspec.Meta(gt=0.0, le=math.pi)]
+_Torque = Annotated[float, msgspec.Meta(gt=0.0, le=1e5)]
+_Seven = tuple[float, float, float, float, float, float, float]
+
+
+class SystemParams(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """Everything that shapes the dynamics of the platform.
 
     The controller and the plant each hold their own instance, so a test can give the
@@ -69,77 +83,66 @@ class SystemParams:
         and only exists because every moving body needs a mass.
     """
 
-    wire_length: float = 10.0
-    platform_mass: float = 10.0
-    platform_size: tuple[float, float, float] = (1.0, 1.0, 0.1)
-    mass_x: float = 10.0
-    mass_y: float = 10.0
-    mass_size: float = 0.15
-    rail_travel: float = 0.8
-    rail_height_x: float = 0.125
-    rail_height_y: float = 0.275
-    arm_mount_depth: float = 0.05
-    arm_segments: tuple[float, float, float, float] = (0.31, 0.40, 0.39, 0.078)
-    arm_link_masses: tuple[float, ...] = (2.5, 2.5, 2.5, 2.5, 2.0, 2.0, 1.0)
-    arm_link_radius: float = 0.06
-    arm_armature: tuple[float, ...] = (0.4, 0.4, 0.3, 0.3, 0.1, 0.1, 0.1)
-    arm_joint_limits: tuple[float, ...] = field(default=_LWR_LIMITS)
-    mass_force_limit: float = 300.0
-    yaw_torque_limit: float = 50.0
-    arm_torque_limits: tuple[float, ...] = field(default=_LWR_TORQUES)
-    gravity: float = 9.81
-    gimbal_mass: float = 1e-3
+    wire_length: Annotated[float, _between(0, 100, "suspension point to platform centre [m]")] = (
+        10.0
+    )
+    platform_mass: Annotated[float, _between(0, 1e4, "the bare platform [kg]")] = 10.0
+    platform_size: Annotated[
+        tuple[_Length, _Length, _Length], msgspec.Meta(description="box extents x, y, z [m]")
+    ] = (1.0, 1.0, 0.1)
+    mass_x: Annotated[float, _between(0, 1e4, "moving mass on the x rail [kg]")] = 10.0
+    mass_y: Annotated[float, _between(0, 1e4, "moving mass on the y rail [kg]")] = 10.0
+    mass_size: Annotated[float, _between(0, 10, "edge of each mass's inertia cube [m]")] = 0.15
+    rail_travel: Annotated[float, _between(0, 100, "masses move within +-rail_travel [m]")] = 0.8
+    rail_height_x: Annotated[
+        float, msgspec.Meta(ge=-100, le=100, description="x rail above the platform centre [m]")
+    ] = 0.125
+    rail_height_y: Annotated[
+        float, msgspec.Meta(ge=-100, le=100, description="y rail above the platform centre [m]")
+    ] = 0.275
+    arm_mount_depth: Annotated[
+        float, msgspec.Meta(ge=0, le=100, description="arm base below the platform centre [m]")
+    ] = 0.05
+    arm_segments: Annotated[
+        tuple[_Length, _Length, _Length, _Length],
+        msgspec.Meta(description="link lengths base-j2, j2-j4, j4-j6, j6-flange [m]"),
+    ] = (0.31, 0.40, 0.39, 0.078)
+    arm_link_masses: Annotated[
+        tuple[_LinkMass, _LinkMass, _LinkMass, _LinkMass, _LinkMass, _LinkMass, _LinkMass],
+        msgspec.Meta(description="mass of each of the 7 links [kg]"),
+    ] = (2.5, 2.5, 2.5, 2.5, 2.0, 2.0, 1.0)
+    arm_link_radius: Annotated[float, _between(0, 10, "each link's inertia cylinder [m]")] = 0.06
+    arm_armature: Annotated[
+        tuple[_Armature, _Armature, _Armature, _Armature, _Armature, _Armature, _Armature],
+        msgspec.Meta(description="reflected rotor inertia of each drive [kg m^2]"),
+    ] = (0.4, 0.4, 0.3, 0.3, 0.1, 0.1, 0.1)
+    arm_joint_limits: Annotated[
+        tuple[
+            _JointLimit,
+            _JointLimit,
+            _JointLimit,
+            _JointLimit,
+            _JointLimit,
+            _JointLimit,
+            _JointLimit,
+        ],
+        msgspec.Meta(description="symmetric range of each joint [rad]"),
+    ] = _LWR_LIMITS  # type: ignore[assignment]
+    mass_force_limit: Annotated[float, _between(0, 1e5, "each mass drive's force [N]")] = 300.0
+    yaw_torque_limit: Annotated[float, _between(0, 1e5, "the propeller's yaw torque [N m]")] = 50.0
+    arm_torque_limits: Annotated[
+        tuple[_Torque, _Torque, _Torque, _Torque, _Torque, _Torque, _Torque],
+        msgspec.Meta(description="largest torque of each joint [N m]"),
+    ] = _LWR_TORQUES
+    gravity: Annotated[float, _between(0, 100, "acceleration along world -z [m/s^2]")] = 9.81
+    gimbal_mass: Annotated[float, _between(0, 100, "each gimbal body at the pivot [kg]")] = 1e-3
 
     def __post_init__(self) -> None:
-        positive = (
-            "wire_length",
-            "platform_mass",
-            "mass_x",
-            "mass_y",
-            "mass_size",
-            "rail_travel",
-            "arm_link_radius",
-            "mass_force_limit",
-            "yaw_torque_limit",
-            "gravity",
-            "gimbal_mass",
-        )
-        for name in positive:
-            value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise DescriptionError(
-                    f"model.{name} must be a positive finite number, got {value!r}"
-                )
-        for name, size in (
-            ("platform_size", 3),
-            ("arm_segments", 4),
-            ("arm_link_masses", N_ARM),
-            ("arm_joint_limits", N_ARM),
-            ("arm_torque_limits", N_ARM),
-        ):
-            value = getattr(self, name)
-            if len(value) != size or not all(
-                isinstance(v, int | float) and math.isfinite(v) and v > 0 for v in value
-            ):
-                raise DescriptionError(
-                    f"model.{name} must be {size} positive finite numbers, got {list(value)!r}"
-                )
-        if len(self.arm_armature) != N_ARM or not all(
-            isinstance(v, int | float) and math.isfinite(v) and v >= 0 for v in self.arm_armature
-        ):
-            raise DescriptionError(
-                f"model.arm_armature must be {N_ARM} non-negative numbers, "
-                f"got {list(self.arm_armature)!r}"
-            )
-        if not math.isfinite(self.arm_mount_depth) or self.arm_mount_depth < 0:
-            raise DescriptionError(
-                f"model.arm_mount_depth must be >= 0, got {self.arm_mount_depth!r}"
-            )
-        for name in ("rail_height_x", "rail_height_y"):
-            if not math.isfinite(getattr(self, name)):
-                raise DescriptionError(f"model.{name} must be finite")
-        if any(lim > math.pi for lim in self.arm_joint_limits):
-            raise DescriptionError("model.arm_joint_limits must each be at most pi")
+        # A struct built in code (not decoded) is held to the same constraints.
+        try:
+            msgspec.convert(msgspec.structs.asdict(self), _checked_type())
+        except msgspec.ValidationError as exc:
+            raise DescriptionError(validation_message(exc, "model")) from None
 
     @property
     def total_mass(self) -> float:
@@ -154,23 +157,24 @@ class SystemParams:
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any], where: str = "model") -> SystemParams:
-        """Build from a TOML table, naming the offending key on error."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise DescriptionError(f"{where}: unknown key {unknown[0]!r}")
-        kwargs: dict[str, Any] = {}
-        for key, value in data.items():
-            if isinstance(value, list):
-                value = tuple(value)
-            kwargs[key] = value
-        for key, value in kwargs.items():
-            if isinstance(value, tuple):
-                if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in value):
-                    raise DescriptionError(f"{where}.{key} must be a list of numbers")
-            elif isinstance(value, bool) or not isinstance(value, int | float):
-                raise DescriptionError(f"{where}.{key} must be a number, got {value!r}")
+        """Build from a TOML table; raises `DescriptionError` naming the offending key."""
         try:
-            return replace(cls(), **kwargs)
-        except DescriptionError as exc:
-            raise DescriptionError(str(exc).replace("model.", f"{where}.", 1)) from None
+            return msgspec.convert(data, cls)
+        except msgspec.ValidationError as exc:
+            raise DescriptionError(validation_message(exc, where)) from None
+
+
+def validation_message(exc: msgspec.ValidationError, where: str) -> str:
+    """``where.key: what is wrong`` from msgspec's ``... - at `$.key` `` message."""
+    msg, _, path = str(exc).partition(" - at `$")
+    return f"{where}{path.rstrip('`')}: {msg}"
+
+
+@functools.cache
+def _checked_type() -> type[msgspec.Struct]:
+    """`SystemParams`' fields and constraints without its `__post_init__` (no recursion)."""
+    return msgspec.defstruct(
+        "SystemParamsCheck",
+        [(f.name, f.type, f.default) for f in msgspec.structs.fields(SystemParams)],
+        kw_only=True,
+    )

@@ -42,7 +42,7 @@ def _builder(cfg: Any, law: str) -> Any:
     def build(gains: Mapping[str, float]) -> Any:
         merged = dict(cfg.law_gains)
         merged[law] = dict(gains)
-        from dataclasses import replace
+        from msgspec.structs import replace
 
         return build_controller(replace(cfg, law_gains=merged), law)
 

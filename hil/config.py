@@ -1,187 +1,399 @@
 """The one typed configuration object, loaded from TOML and validated at start-up.
 
-Every error is a `ConfigError` whose one-line message names the offending field as
-``section.key``. The documented example with every key is ``config/example.toml``; a missing
-key takes the default written there.
+Every section is a msgspec Struct whose fields carry their type, sane range and unit in one
+place (``Annotated[T, msgspec.Meta(...)]``); `msgspec.convert` checks them all, and only the
+rules that relate fields to each other are code (`_check_cross_fields`: joint limits, whole
+physics steps per control period, the law's gain structure, what can be known of the links
+without opening them). Every error is a `ConfigError` whose one-line message names the key
+path (``section.key``). The documented example with every key is ``config/example.toml``; the
+reference tables ``docs/config.md`` and ``docs/config.schema.json`` are generated from these
+Structs (`hil.config_schema`).
+
+Importing this module loads neither MuJoCo nor pinocchio; the cross-field check of the laws'
+gains loads the controller when a file is validated.
 """
 
 from __future__ import annotations
 
 import math
 import tomllib
-import typing
-from collections.abc import Mapping
-from dataclasses import MISSING, dataclass, field, fields, is_dataclass
 from pathlib import Path
-from typing import Any, Literal, get_args, get_origin
+from typing import Annotated, Any, Literal
 
-from controller.errors import ControllerError
-from controller.laws import ALL_LAW_NAMES, gain_names, make_law
+import msgspec
+
+from controller.gains import (
+    ALL_LAW_NAMES,
+    DEFAULT_D_GAMMA,
+    DEFAULT_D_R,
+    DEFAULT_K_GAMMA,
+    DEFAULT_K_R,
+    LAW_GAIN_NAMES,
+    MAX_GAIN,
+    SCALAR_GAINS,
+)
+from controller.gains import DEFAULT_LAW_GAINS as DEFAULT_LAW_GAINS  # re-exported
 from description.errors import DescriptionError
-from description.mjcf import PHYSICS_TIMESTEP
+from description.mjcf import PHYSICS_TIMESTEP, steps_per_period
 from description.params import SystemParams
-from hil.config_ranges import check_ranges, show
+from hil.config_schema import error_message, show
 from hil.errors import ConfigError
 from hil.telemetry.settings import ZenohConfig as ZenohConfig  # [telemetry], physics-free
-from sim_bridge.errors import PlantError
-from sim_bridge.plant import steps_per_period
 
 PAPER_QR_DES = (math.pi / 4, math.pi / 2, 0.0, 0.0, 0.0, 0.0, 0.0)
 
-#: Default gains of the four laws: the output of `hil tune` (see controller/tuning.py),
-#: rounded to two significant digits.
-DEFAULT_LAW_GAINS: dict[str, dict[str, float | list[float]]] = {
-    "pfl": {"D_phi": 6340.0, "K_phi": 4530.0},
-    "com-only": {"D_c": 250.0, "K_c": 10600.0},
-    "pfl-pd": {"D_phi": 6340.0, "K_phi": 4530.0, "D_m": 6.4, "K_m": 1.4},
-    "proposed": {"D": 1.9, "D_c": 130.0, "K_c": 5500.0, "D_m": 6.4, "K_m": 1.4},
-    "robust": {
-        "D": 1.0,
-        "D_c": [70.0, 25.0],
-        "K_c": 10.0,
-        "D_m": 1.0,
-        "K_m": 0.5,
-        "tau_b": 10.0,
-        "integral_ratio": 0.1,
-        "integral_limit": 0.3,
-        "integral_band": 3.2,
-        "est_attitude_noise": 1e-3,
-        "est_rate_noise": 1e-3,
-        "est_accel_noise": 0.01,
-        "est_disturbance_rate": 0.01,
-        "accel_limit": 10.0,
-        "deadband": 1e-3,
-        "shaping": 1.0,
-        "swing_enter": 0.05,
-        "swing_exit": 0.02,
-        "swing_speed": 0.01,
-        "swing_omega": 3.0,
-    },
-}
+_STRUCT = {"frozen": True, "kw_only": True, "forbid_unknown_fields": True}
 
 
-@dataclass(frozen=True)
-class ControllerConfig:
+def _rng(lo: float, hi: float, doc: str) -> msgspec.Meta:
+    """``lo <= value <= hi``, described by `doc` (ending in its unit in brackets)."""
+    return msgspec.Meta(ge=lo, le=hi, description=doc)
+
+
+def _text(longest: int, doc: str, pattern: str | None = None) -> msgspec.Meta:
+    """A string of at most `longest` characters (matching `pattern` if given)."""
+    return msgspec.Meta(max_length=longest, pattern=pattern, description=doc)
+
+
+_Angle = Annotated[float, msgspec.Meta(ge=-math.pi, le=math.pi)]
+_Gain = Annotated[float, msgspec.Meta(gt=0.0, le=1e4)]
+_Bias = Annotated[float, msgspec.Meta(ge=-0.5, le=0.5)]
+_Endpoint = Annotated[str, msgspec.Meta(max_length=4096, pattern="/")]
+
+
+class ControllerConfig(msgspec.Struct, **_STRUCT):
     """[controller]: which law, how fast, towards what."""
 
-    law: str = "robust"
-    rate_hz: float = 200.0
-    timing: Literal["realtime", "lockstep"] = "realtime"
-    use_com_form: bool = False
-    gamma_des: float = 0.0
-    qr_des: tuple[float, ...] = PAPER_QR_DES
-    rail_guard: bool = True
-    rail_margin_m: float = 0.05
-    rail_brake_m_s2: float = 1.0
+    law: Annotated[
+        str, _text(32, f"the mass law: {' | '.join(ALL_LAW_NAMES)} (robust is not in the paper)")
+    ] = "robust"
+    rate_hz: Annotated[
+        float, _rng(1.0, 2000.0, "control rate; a whole number of 1 ms physics steps [Hz]")
+    ] = 200.0
+    timing: Annotated[
+        Literal["realtime", "lockstep"],
+        msgspec.Meta(description="lockstep only against a lockstep virtual plant"),
+    ] = "realtime"
+    use_com_form: Annotated[
+        bool, msgspec.Meta(description="compute u in the CoM coordinates (same u, slower)")
+    ] = False
+    gamma_des: Annotated[float, _rng(-2 * math.pi, 2 * math.pi, "yaw target [rad]")] = 0.0
+    qr_des: Annotated[
+        tuple[_Angle, _Angle, _Angle, _Angle, _Angle, _Angle, _Angle],
+        msgspec.Meta(description="arm joint targets, within model.arm_joint_limits [rad]"),
+    ] = PAPER_QR_DES
+    rail_guard: Annotated[
+        bool, msgspec.Meta(description="keep the masses' references off the end stops")
+    ] = True
+    rail_margin_m: Annotated[
+        float, _rng(0.0, 10.0, "soft limit inside the end stops, < model.rail_travel [m]")
+    ] = 0.05
+    rail_brake_m_s2: Annotated[
+        float, msgspec.Meta(gt=0.0, le=100.0, description="braking the guard plans [m/s^2]")
+    ] = 1.0
 
 
-@dataclass(frozen=True)
-class OutputGainsConfig:
-    """[gains]: PD gains of yaw and arm (eq:PFL_gamma_ref, eq:PFL_qr_ref)."""
+class OutputGainsConfig(msgspec.Struct, **_STRUCT):
+    """[gains]: PD gains of yaw and arm (eq:PFL_gamma_ref, eq:PFL_qr_ref), critically damped."""
 
-    D_gamma: float = 2.0
-    K_gamma: float = 1.0
-    D_r: tuple[float, ...] = (2.0, 2.0, 10.0, 10.0, 10.0, 10.0, 10.0)
-    K_r: tuple[float, ...] = (1.0, 1.0, 25.0, 25.0, 25.0, 25.0, 25.0)
-
-
-@dataclass(frozen=True)
-class CanConfig:
-    """[can]: the python-can bus. Any python-can interface; extra keys go to `can.Bus`."""
-
-    interface: str = "socketcan"
-    channel: str = "vcan0"
-    bitrate: int = 1_000_000
-    fd: bool = False
-    options: Mapping[str, Any] = field(default_factory=dict)
+    D_gamma: Annotated[float, msgspec.Meta(gt=0.0, le=1e4, description="yaw damping [1/s]")] = (
+        DEFAULT_D_GAMMA
+    )
+    K_gamma: Annotated[float, msgspec.Meta(gt=0.0, le=1e4, description="yaw stiffness [1/s^2]")] = (
+        DEFAULT_K_GAMMA
+    )
+    D_r: Annotated[
+        tuple[_Gain, _Gain, _Gain, _Gain, _Gain, _Gain, _Gain],
+        msgspec.Meta(description="arm joint damping [1/s]"),
+    ] = DEFAULT_D_R  # type: ignore[assignment]
+    K_r: Annotated[
+        tuple[_Gain, _Gain, _Gain, _Gain, _Gain, _Gain, _Gain],
+        msgspec.Meta(description="arm joint stiffness [1/s^2]"),
+    ] = DEFAULT_K_R  # type: ignore[assignment]
 
 
-@dataclass(frozen=True)
-class MavlinkConfig:
+class CanConfig(msgspec.Struct, **_STRUCT):
+    """[can]: the python-can bus. Any python-can interface; [can.options] go to `can.Bus`."""
+
+    interface: Annotated[str, _text(64, "any python-can interface name")] = "socketcan"
+    channel: Annotated[str, _text(256, "e.g. can0, vcan0, or a multicast group")] = "vcan0"
+    bitrate: Annotated[int, _rng(10_000, 8_000_000, "[bit/s]")] = 1_000_000
+    fd: Annotated[bool, msgspec.Meta(description="CAN FD frames")] = False
+    options: Annotated[
+        dict[str, str | int | float | bool],
+        msgspec.Meta(description="further keyword arguments of can.Bus(), as they are"),
+    ] = {}
+
+
+class MavlinkConfig(msgspec.Struct, **_STRUCT):
     """[mavlink]: the IMU link (a pymavlink connection string and its filters)."""
 
-    url: str = "udpin:127.0.0.1:14550"
-    baud: int = 57600
-    imu_system: int = 1
-    imu_component: int = 200
-    source_system: int = 190
-    source_component: int = 191
-    max_clock_jump_s: float = 1.0
-    max_clock_step_s: float = 0.1
-    reboot_confirm_samples: int = 10
-    signing_key_file: str = ""
-    imu_peer: str = "127.0.0.1"
+    url: Annotated[str, _text(4096, "pymavlink connection string")] = "udpin:127.0.0.1:14550"
+    baud: Annotated[int, _rng(1200, 4_000_000, "serial rate [bit/s]")] = 57600
+    imu_system: Annotated[int, _rng(1, 255, "accept attitude only from this system id")] = 1
+    imu_component: Annotated[int, _rng(0, 255, "... and this component id (0: any)")] = 200
+    source_system: Annotated[int, _rng(1, 255, "system id this daemon sends with")] = 190
+    source_component: Annotated[int, _rng(1, 255, "component id this daemon sends with")] = 191
+    max_clock_jump_s: Annotated[
+        float, _rng(0.01, 60.0, "time_boot_ms back by more: reboot candidate [s]")
+    ] = 1.0
+    max_clock_step_s: Annotated[
+        float, _rng(0.001, 10.0, "ahead of the elapsed time by more: a jump [s]")
+    ] = 0.1
+    reboot_confirm_samples: Annotated[
+        int, _rng(2, 1000, "consistent samples before a new clock is trusted")
+    ] = 10
+    signing_key_file: Annotated[
+        str, _text(4096, 'MAVLink 2 signing key file (32 bytes or 64 hex digits; "": off)')
+    ] = ""
+    imu_peer: Annotated[
+        str,
+        _text(
+            260, 'UDP: accept only from "HOST" or "HOST:PORT"; "": any', r"^[0-9A-Za-z.:\[\]-]*$"
+        ),
+    ] = "127.0.0.1"
 
 
-@dataclass(frozen=True)
-class SafetyConfig:
-    """[safety]: when the loop stops actuating."""
+class SafetyConfig(msgspec.Struct, **_STRUCT):
+    """[safety]: when the loop stops actuating, and how it reacts to faults."""
 
-    imu_timeout_s: float = 0.1
-    feedback_timeout_s: float = 0.1
-    node_heartbeat_timeout_s: float = 0.3
-    max_tilt_rad: float = 0.35
-    heartbeat_rate_hz: float = 10.0
-    bridge_s: float = 0.2
-    hold_timeout_s: float = 10.0
-    stop_hold_s: float = 0.3
-    hold_stiffness: float = 25.0
-    hold_damping: float = 10.0
-    feedback_rate_hz: float = 200.0
-    imu_frozen_samples: int = 100
-    fault_hold_s: float = 0.5
-    max_recoveries: int = 3
-    recovery_window_s: float = 10.0
+    imu_timeout_s: Annotated[float, _rng(0.005, 1.0, "newest attitude older: stale [s]")] = 0.1
+    feedback_timeout_s: Annotated[
+        float, _rng(0.005, 1.0, "any node's newest CAN feedback older: stale [s]")
+    ] = 0.1
+    node_heartbeat_timeout_s: Annotated[
+        float, _rng(0.05, 5.0, "a node's heartbeat older: lost [s]")
+    ] = 0.3
+    max_tilt_rad: Annotated[float, _rng(0.01, 0.8, "|roll| or |pitch| beyond: fault [rad]")] = 0.35
+    heartbeat_rate_hz: Annotated[float, _rng(1.0, 100.0, "the controller's heartbeat [Hz]")] = 10.0
+    bridge_s: Annotated[float, _rng(0.0, 2.0, "late inputs bridged this long [s]")] = 0.2
+    hold_timeout_s: Annotated[float, _rng(0.0, 60.0, "then hold at most this long [s]")] = 10.0
+    stop_hold_s: Annotated[float, _rng(0.0, 5.0, "SIGTERM: hold this long, then brake [s]")] = 0.3
+    hold_stiffness: Annotated[float, _rng(1e-3, 1e4, "the hold's K [1/s^2]")] = 25.0
+    hold_damping: Annotated[float, _rng(1e-3, 1e4, "the hold's D [1/s]")] = 10.0
+    feedback_rate_hz: Annotated[
+        float, _rng(1.0, 10_000.0, "the drives' sample rate (step checks 0.5x..2x) [Hz]")
+    ] = 200.0
+    imu_frozen_samples: Annotated[
+        int, _rng(10, 100_000, "identical attitude samples in a row: imu_frozen")
+    ] = 100
+    fault_hold_s: Annotated[float, _rng(0.0, 10.0, "an implausible input's fault lasts [s]")] = 0.5
+    max_recoveries: Annotated[int, _rng(1, 1000, "recoveries per window, beyond: flapping")] = 3
+    recovery_window_s: Annotated[float, _rng(0.0, 3600.0, "the recoveries' window [s]")] = 10.0
 
 
-@dataclass(frozen=True)
-class PlantConfig:
+class PlantConfig(msgspec.Struct, **_STRUCT):
     """[plant]: the virtual plant (`hil plant`) and its emulated sensors."""
 
-    mode: Literal["realtime", "lockstep"] = "realtime"
-    joint_damping: float = 0.0
-    initial_roll: float = 0.0
-    initial_pitch: float = 0.0
-    mavlink_url: str = "udpout:127.0.0.1:14550"
-    imu_rate_hz: float = 200.0
-    imu_message: Literal["attitude", "quaternion", "both"] = "both"
-    imu_noise_rad: float = 0.0
-    imu_rate_noise_rad_s: float = 0.0
-    imu_bias_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    imu_latency_s: float = 0.0
-    imu_seed: int = 1
-    feedback_rate_hz: float = 200.0
-    heartbeat_rate_hz: float = 10.0
-    command_timeout_s: float = 0.1
-    lockstep_resend_s: float = 0.05
-    log_decimation: int = 1
+    mode: Annotated[
+        Literal["realtime", "lockstep"],
+        msgspec.Meta(description="wall clock, or wait for each period's commands"),
+    ] = "realtime"
+    joint_damping: Annotated[
+        float, _rng(0.0, 1e3, "viscous damping on every joint [N s/m, N m s/rad]")
+    ] = 0.0
+    initial_roll: Annotated[float, _rng(-0.8, 0.8, "[rad]")] = 0.0
+    initial_pitch: Annotated[float, _rng(-0.8, 0.8, "[rad]")] = 0.0
+    mavlink_url: Annotated[
+        str, _text(4096, "where the IMU sends (signed with mavlink.signing_key_file if set)")
+    ] = "udpout:127.0.0.1:14550"
+    imu_rate_hz: Annotated[float, _rng(1.0, 2000.0, "[Hz]")] = 200.0
+    imu_message: Annotated[
+        Literal["attitude", "quaternion", "both"],
+        msgspec.Meta(description="which MAVLink attitude messages the IMU sends"),
+    ] = "both"
+    imu_noise_rad: Annotated[float, _rng(0.0, 0.1, "white noise on each angle, 1 sigma [rad]")] = (
+        0.0
+    )
+    imu_rate_noise_rad_s: Annotated[
+        float, _rng(0.0, 1.0, "white noise on each body rate, 1 sigma [rad/s]")
+    ] = 0.0
+    imu_bias_rad: Annotated[
+        tuple[_Bias, _Bias, _Bias], msgspec.Meta(description="roll, pitch, yaw bias [rad]")
+    ] = (0.0, 0.0, 0.0)
+    imu_latency_s: Annotated[float, _rng(0.0, 1.0, "[s]")] = 0.0
+    imu_seed: Annotated[int, _rng(0, 2**32 - 1, "seed of the IMU noise")] = 1
+    feedback_rate_hz: Annotated[float, _rng(1.0, 2000.0, "CAN feedback in realtime mode [Hz]")] = (
+        200.0
+    )
+    heartbeat_rate_hz: Annotated[float, _rng(1.0, 100.0, "[Hz]")] = 10.0
+    command_timeout_s: Annotated[
+        float, _rng(0.001, 1.0, "drives stop on older commands; >= 3 control periods [s]")
+    ] = 0.1
+    lockstep_resend_s: Annotated[
+        float, _rng(0.001, 10.0, "lockstep: resend the sample when no command came [s]")
+    ] = 0.05
+    log_decimation: Annotated[
+        int, _rng(1, 1_000_000, "plant_log.csv: every n-th control period")
+    ] = 1
 
 
-@dataclass(frozen=True)
-class LoggingConfig:
+_Z = ZenohConfig()
+
+
+class TelemetryConfig(msgspec.Struct, **_STRUCT):
+    """[telemetry]: zenoh publishing; decoded into `ZenohConfig` (its defaults are these)."""
+
+    enabled: bool = _Z.enabled
+    platform_id: Annotated[
+        str,
+        msgspec.Meta(
+            min_length=1,
+            max_length=64,
+            pattern=r"^[^/*$?# ]+$",
+            description="key expression chunk: no / * $ ? # or space",
+        ),
+    ] = _Z.platform_id
+    mode: Literal["peer", "client"] = _Z.mode
+    listen: Annotated[
+        tuple[_Endpoint, ...],
+        msgspec.Meta(max_length=64, description="zenoh endpoints, e.g. tcp/127.0.0.1:7447"),
+    ] = _Z.listen
+    connect: Annotated[
+        tuple[_Endpoint, ...],
+        msgspec.Meta(max_length=64, description="router endpoints; client mode needs one"),
+    ] = _Z.connect
+    state_rate_hz: Annotated[float, _rng(0.1, 1000.0, "[Hz]")] = _Z.state_rate_hz
+    timing_rate_hz: Annotated[float, _rng(0.01, 100.0, "[Hz]")] = _Z.timing_rate_hz
+    status_rate_hz: Annotated[float, _rng(0.01, 100.0, "[Hz]")] = _Z.status_rate_hz
+    queue_size: Annotated[int, _rng(1, 1_000_000, "samples queued per publisher")] = _Z.queue_size
+    commands_enabled: Annotated[
+        bool, msgspec.Meta(description="accept operator commands (signed with command_secret)")
+    ] = _Z.commands_enabled
+    command_secret: Annotated[str, _text(4096, ">= 16 characters when commands are enabled")] = (
+        _Z.command_secret
+    )
+    command_rate_limit_hz: Annotated[float, _rng(0.01, 100.0, "[Hz]")] = _Z.command_rate_limit_hz
+
+
+class LoggingConfig(msgspec.Struct, **_STRUCT):
     """[logging]: what the daemon writes to stderr (journald)."""
 
     level: Literal["debug", "info", "warning", "error"] = "info"
 
 
-@dataclass(frozen=True)
-class Config:
-    """The whole configuration. ``model`` is the controller's model, ``plant_model`` the plant's
-    truth (equal unless the file says otherwise, to rehearse model error)."""
+# ---- the gains of the laws and the model: structs built from the controller's tables --------
 
-    controller: ControllerConfig = field(default_factory=ControllerConfig)
-    gains: OutputGainsConfig = field(default_factory=OutputGainsConfig)
-    law_gains: Mapping[str, Mapping[str, Any]] = field(
-        default_factory=lambda: {k: dict(v) for k, v in DEFAULT_LAW_GAINS.items()}
+_MatrixGain = (
+    Annotated[float, msgspec.Meta(gt=0.0, le=MAX_GAIN)]
+    | Annotated[
+        list[Annotated[float, msgspec.Meta(gt=0.0, le=MAX_GAIN)]],
+        msgspec.Meta(min_length=2, max_length=2),
+    ]
+)
+
+
+def _gain_field(law: str, name: str) -> tuple[str, Any, Any]:
+    default = DEFAULT_LAW_GAINS[law][name]
+    value: Any = (
+        msgspec.field(default_factory=lambda: list(default))
+        if isinstance(default, list)
+        else default
     )
-    model: SystemParams = field(default_factory=SystemParams)
-    plant_model: SystemParams = field(default_factory=SystemParams)
-    can: CanConfig = field(default_factory=CanConfig)
-    mavlink: MavlinkConfig = field(default_factory=MavlinkConfig)
-    safety: SafetyConfig = field(default_factory=SafetyConfig)
-    plant: PlantConfig = field(default_factory=PlantConfig)
-    telemetry: ZenohConfig = field(default_factory=ZenohConfig)
-    logging: LoggingConfig = field(default_factory=LoggingConfig)
+    if name not in SCALAR_GAINS:
+        doc = "a number (both axes) or a pair for x and y"
+        return name, Annotated[_MatrixGain, msgspec.Meta(description=doc)], value
+    unit, lo, hi = SCALAR_GAINS[name]
+    # A lower bound just under 0 (deadband, shaping) means 0 is allowed.
+    meta = (
+        msgspec.Meta(ge=0.0, le=hi, description=f"[{unit}]")
+        if -1e-9 < lo < 0
+        else msgspec.Meta(gt=lo, le=hi, description=f"[{unit}]")
+    )
+    return name, Annotated[float, meta], value
+
+
+def _law_struct(law: str) -> type[msgspec.Struct]:
+    name = "".join(part.title() for part in law.split("-")) + "Gains"
+    fields = [_gain_field(law, g) for g in LAW_GAIN_NAMES[law]]
+    return msgspec.defstruct(name, fields, **_STRUCT)  # type: ignore[arg-type]
+
+
+#: [gains.<law>] of each law, by law name.
+LAW_GAIN_STRUCTS: dict[str, type[msgspec.Struct]] = {law: _law_struct(law) for law in ALL_LAW_NAMES}
+
+
+def _field_list(cls: type[msgspec.Struct]) -> list[tuple[str, Any, Any]]:
+    return [
+        (f.name, f.type, msgspec.field(default_factory=f.default_factory))
+        if f.default is msgspec.NODEFAULT
+        else (f.name, f.type, f.default)
+        for f in msgspec.structs.fields(cls)
+    ]
+
+
+def _law_field(law: str, cls: type[msgspec.Struct]) -> tuple[str, Any, Any]:
+    return law.replace("-", "_"), cls, msgspec.field(name=law, default_factory=cls)
+
+
+#: The whole [gains] table: the output gains, then one sub-table per law.
+GainsSection = msgspec.defstruct(
+    "GainsSection",
+    [*_field_list(OutputGainsConfig), *(_law_field(k, v) for k, v in LAW_GAIN_STRUCTS.items())],
+    **_STRUCT,  # type: ignore[arg-type]
+)
+
+_MODEL_KEYS = tuple(f.name for f in msgspec.structs.fields(SystemParams))
+
+#: [model.plant]: any [model] key, overriding it in the virtual plant's truth.
+PlantModelOverrides = msgspec.defstruct(
+    "PlantModelOverrides",
+    [(f.name, f.type | None, None) for f in msgspec.structs.fields(SystemParams)],
+    **_STRUCT,  # type: ignore[arg-type]
+)
+
+#: The whole [model] table: `SystemParams` plus [model.plant].
+ModelSection = msgspec.defstruct(
+    "ModelSection",
+    [
+        *_field_list(SystemParams),
+        ("plant", PlantModelOverrides, msgspec.field(default_factory=PlantModelOverrides)),
+    ],
+    **_STRUCT,  # type: ignore[arg-type]
+)
+
+_SECTIONS: dict[str, type[Any]] = {
+    "controller": ControllerConfig,
+    "gains": GainsSection,
+    "model": ModelSection,
+    "can": CanConfig,
+    "mavlink": MavlinkConfig,
+    "safety": SafetyConfig,
+    "plant": PlantConfig,
+    "telemetry": TelemetryConfig,
+    "logging": LoggingConfig,
+}
+
+#: The TOML document: what `msgspec.convert` checks and what the docs and JSON Schema show.
+ConfigFile = msgspec.defstruct(
+    "ConfigFile",
+    [(k, v, msgspec.field(default_factory=v)) for k, v in _SECTIONS.items()],
+    **_STRUCT,  # type: ignore[arg-type]
+)
+
+
+def _default_law_gains() -> dict[str, dict[str, Any]]:
+    return {
+        law: {k: msgspec.to_builtins(v) for k, v in g.items()}
+        for law, g in DEFAULT_LAW_GAINS.items()
+    }
+
+
+class Config(msgspec.Struct, frozen=True, kw_only=True):
+    """The whole configuration. ``model`` is the controller's model, ``plant_model`` the plant's
+    truth (equal unless [model.plant] says otherwise, to rehearse model error)."""
+
+    controller: ControllerConfig = msgspec.field(default_factory=ControllerConfig)
+    gains: OutputGainsConfig = msgspec.field(default_factory=OutputGainsConfig)
+    law_gains: dict[str, dict[str, Any]] = msgspec.field(default_factory=_default_law_gains)
+    model: SystemParams = msgspec.field(default_factory=SystemParams)
+    plant_model: SystemParams = msgspec.field(default_factory=SystemParams)
+    can: CanConfig = msgspec.field(default_factory=CanConfig)
+    mavlink: MavlinkConfig = msgspec.field(default_factory=MavlinkConfig)
+    safety: SafetyConfig = msgspec.field(default_factory=SafetyConfig)
+    plant: PlantConfig = msgspec.field(default_factory=PlantConfig)
+    telemetry: ZenohConfig = msgspec.field(default_factory=ZenohConfig)
+    logging: LoggingConfig = msgspec.field(default_factory=LoggingConfig)
 
     @property
     def period(self) -> float:
@@ -189,110 +401,54 @@ class Config:
         return 1.0 / self.controller.rate_hz
 
 
-# ---- validation ------------------------------------------------------------------------
+# ---- the rules that relate fields to each other ------------------------------------------
 
 
-def _check_value(value: Any, tp: Any, where: str) -> Any:
-    """Check `value` against annotation `tp`; return it normalized (lists become tuples)."""
-    origin = get_origin(tp)
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(f"{where} must be true or false, got {show(value)}")
-        return value
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{where} must be an integer, got {show(value)}")
-        return value
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"{where} must be a number, got {show(value)}")
-        if not math.isfinite(value):
-            raise ConfigError(f"{where} must be finite, got {show(value)}")
-        return float(value)
-    if tp is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"{where} must be a string, got {show(value)}")
-        return value
-    if origin is Literal:
-        choices = get_args(tp)
-        if value not in choices:
-            raise ConfigError(
-                f"{where} must be one of {', '.join(map(repr, choices))}, got {show(value)}"
-            )
-        return value
-    if origin is tuple:
-        args = get_args(tp)
-        if not isinstance(value, list | tuple):
-            raise ConfigError(f"{where} must be a list, got {show(value)}")
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_check_value(v, args[0], f"{where}[{i}]") for i, v in enumerate(value))
-        if len(value) != len(args):
-            raise ConfigError(f"{where} must have {len(args)} entries, got {len(value)}")
-        return tuple(
-            _check_value(v, a, f"{where}[{i}]")
-            for i, (v, a) in enumerate(zip(value, args, strict=True))
-        )
-    if origin in (Mapping, dict) or tp is Mapping:
-        if not isinstance(value, Mapping):
-            raise ConfigError(f"{where} must be a table, got {show(value)}")
-        return dict(value)
-    raise ConfigError(f"{where}: unsupported type {tp!r}")  # pragma: no cover
-
-
-def _section(cls: type[Any], data: Any, where: str) -> Any:
-    """Build dataclass `cls` from TOML table `data`, naming unknown or mistyped keys."""
-    if not isinstance(data, Mapping):
-        raise ConfigError(f"{where} must be a table")
-    hints = typing.get_type_hints(cls)
-    names = {f.name for f in fields(cls)}
-    for key in data:
-        if key not in names:
-            raise ConfigError(f"{where}.{show(key)[1:-1]}: unknown key")
-    kwargs = {}
-    for f in fields(cls):
-        if f.name in data:
-            kwargs[f.name] = _check_value(data[f.name], hints[f.name], f"{where}.{f.name}")
-        elif f.default is MISSING and f.default_factory is MISSING:  # pragma: no cover
-            raise ConfigError(f"{where}.{f.name}: missing")
-    return cls(**kwargs)
-
-
-def _positive(value: float, where: str) -> None:
-    if not value > 0:
-        raise ConfigError(f"{where} must be positive, got {value!r}")
-
-
-def _non_negative(value: float, where: str) -> None:
-    if value < 0:
-        raise ConfigError(f"{where} must be >= 0, got {value!r}")
-
-
-def _validate(cfg: Config) -> None:
-    c = cfg.controller
+def _check_cross_fields(cfg: Config) -> None:
+    """Raise `ConfigError` for a rule between fields (each field's own range is the schema's)."""
+    c, m = cfg.controller, cfg.model
     if c.law not in ALL_LAW_NAMES:
         raise ConfigError(
-            f"controller.law: unknown law {c.law!r}; choose one of {', '.join(ALL_LAW_NAMES)}"
+            f"controller.law: unknown law {show(c.law)}; choose one of {', '.join(ALL_LAW_NAMES)}"
         )
-    _positive(c.rate_hz, "controller.rate_hz")
-    _positive(c.rail_brake_m_s2, "controller.rail_brake_m_s2")
-    if not 0 <= c.rail_margin_m < cfg.model.rail_travel:
+    if not c.rail_margin_m < m.rail_travel:
         raise ConfigError(
-            f"controller.rail_margin_m must be in [0, model.rail_travel), got {c.rail_margin_m}"
+            f"controller.rail_margin_m must be in [0, model.rail_travel), got {c.rail_margin_m:g}"
         )
-    if len(c.qr_des) != 7:
-        raise ConfigError(f"controller.qr_des must have 7 entries, got {len(c.qr_des)}")
-    for i, (v, lim) in enumerate(zip(c.qr_des, cfg.model.arm_joint_limits, strict=True)):
+    for i, (v, lim) in enumerate(zip(c.qr_des, m.arm_joint_limits, strict=True)):
         if abs(v) > lim:
             raise ConfigError(
                 f"controller.qr_des[{i}] = {v:g} rad is outside the joint limit +-{lim:.4f} rad"
             )
     try:
         steps_per_period(cfg.period)
-    except PlantError:
+    except DescriptionError:
         raise ConfigError(
             f"controller.rate_hz = {c.rate_hz:g}: the period must be an integer number of "
             f"{PHYSICS_TIMESTEP * 1e3:g} ms physics steps"
         ) from None
+    _check_laws(cfg)
+    t = cfg.telemetry
+    if t.commands_enabled and len(t.command_secret) < 16:
+        raise ConfigError(
+            "telemetry.command_secret must be at least 16 characters when commands are enabled"
+        )
+    if t.mode == "client" and not t.connect:
+        raise ConfigError("telemetry.connect: client mode needs at least one router endpoint")
+    p = cfg.plant
+    if p.command_timeout_s < 3 * cfg.period:
+        raise ConfigError(
+            f"plant.command_timeout_s = {p.command_timeout_s:g} s is under 3 control periods "
+            f"({3 * cfg.period:g} s)"
+        )
+    _check_links(cfg)
+
+
+def _check_laws(cfg: Config) -> None:
+    """Each law builds from its gains (e.g. Theorem 2's D_c, K_c >> D_m, K_m)."""
+    from controller.errors import ControllerError
+    from controller.laws import make_law
+
     for law in ALL_LAW_NAMES:
         if law not in cfg.law_gains:
             raise ConfigError(f"gains.{law}: missing")
@@ -300,144 +456,83 @@ def _validate(cfg: Config) -> None:
             make_law(law, cfg.law_gains[law], where=f"gains.{law}")
         except ControllerError as exc:
             raise ConfigError(str(exc)) from None
-    g = cfg.gains
-    for name in ("D_gamma", "K_gamma"):
-        _positive(getattr(g, name), f"gains.{name}")
-    for name in ("D_r", "K_r"):
-        values = getattr(g, name)
-        if len(values) != 7:
-            raise ConfigError(f"gains.{name} must have 7 entries, got {len(values)}")
-        for i, v in enumerate(values):
-            _positive(v, f"gains.{name}[{i}]")
-    s = cfg.safety
-    for name in (
-        "imu_timeout_s",
-        "feedback_timeout_s",
-        "node_heartbeat_timeout_s",
-        "max_tilt_rad",
-        "heartbeat_rate_hz",
-        "hold_stiffness",
-        "hold_damping",
-    ):
-        _positive(getattr(s, name), f"safety.{name}")
-    for name in ("bridge_s", "hold_timeout_s", "stop_hold_s"):
-        _non_negative(getattr(s, name), f"safety.{name}")
-    p = cfg.plant
-    for name in (
-        "imu_rate_hz",
-        "feedback_rate_hz",
-        "heartbeat_rate_hz",
-        "command_timeout_s",
-        "lockstep_resend_s",
-    ):
-        _positive(getattr(p, name), f"plant.{name}")
-    for name in ("joint_damping", "imu_noise_rad", "imu_rate_noise_rad_s", "imu_latency_s"):
-        _non_negative(getattr(p, name), f"plant.{name}")
-    if p.log_decimation < 1:
-        raise ConfigError(f"plant.log_decimation must be >= 1, got {p.log_decimation}")
-    t = cfg.telemetry
-    for name in ("state_rate_hz", "timing_rate_hz", "status_rate_hz", "command_rate_limit_hz"):
-        _positive(getattr(t, name), f"telemetry.{name}")
-    if t.queue_size < 1:
-        raise ConfigError(f"telemetry.queue_size must be >= 1, got {t.queue_size}")
-    if not t.platform_id or any(ch in t.platform_id for ch in "/*$?# "):
-        raise ConfigError(f"telemetry.platform_id {t.platform_id!r} is not a plain key chunk")
-    if t.commands_enabled and len(t.command_secret) < 16:
+
+
+def _cut(text: str, longest: int = 200) -> str:
+    return text if len(text) <= longest else text[: longest - 3] + "..."
+
+
+def _check_links(cfg: Config) -> None:
+    """What can be known of the CAN bus and the MAVLink strings without opening them."""
+    import can
+
+    from drivers.mavlink.connection import parse_endpoint
+    from drivers.mavlink.errors import MavlinkConfigError
+
+    if cfg.can.interface not in can.VALID_INTERFACES:
         raise ConfigError(
-            "telemetry.command_secret must be at least 16 characters when commands are enabled"
+            f"can.interface: unknown python-can interface {show(cfg.can.interface)} (python-can "
+            f"knows {', '.join(sorted(can.VALID_INTERFACES)[:12])}, ...)"
         )
-    for name in ("listen", "connect"):
-        for i, ep in enumerate(getattr(t, name)):
-            if "/" not in ep:
-                raise ConfigError(f"telemetry.{name}[{i}] = {ep!r} is not a zenoh endpoint")
-    if t.mode == "client" and not t.connect:
-        raise ConfigError("telemetry.connect: client mode needs at least one router endpoint")
-    m = cfg.mavlink
-    for name in ("imu_system", "imu_component", "source_system", "source_component"):
-        v = getattr(m, name)
-        if not 0 <= v <= 255:
-            raise ConfigError(f"mavlink.{name} must be 0..255, got {v}")
-    _positive(m.baud, "mavlink.baud")
-    _positive(m.max_clock_jump_s, "mavlink.max_clock_jump_s")
-    _positive(cfg.can.bitrate, "can.bitrate")
-    check_ranges(cfg)
+    urls = (("mavlink.url", cfg.mavlink.url), ("plant.mavlink_url", cfg.plant.mavlink_url))
+    for where, url in urls:
+        try:
+            parse_endpoint(url, cfg.mavlink.baud)
+        except MavlinkConfigError as exc:
+            raise ConfigError(f"{where}: {_cut(str(exc))}") from None
 
 
-_SECTIONS: dict[str, type[Any]] = {
-    "controller": ControllerConfig,
-    "can": CanConfig,
-    "mavlink": MavlinkConfig,
-    "safety": SafetyConfig,
-    "plant": PlantConfig,
-    "telemetry": ZenohConfig,
-    "logging": LoggingConfig,
-}
+# ---- loading -----------------------------------------------------------------------------
 
 
-def _check_model_shapes(data: Mapping[str, Any], where: str) -> None:
-    """A list where [model] has a vector, a number where it has a scalar (else one line)."""
-    defaults = SystemParams()
-    for key, value in data.items():
-        default = getattr(defaults, key, None) if isinstance(key, str) else None
-        if isinstance(default, tuple) and not isinstance(value, list):
-            raise ConfigError(
-                f"{where}.{key} must be a list of {len(default)} numbers, got {show(value)}"
-            )
-        if isinstance(default, int | float) and isinstance(value, list | dict):
-            raise ConfigError(f"{where}.{key} must be a number, got {show(value)}")
-
-
-def config_from_mapping(data: Mapping[str, Any]) -> Config:
-    """Validate a parsed TOML document into a `Config`."""
-    kwargs: dict[str, Any] = {}
-    for key in data:
-        if key not in (*_SECTIONS, "gains", "model"):
-            raise ConfigError(f"{show(key)[1:-1]}: unknown section")
-    for key, cls in _SECTIONS.items():
-        if key in data:
-            kwargs[key] = _section(cls, data[key], key)
-    if not isinstance(data.get("gains", {}), Mapping):
-        raise ConfigError("gains must be a table")
-    gains = dict(data.get("gains", {}))
-    law_gains: dict[str, dict[str, Any]] = {k: dict(v) for k, v in DEFAULT_LAW_GAINS.items()}
-    for law in ALL_LAW_NAMES:
-        if law in gains:
-            table = gains.pop(law)
-            if not isinstance(table, Mapping):
-                raise ConfigError(f"gains.{law} must be a table")
-            merged: dict[str, Any] = dict(law_gains[law])
-            for k, v in table.items():
-                if k not in gain_names(law):
-                    raise ConfigError(
-                        f"gains.{law}.{k}: not a gain of law {law!r} "
-                        f"(takes {', '.join(gain_names(law))})"
-                    )
-                merged[k] = list(v) if isinstance(v, list) else v
-            law_gains[law] = merged
-    kwargs["gains"] = _section(OutputGainsConfig, gains, "gains")
-    kwargs["law_gains"] = law_gains
-    model_data = data.get("model", {})
-    if not isinstance(model_data, Mapping):
-        raise ConfigError("model must be a table")
-    model_data = dict(model_data)
-    plant_data = model_data.pop("plant", None)
-    _check_model_shapes(model_data, "model")
-    if isinstance(plant_data, Mapping):
-        _check_model_shapes(plant_data, "model.plant")
+def _resolve(doc: Any) -> Config:
+    """The `Config` of a decoded `ConfigFile`: law gains as plain tables, the plant's model."""
+    model = SystemParams(**{k: getattr(doc.model, k) for k in _MODEL_KEYS})
+    overrides = {k: v for k in _MODEL_KEYS if (v := getattr(doc.model.plant, k)) is not None}
     try:
-        kwargs["model"] = SystemParams.from_mapping(model_data, "model")
-        if plant_data is None:
-            kwargs["plant_model"] = kwargs["model"]
-        else:
-            if not isinstance(plant_data, Mapping):
-                raise ConfigError("model.plant must be a table")
-            # The plant's truth: the controller's model with the listed keys overridden.
-            merged = {**model_data, **plant_data}
-            kwargs["plant_model"] = SystemParams.from_mapping(merged, "model.plant")
-    except DescriptionError as exc:
-        raise ConfigError(str(exc)) from None
-    cfg = Config(**kwargs)
-    _validate(cfg)
+        plant_model = msgspec.structs.replace(model, **overrides) if overrides else model
+    except DescriptionError as exc:  # pragma: no cover - each override is checked on decode
+        raise ConfigError(str(exc).replace("model", "model.plant", 1)) from None
+    law_gains = {
+        law: msgspec.to_builtins(getattr(doc.gains, law.replace("-", "_"))) for law in ALL_LAW_NAMES
+    }
+    out_gains = {
+        f.name: getattr(doc.gains, f.name) for f in msgspec.structs.fields(OutputGainsConfig)
+    }
+    return Config(
+        controller=doc.controller,
+        gains=OutputGainsConfig(**out_gains),
+        law_gains=law_gains,
+        model=model,
+        plant_model=plant_model,
+        can=doc.can,
+        mavlink=doc.mavlink,
+        safety=doc.safety,
+        plant=doc.plant,
+        telemetry=ZenohConfig(**msgspec.structs.asdict(doc.telemetry)),
+        logging=doc.logging,
+    )
+
+
+def config_from_mapping(data: Any) -> Config:
+    """Validate a parsed TOML document (a table) into a `Config`."""
+    try:
+        doc = msgspec.convert(data, ConfigFile)
+    except msgspec.ValidationError as exc:
+        message = error_message(exc, ConfigFile, data)
+        law, _, key = message.removesuffix(": unknown key").removeprefix("gains.").partition(".")
+        if (
+            message.startswith("gains.")
+            and message.endswith("unknown key")
+            and law in LAW_GAIN_NAMES
+        ):
+            message = (
+                f"gains.{law}.{key}: not a gain of law {law!r} "
+                f"(takes {', '.join(LAW_GAIN_NAMES[law])})"
+            )
+        raise ConfigError(message) from None
+    cfg = _resolve(doc)
+    _check_cross_fields(cfg)
     return cfg
 
 
@@ -469,7 +564,7 @@ def load_config(path: str | Path | None) -> Config:
     """Load and validate `path` (TOML, UTF-8, at most 1 MiB); the defaults when `path` is None."""
     if path is None:
         cfg = Config()
-        _validate(cfg)
+        _check_cross_fields(cfg)
         return cfg
     p = Path(path)
     text = _read_text(p)
@@ -486,11 +581,24 @@ def load_config(path: str | Path | None) -> Config:
 
 
 def as_dict(obj: Any) -> Any:
-    """Plain dicts/lists of a config (for the status queryable and logs)."""
-    if is_dataclass(obj) and not isinstance(obj, type):
-        return {f.name: as_dict(getattr(obj, f.name)) for f in fields(obj)}
-    if isinstance(obj, Mapping):
-        return {str(k): as_dict(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [as_dict(v) for v in obj]
-    return obj
+    """Plain dicts/lists of a config or one of its sections (status queryable, MCAP metadata).
+
+    A `Config` comes out with exactly the tables of ``config/example.toml``: the law gains as
+    sub-tables of ``gains``, the plant's model as ``model.plant`` (the keys where it differs).
+    """
+    if not isinstance(obj, Config):
+        return _lists(msgspec.to_builtins(obj))
+    out: dict[str, Any] = _lists(msgspec.to_builtins(obj))
+    out["gains"].update(out.pop("law_gains"))
+    plant = out.pop("plant_model")
+    out["model"]["plant"] = {k: v for k, v in plant.items() if v != out["model"][k]}
+    return {k: out[k] for k in _SECTIONS}
+
+
+def _lists(value: Any) -> Any:
+    """`value` with every tuple turned into a list (the JSON/TOML shape)."""
+    if isinstance(value, dict):
+        return {k: _lists(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_lists(v) for v in value]
+    return value

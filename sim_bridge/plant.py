@@ -24,7 +24,9 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
+from description.errors import DescriptionError
 from description.mjcf import PHYSICS_TIMESTEP, build_mjcf
+from description.mjcf import steps_per_period as _steps_per_period
 from description.names import ACTUATORS, JOINTS, NQ, NU, PHI, PLATFORM_BODY, QM, QP, QR
 from description.params import SystemParams
 from sim_bridge.errors import PlantError
@@ -34,17 +36,14 @@ Matrix = NDArray[np.float64]
 
 
 def steps_per_period(period: float, timestep: float = PHYSICS_TIMESTEP) -> int:
-    """Physics steps in one control period; raises `PlantError` unless it is a whole number."""
-    if not (period > 0):
-        raise PlantError(f"control period must be positive, got {period!r} s")
-    ratio = period / timestep
-    n = round(ratio)
-    if n < 1 or abs(ratio - n) > 1e-9 * max(1.0, ratio):
-        raise PlantError(
-            f"control period {period:g} s is not an integer multiple of the physics step "
-            f"{timestep:g} s ({ratio:.6g} steps)"
-        )
-    return n
+    """Physics steps in one control period; raises `PlantError` unless it is a whole number.
+
+    The arithmetic is `description.mjcf.steps_per_period` (shared with the config check).
+    """
+    try:
+        return _steps_per_period(period, timestep)
+    except DescriptionError as exc:
+        raise PlantError(str(exc)) from None
 
 
 @dataclass

@@ -133,7 +133,7 @@ def test_the_paper_law_is_not_stable_over_the_box() -> None:
 
 
 def test_robust_equilibrium_is_level_with_the_masses_at_the_true_balance_point() -> None:
-    from dataclasses import replace
+    from msgspec.structs import replace
 
     from controller.dynamics import PlatformDynamics
     from controller.equilibrium import balancing_mass_position

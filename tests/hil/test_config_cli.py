@@ -73,3 +73,52 @@ def test_an_out_that_cannot_be_a_folder(
     assert main([command, "--config", cfg, "--out", out, "--duration", "0.01"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("hil: error: --out ") and err.count("\n") == 1
+
+
+ISSUE_8 = {
+    # the values of issue 8's list: TOML line -> the whole message after the file name
+    "[safety]\nimu_timeout_s = 1e300": "safety.imu_timeout_s must be in [0.005, 1] s, got 1e+300",
+    "[safety]\nfeedback_timeout_s = 1e300": (
+        "safety.feedback_timeout_s must be in [0.005, 1] s, got 1e+300"
+    ),
+    "[safety]\nhold_timeout_s = 1e300": "safety.hold_timeout_s must be in [0, 60] s, got 1e+300",
+    "[safety]\nmax_tilt_rad = 1e9": (
+        "safety.max_tilt_rad must be in [0.01, 0.8] rad, got 1000000000.0"
+    ),
+    "[controller]\ngamma_des = 1e300": (
+        "controller.gamma_des must be in [-6.28319, 6.28319] rad, got 1e+300"
+    ),
+    "[plant]\ncommand_timeout_s = 1e-9": (
+        "plant.command_timeout_s must be in [0.001, 1] s, got 1e-09"
+    ),
+    "[controller]\nrate_hz = 0.001": "controller.rate_hz must be in [1, 2000] Hz, got 0.001",
+    "[plant]\ncommand_timeout_s = 0.01": (
+        "plant.command_timeout_s = 0.01 s is under 3 control periods (0.015 s)"
+    ),
+    "[telemetry]\nstate_rate_hz = inf": (
+        "telemetry.state_rate_hz must be in [0.1, 1000] Hz, got inf"
+    ),
+    "[gains.robust]\ntau_b = nan": "gains.robust.tau_b must be in (0, 10000] s, got nan",
+    "[model]\nwire_length = 1e300": "model.wire_length must be in (0, 100] m, got 1e+300",
+}
+
+
+@pytest.mark.parametrize("line", sorted(ISSUE_8))
+def test_each_insane_value_is_one_line_naming_the_key(
+    line: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    cfg = _file(tmp_path, "c.toml", line + "\n")
+    assert main(["equilibrium", "--config", cfg]) == 2
+    assert capsys.readouterr().err == f"hil: error: {cfg}: {ISSUE_8[line]}\n"
+
+
+def test_a_long_bad_value_is_cut_to_80_characters(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    cfg = _file(tmp_path, "c.toml", '[plant]\nmode = "' + "turbo" * 1000 + '"\n')
+    assert main(["equilibrium", "--config", cfg]) == 2
+    err = capsys.readouterr().err
+    shown = "'" + ("turbo" * 20)[:76] + "..."
+    assert (
+        err == f"hil: error: {cfg}: plant.mode must be one of 'lockstep', 'realtime', got {shown}\n"
+    )

@@ -6,14 +6,28 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+import msgspec
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from hil.config import Config, config_from_mapping, load_config
-from hil.config_ranges import MAX_SHOWN, RANGES
+from hil.config import Config, ConfigFile, config_from_mapping, load_config
+from hil.config_schema import MAX_SHOWN, numeric_ranges
 from hil.errors import ConfigError
 
-SECTIONS = ("controller", "can", "mavlink", "safety", "plant", "telemetry", "logging", "model")
+#: section.key -> (low, high, low exclusive) of every number the schema bounds.
+RANGES = numeric_ranges(ConfigFile)
+
+SECTIONS = (
+    "controller",
+    "gains",
+    "can",
+    "mavlink",
+    "safety",
+    "plant",
+    "telemetry",
+    "logging",
+    "model",
+)
 KEYS = sorted({k.split(".")[1] for k in RANGES} | {"url", "interface", "law", "imu_peer"})
 
 scalars = st.one_of(
@@ -53,26 +67,46 @@ def test_property_any_document_gives_a_config_or_one_config_error(data: dict[str
     assert isinstance(cfg, Config)
 
 
+def test_every_number_of_every_section_has_a_range() -> None:
+    for section in (
+        "controller",
+        "gains",
+        "can",
+        "mavlink",
+        "safety",
+        "plant",
+        "telemetry",
+        "model",
+    ):
+        numbers = [
+            k
+            for k, v in msgspec.structs.asdict(getattr(ConfigFile(), section)).items()
+            if isinstance(v, int | float) and not isinstance(v, bool)
+        ]
+        assert numbers and all(f"{section}.{k}" in RANGES for k in numbers), section
+
+
 @settings(max_examples=300, deadline=None)
 @given(st.sampled_from(sorted(RANGES)), st.floats(allow_nan=False, allow_infinity=False))
 def test_property_every_range_is_enforced(key: str, value: float) -> None:
     section, name = key.split(".")
-    lo, hi = RANGES[key]
-    if name in ("imu_bias_rad",):
-        value_: Any = [value, 0.0, 0.0]
-    elif isinstance(getattr(getattr(Config(), section), name), int):
+    lo, hi, open_lo = RANGES[key]
+    default = getattr(getattr(ConfigFile(), section), name)
+    value_: Any = value
+    if isinstance(default, int):
         value_ = int(value) if abs(value) < 2**62 else 0
         value = float(value_)
-    else:
-        value_ = value
+    inside = (lo < value if open_lo else lo <= value) and value <= hi
     try:
         config_from_mapping({section: {name: value_}})
     except ConfigError as exc:
         _one_line(exc)
-        if lo <= value <= hi:
-            assert key not in str(exc) or "under 3 control periods" in str(exc), str(exc)
+        if inside:  # then only a rule between fields may refuse it, never the range
+            assert f"{key} must be in" not in str(exc), str(exc)
+        else:
+            assert str(exc).startswith(f"{key} must be in "), str(exc)
         return
-    assert lo <= value <= hi
+    assert inside
 
 
 @settings(

@@ -7,6 +7,7 @@ import socket
 from dataclasses import replace
 from pathlib import Path
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -25,7 +26,7 @@ from hil.errors import ConfigError
 
 @pytest.fixture(scope="module")
 def service() -> ControllerService:
-    cfg = replace(Config(), can=CanConfig(interface="virtual", channel="unit"))
+    cfg = msgspec.structs.replace(Config(), can=CanConfig(interface="virtual", channel="unit"))
     return ControllerService(cfg)
 
 
@@ -236,7 +237,8 @@ def test_mavlink_settings_fail_fast_and_never_show_the_key(tmp_path: Path) -> No
     key = tmp_path / "imu.key"
     key.write_text("00" * 31 + "zz\n")
     key.chmod(0o600)
-    cfg = replace(Config(), mavlink=replace(Config().mavlink, signing_key_file=str(key)))
+    mavlink = msgspec.structs.replace(Config().mavlink, signing_key_file=str(key))
+    cfg = msgspec.structs.replace(Config(), mavlink=mavlink)
     with pytest.raises(ConfigError, match=r"mavlink: MAVLink signing key .* 64 hex digits") as e:
         receiver_config(cfg)
     assert "zz" not in str(e.value)

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import replace
 from pathlib import Path
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -17,7 +18,7 @@ SWING = replace(SCENARIO, initial_roll=0.02, initial_pitch=-0.01)
 
 def cfg_with(**imu: object) -> Config:
     cfg = load_config(None)
-    return replace(cfg, plant=replace(cfg.plant, **imu))
+    return msgspec.structs.replace(cfg, plant=msgspec.structs.replace(cfg.plant, **imu))
 
 
 def true_attitude(run: ClosedLoopRun) -> np.ndarray:
@@ -49,7 +50,8 @@ def test_noise_changes_the_run_and_its_seed_reproduces_it() -> None:
     noisy = cfg_with(imu_noise_rad=1e-3, imu_rate_noise_rad_s=2e-3, imu_seed=7)
     a = run_closed_loop(noisy, law_of(cfg), SWING)
     b = run_closed_loop(noisy, law_of(cfg), SWING)
-    c = run_closed_loop(replace(noisy, plant=replace(noisy.plant, imu_seed=8)), law_of(cfg), SWING)
+    seeded = msgspec.structs.replace(noisy.plant, imu_seed=8)
+    c = run_closed_loop(msgspec.structs.replace(noisy, plant=seeded), law_of(cfg), SWING)
     clean = run_closed_loop(cfg, law_of(cfg), SWING)
     assert np.array_equal(a.measured, b.measured)
     assert np.array_equal(a.log["qm_x"], b.log["qm_x"])

@@ -1,0 +1,134 @@
+"""The gains of every law: their names, ranges and default values (one source), and `diag_gain`.
+
+Light on purpose (numpy, no pinocchio): the configuration schema (`hil.config`) is built from
+these tables without loading the dynamics model. The laws themselves are in `controller.laws`
+(the paper's four) and `controller.robust`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from controller.errors import GainError
+
+Matrix = NDArray[np.float64]
+
+#: The paper's law names, in its order of presentation.
+LAW_NAMES: tuple[str, ...] = ("pfl", "com-only", "pfl-pd", "proposed")
+
+#: The law built on ``proposed`` for real platforms (`controller.robust`), not in the paper.
+ROBUST_LAW = "robust"
+
+#: Every law a configuration may name: the paper's four, then the robust one.
+ALL_LAW_NAMES: tuple[str, ...] = (*LAW_NAMES, ROBUST_LAW)
+
+#: The robust law's gains: the proposed law's five (number or pair), then scalars.
+PROPOSED_PART: tuple[str, ...] = ("D", "D_c", "K_c", "D_m", "K_m")
+
+#: The robust law's scalar gains: name -> (unit, lower bound (exclusive), upper bound (inclusive)).
+SCALAR_GAINS: dict[str, tuple[str, float, float]] = {
+    "tau_b": ("s", 0.0, 1e4),
+    "integral_ratio": ("1", 0.0, 0.99),
+    "integral_limit": ("1", 0.0, 1.0),
+    "integral_band": ("rad", 0.0, 10.0),
+    "est_attitude_noise": ("rad", 0.0, 1.0),
+    "est_rate_noise": ("rad/s", 0.0, 10.0),
+    "est_accel_noise": ("rad/s^2/sqrt(Hz)", 0.0, 1e3),
+    "est_disturbance_rate": ("rad/s^3/sqrt(Hz)", 0.0, 1e3),
+    "accel_limit": ("m/s^2", 0.0, 1e3),
+    "deadband": ("m", -1e-12, 1.0),
+    "shaping": ("1", -1e-12, 1.0),
+    "swing_enter": ("m", 0.0, 10.0),
+    "swing_exit": ("m", 0.0, 10.0),
+    "swing_speed": ("m/s", 0.0, 10.0),
+    "swing_omega": ("rad/s", 0.0, 100.0),
+}
+
+#: The gains each law takes, by law name.
+LAW_GAIN_NAMES: dict[str, tuple[str, ...]] = {
+    "pfl": ("D_phi", "K_phi"),
+    "com-only": ("D_c", "K_c"),
+    "pfl-pd": ("D_phi", "K_phi", "D_m", "K_m"),
+    "proposed": PROPOSED_PART,
+    ROBUST_LAW: (*PROPOSED_PART, *SCALAR_GAINS),
+}
+
+#: Largest matrix gain (number or pair entry) a configuration may give [the gain's unit].
+MAX_GAIN = 1e6
+
+#: Default gains of the five laws: the output of `hil tune` (see `controller.tuning`),
+#: rounded to two significant digits; the robust law's from `hil analyze`.
+DEFAULT_LAW_GAINS: dict[str, dict[str, float | list[float]]] = {
+    "pfl": {"D_phi": 6340.0, "K_phi": 4530.0},
+    "com-only": {"D_c": 250.0, "K_c": 10600.0},
+    "pfl-pd": {"D_phi": 6340.0, "K_phi": 4530.0, "D_m": 6.4, "K_m": 1.4},
+    "proposed": {"D": 1.9, "D_c": 130.0, "K_c": 5500.0, "D_m": 6.4, "K_m": 1.4},
+    "robust": {
+        "D": 1.0,
+        "D_c": [70.0, 25.0],
+        "K_c": 10.0,
+        "D_m": 1.0,
+        "K_m": 0.5,
+        "tau_b": 10.0,
+        "integral_ratio": 0.1,
+        "integral_limit": 0.3,
+        "integral_band": 3.2,
+        "est_attitude_noise": 1e-3,
+        "est_rate_noise": 1e-3,
+        "est_accel_noise": 0.01,
+        "est_disturbance_rate": 0.01,
+        "accel_limit": 10.0,
+        "deadband": 1e-3,
+        "shaping": 1.0,
+        "swing_enter": 0.05,
+        "swing_exit": 0.02,
+        "swing_speed": 0.01,
+        "swing_omega": 3.0,
+    },
+}
+
+#: Natural frequency of the yaw PD [rad/s] (critically damped: D = 2 w, K = w^2).
+YAW_OMEGA = 1.0
+#: Natural frequency of each arm joint's PD [rad/s]: 1 for joints 1 and 2, which carry the
+#: arm's weight out (a slow swing keeps the masses' transient off the end stops), 5 for
+#: joints 3-7 (held stiff, so that the torque resolution leaves them no dead band).
+ARM_OMEGA: tuple[float, ...] = (1.0, 1.0, 5.0, 5.0, 5.0, 5.0, 5.0)
+
+
+def pd_for(omega: float) -> tuple[float, float]:
+    """Critically damped (D [1/s], K [1/s^2]) for natural frequency `omega` [rad/s]."""
+    return 2.0 * omega, omega**2
+
+
+#: Default yaw damping D_gamma [1/s] and stiffness K_gamma [1/s^2].
+DEFAULT_D_GAMMA, DEFAULT_K_GAMMA = pd_for(YAW_OMEGA)
+#: Default arm damping D_r (7,) [1/s] and stiffness K_r (7,) [1/s^2].
+DEFAULT_D_R: tuple[float, ...] = tuple(pd_for(w)[0] for w in ARM_OMEGA)
+DEFAULT_K_R: tuple[float, ...] = tuple(pd_for(w)[1] for w in ARM_OMEGA)
+
+
+def diag_gain(value: Any, name: str, size: int = 2, positive: bool = True) -> Matrix:
+    """Diagonal gain (size, size) from a number or `size` finite numbers; names `name` on error.
+
+    Each entry must be positive (``positive``) or non-negative, and finite.
+    """
+    shape_error = GainError(f"{name} must be a number or a list of {size} numbers, got {value!r}")
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        values = [float(value)] * size
+    elif isinstance(value, Sequence) and not isinstance(value, str):
+        if len(value) != size or any(
+            isinstance(v, bool) or not isinstance(v, int | float) for v in value
+        ):
+            raise shape_error
+        values = [float(v) for v in value]
+    else:
+        raise shape_error
+    if not all(math.isfinite(v) and (v > 0 if positive else v >= 0) for v in values):
+        need = "positive" if positive else "non-negative"
+        raise GainError(f"{name} must be {need} and finite, got {value!r}")
+    return np.diag(values)
