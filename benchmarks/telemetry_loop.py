@@ -4,8 +4,8 @@ Run: ``.venv/bin/python benchmarks/telemetry_loop.py [--seconds 3] [--port 7611]
 
 1. ``on_cycle`` + ``take_commands`` in a tight loop while the service publishes every cycle
    (the loop's side alone: a deque append, no zenoh).
-2. Building and encoding one ``hil.state`` payload, and decoding + validating it (what the
-   publisher thread and every subscriber pay per message).
+2. Building one ``hil.state`` message from a snapshot and encoding it (the publisher thread),
+   and decoding + validating it (every subscriber), per message.
 3. Latency from ``on_cycle`` to a subscriber callback in another process, at 200 Hz full rate:
    the payload's ``wall_time`` is stamped in ``on_cycle``, the child stamps ``time.time()`` on
    receipt (one clock for both processes on one machine).
@@ -26,26 +26,27 @@ from pathlib import Path
 
 import numpy as np
 
-from hil.config import ZenohConfig
-from hil.telemetry.payloads import state_fields
+from hil.telemetry.messages import State
 from hil.telemetry.publisher import TelemetryService
-from hil.telemetry.schema import STATE, decode, encode
-from hil.telemetry.snapshot import CycleSnapshot
+from hil.telemetry.schema import decode, encode
+from hil.telemetry.settings import ZenohConfig
+from hil.telemetry.snapshot import CycleSnapshot, state_message
 
 ROOT = Path(__file__).resolve().parents[1]
 FAKE_LOOP = ROOT / "tests" / "telemetry" / "telemetry_fake_loop.py"
 CHILD = """
 import json, sys, time, threading
 from hil.telemetry.keys import Keys
-from hil.telemetry.schema import decode
+from hil.telemetry.messages import State
+from hil.telemetry.schema import decode_any
 from hil.telemetry.session import open_session, tool_settings
 port, seconds, out = int(sys.argv[1]), float(sys.argv[2]), sys.argv[3]
 lat = []
 def cb(s):
     now = time.time()
-    m = decode(s.payload.to_bytes())
-    if m["schema"] == "hil.state":
-        lat.append(now - m["wall_time"])
+    m = decode_any(s.payload.to_bytes())
+    if isinstance(m, State):
+        lat.append(now - m.wall_time)
 ses = open_session(tool_settings([f"tcp/127.0.0.1:{port}"]))
 sub = ses.declare_subscriber(Keys("bench").state, cb)
 print("READY", flush=True)
@@ -80,6 +81,32 @@ def snapshot(k: int) -> CycleSnapshot:
     )
 
 
+_Z2, _Z7, _Z10, _Q = np.zeros(2), np.zeros(7), np.zeros(10), np.arange(12.0)
+
+
+def snapshot_fixed(k: int) -> CycleSnapshot:
+    """A snapshot as the loop builds it (copies of its arrays), without random numbers."""
+    return CycleSnapshot(
+        t=k * 0.005,
+        cycle=k,
+        state="running",
+        law="proposed",
+        q=_Q.copy(),
+        qdot=_Q.copy(),
+        xc=_Z2.copy(),
+        xc_dot=_Z2.copy(),
+        y_ddot_ref=_Z10.copy(),
+        u=_Z10.copy(),
+        gamma_des=0.0,
+        qr_des=_Z7.copy(),
+        qm_star=_Z2.copy(),
+        period=0.005,
+        compute_time=4e-4,
+        overruns=0,
+        deadline_misses=0,
+    )
+
+
 def pct(values: np.ndarray, unit: str, scale: float) -> str:
     p50, p90, p99 = np.percentile(values * scale, [50, 90, 99])
     return (
@@ -104,8 +131,10 @@ def bench_calls(port: int) -> None:
             svc.take_commands()
             costs[i] = time.perf_counter_ns() - t0
             if i % 1000 == 999:
-                time.sleep(0.05)  # let the publisher thread drain (4096-entry queue)
-        time.sleep(0.2)
+                while not svc.drained:  # let the publisher thread empty the 4096-entry queue
+                    time.sleep(0.001)
+        while not svc.drained:
+            time.sleep(0.001)
         print(
             f"1. on_cycle + take_commands, tight loop ({len(snaps)} calls, drops "
             f"{svc.drops}):\n   {pct(costs, 'us', 1e-3)}"
@@ -117,15 +146,19 @@ def bench_codec() -> None:
     n = 5000
     t0 = time.perf_counter()
     for i in range(n):
-        data = encode(STATE, state_fields(snap, "bench", i, 1.0))
+        data = encode(state_message(snap, "bench", i, 1.0))
     enc = (time.perf_counter() - t0) / n
     t0 = time.perf_counter()
     for _ in range(n):
-        decode(data, STATE)
+        decode(data, State)
     dec = (time.perf_counter() - t0) / n
+    t0 = time.perf_counter()
+    for k in range(n):
+        snapshot_fixed(k)
+    build = (time.perf_counter() - t0) / n
     print(
         f"2. hil.state payload: {len(data)} bytes; build + encode {enc * 1e6:.1f} us, "
-        f"decode + validate {dec * 1e6:.1f} us"
+        f"decode + validate {dec * 1e6:.1f} us; the loop's CycleSnapshot {build * 1e6:.2f} us"
     )
 
 

@@ -14,10 +14,12 @@ import hmac
 import math
 import secrets
 from collections import OrderedDict
-from collections.abc import Mapping
-from typing import Any
+from typing import TypeVar
 
-from hil.telemetry.schema import SIGNED, decode, encode
+from hil.telemetry.messages import SCHEMA_VERSION, Message, Signed
+from hil.telemetry.schema import decode, encode
+
+M = TypeVar("M", bound=Message)
 
 MAC_BYTES = 32
 NONCE_MIN, NONCE_MAX = 16, 64
@@ -28,25 +30,23 @@ def mac(secret: bytes, body: bytes) -> bytes:
     return hmac.new(secret, body, hashlib.sha256).digest()
 
 
-def seal(secret: bytes | None, name: str, fields: Mapping[str, Any]) -> bytes:
-    """Encode message `name` and wrap it in a signed ``hil.signed`` envelope.
+def seal(secret: bytes | None, msg: Message) -> bytes:
+    """Encode `msg` and wrap it in a signed ``hil.signed`` envelope.
 
     Parameters
     ----------
     secret
         The shared secret; None or empty signs nothing (``hmac`` empty), which a verifier
         refuses.
-    name
-        Schema name of the body (``hil.command`` or ``hil.command_reply``).
-    fields
-        Its entries.
+    msg
+        The body (a `Command` or a `CommandReply`).
     """
-    body = encode(name, fields)
+    body = encode(msg)
     tag = mac(secret, body) if secret else b""
-    return encode(SIGNED, {"body": body, "hmac": tag})
+    return encode(Signed(version=SCHEMA_VERSION, body=body, hmac=tag))
 
 
-def unseal(data: bytes, secret: bytes | None, expected: str) -> tuple[dict[str, Any], bool]:
+def unseal(data: bytes, secret: bytes | None, expected: type[M]) -> tuple[M, bool]:
     """Open a ``hil.signed`` envelope.
 
     Parameters
@@ -56,7 +56,7 @@ def unseal(data: bytes, secret: bytes | None, expected: str) -> tuple[dict[str, 
     secret
         The shared secret (None: cannot authenticate).
     expected
-        Schema name the body must have.
+        The message type the body must be.
 
     Returns
     -------
@@ -68,10 +68,9 @@ def unseal(data: bytes, secret: bytes | None, expected: str) -> tuple[dict[str, 
     hil.telemetry.errors.SchemaError
         The envelope or the body does not match the schema.
     """
-    env = decode(data, SIGNED)
-    body_bytes: bytes = env["body"]
-    authentic = bool(secret) and verify(secret, body_bytes, env["hmac"])
-    return decode(body_bytes, expected), authentic
+    env = decode(data, Signed)
+    authentic = bool(secret) and verify(secret, env.body, env.hmac)
+    return decode(env.body, expected), authentic
 
 
 def verify(secret: bytes | None, body: bytes, tag: bytes) -> bool:
@@ -89,9 +88,8 @@ def authentic_body(data: bytes, secret: bytes | None) -> bytes | None:
     hil.telemetry.errors.SchemaError
         The payload is not a ``hil.signed`` envelope.
     """
-    env = decode(data, SIGNED)
-    body: bytes = env["body"]
-    return body if verify(secret, body, env["hmac"]) else None
+    env = decode(data, Signed)
+    return env.body if verify(secret, env.body, env.hmac) else None
 
 
 def new_nonce() -> str:

@@ -183,7 +183,8 @@ def _cmd_telemetry(args: argparse.Namespace) -> int:
     from hil.telemetry.errors import SchemaError
     from hil.telemetry.keys import Keys
     from hil.telemetry.live import LiveView, event_line
-    from hil.telemetry.schema import LIFECYCLE, STATE, STATUS, TIMING, decode
+    from hil.telemetry.messages import STATE, TIMING, Lifecycle, Status
+    from hil.telemetry.schema import decode_any
 
     _positive(args.timeout, "--timeout")
     _positive(args.duration, "--duration")
@@ -197,7 +198,7 @@ def _cmd_telemetry(args: argparse.Namespace) -> int:
         with _stop_on_signals() as stop:
             sub = subscribe(session, keys, lambda key, data, t_ns: inbox.put(data))
             start = time.monotonic()
-            status = query(session, keys.status, STATUS, timeout_s=min(1.0, args.timeout))
+            status = query(session, keys.status, Status, timeout_s=min(1.0, args.timeout))
             if status is not None:
                 view.update(status, time.monotonic())
             next_draw = start
@@ -210,7 +211,7 @@ def _cmd_telemetry(args: argparse.Namespace) -> int:
                     data = None
                 if data is not None:
                     try:
-                        msg = decode(data)
+                        msg = decode_any(data)
                     except SchemaError as exc:
                         invalid += 1
                         if invalid == 1:
@@ -220,7 +221,7 @@ def _cmd_telemetry(args: argparse.Namespace) -> int:
                             )
                         continue
                     view.update(msg, now)
-                    if not tty and not args.once and msg["schema"] == LIFECYCLE:
+                    if not tty and not args.once and isinstance(msg, Lifecycle):
                         print(f"event  {event_line(msg)}", flush=True)
                 if args.once and STATE in view.latest and first_state is None:
                     first_state = now
@@ -307,8 +308,9 @@ def _record(args: argparse.Namespace, out: Path) -> int:
     from hil.telemetry.client import query, subscribe
     from hil.telemetry.errors import SchemaError
     from hil.telemetry.keys import Keys
+    from hil.telemetry.messages import Config, Status
     from hil.telemetry.recording import McapRecorder
-    from hil.telemetry.schema import CONFIG, STATUS, decode
+    from hil.telemetry.schema import decode_any
 
     session, source = _open(args)
     keys = Keys(args.id)
@@ -320,12 +322,14 @@ def _record(args: argparse.Namespace, out: Path) -> int:
         with rec, _stop_on_signals() as stop:
             sub = subscribe(session, keys, lambda key, data, t_ns: inbox.put((key, data, t_ns)))
             start = time.monotonic()
-            config = query(session, keys.config, CONFIG, timeout_s=1.0)
+            config = query(session, keys.config, Config, timeout_s=1.0)
             if config is not None:
-                rec.add_config(config["config"])
-            status = query(session, keys.status, STATUS, timeout_s=1.0)
+                rec.add_config(config.config)
+            status = query(session, keys.status, Status, timeout_s=1.0)
             if status is not None:
                 rec.write(keys.status, status, time.time_ns())
+            # the readiness line: subscribed (and the configuration asked for)
+            print(f"record: recording {keys.streams} to {out}", file=sys.stderr, flush=True)
             while not stop.is_set():
                 now = time.monotonic()
                 elapsed = now - start
@@ -339,7 +343,7 @@ def _record(args: argparse.Namespace, out: Path) -> int:
                     progress(elapsed, rec.counts)
                     continue
                 try:
-                    rec.write(key, decode(data), t_ns)
+                    rec.write(key, decode_any(data), t_ns)
                 except SchemaError as exc:
                     invalid += 1
                     if invalid == 1:
@@ -353,7 +357,7 @@ def _record(args: argparse.Namespace, out: Path) -> int:
                 except queue.Empty:
                     break
                 with contextlib.suppress(SchemaError):
-                    rec.write(key, decode(data), t_ns)
+                    rec.write(key, decode_any(data), t_ns)
             progress(time.monotonic() - start, rec.counts, final=True)
     finally:
         _close(session)

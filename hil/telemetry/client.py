@@ -5,14 +5,18 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TypeVar
 
 import zenoh
+from msgspec import UNSET
 
 from hil.telemetry.auth import new_nonce, seal, unseal
 from hil.telemetry.errors import SchemaError, TelemetryError
 from hil.telemetry.keys import Keys
-from hil.telemetry.schema import COMMAND, COMMAND_REPLY, MESSAGES, SIGNED, decode
+from hil.telemetry.messages import SCHEMA_VERSION, Command, CommandReply, Message, Signed
+from hil.telemetry.schema import decode
+
+M = TypeVar("M", bound=Message)
 
 #: What a subscription hands on: key expression, payload bytes, receive time [ns, UNIX].
 Sink = Callable[[str, bytes, int], None]
@@ -40,9 +44,7 @@ def subscribe(session: zenoh.Session, keys: Keys, sink: Sink) -> zenoh.Subscribe
     return session.declare_subscriber(keys.streams, callback)
 
 
-def query(
-    session: zenoh.Session, key: str, expected: str, timeout_s: float = 2.0
-) -> dict[str, Any] | None:
+def query(session: zenoh.Session, key: str, expected: type[M], timeout_s: float = 2.0) -> M | None:
     """Ask a queryable once; the first valid answer, or None when nothing valid came.
 
     Parameters
@@ -52,7 +54,7 @@ def query(
     key
         E.g. ``Keys(pid).status`` or ``Keys(pid).config``.
     expected
-        Schema name of the answer (``hil.status``, ``hil.config``).
+        The message type of the answer (`Status`, `Config`).
     timeout_s
         How long to wait [s].
     """
@@ -96,7 +98,7 @@ class CommandOutcome:
     authenticated: bool
 
 
-def command_fields(
+def command_message(
     platform_id: str,
     op: str,
     *,
@@ -104,8 +106,8 @@ def command_fields(
     gamma_des: float | None = None,
     timestamp: float | None = None,
     nonce: str | None = None,
-) -> dict[str, Any]:
-    """The entries of a ``hil.command`` request body.
+) -> Command:
+    """A ``hil.command`` request body.
 
     Parameters
     ----------
@@ -122,22 +124,20 @@ def command_fields(
     nonce
         Unique string (a fresh random one by default).
     """
-    fields: dict[str, Any] = {
-        "platform": platform_id,
-        "op": op,
-        "timestamp": time.time() if timestamp is None else float(timestamp),
-        "nonce": new_nonce() if nonce is None else nonce,
-    }
-    if qr_des is not None:
-        fields["qr_des"] = [float(v) for v in qr_des]
-    if gamma_des is not None:
-        fields["gamma_des"] = float(gamma_des)
-    return fields
+    return Command(
+        version=SCHEMA_VERSION,
+        platform=platform_id,
+        op=op,
+        timestamp=time.time() if timestamp is None else float(timestamp),
+        nonce=new_nonce() if nonce is None else nonce,
+        qr_des=UNSET if qr_des is None else [float(v) for v in qr_des],
+        gamma_des=UNSET if gamma_des is None else float(gamma_des),
+    )
 
 
-def command_payload(secret: str | None, fields: dict[str, Any]) -> bytes:
+def command_payload(secret: str | None, request: Command) -> bytes:
     """The signed ``hil.signed`` envelope of a request (unsigned when `secret` is None)."""
-    return seal(secret.encode("utf-8") if secret else None, COMMAND, fields)
+    return seal(secret.encode("utf-8") if secret else None, request)
 
 
 def send_command(
@@ -179,7 +179,7 @@ def send_command(
             keys.command,
             payload=payload,
             timeout=max(remaining, 0.05),
-            encoding=zenoh.Encoding(MESSAGES[SIGNED].zenoh_encoding),
+            encoding=zenoh.Encoding(Signed.zenoh_encoding()),
         )
         answered = False
         for reply in replies:
@@ -188,14 +188,14 @@ def send_command(
             if sample is None:
                 continue
             try:
-                body, mac_ok = unseal(sample.payload.to_bytes(), key, COMMAND_REPLY)
+                body, mac_ok = unseal(sample.payload.to_bytes(), key, CommandReply)
             except SchemaError:
                 continue
             outcome = CommandOutcome(
-                accepted=bool(body["accepted"]),
-                code=body["code"],
-                reason=body["reason"],
-                authenticated=mac_ok and body["nonce"] == nonce,
+                accepted=body.accepted,
+                code=body.code,
+                reason=body.reason,
+                authenticated=mac_ok and body.nonce == nonce,
             )
             if outcome.authenticated:
                 return outcome
@@ -240,13 +240,13 @@ class CommandClient:
         self, op: str, qr_des: Sequence[float] | None = None, gamma_des: float | None = None
     ) -> CommandOutcome:
         """Sign and send one request; the daemon's answer."""
-        fields = command_fields(self.keys.platform_id, op, qr_des=qr_des, gamma_des=gamma_des)
+        request = command_message(self.keys.platform_id, op, qr_des=qr_des, gamma_des=gamma_des)
         return send_command(
             self.session,
             self.keys,
-            command_payload(self.secret, fields),
+            command_payload(self.secret, request),
             self.secret,
-            fields["nonce"],
+            request.nonce,
             self.timeout_s,
         )
 

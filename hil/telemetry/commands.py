@@ -25,13 +25,23 @@ import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TypeVar
+
+from msgspec import UnsetType
 
 from hil.telemetry.auth import ReplayGuard, authentic_body
 from hil.telemetry.errors import SchemaError
-from hil.telemetry.schema import COMMAND, decode
+from hil.telemetry.messages import Command
+from hil.telemetry.schema import decode
 
 OPS: tuple[str, ...] = ("set_targets", "stop", "resume")
 N_ARM = 7
+T = TypeVar("T")
+
+
+def _given(value: T | UnsetType) -> T | None:
+    """`value`, or None when the request left the field out."""
+    return None if isinstance(value, UnsetType) else value
 
 
 @dataclass(frozen=True)
@@ -210,18 +220,18 @@ class CommandGate:
         if body_bytes is None:
             return Rejection("unauthorised", "missing or wrong HMAC signature")
         try:
-            body = decode(body_bytes, COMMAND)
+            body = decode(body_bytes, Command)
         except SchemaError as exc:
             return Rejection("malformed", str(exc))
-        nonce, op = body["nonce"], body["op"]
-        if body["platform"] != self.platform_id:
+        nonce, op = body.nonce, body.op
+        if body.platform != self.platform_id:
             return Rejection(
                 "invalid",
-                f"request is for platform {body['platform']!r}, this is {self.platform_id!r}",
+                f"request is for platform {body.platform!r}, this is {self.platform_id!r}",
                 nonce,
                 op,
             )
-        stale = self.replay.check(nonce, body["timestamp"], self._wall())
+        stale = self.replay.check(nonce, body.timestamp, self._wall())
         if stale is not None:
             return Rejection("replayed", stale, nonce, op)
         now = self._mono()
@@ -236,19 +246,17 @@ class CommandGate:
         problem = self._check_op(body)
         if problem is not None:
             return Rejection("invalid", problem, nonce, op)
-        qr = body.get("qr_des")
-        gamma = body.get("gamma_des")
+        qr, gamma = _given(body.qr_des), _given(body.gamma_des)
         return CommandRequest(
             op=op,
             nonce=nonce,
-            qr_des=None if qr is None else tuple(float(v) for v in qr),
-            gamma_des=None if gamma is None else float(gamma),
+            qr_des=None if qr is None else tuple(qr),
+            gamma_des=gamma,
         )
 
-    def _check_op(self, body: dict[str, object]) -> str | None:
-        op = body["op"]
-        qr = body.get("qr_des")
-        gamma = body.get("gamma_des")
+    def _check_op(self, body: Command) -> str | None:
+        op = body.op
+        qr, gamma = _given(body.qr_des), _given(body.gamma_des)
         if op not in OPS:
             return f"unknown op {op!r}; choose one of {', '.join(OPS)}"
         if op in ("stop", "resume"):
@@ -257,13 +265,13 @@ class CommandGate:
             return None
         if qr is None and gamma is None:
             return "set_targets needs qr_des and/or gamma_des"
-        if isinstance(qr, list):
+        if qr is not None:
             for i, (v, lim) in enumerate(zip(qr, self.joint_limits, strict=True)):
                 if not math.isfinite(v):
                     return f"qr_des[{i}] = {v} is not finite"
                 if abs(v) > lim:
                     return f"qr_des[{i}] = {v:g} rad is outside the joint limit +-{lim:.4f} rad"
-        if isinstance(gamma, float):
+        if gamma is not None:
             if not math.isfinite(gamma):
                 return f"gamma_des = {gamma} is not finite"
             if abs(gamma) > math.pi:

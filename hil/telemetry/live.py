@@ -5,9 +5,21 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, TypeVar
 
-from hil.telemetry.schema import LIFECYCLE, STATE, STATUS, TIMING
+from hil.telemetry.messages import (
+    LIFECYCLE,
+    STATE,
+    STATUS,
+    TIMING,
+    Lifecycle,
+    Message,
+    State,
+    Status,
+    Timing,
+)
+
+M = TypeVar("M", bound=Message)
 
 
 def _num(v: Any, fmt: str = "+.5f") -> str:
@@ -24,12 +36,10 @@ def _ms(v: Any) -> str:
     return _num(v * 1e3 if isinstance(v, int | float) else v, ".3f")
 
 
-def event_line(ev: dict[str, Any]) -> str:
+def event_line(ev: Lifecycle) -> str:
     """One line for a ``hil.lifecycle`` payload."""
-    faults = ", ".join(ev["faults"]) or "none"
-    return (
-        f"t={ev['t']:.3f} s  {ev['previous']} -> {ev['state']}  faults: {faults}  ({ev['reason']})"
-    )
+    faults = ", ".join(ev.faults) or "none"
+    return f"t={ev.t:.3f} s  {ev.previous} -> {ev.state}  faults: {faults}  ({ev.reason})"
 
 
 class LiveView:
@@ -46,17 +56,17 @@ class LiveView:
     def __init__(self, platform_id: str, source: str) -> None:
         self.platform_id = platform_id
         self.source = source
-        self.latest: dict[str, dict[str, Any]] = {}
+        self.latest: dict[str, Message] = {}
         self.received: dict[str, int] = {STATE: 0, TIMING: 0, LIFECYCLE: 0, STATUS: 0}
-        self.events: deque[dict[str, Any]] = deque(maxlen=5)
+        self.events: deque[Lifecycle] = deque(maxlen=5)
         self.last_receive = math.nan
         self.gaps = 0
         self._last_seq: dict[str, int] = {}
 
-    def update(self, msg: dict[str, Any], now: float) -> None:
+    def update(self, msg: Message, now: float) -> None:
         """Take one validated payload received at monotonic time `now` [s]."""
-        name = str(msg["schema"])
-        seq = msg.get("seq")
+        name = msg.schema
+        seq = getattr(msg, "seq", None)
         if isinstance(seq, int):
             last = self._last_seq.get(name)
             if last is not None and seq > last + 1:
@@ -65,8 +75,13 @@ class LiveView:
         self.latest[name] = msg
         self.received[name] = self.received.get(name, 0) + 1
         self.last_receive = now
-        if name == LIFECYCLE:
+        if isinstance(msg, Lifecycle):
             self.events.append(msg)
+
+    def _get(self, cls: type[M]) -> M | None:
+        """The latest message of type `cls`, if any."""
+        msg = self.latest.get(cls.schema_name())
+        return msg if isinstance(msg, cls) else None
 
     @property
     def any(self) -> bool:
@@ -76,23 +91,21 @@ class LiveView:
     def summary(self) -> str:
         """One line: state, faults, time, tilt, x_c, timing."""
         parts = [f"{self.platform_id}:"]
-        st = self.latest.get(STATE)
-        status = self.latest.get(STATUS)
+        st = self._get(State)
+        status = self._get(Status)
         head = st or status
         if head is not None:
-            faults = ", ".join(head["faults"]) or "none"
-            parts.append(f"{head['state']} law={head['law'] or '-'} faults={faults}")
+            faults = ", ".join(head.faults) or "none"
+            parts.append(f"{head.state} law={head.law or '-'} faults={faults}")
         if st is not None:
             parts.append(
-                f"t={st['t']:.3f}s cycle={st['cycle']} phi=[{_vec(st['phi'])}] rad "
-                f"xc=[{_vec(st['xc'])}] m"
+                f"t={st.t:.3f}s cycle={st.cycle} phi=[{_vec(st.phi)}] rad xc=[{_vec(st.xc)}] m"
             )
-        tm = self.latest.get(TIMING)
+        tm = self._get(Timing)
         if tm is not None:
             parts.append(
-                f"period={_ms(tm['period_mean'])}ms(max {_ms(tm['period_max'])}) "
-                f"overruns={tm['overruns']} misses={tm['deadline_misses']} "
-                f"drops={tm['drops']}"
+                f"period={_ms(tm.period_mean)}ms(max {_ms(tm.period_max)}) "
+                f"overruns={tm.overruns} misses={tm.deadline_misses} drops={tm.drops}"
             )
         return " ".join(parts)
 
@@ -105,43 +118,40 @@ class LiveView:
             else (f"last message {age:.1f} s ago" + ("  (STALE)" if age > stale_after_s else ""))
         )
         lines = [f"hil telemetry: {self.platform_id} via {self.source}   {fresh}", ""]
-        st = self.latest.get(STATE)
-        status = self.latest.get(STATUS)
+        st = self._get(State)
+        status = self._get(Status)
         head = st or status
         if head is not None:
-            faults = ", ".join(head["faults"]) or "none"
-            lines.append(
-                f"state   {head['state']:<20} law {head['law'] or '-':<10} faults: {faults}"
-            )
+            faults = ", ".join(head.faults) or "none"
+            lines.append(f"state   {head.state:<20} law {head.law or '-':<10} faults: {faults}")
         if st is not None:
-            q, qd = st["q"], st["qdot"]
+            q, qd, u = st.q, st.qdot, st.u
             lines += [
-                f"time    t {st['t']:.3f} s   cycle {st['cycle']}",
+                f"time    t {st.t:.3f} s   cycle {st.cycle}",
                 f"q_p     alpha {_num(q[0])}  beta {_num(q[1])}  gamma {_num(q[2])} rad"
-                f"   (gamma_des {_num(st['gamma_des'])})",
+                f"   (gamma_des {_num(st.gamma_des)})",
                 f"q_p dot {_vec(qd[0:3])} rad/s",
-                f"q_m     {_vec(q[3:5])} m   q_m* {_vec(st['qm_star'])} m   "
-                f"rates {_vec(qd[3:5])} m/s",
+                f"q_m     {_vec(q[3:5])} m   q_m* {_vec(st.qm_star)} m   rates {_vec(qd[3:5])} m/s",
                 f"q_r     {_vec(q[5:12], '+.3f')} rad",
-                f"q_r des {_vec(st['qr_des'], '+.3f')} rad",
-                f"x_c     {_vec(st['xc'], '+.2e')} m   x_c dot {_vec(st['xc_dot'], '+.2e')} m/s",
-                f"u       yaw {_num(st['u'][0], '+.2f')} N m   masses "
-                f"{_vec(st['u'][1:3], '+.2f')} N   arm {_vec(st['u'][3:10], '+.2f')} N m",
+                f"q_r des {_vec(st.qr_des, '+.3f')} rad",
+                f"x_c     {_vec(st.xc, '+.2e')} m   x_c dot {_vec(st.xc_dot, '+.2e')} m/s",
+                f"u       yaw {_num(u[0], '+.2f')} N m   masses "
+                f"{_vec(u[1:3], '+.2f')} N   arm {_vec(u[3:10], '+.2f')} N m",
             ]
-        tm = self.latest.get(TIMING)
+        tm = self._get(Timing)
         if tm is not None:
             lines += [
-                f"timing  period min/mean/max {_ms(tm['period_min'])}/{_ms(tm['period_mean'])}/"
-                f"{_ms(tm['period_max'])} ms (nominal {_ms(tm['period_nominal'])})  "
-                f"compute mean/max {_ms(tm['compute_mean'])}/{_ms(tm['compute_max'])} ms",
-                f"        overruns {tm['overruns']}  deadline misses {tm['deadline_misses']}  "
-                f"telemetry drops {tm['drops']} (events {tm['event_drops']})",
+                f"timing  period min/mean/max {_ms(tm.period_min)}/{_ms(tm.period_mean)}/"
+                f"{_ms(tm.period_max)} ms (nominal {_ms(tm.period_nominal)})  "
+                f"compute mean/max {_ms(tm.compute_mean)}/{_ms(tm.compute_max)} ms",
+                f"        overruns {tm.overruns}  deadline misses {tm.deadline_misses}  "
+                f"telemetry drops {tm.drops} (events {tm.event_drops})",
             ]
         if status is not None:
-            counters = ", ".join(f"{k}={v}" for k, v in sorted(status["counters"].items()))
+            counters = ", ".join(f"{k}={v}" for k, v in sorted(status.counters.items()))
             lines.append(
-                f"status  uptime {status['uptime']:.0f} s  commands "
-                f"{'on' if status['commands_enabled'] else 'off'}  "
+                f"status  uptime {status.uptime:.0f} s  commands "
+                f"{'on' if status.commands_enabled else 'off'}  "
                 f"counters: {counters or '-'}"
             )
         lines.append(

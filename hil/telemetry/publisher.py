@@ -32,24 +32,30 @@ from types import TracebackType
 from typing import Any
 
 import zenoh
+from msgspec import UNSET
 
 from hil.telemetry.auth import seal
 from hil.telemetry.commands import CommandGate, CommandRequest, PendingCommand, Rejection
 from hil.telemetry.keys import Keys
-from hil.telemetry.payloads import lifecycle_fields, state_fields
-from hil.telemetry.schema import (
-    COMMAND_REPLY,
-    CONFIG,
-    LIFECYCLE,
-    MESSAGES,
-    STATE,
-    STATUS,
-    TIMING,
-    encode,
+from hil.telemetry.messages import (
+    SCHEMA_VERSION,
+    CommandReply,
+    Config,
+    Lifecycle,
+    Message,
+    State,
+    Status,
+    Timing,
 )
+from hil.telemetry.schema import encode
 from hil.telemetry.session import open_session
 from hil.telemetry.settings import ZenohConfig
-from hil.telemetry.snapshot import CycleSnapshot, LifecycleEvent
+from hil.telemetry.snapshot import (
+    CycleSnapshot,
+    LifecycleEvent,
+    lifecycle_message,
+    state_message,
+)
 from hil.telemetry.timing import PeriodStats
 
 _log = logging.getLogger(__name__)
@@ -224,6 +230,8 @@ class TelemetryService:
         self._published = {"state": 0, "timing": 0, "lifecycle": 0, "status": 0}
         self._last_cycle_seq = 0
         self._last_event_seq = 0
+        self._done_cycle_seq = 0  # the last cycle (event) fully handled: published or decimated
+        self._done_event_seq = 0
         self._drops = 0
         self._event_drops = 0
         self._latest: CycleSnapshot | None = None
@@ -290,6 +298,12 @@ class TelemetryService:
         """Messages published so far, per topic."""
         return dict(self._published)
 
+    @property
+    def drained(self) -> bool:
+        """Whether the publisher thread has handled every cycle and event handed over so far
+        (published, decimated or counted as dropped)."""
+        return self._done_cycle_seq == self._cycle_seq and self._done_event_seq == self._event_seq
+
     def start(self) -> None:
         """Open the zenoh session, declare publishers and queryables, start the thread.
 
@@ -352,16 +366,18 @@ class TelemetryService:
 
     def _declare(self, session: zenoh.Session) -> None:
         cc, prio = zenoh.CongestionControl, zenoh.Priority
-        for topic, name in (("state", STATE), ("timing", TIMING), ("status", STATUS)):
+        kinds: tuple[type[Message], ...] = (State, Timing, Status)
+        for cls in kinds:
+            topic = str(cls.KEY)
             self._publishers[topic] = session.declare_publisher(
                 self.keys.key(topic),
-                encoding=zenoh.Encoding(MESSAGES[name].zenoh_encoding),
+                encoding=zenoh.Encoding(cls.zenoh_encoding()),
                 congestion_control=cc.DROP,
                 priority=prio.DATA,
             )
         self._publishers["lifecycle"] = session.declare_publisher(
             self.keys.lifecycle,
-            encoding=zenoh.Encoding(MESSAGES[LIFECYCLE].zenoh_encoding),
+            encoding=zenoh.Encoding(Lifecycle.zenoh_encoding()),
             congestion_control=cc.BLOCK,
             priority=prio.INTERACTIVE_HIGH,
         )
@@ -427,9 +443,9 @@ class TelemetryService:
         self._guard(self._drain_replies, now)
         self._guard(self._expire_commands, now)
 
-    def _put(self, topic: str, name: str, fields: dict[str, Any]) -> None:
-        fields["seq"] = self._published[topic]
-        self._publishers[topic].put(encode(name, fields))
+    def _put(self, topic: str, msg: Message) -> None:
+        """Publish `msg` (built with ``seq = self._published[topic]``) and count it."""
+        self._publishers[topic].put(encode(msg))
         self._published[topic] += 1
 
     def _drain_events(self, now: float) -> None:
@@ -438,7 +454,9 @@ class TelemetryService:
             seq, wall, ev = events.popleft()
             self._event_drops += max(0, seq - self._last_event_seq - 1)
             self._last_event_seq = seq
-            self._put("lifecycle", LIFECYCLE, lifecycle_fields(ev, self.keys.platform_id, 0, wall))
+            pub_seq = self._published["lifecycle"]
+            self._put("lifecycle", lifecycle_message(ev, self.keys.platform_id, pub_seq, wall))
+            self._done_event_seq = seq
 
     def _drain_cycles(self, now: float) -> None:
         cycles = self._cycles
@@ -455,7 +473,9 @@ class TelemetryService:
             if restart or snap.t + _DECIMATION_SLACK >= nxt:  # type: ignore[operator]
                 nxt = (snap.t if restart else nxt) + dt  # type: ignore[operator]
                 self._next_state_t = nxt if nxt > snap.t else snap.t + dt
-                self._put("state", STATE, state_fields(snap, self.keys.platform_id, 0, wall))
+                pub_seq = self._published["state"]
+                self._put("state", state_message(snap, self.keys.platform_id, pub_seq, wall))
+            self._done_cycle_seq = seq
 
     def _publish_timing(self, now: float) -> None:
         snap = self._latest
@@ -463,55 +483,67 @@ class TelemetryService:
         misses = snap.deadline_misses if snap else 0
         o0, m0, d0 = self._timing_mark
         self._timing_mark = (overruns, misses, self._drops)
-        fields: dict[str, Any] = {
-            "platform": self.keys.platform_id,
-            "wall_time": time.time(),
-            "t": float(snap.t) if snap else math.nan,
-            "cycle": int(snap.cycle) if snap else -1,
-            "interval": now - self._timing_since,
-            "period_nominal": self._nominal_period,
-            **self._stats.take(),
-            "overruns": int(overruns),
-            "overruns_new": int(overruns - o0),
-            "deadline_misses": int(misses),
-            "deadline_misses_new": int(misses - m0),
-            "drops": self._drops,
-            "drops_new": self._drops - d0,
-            "event_drops": self._event_drops,
-        }
+        stats = self._stats.take()
+        msg = Timing(
+            version=SCHEMA_VERSION,
+            platform=self.keys.platform_id,
+            seq=self._published["timing"],
+            wall_time=time.time(),
+            t=float(snap.t) if snap else math.nan,
+            cycle=int(snap.cycle) if snap else -1,
+            interval=now - self._timing_since,
+            period_nominal=self._nominal_period,
+            cycles=stats.cycles,
+            period_min=stats.period_min,
+            period_mean=stats.period_mean,
+            period_max=stats.period_max,
+            period_std=stats.period_std,
+            compute_mean=stats.compute_mean,
+            compute_max=stats.compute_max,
+            overruns=int(overruns),
+            overruns_new=int(overruns - o0),
+            deadline_misses=int(misses),
+            deadline_misses_new=int(misses - m0),
+            drops=self._drops,
+            drops_new=self._drops - d0,
+            event_drops=self._event_drops,
+        )
         self._timing_since = now
-        self._put("timing", TIMING, fields)
+        self._put("timing", msg)
 
-    def _status_fields(self) -> dict[str, Any]:
-        """The entries of a ``hil.status`` payload now (calls ``status_fn``)."""
+    def _status(self) -> Status:
+        """The ``hil.status`` message now (calls ``status_fn``)."""
         try:
             st = dict(self._status_fn())
         except Exception as exc:
             st = {"status_error": f"{type(exc).__name__}: {exc}"}
         snap = self._latest
         faults = st.pop("faults", snap.faults if snap else ())
-        fields: dict[str, Any] = {
-            "platform": self.keys.platform_id,
-            "seq": self._published["status"],
-            "wall_time": time.time(),
-            "state": str(st.pop("state", snap.state if snap else "unknown")),
-            "law": str(st.pop("law", snap.law if snap else "")),
-            "faults": [str(f) for f in faults] if isinstance(faults, list | tuple) else [],
-            "counters": _counters(st.pop("counters", snap.counters if snap else {})),
-            "uptime": float(st.pop("uptime", time.monotonic() - self._started_at)),
-            "t": float(snap.t) if snap else math.nan,
-            "cycle": int(snap.cycle) if snap else -1,
-            "drops": self._drops,
-            "event_drops": self._event_drops,
-            "published": dict(self._published),
-            "commands_enabled": self._gate is not None,
-        }
-        if st:
-            fields["detail"] = {str(k): v for k, v in st.items()}
-        return fields
+        state = str(st.pop("state", snap.state if snap else "unknown"))
+        law = str(st.pop("law", snap.law if snap else ""))
+        counters = _counters(st.pop("counters", snap.counters if snap else {}))
+        uptime = float(st.pop("uptime", time.monotonic() - self._started_at))
+        return Status(
+            version=SCHEMA_VERSION,
+            platform=self.keys.platform_id,
+            seq=self._published["status"],
+            wall_time=time.time(),
+            state=state,
+            law=law,
+            faults=[str(f) for f in faults] if isinstance(faults, list | tuple) else [],
+            counters=counters,
+            uptime=uptime,
+            t=float(snap.t) if snap else math.nan,
+            cycle=int(snap.cycle) if snap else -1,
+            drops=self._drops,
+            event_drops=self._event_drops,
+            published=dict(self._published),
+            commands_enabled=self._gate is not None,
+            detail={str(k): v for k, v in st.items()} if st else UNSET,
+        )
 
     def _publish_status(self, now: float) -> None:
-        self._put("status", STATUS, self._status_fields())
+        self._put("status", self._status())
 
     def _serve_queries(self, now: float) -> None:
         incoming = self._incoming
@@ -519,26 +551,23 @@ class TelemetryService:
             kind, query = incoming.popleft()
             try:
                 if kind == "status":
-                    payload = encode(STATUS, self._status_fields())
                     query.reply(
                         self.keys.status,
-                        payload,
-                        encoding=zenoh.Encoding(MESSAGES[STATUS].zenoh_encoding),
+                        encode(self._status()),
+                        encoding=zenoh.Encoding(Status.zenoh_encoding()),
                     )
                 elif kind == "config":
-                    payload = encode(
-                        CONFIG,
-                        {
-                            "platform": self.keys.platform_id,
-                            "seq": 0,
-                            "wall_time": time.time(),
-                            "config": self._config,
-                        },
+                    answer = Config(
+                        version=SCHEMA_VERSION,
+                        platform=self.keys.platform_id,
+                        seq=0,
+                        wall_time=time.time(),
+                        config=self._config,
                     )
                     query.reply(
                         self.keys.config,
-                        payload,
-                        encoding=zenoh.Encoding(MESSAGES[CONFIG].zenoh_encoding),
+                        encode(answer),
+                        encoding=zenoh.Encoding(Config.zenoh_encoding()),
                     )
                 else:
                     self._command(query, now)
@@ -565,23 +594,20 @@ class TelemetryService:
     ) -> None:
         assert self._gate is not None
         try:
-            payload = seal(
-                self._gate.secret,
-                COMMAND_REPLY,
-                {
-                    "platform": self.keys.platform_id,
-                    "wall_time": time.time(),
-                    "nonce": nonce,
-                    "op": op,
-                    "accepted": accepted,
-                    "code": code,
-                    "reason": reason,
-                },
+            answer = CommandReply(
+                version=SCHEMA_VERSION,
+                platform=self.keys.platform_id,
+                wall_time=time.time(),
+                nonce=nonce,
+                op=op,
+                accepted=accepted,
+                code=code,
+                reason=reason,
             )
             query.reply(
                 self.keys.command,
-                payload,
-                encoding=zenoh.Encoding(MESSAGES[COMMAND_REPLY].zenoh_encoding),
+                seal(self._gate.secret, answer),
+                encoding=zenoh.Encoding(CommandReply.zenoh_encoding()),
             )
         finally:
             zcall(query.drop)

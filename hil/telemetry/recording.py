@@ -2,11 +2,17 @@
 
 Why JSON in MCAP: Foxglove (and ``mcap``'s own tools) open JSON messages described by a JSON
 Schema without any plugin, and a recording then stays readable in ten years by anything that
-reads JSON. The schemas are generated from `hil.telemetry.schema`, so a recording carries its
-own documentation. JSON has no NaN: non-finite numbers are recorded as ``null`` (and read back
-as NaN). Each zenoh key expression is one channel (``hil/<platform_id>/state``, ...); the log
-time is when the recorder received the sample, the publish time the daemon's ``wall_time``.
-The daemon's configuration is stored as MCAP metadata ``hil.config`` (entry ``json``).
+reads JSON. The schemas are generated from the message structs (`hil.telemetry.schema_doc`), so
+a recording carries its own documentation. JSON has no NaN: non-finite numbers are recorded as
+``null`` (and read back as NaN). Each zenoh key expression is one channel
+(``hil/<platform_id>/state``, ...); the log time is when the recorder received the sample, the
+publish time the daemon's ``wall_time``.
+
+The daemon's configuration (the ``hil.config`` answer's ``config``: exactly the daemon's
+``config_dict()``) is the MCAP metadata record ``hil.config``. MCAP metadata values are strings,
+so the tables are flattened (`flatten_config`): one entry per leaf, its key the dotted path
+(``controller.rate_hz``), its value the leaf's JSON (``200.0``, ``"platform1"``, ``[1, 2]``; an
+empty table ``{}``). Recordings made before this (one entry ``json``) still read.
 """
 
 from __future__ import annotations
@@ -19,22 +25,25 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any
 
+import msgspec
 import numpy as np
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
 from hil.analysis import RunTargets
 from hil.telemetry.errors import SchemaError, TelemetryError
-from hil.telemetry.schema import (
+from hil.telemetry.messages import (
     LIFECYCLE,
+    MESSAGES,
     SCHEMA_VERSION,
     STATE,
     STATUS,
     TIMING,
-    from_json,
-    json_schema,
-    to_json,
+    Message,
+    State,
 )
+from hil.telemetry.schema import from_json, to_json
+from hil.telemetry.schema_doc import json_schema
 from sim_bridge.truth_log import (
     LOG_COLUMNS,
     Q_COLUMNS,
@@ -59,8 +68,71 @@ def is_mcap(path: str | Path) -> bool:
         return False
 
 
+def flatten_config(config: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
+    """`config` as MCAP metadata: dotted path of each leaf -> the leaf's JSON.
+
+    Parameters
+    ----------
+    config
+        Section name -> table (nested tables allowed).
+    prefix
+        Path of `config` itself (``""`` at the top).
+
+    Returns
+    -------
+    dict
+        E.g. ``{"controller.rate_hz": "200.0", "telemetry.listen": '["tcp/127.0.0.1:7447"]'}``;
+        an empty table is one entry ``"{}"``; NaN is ``null``.
+    """
+    out: dict[str, str] = {}
+    for key, value in config.items():
+        path = f"{prefix}{key}"
+        if isinstance(value, Mapping) and value:
+            out.update(flatten_config(value, path + "."))
+        else:
+            out[path] = msgspec.json.encode(value, enc_hook=str).decode("utf-8")
+    return out
+
+
+def unflatten_config(flat: Mapping[str, str]) -> dict[str, Any]:
+    """Inverse of `flatten_config`.
+
+    Raises
+    ------
+    ValueError
+        A value is not JSON, or a path is both a leaf and a table.
+    """
+    out: dict[str, Any] = {}
+    for path, text in flat.items():
+        *tables, leaf = path.split(".")
+        node = out
+        for name in tables:
+            child = node.setdefault(name, {})
+            if not isinstance(child, dict):
+                raise ValueError(f"{path}: {name} is both a value and a table")
+            node = child
+        try:
+            node[leaf] = msgspec.json.decode(text)
+        except msgspec.DecodeError as exc:
+            raise ValueError(f"{path}: {exc}") from None
+    return out
+
+
+def _read_config(entry: Mapping[str, str] | None) -> dict[str, Any] | None:
+    """The configuration of a ``hil.config`` metadata record (None when absent or unreadable)."""
+    if not entry:
+        return None
+    try:
+        if set(entry) == {"json"}:  # recordings made before the flattened form
+            loaded = json.loads(entry["json"])
+            return loaded if isinstance(loaded, dict) else None
+        return unflatten_config(entry)
+    except ValueError:
+        return None
+
+
 class McapRecorder:
-    """Writes decoded telemetry payloads to an MCAP file; a context manager.
+    """Writes decoded telemetry messages to an MCAP file; a context manager.
 
     Parameters
     ----------
@@ -98,8 +170,9 @@ class McapRecorder:
         )
 
     def add_config(self, config: Mapping[str, Any]) -> None:
-        """Store the daemon's active configuration (``hil.config`` payload's ``config``)."""
-        self._writer.add_metadata("hil.config", {"json": json.dumps(to_json(dict(config)))})
+        """Store the daemon's active configuration (the ``hil.config`` answer's ``config``) as
+        it is: metadata ``hil.config``, flattened (`flatten_config`)."""
+        self._writer.add_metadata("hil.config", flatten_config(config))
 
     def _channel(self, topic: str, name: str) -> int:
         ch = self._channels.get(topic)
@@ -109,39 +182,36 @@ class McapRecorder:
                 sid = self._writer.register_schema(
                     name=name,
                     encoding="jsonschema",
-                    data=json.dumps(json_schema(name)).encode("utf-8"),
+                    data=json.dumps(json_schema(MESSAGES[name])).encode("utf-8"),
                 )
                 self._schemas[name] = sid
             ch = self._writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
             self._channels[topic] = ch
         return ch
 
-    def write(self, topic: str, msg: Mapping[str, Any], log_time_ns: int) -> None:
-        """Record one validated payload.
+    def write(self, topic: str, msg: Message, log_time_ns: int) -> None:
+        """Record one validated message.
 
         Parameters
         ----------
         topic
             The key expression it came on.
         msg
-            The decoded payload (``schema`` one of `RECORDED`).
+            The decoded message (kinds other than `RECORDED` are skipped).
         log_time_ns
             When it was received [ns, UNIX].
         """
-        name = str(msg["schema"])
+        name = msg.schema
         if name not in self.counts:
             return
-        wall = msg.get("wall_time")
-        publish_ns = (
-            int(wall * 1e9) if isinstance(wall, float) and math.isfinite(wall) else log_time_ns
-        )
-        seq = msg.get("seq", 0)
+        wall = getattr(msg, "wall_time", math.nan)
+        publish_ns = int(wall * 1e9) if math.isfinite(wall) else log_time_ns
         self._writer.add_message(
             channel_id=self._channel(topic, name),
             log_time=log_time_ns,
             publish_time=publish_ns,
-            sequence=seq & 0xFFFFFFFF if isinstance(seq, int) else 0,
-            data=json.dumps(to_json(dict(msg)), separators=(",", ":")).encode("utf-8"),
+            sequence=int(getattr(msg, "seq", 0)) & 0xFFFFFFFF,
+            data=to_json(msg),
         )
         self.counts[name] += 1
 
@@ -176,35 +246,37 @@ class Recording:
     platform
         Platform id (from the metadata, else the first message).
     messages
-        Validated payloads per schema name, in log-time order.
+        Validated messages per schema name, in log-time order.
     config
         The daemon's configuration, when it was recorded.
     invalid
         Messages that did not match the schema (skipped).
+    metadata
+        The MCAP metadata records, by name.
     """
 
     path: Path
     platform: str
-    messages: dict[str, list[dict[str, Any]]]
+    messages: dict[str, list[Message]]
     config: dict[str, Any] | None = None
     invalid: int = 0
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
 
     @property
-    def states(self) -> list[dict[str, Any]]:
-        """The ``hil.state`` payloads."""
-        return self.messages.get(STATE, [])
+    def states(self) -> list[State]:
+        """The ``hil.state`` messages."""
+        return [m for m in self.messages.get(STATE, []) if isinstance(m, State)]
 
     def state_log(self) -> StateLog:
         """The states as a `StateLog` with the ``log.csv`` columns (`LOG_COLUMNS`)."""
         states = self.states
         n = len(states)
         cols: dict[str, np.ndarray] = {}
-        cols["t"] = np.array([s["t"] for s in states], dtype=float)
-        q = np.array([s["q"] for s in states], dtype=float).reshape(n, len(Q_COLUMNS))
-        qd = np.array([s["qdot"] for s in states], dtype=float).reshape(n, len(QDOT_COLUMNS))
-        xc = np.array([s["xc"] for s in states], dtype=float).reshape(n, 2)
-        u = np.array([s["u"] for s in states], dtype=float).reshape(n, len(U_COLUMNS))
+        cols["t"] = np.array([s.t for s in states], dtype=float)
+        q = np.array([s.q for s in states], dtype=float).reshape(n, len(Q_COLUMNS))
+        qd = np.array([s.qdot for s in states], dtype=float).reshape(n, len(QDOT_COLUMNS))
+        xc = np.array([s.xc for s in states], dtype=float).reshape(n, 2)
+        u = np.array([s.u for s in states], dtype=float).reshape(n, len(U_COLUMNS))
         for i, name in enumerate(Q_COLUMNS):
             cols[name] = q[:, i].copy()
         cols["xc"], cols["yc"] = xc[:, 0].copy(), xc[:, 1].copy()
@@ -216,19 +288,21 @@ class Recording:
 
     def targets(self) -> RunTargets | None:
         """The targets of the last state (None without states)."""
-        if not self.states:
+        states = self.states
+        if not states:
             return None
-        last = self.states[-1]
+        last = states[-1]
         return RunTargets(
-            gamma_des=float(last["gamma_des"]),
-            qr_des=np.array(last["qr_des"], dtype=float),
-            qm_star=np.array(last["qm_star"], dtype=float),
+            gamma_des=float(last.gamma_des),
+            qr_des=np.array(last.qr_des, dtype=float),
+            qm_star=np.array(last.qm_star, dtype=float),
         )
 
     @property
     def law(self) -> str:
         """The law of the last state ('' without states)."""
-        return str(self.states[-1]["law"]) if self.states else ""
+        states = self.states
+        return states[-1].law if states else ""
 
 
 def read_recording(path: str | Path) -> Recording:
@@ -242,7 +316,7 @@ def read_recording(path: str | Path) -> Recording:
     p = Path(path)
     if not is_mcap(p):
         raise TelemetryError(f"{p}: not an MCAP file")
-    messages: dict[str, list[dict[str, Any]]] = {}
+    messages: dict[str, list[Message]] = {}
     invalid = 0
     metadata: dict[str, dict[str, str]] = {}
     try:
@@ -252,29 +326,23 @@ def read_recording(path: str | Path) -> Recording:
                 if channel.message_encoding != "json" or schema is None:
                     continue
                 try:
-                    msg = from_json(json.loads(message.data))
-                except (SchemaError, ValueError):
+                    msg = from_json(message.data)
+                except SchemaError:
                     invalid += 1
                     continue
-                messages.setdefault(msg["schema"], []).append(msg)
+                messages.setdefault(msg.schema, []).append(msg)
             for md in reader.iter_metadata():
                 metadata[md.name] = dict(md.metadata)
     except TelemetryError:
         raise
     except Exception as exc:  # mcap raises its own error types, and struct/EOF errors
         raise TelemetryError(f"{p}: unreadable MCAP ({type(exc).__name__}: {exc})") from None
-    config = None
-    if "hil.config" in metadata and "json" in metadata["hil.config"]:
-        try:
-            loaded = json.loads(metadata["hil.config"]["json"])
-            config = loaded if isinstance(loaded, dict) else None
-        except ValueError:
-            config = None
+    config = _read_config(metadata.get("hil.config"))
     platform = metadata.get("hil.recording", {}).get("platform", "")
     if not platform:
         for msgs in messages.values():
             if msgs:
-                platform = str(msgs[0].get("platform", ""))
+                platform = str(getattr(msgs[0], "platform", ""))
                 break
     return Recording(p, platform, messages, config, invalid, metadata)
 

@@ -1,29 +1,41 @@
-"""What the control loop hands to telemetry each cycle: a frozen snapshot, no references kept."""
+"""What the control loop hands to telemetry, and how it becomes a message.
+
+The loop builds a `CycleSnapshot` (or a `LifecycleEvent`) and hands it over; that is all it pays
+(a frozen struct of copies, no encoding). The publisher thread turns it into the `State` (or
+`Lifecycle`) message with `state_message` (`lifecycle_message`): every field of the message that
+is not the header is taken from the snapshot *by name*; the names come from the message struct
+(`STATE_FROM_SNAPSHOT`), so the message stays the one definition of what is published and a
+field added to `State` only needs the loop to hand it over under the same name.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from typing import Any
 
+import msgspec
 import numpy as np
 from numpy.typing import NDArray
+
+from hil.telemetry.messages import SCHEMA_VERSION, Lifecycle, Published, State
 
 Vector = NDArray[np.float64]
 
 
-@dataclass(frozen=True)
-class CycleSnapshot:
+class CycleSnapshot(msgspec.Struct, frozen=True):
     """One control cycle, as telemetry sees it (arrays are copies owned by the snapshot).
+
+    The fields named as in `hil.telemetry.messages.State` mean what the message says (units
+    there); the others feed ``hil.timing`` and ``hil.status``.
 
     Attributes
     ----------
     t
-        Controller time [s]: seconds since the loop started (real time), or the plant's
-        simulated time (lockstep).
+        Controller time [s].
     cycle
         Loop iteration counter.
     state
-        Lifecycle state name: "starting", "waiting_for_sensors", "running", "fault", "stopping".
+        Lifecycle state name.
     law
         Active mass law name.
     q, qdot : (12,)
@@ -69,12 +81,11 @@ class CycleSnapshot:
     overruns: int
     deadline_misses: int
     faults: tuple[str, ...] = ()
-    counters: Mapping[str, int] = field(default_factory=dict)
+    counters: Mapping[str, int] = msgspec.field(default_factory=dict)
 
 
-@dataclass(frozen=True)
-class LifecycleEvent:
-    """A change of lifecycle state or of the active faults.
+class LifecycleEvent(msgspec.Struct, frozen=True):
+    """A change of lifecycle state or of the active faults (the `Lifecycle` message's body).
 
     Attributes
     ----------
@@ -95,3 +106,68 @@ class LifecycleEvent:
     previous: str
     faults: tuple[str, ...]
     reason: str
+
+
+_HEADER = frozenset(Published.__struct_fields__)
+#: `State` fields computed from others: the tilt and its rate are q[0:2] and qdot[0:2].
+_DERIVED = frozenset({"phi", "phi_dot"})
+#: The `State` fields taken from a `CycleSnapshot` by name.
+STATE_FROM_SNAPSHOT: tuple[str, ...] = tuple(
+    f for f in State.__struct_fields__ if f not in _HEADER and f not in _DERIVED
+)
+#: The `Lifecycle` fields taken from a `LifecycleEvent` by name.
+LIFECYCLE_FROM_EVENT: tuple[str, ...] = tuple(
+    f for f in Lifecycle.__struct_fields__ if f not in _HEADER
+)
+
+_missing = [
+    *(f for f in STATE_FROM_SNAPSHOT if f not in CycleSnapshot.__struct_fields__),
+    *(f for f in LIFECYCLE_FROM_EVENT if f not in LifecycleEvent.__struct_fields__),
+]
+if _missing:  # pragma: no cover - a field added to a message but not to what the loop hands over
+    raise ImportError(f"hil.telemetry.snapshot: the loop hands over no {', '.join(_missing)}")
+
+
+def _plain(value: Any) -> Any:
+    """Arrays and numpy scalars as Python lists and numbers, tuples as lists."""
+    tolist = getattr(value, "tolist", None)
+    if tolist is not None:
+        return tolist()
+    if isinstance(value, tuple):
+        return list(value)
+    return value
+
+
+def state_message(snap: CycleSnapshot, platform: str, seq: int, wall_time: float) -> State:
+    """The ``hil.state`` message of one cycle.
+
+    Parameters
+    ----------
+    snap
+        The cycle.
+    platform
+        Platform id.
+    seq
+        Per-topic message counter.
+    wall_time
+        UNIX time when the loop handed the cycle over [s].
+    """
+    body = {name: _plain(getattr(snap, name)) for name in STATE_FROM_SNAPSHOT}
+    q, qdot = body["q"], body["qdot"]
+    return State(
+        version=SCHEMA_VERSION,
+        platform=platform,
+        seq=seq,
+        wall_time=wall_time,
+        phi=q[0:2],
+        phi_dot=qdot[0:2],
+        **body,
+    )
+
+
+def lifecycle_message(ev: LifecycleEvent, platform: str, seq: int, wall_time: float) -> Lifecycle:
+    """The ``hil.lifecycle`` message of one event (parameters as `state_message`)."""
+    body = {name: _plain(getattr(ev, name)) for name in LIFECYCLE_FROM_EVENT}
+    return Lifecycle(
+        version=SCHEMA_VERSION, platform=platform, seq=seq, wall_time=wall_time, **body
+    )

@@ -3,7 +3,29 @@
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import NamedTuple
+
+
+class IntervalStats(NamedTuple):
+    """The period statistics of one interval [s] (NaN where no cycle gave a value).
+
+    Attributes
+    ----------
+    cycles
+        Cycles seen.
+    period_min, period_mean, period_max, period_std
+        Of the measured period [s].
+    compute_mean, compute_max
+        Of read + update + write [s].
+    """
+
+    cycles: int
+    period_min: float
+    period_mean: float
+    period_max: float
+    period_std: float
+    compute_mean: float
+    compute_max: float
 
 
 class PeriodStats:
@@ -50,32 +72,23 @@ class PeriodStats:
             self._csum += compute_time
             self._cmax = max(self._cmax, compute_time)
 
-    def take(self) -> dict[str, Any]:
-        """The interval's statistics [s] (NaN where no cycle gave a value); then reset.
-
-        Returns
-        -------
-        dict
-            ``cycles``, ``period_min``, ``period_mean``, ``period_max``, ``period_std``,
-            ``compute_mean``, ``compute_max``.
-        """
+    def take(self) -> IntervalStats:
+        """The interval's statistics [s] (NaN where no cycle gave a value); then reset."""
         nan = math.nan
         if self._n:
             mean = self._sum / self._n
-            var = max(0.0, self._sumsq / self._n - mean * mean)
-            period = {
-                "period_min": self._min,
-                "period_mean": mean,
-                "period_max": self._max,
-                "period_std": math.sqrt(var),
-            }
+            std = math.sqrt(max(0.0, self._sumsq / self._n - mean * mean))
+            p_min, p_max = self._min, self._max
         else:
-            period = {"period_min": nan, "period_mean": nan, "period_max": nan, "period_std": nan}
-        out: dict[str, Any] = {
-            "cycles": self.cycles,
-            **period,
-            "compute_mean": self._csum / self._cn if self._cn else nan,
-            "compute_max": self._cmax if self._cn else nan,
-        }
+            mean = std = p_min = p_max = nan
+        out = IntervalStats(
+            cycles=self.cycles,
+            period_min=p_min,
+            period_mean=mean,
+            period_max=p_max,
+            period_std=std,
+            compute_mean=self._csum / self._cn if self._cn else nan,
+            compute_max=self._cmax if self._cn else nan,
+        )
         self._reset()
         return out

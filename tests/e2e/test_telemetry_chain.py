@@ -6,7 +6,6 @@ network namespace; zenoh runs on its 127.0.0.1.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -107,12 +106,10 @@ def test_a_subscriber_records_the_daemons_stream_and_commands_are_checked(
             str(tmp_path / "secret"),
         )
         assert rc == 0 and "accepted" in out and "q_m*" in out, out
-        t_command = time.monotonic()
         assert bench.wait("plant", timeout=240) == 0
         assert bench.terminate("daemon") == 0
-        time.sleep(0.5)
+        # the recorder writes what it received before its stop signal (its inbox is drained)
         assert bench.terminate("recorder") == 0
-    assert time.monotonic() > t_command
     truth = read_state_log(tmp_path / "plant_log.csv")
     # The yaw went to the commanded 0.2 rad (it was 0 before the command).
     assert truth["gamma"][-1] == pytest.approx(0.2, abs=5e-3)

@@ -87,6 +87,23 @@ def wait_line(p: subprocess.Popen[str], expected: str, timeout: float) -> None:
     pytest.fail(f"{p.args}: no {expected!r} line within {timeout} s (rc={p.poll()}): {err}")
 
 
+def wait_stderr(p: subprocess.Popen[str], prefix: str, timeout: float) -> str:
+    """Read `p`'s stderr until a line starts with `prefix` (a readiness line); that line."""
+    assert p.stderr is not None
+    deadline = time.monotonic() + timeout
+    seen: list[str] = []
+    while time.monotonic() < deadline:
+        ready, _, _ = select.select([p.stderr], [], [], 0.1)
+        if ready:
+            line = p.stderr.readline()
+            if line.startswith(prefix):
+                return line
+            seen.append(line)
+            if line == "" and p.poll() is not None:
+                break
+    pytest.fail(f"{p.args}: no {prefix!r} line within {timeout} s (rc={p.poll()}): {seen}")
+
+
 def finish(p: subprocess.Popen[str], timeout: float = 20.0) -> tuple[int, str, str]:
     """Wait for `p` to end; (returncode, stdout, stderr)."""
     out, err = p.communicate(timeout=timeout)

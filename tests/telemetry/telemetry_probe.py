@@ -16,11 +16,12 @@ import time
 from pathlib import Path
 from typing import Any
 
+import msgspec
 import zenoh
 
 from hil.telemetry.errors import SchemaError
 from hil.telemetry.keys import Keys
-from hil.telemetry.schema import decode
+from hil.telemetry.schema import decode_any
 from hil.telemetry.session import open_session, tool_settings
 
 
@@ -48,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
         key = str(sample.key_expr)
         topic = key.rsplit("/", 1)[-1]
         try:
-            msg = decode(sample.payload.to_bytes())
+            msg = msgspec.to_builtins(decode_any(sample.payload.to_bytes()))
         except SchemaError as exc:
             with lock:
                 seen["invalid"].append(f"{key}: {exc}")

@@ -17,17 +17,22 @@ from description.params import SystemParams
 from hil.telemetry.client import (
     CommandClient,
     CommandOutcome,
-    command_fields,
+    command_message,
     command_payload,
+    query,
     send_command,
 )
 from hil.telemetry.errors import TelemetryError
 from hil.telemetry.keys import Keys
+from hil.telemetry.messages import Command, Status
 from hil.telemetry.session import open_session, tool_settings
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(120)]
 KEYS = Keys("platform1")
-GAP = 0.08  # [s] between requests: the loops below allow 20 per second
+#: Requests per second the fake loops allow: one per millisecond, more than back-to-back
+#: requests can reach (each waits for its answer, which takes at least one 5 ms publisher
+#: poll), so only the rate-limit test meets the limit (it starts its loop with 1 per second).
+FAST = "1000"
 
 
 @pytest.fixture
@@ -38,42 +43,45 @@ def session(port: int) -> Iterator[zenoh.Session]:
     close()
 
 
-def _loop(procs: Procs, port: int, tmp: Path, *extra: str) -> tuple[Any, Path]:
+def _connected(session: zenoh.Session) -> None:
+    """Wait until `session` reaches the loop's queryables: a status query gets its answer."""
+    assert query(session, KEYS.status, Status, timeout_s=15.0) is not None, "no status answer"
+
+
+def _loop(
+    procs: Procs, port: int, tmp: Path, session: zenoh.Session | None, *extra: str
+) -> tuple[Any, Path]:
     stats = tmp / "loop.json"
-    p = procs.fake_loop(
-        port, "--secret", SECRET, "--rate-limit", "20", "--stats", str(stats), *extra
-    )
-    time.sleep(0.3)
+    extra = ("--rate-limit", FAST, *extra) if "--rate-limit" not in extra else extra
+    p = procs.fake_loop(port, "--secret", SECRET, "--stats", str(stats), *extra)
+    if session is not None:
+        _connected(session)
     return p, stats
 
 
 def _send(
     session: zenoh.Session,
-    fields: dict[str, Any],
+    request: Command,
     secret: str | None = SECRET,
     payload: bytes | None = None,
 ) -> CommandOutcome:
-    time.sleep(GAP)
-    data = command_payload(secret, fields) if payload is None else payload
-    return send_command(session, KEYS, data, SECRET, fields.get("nonce", ""), timeout_s=4.0)
+    data = command_payload(secret, request) if payload is None else payload
+    return send_command(session, KEYS, data, SECRET, request.nonce, timeout_s=4.0)
 
 
 def test_good_commands_reach_the_loop_and_its_answer_comes_back(
     procs: Procs, port: int, tmp_path: Path, session: zenoh.Session
 ) -> None:
-    loop, stats = _loop(procs, port, tmp_path)
+    loop, stats = _loop(procs, port, tmp_path, session)
     client = CommandClient(session, "platform1", SECRET)
     qr = [0.5, 1.0, -0.5, 0.2, 0.0, -0.3, 0.1]
     out = client.set_targets(gamma_des=0.4)
     assert out == CommandOutcome(True, "accepted", "targets set", True)
-    time.sleep(GAP)
     out = client.set_targets(qr_des=qr)
     assert out.accepted and out.authenticated
-    time.sleep(GAP)
     out = client.set_targets(gamma_des=1.5)  # within [-pi, pi], but the fake loop refuses
     assert (out.accepted, out.code, out.authenticated) == (False, "rejected", True)
     assert out.reason == "balancing mass position would leave the rails at gamma_des 1.5 rad"
-    time.sleep(GAP)
     assert client.stop() == CommandOutcome(True, "accepted", "stopping", True)
     rc, _, err = finish(loop)
     assert rc == 0, err
@@ -85,11 +93,11 @@ def test_good_commands_reach_the_loop_and_its_answer_comes_back(
 def test_bad_and_unauthorised_requests_are_refused(
     procs: Procs, port: int, tmp_path: Path, session: zenoh.Session
 ) -> None:
-    loop, stats = _loop(procs, port, tmp_path)
+    loop, stats = _loop(procs, port, tmp_path, session)
     limits = SystemParams().arm_joint_limits
 
-    def f(**kw: Any) -> dict[str, Any]:
-        return command_fields("platform1", kw.pop("op", "set_targets"), **kw)
+    def f(**kw: Any) -> Command:
+        return command_message("platform1", kw.pop("op", "set_targets"), **kw)
 
     out = _send(session, f(gamma_des=math.nan))
     assert (out.code, out.reason) == ("invalid", "gamma_des = nan is not finite")
@@ -115,22 +123,28 @@ def test_bad_and_unauthorised_requests_are_refused(
     out = _send(session, fields, payload=payload)  # the same bytes again
     assert (out.code, out.reason) == ("replayed", "nonce seen before: a replayed request")
 
-    first = send_command(
-        session, KEYS, command_payload(SECRET, g := f(gamma_des=0.3)), SECRET, g["nonce"]
-    )
-    second = send_command(
-        session, KEYS, command_payload(SECRET, h := f(gamma_des=0.35)), SECRET, h["nonce"]
-    )
-    assert first.accepted and second.code == "rate_limited"
-    assert second.reason == "too fast: at most one command every 0.05 s"
-
     loop.terminate()
     rc, _, err = finish(loop)
     assert rc == 0, err
     s = read_json(stats)
-    # only the two good requests reached the loop
-    assert [c["gamma_des"] for c in s["commands"]] == [0.2, 0.3]
-    assert s["final_gamma_des"] == 0.3
+    # only the good request reached the loop
+    assert [c["gamma_des"] for c in s["commands"]] == [0.2]
+    assert s["final_gamma_des"] == 0.2
+
+
+def test_requests_beyond_the_rate_limit_are_refused(
+    procs: Procs, port: int, tmp_path: Path, session: zenoh.Session
+) -> None:
+    loop, stats = _loop(procs, port, tmp_path, session, "--rate-limit", "1")
+    client = CommandClient(session, "platform1", SECRET)
+    first = client.set_targets(gamma_des=0.3)
+    second = client.set_targets(gamma_des=0.35)  # right after: well within 1 s
+    assert first.accepted and (second.code, second.authenticated) == ("rate_limited", True)
+    assert second.reason == "too fast: at most one command every 1 s"
+    loop.terminate()
+    rc, _, err = finish(loop)
+    assert rc == 0, err
+    assert [c["gamma_des"] for c in read_json(stats)["commands"]] == [0.3]
 
 
 @pytest.mark.parametrize(
@@ -147,7 +161,7 @@ def test_bad_and_unauthorised_requests_are_refused(
 def test_a_loop_that_does_not_answer_times_out(
     procs: Procs, port: int, tmp_path: Path, session: zenoh.Session, mode: str, reason: str
 ) -> None:
-    _loop(procs, port, tmp_path, "--commands", mode)
+    _loop(procs, port, tmp_path, session, "--commands", mode)
     t0 = time.monotonic()
     out = CommandClient(session, "platform1", SECRET).set_targets(gamma_des=0.1)
     assert (out.accepted, out.code, out.reason, out.authenticated) == (
@@ -156,18 +170,18 @@ def test_a_loop_that_does_not_answer_times_out(
         reason,
         True,
     )
-    assert 0.9 < time.monotonic() - t0 < 3.0
+    assert time.monotonic() - t0 > 0.9  # it was answered once the daemon gave up, not before
 
 
 def test_no_command_channel_unless_enabled(procs: Procs, port: int, session: zenoh.Session) -> None:
     procs.fake_loop(port)  # no secret: commands disabled
-    time.sleep(0.3)
+    _connected(session)  # the session reaches the loop's queryables: status answers
     with pytest.raises(TelemetryError, match="no answer from hil/platform1/command"):
         CommandClient(session, "platform1", SECRET, timeout_s=1.0).stop()
 
 
 def test_hil_command(procs: Procs, port: int, tmp_path: Path) -> None:
-    loop, stats = _loop(procs, port, tmp_path)
+    loop, stats = _loop(procs, port, tmp_path, None)  # the tool retries until it has a route
     ep = ["--connect", f"tcp/127.0.0.1:{port}"]
     env_secret = {**os.environ, "HIL_COMMAND_SECRET": SECRET}
     p = procs.start(

@@ -6,13 +6,15 @@ import math
 from typing import Any
 
 import msgpack
+import msgspec
 import pytest
 
 from description.params import SystemParams
 from hil.telemetry.auth import ReplayGuard, mac, seal, unseal
-from hil.telemetry.client import command_fields, command_payload
+from hil.telemetry.client import command_message, command_payload
 from hil.telemetry.commands import CommandGate, CommandRequest, PendingCommand, Rejection
-from hil.telemetry.schema import COMMAND, SIGNED, encode
+from hil.telemetry.messages import COMMAND, SCHEMA_VERSION, Command, CommandReply, Signed
+from hil.telemetry.schema import encode
 
 pytestmark = pytest.mark.timeout(30)
 SECRET = "gate-test-secret-0123456789"
@@ -40,10 +42,22 @@ def gate(clocks: tuple[Clock, Clock]) -> CommandGate:
     return CommandGate("p1", SECRET, 5.0, LIMITS, max_skew_s=5.0, wall_clock=wall, monotonic=mono)
 
 
-def _req(wall: Clock, **kw: Any) -> dict[str, Any]:
+def _req(wall: Clock, **kw: Any) -> Command:
     platform = kw.pop("platform", "p1")
     op = kw.pop("op", "set_targets")
-    return command_fields(platform, op, timestamp=kw.pop("timestamp", wall.now), **kw)
+    return command_message(platform, op, timestamp=kw.pop("timestamp", wall.now), **kw)
+
+
+def _envelope(body: bytes, tag: bytes) -> bytes:
+    return encode(Signed(version=SCHEMA_VERSION, body=body, hmac=tag))
+
+
+def _raw(req: Command, **changes: Any) -> bytes:
+    """`req` as a plain msgpack dict, with `changes` (values the struct would not take)."""
+    fields = {"schema": COMMAND, **msgspec.structs.asdict(req), **changes}
+    fields = {k: v for k, v in fields.items() if v is not msgspec.UNSET}
+    out: bytes = msgpack.packb(fields)
+    return out
 
 
 def _check(gate: CommandGate, mono: Clock, payload: bytes) -> CommandRequest | Rejection:
@@ -80,13 +94,13 @@ def test_unauthorised(gate: CommandGate, clocks: tuple[Clock, Clock]) -> None:
         == "unauthorised"
     )
     # a valid signature over other bytes: the body was changed on the way
-    body = encode(COMMAND, fields)
-    tampered = encode(COMMAND, {**fields, "gamma_des": 0.9})
-    env = encode(SIGNED, {"body": tampered, "hmac": mac(SECRET.encode(), body)})
+    body = encode(fields)
+    tampered = encode(msgspec.structs.replace(fields, gamma_des=0.9))
+    env = _envelope(tampered, mac(SECRET.encode(), body))
     out = _check(gate, mono, env)
     assert _code(out) == "unauthorised" and "HMAC" in out.reason  # type: ignore[union-attr]
     # a truncated MAC is refused, not compared
-    env = encode(SIGNED, {"body": body, "hmac": mac(SECRET.encode(), body)[:16]})
+    env = _envelope(body, mac(SECRET.encode(), body)[:16])
     assert _code(_check(gate, mono, env)) == "unauthorised"
 
 
@@ -98,21 +112,24 @@ def test_malformed(gate: CommandGate, clocks: tuple[Clock, Clock]) -> None:
     assert _code(_check(gate, mono, msgpack.packb({"op": "stop"}))) == "malformed"
     # signed, but the body is not a command
     body = msgpack.packb({"schema": COMMAND, "version": 1, "op": "stop"})
-    env = encode(SIGNED, {"body": body, "hmac": mac(key, body)})
+    env = _envelope(body, mac(key, body))
     out = _check(gate, mono, env)
     assert _code(out) == "malformed" and "hil.command.platform: missing" in out.reason  # type: ignore[union-attr]
-    fields = _req(wall, gamma_des=0.1)
-    fields["qr_des"] = [0.0] * 6
-    out = _check(gate, mono, seal(key, COMMAND, fields))
-    assert _code(out) == "malformed" and "expected 7 elements" in out.reason  # type: ignore[union-attr]
-    fields = _req(wall)
-    fields["gamma_des"] = "0.1"
-    assert _code(_check(gate, mono, seal(key, COMMAND, fields))) == "malformed"
+    body = _raw(_req(wall, gamma_des=0.1), qr_des=[0.0] * 6)
+    out = _check(gate, mono, _envelope(body, mac(key, body)))
+    assert _code(out) == "malformed"
+    assert "hil.command.qr_des: expected `array` of length >= 7" in out.reason  # type: ignore[union-attr]
+    body = _raw(_req(wall), gamma_des="0.1")
+    out = _check(gate, mono, _envelope(body, mac(key, body)))
+    assert _code(out) == "malformed" and "hil.command.gamma_des" in out.reason  # type: ignore[union-attr]
+    # the same request written as a plain msgpack dict (another encoder) passes
+    body = _raw(_req(wall, gamma_des=0.1))
+    assert isinstance(_check(gate, mono, _envelope(body, mac(key, body))), CommandRequest)
 
 
 def test_invalid_values(gate: CommandGate, clocks: tuple[Clock, Clock]) -> None:
     wall, mono = clocks
-    cases: list[tuple[dict[str, Any], str]] = [
+    cases: list[tuple[Command, str]] = [
         (_req(wall, gamma_des=math.nan), "gamma_des = nan is not finite"),
         (_req(wall, gamma_des=math.inf), "not finite"),
         (_req(wall, gamma_des=3.2), r"outside \[-pi, pi\]"),
@@ -131,7 +148,7 @@ def test_invalid_values(gate: CommandGate, clocks: tuple[Clock, Clock]) -> None:
         out = _check(gate, mono, command_payload(SECRET, fields))
         assert isinstance(out, Rejection) and out.code == "invalid", (fields, out)
         assert reason.replace("\\", "") in out.reason or reason in out.reason, out.reason
-        assert out.nonce == fields["nonce"]
+        assert out.nonce == fields.nonce
 
 
 def test_replays_and_stale_requests(gate: CommandGate, clocks: tuple[Clock, Clock]) -> None:
@@ -193,19 +210,20 @@ def test_replay_guard_forgets_after_twice_the_skew() -> None:
 
 def test_unseal_reports_authenticity() -> None:
     key = SECRET.encode()
-    fields = {
-        "platform": "p1",
-        "wall_time": 1.0,
-        "nonce": "n" * 32,
-        "op": "stop",
-        "accepted": True,
-        "code": "accepted",
-        "reason": "ok",
-    }
-    body, ok = unseal(seal(key, "hil.command_reply", fields), key, "hil.command_reply")
-    assert ok and body["reason"] == "ok"
-    body, ok = unseal(seal(key, "hil.command_reply", fields), b"other", "hil.command_reply")
-    assert not ok and body["code"] == "accepted"
+    reply = CommandReply(
+        version=SCHEMA_VERSION,
+        platform="p1",
+        wall_time=1.0,
+        nonce="n" * 32,
+        op="stop",
+        accepted=True,
+        code="accepted",
+        reason="ok",
+    )
+    body, ok = unseal(seal(key, reply), key, CommandReply)
+    assert ok and body == reply
+    body, ok = unseal(seal(key, reply), b"other", CommandReply)
+    assert not ok and body.code == "accepted"
 
 
 def test_pending_command_replies_once_and_is_claimed_once() -> None:

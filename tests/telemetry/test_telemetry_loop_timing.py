@@ -18,7 +18,6 @@ Pure speed figures are in ``benchmarks/telemetry_loop.py``.
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 from typing import Any
 
@@ -58,8 +57,8 @@ def _run(
     wait_line(loop, "READY", 20.0)
     probe = None
     if probe_args is not None:
+        # READY: connected to the loop, so it hears the measured run from its first cycle
         probe = procs.probe(port, tmp / f"{name}-probe.json", "--duration", "60", *probe_args)
-    time.sleep(0.5)  # let start-up work settle before the measured run
     go.touch()
     rc, _, err = finish(loop, timeout=60)
     assert rc == 0, err
@@ -71,7 +70,8 @@ def _run(
     return read_json(stats), seen
 
 
-def _check_loop(name: str, s: dict[str, Any], base: dict[str, Any]) -> None:
+def _check_loop(name: str, s: dict[str, Any], base: dict[str, Any] | None) -> None:
+    """The run's own bounds, and (against `base`, the run without subscriber) its lateness."""
     print(
         f"{name:8s} late p50 {s['late_p50'] * 1e3:.3f} ms, >1ms {s['late_over_1ms']:.3f}, "
         f"call p50 {s['call_ns_p50'] / 1e3:.1f} us p99 {s['call_ns_p99'] / 1e3:.1f} us, "
@@ -79,8 +79,9 @@ def _check_loop(name: str, s: dict[str, Any], base: dict[str, Any]) -> None:
     )
     assert s["call_ns_p50"] < 50e3, (name, s)
     assert s["call_ns_p99"] < 500e3, (name, s)
-    assert s["late_p50"] <= base["late_p50"] + 0.5e-3, (name, s, base)
-    assert s["late_over_1ms"] <= base["late_over_1ms"] + 0.15, (name, s, base)
+    if base is not None:
+        assert s["late_p50"] <= base["late_p50"] + 0.5e-3, (name, s, base)
+        assert s["late_over_1ms"] <= base["late_over_1ms"] + 0.15, (name, s, base)
     assert s["period_mean"] == pytest.approx(0.005, rel=0.02), (name, s)
     assert s["published"]["state"] + s["drops"] == s["cycles"], (name, s)
 
@@ -90,7 +91,7 @@ def test_loop_timing_with_no_slow_and_stalled_listeners(
 ) -> None:
     absent, _ = _run(procs, port, tmp_path, "absent", [], None)
     assert absent["cycles"] == 801 and absent["drops"] == 0
-    _check_loop("absent", absent, absent)
+    _check_loop("absent", absent, None)
 
     # (b) a subscriber that sleeps 20 ms in its callback: it can take 50 of the 200 samples/s
     slow, seen = _run(procs, port, tmp_path, "slow", ["--fault-every", "1.0"], ["--sleep", "0.02"])

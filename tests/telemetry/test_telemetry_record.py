@@ -4,16 +4,16 @@ from __future__ import annotations
 
 import json
 import signal
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 from mcap.reader import make_reader
 from telemetry_fake_loop import synthetic
-from telemetry_helpers import Procs, finish, free_port
+from telemetry_helpers import Procs, finish, free_port, wait_stderr
 
-from hil.telemetry.recording import read_recording
+from hil.config import Config, as_dict
+from hil.telemetry.recording import read_recording, unflatten_config
 from sim_bridge.truth_log import LOG_COLUMNS, Q_COLUMNS, QDOT_COLUMNS, U_COLUMNS, read_state_log
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(120)]
@@ -64,10 +64,16 @@ def test_record_export_and_plot_round_trip(procs: Procs, port: int, tmp_path: Pa
         assert 120 <= n_state <= 160, n_state  # 50 Hz for 3 s
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
     assert meta["hil.recording"]["platform"] == "platform1"
-    config = json.loads(meta["hil.config"]["json"])
-    assert config["controller"]["rate_hz"] == 200.0 and config["telemetry"]["state_rate_hz"] == 50
+    # the configuration as MCAP metadata: one string entry per leaf, its JSON
+    flat = meta["hil.config"]
+    assert flat["controller.rate_hz"] == "200.0" and flat["telemetry.state_rate_hz"] == "50.0"
+    assert flat["telemetry.listen"] == f'["tcp/127.0.0.1:{port}"]'
 
     rec = read_recording(mcap_path)
+    # exactly the daemon's configuration: the sections of config/example.toml, none added
+    assert rec.config is not None and rec.config == unflatten_config(flat)
+    assert set(rec.config) == set(as_dict(Config()))
+    assert rec.config["telemetry"]["state_rate_hz"] == 50.0
     assert rec.invalid == 0 and rec.platform == "platform1" and rec.law == "proposed"
     assert len(rec.states) == n_state and len(rec.messages["hil.lifecycle"]) >= 2
 
@@ -121,13 +127,15 @@ def test_record_stops_cleanly_on_a_signal(
     procs.fake_loop(port)
     out_path = tmp_path / "sig.mcap"
     p = procs.hil("record", "--connect", f"tcp/127.0.0.1:{port}", "--out", str(out_path))
-    time.sleep(3.5)  # start-up (about 1.5 s), then 2 s of recording
+    wait_stderr(p, "record: recording hil/platform1/* to ", 30.0)
     assert p.poll() is None
     p.send_signal(sig)
-    rc, _out, err = finish(p, timeout=20)
+    rc, out, err = finish(p, timeout=20)
     assert rc == 0, err
     rec = read_recording(out_path)  # finished: the summary is there and it reads back
-    assert len(rec.states) >= 10 and "Traceback" not in err
+    n = sum(len(msgs) for msgs in rec.messages.values())
+    assert out == f"wrote {out_path} ({n} messages)\n" and "Traceback" not in err
+    assert rec.invalid == 0 and len(rec.messages["hil.status"]) >= 1  # the status answer
 
 
 def test_record_and_plot_refuse_bad_arguments(procs: Procs, tmp_path: Path) -> None:

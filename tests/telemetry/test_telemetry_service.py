@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import gc
 import json
 import socket
 import subprocess
@@ -12,7 +11,7 @@ import time
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import pytest
@@ -23,13 +22,16 @@ from hil.config import Config, ZenohConfig, as_dict
 from hil.telemetry.client import query, subscribe
 from hil.telemetry.errors import TelemetryError
 from hil.telemetry.keys import Keys
+from hil.telemetry.messages import Config as ConfigMsg
+from hil.telemetry.messages import Lifecycle, Message, State, Status, Timing
 from hil.telemetry.publisher import REDACTED, TelemetryService
-from hil.telemetry.schema import CONFIG, STATUS, decode
+from hil.telemetry.schema import decode, decode_any
 from hil.telemetry.session import open_session, tool_settings
 from hil.telemetry.snapshot import CycleSnapshot, LifecycleEvent
 
 pytestmark = pytest.mark.timeout(60)
 PERIOD = 0.005
+M = TypeVar("M", bound=Message)
 
 
 def snapshot(k: int, t: float | None = None) -> CycleSnapshot:
@@ -64,17 +66,17 @@ class Listener:
         self.session = open_session(tool_settings([f"tcp/127.0.0.1:{port}"]))
         self.keys = Keys(platform)
         self.lock = threading.Lock()
-        self.msgs: list[dict[str, Any]] = []
+        self.msgs: list[Message] = []
         self.sub = subscribe(self.session, self.keys, self._on)
 
     def _on(self, key: str, data: bytes, t_ns: int) -> None:
-        msg = decode(data)
+        msg = decode_any(data)
         with self.lock:
             self.msgs.append(msg)
 
-    def of(self, schema: str) -> list[dict[str, Any]]:
+    def of(self, cls: type[M]) -> list[M]:
         with self.lock:
-            return [m for m in self.msgs if m["schema"] == schema]
+            return [m for m in self.msgs if isinstance(m, cls)]
 
     def wait(self, cond: Callable[[], bool], timeout: float = 5.0) -> bool:
         deadline = time.monotonic() + timeout
@@ -110,7 +112,7 @@ def make(port: int) -> Iterator[Callable[..., tuple[TelemetryService, Listener]]
         listener = Listener(port)
         made.append((svc, listener))
         # the subscription is live once a status (10 Hz) came through it
-        assert listener.wait(lambda: bool(listener.of(STATUS)), 10.0), "no status received"
+        assert listener.wait(lambda: bool(listener.of(Status)), 10.0), "no status received"
         return svc, listener
 
     yield factory
@@ -119,42 +121,55 @@ def make(port: int) -> Iterator[Callable[..., tuple[TelemetryService, Listener]]
         svc.close()
 
 
+def _drain(svc: TelemetryService, timeout: float = 10.0) -> None:
+    """Wait until the publisher thread has handled everything handed over."""
+    deadline = time.monotonic() + timeout
+    while not svc.drained:
+        assert time.monotonic() < deadline, "the publisher thread did not drain its queue"
+        time.sleep(0.005)
+
+
 def _feed(svc: TelemetryService, snaps: list[CycleSnapshot], batch: int = 25) -> None:
     """Hand cycles over faster than real time, in batches the queue can hold."""
     for i in range(0, len(snaps), batch):
         for s in snaps[i : i + batch]:
             svc.on_cycle(s)
-        time.sleep(0.02)
+        _drain(svc)
+
+
+def _states(svc: TelemetryService, lis: Listener) -> list[State]:
+    """Every state the service published, once the listener has them all (a drained stream)."""
+    _drain(svc)
+    n = svc.published["state"]
+    assert lis.wait(lambda: len(lis.of(State)) >= n), (len(lis.of(State)), n)
+    states = lis.of(State)
+    assert len(states) == n
+    return states
 
 
 def test_state_is_decimated_on_controller_time(make: Any) -> None:
     svc, lis = make(state_rate_hz=20.0)
     _feed(svc, [snapshot(k) for k in range(400)])  # 2 s of a 200 Hz loop
-    assert lis.wait(lambda: len(lis.of("hil.state")) >= 40)
-    time.sleep(0.2)
-    states = lis.of("hil.state")
-    assert [s["cycle"] for s in states] == list(range(0, 400, 10))
-    assert [s["seq"] for s in states] == list(range(40))
-    np.testing.assert_allclose([s["t"] for s in states], np.arange(40) * 0.05, atol=1e-12)
+    states = _states(svc, lis)
+    assert [s.cycle for s in states] == list(range(0, 400, 10))
+    assert [s.seq for s in states] == list(range(40))
+    np.testing.assert_allclose([s.t for s in states], np.arange(40) * 0.05, atol=1e-12)
     for s in states[:5]:
-        np.testing.assert_array_equal(s["q"], synthetic(s["t"])["q"])
+        np.testing.assert_array_equal(s.q, synthetic(s.t)["q"])
     assert svc.drops == 0
 
 
 def test_full_rate_when_state_rate_is_at_least_the_loop_rate(make: Any) -> None:
     svc, lis = make(state_rate_hz=200.0)
     _feed(svc, [snapshot(k) for k in range(100)])
-    assert lis.wait(lambda: len(lis.of("hil.state")) >= 100)
-    assert [s["cycle"] for s in lis.of("hil.state")] == list(range(100))
+    assert [s.cycle for s in _states(svc, lis)] == list(range(100))
 
 
 def test_controller_time_going_back_restarts_the_decimation(make: Any) -> None:
     svc, lis = make(state_rate_hz=10.0)
     snaps = [snapshot(k) for k in range(60)] + [snapshot(60 + k, k * PERIOD) for k in range(60)]
     _feed(svc, snaps)
-    assert lis.wait(lambda: len(lis.of("hil.state")) >= 6)
-    time.sleep(0.2)
-    assert [s["cycle"] for s in lis.of("hil.state")] == [0, 20, 40, 60, 80, 100]
+    assert [s.cycle for s in _states(svc, lis)] == [0, 20, 40, 60, 80, 100]
 
 
 def test_a_stalled_publisher_thread_drops_and_counts_never_blocks_the_loop(make: Any) -> None:
@@ -170,30 +185,21 @@ def test_a_stalled_publisher_thread_drops_and_counts_never_blocks_the_loop(make:
     svc, lis = make(status_fn, state_rate_hz=1000.0, queue_size=100)
     armed.set()
     assert entered.wait(5.0)
-    snaps = [snapshot(k) for k in range(300)]
-    costs = []
-    gc.disable()  # a collection of pytest's big heap is not telemetry's cost
-    try:
-        for snap in snaps:
-            t0 = time.perf_counter_ns()
-            svc.on_cycle(snap)
-            costs.append(time.perf_counter_ns() - t0)
-    finally:
-        gc.enable()
-    print("on_cycle ns p50/p99/max", np.percentile(costs, [50, 99]), max(costs))
+    # the loop's side returns at once while the publisher thread is stuck (the speed of that
+    # call is benchmarks/telemetry_loop.py's business; here: it never waits for the thread)
+    for k in range(300):
+        svc.on_cycle(snapshot(k))
     for i in range(150):  # the event queue holds max(queue_size, 64) = 100
         svc.on_event(LifecycleEvent(i * 0.01, "running", "running", (), f"event {i}"))
+    assert not release.is_set() and not svc.drained
     release.set()
-    assert lis.wait(lambda: any(m["drops"] == 200 for m in lis.of("hil.timing")))
+    assert lis.wait(lambda: any(m.drops == 200 for m in lis.of(Timing)))
     assert svc.drops == 200 and svc.event_drops == 50
-    assert lis.wait(lambda: len(lis.of("hil.lifecycle")) >= 100)
-    assert [e["reason"] for e in lis.of("hil.lifecycle")] == [f"event {i}" for i in range(50, 150)]
-    states = lis.of("hil.state")
-    assert [s["cycle"] for s in states] == list(range(200, 300))  # drop-oldest: newest kept
-    assert lis.wait(lambda: any(m["drops"] == 200 for m in lis.of(STATUS)))
-    # the loop's side took microseconds, not the stall
-    assert max(costs) < 5e6, max(costs)
-    assert float(np.percentile(costs, 99)) < 2e5
+    assert lis.wait(lambda: len(lis.of(Lifecycle)) >= 100)
+    assert [e.reason for e in lis.of(Lifecycle)] == [f"event {i}" for i in range(50, 150)]
+    states = _states(svc, lis)
+    assert [s.cycle for s in states] == list(range(200, 300))  # drop-oldest: newest kept
+    assert lis.wait(lambda: any(m.drops == 200 for m in lis.of(Status)))
 
 
 def test_lifecycle_events_are_all_published_in_order(make: Any) -> None:
@@ -208,11 +214,11 @@ def test_lifecycle_events_are_all_published_in_order(make: Any) -> None:
                 f"change {i}",
             )
         )
-    assert lis.wait(lambda: len(lis.of("hil.lifecycle")) >= 50)
-    evs = lis.of("hil.lifecycle")
-    assert [e["reason"] for e in evs] == [f"change {i}" for i in range(50)]
-    assert [e["seq"] for e in evs] == list(range(50))
-    assert evs[1]["faults"] == ["f"] and evs[1]["state"] == "fault"
+    assert lis.wait(lambda: len(lis.of(Lifecycle)) >= 50)
+    evs = lis.of(Lifecycle)
+    assert [e.reason for e in evs] == [f"change {i}" for i in range(50)]
+    assert [e.seq for e in evs] == list(range(50))
+    assert evs[1].faults == ["f"] and evs[1].state == "fault"
 
 
 def test_status_and_config_queryables(make: Any, port: int) -> None:
@@ -228,25 +234,23 @@ def test_status_and_config_queryables(make: Any, port: int) -> None:
     }
     svc, lis = make(lambda: status, cfg)
     svc.on_cycle(snapshot(7))
-    time.sleep(0.1)
-    st = query(lis.session, lis.keys.status, STATUS)
+    _drain(svc)
+    st = query(lis.session, lis.keys.status, Status)
     assert st is not None
-    assert (st["state"], st["law"], st["faults"], st["uptime"]) == (
-        "running",
-        "pfl",
-        ["rail_guard"],
-        42.5,
-    )
-    assert st["counters"] == {"can_rx": 12}  # a non-integer counter is left out
-    assert st["detail"] == {"bus": "vcan0"} and st["cycle"] == 7
-    assert st["commands_enabled"] is False
+    assert (st.state, st.law, st.faults, st.uptime) == ("running", "pfl", ["rail_guard"], 42.5)
+    assert st.counters == {"can_rx": 12}  # a non-integer counter is left out
+    assert st.detail == {"bus": "vcan0"} and st.cycle == 7
+    assert st.commands_enabled is False
     replies = list(lis.session.get(lis.keys.config, timeout=2.0))
     raw = replies[0].ok.payload.to_bytes()  # type: ignore[union-attr]
     assert b"a-very-secret-value-123" not in raw
-    conf = decode(raw, CONFIG)["config"]
+    conf = decode(raw, ConfigMsg).config
     assert conf["telemetry"]["command_secret"] == REDACTED
     assert conf["controller"]["rate_hz"] == 200.0
     assert conf["telemetry"]["platform_id"] == "platform1"
+    # exactly the configuration handed over, the secret redacted: no section added or lost
+    cfg["telemetry"]["command_secret"] = REDACTED
+    assert conf == json.loads(json.dumps(cfg))
     assert str(replies[0].ok.encoding) == "application/msgpack;hil.config/1"  # type: ignore[union-attr]
 
 
@@ -256,19 +260,19 @@ def test_status_falls_back_on_the_latest_cycle_and_reports_a_failing_status_fn(m
 
     svc, lis = make(broken)
     svc.on_cycle(snapshot(3))
-    time.sleep(0.1)
-    st = query(lis.session, lis.keys.status, STATUS)
+    _drain(svc)
+    st = query(lis.session, lis.keys.status, Status)
     assert st is not None
-    assert st["state"] == "running" and st["law"] == "proposed" and st["cycle"] == 3
-    assert st["detail"] == {"status_error": "RuntimeError: bus gone"}
+    assert st.state == "running" and st.law == "proposed" and st.cycle == 3
+    assert st.detail == {"status_error": "RuntimeError: bus gone"}
 
 
 def test_close_publishes_the_last_event(make: Any) -> None:
     svc, lis = make()
     svc.on_event(LifecycleEvent(9.0, "stopping", "running", (), "SIGTERM"))
     svc.close()
-    assert lis.wait(lambda: bool(lis.of("hil.lifecycle")))
-    assert lis.of("hil.lifecycle")[0]["reason"] == "SIGTERM"
+    assert lis.wait(lambda: bool(lis.of(Lifecycle)))
+    assert lis.of(Lifecycle)[0].reason == "SIGTERM"
     svc.on_cycle(snapshot(1))  # after close: ignored, no error
     assert svc.take_commands() == []
 
@@ -337,14 +341,17 @@ def test_a_process_that_forgets_close_still_exits(port: int, tmp_path: Path) -> 
         f"svc = TelemetryService(ZenohConfig(listen=('tcp/127.0.0.1:{port}',),"
         " status_rate_hz=50.0), dict, {})\n"
         "svc.start()\n"
-        "time.sleep(1.5)\n"
+        "input()\n"
         "print('leaving', flush=True)\n"
     )
-    p = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    p = subprocess.Popen(
+        [sys.executable, "-c", script], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+    )
     listener = Listener(port)
     try:
-        assert listener.wait(lambda: bool(listener.of(STATUS)), 10.0)
-        out, _ = p.communicate(timeout=20)  # without the at-exit close it waits forever
+        assert listener.wait(lambda: bool(listener.of(Status)), 10.0)  # it is up and publishing
+        # its main thread ends with the session open; without the at-exit close it never exits
+        out, _ = p.communicate("\n", timeout=20)
     finally:
         if p.poll() is None:
             p.kill()

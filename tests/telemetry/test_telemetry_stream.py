@@ -154,8 +154,7 @@ def _sockets(pid: int) -> list[list[str]]:
 
 def test_sockets_stay_on_loopback(procs: Procs, port: int, tmp_path: Path) -> None:
     loop = procs.fake_loop(port)
-    probe = procs.probe(port, tmp_path / "seen.json", "--duration", "3")
-    time.sleep(0.5)
+    probe = procs.probe(port, tmp_path / "seen.json", "--duration", "3")  # READY: connected
     loop_socks, probe_socks = _sockets(loop.pid), _sockets(probe.pid)
     assert loop_socks and probe_socks
     # columns: netid state recv-q send-q local peer process

@@ -1,0 +1,396 @@
+"""The telemetry messages: one `msgspec.Struct` per payload kind, the single definition.
+
+Every payload is a MessagePack map with string keys. Its first two entries name it: ``schema``
+(the struct's tag, for instance ``"hil.state"``) and ``version`` (`SCHEMA_VERSION`). The zenoh
+sample carries the same information in its encoding, ``application/msgpack;hil.state/1``.
+
+Each field's ``Meta(description=...)`` ends with its unit in brackets (``[s]``, ``[rad, m]``);
+a field without one is dimensionless. The codec (`hil.telemetry.schema`), the JSON Schemas of
+the MCAP recordings and the tables of ``docs/telemetry.md`` (`hil.telemetry.schema_doc`) are all
+generated from these classes: adding a field is one edit here, then
+``python -m hil.telemetry.schema_doc --update docs/telemetry.md``.
+
+Versioning rule
+---------------
+`SCHEMA_VERSION` is one integer for the whole set of messages. Adding an *optional* field keeps
+the version; decoders ignore fields they do not know. Removing or renaming a field, changing its
+type, length, unit or meaning, or making an optional field required, increments the version.
+A decoder refuses a payload whose version differs from its own.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, ClassVar
+
+import msgspec
+from msgspec import UNSET, Meta, UnsetType
+
+SCHEMA_VERSION = 1
+#: The zenoh encoding (MIME type) of every payload; the schema name/version is its suffix.
+MEDIA_TYPE = "application/msgpack"
+
+STATE = "hil.state"
+TIMING = "hil.timing"
+LIFECYCLE = "hil.lifecycle"
+STATUS = "hil.status"
+CONFIG = "hil.config"
+SIGNED = "hil.signed"
+COMMAND = "hil.command"
+COMMAND_REPLY = "hil.command_reply"
+
+_Q_ORDER = "[alpha, beta, gamma, qm_x, qm_y, q1..q7]"
+_Y_ORDER = "[gamma, qm_x, qm_y, q1..q7]"
+
+
+#: Arrays of a fixed length; a field adds its description with a second ``Meta``.
+Vec2 = Annotated[list[float], Meta(min_length=2, max_length=2)]
+Vec7 = Annotated[list[float], Meta(min_length=7, max_length=7)]
+Vec10 = Annotated[list[float], Meta(min_length=10, max_length=10)]
+Vec12 = Annotated[list[float], Meta(min_length=12, max_length=12)]
+#: A non-negative integer (counters).
+Count = Annotated[int, Meta(ge=0)]
+
+
+# Annotated aliases reused by several messages (one wording per meaning)
+Seq = Annotated[
+    Count,
+    Meta(
+        description="Per-topic message counter of the publisher, from 0; a gap means messages "
+        "were lost on the way (decimation does not make gaps)."
+    ),
+]
+WallTime = Annotated[
+    float,
+    Meta(
+        description="UNIX time when the daemon produced the data (the cycle was handed over, "
+        "the event happened, the status was built). [s]"
+    ),
+]
+Platform = Annotated[str, Meta(description="Platform id (`telemetry.platform_id`).")]
+Faults = Annotated[list[str], Meta(description="Active fault names (empty when healthy).")]
+LatestT = Annotated[
+    float, Meta(description="Controller time of the latest cycle (NaN before the first). [s]")
+]
+LatestCycle = Annotated[int, Meta(ge=-1, description="Latest cycle counter (-1 before the first).")]
+Drops = Annotated[
+    Count,
+    Meta(
+        description="Cycles the telemetry queue dropped (oldest first) because the publisher "
+        "thread fell behind (cumulative)."
+    ),
+]
+EventDrops = Annotated[Count, Meta(description="Lifecycle events the queue dropped (cumulative).")]
+Version = Annotated[int, Meta(description="Schema version (`SCHEMA_VERSION`).")]
+
+
+class Message(msgspec.Struct, tag_field="schema", kw_only=True, frozen=True):
+    """Base of every payload: the ``schema`` tag (the schema name) and ``version``.
+
+    Class attributes
+    ----------------
+    KEY
+        Key expression under ``hil/<platform_id>/`` where it is published or answered (None
+        for the inner parts of the command channel).
+    WHEN
+        When it is sent.
+    """
+
+    KEY: ClassVar[str | None] = None
+    WHEN: ClassVar[str] = ""
+
+    version: Version
+
+    @classmethod
+    def schema_name(cls) -> str:
+        """The schema name (the ``schema`` entry), e.g. ``hil.state``."""
+        return str(cls.__struct_config__.tag)
+
+    @property
+    def schema(self) -> str:
+        """The schema name of this payload."""
+        return str(self.__struct_config__.tag)
+
+    @classmethod
+    def zenoh_encoding(cls) -> str:
+        """The zenoh encoding string, e.g. ``application/msgpack;hil.state/1``."""
+        return f"{MEDIA_TYPE};{cls.schema_name()}/{SCHEMA_VERSION}"
+
+
+class Published(Message, kw_only=True, frozen=True):
+    """Base of the messages a daemon publishes or answers: platform, seq, wall time."""
+
+    platform: Platform
+    seq: Seq
+    wall_time: WallTime
+
+
+class State(Published, tag=STATE, kw_only=True, frozen=True):
+    """The measured state, the targets, the reference accelerations and the commands of one
+    control cycle."""
+
+    KEY = "state"
+    WHEN = "every control cycle, decimated to `state_rate_hz` (controller time)"
+
+    t: Annotated[
+        float,
+        Meta(
+            description="Controller time: seconds since the loop started (real time), or the "
+            "plant's simulated time in lockstep. [s]"
+        ),
+    ]
+    cycle: Annotated[int, Meta(ge=0, description="Loop iteration counter.")]
+    state: Annotated[
+        str,
+        Meta(
+            description="Lifecycle state: starting, waiting_for_sensors, running, holding, "
+            "fault, stopping."
+        ),
+    ]
+    law: Annotated[
+        str, Meta(description="Active mass law (pfl, com-only, pfl-pd, proposed, robust).")
+    ]
+    q: Annotated[
+        Vec12,
+        Meta(
+            description=f"Measured generalized coordinates {_Q_ORDER}: platform roll/pitch/yaw "
+            "[rad], mass positions [m], arm joints [rad]. [rad, m]"
+        ),
+    ]
+    qdot: Annotated[Vec12, Meta(description=f"Their rates, same order {_Q_ORDER}. [rad/s, m/s]")]
+    xc: Annotated[
+        Vec2,
+        Meta(
+            description="World x-y centre of mass relative to the suspension point [x_c, y_c]. [m]"
+        ),
+    ]
+    xc_dot: Annotated[Vec2, Meta(description="Its rate. [m/s]")]
+    phi: Annotated[Vec2, Meta(description="Platform tilt [alpha, beta] (q[0:2]). [rad]")]
+    phi_dot: Annotated[Vec2, Meta(description="Its rate (qdot[0:2]). [rad/s]")]
+    gamma_des: Annotated[float, Meta(description="Yaw target. [rad]")]
+    qr_des: Annotated[Vec7, Meta(description="Arm joint targets [q1..q7]. [rad]")]
+    qm_star: Annotated[
+        Vec2,
+        Meta(
+            description="Balancing mass position q_m* [qm_x, qm_y] the law drives the masses "
+            "to. [m]"
+        ),
+    ]
+    y_ddot_ref: Annotated[
+        Vec10,
+        Meta(
+            description=f"Reference accelerations of the actuated coordinates {_Y_ORDER}. "
+            "[rad/s^2, m/s^2]"
+        ),
+    ]
+    u: Annotated[
+        Vec10,
+        Meta(
+            description="Command sent [tau_yaw N m, f_mx N, f_my N, tau_1..7 N m]; zeros when "
+            "not actuating. [N m, N]"
+        ),
+    ]
+    faults: Faults
+
+
+class Timing(Published, tag=TIMING, kw_only=True, frozen=True):
+    """Loop period statistics over the last interval, from every cycle telemetry saw (cycles
+    the queue dropped are missing from the statistics and counted in `drops`)."""
+
+    KEY = "timing"
+    WHEN = "every 1/`timing_rate_hz` seconds (wall time)"
+
+    t: LatestT
+    cycle: LatestCycle
+    interval: Annotated[float, Meta(description="Wall time covered by these statistics. [s]")]
+    cycles: Annotated[Count, Meta(description="Cycles seen in the interval.")]
+    period_nominal: Annotated[
+        float, Meta(description="Configured period 1/controller.rate_hz (NaN when unknown). [s]")
+    ]
+    period_min: Annotated[
+        float, Meta(description="Shortest measured period (NaN when no cycle). [s]")
+    ]
+    period_mean: Annotated[float, Meta(description="Mean measured period (NaN when no cycle). [s]")]
+    period_max: Annotated[
+        float, Meta(description="Longest measured period (NaN when no cycle). [s]")
+    ]
+    period_std: Annotated[
+        float, Meta(description="Standard deviation of the period (NaN when no cycle). [s]")
+    ]
+    compute_mean: Annotated[
+        float, Meta(description="Mean time of read + update + write (NaN when no cycle). [s]")
+    ]
+    compute_max: Annotated[
+        float, Meta(description="Longest read + update + write (NaN when no cycle). [s]")
+    ]
+    overruns: Annotated[
+        Count, Meta(description="Cycles whose work took longer than the period (cumulative).")
+    ]
+    overruns_new: Annotated[Count, Meta(description="Overruns during this interval.")]
+    deadline_misses: Annotated[
+        Count,
+        Meta(
+            description="Cycles that started later than one period after their deadline "
+            "(cumulative)."
+        ),
+    ]
+    deadline_misses_new: Annotated[Count, Meta(description="Deadline misses during this interval.")]
+    drops: Drops
+    drops_new: Annotated[Count, Meta(description="Drops during this interval.")]
+    event_drops: EventDrops
+
+
+class Lifecycle(Published, tag=LIFECYCLE, kw_only=True, frozen=True):
+    """A change of lifecycle state or of the active faults."""
+
+    KEY = "lifecycle"
+    WHEN = "on every change of lifecycle state or faults, never decimated"
+
+    t: Annotated[float, Meta(description="Controller time of the change. [s]")]
+    state: Annotated[str, Meta(description="New lifecycle state.")]
+    previous: Annotated[str, Meta(description="Previous lifecycle state.")]
+    faults: Annotated[list[str], Meta(description="Active faults after the change.")]
+    reason: Annotated[str, Meta(description="One line saying why.")]
+
+
+class Status(Published, tag=STATUS, kw_only=True, frozen=True):
+    """The daemon's current status and the publisher's own counters."""
+
+    KEY = "status"
+    WHEN = (
+        "every 1/`status_rate_hz` seconds, and as the answer of the queryable "
+        "`hil/<platform_id>/status`"
+    )
+
+    state: Annotated[str, Meta(description="Lifecycle state.")]
+    law: Annotated[str, Meta(description="Active mass law (empty before the first cycle).")]
+    faults: Faults
+    counters: Annotated[
+        dict[str, int],
+        Meta(
+            description="Cumulative counters of the daemon (bus statistics, saturations, rail "
+            "guard steps, ...)."
+        ),
+    ]
+    uptime: Annotated[
+        float, Meta(description="Time since the daemon (or its telemetry) started. [s]")
+    ]
+    t: LatestT
+    cycle: LatestCycle
+    drops: Drops
+    event_drops: EventDrops
+    published: Annotated[
+        dict[str, int],
+        Meta(
+            description="Messages published so far, per topic (state, timing, lifecycle, status)."
+        ),
+    ]
+    commands_enabled: Annotated[
+        bool, Meta(description="Whether the command queryable is declared.")
+    ]
+    detail: Annotated[
+        dict[str, Any] | UnsetType,
+        Meta(description="Every other entry of the daemon's status (free form)."),
+    ] = UNSET
+
+
+class Config(Published, tag=CONFIG, kw_only=True, frozen=True):
+    """The active configuration of the daemon: exactly the daemon's `config_dict()`, the
+    sections of config/example.toml (secrets replaced by `<redacted>`)."""
+
+    KEY = "config"
+    WHEN = "as the answer of the queryable `hil/<platform_id>/config`"
+
+    config: Annotated[
+        dict[str, Any], Meta(description="Section name -> table, as in config/example.toml.")
+    ]
+
+
+class Signed(Message, tag=SIGNED, kw_only=True, frozen=True):
+    """An authenticated envelope: `body` is the MessagePack encoding of a `hil.command`
+    (request) or `hil.command_reply` (answer); `hmac` is HMAC-SHA256(secret, body), the secret
+    being the UTF-8 bytes of `telemetry.command_secret`."""
+
+    WHEN = "the payload of a query on `hil/<platform_id>/command`, and of its reply"
+
+    body: Annotated[bytes, Meta(description="The signed bytes, exactly as they were encoded.")]
+    hmac: Annotated[
+        bytes,
+        Meta(
+            description="HMAC-SHA256 of `body` with the shared secret (32 bytes); empty when "
+            "the signer has no secret.",
+        ),
+    ]
+
+
+class Command(Message, tag=COMMAND, kw_only=True, frozen=True):
+    """A request to the control loop."""
+
+    WHEN = "inside a `hil.signed` envelope, as the query payload"
+
+    platform: Annotated[str, Meta(description="Platform id the request is meant for (must match).")]
+    op: Annotated[str, Meta(description="`set_targets`, `stop` or `resume`.")]
+    timestamp: Annotated[
+        float,
+        Meta(
+            description="UNIX time when the request was made; refused when it differs from the "
+            "daemon's clock by more than the allowed skew (5 s). [s]"
+        ),
+    ]
+    nonce: Annotated[
+        str,
+        Meta(
+            description="16 to 64 characters, unique per request (e.g. 32 hex digits of a "
+            "random 128-bit number); a nonce seen before is refused."
+        ),
+    ]
+    qr_des: (
+        Annotated[
+            list[float],
+            Meta(
+                min_length=7,
+                max_length=7,
+                description="set_targets: new arm targets [q1..q7], finite and inside the "
+                "joint limits. [rad]",
+            ),
+        ]
+        | UnsetType
+    ) = UNSET
+    gamma_des: Annotated[
+        float | UnsetType,
+        Meta(description="set_targets: new yaw target, finite, in [-pi, pi]. [rad]"),
+    ] = UNSET
+
+
+class CommandReply(Message, tag=COMMAND_REPLY, kw_only=True, frozen=True):
+    """The outcome of a command."""
+
+    WHEN = "inside a `hil.signed` envelope, as the reply to a command query"
+
+    platform: Annotated[str, Meta(description="Platform id of the daemon that answered.")]
+    wall_time: Annotated[float, Meta(description="UNIX time of the answer. [s]")]
+    nonce: Annotated[
+        str, Meta(description="The request's nonce (empty when it could not be read).")
+    ]
+    op: Annotated[str, Meta(description="The request's op (empty when it could not be read).")]
+    accepted: Annotated[bool, Meta(description="True when the control loop applied the command.")]
+    code: Annotated[
+        str,
+        Meta(
+            description="accepted, malformed, unauthorised, replayed, rate_limited, invalid, "
+            "rejected (by the loop), timeout or unavailable."
+        ),
+    ]
+    reason: Annotated[str, Meta(description="One line saying why.")]
+
+
+#: Every message type, by schema name (the order of docs/telemetry.md).
+MESSAGES: dict[str, type[Message]] = {
+    cls.schema_name(): cls
+    for cls in (State, Timing, Lifecycle, Status, Config, Signed, Command, CommandReply)
+}
+#: The messages published (or answered) under ``hil/<platform_id>/<key>``.
+TOPIC_MESSAGES: dict[str, type[Message]] = {
+    cls.KEY: cls for cls in MESSAGES.values() if cls.KEY is not None
+}
+#: Any message: what a decoder that does not know in advance reads.
+AnyMessage = State | Timing | Lifecycle | Status | Config | Signed | Command | CommandReply
