@@ -49,6 +49,25 @@ SCALAR_GAINS: dict[str, tuple[str, float, float]] = {
     "swing_omega": ("rad/s", 0.0, 100.0),
 }
 
+#: What each scalar gain of the robust law does (docs/control.md, "Flying a real platform").
+SCALAR_GAIN_DOCS: dict[str, str] = {
+    "tau_b": "balance-offset estimator time constant",
+    "integral_ratio": "K_i = ratio * D * K per output (yaw, masses, arm)",
+    "integral_limit": "integral torque within this share of each actuator's limit",
+    "integral_band": "integrate only while |error| is below this",
+    "est_attitude_noise": "attitude noise the observer is designed for (1 sigma)",
+    "est_rate_noise": "gyro noise the observer is designed for (1 sigma)",
+    "est_accel_noise": "unmodelled roll/pitch acceleration",
+    "est_disturbance_rate": "how fast the model's error may change",
+    "accel_limit": "largest mass acceleration the law asks for",
+    "deadband": "CoM swings below this amplitude are left alone (0: off)",
+    "shaping": "1: yaw and arm move through a ZVD input shaper; 0: off",
+    "swing_enter": "swing amplitude of x_c above which the swing mode runs",
+    "swing_exit": "... and below which the linear law takes over again (< swing_enter)",
+    "swing_speed": "x_c speed over which the swing mode's push saturates",
+    "swing_omega": "how hard the masses track the swing mode's target",
+}
+
 #: The gains each law takes, by law name.
 LAW_GAIN_NAMES: dict[str, tuple[str, ...]] = {
     "pfl": ("D_phi", "K_phi"),

@@ -30,6 +30,7 @@ from controller.gains import (
     DEFAULT_K_R,
     LAW_GAIN_NAMES,
     MAX_GAIN,
+    SCALAR_GAIN_DOCS,
     SCALAR_GAINS,
 )
 from controller.gains import DEFAULT_LAW_GAINS as DEFAULT_LAW_GAINS  # re-exported
@@ -234,7 +235,7 @@ _Z = ZenohConfig()
 class TelemetryConfig(msgspec.Struct, **_STRUCT):
     """[telemetry]: zenoh publishing; decoded into `ZenohConfig` (its defaults are these)."""
 
-    enabled: bool = _Z.enabled
+    enabled: Annotated[bool, msgspec.Meta(description="publish telemetry over zenoh")] = _Z.enabled
     platform_id: Annotated[
         str,
         msgspec.Meta(
@@ -244,7 +245,10 @@ class TelemetryConfig(msgspec.Struct, **_STRUCT):
             description="key expression chunk: no / * $ ? # or space",
         ),
     ] = _Z.platform_id
-    mode: Literal["peer", "client"] = _Z.mode
+    mode: Annotated[
+        Literal["peer", "client"],
+        msgspec.Meta(description="a zenoh peer, or a client of the routers in connect"),
+    ] = _Z.mode
     listen: Annotated[
         tuple[_Endpoint, ...],
         msgspec.Meta(max_length=64, description="zenoh endpoints, e.g. tcp/127.0.0.1:7447"),
@@ -269,7 +273,10 @@ class TelemetryConfig(msgspec.Struct, **_STRUCT):
 class LoggingConfig(msgspec.Struct, **_STRUCT):
     """[logging]: what the daemon writes to stderr (journald)."""
 
-    level: Literal["debug", "info", "warning", "error"] = "info"
+    level: Annotated[
+        Literal["debug", "info", "warning", "error"],
+        msgspec.Meta(description="the lowest level logged"),
+    ] = "info"
 
 
 # ---- the gains of the laws and the model: structs built from the controller's tables --------
@@ -294,11 +301,12 @@ def _gain_field(law: str, name: str) -> tuple[str, Any, Any]:
         doc = "a number (both axes) or a pair for x and y"
         return name, Annotated[_MatrixGain, msgspec.Meta(description=doc)], value
     unit, lo, hi = SCALAR_GAINS[name]
+    doc = f"{SCALAR_GAIN_DOCS[name]} [{unit}]"
     # A lower bound just under 0 (deadband, shaping) means 0 is allowed.
     meta = (
-        msgspec.Meta(ge=0.0, le=hi, description=f"[{unit}]")
+        msgspec.Meta(ge=0.0, le=hi, description=doc)
         if -1e-9 < lo < 0
-        else msgspec.Meta(gt=lo, le=hi, description=f"[{unit}]")
+        else msgspec.Meta(gt=lo, le=hi, description=doc)
     )
     return name, Annotated[float, meta], value
 

@@ -237,8 +237,10 @@ def error_message(exc: msgspec.ValidationError, root: type, data: Any) -> str:
     if num is not None:
         bounds, unit = _bounds(num), _unit(doc)
         what = "an integer" if isinstance(num, mi.IntType) else "a number"
-        if isinstance(inner, mi.UnionType):
-            what += " or a list of 2 numbers"
+        members = inner.types if isinstance(inner, mi.UnionType) else ()
+        arrays = [t for m in members if isinstance(t := _unwrap(m)[0], mi.ListType)]
+        if arrays:
+            what += f" or a list of {arrays[0].max_length} numbers"
         if re.match(r"Expected `(float|int)` [<>]", msg) and bounds:
             return f"{where} must be in {bounds}{unit}{got}"
         return f"{where} must be {what}" + (f" in {bounds}{unit}" if bounds else "") + got
@@ -268,7 +270,7 @@ def _default(field: mi.Field) -> str:
         value = field.default_factory()
     else:
         return ""
-    if isinstance(value, msgspec.Struct):
+    if isinstance(value, msgspec.Struct) or value is None:  # a table, or "not set"
         return ""
     return f"`{msgspec.json.encode(value).decode()}`"
 
@@ -327,7 +329,9 @@ def main(argv: list[str] | None = None) -> int:
         args.doc: with_reference(args.doc.read_text(encoding="utf-8"), ConfigFile),
         args.json: json_schema(ConfigFile) + "\n",
     }
-    stale = [p for p, text in wanted.items() if p.read_text(encoding="utf-8") != text]
+    stale = [
+        p for p, text in wanted.items() if not p.exists() or p.read_text(encoding="utf-8") != text
+    ]
     if args.check:
         for p in stale:
             print(f"{p} is out of date: run python -m hil.config_schema", file=sys.stderr)

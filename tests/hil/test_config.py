@@ -6,11 +6,14 @@ import json
 import tomllib
 from pathlib import Path
 
+import msgspec
 import numpy as np
 import pytest
 
 from controller.damping import OutputGains
 from controller.tuning import default_output_gains
+from description.errors import DescriptionError
+from description.params import SystemParams
 from hil.config import DEFAULT_LAW_GAINS, Config, as_dict, config_from_mapping, load_config
 from hil.errors import ConfigError
 from hil.factory import output_gains
@@ -128,3 +131,30 @@ def test_the_law_gain_defaults_have_one_source() -> None:
     tuned = default_output_gains()
     assert np.array_equal(tuned.D_r, og.D_r) and np.array_equal(tuned.K_r, og.K_r)
     assert np.array_equal(OutputGains().K_r, og.K_r)
+
+
+@pytest.mark.parametrize(
+    ("model", "message"),
+    [
+        ({"arm_link_masses": 3}, "model.arm_link_masses must be a list of 7 numbers, got 3"),
+        ({"platform_size": [1, 1]}, "model.platform_size must have 3 entries, got 2"),
+        ({"wire_length": [10.0]}, "model.wire_length must be a number in (0, 100] m, got [10.0]"),
+        ({"arm_joint_limits": [4.0] * 7}, "model.arm_joint_limits[0] must be in (0, 3.14159] rad"),
+        ({"arm_armature": [0.1] * 6 + [-1]}, "model.arm_armature[6] must be in [0, 1000] kg m^2"),
+        ({"plant": {"mass_x": "heavy"}}, "model.plant.mass_x must be a number in (0, 10000] kg"),
+    ],
+)
+def test_bad_model_is_one_line(model: dict[str, object], message: str) -> None:
+    with pytest.raises(ConfigError) as info:
+        config_from_mapping({"model": model})
+    assert str(info.value).startswith(message) and "\n" not in str(info.value)
+
+
+def test_system_params_built_in_code_are_held_to_the_schema() -> None:
+    assert SystemParams(wire_length=8.0).wire_length == 8.0
+    with pytest.raises(DescriptionError, match=r"model.mass_x: Expected `float` > 0.0"):
+        SystemParams(mass_x=-1.0)
+    with pytest.raises(DescriptionError, match=r"model.arm_mount_depth: Expected `float` >= 0"):
+        msgspec.structs.replace(SystemParams(), arm_mount_depth=-0.1)
+    with pytest.raises(DescriptionError, match=r"model: Object contains unknown field `mass`"):
+        SystemParams.from_mapping({"mass": 1.0})
