@@ -1,14 +1,16 @@
 """Lockstep round trip over a real CAN link: 6 command frames out, 9 feedback frames back.
 
 Run: ``.venv/bin/python benchmarks/can_lockstep.py [--periods 2000] [--rate 200]``
-(``--interface socketcan --channel vcan0`` where a vcan0 exists).
+(``--interface socketcan --channel vcan0`` where a vcan0 exists; ``--receive recv`` for the
+threaded daemon's way of reading, one frame per `CanEndpoint.recv` call).
 
 The controller (this process) sends one period's commands with seq k and waits until the
 feedback sample with seq k is complete; a plant process decodes and assembles the commands
 and answers with nine feedback frames carrying the same seq, as the virtual plant does in
-lockstep. With ``udp_multicast`` (the default) the script first re-runs itself inside a
-private network namespace made with ``unshare -n`` (only ``lo``, multicast routed to it), so
-no packet leaves it. Prints figures only; asserts nothing.
+lockstep. The controller reads without threads by default: ``select`` on `CanEndpoint.fileno`,
+then `FrameReader.poll(0)` for every frame pending. With ``udp_multicast`` (the default) the
+script first re-runs itself inside a private network namespace made with ``unshare -n`` (only
+``lo``, multicast routed to it), so no packet leaves it. Prints figures only; asserts nothing.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from __future__ import annotations
 import argparse
 import gc
 import os
+import select
 import shlex
 import subprocess
 import sys
@@ -26,8 +29,9 @@ import numpy as np
 from drivers.can.assembly import CommandAssembler, FeedbackAssembler
 from drivers.can.bus import CanEndpoint
 from drivers.can.errors import FrameError
-from drivers.can.frames import CommandFrame, FeedbackFrame, Node
+from drivers.can.frames import CommandFrame, FeedbackFrame, Frame, Node
 from drivers.can.protocol import CanProtocol
+from drivers.can.reader import FrameReader
 from drivers.can.sequence import wrap_seq
 
 _INSIDE = "PENDULUM_HIL_CAN_BENCH_NETNS"
@@ -78,6 +82,8 @@ def controller(args: argparse.Namespace) -> None:
         with CanEndpoint.open(
             args.interface, args.channel, proto.transmit_ids(Node.CONTROLLER)
         ) as ep:
+            reader = FrameReader(ep, proto)
+            fd = ep.fileno() if args.receive == "select" else None
             start = time.monotonic() + 0.2
             for k in range(args.periods):
                 while (left := start + k * period - time.monotonic()) > 0:
@@ -87,20 +93,28 @@ def controller(args: argparse.Namespace) -> None:
                 ep.send(proto.encode_commands(u, seq))
                 deadline = time.monotonic() + min(period, 0.05)
                 while not fb.has(seq) and (left := deadline - time.monotonic()) > 0:
-                    msg = ep.recv(left)
-                    if msg is None:
-                        break
-                    try:
-                        frame = proto.decode(msg)
-                    except FrameError:
-                        continue
-                    if isinstance(frame, FeedbackFrame):
-                        fb.feed(frame, time.monotonic())
+                    if fd is None:  # --receive recv: one frame per call
+                        msg = ep.recv(left)
+                        if msg is None:
+                            break
+                        try:
+                            frames: list[Frame] = [proto.decode(msg)]
+                        except FrameError:
+                            continue
+                    else:  # --receive select: wait on the descriptor, take all pending
+                        if not select.select([fd], [], [], left)[0]:
+                            break
+                        frames = reader.poll(0.0)
+                    now = time.monotonic()
+                    for frame in frames:
+                        if isinstance(frame, FeedbackFrame):
+                            fb.feed(frame, now)
                 if fb.has(seq):
                     rtt[k] = (time.monotonic_ns() - t0) / 1e3
         ok = rtt[~np.isnan(rtt)]
         print(
-            f"CAN lockstep on {args.interface}, {args.periods} periods at {args.rate:g} Hz: "
+            f"CAN lockstep on {args.interface} ({args.receive}), {args.periods} periods at "
+            f"{args.rate:g} Hz: "
             f"{ok.size} answered in time, {args.periods - ok.size} missed"
         )
         if ok.size:
@@ -123,6 +137,12 @@ def main() -> None:
     parser.add_argument("--periods", type=int, default=2000)
     parser.add_argument("--rate", type=float, default=200.0)
     parser.add_argument("--role", choices=("controller", "plant"), default="controller")
+    parser.add_argument(
+        "--receive",
+        choices=("select", "recv"),
+        default="select",
+        help="controller: select on fileno() + FrameReader.poll(0), or recv() frame by frame",
+    )
     args = parser.parse_args()
     if args.role == "plant":
         plant(args.interface, args.channel)
