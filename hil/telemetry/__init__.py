@@ -2,12 +2,14 @@
 
 Modules, one concept each:
 
-- `schema`: the wire schema (single source of truth), encoder and validating decoder;
+- `messages`: the messages, one `msgspec.Struct` each (the single definition of the wire format);
+- `schema`: their encoder and validating decoder (MessagePack; JSON for recordings);
+- `schema_doc`: the JSON Schemas and the tables of docs/telemetry.md, generated from them;
 - `keys`: the key expressions ``hil/<platform_id>/...``;
 - `settings`: `ZenohConfig`, the ``[telemetry]`` section (no physics: `hil.config` re-exports it);
 - `session`: the zenoh configuration built from `ZenohConfig` (loopback by default);
-- `snapshot`: what the control loop hands over (`CycleSnapshot`, `LifecycleEvent`);
-- `payloads`: snapshots and events as payload maps;
+- `snapshot`: what the control loop hands over (`CycleSnapshot`, `LifecycleEvent`), and the
+  messages built from them by field name;
 - `timing`: loop period statistics of one interval;
 - `publisher`: `TelemetryService`, the never-blocking bridge from the loop to zenoh;
 - `auth`, `commands`: the signed command channel (HMAC envelopes, replay guard, checks,

@@ -67,3 +67,29 @@ def test_every_telemetry_module_imports_none_of_the_physics() -> None:
 @pytest.mark.parametrize("tool", ["telemetry", "record", "plot", "command"])
 def test_operator_tool_help_imports_none_of_the_physics(tool: str) -> None:
     assert _physics(_loaded(tool, "--help")) == []
+
+
+#: What ``hil.telemetry.cli`` imports inside its commands, never at import (``--help`` is quick).
+HEAVY = ("zenoh", "mcap", "matplotlib", "numpy", "msgspec", "msgpack")
+
+ALONE = """
+import json, sys
+import hil.telemetry.cli
+print(json.dumps(sorted(sys.modules)))
+"""
+
+
+def test_the_operator_cli_alone_is_light_and_does_not_import_the_main_cli() -> None:
+    proc = subprocess.run([sys.executable, "-c", ALONE], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    loaded: list[str] = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert _physics(loaded) == []
+    assert "hil.cli" not in loaded  # no hil.cli <-> hil.telemetry.cli cycle
+    assert [m for m in loaded if m.split(".")[0] in HEAVY] == []
+    assert [m for m in loaded if m.startswith("hil.")] == [
+        "hil.errors",
+        "hil.telemetry",
+        "hil.telemetry.cli",
+        "hil.telemetry.errors",
+        "hil.telemetry.keys",
+    ]
