@@ -10,7 +10,7 @@ from numpy.typing import NDArray
 
 from controller.errors import ModelError
 from description.mjcf import mjcf_file
-from description.names import JOINTS, NQ
+from description.names import NQ
 from description.params import SystemParams
 
 Vector = NDArray[np.float64]
@@ -155,11 +155,6 @@ class PlatformDynamics:
         pin.crba(self.model, self.data, probe)
         self._upper_only = not np.array_equal(self.data.M, self.data.M.T)
         self._lower = np.tri(NQ, k=-1, dtype=bool)
-
-    @property
-    def joint_names(self) -> tuple[str, ...]:
-        """Names of the coordinates in q, in order."""
-        return JOINTS
 
     def compute(self, q: Vector, qdot: Vector) -> DynamicsTerms:
         """Evaluate every term at (q [rad, m], qdot [rad/s, m/s]), both shape (12,)."""

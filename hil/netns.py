@@ -1,10 +1,11 @@
 """A private network namespace for a bench: the udp_multicast CAN bus never leaves it.
 
 `PrivateNetns` starts one holder process with ``unshare -n`` (loopback up, the multicast
-range routed to loopback, as in TESTBENCH.md) and wraps commands with ``nsenter --net=...`` so
-they run inside it; the namespace vanishes when the holder and its guests are gone. MAVLink and
-zenoh on 127.0.0.1 work inside it too, so a whole bench lives there. Path-based Unix sockets
-(systemd's NOTIFY_SOCKET) are not namespaced and still reach the host.
+range 224.0.0.0/4 routed to loopback, as docs/operations.md "On a desk" does by hand) and wraps
+commands with ``nsenter --net=...`` so they run inside it; the namespace vanishes when the
+holder and its guests are gone. MAVLink and zenoh on 127.0.0.1 work inside it too, so a whole
+bench lives there. Path-based Unix sockets (systemd's NOTIFY_SOCKET) are not namespaced and
+still reach the host.
 """
 
 from __future__ import annotations

@@ -31,6 +31,7 @@ from drivers.can.frames import (
     NodeState,
 )
 from drivers.can.protocol import CanProtocol
+from drivers.can.sequence import next_seq
 
 Vector = NDArray[np.float64]
 
@@ -195,7 +196,7 @@ class DriveNodes:
         else:
             self._next_hb += self.heartbeat_period
         counter = self._hb_counter
-        self._hb_counter = (counter + 1) % 256
+        self._hb_counter = next_seq(counter)
         return [
             self.protocol.encode_heartbeat(
                 node, self._states[node], counter, int(self._errors[node])

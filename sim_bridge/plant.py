@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 from description.errors import DescriptionError
 from description.mjcf import PHYSICS_TIMESTEP, build_mjcf
 from description.mjcf import steps_per_period as _steps_per_period
-from description.names import ACTUATORS, JOINTS, NQ, NU, PHI, PLATFORM_BODY, QM, QP, QR
+from description.names import ACTUATORS, JOINTS, NQ, NU, PHI, PLATFORM_BODY, QM, QR
 from description.params import SystemParams
 from sim_bridge.errors import PlantError
 
@@ -138,10 +138,6 @@ class MujocoPlant:
     def qdot(self) -> Vector:
         """Generalized velocities (12,) [rad/s, m/s]."""
         return np.array(self.data.qvel[self._vadr])
-
-    def platform_angles(self) -> Vector:
-        """Roll, pitch, yaw (alpha, beta, gamma) [rad]."""
-        return self.q()[QP]
 
     def platform_tilt(self) -> Vector:
         """Roll and pitch phi = (alpha, beta) [rad]."""

@@ -44,7 +44,6 @@ class Lifecycle:
         self.state = State.STARTING
         self.faults: tuple[str, ...] = ()
         self._listeners: list[Listener] = []
-        self.transitions = 0
 
     def subscribe(self, listener: Listener) -> None:
         """Call `listener(new, old, faults, reason)` on every change."""
@@ -56,7 +55,6 @@ class Lifecycle:
             return False
         old = self.state
         self.state, self.faults = state, faults
-        self.transitions += 1
         listed = ", ".join(faults) or "none"
         if state == old:
             if reason == listed:

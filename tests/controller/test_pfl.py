@@ -63,7 +63,8 @@ def test_mbar_blocks_at_the_paper_equilibrium(dynamics: PlatformDynamics) -> Non
     terms = dynamics.compute(q, np.zeros(12))
     com = com_coordinates(terms, np.zeros(12))
     np.testing.assert_allclose(np.diag(com.M_cc), 45.0, atol=0.5)
-    # The x_c - q_m coupling is small, well under 1 kg (TESTBENCH.md): why D_c, K_c >> D_m, K_m.
+    # The x_c - q_m coupling is small, well under 1 kg against ~45 kg for the x_c block: why the
+    # proposed law needs D_c, K_c >> D_m, K_m.
     assert np.max(np.abs(com.M_cm)) < 1.0
     assert np.max(np.abs(com.M_cm)) > 0.05
     # Gravity on x_c vanishes at x_c = 0 ...
