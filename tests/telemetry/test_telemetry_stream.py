@@ -6,7 +6,6 @@ import itertools
 import os
 import pty
 import subprocess
-import time
 from pathlib import Path
 
 import numpy as np
@@ -82,10 +81,9 @@ def test_hil_telemetry_once_and_lines(procs: Procs, port: int) -> None:
     assert f"hil telemetry: platform1 via {ep}" in out
     assert "law proposed" in out and "q_r " in out and "x_c " in out
     assert "timing  period min/mean/max" in out and "(nominal 5.000)" in out
-    t0 = time.monotonic()
+    # --duration ends it (finish fails on a tool that hangs)
     rc, out, err = finish(procs.hil("telemetry", "--connect", ep, "--duration", "2.5"))
     assert rc == 0, err
-    assert time.monotonic() - t0 < 15
     lines = out.splitlines()
     summaries = [ln for ln in lines if ln.startswith("platform1: ")]
     assert len(summaries) >= 2, out
@@ -122,15 +120,14 @@ def test_hil_telemetry_refreshes_in_place_on_a_terminal(procs: Procs, port: int)
 
 def test_hil_telemetry_says_so_when_nothing_comes(procs: Procs, port: int) -> None:
     nobody = free_port()
-    t0 = time.monotonic()
     rc, out, err = finish(
         procs.hil("telemetry", "--connect", f"tcp/127.0.0.1:{nobody}", "--timeout", "1")
-    )
+    )  # gives up (finish fails on a tool that hangs)
     assert rc == 1 and out == ""
     assert err.count("\n") == 1 and err.startswith(
         "hil: error: no telemetry from platform 'platform1' via tcp/127.0.0.1:"
     )
-    assert time.monotonic() - t0 < 10
+    assert "within 1 s" in err
     procs.fake_loop(port)
     rc, _, err = finish(
         procs.hil(
