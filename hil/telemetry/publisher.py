@@ -454,9 +454,11 @@ class TelemetryService:
             seq, wall, ev = events.popleft()
             self._event_drops += max(0, seq - self._last_event_seq - 1)
             self._last_event_seq = seq
-            pub_seq = self._published["lifecycle"]
-            self._put("lifecycle", lifecycle_message(ev, self.keys.platform_id, pub_seq, wall))
-            self._done_event_seq = seq
+            try:
+                pub_seq = self._published["lifecycle"]
+                self._put("lifecycle", lifecycle_message(ev, self.keys.platform_id, pub_seq, wall))
+            finally:  # handled, even when publishing failed (the guard logs and counts it)
+                self._done_event_seq = seq
 
     def _drain_cycles(self, now: float) -> None:
         cycles = self._cycles
@@ -465,17 +467,20 @@ class TelemetryService:
             seq, wall, snap = cycles.popleft()
             self._drops += max(0, seq - self._last_cycle_seq - 1)
             self._last_cycle_seq = seq
-            self._stats.add(snap.period, snap.compute_time)
-            latest, self._latest = self._latest, snap
-            nxt = self._next_state_t
-            # Controller time going backwards (a restarted plant) restarts the decimation.
-            restart = nxt is None or (latest is not None and snap.t < latest.t)
-            if restart or snap.t + _DECIMATION_SLACK >= nxt:  # type: ignore[operator]
-                nxt = (snap.t if restart else nxt) + dt  # type: ignore[operator]
-                self._next_state_t = nxt if nxt > snap.t else snap.t + dt
-                pub_seq = self._published["state"]
-                self._put("state", state_message(snap, self.keys.platform_id, pub_seq, wall))
-            self._done_cycle_seq = seq
+            try:
+                self._stats.add(snap.period, snap.compute_time)
+                latest, self._latest = self._latest, snap
+                nxt = self._next_state_t
+                # Controller time going backwards (a restarted plant) restarts the decimation.
+                restart = nxt is None or (latest is not None and snap.t < latest.t)
+                if restart or snap.t + _DECIMATION_SLACK >= nxt:  # type: ignore[operator]
+                    nxt = (snap.t if restart else nxt) + dt  # type: ignore[operator]
+                    self._next_state_t = nxt if nxt > snap.t else snap.t + dt
+                    pub_seq = self._published["state"]
+                    msg = state_message(snap, self.keys.platform_id, pub_seq, wall)
+                    self._put("state", msg)
+            finally:  # handled, even when publishing failed (the guard logs and counts it)
+                self._done_cycle_seq = seq
 
     def _publish_timing(self, now: float) -> None:
         snap = self._latest
