@@ -1,9 +1,11 @@
 """The stop that holds, in real time: SIGTERM (controlled stop, then brakes), a restart, SIGKILL.
 
-The daemon runs against a real-time plant; after each stop the plant keeps running for 1.5 s
-and its ground truth must show arm and masses held: under 0.02 rad and 2 cm from where they
-were at the signal. The brakes' log lines of the plant (with their monotonic time, the same
-clock as this test's) map the signal's wall time onto the plant's simulated time.
+The daemon runs against a real-time plant; each signal goes out once the plant's ground truth
+shows the arm on its target and at rest, and after each stop the plant runs on for 1.5 s of
+simulated time (read from its ground truth as it is written): arm and masses must be held, under
+0.02 rad and 2 cm from where they were at the signal. The brakes' log lines of the plant (with
+their monotonic time, the same clock as this test's) map the signal's wall time onto the plant's
+simulated time.
 """
 
 from __future__ import annotations
@@ -18,24 +20,21 @@ import numpy as np
 import pytest
 
 from hil.chain import Bench, hil_command
+from hil.config import load_config
+from hil.factory import build_controller
 from sim_bridge.truth_log import read_state_log
-from tests.e2e.faults_bench import motion, pin_law
+from tests.e2e.faults_bench import ARM_COLS, QM_COLS, motion, pin_law
+from tests.waiting import CsvTail, wait_for_text, wait_until
 
 pytestmark = [pytest.mark.e2e, pytest.mark.usefixtures("netns_ok")]
 
 BRAKE_LINE = re.compile(r"brakes at t = ([0-9.]+) s \(monotonic ([0-9.]+) s\): (.*)")
-
-
-def wait_for_line(path: Path, text: str, timeout: float, after: int = 0) -> int:
-    """Wait until `text` appears in `path` past offset `after`; returns the new offset."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        content = path.read_text(errors="replace") if path.exists() else ""
-        i = content.find(text, after)
-        if i >= 0:
-            return i + len(text)
-        time.sleep(0.05)
-    raise AssertionError(f"no {text!r} in {path.name} within {timeout} s")
+ALL_BRAKED = "mass_drive_x, mass_drive_y, arm"
+#: The arm on its target and at rest [rad, rad/s], the masses slow [m/s]: a signal then tests the
+#: stop, not a stop in mid-move (the offline run reaches it about 9 s after the start).
+ARM_TOL, ARM_RATE_TOL, MASS_RATE_TOL = 2e-3, 2e-3, 0.03
+#: Simulated time the plant runs on after a stop [s] (motion is judged over the first 1.4 s).
+AFTER_STOP_S = 1.5
 
 
 def brake_events(plant_log: str) -> list[tuple[float, float, str]]:
@@ -49,33 +48,71 @@ def sim_time(events: list[tuple[float, float, str]], wall: float) -> float:
     return t + (wall - m)
 
 
+def on_target(truth: CsvTail, qr_des: np.ndarray) -> bool:
+    """Whether the newest row of the plant's ground truth has the arm on `qr_des` (7,) [rad]
+    and at rest, and the masses slow."""
+    row = truth.update()
+    if not row:
+        return False
+    arm = np.array([row[c] for c in ARM_COLS])
+    arm_rate = np.array([row[f"{c}_dot"] for c in ARM_COLS])
+    mass_rate = np.array([row[f"{c}_dot"] for c in QM_COLS])
+    return bool(
+        np.max(np.abs(arm - qr_des)) < ARM_TOL
+        and np.max(np.abs(arm_rate)) < ARM_RATE_TOL
+        and np.max(np.abs(mass_rate)) < MASS_RATE_TOL
+    )
+
+
+def wait_for_the_brakes_and_run_on(plant_log: Path, truth: CsvTail, after: int, wall: float) -> int:
+    """Wait for the plant's brake line past offset `after` (the stop at monotonic `wall` [s]),
+    then for `AFTER_STOP_S` more simulated seconds in its ground truth; returns the log offset."""
+    end = wait_for_text(plant_log, ALL_BRAKED, timeout=20, after=after)
+    s_stop = sim_time(brake_events(plant_log.read_text()), wall)
+    wait_until(
+        lambda: truth.update().get("t", 0.0) >= s_stop + AFTER_STOP_S,
+        timeout=60,
+        what=f"the plant's ground truth at t = {s_stop + AFTER_STOP_S:.2f} s",
+    )
+    return end
+
+
 def test_sigterm_and_sigkill_leave_arm_and_masses_held_and_a_restart_resumes(
     tmp_path: Path, write_config: Callable[..., Path]
 ) -> None:
     cfg = pin_law(write_config(mode="realtime"))
-    settle = 12.0  # the arm reaches its target within a few seconds
+    qr_des = build_controller(load_config(cfg)).targets.qr_des
+    truth = CsvTail(tmp_path / "plant_log.csv")
+    plant_log_path = tmp_path / "plant.log"
     with Bench(tmp_path, private_netns=True) as bench:
         bench.start("plant", hil_command("plant", "--config", str(cfg), "--out", str(tmp_path)))
         first = bench.start("daemon", hil_command("run", "--config", str(cfg)))
-        wait_for_line(first.log_path, "ready: buses up", timeout=90)
-        time.sleep(settle)
+        wait_for_text(first.log_path, "ready: buses up", timeout=90)
+        wait_until(lambda: on_target(truth, qr_des), 90, "the arm on its target and at rest")
+        offset = len(plant_log_path.read_text())
         t_term = time.monotonic()
         first.popen.send_signal(signal.SIGTERM)
         assert first.popen.wait(timeout=10) == 0, first.log_text()[-2000:]
-        time.sleep(1.5)
+        offset = wait_for_the_brakes_and_run_on(plant_log_path, truth, offset, t_term)
         second = bench.start("daemon2", hil_command("run", "--config", str(cfg)))
-        wait_for_line(second.log_path, "ready: buses up", timeout=90)
-        time.sleep(settle)
+        wait_for_text(second.log_path, "ready: buses up", timeout=90)
+        offset = wait_for_text(plant_log_path, "released", timeout=30, after=offset)
+        # actuating again: the masses move off where the brakes held them, then settle
+        wait_until(
+            lambda: not on_target(truth, qr_des), 30, "the restarted daemon moving the masses"
+        )
+        wait_until(lambda: on_target(truth, qr_des), 90, "the arm on its target and at rest")
+        offset = len(plant_log_path.read_text())
         t_kill = time.monotonic()
         second.popen.send_signal(signal.SIGKILL)
         second.popen.wait(timeout=10)
-        time.sleep(1.5)
+        wait_for_the_brakes_and_run_on(plant_log_path, truth, offset, t_kill)
         assert bench.terminate("plant") == 0
     plant_log = (tmp_path / "plant.log").read_text()
     events = brake_events(plant_log)
     log = read_state_log(tmp_path / "plant_log.csv")
     s_term, s_kill = sim_time(events, t_term), sim_time(events, t_kill)
-    braked = [e for e in events if e[2] == "mass_drive_x, mass_drive_y, arm"]
+    braked = [e for e in events if e[2] == ALL_BRAKED]
     b_term = min(e[0] for e in braked if e[0] > s_term)
     b_kill = min(e[0] for e in braked if e[0] > s_kill)
     arm_term, qm_term = motion(log, s_term, s_term + 1.4)
