@@ -124,8 +124,16 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         initial_roll=roll,
         initial_pitch=pitch,
     )
+    if args.log_every < 1:
+        raise UsageError(f"--log-every must be a positive whole number, got {args.log_every}")
     res = simulate(
-        cfg, law, scenario, args.out, progress=Progress(f"simulate {law}"), wire=args.wire
+        cfg,
+        law,
+        scenario,
+        args.out,
+        progress=Progress(f"simulate {law}"),
+        wire=args.wire,
+        log_every=args.log_every,
     )
     m = res.metrics
     print(f"law {law}: wrote {res.log_path} and {res.figure_path}")
@@ -308,6 +316,14 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
         "--wire",
         action="store_true",
         help="pass sensing and commands through the CAN/MAVLink encodings",
+    )
+    p.add_argument(
+        "--log-every",
+        type=int,
+        default=1,
+        metavar="N",
+        help="write every N-th control period to log.csv (1: all; the figure and the "
+        "printed metrics use every period)",
     )
     _add_config(p)
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")

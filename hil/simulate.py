@@ -30,7 +30,7 @@ from hil.figures import plot_run
 from hil.offline_imu import OfflineImu, imu_error_model, is_perfect
 from hil.wire_loop import WireModel
 from sim_bridge.plant import MujocoPlant, steps_per_period
-from sim_bridge.truth_log import LOG_COLUMNS, StateLog, StateLogWriter, read_state_log
+from sim_bridge.truth_log import LOG_COLUMNS, StateLog, write_state_rows
 
 Vector = NDArray[np.float64]
 
@@ -186,15 +186,19 @@ def run_closed_loop(
     started = time.monotonic()
     wire_model = WireModel() if wire else None
     applied = np.zeros(NU)
+    q_in, v_in = np.empty(NQ), np.empty(NQ)
     for k in range(n_steps + 1):
         t = k * period
-        q, v = plant.q(), plant.qdot()
+        row = rows[k]
+        q, v = row[_Q], row[_QDOT]  # the truth, read straight into the log row
+        plant.read_state(q, v)
         reading = None if imu is None else imu.read(plant)
         if wire_model is not None:
             sample = None if reading is None else reading.sample
             q_in, v_in = wire_model.sense(plant, applied, sample)
         elif reading is not None:
-            q_in, v_in = q.copy(), v.copy()
+            np.copyto(q_in, q)
+            np.copyto(v_in, v)
             q_in[QP], v_in[QP] = reading.angles, reading.rates
         else:
             q_in, v_in = q, v
@@ -202,13 +206,9 @@ def run_closed_loop(
         command = ctrl.update(t, period, q_in, v_in)
         u = command.u if wire_model is None else wire_model.actuate(command.u)
         applied = plant.apply(u)
-        rows[k, 0] = t
-        rows[k, _Q], rows[k, _XC], rows[k, _QDOT], rows[k, _U] = (
-            q,
-            plant.centre_of_mass()[:2],
-            v,
-            applied,
-        )
+        row[0] = t
+        row[_XC] = plant.centre_of_mass()[:2]
+        row[_U] = applied
         if k == n_steps:
             break
         plant.step(n_sub)
@@ -233,12 +233,12 @@ def run_closed_loop(
     )
 
 
-def write_state_log(log: StateLog, path: Path) -> None:
-    """Write an in-memory `log` as a ``log.csv`` (`sim_bridge.truth_log` format)."""
-    rows = log.stack(LOG_COLUMNS)
-    with StateLogWriter(path) as writer:
-        for row in rows:
-            writer.write(float(row[0]), row[_Q], row[_QDOT], row[_XC], row[_U])
+def write_state_log(log: StateLog, path: Path, every: int = 1) -> int:
+    """Write an in-memory `log` as a ``log.csv`` (`sim_bridge.truth_log` format) in one go.
+
+    Every `every`-th row is written, from the first; returns the number written.
+    """
+    return write_state_rows(path, log.stack(LOG_COLUMNS), every)
 
 
 def simulate(
@@ -248,16 +248,21 @@ def simulate(
     out_dir: str | Path,
     progress: ProgressFn | None = None,
     wire: bool = False,
+    log_every: int = 1,
 ) -> SimResult:
     """Run `law` on `scenario` and write the log, run.json and figure into `out_dir`.
 
-    See `run_closed_loop` for the loop, the IMU and `wire`.
+    See `run_closed_loop` for the loop, the IMU and `wire`. ``log.csv`` gets every
+    `log_every`-th control period (1: all of them, the default), written once at the end;
+    the figure and the metrics use every period of the run in memory.
     """
+    if isinstance(log_every, bool) or not isinstance(log_every, int) or log_every < 1:
+        raise ValueError(f"log_every must be a positive whole number of periods, got {log_every!r}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     run = run_closed_loop(cfg, law, scenario, progress=progress, wire=wire)
     log_path = out / "log.csv"
-    write_state_log(run.log, log_path)
+    write_state_log(run.log, log_path, log_every)
     tg = run.targets
     p = cfg.plant
     write_run_info(
@@ -273,6 +278,7 @@ def simulate(
             "initial_pitch": scenario.initial_pitch,
             "rate_hz": cfg.controller.rate_hz,
             "wire": wire,
+            "log_every": log_every,
             "imu": {
                 "noise_rad": p.imu_noise_rad,
                 "rate_noise_rad_s": p.imu_rate_noise_rad_s,
@@ -285,15 +291,14 @@ def simulate(
             "rail_guard_steps": run.rail_guard_steps,
         },
     )
-    state_log = read_state_log(log_path)
-    figure = plot_run(state_log, out / f"{law}.png", f"law: {law}", tg)
+    figure = plot_run(run.log, out / f"{law}.png", f"law: {law}", tg)
     return SimResult(
         law=law,
         out_dir=out,
         log_path=log_path,
         figure_path=figure,
         targets=tg,
-        metrics=analyse(state_log, tg),
+        metrics=analyse(run.log, tg),
         wall_time=run.wall_time,
         controller_saturations=run.controller_saturations,
         plant_saturations=run.plant_saturations,

@@ -18,6 +18,7 @@ milliseconds) and releases at once. The yaw propeller has no brake.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import mujoco
@@ -94,6 +95,7 @@ class MujocoPlant:
         self._platform = self.model.body(PLATFORM_BODY).id
         self.saturation = SaturationCounts(np.zeros(NU, dtype=np.int64))
         self._last_clamped = np.zeros(NU, dtype=bool)
+        self._zeros_u = np.zeros(NU)
         self._M = np.zeros((self.model.nv, self.model.nv))
         # Brakes act on u's entries 1..9 (masses, arm): generalized coordinates 3..11.
         self._brake_dofs = self._vadr[2 + np.arange(1, NU)]
@@ -104,6 +106,7 @@ class MujocoPlant:
         self._brake_request = np.zeros(NU, dtype=bool)
         self._brake_since = np.full(NU, np.inf)
         self._brake_on = np.zeros(NU, dtype=bool)
+        self._brakes_settled = True  # every brake is as requested (`step`'s fast path)
         #: Times each brake engaged.
         self.brake_engagements = np.zeros(NU, dtype=np.int64)
         #: External wrench on the platform: force (3,) [N] and torque (3,) [N m], world frame.
@@ -138,6 +141,11 @@ class MujocoPlant:
     def qdot(self) -> Vector:
         """Generalized velocities (12,) [rad/s, m/s]."""
         return np.array(self.data.qvel[self._vadr])
+
+    def read_state(self, q_out: Vector, qdot_out: Vector) -> None:
+        """`q` and `qdot` (12,) each into the given arrays (a loop's preallocated rows)."""
+        np.take(self.data.qpos, self._qadr, out=q_out)
+        np.take(self.data.qvel, self._vadr, out=qdot_out)
 
     def platform_tilt(self) -> Vector:
         """Roll and pitch phi = (alpha, beta) [rad]."""
@@ -202,11 +210,16 @@ class MujocoPlant:
         `saturation`.
         """
         u = np.asarray(u, dtype=float)
-        bad = ~np.isfinite(u)
-        u = np.where(bad, 0.0, u)
-        clamped = np.clip(u, self._ctrl_lo, self._ctrl_hi)
-        self._last_clamped = (clamped != u) | bad
-        self.saturation.per_actuator += self._last_clamped
+        if math.isfinite(float(u @ self._zeros_u)):  # 0 * x is NaN for x inf or NaN only
+            clamped: Vector = np.maximum(u, self._ctrl_lo)  # np.clip's result, at 60 % of its cost
+            np.minimum(clamped, self._ctrl_hi, out=clamped)
+            np.not_equal(clamped, u, out=self._last_clamped)
+        else:
+            bad = ~np.isfinite(u)
+            u = np.where(bad, 0.0, u)
+            clamped = np.clip(u, self._ctrl_lo, self._ctrl_hi)
+            self._last_clamped = (clamped != u) | bad
+        np.add(self.saturation.per_actuator, self._last_clamped, out=self.saturation.per_actuator)
         self.data.ctrl[self._act] = clamped
         return clamped
 
@@ -234,11 +247,13 @@ class MujocoPlant:
 
     def _update_brakes(self) -> None:
         on = self._brake_request & (self.time - self._brake_since >= self.brake_engage_s - 1e-12)
-        if np.array_equal(on, self._brake_on):
-            return
-        self.brake_engagements += on & ~self._brake_on
-        self._brake_on = on
-        self.model.dof_frictionloss[self._brake_dofs] = np.where(on[1:], self.brake_holding, 0.0)
+        if not np.array_equal(on, self._brake_on):
+            self.brake_engagements += on & ~self._brake_on
+            self._brake_on = on
+            self.model.dof_frictionloss[self._brake_dofs] = np.where(
+                on[1:], self.brake_holding, 0.0
+            )
+        self._brakes_settled = np.array_equal(self._brake_on, self._brake_request)
 
     def set_external_wrench(self, force: Vector, torque: Vector) -> None:
         """An external force (3,) [N] and torque (3,) [N m] on the platform (world frame)."""
@@ -262,7 +277,7 @@ class MujocoPlant:
 
     def step(self, n: int = 1) -> None:
         """Advance `n` physics steps (brakes engage on the step their delay ends)."""
-        if not self._brake_request.any() or np.array_equal(self._brake_on, self._brake_request):
+        if self._brakes_settled:  # no brake is waiting for its delay
             mujoco.mj_step(self.model, self.data, nstep=n)
             return
         for _ in range(n):

@@ -92,6 +92,44 @@ class StateLogWriter:
         self.close()
 
 
+def row_format(n_extra: int = 0) -> str:
+    """The printf format of one log row (`LOG_COLUMNS` then `n_extra` columns), CRLF-ended.
+
+    The same text `StateLogWriter.write` produces: t with 6 decimals, the rest 9 significant
+    digits, comma-separated, the line ending of `csv.writer`.
+    """
+    return ",".join(["%.6f", *["%.9g"] * (len(LOG_COLUMNS) - 1 + n_extra)]) + "\r\n"
+
+
+def write_state_rows(
+    path: str | Path,
+    rows: NDArray[np.float64],
+    every: int = 1,
+    extra_columns: Sequence[str] = (),
+) -> int:
+    """Write a whole log at once: `rows` (N, len(LOG_COLUMNS) + len(extra_columns)) in column order.
+
+    Every `every`-th row is written, starting with the first (``every = 1``: all of them); the
+    file is byte for byte what `StateLogWriter` writes for the same rows and decimation. Returns
+    the number of rows written. Raises ValueError on a bad shape or `every` < 1.
+    """
+    width = len(LOG_COLUMNS) + len(extra_columns)
+    if rows.ndim != 2 or rows.shape[1] != width:
+        raise ValueError(f"log rows must be (N, {width}), got {rows.shape}")
+    if every < 1:
+        raise ValueError(f"log decimation must be a positive number of rows, got {every}")
+    kept = rows[::every]
+    fmt = row_format(len(extra_columns))
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    header = ",".join((*LOG_COLUMNS, *extra_columns)) + "\r\n"
+    body = "".join([fmt % tuple(r) for r in kept.tolist()])
+    with out.open("w", newline="", encoding="utf-8") as fh:
+        fh.write(header)
+        fh.write(body)
+    return int(kept.shape[0])
+
+
 @dataclass(frozen=True)
 class StateLog:
     """A state log read back: named columns as arrays."""
