@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import collections
 import os
+import re
 import subprocess
 import sys
 import time
@@ -25,6 +26,7 @@ from hil.chain import Bench, hil_command
 from sim_bridge.faults import random_script, script_toml
 from sim_bridge.truth_log import read_state_log
 from tests.e2e.faults_bench import converged, pin_law, transitions
+from tests.waiting import wait_for_text, wait_until
 
 pytestmark = [
     pytest.mark.e2e,
@@ -36,6 +38,15 @@ pytestmark = [
 #: Largest hole allowed in the recorded state stream (20 Hz nominal) [s of controller time].
 MAX_GAP_S = 0.25
 ENDPOINT = "tcp/127.0.0.1:7447"
+#: The recorder's progress line (one every 5 s when its output is not a terminal): its counts.
+PROGRESS = re.compile(r"(?m)^record: +[0-9.]+ s, (.*)$")
+
+
+def recorder_has_everything(log_path: Path, after: int) -> str | None:
+    """The recorder's counts once two successive progress lines past offset `after` (written
+    after the daemon ended, so nothing more is published) agree: it has the last message."""
+    counts = PROGRESS.findall(log_path.read_text(errors="replace")[after:])
+    return counts[-1] if len(counts) >= 2 and counts[-1] == counts[-2] else None
 
 
 @pytest.mark.timeout(3600)
@@ -55,6 +66,8 @@ def test_soak_random_faults_and_gusts(tmp_path: Path, write_config: Callable[...
                 "--csv", str(tmp_path / "rec.csv"), "--timeout", "120",
             ),
         )  # fmt: skip
+        recorder_log = bench.processes["recorder"].log_path
+        wait_for_text(recorder_log, "record: recording", timeout=60)  # subscribed
         bench.start(
             "plant",
             hil_command(
@@ -66,7 +79,10 @@ def test_soak_random_faults_and_gusts(tmp_path: Path, write_config: Callable[...
         rc = bench.wait("plant", timeout=duration * 4 + 120)
         assert rc == 0, bench.processes["plant"].log_text()[-3000:]
         assert bench.terminate("daemon") == 0, bench.processes["daemon"].log_text()[-3000:]
-        time.sleep(0.5)
+        ended = len(recorder_log.read_text(errors="replace"))
+        wait_until(
+            lambda: recorder_has_everything(recorder_log, ended), 30, "the recorder's last count"
+        )
         assert bench.terminate("recorder") == 0, bench.processes["recorder"].log_text()[-2000:]
     wall = time.monotonic() - t0
     truth = read_state_log(tmp_path / "plant_log.csv")
