@@ -13,7 +13,7 @@ import math
 from collections import OrderedDict
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import Generic, TypeVar
+from typing import Any, Generic, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -46,6 +46,12 @@ class SetProgress(Generic[T]):
     accepted: bool
     complete: dict[str, T] | None
     conflict: bool = False
+
+
+# The outcomes without a set, shared (frozen): one feed per frame need not build one.
+_ACCEPTED: SetProgress[Any] = SetProgress(True, None)
+_REFUSED: SetProgress[Any] = SetProgress(False, None)
+_CONFLICT: SetProgress[Any] = SetProgress(False, None, conflict=True)
 
 
 class SeqSetTracker(Generic[T]):
@@ -101,12 +107,12 @@ class SeqSetTracker(Generic[T]):
                 earlier = self._done.get(seq, {}).get(name)
                 if earlier is not None and not self._same(earlier, item):
                     self.stats.conflicts += 1
-                    return SetProgress(False, None, conflict=True)
+                    return _CONFLICT
                 if age == 0:
                     self.stats.duplicates += 1
                 else:
                     self.stats.late += 1
-                return SetProgress(False, None)
+                return _REFUSED
             if age < -self.window:
                 self.stats.resyncs += 1
                 self.stats.incomplete += len(self._pending)
@@ -117,13 +123,13 @@ class SeqSetTracker(Generic[T]):
         if name in frames:
             if not self._same(frames[name], item):
                 self.stats.conflicts += 1
-                return SetProgress(False, None, conflict=True)
+                return _CONFLICT
             self.stats.duplicates += 1
-            return SetProgress(False, None)
+            return _REFUSED
         frames[name] = item
         if len(frames) < len(self.names):
             self._trim(newest=seq)
-            return SetProgress(True, None)
+            return _ACCEPTED
         del self._pending[seq]
         for other in [s for s in self._pending if seq_delta(s, seq) < 0]:
             del self._pending[other]
