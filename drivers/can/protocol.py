@@ -231,7 +231,9 @@ class CanProtocol:
             raise EncodeError(f"mass axis must be 0 (x) or 1 (y), got {axis!r}")
         plan = self._state[self.spec.feedback_frame("mass", axis).frame_id]
         clamped: list[str] = []
-        msg = plan.encode(position, velocity, force, _counter(seq, "seq"), clamped)
+        msg = plan.encode(
+            float(position), float(velocity), float(force), _counter(seq, "seq"), clamped
+        )
         self._record_clamped(clamped)
         return msg
 
