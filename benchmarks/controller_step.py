@@ -7,8 +7,10 @@ one straight function on the same pinocchio model and `Data`: the four pinocchio
 needs, the 2 x 2 CoM block, the Schur-complement PFL, no bookkeeping. Each repeat times
 `DampingController.update` and the reference alternately on the same states (so that the load
 of this shared machine falls on both alike), checks that they give the same u, and reports
-p50 and p99 of each and the ratio of the medians. Then one pass per law and form, the
-controller alone. Prints figures only; asserts nothing.
+p50 and p99 of each and the ratio of the medians. Then the robust law (the default) alone,
+`RobustDampingController.update` with time advancing (estimators and integrals move), on the
+same states; with ``--per-law`` one pass per law and form. Prints figures only; asserts
+nothing.
 """
 
 from __future__ import annotations
@@ -115,13 +117,31 @@ def side_by_side(steps: int) -> dict[str, float]:
     }
 
 
+def robust_step(steps: int) -> dict[str, float]:
+    """One repeat of the robust law's update alone: p50 and p99 [us]."""
+    ctrl = build_controller(Config(), law="robust")
+    pool = states(64)
+    times = np.empty(steps)
+    for i, (q, v) in enumerate(pool):  # warm-up
+        ctrl.update(i * 0.005, 0.005, q, v)
+    gc.collect()
+    clock = time.perf_counter_ns
+    for i in range(steps):
+        q, v = pool[i % len(pool)]
+        t0 = clock()
+        ctrl.update((i + len(pool)) * 0.005, 0.005, q, v)
+        times[i] = (clock() - t0) / 1e3
+    p50, p99 = np.percentile(times, [50, 99])
+    return {"p50_us": float(p50), "p99_us": float(p99), "load_average_1min": os.getloadavg()[0]}
+
+
 def per_law(steps: int) -> None:
     """Every law and form, the controller alone."""
     cfg = Config()
     pool = states(64)
     print(f"controller update per law, {steps} calls each (p50 / p99 per call, us)")
-    for law in LAW_NAMES:
-        for com_form in (False, True):
+    for law in (*LAW_NAMES, "robust"):
+        for com_form in (False, True) if law != "robust" else (False,):
             ctrl = build_controller(cfg, law=law)
             ctrl.use_com_form = com_form
             times = np.empty(steps)
@@ -153,6 +173,15 @@ def main() -> None:
             f" | ratio {r['ratio_p50']:.2f} | |du| {r['max_abs_u_difference_N']:.1e} N"
             f" | load {r['load_average_1min']:.2f}"
         )
+    print(f"robust law (the default), update alone, {args.steps} calls")
+    robust = []
+    for k in range(args.repeats):
+        r = robust_step(args.steps)
+        robust.append(r)
+        print(
+            f"  run {k + 1}: update p50 {r['p50_us']:6.1f} p99 {r['p99_us']:6.1f} us"
+            f" | load {r['load_average_1min']:.2f}"
+        )
     if args.per_law:
         per_law(args.steps)
     p99 = [r["update_p99_us"] for r in runs]
@@ -180,6 +209,12 @@ def main() -> None:
                 "<= 1.3",
                 max(ratio) <= 1.3,
                 loads,
+            ),
+            row(
+                "controller step p50 / p99 (robust, update)",
+                f"{spread([r['p50_us'] for r in robust])} / "
+                f"{spread([r['p99_us'] for r in robust])} us",
+                load=spread([r["load_average_1min"] for r in robust], "{:.2f}"),
             ),
         ],
     )

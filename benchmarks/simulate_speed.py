@@ -1,18 +1,23 @@
 """Speed of the offline closed loop against raw MuJoCo stepping the same model.
 
-Run: ``.venv/bin/python benchmarks/simulate_speed.py [--duration 20] [--repeats 3]``.
+Run: ``.venv/bin/python benchmarks/simulate_speed.py [--duration 20] [--repeats 3] [--cli]``.
 
-Each repeat runs, one after the other on the same machine: `hil.simulate.run_closed_loop`
-(the loop of ``hil simulate`` and ``hil campaign``: controller, IMU model, logging into its
-preallocated array) on the paper's scenario with the ``proposed`` law, then ``mujoco.mj_step`` on a
-fresh plant of the same model and integrator for the same number of periods and physics steps,
-no controller. Reports both as real-time factors and their ratio. Prints figures only.
+Each repeat runs, one after the other on the same machine: ``mujoco.mj_step`` on a fresh plant
+of the model and integrator the loop uses, for the same number of periods and physics steps, no
+controller (raw); then `hil.simulate.run_closed_loop` (the loop of ``hil simulate`` and ``hil
+campaign``: controller, IMU model, logging into its preallocated array) on the paper's scenario
+with the ``proposed`` law and with ``robust`` (the default); with ``--cli`` also ``hil simulate``
+end to end (a process: start-up, the loop, log.csv, run.json and the figure). Reports each as a
+real-time factor and its ratio to the raw stepping of the same repeat. Prints figures only.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import subprocess
+import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -23,63 +28,94 @@ from hil.config import Config
 from hil.simulate import Scenario, run_closed_loop
 from sim_bridge.plant import MujocoPlant, steps_per_period
 
-#: The paper's law (the one issue 10 measured).
-LAW = "proposed"
+#: The paper's law (the one issue 10 measured) and the default one.
+LAWS = ("proposed", "robust")
 
 
-def one_repeat(cfg: Config, duration: float) -> tuple[float, float, float]:
-    """(closed loop, raw MuJoCo) real-time factors and the 1-min load average."""
-    scenario = Scenario(
+def scenario_of(cfg: Config, duration: float) -> Scenario:
+    return Scenario(
         duration=duration,
         gamma_des=cfg.controller.gamma_des,
         qr_des=tuple(cfg.controller.qr_des),
         initial_roll=0.05,
     )
-    t0 = time.perf_counter()
-    run_closed_loop(cfg, LAW, scenario)
-    loop_wall = time.perf_counter() - t0
+
+
+def raw_speed(cfg: Config, scenario: Scenario) -> float:
+    """Real-time factor of bare mj_step on the loop's plant, model and integrator."""
     plant = MujocoPlant(cfg.plant_model, joint_damping=cfg.plant.joint_damping)
     plant.reset(scenario.initial_state())
     n_sub = steps_per_period(cfg.period, plant.timestep)
-    n_periods = round(duration / cfg.period)
+    n_periods = round(scenario.duration / cfg.period)
     t0 = time.perf_counter()
     for _ in range(n_periods):
         mujoco.mj_step(plant.model, plant.data, nstep=n_sub)
-    raw_wall = time.perf_counter() - t0
-    return duration / loop_wall, duration / raw_wall, os.getloadavg()[0]
+    return scenario.duration / (time.perf_counter() - t0)
+
+
+def loop_speed(cfg: Config, law: str, scenario: Scenario) -> float:
+    t0 = time.perf_counter()
+    run_closed_loop(cfg, law, scenario)
+    return scenario.duration / (time.perf_counter() - t0)
+
+
+def cli_speed(law: str, duration: float) -> float:
+    """Real-time factor of ``hil simulate`` as a user runs it (process start to exit)."""
+    hil = Path(sys.executable).with_name("hil")
+    with tempfile.TemporaryDirectory() as out:
+        cmd = [str(hil), "simulate", "--law", law, "--duration", f"{duration:g}"]
+        t0 = time.perf_counter()
+        subprocess.run(
+            [*cmd, "--initial-roll", "0.05", "--out", out],
+            check=True,
+            capture_output=True,
+            timeout=600,
+        )
+        return duration / (time.perf_counter() - t0)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=20.0, help="simulated seconds")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--cli", action="store_true", help="also time hil simulate end to end")
     parser.add_argument("--json", type=Path, help="write the table rows for make bench here")
     args = parser.parse_args()
     cfg = Config()
-    print(f"closed loop vs raw MuJoCo, {args.duration:g} s simulated, law {LAW}")
-    runs, loads = [], []
+    scenario = scenario_of(cfg, args.duration)
+    kinds = [*LAWS, *(f"cli {law}" for law in LAWS if args.cli)]
+    print(f"closed loop vs raw MuJoCo, {args.duration:g} s simulated (real-time factors)")
+    ratios: dict[str, list[float]] = {k: [] for k in kinds}
+    speeds: dict[str, list[float]] = {k: [] for k in ["raw", *kinds]}
+    loads = []
     for k in range(args.repeats):
-        loop, raw, load = one_repeat(cfg, args.duration)
-        runs.append((loop, raw))
-        loads.append(load)
-        print(
-            f"  run {k + 1}: closed loop {loop:5.1f}x real time, raw MuJoCo {raw:5.1f}x, "
-            f"ratio {loop / raw:.2f} | load {load:.2f}"
-        )
-    ratios = [a / b for a, b in runs]
-    write_rows(
-        args.json,
-        [
+        raw = raw_speed(cfg, scenario)
+        speeds["raw"].append(raw)
+        parts = [f"raw MuJoCo {raw:5.1f}x"]
+        for kind in kinds:
+            if kind.startswith("cli "):
+                x = cli_speed(kind[4:], args.duration)
+            else:
+                x = loop_speed(cfg, kind, scenario)
+            speeds[kind].append(x)
+            ratios[kind].append(x / raw)
+            parts.append(f"{kind} {x:5.1f}x ({x / raw:.2f})")
+        loads.append(os.getloadavg()[0])
+        print(f"  run {k + 1}: " + ", ".join(parts) + f" | load {loads[-1]:.2f}")
+    rows = []
+    for kind in kinds:
+        what = f"hil simulate end to end ({kind[4:]})" if kind.startswith("cli ") else kind
+        rows.append(
             row(
-                "offline closed loop (proposed) / raw MuJoCo, speed",
-                f"{spread(ratios, '{:.2f}')} ({spread([a for a, _ in runs])}x vs "
-                f"{spread([b for _, b in runs])}x real time)",
+                f"offline closed loop, {what} / raw MuJoCo, speed",
+                f"{spread(ratios[kind], '{:.2f}')} ({spread(speeds[kind])}x vs "
+                f"{spread(speeds['raw'])}x real time)",
                 ">= 0.5",
-                min(ratios) >= 0.5,
+                min(ratios[kind]) >= 0.5,
                 spread(loads, "{:.2f}"),
             )
-        ],
-    )
+        )
+    write_rows(args.json, rows)
 
 
 if __name__ == "__main__":
