@@ -52,6 +52,7 @@ def settle(ep: CanEndpoint, quiet: float = 0.05) -> None:
 
 
 def send_paced(ep: CanEndpoint, msgs: list[can.Message], pace: float) -> int:
+    """Send ``msgs`` one by one, ``pace`` [s] apart (a sender's rate, not a wait for anything)."""
     sent = 0
     for m in msgs:
         sent += ep.send([m])

@@ -28,6 +28,7 @@ from drivers.mavlink.link import (
     parse_endpoint,
 )
 from sim_bridge.plant import MujocoPlant
+from tests.waiting import wait_until
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -350,8 +351,16 @@ def test_flood_of_garbage_is_bounded_per_poll() -> None:
     rx = make_receiver(max_reads_per_poll=100)
     try:
         port = port_of(rx)
-        plain_udp_send(port, *([b"\x00garbage\x01"] * 150), encoded(t_ms=60))
-        time.sleep(0.05)
+        with (
+            socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx,
+            socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe,
+        ):
+            probe.bind((LOCAL, 0))
+            for data in [b"\x00garbage\x01"] * 150 + [encoded(t_ms=60)]:
+                tx.sendto(data, (LOCAL, port))
+            # then a marker to a probe: once loopback delivered it, it delivered the flood before
+            tx.sendto(b"marker", probe.getsockname())
+            assert select.select([probe], [], [], 5.0)[0], "loopback delivered nothing in 5 s"
         t0 = time.monotonic()
         first = rx.poll(0.0)
         assert time.monotonic() - t0 < 0.5
@@ -422,7 +431,7 @@ def test_udpin_sender_learns_the_receiver_from_its_heartbeat() -> None:
         rx = make_receiver(endpoint=f"udpout:{LOCAL}:{address[1]}", heartbeat_interval_s=0.05)
         try:
             assert rx.poll(0.0) == [] and rx.stats.heartbeats_sent == 1
-            time.sleep(0.02)
+            wait_until(tx.service, 3.0, "the receiver's heartbeat at the sender")  # learns it
             tx.send_attitude(2, (0.1, 0.2, 0.3), np.zeros(3))
             assert tx.stats.sent == 1
             got = collect(rx, 1)
