@@ -20,6 +20,7 @@ import pytest
 from drivers.mavlink.keys import write_signing_key
 from hil.chain import Bench, hil_command
 from sim_bridge.truth_log import read_state_log
+from tests.waiting import wait_for_text
 
 pytestmark = [pytest.mark.e2e, pytest.mark.usefixtures("netns_ok")]
 
@@ -27,13 +28,16 @@ ROOT = Path(__file__).resolve().parents[2]
 
 INJECTOR = r"""
 import socket, sys, time
+from pathlib import Path
 import can
 from drivers.can.bus import open_bus
 from drivers.can.frames import EstopAction, EstopReason, Node
 from drivers.can.protocol import CanProtocol
+from drivers.can.sequence import next_seq
 from drivers.mavlink.dialect import enable_signing, new_codec
+from tests.waiting import wait_for_text
 
-what, port, seconds = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
+what, port, seconds, daemon_log = sys.argv[1], int(sys.argv[2]), float(sys.argv[3]), sys.argv[4]
 sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 class Sink:
     def write(self, data):
@@ -55,7 +59,7 @@ if what == "imu":
         sock.sendto(bytes(frame), ("127.0.0.1", port))
         junk.sendto(b"not a CAN frame", ("239.74.163.2", 43113))  # the bench bus
         k += 1
-        time.sleep(0.01)
+        time.sleep(0.01)  # paces the forger at 100 Hz
 else:
     proto = CanProtocol()
     bus = open_bus("udp_multicast", "239.74.163.2")
@@ -69,26 +73,21 @@ else:
             msg = bus.recv(0.05)
             if msg is None or msg.arbitration_id != x_cmd:
                 continue
-            bus.send(proto.encode_commands(u, (msg.data[2] + 1) % 256)[0])
+            bus.send(proto.encode_commands(u, next_seq(msg.data[2]))[0])
     else:
-        # the ARM stops the bus; then a clear that names CONTROLLER, sent by another node
+        # the ARM stops the bus; once the daemon has logged the stop, a clear that names
+        # CONTROLLER, sent by another node
+        log_path = Path(daemon_log)
+        offset = len(log_path.read_text(errors="replace"))
         bus.send(proto.encode_estop(Node.ARM, EstopAction.STOP, EstopReason.SENSOR_STALE, 1))
-        time.sleep(0.5)
+        wait_for_text(log_path, "estop", timeout=30, after=offset)
+        end = time.monotonic() + seconds
         while time.monotonic() < end:
             bus.send(proto.encode_estop(Node.CONTROLLER, EstopAction.CLEAR,
                                         EstopReason.OPERATOR, 2))
-            time.sleep(0.1)
+            time.sleep(0.1)  # paces the clears at 10 Hz
     bus.shutdown()
 """
-
-
-def _wait_for(path: Path, text: str, timeout: float) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if path.exists() and text in path.read_text(errors="replace"):
-            return
-        time.sleep(0.05)
-    raise AssertionError(f"{text!r} not in {path.name} within {timeout} s")
 
 
 def _counters(daemon_log: str) -> dict[str, int]:
@@ -107,14 +106,21 @@ def _run(
         bench.start("plant", hil_command("plant", "--config", str(cfg), "--duration",
                                          str(duration), "--out", str(tmp_path)))  # fmt: skip
         bench.start("daemon", hil_command("run", "--config", str(cfg)))
-        _wait_for(tmp_path / "daemon.log", "ready: buses up", timeout=60)
+        wait_for_text(tmp_path / "daemon.log", "ready: buses up", timeout=60)
         t_attack = time.monotonic()
         bench.start(
             "injector",
-            [sys.executable, str(injector), attack, "14550", str(seconds)],
+            [
+                sys.executable,
+                str(injector),
+                attack,
+                "14550",
+                str(seconds),
+                str(tmp_path / "daemon.log"),
+            ],
             env={"PYTHONPATH": str(ROOT)},
         )
-        assert bench.wait("injector", timeout=seconds + 30) == 0, bench.processes[
+        assert bench.wait("injector", timeout=seconds + 60) == 0, bench.processes[
             "injector"
         ].log_text()
         assert bench.wait("plant", timeout=240) == 0, bench.processes["plant"].log_text()[-2000:]
