@@ -19,6 +19,7 @@ full 12 x 12 matrices only when first read.
 
 from __future__ import annotations
 
+import math
 from functools import cached_property
 
 import numpy as np
@@ -39,9 +40,9 @@ QBAR_QM = slice(3, 5)
 class ComCoordinates:
     """T-bar and the dynamics expressed in qbar at one state (built by `com_coordinates`).
 
-    `M_cm` is computed on construction; the other attributes on first read, from the
-    `DynamicsTerms` it was built from, which must not have been overwritten by a later
-    `PlatformDynamics.compute` by then (`ModelError` if they were).
+    `M_cm`'s entries (`M_cm_entries`) are computed on construction; the other attributes on
+    first read, from the `DynamicsTerms` it was built from, which must not have been
+    overwritten by a later `PlatformDynamics.compute` by then (`ModelError` if they were).
 
     Attributes
     ----------
@@ -63,25 +64,34 @@ class ComCoordinates:
         The x_c - q_m coupling block of M-bar [kg].
     """
 
-    def __init__(self, terms: DynamicsTerms, qdot: Vector, J_phi_inv: Matrix) -> None:
+    def __init__(
+        self, terms: DynamicsTerms, qdot: Vector, J_phi_inv: tuple[float, float, float, float]
+    ) -> None:
         self._terms = terms
         self._stamp = terms.stamp
         self._qdot = qdot
-        self._J_phi_inv = J_phi_inv
+        self._J_phi_inv_entries = J_phi_inv  # row-major
         # M_cm = A^T (M_phim - M_phiphi A J_m), A = J_phi^-1, on Python floats (2 x 2 blocks)
-        (a00, a01), (a10, a11) = J_phi_inv.tolist()
+        a00, a01, a10, a11 = J_phi_inv
         (j03, j04), (j13, j14) = terms.Jc[:, QM].tolist()
         (p00, p01, _, m03, m04), (p10, p11, _, m13, m14) = terms.M[PHI, :5].tolist()
         b00, b01 = a00 * j03 + a01 * j13, a00 * j04 + a01 * j14  # A J_m
         b10, b11 = a10 * j03 + a11 * j13, a10 * j04 + a11 * j14
         r00, r01 = m03 - (p00 * b00 + p01 * b10), m04 - (p00 * b01 + p01 * b11)
         r10, r11 = m13 - (p10 * b00 + p11 * b10), m14 - (p10 * b01 + p11 * b11)
-        self.M_cm: Matrix = np.array(
-            [
-                [a00 * r00 + a10 * r10, a00 * r01 + a10 * r11],
-                [a01 * r00 + a11 * r10, a01 * r01 + a11 * r11],
-            ]
+        #: `M_cm`'s entries, row-major, as Python floats [kg] (for laws that work on floats).
+        self.M_cm_entries: tuple[float, float, float, float] = (
+            a00 * r00 + a10 * r10,
+            a00 * r01 + a10 * r11,
+            a01 * r00 + a11 * r10,
+            a01 * r01 + a11 * r11,
         )
+
+    @cached_property
+    def M_cm(self) -> Matrix:
+        """The x_c - q_m coupling block of M-bar (2, 2) [kg] (class docstring)."""
+        m00, m01, m10, m11 = self.M_cm_entries
+        return np.array([[m00, m01], [m10, m11]])
 
     def _fresh(self) -> DynamicsTerms:
         if self._terms.stamp != self._stamp:
@@ -97,7 +107,8 @@ class ComCoordinates:
 
     @cached_property
     def T_inv(self) -> Matrix:
-        J_phi_inv = self._J_phi_inv
+        a00, a01, a10, a11 = self._J_phi_inv_entries
+        J_phi_inv = np.array([[a00, a01], [a10, a11]])
         T_inv = np.zeros((NQ, NQ))
         T_inv[:2, :2] = J_phi_inv
         T_inv[:2, 2:] = -J_phi_inv @ self._fresh().Jc[:, 2:]
@@ -139,7 +150,7 @@ def com_coordinates(terms: DynamicsTerms, qdot: Vector) -> ComCoordinates:
     """Express the dynamics `terms` at velocity `qdot` (12,) in the CoM coordinates qbar."""
     (a, b), (c, d) = terms.Jc[:, :2].tolist()
     det = a * d - b * c
-    if not np.isfinite(det) or abs(det) < 1e-9:
+    if not math.isfinite(det) or abs(det) < 1e-9:
         raise ModelError("the CoM Jacobian is singular in roll/pitch (platform near horizontal?)")
-    J_phi_inv = np.array([[d / det, -b / det], [-c / det, a / det]])
+    J_phi_inv = (d / det, -b / det, -c / det, a / det)
     return ComCoordinates(terms, np.array(qdot, dtype=np.float64), J_phi_inv)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any, ClassVar, Protocol
 
 import numpy as np
@@ -88,6 +89,17 @@ def _pfl_term(x: LawInputs, D_phi: Matrix, K_phi: Matrix) -> Vector:
 def _com_term(x: LawInputs, D_c: Matrix, K_c: Matrix) -> Vector:
     assert x.com is not None, "this law needs the CoM coordinates"
     return np.asarray(x.com.M_cm.T @ (D_c @ x.terms.xc_dot + K_c @ x.terms.xc))
+
+
+def _entries(m: Matrix) -> tuple[float, float, float, float]:
+    """A 2 x 2 matrix's entries, row-major, as Python floats."""
+    (a, b), (c, d) = np.asarray(m, dtype=float).tolist()
+    return a, b, c, d
+
+
+def _mv(m: tuple[float, float, float, float], v0: float, v1: float) -> tuple[float, float]:
+    """A 2 x 2 matrix (row-major entries) times (v0, v1), on Python floats."""
+    return m[0] * v0 + m[1] * v1, m[2] * v0 + m[3] * v1
 
 
 def _diag_list(m: Matrix) -> list[float]:
@@ -163,8 +175,26 @@ class ProposedLaw:
     needs_com: ClassVar[bool] = True
 
     def qm_ddot_ref(self, x: LawInputs) -> Vector:
-        pd = self.D_m @ x.qdot[QM] + self.K_m @ (x.q[QM] - x.qm_star)
-        return np.asarray(self.D @ (_com_term(x, self.D_c, self.K_c) - pd))
+        """``eq:qm_ref_final`` on Python floats (2 x 2 gains, two axes: numpy's per-call cost
+        would be most of the step)."""
+        assert x.com is not None, "this law needs the CoM coordinates"
+        D, D_c, K_c, D_m, K_m = self._entries
+        m00, m01, m10, m11 = x.com.M_cm_entries
+        xc0, xc1 = x.terms.xc.tolist()
+        xd0, xd1 = x.terms.xc_dot.tolist()
+        f0, f1 = _mv(D_c, xd0, xd1)
+        g0, g1 = _mv(K_c, xc0, xc1)
+        f0, f1 = f0 + g0, f1 + g1
+        c0, c1 = m00 * f0 + m10 * f1, m01 * f0 + m11 * f1  # Mbar_cm^T (D_c xc_dot + K_c xc)
+        q, qdot, star = x.q, x.qdot, x.qm_star
+        p0, p1 = _mv(D_m, qdot.item(3), qdot.item(4))
+        k0, k1 = _mv(K_m, q.item(3) - star.item(0), q.item(4) - star.item(1))
+        return np.array(_mv(D, c0 - (p0 + k0), c1 - (p1 + k1)))
+
+    @cached_property
+    def _entries(self) -> tuple[tuple[float, float, float, float], ...]:
+        """D, D_c, K_c, D_m, K_m row-major as Python floats."""
+        return tuple(_entries(m) for m in (self.D, self.D_c, self.K_c, self.D_m, self.K_m))
 
     def gains(self) -> dict[str, list[float]]:
         return {

@@ -227,11 +227,6 @@ class RobustDiagnostics:
         Estimated roll, pitch [rad].
     disturbance : (2,)
         The attitude observer's acceleration disturbance [rad/s^2].
-def _sign(x: float) -> int:
-    """np.sign of a Python float: -1, 0 or 1."""
-    return (x > 0) - (x < 0)
-
-
     swing_mode
         The swing mode is on.
     stroke_limited, swing_steps, integral_clamped, restarts
@@ -248,6 +243,11 @@ def _sign(x: float) -> int:
     swing_steps: int
     integral_clamped: int
     restarts: int
+
+
+def _sign(x: float) -> int:
+    """np.sign of a Python float: -1, 0 or 1."""
+    return (x > 0) - (x < 0)
 
 
 class RobustDampingController(DampingController):
@@ -285,12 +285,6 @@ class RobustDampingController(DampingController):
         self._K_out = np.concatenate([[g.K_gamma], np.diag(law.D @ law.K_m), g.K_r])
         self._K_i = law.integral_ratio * self._D_out * self._K_out
         self.integral = np.zeros(NU)  # int(e) dt of [gamma, q_m - q_m*, q_r] [rad s, m s]
-        # per-step work buffers (`evaluate`, `update`)
-        self._qe, self._ve, self._rhs = np.empty(NQ), np.empty(NQ), np.empty(NQ)
-        self._y_target, self._err = np.empty(NU), np.empty(NU)
-        self._u_int, self._tmp10, self._int_step = np.empty(NU), np.empty(NU), np.empty(NU)
-        self._over = np.zeros(NU, dtype=bool)
-        self._tmp8, self._ds = np.empty(NU - 2), np.empty((3, 2))
         self.stroke_limited = 0
         self.integral_clamped = 0
         self.restarts = 0
@@ -309,6 +303,12 @@ class RobustDampingController(DampingController):
         # update, which starts a move from where yaw and arm are measured
         self._shape_from: Vector | None = None
         self._shape_t: float | None = None
+        # per-step work buffers (`evaluate`, `update`)
+        self._qe, self._ve, self._rhs = np.empty(NQ), np.empty(NQ), np.empty(NQ)
+        self._y_target, self._err = np.empty(NU), np.empty(NU)
+        self._u_int, self._tmp10, self._int_step = np.empty(NU), np.empty(NU), np.empty(NU)
+        self._over = np.zeros(NU, dtype=bool)
+        self._tmp8, self._ds = np.empty(NU - 2), np.empty((3, 2))
         self._prepare_targets()
 
     # ---- targets -----------------------------------------------------------------------
@@ -331,13 +331,6 @@ class RobustDampingController(DampingController):
         S = self.dynamics.com_jacobian(q_eq)[:2, QM]  # d x_c / d q_m at phi = 0 (world)
         try:
             S_inv = np.linalg.inv(S)
-        # the per-step forms of the above (`evaluate`)
-        self._neg_int_limit = -self._int_torque_limit
-        self._int_gain = -self._lam_out * self._K_i  # u_int = int_gain * integral
-        self._G_pairs = tuple(tuple(r) for r in self._G.tolist())
-        self._K_g_pairs = tuple(tuple(r) for r in self._K_g.tolist())
-        self._qm_star_pair = tuple(np.asarray(tg.qm_star, dtype=float).tolist())
-        self._final_out = np.concatenate([[tg.gamma_des], tg.qr_des])
         except np.linalg.LinAlgError:
             raise ControllerError("the masses cannot move the CoM at this target") from None
         self._G = S_inv @ yaw_rotation(tg.gamma_des)
@@ -356,6 +349,13 @@ class RobustDampingController(DampingController):
         lam = np.linalg.inv(np.linalg.inv(M)[ACTUATED, ACTUATED])
         self._lam_out = np.diag(lam)  # every output has integral action
         self._int_torque_limit = self.robust.integral_limit * self.limits
+        # the per-step forms of the above (`evaluate`)
+        self._neg_int_limit = -self._int_torque_limit
+        self._int_gain = -self._lam_out * self._K_i  # u_int = int_gain * integral
+        self._G_pairs = tuple(tuple(r) for r in self._G.tolist())
+        self._K_g_pairs = tuple(tuple(r) for r in self._K_g.tolist())
+        self._qm_star_pair = tuple(np.asarray(tg.qm_star, dtype=float).tolist())
+        self._final_out = np.concatenate([[tg.gamma_des], tg.qr_des])
         soft = self.dynamics.params.rail_travel - (
             self.rail_guard.margin if self.rail_guard is not None else 0.0
         )
@@ -365,20 +365,6 @@ class RobustDampingController(DampingController):
         # then leaves (almost) no swing at the pendulum frequency, robust to +-15 % error in T
         com_z = float(self.dynamics.com(q_eq)[2])
         p = self.dynamics.params
-    def _out_target_into(self, y_target: Vector) -> None:
-        """`_out_target` into entries 0 (yaw) and 3: (arm) of `y_target` (10,) [rad]."""
-        final = self._final_out
-        if self._shape_from is None or self._shape_t is None:
-            shaped = final
-        else:
-            tau = self._shape_t - self._shape_t0
-            share = sum(a for a, delay in self._shaper if tau >= delay)
-            shaped = np.subtract(final, self._shape_from, out=self._tmp8)
-            np.multiply(shaped, share, out=shaped)
-            np.add(shaped, self._shape_from, out=shaped)
-        y_target[0] = shaped[0]
-        y_target[3:] = shaped[1:]
-
         omega = math.sqrt(p.total_mass * p.gravity * abs(com_z) / float(M[0, 0]))
         period = 2.0 * math.pi / omega
         self._shaper = (
@@ -396,6 +382,20 @@ class RobustDampingController(DampingController):
         tau = self._shape_t - self._shape_t0
         share = sum(a for a, delay in self._shaper if tau >= delay)
         return np.asarray(self._shape_from + share * (final - self._shape_from))
+
+    def _out_target_into(self, y_target: Vector) -> None:
+        """`_out_target` into entries 0 (yaw) and 3: (arm) of `y_target` (10,) [rad]."""
+        final = self._final_out
+        if self._shape_from is None or self._shape_t is None:
+            shaped = final
+        else:
+            tau = self._shape_t - self._shape_t0
+            share = sum(a for a, delay in self._shaper if tau >= delay)
+            shaped = np.subtract(final, self._shape_from, out=self._tmp8)
+            np.multiply(shaped, share, out=shaped)
+            np.add(shaped, self._shape_from, out=shaped)
+        y_target[0] = shaped[0]
+        y_target[3:] = shaped[1:]
 
     def balancing_point(self) -> Vector:
         """The balancing mass position the law drives to now, ``q_m* + G b`` (2,) [m]."""
@@ -453,15 +453,9 @@ class RobustDampingController(DampingController):
         qs0, qs1 = s0 + (g00 * b0 + g01 * b1), s1 + (g10 * b0 + g11 * b1)  # balancing point
         soft = self._soft
         lo0, lo1, hi0, hi1 = -soft - qs0, -soft - qs1, soft - qs0, soft - qs1
-            speed = law.swing_speed
-            t0 = mid0 - half0 * math.tanh(_sign(m00) * w0 / speed)
-            t1 = mid1 - half1 * math.tanh(_sign(m11) * w1 / speed)
-            w = law.swing_omega
-            a0 = min(max(w * w * (t0 - e0) - 2.0 * w * vm0, -lim), lim)
-            a1 = min(max(w * w * (t1 - e1) - 2.0 * w * vm1, -lim), lim)
         qm0, qm1, vm0, vm1 = qe.item(3), qe.item(4), ve.item(3), ve.item(4)
         e0, e1 = qm0 - qs0, qm1 - qs1
-        (m00, m01), (m10, m11) = com_coordinates(terms, ve).M_cm.tolist()
+        m00, m01, m10, m11 = com_coordinates(terms, ve).M_cm_entries
         # x_c and its rate in the yaw frame, and the swing amplitude per axis
         y0, y1 = c * xc0 + s * xc1, -s * xc0 + c * xc1
         w0, w1 = c * v0 + s * v1, -s * v0 + c * v1
@@ -477,6 +471,12 @@ class RobustDampingController(DampingController):
                 0.5 * (hi0 - lo0),
                 0.5 * (hi1 - lo1),
             )
+            speed = law.swing_speed
+            t0 = mid0 - half0 * math.tanh(_sign(m00) * w0 / speed)
+            t1 = mid1 - half1 * math.tanh(_sign(m11) * w1 / speed)
+            w = law.swing_omega
+            a0 = min(max(w * w * (t0 - e0) - 2.0 * w * vm0, -lim), lim)
+            a1 = min(max(w * w * (t1 - e1) - 2.0 * w * vm1, -lim), lim)
             self._last_cut = False
         else:
             d0, d1 = law.mass_demand_xy(m00, m01, m10, m11, xc0, xc1, v0, v1)
