@@ -19,9 +19,9 @@ from controller.equilibrium import balancing_mass_position
 from controller.errors import ControllerError, GainError
 from controller.gains import DEFAULT_D_GAMMA, DEFAULT_D_R, DEFAULT_K_GAMMA, DEFAULT_K_R
 from controller.laws import LawInputs, MassLaw, diag_gain
-from controller.pfl import pfl_input, pfl_input_com
+from controller.pfl import PflWork, pfl_input, pfl_input_com
 from controller.rail_guard import RailGuard
-from description.names import NU, QM, QR, YAW
+from description.names import ACTUATED, NU, QM
 from description.params import N_ARM
 
 Vector = NDArray[np.float64]
