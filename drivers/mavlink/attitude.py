@@ -417,7 +417,7 @@ def rotation_from_quaternion(
     FrameError
         If the quaternion is not finite or not unit within `tolerance`.
     """
-    w, x, y, z = normalize_quaternion(q_wxyz, tolerance)
+    w, x, y, z = normalize_quaternion(q_wxyz, tolerance).tolist()
     return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
@@ -568,13 +568,28 @@ def attitude_from_model(
 
 
 def _model_from_ned(
-    R_ned_frd: Matrix, pqr: ArrayLike, min_cos_beta: float
+    R_ned_frd: Matrix, pqr: tuple[float, float, float], min_cos_beta: float
 ) -> tuple[Vector, Vector]:
-    """Model angles and angle rates from a proper R_ned_frd and FRD body rates (p, q, r)."""
+    """Model angles and angle rates from a proper R_ned_frd and FRD body rates (p, q, r).
+
+    After the frame swap (kept as the matrix product, so that even the signs of zeros stay as
+    they were) on plain floats: this runs for every IMU sample.
+    """
     alpha, beta, gamma = _model_angles(_swap_frames(R_ned_frd))
-    omega_flu = body_flu_from_frd_rates(pqr)
-    rates = model_rates_from_body(omega_flu, alpha, beta, gamma, min_cos_beta)
-    return np.array([alpha, beta, gamma]), rates
+    p, q, r = pqr
+    wx, wy, wz = float(p), 0.0 - float(q), 0.0 - float(r)  # as F @ pqr: no -0.0
+    if not all(map(math.isfinite, (wx, wy, wz))):
+        raise FrameError(f"omega_flu must be finite, got {[wx, wy, wz]}")
+    cb = math.cos(beta)
+    if abs(cb) < min_cos_beta:
+        raise FrameError(
+            f"Euler rates are singular at beta = {beta:.6g} rad (|cos beta| < {min_cos_beta:g})"
+        )
+    cg, sg = math.cos(gamma), math.sin(gamma)
+    alpha_dot = (cg * wx - sg * wy) / cb
+    beta_dot = sg * wx + cg * wy
+    gamma_dot = wz - math.sin(beta) * alpha_dot
+    return np.array([alpha, beta, gamma]), np.array([alpha_dot, beta_dot, gamma_dot])
 
 
 def model_from_attitude(
