@@ -165,8 +165,8 @@ class PlatformDynamics:
         pin.nonLinearEffects(model, data, q, qdot)
         pin.centerOfMass(model, data, q, qdot)  # com and vcom
         pin.jacobianCenterOfMass(model, data, False)
-        np.copyto(self._q, q)
-        np.copyto(self._qdot, qdot)
+        self._q[:] = q
+        self._qdot[:] = qdot
         self._count += 1
         out.stamp = self._count
         out._fill = self._fill_coriolis_and_gravity

@@ -431,11 +431,12 @@ class RobustDampingController(DampingController):
             obs.start(q[PHI], qdot[PHI])
         (p0, p1), (r0, r1), _ = obs.s.tolist()
         qe, ve = self._qe, self._ve
-        np.copyto(qe, q)
-        np.copyto(ve, qdot)
+        qe[:] = q
+        ve[:] = qdot
         qe[0], qe[1], ve[0], ve[1] = p0, p1, r0, r1
         terms = self.dynamics.compute(qe, ve)
         law = self.robust
+        sc = law.scalars  # the scalar gains (floats), without __getattr__ per read
         gamma = qe.item(YAW)
         c, s = math.cos(gamma), math.sin(gamma)  # R(gamma), yaw frame to world
         b0, b1 = self.balance.b.tolist()
@@ -461,8 +462,8 @@ class RobustDampingController(DampingController):
         w0, w1 = c * v0 + s * v1, -s * v0 + c * v1
         om = self._omega_p
         amp = max(math.hypot(y0, w0 / om), math.hypot(y1, w1 / om))
-        swing = amp > (law.swing_exit if self._swing else law.swing_enter)
-        lim = law.accel_limit
+        swing = amp > (sc["swing_exit"] if self._swing else sc["swing_enter"])
+        lim = sc["accel_limit"]
         if swing:
             # full-stroke oscillation in the phase that takes energy out of the swing
             mid0, mid1, half0, half1 = (
@@ -471,16 +472,16 @@ class RobustDampingController(DampingController):
                 0.5 * (hi0 - lo0),
                 0.5 * (hi1 - lo1),
             )
-            speed = law.swing_speed
+            speed = sc["swing_speed"]
             t0 = mid0 - half0 * math.tanh(_sign(m00) * w0 / speed)
             t1 = mid1 - half1 * math.tanh(_sign(m11) * w1 / speed)
-            w = law.swing_omega
+            w = sc["swing_omega"]
             a0 = min(max(w * w * (t0 - e0) - 2.0 * w * vm0, -lim), lim)
             a1 = min(max(w * w * (t1 - e1) - 2.0 * w * vm1, -lim), lim)
             self._last_cut = False
         else:
             d0, d1 = law.mass_demand_xy(m00, m01, m10, m11, xc0, xc1, v0, v1)
-            band = law.deadband
+            band = sc["deadband"]
             if band > 0 and self.deadband_active:
                 scale = min(max(amp / band - 1.0, 0.0), 1.0)
                 d0, d1 = d0 * scale, d1 * scale
@@ -525,7 +526,7 @@ class RobustDampingController(DampingController):
         # PD's job), not for the masses while the swing mode moves them on purpose, and not
         # further into a torque limit already reached (anti-windup)
         err = np.subtract(qe[ACTUATED], target, out=self._err)  # [gamma, e, q_r] errors
-        band = law.integral_band
+        band = sc["integral_band"]
         dz[8:] = [
             0.0 if abs(x) > band or (o and _sign(x) == _sign(i)) else x
             for x, o, i in zip(err.tolist(), over.tolist(), self.integral.tolist(), strict=True)

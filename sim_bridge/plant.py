@@ -90,6 +90,13 @@ class MujocoPlant:
         self._act = np.array([self.model.actuator(n).id for n in ACTUATORS])
         if self.model.nq != NQ or self.model.nu != NU:
             raise PlantError(f"MJCF has nq={self.model.nq}, nu={self.model.nu}")
+        # q, qdot and u in MuJoCo's own order (`read_state` and `apply` copy without indexing)
+        self._identity = bool(
+            np.array_equal(self._qadr, np.arange(NQ))
+            and np.array_equal(self._vadr, np.arange(NQ))
+            and np.array_equal(self._act, np.arange(NU))
+            and self.model.nv == NQ
+        )
         self._ctrl_lo = self.model.actuator_ctrlrange[self._act, 0].copy()
         self._ctrl_hi = self.model.actuator_ctrlrange[self._act, 1].copy()
         self._platform = self.model.body(PLATFORM_BODY).id
@@ -144,8 +151,12 @@ class MujocoPlant:
 
     def read_state(self, q_out: Vector, qdot_out: Vector) -> None:
         """`q` and `qdot` (12,) each into the given arrays (a loop's preallocated rows)."""
-        np.take(self.data.qpos, self._qadr, out=q_out)
-        np.take(self.data.qvel, self._vadr, out=qdot_out)
+        if self._identity:  # the MJCF's order is the paper's: a plain copy, 3x as fast
+            q_out[:] = self.data.qpos
+            qdot_out[:] = self.data.qvel
+        else:
+            np.take(self.data.qpos, self._qadr, out=q_out)
+            np.take(self.data.qvel, self._vadr, out=qdot_out)
 
     def platform_tilt(self) -> Vector:
         """Roll and pitch phi = (alpha, beta) [rad]."""
@@ -220,7 +231,10 @@ class MujocoPlant:
             clamped = np.clip(u, self._ctrl_lo, self._ctrl_hi)
             self._last_clamped = (clamped != u) | bad
         np.add(self.saturation.per_actuator, self._last_clamped, out=self.saturation.per_actuator)
-        self.data.ctrl[self._act] = clamped
+        if self._identity:
+            self.data.ctrl[:] = clamped
+        else:
+            self.data.ctrl[self._act] = clamped
         return clamped
 
     def saturation_mask(self) -> NDArray[np.bool_]:
