@@ -203,6 +203,12 @@ class PeriodGrid:
     deadline
         When in its period a cycle runs at the latest [s], 0 <= deadline < period (0: at the
         grid point, the plain fixed-rate loop).
+    catch_up
+        A cycle started up to this many periods late still runs as its own period: the
+        next ones follow at once (a burst) until the loop is back on the grid. The plant
+        does this (its simulated time keeps pace with the wall clock); a cycle later than
+        that skips the periods it slept through (lost). 0: every late period is lost (the
+        daemon: a command for a past period is of no use).
     clock
         The monotonic clock [s].
     start
@@ -215,6 +221,7 @@ class PeriodGrid:
         deadline: float = 0.0,
         clock: Callable[[], float] = time.monotonic,
         start: float | None = None,
+        catch_up: int = 0,
     ) -> None:
         if not period > 0:
             raise ValueError(f"period must be > 0, got {period!r}")
@@ -222,6 +229,7 @@ class PeriodGrid:
             raise ValueError(f"deadline must be in [0, period), got {deadline!r}")
         self.period = period
         self.deadline = deadline
+        self.catch_up = catch_up
         self._clock = clock
         self.next_start = clock() if start is None else start
         self.counters = GridCounters()
@@ -267,16 +275,17 @@ class PeriodGrid:
         """Account the cycle that starts at `now` [s]; returns the time since the previous one.
 
         Call it once per cycle, right after `wait`. A start in a later period than the cycle's
-        own means the periods between never ran: they are lost (counted), and this cycle
-        takes the period it runs in.
+        own is late (counted); beyond `catch_up` periods, the periods between never ran: they
+        are lost (counted), and this cycle takes the period it runs in.
         """
         c = self.counters
         late = now - self.next_start
         if late >= self.period:
-            skipped = int(late // self.period)
             c.late_starts += 1
-            c.lost_periods += skipped
-            self.next_start += skipped * self.period
+            if late >= (self.catch_up + 1) * self.period:
+                skipped = int(late // self.period)
+                c.lost_periods += skipped
+                self.next_start += skipped * self.period
         c.cycles += 1
         self.next_start += self.period
         since, self._last_start = now - self._last_start, now

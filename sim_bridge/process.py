@@ -21,7 +21,6 @@ column ``brakes``: the bit mask of the engaged brakes (bit i for u's entry i). A
 
 from __future__ import annotations
 
-import gc
 import logging
 import math
 import threading
@@ -41,6 +40,7 @@ from drivers.can.frames import Node
 from drivers.can.protocol import CanProtocol
 from drivers.mavlink.errors import MavlinkError
 from drivers.mavlink.sender import ImuSender
+from drivers.realtime import PeriodGrid, RealtimeSettings, apply_realtime
 from sim_bridge.drive_nodes import DRIVE_NODES, DriveNodes
 from sim_bridge.errors import PlantError
 from sim_bridge.faults import FaultEvent, FaultInjector
@@ -49,6 +49,9 @@ from sim_bridge.plant import MujocoPlant, steps_per_period
 from sim_bridge.truth_log import StateLogWriter
 
 log = logging.getLogger("hil.plant")
+
+#: Real time: periods a late plant catches up in a burst before it loses them.
+CATCH_UP_PERIODS = 5
 
 Vector = NDArray[np.float64]
 
@@ -95,6 +98,8 @@ class PlantSettings:
         The fault script (sim_bridge.faults) and the seed of its random choices.
     brake_engage_s
         Delay between a drive asking for its brake and the brake holding [s] (simulated).
+    realtime
+        How the process asks to be scheduled (`drivers.realtime`; time-sharing by default).
     """
 
     params: SystemParams
@@ -123,6 +128,7 @@ class PlantSettings:
     faults: tuple[FaultEvent, ...] = ()
     fault_seed: int = 1
     brake_engage_s: float = 0.02
+    realtime: RealtimeSettings = field(default_factory=RealtimeSettings)
 
 
 @dataclass
@@ -132,7 +138,8 @@ class PlantStats:
     steps: int = 0
     samples_sent: int = 0
     resends: int = 0
-    overruns: int = 0
+    overruns: int = 0  # real time: periods started more than a period late (caught up)
+    lost_periods: int = 0  # real time: periods skipped, far behind (simulated time lags)
     imu_messages: int = 0
     frames_received: int = 0
 
@@ -336,10 +343,10 @@ class PlantProcess:
     def run(self) -> PlantStats:
         """Open, run the configured mode until done, close; returns the counters."""
         self.open()
-        # The plant's loop has the process to itself: no reader threads, so only the
-        # start-up heap needs keeping out of later collections (TESTBENCH: ~50 ms pauses).
-        gc.collect()
-        gc.freeze()
+        # The plant's loop has the process to itself (no reader threads): the scheduler's
+        # settings, the start-up heap frozen out of later collections (a full collection of a
+        # big heap paused a 1 kHz loop for ~50 ms).
+        apply_realtime(self.s.realtime, log)
         try:
             log.info(
                 "plant running: %s, %.0f Hz control, CAN %s, IMU -> %s",
@@ -355,11 +362,13 @@ class PlantProcess:
         finally:
             self.close()
         log.info(
-            "plant stopped at t = %.3f s: %d steps, %d resends, %d overruns, %d clamps",
+            "plant stopped at t = %.3f s: %d steps, %d resends, %d overruns, %d lost periods, "
+            "%d clamps",
             self.plant.time,
             self.stats.steps,
             self.stats.resends,
             self.stats.overruns,
+            self.stats.lost_periods,
             self.plant.saturation.total,
         )
         return self.stats
@@ -406,12 +415,27 @@ class PlantProcess:
         s, p = self.s, self.plant
         feedback_every = max(1, round(1.0 / (s.feedback_rate_hz * p.timestep)))
         imu_every = max(1, round(1.0 / (s.imu_rate_hz * p.timestep)))
-        start = time.monotonic()
-        k = 0
+        # A few late periods are caught up in a burst (simulated time keeps pace with the
+        # wall clock); far behind, the periods are lost: counted, and logged.
+        grid = PeriodGrid(s.period, catch_up=CATCH_UP_PERIODS)
         step = 0
         seq = 0
+        reported = 0  # lost periods already logged
+        last_report = -math.inf
         while not self._done():
-            now = time.monotonic()
+            now = grid.wait(self._stop)
+            grid.started(now)
+            lost = grid.counters.lost_periods
+            if lost != reported and now - last_report >= 10.0:
+                log.warning(
+                    "plant cannot keep up at %.0f Hz: %d control periods lost so far "
+                    "(simulated time falls behind the wall clock)",
+                    1.0 / s.period,
+                    lost,
+                )
+                reported, last_report = lost, now
+            self.stats.overruns = grid.counters.late_starts
+            self.stats.lost_periods = lost
             self._receive(0.0)
             self._housekeeping(now)
             self._apply(self.nodes.output(now, self.plant.saturation_mask()))
@@ -426,12 +450,3 @@ class PlantProcess:
                     self._send_feedback(seq)
                     seq += 1
             self.stats.steps += 1
-            k += 1
-            wake = start + k * s.period
-            delay = wake - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-            elif delay < -s.period:
-                self.stats.overruns += 1
-                if delay < -5 * s.period:  # far behind: do not try to catch up in a burst
-                    start = time.monotonic() - k * s.period

@@ -10,9 +10,10 @@ from __future__ import annotations
 
 import logging
 import math
+import select
 import threading
 import time
-from collections import deque
+from collections import OrderedDict, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -32,7 +33,6 @@ from drivers.can.frames import (
 )
 from drivers.can.plausibility import AxisLimits, FeedbackPlausibility
 from drivers.can.protocol import CanProtocol
-from drivers.can.sequence import seq_delta
 from drivers.mavlink.errors import MavlinkError
 from drivers.mavlink.keys import load_signing_key
 from drivers.mavlink.receiver import AttitudeSample, ImuReceiver, ReceiverConfig
@@ -64,6 +64,9 @@ EFFORT_TOLERANCE_REL = 0.05
 #: After an operator resume, heartbeats still saying ``estop`` are ignored this long [s]
 #: (the nodes go to idle on the clear, and say so in their next heartbeat, 100 ms later).
 ESTOP_RESUME_GRACE_S = 0.25
+
+#: Sequence numbers whose newest feedback frame's arrival is kept (lockstep's refused sets).
+SEQ_SEEN_KEPT = 8
 
 #: Plausible motion of the feedback axes: masses (end-stop impacts included) and joints.
 MASS_MAX_VELOCITY = 10.0  # [m/s]: 300 N on 10 kg over the 1.6 m rail reaches 9.8 m/s
@@ -275,8 +278,8 @@ class SensorHub:
         self._feedback_completed: float | None = None
         self._imu: AttitudeSample | None = None
         self._imu_count = 0
-        self._frame_seq: int | None = None  # seq of the newest feedback frame decoded
-        self._frame_seq_t = -math.inf  # when a frame of that seq first arrived [s]
+        # when the newest feedback frame of each recent seq arrived [s]
+        self._seq_seen: OrderedDict[int, float] = OrderedDict()
         self._node_seen: dict[Node, float] = {}
         self._node_states: dict[Node, NodeState] = {}
         self._threads: list[threading.Thread] = []
@@ -290,10 +293,24 @@ class SensorHub:
         }
         self.can_waiting_reason: str | None = None
         self.imu_waiting_reason: str | None = None
+        self.threaded = True
+        self._can_log = -1e18  # last "waiting for" lines [s]
+        self._imu_log = -1e18
+        self._can_retry = -math.inf  # polled mode: next attempt to open a link [s]
+        self._imu_retry = -math.inf
+        self._imu_jumps = 0
 
     # ---- lifecycle ------------------------------------------------------------------
-    def start(self) -> None:
-        """Start the reader threads (they open the links themselves)."""
+    def start(self, threaded: bool = True) -> None:
+        """Start reading: in reader threads (they open the links themselves), or not.
+
+        With ``threaded=False`` the caller's loop reads the sockets itself through `poll`
+        (and `wait_for_change`, which polls): no hand-off between threads, which is what a
+        lockstep loop that waits on every sample wants. `poll` opens the links, too.
+        """
+        self.threaded = threaded
+        if not threaded:
+            return
         for name, target in (("can-rx", self._can_loop), ("imu-rx", self._imu_loop)):
             thread = threading.Thread(target=target, name=name, daemon=True)
             thread.start()
@@ -342,11 +359,11 @@ class SensorHub:
         with self._lock:
             return self._imu_count, self._feedback_sample
 
-    def feedback_frame_seq(self) -> tuple[int | None, float]:
-        """The seq of the newest feedback frame decoded (complete set or not, accepted or
-        refused), and when the first frame with that seq arrived [s]; (None, -inf) before."""
+    def frame_seen(self, seq: int) -> float | None:
+        """When the newest feedback frame with `seq` arrived [s] (its set complete or not,
+        accepted or refused), among the last `SEQ_SEEN_KEPT` sequence numbers; else None."""
         with self._lock:
-            return self._frame_seq, self._frame_seq_t
+            return self._seq_seen.get(seq)
 
     def operator_resume(self) -> None:
         """The operator resumed: release the daemon's e-stop latch (see `DaemonEstop`)."""
@@ -392,7 +409,18 @@ class SensorHub:
         return self._version
 
     def wait_for_change(self, seen: int, timeout: float) -> int:
-        """Block until the version moves past `seen` or `timeout` [s]; returns the version."""
+        """Block until the version moves past `seen` or `timeout` [s]; returns the version.
+
+        Unthreaded (`start` with ``threaded=False``) it reads the sockets meanwhile (`poll`).
+        """
+        if not self.threaded:
+            deadline = self.clock() + timeout
+            while self._version == seen and not self._stop.is_set():
+                left = deadline - self.clock()
+                if left <= 0:
+                    break
+                self.poll(left)
+            return self._version
         with self.changed:
             self.changed.wait_for(lambda: self._version != seen or self._stop.is_set(), timeout)
             return self._version
@@ -423,38 +451,55 @@ class SensorHub:
             return now
         return last
 
-    def _can_loop(self) -> None:
-        s = self.can_settings
+    def _open_can(self) -> CanEndpoint | None:
+        """One attempt to open the CAN bus (says so while it fails); None when it fails."""
+        st = self.can_settings
         # ESTOP id 0 is ours, but it is read anyway: a clear on it from someone else (or our
         # own echo on udp_multicast) is counted by DaemonEstop and releases nothing.
         own = self.protocol.transmit_ids(Node.CONTROLLER) - {0}
-        last_log = -1e18
+        try:
+            endpoint = CanEndpoint.open(
+                st.interface,
+                st.channel,
+                own_ids=own,
+                stats=self.protocol.stats,
+                bitrate=st.bitrate,
+                fd=st.fd,
+                **st.options,
+            )
+        except BusError as exc:
+            self.can_waiting_reason = str(exc)
+            self._can_log = self._waiting(f"CAN bus {st.label}", str(exc), self._can_log)
+            return None
+        self.can_waiting_reason = None
+        log.info("CAN bus %s open", endpoint.label)
+        with self._lock:
+            self._endpoint = endpoint
+        self._notify()
+        return endpoint
+
+    def _lost_can(self, endpoint: CanEndpoint, exc: BaseException) -> None:
+        """The bus went away (device removed, interface down): count, close, say so."""
+        self.counters["can_reopen"] += 1
+        log.error(
+            "CAN bus %s lost: %s; reopening", self.can_settings.label, str(exc).splitlines()[0]
+        )
+        with self._lock:
+            self._endpoint = None
+        endpoint.close()
+        self._notify()
+
+    def _can_loop(self) -> None:
         while not self._stop.is_set():
-            try:
-                endpoint = CanEndpoint.open(
-                    s.interface,
-                    s.channel,
-                    own_ids=own,
-                    stats=self.protocol.stats,
-                    bitrate=s.bitrate,
-                    fd=s.fd,
-                    **s.options,
-                )
-            except BusError as exc:
-                self.can_waiting_reason = str(exc)
-                last_log = self._waiting(f"CAN bus {s.label}", str(exc), last_log)
+            endpoint = self._open_can()
+            if endpoint is None:
                 self._stop.wait(1.0)
                 continue
-            self.can_waiting_reason = None
-            log.info("CAN bus %s open", endpoint.label)
-            with self._lock:
-                self._endpoint = endpoint
-            self._notify()
             try:
                 self._can_read(endpoint)
             except Exception as exc:  # the bus went away (device removed, interface down)
-                self.counters["can_reopen"] += 1
-                log.error("CAN bus %s lost: %s; reopening", s.label, str(exc).splitlines()[0])
+                self._lost_can(endpoint, exc)
+                continue
             with self._lock:
                 self._endpoint = None
             endpoint.close()
@@ -463,43 +508,42 @@ class SensorHub:
     def _can_read(self, endpoint: CanEndpoint) -> None:
         while not self._stop.is_set():
             msg = endpoint.recv(timeout=0.05)
-            if msg is None:
-                continue
-            now = self.clock()
-            try:
-                frame = self.protocol.decode(msg)
-            except FrameError:
-                self.counters["can_bad_frames"] += 1
-                continue
-            if isinstance(frame, FeedbackFrame):
+            if msg is not None:
+                self._can_frame(msg, self.clock())
+
+    def _can_frame(self, msg: Any, now: float) -> None:
+        """Decode one received frame and take what it says."""
+        try:
+            frame = self.protocol.decode(msg)
+        except FrameError:
+            self.counters["can_bad_frames"] += 1
+            return
+        if isinstance(frame, FeedbackFrame):
+            with self._lock:
+                self._seq_seen[frame.seq] = now
+                self._seq_seen.move_to_end(frame.seq)
+                if len(self._seq_seen) > SEQ_SEEN_KEPT:
+                    self._seq_seen.popitem(last=False)
+                sample = self.feedback.feed(frame, now)
+            if sample is not None:
+                foreign = self._foreign_command(frame.sender, sample, now)
                 with self._lock:
-                    last = self._frame_seq
-                    if (
-                        last is None
-                        or seq_delta(frame.seq, last) > 0  # a newer sample
-                        or (frame.seq != last and now - self._frame_seq_t > 1.0)  # a restart
-                    ):
-                        self._frame_seq, self._frame_seq_t = frame.seq, now
-                    sample = self.feedback.feed(frame, now)
-                if sample is not None:
-                    foreign = self._foreign_command(frame.sender, sample, now)
-                    with self._lock:
-                        self._feedback_sample = sample
-                        self._feedback_completed = now
-                        if foreign:
-                            self._foreign[frame.sender] = now
-                    self._notify()
-            elif isinstance(frame, HeartbeatFrame):
-                if frame.node in DRIVE_NODES:
-                    with self._lock:
-                        self._node_seen[frame.node] = now
-                        self._node_states[frame.node] = frame.state
-                        self.estop.node_state(frame.node, frame.state)
-            elif isinstance(frame, EstopFrame):
-                with self._lock:
-                    self.estop.feed(frame)
-                    self.counters["estop_clears_ignored"] = self.estop.clears_ignored
+                    self._feedback_sample = sample
+                    self._feedback_completed = now
+                    if foreign:
+                        self._foreign[frame.sender] = now
                 self._notify()
+        elif isinstance(frame, HeartbeatFrame):
+            if frame.node in DRIVE_NODES:
+                with self._lock:
+                    self._node_seen[frame.node] = now
+                    self._node_states[frame.node] = frame.state
+                    self.estop.node_state(frame.node, frame.state)
+        elif isinstance(frame, EstopFrame):
+            with self._lock:
+                self.estop.feed(frame)
+                self.counters["estop_clears_ignored"] = self.estop.clears_ignored
+            self._notify()
 
     def _foreign_command(self, node: Node, sample: FeedbackSample, now: float) -> bool:
         """Whether `node`'s applied effort in `sample` fits none of our recent commands.
@@ -535,37 +579,90 @@ class SensorHub:
                 )
         return bad
 
+    def _open_imu(self) -> ImuReceiver | None:
+        """One attempt to open the IMU link (says so while it fails); None when it fails."""
+        receiver = ImuReceiver(self.imu_config)
+        if not receiver.try_open():
+            reason = receiver.last_error or "cannot open"
+            self.imu_waiting_reason = reason
+            where = f"IMU link {self.imu_config.endpoint}"
+            self._imu_log = self._waiting(where, reason, self._imu_log)
+            receiver.close()
+            return None
+        self.imu_waiting_reason = None
+        log.info("IMU link %s open", self.imu_config.endpoint)
+        self._imu_jumps = receiver.stats.clock_jumps
+        with self._lock:
+            self._receiver = receiver
+        return receiver
+
+    def _lost_imu(self, receiver: ImuReceiver, exc: MavlinkError | None) -> None:
+        """Close the IMU link (after an error, counted and said, when `exc` is given)."""
+        if exc is not None:
+            self.counters["imu_reopen"] += 1
+            log.error("IMU link %s lost: %s; reopening", self.imu_config.endpoint, exc)
+        with self._lock:
+            self._receiver = None
+        receiver.close()
+
+    def _imu_samples(self, receiver: ImuReceiver, samples: list[AttitudeSample]) -> None:
+        """Take the samples of one `ImuReceiver.poll` (and its clock-jump count)."""
+        if receiver.stats.clock_jumps != self._imu_jumps:
+            self._imu_jumps = receiver.stats.clock_jumps
+            with self._lock:
+                self._imu_clock_jump = self.clock()
+        if samples:
+            with self._lock:
+                self._imu = samples[-1]
+                self._imu_count += len(samples)
+            self._notify()
+
     def _imu_loop(self) -> None:
-        last_log = -1e18
         while not self._stop.is_set():
-            receiver = ImuReceiver(self.imu_config)
-            if not receiver.try_open():
-                reason = receiver.last_error or "cannot open"
-                self.imu_waiting_reason = reason
-                last_log = self._waiting(f"IMU link {self.imu_config.endpoint}", reason, last_log)
-                receiver.close()
+            receiver = self._open_imu()
+            if receiver is None:
                 self._stop.wait(1.0)
                 continue
-            self.imu_waiting_reason = None
-            log.info("IMU link %s open", self.imu_config.endpoint)
-            with self._lock:
-                self._receiver = receiver
+            error: MavlinkError | None = None
             try:
-                jumps = receiver.stats.clock_jumps
                 while not self._stop.is_set():
-                    samples = receiver.poll(0.05)
-                    if receiver.stats.clock_jumps != jumps:
-                        jumps = receiver.stats.clock_jumps
-                        with self._lock:
-                            self._imu_clock_jump = self.clock()
-                    if samples:
-                        with self._lock:
-                            self._imu = samples[-1]
-                            self._imu_count += len(samples)
-                        self._notify()
+                    self._imu_samples(receiver, receiver.poll(0.05))
             except MavlinkError as exc:
-                self.counters["imu_reopen"] += 1
-                log.error("IMU link %s lost: %s; reopening", self.imu_config.endpoint, exc)
-            with self._lock:
-                self._receiver = None
-            receiver.close()
+                error = exc
+            self._lost_imu(receiver, error)
+
+    # ---- without threads ------------------------------------------------------------
+    def poll(self, timeout: float) -> None:
+        """Unthreaded: open what is not open yet (once a second), wait up to `timeout` [s]
+        for either link to be readable, and take everything that arrived."""
+        now = self.clock()
+        with self._lock:
+            endpoint, receiver = self._endpoint, self._receiver
+        if endpoint is None and now >= self._can_retry:
+            self._can_retry = now + 1.0
+            endpoint = self._open_can()
+        if receiver is None and now >= self._imu_retry:
+            self._imu_retry = now + 1.0
+            receiver = self._open_imu()
+        fds: list[int] = []
+        if endpoint is not None and endpoint.selectable:
+            fds.append(endpoint.fileno())
+        if receiver is not None:
+            fds.append(receiver.fileno())
+        if endpoint is not None and not endpoint.selectable:
+            timeout = min(timeout, 0.001)  # python-can's virtual bus: poll it often
+        if fds:
+            select.select(fds, [], [], max(0.0, timeout))
+        else:
+            self._stop.wait(max(0.0, min(timeout, self._can_retry - now, self._imu_retry - now)))
+        if endpoint is not None:
+            try:
+                for msg in endpoint.poll(0.0):
+                    self._can_frame(msg, self.clock())
+            except Exception as exc:  # the bus went away
+                self._lost_can(endpoint, exc)
+        if receiver is not None:
+            try:
+                self._imu_samples(receiver, receiver.poll(0.0))
+            except MavlinkError as exc:
+                self._lost_imu(receiver, exc)

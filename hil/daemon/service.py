@@ -540,7 +540,8 @@ class ControllerService:
         self.notifier.status("starting")
         # Before the reader threads start: they inherit the policy (they wake the loop).
         apply_realtime(self.realtime, log, freeze=False)
-        self.hub.start()
+        # Lockstep: the loop reads its sockets itself (no hand-off from reader threads).
+        self.hub.start(threaded=self.timing_mode != "lockstep")
         if self.telemetry is not None:
             try:
                 self.telemetry.start()
@@ -639,7 +640,7 @@ class ControllerService:
         imu_had = True  # the previous sample had its IMU message
         seen_seq: int | None = None  # seq of the new sample first seen at `seen_at`
         seen_at = 0.0
-        last_send = time.monotonic()
+        last_send = answered_at = time.monotonic()
         last_start = time.monotonic()
         while not self._stop_done(self._t_sim):
             version = self.hub.version  # read before the view: no change can slip between
@@ -681,11 +682,11 @@ class ControllerService:
                 self._service_commands()
                 answered = fb.seq
                 imu_time_used = max(imu_time_used, imu.time_boot_s)
-                last_send = time.monotonic()
+                last_send = answered_at = time.monotonic()
                 self._compute_time = last_send - now
                 self.timing.cycles += 1
                 continue
-            refused = self._refused_sample(view, answered, now)
+            refused = self._refused_sample(view, answered, answered_at, now)
             if refused is not None and imu is not None:
                 # Its feedback set never completes: answer it with the current reaction
                 # (the feedback faults brake), or the plant waits for it forever.
@@ -696,7 +697,7 @@ class ControllerService:
                 self._service_commands()
                 answered = refused
                 imu_time_used = max(imu_time_used, imu.time_boot_s)
-                last_send = time.monotonic()
+                last_send = answered_at = time.monotonic()
                 self.timing.lockstep_refused_answered += 1
                 self.timing.cycles += 1
                 continue
@@ -715,18 +716,24 @@ class ControllerService:
             self.notifier.status(self._status_line())
             self.hub.wait_for_change(version, 0.01)
 
-    def _refused_sample(self, view: SensorView, answered: int | None, now: float) -> int | None:
-        """Lockstep: the seq of a new sample whose feedback set was refused, once due.
+    def _refused_sample(
+        self, view: SensorView, answered: int | None, answered_at: float, now: float
+    ) -> int | None:
+        """Lockstep: the seq of the plant's next sample if its feedback set was refused.
 
-        A sample counts as refused when frames of a seq not yet answered arrived at least
-        `LOCKSTEP_REFUSED_GRACE_S` ago, its set is not complete, and the plausibility rules
-        refused a set (a conflicting repeat, an implausible set) since its first frame came.
-        A set that is merely incomplete (a lost frame) is not: the plant resends it.
+        The plant publishes sample k + 1 once it has the command for k, so the next sample is
+        ``answered + 1`` and its frames come after the answer (`answered_at`, monotonic [s]).
+        It counts as refused when such a frame came, `LOCKSTEP_REFUSED_GRACE_S` passed since
+        the answer, its set is not complete, and the plausibility rules refused a set (a
+        conflicting repeat, an implausible set) since the answer. A set that is merely
+        incomplete (a lost frame) is not: the plant resends it. A corrupted frame may carry
+        any seq, hence the checks against the answer's time.
         """
-        if answered is None:
+        if answered is None or now - answered_at < LOCKSTEP_REFUSED_GRACE_S:
             return None
-        seq, first = self.hub.feedback_frame_seq()
-        if seq is None or seq == answered or now - first < LOCKSTEP_REFUSED_GRACE_S:
+        seq = (answered + 1) % 256
+        seen = self.hub.frame_seen(seq)
+        if seen is None or seen < answered_at:
             return None
         if view.feedback is not None and view.feedback.seq == seq:
             return None  # complete: answered as a fresh sample
@@ -734,7 +741,7 @@ class ControllerService:
         refused_at = max(
             [*c.feedback_conflict.values(), *c.feedback_implausible.values()], default=-math.inf
         )
-        return seq if refused_at >= first else None
+        return seq if refused_at >= answered_at else None
 
     def _shutdown(self) -> None:
         """Safe stop: zero commands on the bus, STOPPING=1, links closed."""

@@ -18,8 +18,10 @@ from hil.analysis import RunTargets, analyse
 from hil.chain import hil_command
 from hil.config import load_config
 from hil.factory import build_controller
+from sim_bridge.faults import FaultEvent
 from sim_bridge.truth_log import REQUIRED_COLUMNS, read_state_log
 from tests.e2e.conftest import run_chain
+from tests.e2e.faults_bench import pin_law, run_faulty_chain, transitions
 
 pytestmark = [pytest.mark.e2e, pytest.mark.usefixtures("netns_ok")]
 
@@ -142,3 +144,32 @@ def test_unmodelled_friction_in_the_plant_is_tolerated(
     assert m.xc_max < 1e-4 and m.phi_max < 5e-4
     assert m.qm_err_max < 5e-3 and m.qm_swing < 5e-3
     assert m.qr_err_max < 5e-3
+
+
+@pytest.mark.parametrize(
+    "fault",
+    [
+        FaultEvent("can_corrupt", 3.0, 1.0, rate=0.05),  # a resend conflicts with the flipped frame
+        FaultEvent("second_sender", 3.0, 1.0, node="ARM", offset=0.05),
+    ],
+    ids=["corrupted_frames", "second_sender"],
+)
+def test_lockstep_runs_on_when_the_daemon_refuses_feedback_sets(
+    tmp_path: Path, write_config: Callable[..., Path], fault: FaultEvent
+) -> None:
+    # A set the plausibility rules refuse never completes; the daemon answers its sample with
+    # the command of its reaction (the brakes, for a feedback fault), so the plant advances.
+    cfg = pin_law(write_config(mode="lockstep"))
+    run = run_faulty_chain(cfg, tmp_path, duration=8.0, events=(fault,), wall_limit=120)
+    assert run.log.t[-1] == pytest.approx(8.0, abs=0.006)  # the plant reached its duration
+    last = run.daemon_log.split("counters: ")[-1].split()
+    counters = {k: int(v) for k, v in (item.split("=") for item in last)}
+    moves = transitions(run.daemon_log)
+    print(f"\n{fault.kind} in lockstep: {counters}; state changes {moves}")
+    refused = counters.get("lockstep_refused_answered", 0)
+    faulted = [tr for tr in moves if tr[1] == "fault"]
+    assert faulted and 3.0 <= faulted[0][3] <= 4.0, moves  # the rules saw it ...
+    if fault.kind == "can_corrupt":
+        # ... the refused sets were answered (braked), not left to stall the run
+        assert refused > 0 and counters["brake_cycles"] > 0
+    assert moves[-1][1] == "running" and moves[-1][3] < 7.0  # and it recovered

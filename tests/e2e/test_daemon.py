@@ -26,7 +26,7 @@ import pytest
 
 from drivers.can.frames import CommandFrame
 from drivers.can.protocol import CanProtocol
-from hil.chain import Bench, hil_command
+from hil.chain import Bench, BenchProcess, hil_command
 from tests.e2e.conftest import bench_config, free_tcp_port
 
 PROBE = Path(__file__).with_name("bus_probe.py")
@@ -115,6 +115,17 @@ def start_probe(bench: Bench) -> Path:
             return out
         time.sleep(0.05)
     raise AssertionError("the bus probe did not start")
+
+
+def wait_for_line(process: BenchProcess, text: str, timeout: float) -> None:
+    """Wait until the log of a bench `process` (`hil.chain`) has `text` (its READY line)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if text in process.log_text():
+            return
+        assert process.popen.poll() is None, process.log_text()[-2000:]
+        time.sleep(0.05)
+    raise AssertionError(f"no {text!r} within {timeout} s: {process.log_text()[-2000:]}")
 
 
 @contextlib.contextmanager
@@ -305,8 +316,8 @@ def test_bad_frames_and_messages_are_counted_and_ignored(
             "plant",
             hil_command("plant", "--config", str(cfg), "--duration", "40", "--out", str(tmp_path)),
         )
-        bench.start("daemon", hil_command("run", "--config", str(cfg)))
-        time.sleep(4.0)
+        daemon = bench.start("daemon", hil_command("run", "--config", str(cfg)))
+        wait_for_line(daemon, "ready: buses up and sensors fresh", timeout=60)
         bench.start(
             "injector",
             [sys.executable, str(injector), "14550", "6"],
