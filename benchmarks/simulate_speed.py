@@ -4,11 +4,15 @@ Run: ``.venv/bin/python benchmarks/simulate_speed.py [--duration 20] [--repeats 
 
 Each repeat runs, one after the other on the same machine: ``mujoco.mj_step`` on a fresh plant
 of the model and integrator the loop uses, for the same number of periods and physics steps, no
-controller (raw); then `hil.simulate.run_closed_loop` (the loop of ``hil simulate`` and ``hil
+controller, from the scenario's initial state with zero commands (raw, the baseline of issue
+10); then `hil.simulate.run_closed_loop` (the loop of ``hil simulate`` and ``hil
 campaign``: controller, IMU model, logging into its preallocated array) on the paper's scenario
 with the ``proposed`` law and with ``robust`` (the default); with ``--cli`` also ``hil simulate``
 end to end (a process: start-up, the loop, log.csv, run.json and the figure). Reports each as a
-real-time factor and its ratio to the raw stepping of the same repeat. Prints figures only.
+real-time factor and its ratio to the raw stepping of the same repeat. The MuJoCo step's cost
+depends on the trajectory (joint limits and brakes add constraints), so each loop's commands
+are also replayed open loop through bare mj_step ("replay"): the physics of that very run
+without the controller, the loop's share beside it. Prints figures only.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ from bench_report import row, spread, write_rows
 from hil.config import Config
 from hil.simulate import Scenario, run_closed_loop
 from sim_bridge.plant import MujocoPlant, steps_per_period
+from sim_bridge.truth_log import U_COLUMNS
 
 #: The paper's law (the one issue 10 measured) and the default one.
 LAWS = ("proposed", "robust")
@@ -53,10 +58,21 @@ def raw_speed(cfg: Config, scenario: Scenario) -> float:
     return scenario.duration / (time.perf_counter() - t0)
 
 
-def loop_speed(cfg: Config, law: str, scenario: Scenario) -> float:
+def loop_speed(cfg: Config, law: str, scenario: Scenario) -> tuple[float, float]:
+    """Real-time factors of the closed loop and of bare mj_step replaying its commands."""
     t0 = time.perf_counter()
-    run_closed_loop(cfg, law, scenario)
-    return scenario.duration / (time.perf_counter() - t0)
+    run = run_closed_loop(cfg, law, scenario)
+    loop = scenario.duration / (time.perf_counter() - t0)
+    commands = run.log.stack(U_COLUMNS)
+    plant = MujocoPlant(cfg.plant_model, joint_damping=cfg.plant.joint_damping)
+    plant.reset(scenario.initial_state())
+    model, data = plant.model, plant.data
+    n_sub = steps_per_period(cfg.period, plant.timestep)
+    t0 = time.perf_counter()
+    for u in commands[:-1]:
+        data.ctrl[:] = u  # the actuators are in the paper's order (MujocoPlant.apply)
+        mujoco.mj_step(model, data, nstep=n_sub)
+    return loop, scenario.duration / (time.perf_counter() - t0)
 
 
 def cli_speed(law: str, duration: float) -> float:
@@ -95,11 +111,12 @@ def main() -> None:
         for kind in kinds:
             if kind.startswith("cli "):
                 x = cli_speed(kind[4:], args.duration)
+                parts.append(f"{kind} {x:5.1f}x ({x / raw:.2f})")
             else:
-                x = loop_speed(cfg, kind, scenario)
+                x, replay = loop_speed(cfg, kind, scenario)
+                parts.append(f"{kind} {x:5.1f}x ({x / raw:.2f}; replay {replay:5.1f}x)")
             speeds[kind].append(x)
             ratios[kind].append(x / raw)
-            parts.append(f"{kind} {x:5.1f}x ({x / raw:.2f})")
         loads.append(os.getloadavg()[0])
         print(f"  run {k + 1}: " + ", ".join(parts) + f" | load {loads[-1]:.2f}")
     rows = []
