@@ -8,7 +8,7 @@ these tables without loading the dynamics model. The laws themselves are in `con
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -151,3 +151,57 @@ def diag_gain(value: Any, name: str, size: int = 2, positive: bool = True) -> Ma
         need = "positive" if positive else "non-negative"
         raise GainError(f"{name} must be {need} and finite, got {value!r}")
     return np.diag(values)
+
+
+def check_gains(law: str, gains: Mapping[str, Any], where: str = "gains") -> dict[str, Matrix]:
+    """Check the gains of law `law` (a name of `LAW_GAIN_NAMES`); name the bad one on error.
+
+    Every gain of the law must be there and no other; a matrix gain is a positive number or
+    pair (`diag_gain`), a scalar gain of the robust law is within its `SCALAR_GAINS` range.
+    Rules between gains: the proposed law's ``min(D_c, K_c) > max(D_m, K_m)`` (Theorem 2's
+    time-scale separation), the robust law's ``swing_exit < swing_enter``.
+
+    Returns
+    -------
+    dict
+        The matrix gains (2, 2) by name (the scalar gains are left out).
+
+    Raises
+    ------
+    GainError
+        One line naming ``where.gain``.
+    """
+    names = LAW_GAIN_NAMES[law]
+    unknown = sorted(set(gains) - set(names))
+    if unknown:
+        raise GainError(
+            f"{where}.{unknown[0]}: not a gain of law {law!r} (takes {', '.join(names)})"
+        )
+    missing = [n for n in names if n not in gains]
+    if missing:
+        raise GainError(f"{where}.{missing[0]}: missing, law {law!r} needs it")
+    mats = {n: diag_gain(gains[n], f"{where}.{n}") for n in names if n not in SCALAR_GAINS}
+    scalars: dict[str, float] = {}
+    for n in names:
+        if n in SCALAR_GAINS:
+            unit, lo, hi = SCALAR_GAINS[n]
+            v = gains[n]
+            if isinstance(v, bool) or not isinstance(v, int | float):
+                raise GainError(f"{where}.{n} must be a number [{unit}], got {str(v)[:80]!r}")
+            if not (math.isfinite(v) and lo < v <= hi):
+                raise GainError(f"{where}.{n} must be in ({lo:g}, {hi:g}] {unit}, got {v:g}")
+            scalars[n] = float(v)
+    if law == "proposed":
+        slow = max(float(np.max(np.diag(mats["D_m"]))), float(np.max(np.diag(mats["K_m"]))))
+        fast = min(float(np.min(np.diag(mats["D_c"]))), float(np.min(np.diag(mats["K_c"]))))
+        if fast <= slow:
+            raise GainError(
+                f"{where}: the proposed law needs D_c, K_c >> D_m, K_m (Theorem 2); "
+                f"got min(D_c, K_c) = {fast:g} <= max(D_m, K_m) = {slow:g}"
+            )
+    if law == ROBUST_LAW and scalars["swing_exit"] >= scalars["swing_enter"]:
+        raise GainError(
+            f"{where}: swing_exit ({scalars['swing_exit']:g} m) must be below swing_enter "
+            f"({scalars['swing_enter']:g} m)"
+        )
+    return mats

@@ -27,9 +27,9 @@ from numpy.typing import NDArray
 
 from controller.com_coordinates import ComCoordinates
 from controller.dynamics import DynamicsTerms
-from controller.errors import GainError, UnknownLawError
+from controller.errors import UnknownLawError
 from controller.gains import ALL_LAW_NAMES as ALL_LAW_NAMES
-from controller.gains import LAW_GAIN_NAMES
+from controller.gains import LAW_GAIN_NAMES, check_gains
 from controller.gains import LAW_NAMES as LAW_NAMES
 from controller.gains import ROBUST_LAW as ROBUST_LAW
 from controller.gains import diag_gain as diag_gain
@@ -233,22 +233,4 @@ def make_law(law: str, gains: Mapping[str, Any], where: str = "gains") -> MassLa
         from controller.robust import RobustLaw
 
         return RobustLaw.from_gains(gains, where)
-    factory, names = _LAWS[law], LAW_GAIN_NAMES[law]
-    unknown = sorted(set(gains) - set(names))
-    if unknown:
-        raise GainError(
-            f"{where}.{unknown[0]}: not a gain of law {law!r} (takes {', '.join(names)})"
-        )
-    missing = [n for n in names if n not in gains]
-    if missing:
-        raise GainError(f"{where}.{missing[0]}: missing, law {law!r} needs it")
-    law_obj = factory(**{n: diag_gain(gains[n], f"{where}.{n}") for n in names})
-    if isinstance(law_obj, ProposedLaw):
-        slow = max(float(np.max(np.diag(law_obj.D_m))), float(np.max(np.diag(law_obj.K_m))))
-        fast = min(float(np.min(np.diag(law_obj.D_c))), float(np.min(np.diag(law_obj.K_c))))
-        if fast <= slow:
-            raise GainError(
-                f"{where}: the proposed law needs D_c, K_c >> D_m, K_m (Theorem 2); "
-                f"got min(D_c, K_c) = {fast:g} <= max(D_m, K_m) = {slow:g}"
-            )
-    return law_obj
+    return _LAWS[law](**check_gains(law, gains, where))

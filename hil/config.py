@@ -22,6 +22,7 @@ from typing import Annotated, Any, Literal
 
 import msgspec
 
+from controller.errors import GainError
 from controller.gains import (
     ALL_LAW_NAMES,
     DEFAULT_D_GAMMA,
@@ -32,6 +33,7 @@ from controller.gains import (
     MAX_GAIN,
     SCALAR_GAIN_DOCS,
     SCALAR_GAINS,
+    check_gains,
 )
 from controller.gains import DEFAULT_LAW_GAINS as DEFAULT_LAW_GAINS  # re-exported
 from description.errors import DescriptionError
@@ -453,16 +455,13 @@ def _check_cross_fields(cfg: Config) -> None:
 
 
 def _check_laws(cfg: Config) -> None:
-    """Each law builds from its gains (e.g. Theorem 2's D_c, K_c >> D_m, K_m)."""
-    from controller.errors import ControllerError
-    from controller.laws import make_law
-
+    """Each law's gains fit the law (e.g. Theorem 2's D_c, K_c >> D_m, K_m)."""
     for law in ALL_LAW_NAMES:
         if law not in cfg.law_gains:
             raise ConfigError(f"gains.{law}: missing")
         try:
-            make_law(law, cfg.law_gains[law], where=f"gains.{law}")
-        except ControllerError as exc:
+            check_gains(law, cfg.law_gains[law], where=f"gains.{law}")
+        except GainError as exc:
             raise ConfigError(str(exc)) from None
 
 
