@@ -309,6 +309,8 @@ class RobustDampingController(DampingController):
         self._u_int, self._tmp10, self._int_step = np.empty(NU), np.empty(NU), np.empty(NU)
         self._over = np.zeros(NU, dtype=bool)
         self._tmp8, self._ds = np.empty(NU - 2), np.empty((3, 2))
+        # what `_out_target_into` last wrote: (buffer, target, start of the move, share)
+        self._target_key: tuple[Vector, Vector, Vector | None, float] | None = None
         self._prepare_targets()
 
     # ---- targets -----------------------------------------------------------------------
@@ -384,18 +386,35 @@ class RobustDampingController(DampingController):
         return np.asarray(self._shape_from + share * (final - self._shape_from))
 
     def _out_target_into(self, y_target: Vector) -> None:
-        """`_out_target` into entries 0 (yaw) and 3: (arm) of `y_target` (10,) [rad]."""
-        final = self._final_out
-        if self._shape_from is None or self._shape_t is None:
-            shaped = final
+        """`_out_target` into entries 0 (yaw) and 3: (arm) of `y_target` (10,) [rad].
+
+        The shaper's output changes only at its steps: when the target, the move's start and
+        the share reached are those of the last call into the same buffer, it is already there.
+        """
+        final, start = self._final_out, self._shape_from
+        if start is None or self._shape_t is None:
+            start, share = None, 1.0
         else:
             tau = self._shape_t - self._shape_t0
             share = sum(a for a, delay in self._shaper if tau >= delay)
-            shaped = np.subtract(final, self._shape_from, out=self._tmp8)
+        last = self._target_key
+        if (
+            last is not None
+            and last[0] is y_target
+            and last[1] is final
+            and last[2] is start
+            and last[3] == share
+        ):
+            return
+        if start is None:
+            shaped = final
+        else:
+            shaped = np.subtract(final, start, out=self._tmp8)
             np.multiply(shaped, share, out=shaped)
-            np.add(shaped, self._shape_from, out=shaped)
+            np.add(shaped, start, out=shaped)
         y_target[0] = shaped[0]
         y_target[3:] = shaped[1:]
+        self._target_key = (y_target, final, start, share)
 
     def balancing_point(self) -> Vector:
         """The balancing mass position the law drives to now, ``q_m* + G b`` (2,) [m]."""
