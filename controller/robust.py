@@ -54,15 +54,15 @@ from controller.com_coordinates import com_coordinates
 from controller.damping import ControlOutput, DampingController, OutputGains, Targets
 from controller.dynamics import PlatformDynamics
 from controller.equilibrium import equilibrium_state
-from controller.errors import ControllerError, GainError
+from controller.errors import ControllerError
 from controller.estimators import (
     AttitudeObserver,
     BalanceObserver,
     kalman_gain,
     yaw_rotation,
 )
-from controller.gains import LAW_GAIN_NAMES, PROPOSED_PART, ROBUST_LAW, SCALAR_GAINS
-from controller.laws import LawInputs, diag_gain
+from controller.gains import LAW_GAIN_NAMES, PROPOSED_PART, ROBUST_LAW, SCALAR_GAINS, check_gains
+from controller.laws import LawInputs
 from controller.pfl import pfl_input
 from controller.rail_guard import RailGuard
 from description.names import ACTUATED, NQ, NU, PHI, QM, QR, YAW
@@ -109,30 +109,8 @@ class RobustLaw:
     @classmethod
     def from_gains(cls, gains: Mapping[str, Any], where: str = "gains.robust") -> RobustLaw:
         """Validate `gains` (every name of `ROBUST_GAIN_NAMES`), naming a bad key on error."""
-        unknown = sorted(set(gains) - set(ROBUST_GAIN_NAMES))
-        if unknown:
-            raise GainError(
-                f"{where}.{unknown[0]}: not a gain of law 'robust' "
-                f"(takes {', '.join(ROBUST_GAIN_NAMES)})"
-            )
-        missing = [n for n in ROBUST_GAIN_NAMES if n not in gains]
-        if missing:
-            raise GainError(f"{where}.{missing[0]}: missing, law 'robust' needs it")
-        mats = {n: diag_gain(gains[n], f"{where}.{n}") for n in PROPOSED_PART}
-        scalars: dict[str, float] = {}
-        for n, (unit, lo, hi) in SCALAR_GAINS.items():
-            v = gains[n]
-            if isinstance(v, bool) or not isinstance(v, int | float):
-                raise GainError(f"{where}.{n} must be a number [{unit}], got {str(v)[:80]!r}")
-            fv = float(v)
-            if not (math.isfinite(fv) and lo < fv <= hi):
-                raise GainError(f"{where}.{n} must be in ({lo:g}, {hi:g}] {unit}, got {fv:g}")
-            scalars[n] = fv
-        if scalars["swing_exit"] >= scalars["swing_enter"]:
-            raise GainError(
-                f"{where}: swing_exit ({scalars['swing_exit']:g} m) must be below swing_enter "
-                f"({scalars['swing_enter']:g} m)"
-            )
+        mats = check_gains(ROBUST_LAW, gains, where)
+        scalars = {n: float(gains[n]) for n in SCALAR_GAINS}
         return cls(scalars=scalars, **mats)
 
     def mass_demand(self, M_cm: Matrix, xc: Vector, xc_dot: Vector) -> Vector:
