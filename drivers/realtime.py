@@ -9,8 +9,9 @@ which is why it lives in the I/O layer that both may import (the plant may impor
   a reader thread that holds the GIL), `gc.freeze()` of the start-up heap (full collections
   paused a loop for ~50 ms here), and, when configured, SCHED_FIFO (or SCHED_RR) at a priority,
   CPU affinity and ``mlockall``. Each falls back cleanly when the process may not (no
-  CAP_SYS_NICE, no CAP_IPC_LOCK, a CPU that is not there): one log line says what was set and
-  what was refused.
+  CAP_SYS_NICE, no CAP_IPC_LOCK or memlock limit, a CPU that is not there, a seccomp filter):
+  one log line says what was set and what was refused. What is already in effect (set by
+  systemd before the start: the shipped unit does so) is not asked for again.
 - `PeriodGrid`: the fixed grid of period starts on the monotonic clock. One cycle per grid
   period; a cycle may run early inside its period (the daemon computes once its sample set is
   complete) and runs at the latest at its deadline. Periods that never ran (the loop woke too
@@ -30,7 +31,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 #: The GIL switch interval the loops run with [s].
 SWITCH_INTERVAL_S = 0.0005
@@ -62,6 +63,17 @@ class RealtimeSettings:
     priority: int = 50
     cpus: tuple[int, ...] = ()
     lock_memory: bool = False
+
+    @classmethod
+    def of(cls, section: Any) -> RealtimeSettings:
+        """From a configuration section with ``realtime_policy``, ``realtime_priority``,
+        ``realtime_cpus`` and ``lock_memory`` (hil's ``[controller]`` and ``[plant]``)."""
+        return cls(
+            policy=section.realtime_policy,
+            priority=int(section.realtime_priority),
+            cpus=tuple(int(c) for c in section.realtime_cpus),
+            lock_memory=bool(section.lock_memory),
+        )
 
 
 @dataclass(frozen=True)
@@ -139,20 +151,29 @@ def apply_realtime(
     if settings.policy != "other":
         label = f"SCHED_{settings.policy.upper()} {settings.priority}"
         policy = os.SCHED_FIFO if settings.policy == "fifo" else os.SCHED_RR
-        try:
-            os.sched_setscheduler(0, policy, os.sched_param(settings.priority))
-        except OSError as exc:
-            refused.append(f"{label} ({exc.strerror or exc})")
+        if (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == (
+            policy,
+            settings.priority,
+        ):
+            applied.append(label + " (already set)")  # by systemd's CPUSchedulingPolicy=
         else:
-            applied.append(label)
+            try:
+                os.sched_setscheduler(0, policy, os.sched_param(settings.priority))
+            except OSError as exc:
+                refused.append(f"{label} ({exc.strerror or exc})")
+            else:
+                applied.append(label)
     if settings.cpus:
         label = f"CPUs {list(settings.cpus)}"
-        try:
-            os.sched_setaffinity(0, settings.cpus)
-        except OSError as exc:
-            refused.append(f"{label} ({exc.strerror or exc})")
+        if os.sched_getaffinity(0) == set(settings.cpus):
+            applied.append(label + " (already set)")  # by systemd's CPUAffinity=
         else:
-            applied.append(label)
+            try:
+                os.sched_setaffinity(0, settings.cpus)
+            except OSError as exc:
+                refused.append(f"{label} ({exc.strerror or exc})")
+            else:
+                applied.append(label)
     if settings.lock_memory:
         why = _mlockall()
         if why is None:

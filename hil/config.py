@@ -60,6 +60,17 @@ def _text(longest: int, doc: str, pattern: str | None = None) -> msgspec.Meta:
 
 _Angle = Annotated[float, msgspec.Meta(ge=-math.pi, le=math.pi)]
 _Gain = Annotated[float, msgspec.Meta(gt=0.0, le=1e4)]
+# the scheduling a process sets itself (drivers.realtime; [controller] and [plant])
+_Policy = Annotated[
+    Literal["other", "fifo", "rr"],
+    msgspec.Meta(description="scheduling set at start: other, or fifo/rr (needs CAP_SYS_NICE)"),
+]
+_Priority = Annotated[int, _rng(1, 99, "SCHED_FIFO/SCHED_RR priority")]
+_Cpus = Annotated[
+    tuple[Annotated[int, msgspec.Meta(ge=0, le=4095)], ...],
+    msgspec.Meta(max_length=64, description="CPUs to pin the process to (empty: any)"),
+]
+_LockMemory = Annotated[bool, msgspec.Meta(description="mlockall: no page faults in the loop")]
 _Bias = Annotated[float, msgspec.Meta(ge=-0.5, le=0.5)]
 _Endpoint = Annotated[str, msgspec.Meta(max_length=4096, pattern="/")]
 
@@ -94,6 +105,10 @@ class ControllerConfig(msgspec.Struct, **_STRUCT):
     rail_brake_m_s2: Annotated[
         float, msgspec.Meta(gt=0.0, le=100.0, description="braking the guard plans [m/s^2]")
     ] = 1.0
+    realtime_policy: _Policy = "other"
+    realtime_priority: _Priority = 50
+    realtime_cpus: _Cpus = ()
+    lock_memory: _LockMemory = False
 
 
 class OutputGainsConfig(msgspec.Struct, **_STRUCT):
@@ -229,6 +244,10 @@ class PlantConfig(msgspec.Struct, **_STRUCT):
     log_decimation: Annotated[
         int, _rng(1, 1_000_000, "plant_log.csv: every n-th control period")
     ] = 1
+    realtime_policy: _Policy = "other"
+    realtime_priority: _Priority = 50
+    realtime_cpus: _Cpus = ()
+    lock_memory: _LockMemory = False
 
 
 _Z = ZenohConfig()

@@ -31,6 +31,7 @@ def plant_settings(
     """The plant's settings from the configuration (sim_bridge knows nothing of `Config`)."""
     import numpy as np
 
+    from drivers.realtime import RealtimeSettings
     from hil.offline_imu import imu_error_model
     from sim_bridge.process import PlantSettings
 
@@ -66,6 +67,7 @@ def plant_settings(
         log_decimation=p.log_decimation,
         faults=faults,
         fault_seed=p.imu_seed,
+        realtime=RealtimeSettings.of(p),
     )
 
 

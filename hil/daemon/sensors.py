@@ -294,6 +294,8 @@ class SensorHub:
         self.can_waiting_reason: str | None = None
         self.imu_waiting_reason: str | None = None
         self.threaded = True
+        self._used: tuple[int, float] = (0, -math.inf)  # the sample set the loop used
+        self._set_ready = threading.Event()
         self._can_log = -1e18  # last "waiting for" lines [s]
         self._imu_log = -1e18
         self._can_retry = -math.inf  # polled mode: next attempt to open a link [s]
@@ -354,10 +356,28 @@ class SensorHub:
         """The daemon's e-stop latch is set (see `DaemonEstop`)."""
         return self.estop.latched
 
-    def progress(self) -> tuple[int, FeedbackSample | None]:
-        """(accepted IMU samples so far, newest complete feedback sample): cheaper than `view`."""
+    def sample_set_used(self, view: SensorView) -> None:
+        """The loop computed on `view`: `wait_for_sample_set` now waits for a newer set."""
+        fb = view.feedback
         with self._lock:
-            return self._imu_count, self._feedback_sample
+            self._used = (view.imu_count, -math.inf if fb is None else fb.t_newest)
+            self._set_ready.clear()
+        self._check_sample_set()  # a newer one may have come meanwhile
+
+    def wait_for_sample_set(self, timeout: float) -> bool:
+        """Wait up to `timeout` [s] for a complete sample set newer than the one used: a new
+        IMU sample and a new feedback set of every node. The reader threads wake the loop
+        once, when the set is complete (not on every frame)."""
+        return self._set_ready.wait(max(0.0, timeout))
+
+    def _check_sample_set(self) -> None:
+        with self._lock:
+            fb = self._feedback_sample
+            ready = (
+                self._imu_count > self._used[0] and fb is not None and fb.t_oldest > self._used[1]
+            )
+        if ready:
+            self._set_ready.set()
 
     def frame_seen(self, seq: int) -> float | None:
         """When the newest feedback frame with `seq` arrived [s] (its set complete or not,
@@ -443,6 +463,7 @@ class SensorHub:
         with self.changed:
             self._version += 1
             self.changed.notify_all()
+        self._check_sample_set()
 
     def _waiting(self, what: str, reason: str, last: float) -> float:
         now = self.clock()

@@ -141,18 +141,6 @@ class LoopTiming:
     lockstep_refused_answered: int = 0
 
 
-def realtime_settings(cfg: Config) -> RealtimeSettings:
-    """The scheduling the daemon asks for, from ``[controller]`` (``realtime_policy``,
-    ``realtime_priority``, ``realtime_cpus``, ``lock_memory``; time-sharing by default)."""
-    c = cfg.controller
-    return RealtimeSettings(
-        policy=getattr(c, "realtime_policy", "other"),
-        priority=int(getattr(c, "realtime_priority", 50)),
-        cpus=tuple(int(x) for x in getattr(c, "realtime_cpus", ())),
-        lock_memory=bool(getattr(c, "lock_memory", False)),
-    )
-
-
 def assemble_state(view: SensorView) -> tuple[Vector, Vector] | None:
     """(q, qdot) (12,) each from the newest IMU and CAN feedback, or None if either is missing."""
     fb, imu = view.feedback, view.imu
@@ -223,11 +211,9 @@ class ControllerService:
         self._controller_error_t = -math.inf  # controller time of the last failure [s]
         self._controller_error_hold_s = s.fault_hold_s
         self.commands = CommandHandler(self.controller, self.protocol, self.hub)
-        self.realtime = realtime_settings(cfg)
+        self.realtime = RealtimeSettings.of(cfg.controller)
         self.latency = LatencyStats()
         self._latency_imu_count = 0  # imu_count of the newest IMU sample measured
-        self._used_imu_count = 0  # real time: the sample set the last cycle computed on
-        self._used_feedback_t = -math.inf
         self._period_measured = self.period
         self._compute_time = 0.0
         self.commands_sent = 0
@@ -592,12 +578,10 @@ class ControllerService:
         while not self._stop_done(time.monotonic() - self._started):
             # In the controlled stop the loop keeps its grid (the stop event is set by then).
             stop = None if self._stop.is_set() else self._stop
-            now = grid.wait(stop, self._sample_set_ready)
+            now = grid.wait(stop, self.hub.wait_for_sample_set)
             self._period_measured = grid.started(now)
             view = self.hub.view()
-            self._used_imu_count = view.imu_count
-            if view.feedback is not None:
-                self._used_feedback_t = view.feedback.t_newest
+            self.hub.sample_set_used(view)
             self._cycle(now, now - self._started, view)
             self._service_commands()
             self._compute_time = time.monotonic() - now
@@ -608,22 +592,6 @@ class ControllerService:
             self.timing.deadline_misses = c.late_starts
             self.timing.skipped_periods = c.lost_periods
             self.timing.early_cycles = c.early_starts
-
-    def _sample_set_ready(self, timeout: float) -> bool:
-        """Whether a new sample set is here, waiting up to `timeout` [s] for new inputs."""
-        version = self.hub.version
-        if self._sample_set_complete():
-            return True
-        self.hub.wait_for_change(version, timeout)
-        return self._sample_set_complete()
-
-    def _sample_set_complete(self) -> bool:
-        imu_count, fb = self.hub.progress()
-        return (
-            imu_count > self._used_imu_count
-            and fb is not None
-            and (fb.t_oldest > self._used_feedback_t)
-        )
 
     def _run_lockstep(self) -> None:
         """One command per plant sample; see the module docstring of sim_bridge.process.
