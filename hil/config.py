@@ -442,7 +442,8 @@ def _check_cross_fields(cfg: Config) -> None:
         )
     if not c.rail_margin_m < m.rail_travel:
         raise ConfigError(
-            f"controller.rail_margin_m must be in [0, model.rail_travel), got {c.rail_margin_m:g}"
+            f"controller.rail_margin_m = {c.rail_margin_m:g} m is not below model.rail_travel "
+            f"({m.rail_travel:g} m)"
         )
     for i, (v, lim) in enumerate(zip(c.qr_des, m.arm_joint_limits, strict=True)):
         if abs(v) > lim:

@@ -68,16 +68,7 @@ def test_property_any_document_gives_a_config_or_one_config_error(data: dict[str
 
 
 def test_every_number_of_every_section_has_a_range() -> None:
-    for section in (
-        "controller",
-        "gains",
-        "can",
-        "mavlink",
-        "safety",
-        "plant",
-        "telemetry",
-        "model",
-    ):
+    for section in (s for s in SECTIONS if s != "logging"):  # [logging] has no numbers
         numbers = [
             k
             for k, v in msgspec.structs.asdict(getattr(ConfigFile(), section)).items()
