@@ -286,7 +286,8 @@ class RobustDampingController(DampingController):
         self._y_target, self._err = np.empty(NU), np.empty(NU)
         self._u_int, self._tmp10, self._int_step = np.empty(NU), np.empty(NU), np.empty(NU)
         self._over = np.zeros(NU, dtype=bool)
-        self._tmp8, self._ds = np.empty(NU - 2), np.empty((3, 2))
+        self._tmp8 = np.empty(NU - 2)
+        self._last_ds: list[float] = [0.0] * 6  # the attitude state's derivative, last evaluate
         # what `_out_target_into` last wrote: (buffer, target, start of the move, share)
         self._target_key: tuple[Vector, Vector, Vector | None, float] | None = None
         self._prepare_targets()
@@ -494,8 +495,9 @@ class RobustDampingController(DampingController):
         ref = self.pd_reference(qe[ACTUATED], ve[ACTUATED], target, np.empty(NU))
         if self.rail_guard is not None:
             a0, a1, g0, g1 = self.rail_guard.limit_xy(qm0, qm1, vm0, vm1, a0, a1)
-            self.rail_guard_counts[0] += g0
-            self.rail_guard_counts[1] += g1
+            if g0 or g1:
+                self.rail_guard_counts[0] += g0
+                self.rail_guard_counts[1] += g1
         ref[1], ref[2] = a0, a1
         u_raw = pfl_input(terms, ref, self._pfl_work)  # a singular solve is a ModelError
         # integral action, kept within its share of the actuator limits
@@ -513,24 +515,25 @@ class RobustDampingController(DampingController):
         np.subtract(out.u, nle[ACTUATED], out=rhs[ACTUATED])
         rhs[0], rhs[1] = -nle.item(0), -nle.item(1)
         acc0, acc1 = self.dynamics.solve_mass(rhs)[:2].tolist()
-        dz = np.empty(18)
-        dz[:6] = obs.derivative_xy(q.item(0), q.item(1), qdot.item(0), qdot.item(1), acc0, acc1)
+        ds = obs.derivative_xy(q.item(0), q.item(1), qdot.item(0), qdot.item(1), acc0, acc1)
+        self._last_ds = ds
         xy0, xy1 = c * x0 + s * x1, -s * x0 + c * x1  # the model's x_c in the yaw frame
         self._last_xc_yaw[0], self._last_xc_yaw[1] = xy0, xy1
         tau_b = self.balance.tau
-        dz[6], dz[7] = (xy0 - b0) / tau_b, (xy1 - b1) / tau_b
         # conditional integration: only near the target (the transient of a new target is the
         # PD's job), not for the masses while the swing mode moves them on purpose, and not
         # further into a torque limit already reached (anti-windup)
         err = np.subtract(qe[ACTUATED], target, out=self._err)  # [gamma, e, q_r] errors
         band = sc["integral_band"]
-        dz[8:] = [
+        over_l = over.tolist()
+        d_int = [
             0.0 if abs(x) > band or (o and _sign(x) == _sign(i)) else x
-            for x, o, i in zip(err.tolist(), over.tolist(), self.integral.tolist(), strict=True)
+            for x, o, i in zip(err.tolist(), over_l, self.integral.tolist(), strict=True)
         ]
         if swing:
-            dz[9] = dz[10] = 0.0
-        self._last_over = bool(over.any())
+            d_int[1] = d_int[2] = 0.0
+        self._last_over = True in over_l
+        dz = np.array([*ds, (xy0 - b0) / tau_b, (xy1 - b1) / tau_b, *d_int])
         return out, dz
 
     def update(self, t: float, period: float, q: Vector, qdot: Vector) -> ControlOutput:
@@ -545,9 +548,14 @@ class RobustDampingController(DampingController):
         self._shape_t = t
         out, dz = self.evaluate(q, qdot)
         if period > 0:
-            s = self.attitude.s
-            np.multiply(dz[:6].reshape(2, 3).T, period, out=self._ds)
-            np.add(s, self._ds, out=s)
+            s = self.attitude.s  # s[k, axis] += period * ds/dt, ds axis-major (evaluate)
+            (s00, s01), (s10, s11), (s20, s21) = s.tolist()
+            d = self._last_ds
+            s[:] = [
+                [s00 + period * d[0], s01 + period * d[3]],
+                [s10 + period * d[1], s11 + period * d[4]],
+                [s20 + period * d[2], s21 + period * d[5]],
+            ]
             self.balance.step(period, self._last_xc_yaw)
             np.multiply(dz[8:], period, out=self._int_step)
             np.add(self.integral, self._int_step, out=self.integral)
