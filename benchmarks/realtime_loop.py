@@ -1,15 +1,18 @@
-"""The daemon in real time: periods missed and lost at 200 Hz (idle, two CPU hogs) and 1 kHz.
+"""The daemon in real time: periods lost and IMU-to-command latency at 200 Hz and 1 kHz.
 
 Run: ``.venv/bin/python benchmarks/realtime_loop.py [--repeats 3] [--seconds 8]``.
 
 Plant and daemon run in real time inside a private network namespace (`hil.netns`), law
 ``proposed``, telemetry off, for `--seconds` of the paper's scenario; then the daemon gets
 SIGTERM and its last log lines give its cycles over its whole run (its wait for the plant's
-start-up and the plant's tail included), deadline misses (cycles that started more than
-a period late) and skipped periods (periods of the grid that never ran). Three cases: 200 Hz;
-200 Hz with two busy-loop processes beside it (started here, ended by pid); 1 kHz with the
-daemon under ``chrt -f 50 taskset -c 1`` (SCHED_FIFO and pinned, set from outside: the daemon
-does not set them itself yet). Prints figures only.
+start-up and the plant's tail included), deadline misses (cycles that started more than a
+period late), lost periods (periods of the grid that never ran, ``skipped_periods``) and the
+IMU-to-command latency (an IMU sample's arrival to the send of the command computed on it,
+p50/p99 over the run's last 4096 commands, ``imu_to_command_*_us``); the plant's last line
+gives its own late and lost periods. Three cases: 200 Hz; 200 Hz with two busy-loop processes
+beside it (started here, ended by pid); 1 kHz with the daemon setting SCHED_FIFO 50, CPU 1
+and mlockall itself (``[controller] realtime_*``, ``lock_memory``) and the plant pinned to
+CPU 0 (``[plant] realtime_cpus``). Prints figures only.
 """
 
 from __future__ import annotations
@@ -17,11 +20,11 @@ from __future__ import annotations
 import argparse
 import os
 import re
-import shutil
 import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 from bench_report import row, spread, write_rows
@@ -32,12 +35,37 @@ from hil.netns import netns_available
 
 STOPPED = re.compile(r"stopped after (\d+) cycles \((\d+) overruns, (\d+) deadline misses")
 SKIPPED = re.compile(r"skipped_periods=(\d+)")
+LATENCY = re.compile(r"imu_to_command_(p50|p99)_us=(\d+)")
+PLANT = re.compile(r"plant stopped at .*?(\d+) overruns, (\d+) lost periods")
+REALTIME = re.compile(r"real time: .*")
+
+#: The 1 kHz case: the daemon sets its own scheduling, the plant keeps to the other CPU.
+FIFO_KEYS = {
+    "[controller]\n": (
+        '[controller]\nrealtime_policy = "fifo"\nrealtime_priority = 50\n'
+        "realtime_cpus = [1]\nlock_memory = true\n"
+    ),
+    "[plant]\n": "[plant]\nrealtime_cpus = [0]\n",
+}
 
 
-def one_run(cfg: Path, out: Path, seconds: float, prefix: list[str]) -> tuple[int, int, int]:
-    """(cycles, deadline misses, skipped periods) of one real-time run."""
+@dataclass
+class Run:
+    """What one real-time run gave."""
+
+    cycles: int
+    misses: int
+    skipped: int
+    latency_us: dict[str, int]
+    plant_late: int
+    plant_lost: int
+    settings: str
+
+
+def one_run(cfg: Path, out: Path, seconds: float) -> Run:
+    """The daemon's and the plant's counts of one real-time run."""
     with Bench(out, private_netns=True) as bench:
-        daemon = bench.start("daemon", [*prefix, *hil_command("run", "--config", str(cfg))])
+        daemon = bench.start("daemon", hil_command("run", "--config", str(cfg)))
         bench.start(
             "plant",
             hil_command(
@@ -47,12 +75,23 @@ def one_run(cfg: Path, out: Path, seconds: float, prefix: list[str]) -> tuple[in
         bench.wait("plant", timeout=seconds * 3 + 60)
         bench.terminate("daemon")
         text = daemon.log_text()
+        plant_text = bench.processes["plant"].log_text()
     stopped = STOPPED.findall(text)
     if not stopped:
         raise RuntimeError(f"no 'stopped after' line in the daemon's log: {text[-600:]}")
     cycles, _, misses = (int(x) for x in stopped[-1])
     skipped = SKIPPED.findall(text)
-    return cycles, misses, int(skipped[-1]) if skipped else 0
+    plant = PLANT.findall(plant_text)
+    settings = REALTIME.findall(text)
+    return Run(
+        cycles,
+        misses,
+        int(skipped[-1]) if skipped else 0,
+        {k: int(v) for k, v in LATENCY.findall(text)},
+        int(plant[-1][0]) if plant else -1,
+        int(plant[-1][1]) if plant else -1,
+        settings[0] if settings else "?",
+    )
 
 
 def hogs(n: int) -> list[subprocess.Popen[bytes]]:
@@ -70,49 +109,60 @@ def main() -> None:
         print("no private network namespace here: the real-time benchmark does not run")
         write_rows(args.json, [row("real-time loop", "not measured (no netns)")])
         return
-    fifo: list[str] = []
-    tools = shutil.which("chrt") and shutil.which("taskset")
-    if tools and subprocess.run(["chrt", "-f", "50", "true"], capture_output=True).returncode == 0:
-        fifo = ["chrt", "-f", "50", "taskset", "-c", "1"]
-    cases: list[tuple[str, int, int, list[str]]] = [
-        ("200 Hz", 200, 0, []),
-        ("200 Hz, two CPU hogs", 200, 2, []),
+    cases: list[tuple[str, int, int, bool]] = [
+        ("200 Hz", 200, 0, False),
+        ("200 Hz, two CPU hogs", 200, 2, False),
+        ("1 kHz, SCHED_FIFO + pinned (set by the daemon)", 1000, 0, True),
     ]
-    if fifo:
-        cases.append(("1 kHz, SCHED_FIFO + pinned", 1000, 0, fifo))
     rows = []
     with tempfile.TemporaryDirectory(prefix="hil-rt-bench-") as tmp:
-        for name, rate, n_hogs, prefix in cases:
-            cfg = Path(tmp) / f"rt{rate}.toml"
-            cfg.write_text(chain_config("realtime", rate))
-            late, lost, loads = [], [], []
+        for name, rate, n_hogs, fifo in cases:
+            cfg = Path(tmp) / f"rt{rate}-{n_hogs}.toml"
+            text = chain_config("realtime", rate)
+            for key, value in FIFO_KEYS.items() if fifo else ():
+                text = text.replace(key, value, 1)
+            cfg.write_text(text)
+            late, lost, p50, p99, loads = [], [], [], [], []
             for k in range(args.repeats):
                 started = hogs(n_hogs)
                 try:
                     time.sleep(0.5 if started else 0.0)
-                    cycles, misses, skipped = one_run(
-                        cfg, Path(tmp) / f"{rate}-{n_hogs}-{k}", args.seconds, prefix
-                    )
+                    r = one_run(cfg, Path(tmp) / f"{rate}-{n_hogs}-{k}", args.seconds)
                 finally:
                     for p in started:
                         p.terminate()
                         p.wait()
-                periods = cycles + skipped
-                late.append(100.0 * misses / periods)
-                lost.append(100.0 * skipped / periods)
+                periods = r.cycles + r.skipped
+                late.append(100.0 * r.misses / periods)
+                lost.append(100.0 * r.skipped / periods)
+                p50.append(r.latency_us.get("p50", -1) / 1e3)
+                p99.append(r.latency_us.get("p99", -1) / 1e3)
                 loads.append(os.getloadavg()[0])
                 print(
-                    f"  {name}, run {k + 1}: {periods} periods, {misses} late, {skipped} never "
-                    f"ran | load {loads[-1]:.2f}",
+                    f"  {name}, run {k + 1}: {periods} periods, {r.misses} late, {r.skipped} "
+                    f"lost; IMU-to-command p50 {p50[-1]:.2f} ms, p99 {p99[-1]:.2f} ms; plant "
+                    f"{r.plant_late} late, {r.plant_lost} lost | load {loads[-1]:.2f}",
                     flush=True,
                 )
+                if k == 0 and fifo:
+                    print(f"    daemon: {r.settings}")
             fmt = "{:.2f}"
+            judged = bool(n_hogs or rate == 1000)
             rows.append(
                 row(
-                    f"real time {name}: periods late / never ran",
+                    f"real time {name}: periods late / lost",
                     f"{spread(late, fmt)} % / {spread(lost, fmt)} %",
-                    "<= 0.1 % each" if n_hogs or rate == 1000 else "",
-                    max(max(late), max(lost)) <= 0.1 if n_hogs or rate == 1000 else None,
+                    "<= 0.1 % each" if judged else "",
+                    max(max(late), max(lost)) <= 0.1 if judged else None,
+                    spread(loads, fmt),
+                )
+            )
+            rows.append(
+                row(
+                    f"real time {name}: IMU-to-command latency p50 / p99",
+                    f"{spread(p50, fmt)} / {spread(p99, fmt)} ms",
+                    "p99 <= 1 ms" if rate == 200 and not n_hogs else "",
+                    max(p99) <= 1.0 if rate == 200 and not n_hogs else None,
                     spread(loads, fmt),
                 )
             )

@@ -13,12 +13,13 @@ import math
 import select
 import threading
 import time
-from collections import OrderedDict, deque
+from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from drivers.can.assembly import FeedbackAssembler, FeedbackSample
 from drivers.can.bus import CanEndpoint
@@ -76,6 +77,42 @@ JOINT_MAX_ACCELERATION = 1000.0  # [rad/s^2]
 END_STOP_MARGIN = 0.05  # [m] or [rad] beyond the travel or the joint limit
 POSITION_TOLERANCE = 0.005  # [m] or [rad]
 VELOCITY_TOLERANCE = 0.05  # [m/s] or [rad/s]
+
+
+class CommandHistory:
+    """The daemon's newest commands with their send times, in preallocated arrays.
+
+    Parameters
+    ----------
+    size
+        Commands kept (the oldest is overwritten).
+    width
+        Entries of a command u (10: yaw, mass x, mass y, tau1..7).
+    """
+
+    def __init__(self, size: int = 256, width: int = 10) -> None:
+        self._t = np.full(size, -np.inf)
+        self._u = np.zeros((size, width))
+        self._n = 0
+
+    def __len__(self) -> int:
+        return min(self._n, self._t.size)
+
+    def append(self, t: float, u: Any) -> None:
+        """Command `u` (width,) sent at monotonic time `t` [s]."""
+        i = self._n % self._t.size
+        self._t[i] = t
+        self._u[i] = u
+        self._n += 1
+
+    def recent(self, now: float, window: float, last: int) -> NDArray[np.float64]:
+        """(n, width): the commands of the last `window` [s] before `now`, or when there are
+        none, the newest `last` ones (a loop that stalled, a lockstep plant that held)."""
+        inside = now - self._t <= window
+        if inside.any():
+            return self._u[inside]
+        k = min(last, self._n)
+        return self._u[(self._n - 1 - np.arange(k)) % self._t.size]
 
 
 class DaemonEstop:
@@ -265,7 +302,7 @@ class SensorHub:
         self.clock = clock
         self.feedback = FeedbackAssembler(protocol, plausibility=plausibility)
         self.estop = DaemonEstop(clock)
-        self._commands: deque[tuple[float, Any]] = deque(maxlen=256)
+        self._commands = CommandHistory()
         self._last_command: Any = None
         self._foreign: dict[Node, float] = {}
         self._imu_clock_jump: float | None = None
@@ -343,7 +380,7 @@ class SensorHub:
         command = self.protocol.last_command
         if command is not None and command is not self._last_command:
             self._last_command = command  # the commands in `frames` (the newest encoded)
-            self._commands.append((self.clock(), command))
+            self._commands.append(self.clock(), command)
         try:
             endpoint.send(frames)
         except BusError as exc:
@@ -577,11 +614,8 @@ class SensorHub:
         index = EFFORT_INDEX.get(node)
         if index is None:
             return False
-        sent = list(self._commands)
-        recent = [u for t, u in sent if now - t <= EFFORT_WINDOW_S] or [
-            u for _, u in sent[-EFFORT_LAST_COMMANDS:]
-        ]
-        cmds = np.array([u[list(index)] for u in recent]).reshape(-1, len(index))
+        recent = self._commands.recent(now, EFFORT_WINDOW_S, EFFORT_LAST_COMMANDS)
+        cmds = recent[:, list(index)]
         lo = np.minimum(0.0, cmds.min(axis=0, initial=0.0))
         hi = np.maximum(0.0, cmds.max(axis=0, initial=0.0))
         tol = EFFORT_TOLERANCE + EFFORT_TOLERANCE_REL * np.maximum(np.abs(lo), np.abs(hi))

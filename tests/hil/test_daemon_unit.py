@@ -201,7 +201,7 @@ def test_applied_effort_must_match_a_recent_command(service: ControllerService) 
     now = hub.clock()
     u = np.zeros(10)
     u[1] = 5.0  # our few newtons on the x mass
-    hub._commands.append((now, u))
+    hub._commands.append(now, u)
 
     def fb(force_x: float, tau1: float = 0.0) -> FeedbackSample:
         sample = view(now).feedback
@@ -219,7 +219,7 @@ def test_applied_effort_must_match_a_recent_command(service: ControllerService) 
     assert not hub._foreign_command(Node.MASS_DRIVE_X, fb(5.0), now + 0.3)
     assert hub._foreign_command(Node.MASS_DRIVE_X, fb(100.0), now + 0.3)
     for k in range(10):  # newer commands in the window: the 5 N one no longer counts
-        hub._commands.append((now + 0.3 + 0.005 * k, np.zeros(10)))
+        hub._commands.append(now + 0.3 + 0.005 * k, np.zeros(10))
     assert hub._foreign_command(Node.MASS_DRIVE_X, fb(5.0), now + 0.36)
 
 
