@@ -34,6 +34,7 @@ from drivers.can.frames import (
     NodeState,
 )
 from drivers.can.protocol import CanProtocol
+from drivers.can.sequence import wrap_seq
 
 PROTO = CanProtocol()
 SPEC = PROTO.spec
@@ -164,10 +165,10 @@ def test_heartbeat_and_estop_encoders_equal_cantools(node: Node) -> None:
     estop = SPEC.frame(next(n for n, s in ESTOP_FRAMES.items() if s == node.name))
     for state in NodeState:
         for code in range(16):
-            msg = PROTO.encode_heartbeat(node, state, (7 * code + int(state)) % 256, code)
+            msg = PROTO.encode_heartbeat(node, state, wrap_seq(7 * code + int(state)), code)
             ref = {
                 "state": int(state),
-                "counter": (7 * code + int(state)) % 256,
+                "counter": wrap_seq(7 * code + int(state)),
                 "error_code": code,
             }
             assert bytes(msg.data) == reference_payload(hb, ref)
