@@ -111,6 +111,9 @@ def test_the_process_settings_apply_or_say_in_one_line_what_was_refused(
         report = apply_realtime(RealtimeSettings(cpus=tuple(mine)), None, freeze=False)
         assert report.refused == () and f"CPUs {mine}" in report.applied
         assert os.sched_getaffinity(0) == set(mine)
+        # what is in effect already (systemd's CPUAffinity=) is not asked for again
+        report = apply_realtime(RealtimeSettings(cpus=tuple(mine)), None, freeze=False)
+        assert f"CPUs {mine} (already set)" in report.applied
     finally:
         os.sched_setaffinity(0, affinity)
         sys.setswitchinterval(before)

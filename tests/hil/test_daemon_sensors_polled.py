@@ -1,0 +1,56 @@
+"""The daemon's inputs read without threads (lockstep): the loop's own `poll` opens and reads."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import can
+import numpy as np
+
+from drivers.can.protocol import CanProtocol
+from drivers.mavlink.link import ImuSender, ReceiverConfig
+from hil.daemon.sensors import CanSettings, SensorHub
+
+
+def wait(hub: SensorHub, done: object, timeout: float = 5.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not done() and time.monotonic() < deadline:  # type: ignore[operator]
+        hub.wait_for_change(hub.version, 0.05)
+    assert done(), "not within the timeout"  # type: ignore[operator]
+
+
+def test_the_loop_reads_can_and_the_imu_itself_with_no_reader_thread() -> None:
+    proto = CanProtocol()
+    hub = SensorHub(
+        proto,
+        CanSettings("virtual", "polled-hub", None, False),
+        ReceiverConfig("udpin:127.0.0.1:0", heartbeat_interval_s=None),
+    )
+    threads = threading.active_count()
+    hub.start(threaded=False)
+    try:
+        wait(hub, lambda: hub.view().can_open and hub.view().imu_open)  # poll opened both
+        assert threading.active_count() == threads  # and started no thread
+        port = hub._receiver.local_address[1]  # type: ignore[union-attr]
+        qm, qr = np.array([0.1, -0.2]), np.linspace(-0.3, 0.3, 7)
+        frames = proto.encode_feedback(
+            qm, np.zeros(2), np.zeros(2), qr, np.zeros(7), np.zeros(7), 7
+        )
+        with can.Bus(interface="virtual", channel="polled-hub") as bus:
+            for f in frames:
+                bus.send(f)
+            wait(hub, lambda: hub.view().feedback is not None)
+        fb = hub.view().feedback
+        assert fb is not None and fb.seq == 7
+        np.testing.assert_allclose(fb.qm, qm, atol=1e-3)
+        np.testing.assert_allclose(fb.qr, qr, atol=1e-3)
+        assert hub.frame_seen(7) is not None and hub.frame_seen(8) is None
+        with ImuSender(f"udpout:127.0.0.1:{port}") as tx:
+            tx.send_attitude(1000, (0.02, -0.01, 0.5), (0.0, 0.0, 0.0))
+            wait(hub, lambda: hub.view().imu is not None)
+        imu = hub.view().imu
+        assert imu is not None and imu.time_boot_s == 1.0
+        assert threading.active_count() == threads
+    finally:
+        hub.stop()
