@@ -1,19 +1,27 @@
-"""`hil run`: the controller daemon. A fixed-rate loop read -> update -> write around the law.
+"""`hil run`: the controller daemon. A loop read -> decide -> update -> write around the law.
 
 - read: a snapshot of the inputs (`SensorHub`), assembled into (q, qdot);
-- update: the safety rules (`SafetyMonitor`) name the faults, the reaction policy
-  (`hil.daemon.policy`) says what to do: the law (`DampingController.update(t, period, q,
-  qdot)`), the law on held inputs (a bridged gap), a gravity-compensated hold
+- decide: the safety rules (`SafetyMonitor`) name the faults, `hil.daemon.decision` (pure
+  functions) gives the state and the reaction: the law (`DampingController.update(t, period,
+  q, qdot)`), the law on held inputs (a bridged gap), a gravity-compensated hold
   (`controller.hold.GravityHold`), or disabled zeros (the drives brake);
-- write: the command frames (with the period's sequence counter), the controller heartbeat
-  (on a fixed grid), the systemd watchdog, telemetry.
+- update, write: the command frames (with the period's sequence counter), the controller
+  heartbeat (on a fixed grid), the systemd watchdog, telemetry; operator commands go to
+  `hil.daemon.commands.CommandHandler`.
 
-Timing: ``realtime`` runs on the monotonic clock at the control rate, on a fixed grid of
-period starts; it counts overruns (work longer than a period), deadline misses (cycles that
-started more than a period late) and skipped periods (grid periods that never ran).
-``lockstep`` (with a lockstep plant) computes one command per plant sample and takes its time
-from the plant. SIGTERM/SIGINT: a controlled stop, the hold for `safety.stop_hold_s`, then the
-heartbeat says stopping and disabled zeros go out (the drives brake), then exit status 0.
+Timing (the scheduler is `drivers.realtime`, shared with the plant process): ``realtime``
+runs one cycle per period of a fixed grid on the monotonic clock; a cycle computes as soon as
+its sample set is complete (a new IMU sample and a new feedback set of every node), at the
+latest `SAMPLE_DEADLINE` into its period on what it has; it counts overruns (work longer than
+a period), deadline misses (cycles that started more than a period late) and lost periods
+(``skipped_periods``: grid periods that never ran). ``lockstep`` (with a lockstep plant)
+computes one command per plant sample, reads its sockets itself (no reader threads) and takes
+its time from the plant; a sample whose feedback set the plausibility rules refuse is answered
+with the current reaction, so the plant never waits for it. The IMU-to-command latency (a
+sample's arrival to the send of the command computed on it) is in the counters. The process's
+scheduling (``[controller] realtime_*``, ``lock_memory``) is set at start. SIGTERM/SIGINT: a
+controlled stop, the hold for `safety.stop_hold_s`, then the heartbeat says stopping and
+disabled zeros go out (the drives brake), then exit status 0.
 """
 
 from __future__ import annotations
