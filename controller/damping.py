@@ -269,7 +269,7 @@ class DampingController:
         `u_raw` and `y_ddot_ref` become the output's own arrays (the caller passes fresh ones).
         """
         # 0 * x is 0 for finite x and NaN for inf or NaN: one dot product checks all ten
-        if not math.isfinite(float(u_raw @ self._zeros_u)):
+        if not math.isfinite(u_raw.dot(self._zeros_u)):
             raise ControllerError("the control law produced a non-finite command")
         u = np.maximum(u_raw, self._neg_limits)  # np.clip's result, at 60 % of its cost
         np.minimum(u, self.limits, out=u)

@@ -35,13 +35,24 @@ B: Matrix = np.vstack([np.zeros((2, NQ - 2)), np.eye(NQ - 2)])
 
 
 class PflWork:
-    """Scratch buffers of `pfl_input`, allocated once per caller (a controller keeps one)."""
+    """Scratch buffers of `pfl_input`, allocated once per caller (a controller keeps one).
 
-    __slots__ = ("a_p", "w")
+    Also the views of the inertia matrix the PFL reads, kept while `terms.M` is the same array
+    (a `PlatformDynamics` fills the same one at every step).
+    """
+
+    __slots__ = ("M", "M_ap", "M_xa", "a_p", "w", "w_a")
 
     def __init__(self) -> None:
         self.w = np.empty(NQ)
+        self.w_a = self.w[ACTUATED]
         self.a_p = np.empty(2)
+        self.M: Matrix | None = None
+        self.M_xa = self.M_ap = np.empty((0, 0))
+
+    def bind(self, M: Matrix) -> None:
+        """Take the views of `M` (12, 12): all rows x actuated columns, actuated x passive."""
+        self.M, self.M_xa, self.M_ap = M, M[:, ACTUATED], M[ACTUATED, PHI]
 
 
 def pfl_input(terms: DynamicsTerms, y_ddot_ref: Vector, work: PflWork | None = None) -> Vector:
@@ -53,7 +64,9 @@ def pfl_input(terms: DynamicsTerms, y_ddot_ref: Vector, work: PflWork | None = N
     if work is None:
         work = PflWork()
     M, w, a_p = terms.M, work.w, work.a_p
-    np.dot(M[:, ACTUATED], y_ddot_ref, out=w)
+    if work.M is not M:
+        work.bind(M)
+    work.M_xa.dot(y_ddot_ref, out=w)
     np.add(w, terms.nle, out=w)  # [M_pa y + nle_p, M_aa y + nle_a] (12,)
     m00, m01, m10, m11 = M.item(0, 0), M.item(0, 1), M.item(1, 0), M.item(1, 1)
     w0, w1 = w.item(0), w.item(1)
@@ -62,8 +75,9 @@ def pfl_input(terms: DynamicsTerms, y_ddot_ref: Vector, work: PflWork | None = N
         raise ModelError("the PFL's roll-pitch inertia block is singular")
     a_p[0] = (m01 * w1 - m11 * w0) / det  # qddot_p
     a_p[1] = (m10 * w0 - m00 * w1) / det
-    u = M[ACTUATED, PHI] @ a_p
-    return np.add(u, w[ACTUATED], out=u)
+    u: Vector = work.M_ap.dot(a_p)
+    np.add(u, work.w_a, out=u)
+    return u
 
 
 def pfl_input_com(com: ComCoordinates, y_ddot_ref: Vector) -> Vector:

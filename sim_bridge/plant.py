@@ -221,7 +221,7 @@ class MujocoPlant:
         `saturation`.
         """
         u = np.asarray(u, dtype=float)
-        if math.isfinite(float(u @ self._zeros_u)):  # 0 * x is NaN for x inf or NaN only
+        if math.isfinite(u.dot(self._zeros_u)):  # 0 * x is NaN for x inf or NaN only
             clamped: Vector = np.maximum(u, self._ctrl_lo)  # np.clip's result, at 60 % of its cost
             np.minimum(clamped, self._ctrl_hi, out=clamped)
             np.not_equal(clamped, u, out=self._last_clamped)
