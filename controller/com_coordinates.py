@@ -32,6 +32,9 @@ from description.names import NQ, PHI, QM
 Vector = NDArray[np.float64]
 Matrix = NDArray[np.float64]
 
+#: A 2 x 2 matrix's entries, row-major, as Python floats.
+Entries = tuple[float, float, float, float]
+
 #: Index blocks of qbar.
 XC = slice(0, 2)
 QBAR_QM = slice(3, 5)
@@ -64,28 +67,13 @@ class ComCoordinates:
         The x_c - q_m coupling block of M-bar [kg].
     """
 
-    def __init__(
-        self, terms: DynamicsTerms, qdot: Vector, J_phi_inv: tuple[float, float, float, float]
-    ) -> None:
+    def __init__(self, terms: DynamicsTerms, qdot: Vector, J_phi_inv: Entries) -> None:
         self._terms = terms
         self._stamp = terms.stamp
         self._qdot = qdot
         self._J_phi_inv_entries = J_phi_inv  # row-major
-        # M_cm = A^T (M_phim - M_phiphi A J_m), A = J_phi^-1, on Python floats (2 x 2 blocks)
-        a00, a01, a10, a11 = J_phi_inv
-        (j03, j04), (j13, j14) = terms.Jc[:, QM].tolist()
-        (p00, p01, _, m03, m04), (p10, p11, _, m13, m14) = terms.M[PHI, :5].tolist()
-        b00, b01 = a00 * j03 + a01 * j13, a00 * j04 + a01 * j14  # A J_m
-        b10, b11 = a10 * j03 + a11 * j13, a10 * j04 + a11 * j14
-        r00, r01 = m03 - (p00 * b00 + p01 * b10), m04 - (p00 * b01 + p01 * b11)
-        r10, r11 = m13 - (p10 * b00 + p11 * b10), m14 - (p10 * b01 + p11 * b11)
         #: `M_cm`'s entries, row-major, as Python floats [kg] (for laws that work on floats).
-        self.M_cm_entries: tuple[float, float, float, float] = (
-            a00 * r00 + a10 * r10,
-            a00 * r01 + a10 * r11,
-            a01 * r00 + a11 * r10,
-            a01 * r01 + a11 * r11,
-        )
+        self.M_cm_entries: Entries = _coupling(terms, J_phi_inv)
 
     @cached_property
     def M_cm(self) -> Matrix:
@@ -148,9 +136,35 @@ class ComCoordinates:
 
 def com_coordinates(terms: DynamicsTerms, qdot: Vector) -> ComCoordinates:
     """Express the dynamics `terms` at velocity `qdot` (12,) in the CoM coordinates qbar."""
+    return ComCoordinates(terms, np.array(qdot, dtype=np.float64), _j_phi_inverse(terms))
+
+
+def com_coupling(terms: DynamicsTerms) -> Entries:
+    """`ComCoordinates.M_cm_entries` of `terms` alone [kg], without building the coordinates."""
+    return _coupling(terms, _j_phi_inverse(terms))
+
+
+def _j_phi_inverse(terms: DynamicsTerms) -> Entries:
+    """J_phi^-1 (row-major floats); `ModelError` when J_phi is singular."""
     (a, b), (c, d) = terms.Jc[:, :2].tolist()
     det = a * d - b * c
     if not math.isfinite(det) or abs(det) < 1e-9:
         raise ModelError("the CoM Jacobian is singular in roll/pitch (platform near horizontal?)")
-    J_phi_inv = (d / det, -b / det, -c / det, a / det)
-    return ComCoordinates(terms, np.array(qdot, dtype=np.float64), J_phi_inv)
+    return d / det, -b / det, -c / det, a / det
+
+
+def _coupling(terms: DynamicsTerms, J_phi_inv: Entries) -> Entries:
+    """M_cm = A^T (M_phim - M_phiphi A J_m), A = J_phi^-1, on Python floats (2 x 2 blocks)."""
+    a00, a01, a10, a11 = J_phi_inv
+    (j03, j04), (j13, j14) = terms.Jc[:, QM].tolist()
+    (p00, p01, _, m03, m04), (p10, p11, _, m13, m14) = terms.M[PHI, :5].tolist()
+    b00, b01 = a00 * j03 + a01 * j13, a00 * j04 + a01 * j14  # A J_m
+    b10, b11 = a10 * j03 + a11 * j13, a10 * j04 + a11 * j14
+    r00, r01 = m03 - (p00 * b00 + p01 * b10), m04 - (p00 * b01 + p01 * b11)
+    r10, r11 = m13 - (p10 * b00 + p11 * b10), m14 - (p10 * b01 + p11 * b11)
+    return (
+        a00 * r00 + a10 * r10,
+        a00 * r01 + a10 * r11,
+        a01 * r00 + a11 * r10,
+        a01 * r01 + a11 * r11,
+    )

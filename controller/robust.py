@@ -50,7 +50,7 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
-from controller.com_coordinates import com_coordinates
+from controller.com_coordinates import com_coupling
 from controller.damping import ControlOutput, DampingController, OutputGains, Targets
 from controller.dynamics import PlatformDynamics
 from controller.equilibrium import equilibrium_state
@@ -287,6 +287,10 @@ class RobustDampingController(DampingController):
         self._u_int, self._tmp10, self._int_step = np.empty(NU), np.empty(NU), np.empty(NU)
         self._over = np.zeros(NU, dtype=bool)
         self._tmp8 = np.empty(NU - 2)
+        # their y = [gamma, q_m, q_r] parts, and that of the model's bias (the terms' arrays
+        # are the same at every step, `PlatformDynamics`)
+        self._qe_a, self._ve_a, self._rhs_a = (x[ACTUATED] for x in (self._qe, self._ve, self._rhs))
+        self._nle_a = dynamics.terms.nle[ACTUATED]
         self._last_ds: list[float] = [0.0] * 6  # the attitude state's derivative, last evaluate
         # what `_out_target_into` last wrote: (buffer, target, start of the move, share)
         self._target_key: tuple[Vector, Vector, Vector | None, float] | None = None
@@ -454,7 +458,7 @@ class RobustDampingController(DampingController):
         lo0, lo1, hi0, hi1 = -soft - qs0, -soft - qs1, soft - qs0, soft - qs1
         qm0, qm1, vm0, vm1 = qe.item(3), qe.item(4), ve.item(3), ve.item(4)
         e0, e1 = qm0 - qs0, qm1 - qs1
-        m00, m01, m10, m11 = com_coordinates(terms, ve).M_cm_entries
+        m00, m01, m10, m11 = com_coupling(terms)
         # x_c and its rate in the yaw frame, and the swing amplitude per axis
         y0, y1 = c * xc0 + s * xc1, -s * xc0 + c * xc1
         w0, w1 = c * v0 + s * v1, -s * v0 + c * v1
@@ -492,7 +496,7 @@ class RobustDampingController(DampingController):
         target = self._y_target
         self._out_target_into(target)
         target[1], target[2] = qs0, qs1
-        ref = self.pd_reference(qe[ACTUATED], ve[ACTUATED], target, np.empty(NU))
+        ref = self.pd_reference(self._qe_a, self._ve_a, target, np.empty(NU))
         if self.rail_guard is not None:
             a0, a1, g0, g1 = self.rail_guard.limit_xy(qm0, qm1, vm0, vm1, a0, a1)
             if g0 or g1:
@@ -512,7 +516,7 @@ class RobustDampingController(DampingController):
         # the internal state's derivative, with the command actually applied:
         # M qddot = B u - nle, by the model's tree-sparse Cholesky
         rhs = self._rhs
-        np.subtract(out.u, nle[ACTUATED], out=rhs[ACTUATED])
+        np.subtract(out.u, self._nle_a, out=self._rhs_a)
         rhs[0], rhs[1] = -nle.item(0), -nle.item(1)
         acc0, acc1 = self.dynamics.solve_mass(rhs)[:2].tolist()
         ds = obs.derivative_xy(q.item(0), q.item(1), qdot.item(0), qdot.item(1), acc0, acc1)
@@ -523,7 +527,7 @@ class RobustDampingController(DampingController):
         # conditional integration: only near the target (the transient of a new target is the
         # PD's job), not for the masses while the swing mode moves them on purpose, and not
         # further into a torque limit already reached (anti-windup)
-        err = np.subtract(qe[ACTUATED], target, out=self._err)  # [gamma, e, q_r] errors
+        err = np.subtract(self._qe_a, target, out=self._err)  # [gamma, e, q_r] errors
         band = sc["integral_band"]
         over_l = over.tolist()
         d_int = [
