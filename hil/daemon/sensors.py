@@ -1,9 +1,12 @@
-"""The daemon's inputs: CAN and MAVLink read in two threads, read by the loop as one snapshot.
+"""The daemon's inputs: CAN and MAVLink, read in two threads or by the loop itself, as a snapshot.
 
-Each link has its own thread, which opens the link (and keeps retrying, saying so, while the
-bus or the endpoint is not there), decodes what arrives, counts what is malformed or foreign,
-and stores the newest data under a lock. The loop never blocks on I/O: it takes a `SensorView`
-snapshot; in lockstep it may wait on `SensorHub.changed` for new data with a timeout.
+In real time each link has its own thread, which opens the link (and keeps retrying, saying
+so, while the bus or the endpoint is not there), decodes what arrives, counts what is
+malformed or foreign, and stores the newest data under a lock; the loop takes a `SensorView`
+snapshot, and waits for a complete sample set (`SensorHub.wait_for_sample_set`: the threads
+wake it once per set, not per frame). In lockstep the loop reads the sockets itself
+(`SensorHub.start(threaded=False)`, then `poll` / `wait_for_change` select on both
+descriptors): the same decoding and counting, with no hand-off between threads.
 """
 
 from __future__ import annotations
