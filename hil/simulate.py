@@ -187,6 +187,7 @@ def run_closed_loop(
     wire_model = WireModel() if wire else None
     applied = np.zeros(NU)
     q_in, v_in = np.empty(NQ), np.empty(NQ)
+    sensed = imu is not None or wire_model is not None  # the controller reads other than the truth
     for k in range(n_steps + 1):
         t = k * period
         row = rows[k]
@@ -197,12 +198,13 @@ def run_closed_loop(
             sample = None if reading is None else reading.sample
             q_in, v_in = wire_model.sense(plant, applied, sample)
         elif reading is not None:
-            np.copyto(q_in, q)
-            np.copyto(v_in, v)
+            q_in[:] = q
+            v_in[:] = v
             q_in[QP], v_in[QP] = reading.angles, reading.rates
         else:
-            q_in, v_in = q, v
-        measured[k, :3], measured[k, 3:] = q_in[QP], v_in[QP]
+            q_in, v_in = q, v  # a perfect IMU: `measured` is the truth, copied after the loop
+        if sensed:
+            measured[k, :3], measured[k, 3:] = q_in[QP], v_in[QP]
         command = ctrl.update(t, period, q_in, v_in)
         u = command.u if wire_model is None else wire_model.actuate(command.u)
         applied = plant.apply(u)
@@ -216,6 +218,8 @@ def run_closed_loop(
             progress(t, scenario.duration)
     if progress is not None:
         progress(scenario.duration, scenario.duration)
+    if not sensed:
+        measured[:, :3], measured[:, 3:] = rows[:, _Q][:, QP], rows[:, _QDOT][:, QP]
     log = StateLog({name: rows[:, i].copy() for i, name in enumerate(LOG_COLUMNS)})
     return ClosedLoopRun(
         law=law,
