@@ -86,8 +86,10 @@ LOCKSTEP_REFUSED_GRACE_S = 0.005
 
 #: Real time: the cycle computes as soon as its sample set (a new IMU sample and a new
 #: feedback set of every node) is complete; at the latest this far into its period (the
-#: clock-grid fallback) on what it has [fraction of the period].
+#: clock-grid fallback) on what it has [fraction of the period] ...
 SAMPLE_DEADLINE = 0.9
+#: ... and at least this long before the period ends, for the cycle's own work [s].
+SAMPLE_DEADLINE_SLACK_S = 0.0005
 
 
 class Telemetry(Protocol):
@@ -579,10 +581,12 @@ class ControllerService:
 
         A cycle computes as soon as its sample set is complete (PX4-style: a new IMU sample
         and a new feedback set of every node since the previous cycle), and at the latest
-        `SAMPLE_DEADLINE` into its period on what it has. Periods that never ran are lost
-        periods (``skipped_periods``, ``lost_periods``).
+        `SAMPLE_DEADLINE` into its period (`SAMPLE_DEADLINE_SLACK_S` before its end) on
+        what it has. Periods that never ran are lost periods (``skipped_periods``,
+        ``lost_periods``).
         """
-        grid = PeriodGrid(self.period, deadline=SAMPLE_DEADLINE * self.period)
+        deadline = min(SAMPLE_DEADLINE * self.period, self.period - SAMPLE_DEADLINE_SLACK_S)
+        grid = PeriodGrid(self.period, deadline=max(0.0, deadline))
         while not self._stop_done(time.monotonic() - self._started):
             # In the controlled stop the loop keeps its grid (the stop event is set by then).
             stop = None if self._stop.is_set() else self._stop
