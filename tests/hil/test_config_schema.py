@@ -3,13 +3,20 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import msgspec
 import pytest
 
 from hil.config import ConfigFile, as_dict, load_config
-from hil.config_schema import json_schema, main, markdown_reference, with_reference
+from hil.config_schema import (
+    json_schema,
+    main,
+    markdown_reference,
+    numeric_ranges,
+    with_reference,
+)
 
 ROOT = Path(__file__).resolve().parents[2]
 DOC = ROOT / "docs" / "config.md"
@@ -72,3 +79,20 @@ def test_the_check_mode_fails_on_a_stale_page(tmp_path: Path) -> None:
 def test_a_page_without_markers_is_refused() -> None:
     with pytest.raises(ValueError, match="lacks the markers"):
         with_reference("# no markers\n", ConfigFile)
+
+
+def test_the_ranges_in_the_example_s_comments_are_the_schema_s() -> None:
+    """A comment ``key = value  # ... lo..hi`` in config/example.toml repeats the schema's range."""
+    ranges = numeric_ranges(ConfigFile)
+    number = r"-?[0-9.]+(?:e-?[0-9]+)?(?:\^[0-9]+-1)?"
+    pattern = re.compile(rf"(\w+)\s*=[^#]*#.*?({number})\.\.({number})")
+    section, checked = "", 0
+    for line in EXAMPLE.read_text(encoding="utf-8").splitlines():
+        if head := re.match(r"\[([^\]]+)\]", line):
+            section = head.group(1)
+        elif (m := pattern.match(line)) and f"{section}.{m.group(1)}" in ranges:
+            lo, hi, _ = ranges[f"{section}.{m.group(1)}"]
+            shown = tuple(float(x) if "^" not in x else 2.0**32 - 1 for x in m.group(2, 3))
+            assert shown == (lo, hi), (section, line)
+            checked += 1
+    assert checked >= 40
