@@ -200,15 +200,54 @@ def rotation_to_model_angles(R_enu_flu: ArrayLike) -> tuple[float, float, float]
 
 
 def _model_angles(R: Matrix) -> tuple[float, float, float]:
-    cos_beta = math.hypot(R[0, 0], R[0, 1])
-    beta = math.atan2(R[0, 2], cos_beta)
+    return _angles_of(R[0, 0], R[0, 1], R[0, 2], R[1, 1], R[1, 2], R[2, 1], R[2, 2])
+
+
+def _angles_of(
+    r00: float, r01: float, r02: float, r11: float, r12: float, r21: float, r22: float
+) -> tuple[float, float, float]:
+    cos_beta = math.hypot(r00, r01)
+    beta = math.atan2(r02, cos_beta)
     if cos_beta > 1e-12:
-        alpha = math.atan2(-R[1, 2], R[2, 2])
-        gamma = math.atan2(-R[0, 1], R[0, 0])
+        alpha = math.atan2(-r12, r22)
+        gamma = math.atan2(-r01, r00)
     else:  # gimbal lock: R[2,1] = sin(alpha), R[1,1] = cos(alpha) with gamma = 0
-        alpha = math.atan2(R[2, 1], R[1, 1])
+        alpha = math.atan2(r21, r11)
         gamma = 0.0
     return wrap_angle(alpha), beta, wrap_angle(gamma)
+
+
+def model_state_from_floats(
+    R: tuple[float, ...], omega_flu: tuple[float, float, float], min_cos_beta: float = MIN_COS_BETA
+) -> tuple[float, float, float, float, float, float]:
+    """`rotation_to_model_angles` then `model_rates_from_body`, on plain floats (no arrays).
+
+    For per-period loops whose rotation is a product of rotations (the emulated IMU): the
+    rotation is not checked for orthonormality; the rates' singularity and finiteness are.
+
+    Parameters
+    ----------
+    R : (9,)
+        Rotation FLU body -> ENU world, row by row.
+    omega_flu : (3,)
+        Angular velocity of the platform in its FLU body frame [rad/s].
+    min_cos_beta
+        Smallest accepted |cos(beta)| (see `model_rates_from_body`).
+
+    Returns
+    -------
+    tuple of float
+        alpha, beta, gamma [rad] and alpha_dot, beta_dot, gamma_dot [rad/s].
+
+    Raises
+    ------
+    FrameError
+        For non-finite input, or at (or within `min_cos_beta` of) ``beta = +-pi/2``.
+    """
+    alpha, beta, gamma = _angles_of(R[0], R[1], R[2], R[4], R[5], R[7], R[8])
+    wx, wy, wz = omega_flu
+    _finite_scalars("model angles and rates", alpha, beta, gamma, wx, wy, wz)
+    return (alpha, beta, gamma, *_model_rates(wx, wy, wz, beta, gamma, min_cos_beta))
 
 
 # ---- world/body frame changes ------------------------------------------------------------------
@@ -509,6 +548,12 @@ def model_rates_from_body(
     """
     wx, wy, wz = _vector3(omega_flu, "omega_flu")
     _finite_scalars("model angles", alpha, beta, gamma)
+    return np.array(_model_rates(wx, wy, wz, beta, gamma, min_cos_beta))
+
+
+def _model_rates(
+    wx: float, wy: float, wz: float, beta: float, gamma: float, min_cos_beta: float
+) -> tuple[float, float, float]:
     cb = math.cos(beta)
     if abs(cb) < min_cos_beta:
         raise FrameError(
@@ -518,7 +563,7 @@ def model_rates_from_body(
     alpha_dot = (cg * wx - sg * wy) / cb
     beta_dot = sg * wx + cg * wy
     gamma_dot = wz - math.sin(beta) * alpha_dot
-    return np.array([alpha_dot, beta_dot, gamma_dot])
+    return alpha_dot, beta_dot, gamma_dot
 
 
 # ---- the two ends ------------------------------------------------------------------------------

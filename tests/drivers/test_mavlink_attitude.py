@@ -193,6 +193,27 @@ def test_euler_rates_singular_at_beta_half_pi() -> None:
     assert np.linalg.det(attitude.euler_rate_matrix(0.3, 1.0)) == pytest.approx(math.cos(0.3))
 
 
+def test_the_float_path_is_the_array_path_bit_for_bit() -> None:
+    for angles, rates in random_attitudes():
+        R = attitude.model_angles_to_rotation(*angles)
+        omega = attitude.body_from_model_rates(rates, *angles)
+        a, b, g = attitude.rotation_to_model_angles(R)
+        expected = (a, b, g, *attitude.model_rates_from_body(omega, a, b, g).tolist())
+        got = attitude.model_state_from_floats(tuple(R.ravel().tolist()), tuple(omega.tolist()))
+        assert got == expected
+        assert (
+            angle_error(got[:3], angles) < EXACT
+            and np.abs(np.subtract(got[3:], rates)).max() < 1e-9
+        )
+    level = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+    with pytest.raises(FrameError, match="singular"):
+        attitude.model_state_from_floats(
+            (0.0, 0.0, 1.0, 0.0, 1.0, 0.0, -1.0, 0.0, 0.0), (0.1, 0, 0)
+        )
+    with pytest.raises(FrameError, match="finite"):
+        attitude.model_state_from_floats(level, (math.nan, 0.0, 0.0))
+
+
 @pytest.mark.parametrize(
     "q",
     [
