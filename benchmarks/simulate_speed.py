@@ -7,7 +7,9 @@ of the model and integrator the loop uses, for the same number of periods and ph
 controller, from the scenario's initial state with zero commands (raw, the baseline of issue
 10); then `hil.simulate.run_closed_loop` (the loop of ``hil simulate`` and ``hil
 campaign``: controller, IMU model, logging into its preallocated array) on the paper's scenario
-with the ``proposed`` law and with ``robust`` (the default); with ``--cli`` also ``hil simulate``
+with the ``proposed`` law and with ``robust`` (the default); one campaign run ("campaign":
+`hil.campaign_run.run_one`'s loop, run 0 of seed 0 within the default bounds, so with a noisy,
+biased, delayed IMU model, the default law); with ``--cli`` also ``hil simulate``
 end to end (a process: start-up, the loop, log.csv, run.json and the figure). Reports each as a
 real-time factor and its ratio to the raw stepping of the same repeat. The MuJoCo step's cost
 depends on the trajectory (joint limits and brakes add constraints), so each loop's commands
@@ -28,6 +30,7 @@ from pathlib import Path
 import mujoco
 from bench_report import row, spread, write_rows
 
+from hil.campaign_bounds import CampaignBounds, draw_plant, run_config
 from hil.config import Config
 from hil.simulate import Scenario, run_closed_loop
 from sim_bridge.plant import MujocoPlant, steps_per_period
@@ -35,6 +38,8 @@ from sim_bridge.truth_log import U_COLUMNS
 
 #: The paper's law (the one issue 10 measured) and the default one.
 LAWS = ("proposed", "robust")
+#: One run of ``hil campaign``: seed and index of its draw within the default bounds.
+CAMPAIGN_SEED, CAMPAIGN_INDEX = 0, 0
 
 
 def scenario_of(cfg: Config, duration: float) -> Scenario:
@@ -56,6 +61,14 @@ def raw_speed(cfg: Config, scenario: Scenario) -> float:
     for _ in range(n_periods):
         mujoco.mj_step(plant.model, plant.data, nstep=n_sub)
     return scenario.duration / (time.perf_counter() - t0)
+
+
+def campaign_config(cfg: Config) -> Config:
+    """The config of one campaign run: its drawn plant and IMU errors (`hil.campaign_run`)."""
+    drawn = run_config(cfg, draw_plant(CampaignBounds(), CAMPAIGN_SEED, CAMPAIGN_INDEX))
+    p = drawn.plant
+    assert p.imu_noise_rad > 0 and p.imu_rate_noise_rad_s > 0, "the run should have IMU noise"
+    return drawn
 
 
 def loop_speed(cfg: Config, law: str, scenario: Scenario) -> tuple[float, float]:
@@ -99,7 +112,8 @@ def main() -> None:
     args = parser.parse_args()
     cfg = Config()
     scenario = scenario_of(cfg, args.duration)
-    kinds = [*LAWS, *(f"cli {law}" for law in LAWS if args.cli)]
+    campaign_cfg = campaign_config(cfg)
+    kinds = [*LAWS, "campaign", *(f"cli {law}" for law in LAWS if args.cli)]
     print(f"closed loop vs raw MuJoCo, {args.duration:g} s simulated (real-time factors)")
     ratios: dict[str, list[float]] = {k: [] for k in kinds}
     speeds: dict[str, list[float]] = {k: [] for k in ["raw", *kinds]}
@@ -112,6 +126,9 @@ def main() -> None:
             if kind.startswith("cli "):
                 x = cli_speed(kind[4:], args.duration)
                 parts.append(f"{kind} {x:5.1f}x ({x / raw:.2f})")
+            elif kind == "campaign":
+                x, replay = loop_speed(campaign_cfg, campaign_cfg.controller.law, scenario)
+                parts.append(f"{kind} {x:5.1f}x ({x / raw:.2f}; replay {replay:5.1f}x)")
             else:
                 x, replay = loop_speed(cfg, kind, scenario)
                 parts.append(f"{kind} {x:5.1f}x ({x / raw:.2f}; replay {replay:5.1f}x)")
@@ -122,6 +139,8 @@ def main() -> None:
     rows = []
     for kind in kinds:
         what = f"hil simulate end to end ({kind[4:]})" if kind.startswith("cli ") else kind
+        if kind == "campaign":
+            what = f"one hil campaign run ({cfg.controller.law}, IMU model)"
         rows.append(
             row(
                 f"offline closed loop, {what} / raw MuJoCo, speed",

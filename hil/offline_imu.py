@@ -11,21 +11,19 @@ delay of the sampled values by ``imu_latency_s`` **rounded up to whole control p
 emulator's queue releases a sample taken at ``t_s`` once ``t_s + latency <= t``): at 200 Hz,
 20 ms is 4 periods and 7 ms becomes 10 ms. Before the first delayed sample is due, the
 controller reads the first sample (the platform is taken to have rested in its initial state).
+
+It runs every control period, so it stays on plain floats: the emulator's `FloatSample` and
+`drivers.mavlink.attitude.model_state_from_floats` (the same formulas as the array functions).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
-import numpy as np
-from numpy.typing import NDArray
-
-from drivers.mavlink.attitude import model_rates_from_body, rotation_to_model_angles
+from drivers.mavlink.attitude import model_state_from_floats
 from hil.config import PlantConfig
-from sim_bridge.imu import ImuEmulator, ImuErrorModel, ImuSample
+from sim_bridge.imu import FloatSample, ImuEmulator, ImuErrorModel, Vector3
 from sim_bridge.plant import MujocoPlant
-
-Vector = NDArray[np.float64]
 
 
 def imu_error_model(p: PlantConfig) -> ImuErrorModel:
@@ -49,23 +47,23 @@ def is_perfect(errors: ImuErrorModel) -> bool:
     )
 
 
-@dataclass(frozen=True)
-class ImuReading:
+class ImuReading(NamedTuple):
     """What the controller gets from the IMU at one control step.
 
     Attributes
     ----------
     sample
-        The emulator's sample: rotation (3, 3) world ENU <- platform FLU and FLU body rates.
+        The emulator's sample: rotation (9,) world ENU <- platform FLU row by row and FLU body
+        rates (3,) [rad/s].
     angles : (3,)
         Roll, pitch, yaw (alpha, beta, gamma) of ``sample.rotation`` [rad].
     rates : (3,)
         (alpha_dot, beta_dot, gamma_dot) from the body rates [rad/s].
     """
 
-    sample: ImuSample
-    angles: Vector
-    rates: Vector
+    sample: FloatSample
+    angles: Vector3
+    rates: Vector3
 
 
 class OfflineImu:
@@ -84,18 +82,18 @@ class OfflineImu:
 
     def read(self, plant: MujocoPlant) -> ImuReading:
         """Sample `plant` now and return the newest sample whose latency has elapsed."""
-        self._emulator.sample(plant)
-        due = self._emulator.due(plant.time)
+        emulator = self._emulator
+        emulator.sample(plant)
+        due = emulator.due_floats(plant.time)
         if due:
             self._latest = self._reading(due[-1])
         elif self._latest is None:
-            first = self._emulator.oldest_pending()
+            first = emulator.oldest_pending_floats()
             assert first is not None  # sampled just above
             self._latest = self._reading(first)
         return self._latest
 
     @staticmethod
-    def _reading(sample: ImuSample) -> ImuReading:
-        alpha, beta, gamma = rotation_to_model_angles(sample.rotation)
-        rates = model_rates_from_body(sample.omega_body, alpha, beta, gamma)
-        return ImuReading(sample, np.array([alpha, beta, gamma]), rates)
+    def _reading(sample: FloatSample) -> ImuReading:
+        a, b, g, a_dot, b_dot, g_dot = model_state_from_floats(sample.rotation, sample.omega_body)
+        return ImuReading(sample, (a, b, g), (a_dot, b_dot, g_dot))

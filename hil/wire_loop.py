@@ -13,8 +13,9 @@ from numpy.typing import NDArray
 
 from drivers.can.assembly import CommandAssembler, FeedbackAssembler
 from drivers.can.protocol import CanProtocol
+from drivers.can.sequence import next_seq
 from drivers.mavlink import attitude
-from sim_bridge.imu import ImuSample
+from sim_bridge.imu import FloatSample
 from sim_bridge.plant import MujocoPlant
 
 Vector = NDArray[np.float64]
@@ -30,7 +31,7 @@ class WireModel:
         self.seq = 0
 
     def sense(
-        self, plant: MujocoPlant, applied: Vector, imu: ImuSample | None = None
+        self, plant: MujocoPlant, applied: Vector, imu: FloatSample | None = None
     ) -> tuple[Vector, Vector]:
         """(q, qdot) (12,) as the daemon would read them from the plant's CAN frames and IMU.
 
@@ -56,7 +57,8 @@ class WireModel:
                 plant.platform_rotation(), plant.platform_angular_velocity_body()
             )
         else:
-            att = attitude.attitude_from_rotation(imu.rotation, imu.omega_body)
+            sample_arrays = imu.as_sample()
+            att = attitude.attitude_from_rotation(sample_arrays.rotation, sample_arrays.omega_body)
         q32 = np.asarray(att.quaternion, dtype=np.float32).astype(np.float64)
         rates32 = [float(np.float32(v)) for v in (att.p, att.q, att.r)]
         angles, rates = attitude.model_from_attitude_quaternion(q32, *rates32)
@@ -70,5 +72,5 @@ class WireModel:
         for msg in self.protocol.encode_commands(u, self.seq):
             done = self.commands.feed(self.protocol.decode(msg))  # type: ignore[arg-type]
         assert done is not None
-        self.seq = (self.seq + 1) % 256
+        self.seq = next_seq(self.seq)
         return np.asarray(done.u)

@@ -1,18 +1,37 @@
 """The emulated IMU: samples the plant's orientation, adds bias, noise and latency (PX4-style
-fault injection lives here, in the simulator, not in the flight code)."""
+fault injection lives here, in the simulator, not in the flight code).
+
+The emulator runs once per control period in the offline loop and the lockstep plant, so it
+works on plain Python floats (numpy's overhead on 3-vectors and 3x3 matrices is several times
+the arithmetic) and allocates nothing per sample but the sample itself: the noise of a run is
+drawn in blocks of `NOISE_BLOCK` samples from the model's seeded generator, in the order the
+per-sample draws took (angles then rates, three each), so a seed gives the same noise values
+whatever the block size.
+"""
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass
+from typing import NamedTuple
 
+import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
+from description.names import PLATFORM_BODY
 from sim_bridge.plant import MujocoPlant
 
 Vector = NDArray[np.float64]
 Matrix = NDArray[np.float64]
+#: A rotation (3, 3) as its nine entries, row by row.
+Rotation9 = tuple[float, float, float, float, float, float, float, float, float]
+Vector3 = tuple[float, float, float]
+
+#: Samples of noise drawn from the generator at once.
+NOISE_BLOCK = 512
+_IDENTITY: Rotation9 = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
 
 
 @dataclass(frozen=True)
@@ -59,47 +78,151 @@ class ImuSample:
     omega_body: Vector
 
 
+class FloatSample(NamedTuple):
+    """One measurement as plain floats (what the emulator queues).
+
+    Attributes
+    ----------
+    time_boot_ms
+        Measurement time on the IMU's clock (the plant's simulated time) [ms].
+    rotation : (9,)
+        World (ENU) <- platform (FLU) rotation as measured, row by row.
+    omega_body : (3,)
+        Body angular velocity in the platform frame (FLU) as measured [rad/s].
+    """
+
+    time_boot_ms: int
+    rotation: Rotation9
+    omega_body: Vector3
+
+    def as_sample(self) -> ImuSample:
+        """The same measurement with numpy arrays (rotation (3, 3), rates (3,))."""
+        return ImuSample(
+            self.time_boot_ms,
+            np.array(self.rotation).reshape(3, 3),
+            np.array(self.omega_body),
+        )
+
+
+def _rotation9(rx: float, ry: float, rz: float) -> Rotation9:
+    """Rotation Rx(rx) Ry(ry) Rz(rz), row by row."""
+    cx, sx = math.cos(rx), math.sin(rx)
+    cy, sy = math.cos(ry), math.sin(ry)
+    cz, sz = math.cos(rz), math.sin(rz)
+    sxsy, cxsy = sx * sy, cx * sy
+    return (
+        cy * cz,
+        -cy * sz,
+        sy,
+        sxsy * cz + cx * sz,
+        cx * cz - sxsy * sz,
+        -sx * cy,
+        sx * sz - cxsy * cz,
+        cxsy * sz + sx * cz,
+        cx * cy,
+    )
+
+
+def _product9(a: Rotation9, b: Rotation9) -> Rotation9:
+    """The matrix product ``a b`` of two (3, 3) matrices given row by row."""
+    a0, a1, a2, a3, a4, a5, a6, a7, a8 = a
+    b0, b1, b2, b3, b4, b5, b6, b7, b8 = b
+    return (
+        a0 * b0 + a1 * b3 + a2 * b6,
+        a0 * b1 + a1 * b4 + a2 * b7,
+        a0 * b2 + a1 * b5 + a2 * b8,
+        a3 * b0 + a4 * b3 + a5 * b6,
+        a3 * b1 + a4 * b4 + a5 * b7,
+        a3 * b2 + a4 * b5 + a5 * b8,
+        a6 * b0 + a7 * b3 + a8 * b6,
+        a6 * b1 + a7 * b4 + a8 * b7,
+        a6 * b2 + a7 * b5 + a8 * b8,
+    )
+
+
 def _small_rotation(rx: float, ry: float, rz: float) -> Matrix:
-    """Rotation Rx(rx) Ry(ry) Rz(rz)."""
-    cx, sx, cy, sy, cz, sz = np.cos(rx), np.sin(rx), np.cos(ry), np.sin(ry), np.cos(rz), np.sin(rz)
-    Rx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
-    Ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
-    Rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
-    return np.asarray(Rx @ Ry @ Rz)
+    """Rotation Rx(rx) Ry(ry) Rz(rz) (3, 3)."""
+    return np.array(_rotation9(rx, ry, rz)).reshape(3, 3)
 
 
 class ImuEmulator:
     """Turns the plant's true orientation into the IMU's samples.
 
     `sample(plant)` measures now; `due(time)` returns the samples whose latency has elapsed at
-    simulated `time` [s], oldest first. With zero latency a sample is due at once.
+    simulated `time` [s], oldest first. With zero latency a sample is due at once. `due_floats`
+    and `oldest_pending_floats` are the same as plain floats (`FloatSample`), for a caller that
+    converts them itself.
     """
 
     def __init__(self, errors: ImuErrorModel) -> None:
         self.errors = errors
         self._rng = np.random.default_rng(errors.seed)
-        self._bias_rot = _small_rotation(*errors.bias)
-        self._queue: deque[tuple[float, ImuSample]] = deque()
+        self._bias: Rotation9 | None = (
+            _rotation9(*errors.bias) if any(b != 0.0 for b in errors.bias) else None
+        )
+        self._angle_noise = errors.angle_noise if errors.angle_noise > 0 else 0.0
+        self._rate_noise = errors.rate_noise if errors.rate_noise > 0 else 0.0
+        self._n_angle = 3 if self._angle_noise else 0
+        self._width = self._n_angle + (3 if self._rate_noise else 0)
+        self._noise: list[list[float]] = []
+        self._next_noise = 0
+        self._velocity = np.zeros(6)
+        self._body: int | None = None
+        self._queue: deque[tuple[float, FloatSample]] = deque()
+
+    def _draw(self) -> list[float]:
+        """The next sample's noise: angles [rad] then rates [rad/s], as configured."""
+        if self._next_noise == len(self._noise):
+            block = self._rng.standard_normal((NOISE_BLOCK, self._width))
+            # scale * z: what Generator.normal(scale=...) computes for each draw
+            block[:, : self._n_angle] *= self._angle_noise
+            block[:, self._n_angle :] *= self._rate_noise
+            self._noise = block.tolist()
+            self._next_noise = 0
+        row = self._noise[self._next_noise]
+        self._next_noise += 1
+        return row
 
     def sample(self, plant: MujocoPlant) -> None:
         """Measure the plant now and queue the sample for transmission after the latency."""
-        e = self.errors
-        R = plant.platform_rotation() @ self._bias_rot
-        if e.angle_noise > 0:
-            R = R @ _small_rotation(*self._rng.normal(scale=e.angle_noise, size=3))
-        omega = plant.platform_angular_velocity_body()
-        if e.rate_noise > 0:
-            omega = omega + self._rng.normal(scale=e.rate_noise, size=3)
-        t = plant.time
-        self._queue.append((t + e.latency, ImuSample(round(t * 1000.0), R, omega)))
+        model, data = plant.model, plant.data
+        if self._body is None:
+            self._body = int(model.body(PLATFORM_BODY).id)
+        R: Rotation9 = tuple(data.xmat[self._body].tolist())  # type: ignore[assignment]
+        if self._bias is not None:
+            R = _product9(R, self._bias)
+        vel = self._velocity
+        mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_BODY, self._body, vel, 1)
+        wx, wy, wz = vel[:3].tolist()
+        if self._width:
+            noise = self._draw()
+            if self._angle_noise:
+                R = _product9(R, _rotation9(noise[0], noise[1], noise[2]))
+            if self._rate_noise:
+                n = self._n_angle
+                wx, wy, wz = wx + noise[n], wy + noise[n + 1], wz + noise[n + 2]
+        t = float(data.time)
+        self._queue.append(
+            (t + self.errors.latency, FloatSample(round(t * 1000.0), R, (wx, wy, wz)))
+        )
 
-    def oldest_pending(self) -> ImuSample | None:
+    def oldest_pending_floats(self) -> FloatSample | None:
         """The oldest sample still waiting out its latency, or None (it stays queued)."""
         return self._queue[0][1] if self._queue else None
 
-    def due(self, time: float) -> list[ImuSample]:
-        """Samples to transmit at simulated `time` [s]."""
+    def oldest_pending(self) -> ImuSample | None:
+        """`oldest_pending_floats` as an `ImuSample`."""
+        first = self.oldest_pending_floats()
+        return None if first is None else first.as_sample()
+
+    def due_floats(self, time: float) -> list[FloatSample]:
+        """Samples to transmit at simulated `time` [s], oldest first."""
         out = []
-        while self._queue and self._queue[0][0] <= time + 1e-9:
-            out.append(self._queue.popleft()[1])
+        queue, until = self._queue, time + 1e-9
+        while queue and queue[0][0] <= until:
+            out.append(queue.popleft()[1])
         return out
+
+    def due(self, time: float) -> list[ImuSample]:
+        """Samples to transmit at simulated `time` [s], oldest first."""
+        return [s.as_sample() for s in self.due_floats(time)]
