@@ -402,14 +402,18 @@ class PlantProcess:
             self._publish_lockstep(k)
 
     def _publish_lockstep(self, k: int, resend: bool = False) -> None:
-        """Send the sample of step k: its feedback frames and its IMU message."""
+        """Send the sample of step k: its IMU message, then its feedback frames.
+
+        The IMU goes first: the daemon answers once the feedback set is complete, and then
+        its IMU message is already there (it is not waited for, however loaded the machine).
+        """
         if not resend:
             self.faults.advance(self.plant.time)
             self.imu.sample(self.plant)
             self._pending_imu = self.imu.due(self.plant.time)[-1]
-        self._send_feedback(k)
         if self._pending_imu is not None:
             self._send_imu(self._pending_imu)
+        self._send_feedback(k)
 
     def _run_realtime(self) -> None:
         s, p = self.s, self.plant
