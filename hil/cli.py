@@ -134,9 +134,11 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         progress=Progress(f"simulate {law}"),
         wire=args.wire,
         log_every=args.log_every,
+        figure=not args.no_figure,
     )
     m = res.metrics
-    print(f"law {law}: wrote {res.log_path} and {res.figure_path}")
+    wrote = res.log_path if res.figure_path is None else f"{res.log_path} and {res.figure_path}"
+    print(f"law {law}: wrote {wrote}")
     print(
         f"last {m.window:.0f} s: max|x_c| {m.xc_max:.2e} m, max|phi| {m.phi_max:.2e} rad, "
         f"max|q_m - q_m*| {m.qm_err_max:.3f} m, q_m* = [{res.targets.qm_star[0]:.6f}, "
@@ -324,6 +326,11 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
         metavar="N",
         help="write every N-th control period to log.csv (1: all; the figure and the "
         "printed metrics use every period)",
+    )
+    p.add_argument(
+        "--no-figure",
+        action="store_true",
+        help="draw no <law>.png (batch runs: the figure costs about as much as a 20 s loop)",
     )
     _add_config(p)
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")

@@ -1,24 +1,34 @@
-"""The paper-style figure of a run: rows x_c, q_m, q_p, q_r over time (PNG)."""
+"""The paper-style figure of a run: rows x_c, q_m, q_p, q_r over time (PNG).
+
+matplotlib is imported when a figure is drawn, not with this module (it is most of the start-up
+of ``hil simulate``), and only its object-oriented part with the Agg canvas: no pyplot, no
+global backend switch, one figure drawn once (fixed margins instead of a tight-layout pass).
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
-
 from hil.analysis import RunTargets
 from sim_bridge.truth_log import StateLog
+
+#: Figure size [in] and resolution [dots per inch] of the PNG.
+FIGSIZE = (8.0, 9.0)
+DPI = 110
 
 
 def plot_run(
     log: StateLog, path: str | Path, title: str, targets: RunTargets | None = None
 ) -> Path:
     """Write the four-row figure of `log` to `path` and return the path."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
     t = log.t
-    fig, axes = plt.subplots(4, 1, figsize=(8.0, 9.0), sharex=True)
+    fig = Figure(figsize=FIGSIZE)
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(4, 1, sharex=True)
+    fig.subplots_adjust(left=0.1, right=0.97, bottom=0.06, top=0.96, hspace=0.12)
     ax = axes[0]
     ax.plot(t, log["xc"], label="$x_c$")
     ax.plot(t, log["yc"], label="$y_c$")
@@ -47,9 +57,7 @@ def plot_run(
         ax.grid(True, lw=0.3)
         ax.legend(loc="upper right", fontsize=7, ncol=7 if ax is axes[3] else 3)
     axes[0].set_title(title)
-    fig.tight_layout()
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
+    fig.savefig(out, dpi=DPI)
     return out

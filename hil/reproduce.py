@@ -81,6 +81,7 @@ def reproduce(
     outcomes = []
     for law in laws:
         res = simulate(cfg, law, scenario, out / law, progress=Progress(f"reproduce {law}"))
+        assert res.figure_path is not None  # simulate draws it by default
         outcomes.append(LawOutcome(law, res.targets, res.metrics, res.figure_path, res.log_path))
     text = summary_markdown(
         outcomes,

@@ -28,7 +28,6 @@ from hil.config import Config
 from hil.factory import build_controller
 from hil.figures import plot_run
 from hil.offline_imu import OfflineImu, imu_error_model, is_perfect
-from hil.wire_loop import WireModel
 from sim_bridge.plant import MujocoPlant, steps_per_period
 from sim_bridge.truth_log import LOG_COLUMNS, StateLog, write_state_rows
 
@@ -120,12 +119,12 @@ class ClosedLoopRun:
 
 @dataclass(frozen=True)
 class SimResult:
-    """What `simulate` produced."""
+    """What `simulate` produced (`figure_path` None when it drew no figure)."""
 
     law: str
     out_dir: Path
     log_path: Path
-    figure_path: Path
+    figure_path: Path | None
     targets: RunTargets
     metrics: RunMetrics
     wall_time: float
@@ -184,7 +183,11 @@ def run_closed_loop(
     rows = np.empty((n_steps + 1, len(LOG_COLUMNS)))
     measured = np.empty((n_steps + 1, 6))
     started = time.monotonic()
-    wire_model = WireModel() if wire else None
+    wire_model = None
+    if wire:  # the codecs are imported only for the wire mode
+        from hil.wire_loop import WireModel
+
+        wire_model = WireModel()
     applied = np.zeros(NU)
     q_in, v_in = np.empty(NQ), np.empty(NQ)
     sensed = imu is not None or wire_model is not None  # the controller reads other than the truth
@@ -253,12 +256,14 @@ def simulate(
     progress: ProgressFn | None = None,
     wire: bool = False,
     log_every: int = 1,
+    figure: bool = True,
 ) -> SimResult:
     """Run `law` on `scenario` and write the log, run.json and figure into `out_dir`.
 
     See `run_closed_loop` for the loop, the IMU and `wire`. ``log.csv`` gets every
     `log_every`-th control period (1: all of them, the default), written once at the end;
-    the figure and the metrics use every period of the run in memory.
+    the figure and the metrics use every period of the run in memory. ``figure=False`` draws
+    no figure (batch runs: drawing it costs about as much as a 20 s run's loop).
     """
     if isinstance(log_every, bool) or not isinstance(log_every, int) or log_every < 1:
         raise ValueError(f"log_every must be a positive whole number of periods, got {log_every!r}")
@@ -295,12 +300,12 @@ def simulate(
             "rail_guard_steps": run.rail_guard_steps,
         },
     )
-    figure = plot_run(run.log, out / f"{law}.png", f"law: {law}", tg)
+    figure_path = plot_run(run.log, out / f"{law}.png", f"law: {law}", tg) if figure else None
     return SimResult(
         law=law,
         out_dir=out,
         log_path=log_path,
-        figure_path=figure,
+        figure_path=figure_path,
         targets=tg,
         metrics=analyse(run.log, tg),
         wall_time=run.wall_time,

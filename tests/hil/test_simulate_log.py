@@ -82,3 +82,25 @@ def test_cli_log_every_zero_is_a_one_line_error(
     assert rc == 2
     assert err == ["hil: error: --log-every must be a positive whole number, got 0"]
     assert not (tmp_path / "log.csv").exists()
+
+
+def test_no_figure_writes_the_log_and_run_json_but_no_png(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    args = ["simulate", "--law", "proposed", "--duration", "0.1", "--initial-roll", "0.02"]
+    assert main([*args, "--no-figure", "--out", str(tmp_path / "batch")]) == 0
+    batch_out = capsys.readouterr().out
+    assert main([*args, "--out", str(tmp_path / "drawn")]) == 0
+    drawn_out = capsys.readouterr().out
+    assert sorted(p.name for p in (tmp_path / "batch").iterdir()) == ["log.csv", "run.json"]
+    assert sorted(p.name for p in (tmp_path / "drawn").iterdir()) == [
+        "log.csv",
+        "proposed.png",
+        "run.json",
+    ]
+    assert (tmp_path / "drawn" / "proposed.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert f"wrote {tmp_path / 'batch' / 'log.csv'}\n" in batch_out
+    assert "proposed.png" in drawn_out
+    # the same run either way: the figure is drawn from the log, after it
+    a = (tmp_path / "batch" / "log.csv").read_bytes()
+    assert a == (tmp_path / "drawn" / "log.csv").read_bytes()
