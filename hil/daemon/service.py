@@ -222,7 +222,8 @@ class ControllerService:
         self._controller_error_hold_s = s.fault_hold_s
         self.commands = CommandHandler(self.controller, self.protocol, self.hub)
         self.realtime = RealtimeSettings.of(cfg.controller)
-        self.latency = LatencyStats()
+        self.latency = LatencyStats()  # IMU sample's arrival -> command sent
+        self.set_latency = LatencyStats()  # the sample set complete (its last part) -> sent
         self._latency_imu_count = 0  # imu_count of the newest IMU sample measured
         self._period_measured = self.period
         self._compute_time = 0.0
@@ -317,6 +318,9 @@ class ControllerService:
         out["early_cycles"] = self.timing.early_cycles
         out["notify_errors"] = self.notifier.errors
         out.update({f"imu_to_command_{k}_us": v for k, v in self.latency.percentiles_us().items()})
+        out.update(
+            {f"set_to_command_{k}_us": v for k, v in self.set_latency.percentiles_us().items()}
+        )
         return out
 
     def config_dict(self) -> dict[str, Any]:
@@ -422,11 +426,18 @@ class ControllerService:
         self._publish(t, view, out, u)
 
     def _measure_latency(self, view: SensorView) -> None:
-        """The IMU-to-command latency of the command just sent, if its IMU sample is new."""
+        """The latencies of the command just sent, if its IMU sample is new: from the IMU
+        sample's arrival, and from the completion of its sample set (the later of the IMU
+        sample and the feedback set): the latter is the loop's own share."""
         imu = view.imu
         if imu is not None and view.imu_count != self._latency_imu_count:
             self._latency_imu_count = view.imu_count
-            self.latency.add(time.monotonic() - imu.received_monotonic)
+            sent = time.monotonic()
+            self.latency.add(sent - imu.received_monotonic)
+            done = imu.received_monotonic
+            if view.feedback_completed is not None:
+                done = max(done, view.feedback_completed)
+            self.set_latency.add(sent - done)
 
     def _retry_controller(self, t: float, qs: tuple[Vector, Vector]) -> None:
         """While braked for ``controller_error`` alone: evaluate the law again (its state
