@@ -8,7 +8,8 @@ SIGTERM and its last log lines give its cycles over its whole run (its wait for 
 start-up and the plant's tail included), deadline misses (cycles that started more than a
 period late), lost periods (periods of the grid that never ran, ``skipped_periods``) and the
 IMU-to-command latency (an IMU sample's arrival to the send of the command computed on it,
-p50/p99 over the run's last 4096 commands, ``imu_to_command_*_us``); the plant's last line
+p50/p99 over the run's last 4096 commands, ``imu_to_command_*_us``; and from the completion
+of the sample set, the loop's own share, ``set_to_command_*_us``); the plant's last line
 gives its own late and lost periods. Three cases: 200 Hz; 200 Hz with two busy-loop processes
 beside it (started here, ended by pid); 1 kHz with the daemon setting SCHED_FIFO 50, CPU 1
 and mlockall itself (``[controller] realtime_*``, ``lock_memory``) and the plant pinned to
@@ -36,6 +37,7 @@ from hil.netns import netns_available
 STOPPED = re.compile(r"stopped after (\d+) cycles \((\d+) overruns, (\d+) deadline misses")
 SKIPPED = re.compile(r"skipped_periods=(\d+)")
 LATENCY = re.compile(r"imu_to_command_(p50|p99)_us=(\d+)")
+SET_LATENCY = re.compile(r"set_to_command_(p50|p99)_us=(\d+)")
 PLANT = re.compile(r"plant stopped at .*?(\d+) overruns, (\d+) lost periods")
 REALTIME = re.compile(r"real time: .*")
 
@@ -57,6 +59,7 @@ class Run:
     misses: int
     skipped: int
     latency_us: dict[str, int]
+    set_latency_us: dict[str, int]
     plant_late: int
     plant_lost: int
     settings: str
@@ -88,6 +91,7 @@ def one_run(cfg: Path, out: Path, seconds: float) -> Run:
         misses,
         int(skipped[-1]) if skipped else 0,
         {k: int(v) for k, v in LATENCY.findall(text)},
+        {k: int(v) for k, v in SET_LATENCY.findall(text)},
         int(plant[-1][0]) if plant else -1,
         int(plant[-1][1]) if plant else -1,
         settings[0] if settings else "?",
@@ -140,7 +144,9 @@ def main() -> None:
                 loads.append(os.getloadavg()[0])
                 print(
                     f"  {name}, run {k + 1}: {periods} periods, {r.misses} late, {r.skipped} "
-                    f"lost; IMU-to-command p50 {p50[-1]:.2f} ms, p99 {p99[-1]:.2f} ms; plant "
+                    f"lost; IMU-to-command p50 {p50[-1]:.2f} ms, p99 {p99[-1]:.2f} ms (from the "
+                    f"complete set: p50 {r.set_latency_us.get('p50', -1) / 1e3:.2f}, p99 "
+                    f"{r.set_latency_us.get('p99', -1) / 1e3:.2f} ms); plant "
                     f"{r.plant_late} late, {r.plant_lost} lost | load {loads[-1]:.2f}",
                     flush=True,
                 )
