@@ -22,7 +22,7 @@ that `controller.robust_tuning` can linearize the loop with them in it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -87,7 +87,8 @@ class AttitudeObserver:
     Attributes
     ----------
     L : (3, 2)
-        Observer gain (`kalman_gain`), the same on both axes.
+        Observer gain (`kalman_gain`), the same on both axes; fixed once created (its entries
+        are kept as floats for `derivative_xy`).
     s : (3, 2)
         State per axis (columns roll, pitch): phi [rad], phi_dot [rad/s], d [rad/s^2].
     started
@@ -97,6 +98,10 @@ class AttitudeObserver:
     L: Matrix
     s: Matrix
     started: bool = False
+    _L_rows: tuple[tuple[float, ...], ...] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        self._L_rows = tuple(tuple(row) for row in np.asarray(self.L, dtype=float).tolist())
 
     @classmethod
     def with_gain(cls, L: Matrix) -> AttitudeObserver:
@@ -129,7 +134,7 @@ class AttitudeObserver:
         Measured attitude (p0, p1) [rad], rates (r0, r1) [rad/s], model acceleration (a0, a1)
         [rad/s^2]: ``s_dot = [phi_dot, a + d, 0] + L [phi_m - phi, phi_dot_m - phi_dot]``.
         """
-        (l00, l01), (l10, l11), (l20, l21) = self.L.tolist()
+        (l00, l01), (l10, l11), (l20, l21) = self._L_rows
         (s00, s01), (s10, s11), (s20, s21) = self.s.tolist()
         i0, j0 = p0 - s00, r0 - s10  # innovations of roll: attitude, rate
         i1, j1 = p1 - s01, r1 - s11
@@ -184,6 +189,10 @@ class BalanceObserver:
     def step(self, dt: float, xc_yaw: Vector) -> None:
         """Advance by `dt` [s]; clamp to `limit` and count (on Python floats: two axes)."""
         x0, x1 = np.asarray(xc_yaw, dtype=float).tolist()
+        self.step_xy(dt, x0, x1)
+
+    def step_xy(self, dt: float, x0: float, x1: float) -> None:
+        """`step` for the model's CoM (x0, x1) [m] in the yaw frame, given as floats."""
         b0, b1 = self.b.tolist()
         tau, lim = self.tau, self.limit
         b0 = b0 + dt * ((x0 - b0) / tau)

@@ -269,7 +269,7 @@ class RobustDampingController(DampingController):
         self._t_last: float | None = None
         self._last_over = False
         self._last_cut = False
-        self._last_xc_yaw = np.zeros(2)
+        self._last_xc_yaw = (0.0, 0.0)  # the model's x_c in the yaw frame [m], last evaluate
         self._swing = False
         self._last_swing = False
         self.swing_steps = 0
@@ -284,14 +284,18 @@ class RobustDampingController(DampingController):
         # per-step work buffers (`evaluate`, `update`)
         self._qe, self._ve, self._rhs = np.empty(NQ), np.empty(NQ), np.empty(NQ)
         self._y_target, self._err = np.empty(NU), np.empty(NU)
-        self._u_int, self._tmp10, self._int_step = np.empty(NU), np.empty(NU), np.empty(NU)
-        self._over = np.zeros(NU, dtype=bool)
+        self._u_int_l, self._over_l = [0.0] * NU, [False] * NU
         self._tmp8 = np.empty(NU - 2)
         # their y = [gamma, q_m, q_r] parts, and that of the model's bias (the terms' arrays
         # are the same at every step, `PlatformDynamics`)
         self._qe_a, self._ve_a, self._rhs_a = (x[ACTUATED] for x in (self._qe, self._ve, self._rhs))
         self._nle_a = dynamics.terms.nle[ACTUATED]
         self._last_ds: list[float] = [0.0] * 6  # the attitude state's derivative, last evaluate
+        # the integral and its derivative that evaluate last read and gave (`update`)
+        self._last_integral: list[float] = [0.0] * NU
+        self._last_d_int: list[float] = [0.0] * NU
+        self._last_db = (0.0, 0.0)
+        self._s_flat = self.attitude.s.reshape(-1)  # a view: s row by row
         # what `_out_target_into` last wrote: (buffer, target, start of the move, share)
         self._target_key: tuple[Vector, Vector, Vector | None, float] | None = None
         self._prepare_targets()
@@ -335,8 +339,11 @@ class RobustDampingController(DampingController):
         self._lam_out = np.diag(lam)  # every output has integral action
         self._int_torque_limit = self.robust.integral_limit * self.limits
         # the per-step forms of the above (`evaluate`)
-        self._neg_int_limit = -self._int_torque_limit
         self._int_gain = -self._lam_out * self._K_i  # u_int = int_gain * integral
+        # their entries as floats, with the limits: (gain, limit) per output (`evaluate`)
+        self._int_terms = tuple(
+            zip(self._int_gain.tolist(), self._int_torque_limit.tolist(), strict=True)
+        )
         self._G_pairs = tuple(tuple(r) for r in self._G.tolist())
         self._K_g_pairs = tuple(tuple(r) for r in self._K_g.tolist())
         self._qm_star_pair = tuple(np.asarray(tg.qm_star, dtype=float).tolist())
@@ -426,8 +433,16 @@ class RobustDampingController(DampingController):
 
         q[PHI] and qdot[PHI] are the IMU's attitude and rates; the rest are the drives'
         encoders. Does not change the internal state. The two-axis quantities (roll/pitch, the
-        masses, x_c) are worked on Python floats, the ten outputs in preallocated buffers.
+        masses, x_c) and the integral action are worked on Python floats, the ten outputs in
+        preallocated buffers.
         """
+        out = self._command(q, qdot)
+        return out, np.array([*self._last_ds, *self._last_db, *self._last_d_int])
+
+    def _command(self, q: Vector, qdot: Vector) -> ControlOutput:
+        """`evaluate`'s command; the parts of dz/dt are left in ``_last_ds``, ``_last_db``
+        (the balance estimate's) and ``_last_d_int`` (the integral's), with the integral read
+        in ``_last_integral`` and the model's x_c in the yaw frame in ``_last_xc_yaw``."""
         obs = self.attitude
         if not obs.started:
             obs.start(q[PHI], qdot[PHI])
@@ -505,12 +520,18 @@ class RobustDampingController(DampingController):
         ref[1], ref[2] = a0, a1
         u_raw = pfl_input(terms, ref, self._pfl_work)  # a singular solve is a ModelError
         # integral action, kept within its share of the actuator limits
-        u_int, over = self._u_int, self._over
-        np.multiply(self._int_gain, self.integral, out=u_int)
-        np.abs(u_int, out=self._tmp10)
-        np.greater(self._tmp10, self._int_torque_limit, out=over)
-        np.maximum(u_int, self._neg_int_limit, out=u_int)
-        np.minimum(u_int, self._int_torque_limit, out=u_int)
+        # (on floats: u_int = int_gain * integral clipped to +-limit, over where |u_int| > limit)
+        integral = self.integral.tolist()
+        u_int = self._u_int_l
+        over_l = self._over_l
+        for k, ((gain, limit), i) in enumerate(zip(self._int_terms, integral, strict=True)):
+            x = gain * i
+            if x > limit:
+                u_int[k], over_l[k] = limit, True
+            elif x < -limit:
+                u_int[k], over_l[k] = -limit, True
+            else:
+                u_int[k], over_l[k] = x, False
         u_raw += u_int
         out = self.output(u_raw, ref, terms)
         # the internal state's derivative, with the command actually applied:
@@ -522,23 +543,23 @@ class RobustDampingController(DampingController):
         ds = obs.derivative_xy(q.item(0), q.item(1), qdot.item(0), qdot.item(1), acc0, acc1)
         self._last_ds = ds
         xy0, xy1 = c * x0 + s * x1, -s * x0 + c * x1  # the model's x_c in the yaw frame
-        self._last_xc_yaw[0], self._last_xc_yaw[1] = xy0, xy1
+        self._last_xc_yaw = (xy0, xy1)
         tau_b = self.balance.tau
         # conditional integration: only near the target (the transient of a new target is the
         # PD's job), not for the masses while the swing mode moves them on purpose, and not
         # further into a torque limit already reached (anti-windup)
         err = np.subtract(self._qe_a, target, out=self._err)  # [gamma, e, q_r] errors
         band = sc["integral_band"]
-        over_l = over.tolist()
         d_int = [
             0.0 if abs(x) > band or (o and _sign(x) == _sign(i)) else x
-            for x, o, i in zip(err.tolist(), over_l, self.integral.tolist(), strict=True)
+            for x, o, i in zip(err.tolist(), over_l, integral, strict=True)
         ]
         if swing:
             d_int[1] = d_int[2] = 0.0
         self._last_over = True in over_l
-        dz = np.array([*ds, (xy0 - b0) / tau_b, (xy1 - b1) / tau_b, *d_int])
-        return out, dz
+        self._last_integral, self._last_d_int = integral, d_int
+        self._last_db = ((xy0 - b0) / tau_b, (xy1 - b1) / tau_b)
+        return out
 
     def update(self, t: float, period: float, q: Vector, qdot: Vector) -> ControlOutput:
         """The command for measurement (q, qdot) at `t` [s]; advances the state by `period`."""
@@ -550,19 +571,28 @@ class RobustDampingController(DampingController):
             self._shape_from = np.concatenate([[q[YAW]], q[QR]])
             self._shape_t0 = t
         self._shape_t = t
-        out, dz = self.evaluate(q, qdot)
+        out = self._command(q, qdot)
         if period > 0:
             s = self.attitude.s  # s[k, axis] += period * ds/dt, ds axis-major (evaluate)
-            (s00, s01), (s10, s11), (s20, s21) = s.tolist()
+            flat = self._s_flat
+            if flat.base is not s:  # s was replaced, not written into
+                flat = self._s_flat = s.reshape(-1)
+            s00, s01, s10, s11, s20, s21 = flat.tolist()
             d = self._last_ds
-            s[:] = [
-                [s00 + period * d[0], s01 + period * d[3]],
-                [s10 + period * d[1], s11 + period * d[4]],
-                [s20 + period * d[2], s21 + period * d[5]],
+            flat[:] = [
+                s00 + period * d[0],
+                s01 + period * d[3],
+                s10 + period * d[1],
+                s11 + period * d[4],
+                s20 + period * d[2],
+                s21 + period * d[5],
             ]
-            self.balance.step(period, self._last_xc_yaw)
-            np.multiply(dz[8:], period, out=self._int_step)
-            np.add(self.integral, self._int_step, out=self.integral)
+            self.balance.step_xy(period, *self._last_xc_yaw)
+            # integral += period * d_int (dz[8:]), on the floats evaluate read and gave
+            self.integral[:] = [
+                i + d_i * period
+                for i, d_i in zip(self._last_integral, self._last_d_int, strict=True)
+            ]
         np.add(self.saturation_counts, out.saturated, out=self.saturation_counts)
         self.stroke_limited += self._last_cut
         self.integral_clamped += self._last_over
