@@ -212,8 +212,9 @@ class PeriodGrid:
     """The fixed grid of period starts ``t0 + k * period`` on a monotonic clock.
 
     Cycle k belongs to ``[t0 + k period, t0 + (k + 1) period)``. `wait` returns when the cycle
-    may run: as soon as `ready()` says its inputs are complete (not before its grid point), at
-    the latest at its deadline, ``t0 + k period + deadline`` (the clock-grid fallback). A cycle
+    may run: as soon as `ready()` says its inputs are complete (from `early` before its grid
+    point on: the loop follows the sensors' phase, whatever it is), at the latest at its
+    deadline, ``t0 + k period + deadline`` (the clock-grid fallback). A cycle
     that starts after its whole period has passed skips the periods it slept through: each one
     is counted in `GridCounters.lost_periods`, and the grid is kept (no resynchronisation).
 
@@ -224,6 +225,9 @@ class PeriodGrid:
     deadline
         When in its period a cycle runs at the latest [s], 0 <= deadline < period (0: at the
         grid point, the plain fixed-rate loop).
+    early
+        How long before its grid point a cycle may run when `ready()` says so [s],
+        0 <= early <= period / 2 (so that a cycle never runs twice in a period).
     catch_up
         A cycle started up to this many periods late still runs as its own period: the
         next ones follow at once (a burst) until the loop is back on the grid. The plant
@@ -243,11 +247,15 @@ class PeriodGrid:
         clock: Callable[[], float] = time.monotonic,
         start: float | None = None,
         catch_up: int = 0,
+        early: float = 0.0,
     ) -> None:
         if not period > 0:
             raise ValueError(f"period must be > 0, got {period!r}")
         if not 0.0 <= deadline < period:
             raise ValueError(f"deadline must be in [0, period), got {deadline!r}")
+        if not 0.0 <= early <= period / 2:
+            raise ValueError(f"early must be in [0, period / 2], got {early!r}")
+        self.early = early
         self.period = period
         self.deadline = deadline
         self.catch_up = catch_up
@@ -274,8 +282,8 @@ class PeriodGrid:
         sleep
             Sleeps a given time [s] (default: `stop.wait`, or `time.sleep` without `stop`).
         """
-        point = self.next_start
-        latest = point + self.deadline
+        latest = self.next_start + self.deadline
+        point = self.next_start - (self.early if ready is not None else 0.0)
         snooze = sleep or (stop.wait if stop is not None else time.sleep)
         while stop is None or not stop.is_set():
             now = self._clock()

@@ -591,13 +591,16 @@ class ControllerService:
         """One cycle per period of a fixed grid (`drivers.realtime.PeriodGrid`).
 
         A cycle computes as soon as its sample set is complete (PX4-style: a new IMU sample
-        and a new feedback set of every node since the previous cycle), and at the latest
+        and a new feedback set of every node since the previous cycle; from half a period
+        before its grid point on, so that it follows the sensors' phase), and at the latest
         `SAMPLE_DEADLINE` into its period (`SAMPLE_DEADLINE_SLACK_S` before its end) on
         what it has. Periods that never ran are lost periods (``skipped_periods``,
         ``lost_periods``).
         """
         deadline = min(SAMPLE_DEADLINE * self.period, self.period - SAMPLE_DEADLINE_SLACK_S)
-        grid = PeriodGrid(self.period, deadline=max(0.0, deadline))
+        # A set that completes up to half a period before the grid point starts its cycle
+        # then: the loop follows the sensors' phase (the grid stays the fallback).
+        grid = PeriodGrid(self.period, deadline=max(0.0, deadline), early=self.period / 2)
         while not self._stop_done(time.monotonic() - self._started):
             # In the controlled stop the loop keeps its grid (the stop event is set by then).
             stop = None if self._stop.is_set() else self._stop

@@ -85,6 +85,32 @@ def test_a_cycle_runs_as_soon_as_its_inputs_are_ready_else_at_its_deadline() -> 
     assert grid.counters.early_starts == 2 and grid.counters.lost_periods == 0
 
 
+def test_a_cycle_may_start_before_its_grid_point_when_its_inputs_came_early() -> None:
+    clock = FakeClock()
+    grid = PeriodGrid(0.005, deadline=0.0045, clock=clock, early=0.0025)
+    grid.started(grid.wait(sleep=clock.sleep))  # cycle 0 at 100.0
+    clock.t = 100.002  # the sensors' next set completes at 100.0042, 0.8 ms before cycle 1's
+    arrivals = [100.0042, 100.0092]
+
+    def ready(timeout: float) -> bool:
+        due = arrivals[0]
+        if clock.t + timeout < due:
+            clock.t += timeout
+            return False
+        clock.t = max(clock.t, due)
+        arrivals.pop(0)
+        return True
+
+    starts = []
+    for _ in range(2):
+        starts.append(grid.wait(ready=ready, sleep=clock.sleep))
+        grid.started(starts[-1])
+    assert starts == pytest.approx([100.0042, 100.0092])  # on the sensors' phase
+    assert grid.counters.lost_periods == 0 and grid.counters.late_starts == 0
+    with pytest.raises(ValueError, match="early must be in"):
+        PeriodGrid(0.005, early=0.003)
+
+
 def test_bad_grids_are_refused() -> None:
     with pytest.raises(ValueError, match="period must be > 0"):
         PeriodGrid(0.0)
