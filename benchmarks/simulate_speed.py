@@ -9,9 +9,11 @@ controller, from the scenario's initial state with zero commands (raw, the basel
 campaign``: controller, IMU model, logging into its preallocated array) on the paper's scenario
 with the ``proposed`` law and with ``robust`` (the default); one campaign run ("campaign":
 `hil.campaign_run.run_one`'s loop, run 0 of seed 0 within the default bounds, so with a noisy,
-biased, delayed IMU model, the default law); with ``--cli`` also ``hil simulate``
-end to end (a process: start-up, the loop, log.csv, run.json and the figure). Reports each as a
-real-time factor and its ratio to the raw stepping of the same repeat. The MuJoCo step's cost
+biased, delayed IMU model, the default law; its ratio is to raw stepping of its own drawn plant,
+"raw campaign", in the same repeat); with ``--cli`` also ``hil simulate`` end to end (a
+process: start-up, the loop, log.csv, run.json and the figure; and the default law with
+``--no-figure``). Reports each as a real-time factor and its ratio to the raw stepping of the
+same repeat. The MuJoCo step's cost
 depends on the trajectory (joint limits and brakes add constraints), so each loop's commands
 are also replayed open loop through bare mj_step ("replay"): the physics of that very run
 without the controller, the loop's share beside it. Prints figures only.
@@ -88,11 +90,13 @@ def loop_speed(cfg: Config, law: str, scenario: Scenario) -> tuple[float, float]
     return loop, scenario.duration / (time.perf_counter() - t0)
 
 
-def cli_speed(law: str, duration: float) -> float:
+def cli_speed(law: str, duration: float, figure: bool = True) -> float:
     """Real-time factor of ``hil simulate`` as a user runs it (process start to exit)."""
     hil = Path(sys.executable).with_name("hil")
     with tempfile.TemporaryDirectory() as out:
         cmd = [str(hil), "simulate", "--law", law, "--duration", f"{duration:g}"]
+        if not figure:
+            cmd.append("--no-figure")
         t0 = time.perf_counter()
         subprocess.run(
             [*cmd, "--initial-roll", "0.05", "--out", out],
@@ -113,39 +117,47 @@ def main() -> None:
     cfg = Config()
     scenario = scenario_of(cfg, args.duration)
     campaign_cfg = campaign_config(cfg)
-    kinds = [*LAWS, "campaign", *(f"cli {law}" for law in LAWS if args.cli)]
+    cli = [*(f"cli {law}" for law in LAWS), f"cli {cfg.controller.law} --no-figure"]
+    kinds = [*LAWS, "campaign", *(cli if args.cli else [])]
     print(f"closed loop vs raw MuJoCo, {args.duration:g} s simulated (real-time factors)")
     ratios: dict[str, list[float]] = {k: [] for k in kinds}
-    speeds: dict[str, list[float]] = {k: [] for k in ["raw", *kinds]}
+    speeds: dict[str, list[float]] = {k: [] for k in ["raw", "raw campaign", *kinds]}
     loads = []
     for k in range(args.repeats):
         raw = raw_speed(cfg, scenario)
+        raw_campaign = raw_speed(campaign_cfg, scenario)
         speeds["raw"].append(raw)
-        parts = [f"raw MuJoCo {raw:5.1f}x"]
+        speeds["raw campaign"].append(raw_campaign)
+        parts = [f"raw MuJoCo {raw:5.1f}x", f"raw campaign {raw_campaign:5.1f}x"]
         for kind in kinds:
+            base = raw
             if kind.startswith("cli "):
-                x = cli_speed(kind[4:], args.duration)
+                law, *flags = kind[4:].split()
+                x = cli_speed(law, args.duration, figure="--no-figure" not in flags)
                 parts.append(f"{kind} {x:5.1f}x ({x / raw:.2f})")
             elif kind == "campaign":
+                base = raw_campaign
                 x, replay = loop_speed(campaign_cfg, campaign_cfg.controller.law, scenario)
-                parts.append(f"{kind} {x:5.1f}x ({x / raw:.2f}; replay {replay:5.1f}x)")
+                parts.append(f"{kind} {x:5.1f}x ({x / base:.2f}; replay {replay:5.1f}x)")
             else:
                 x, replay = loop_speed(cfg, kind, scenario)
                 parts.append(f"{kind} {x:5.1f}x ({x / raw:.2f}; replay {replay:5.1f}x)")
             speeds[kind].append(x)
-            ratios[kind].append(x / raw)
+            ratios[kind].append(x / base)
         loads.append(os.getloadavg()[0])
         print(f"  run {k + 1}: " + ", ".join(parts) + f" | load {loads[-1]:.2f}")
     rows = []
     for kind in kinds:
         what = f"hil simulate end to end ({kind[4:]})" if kind.startswith("cli ") else kind
+        baseline = "raw"
         if kind == "campaign":
             what = f"one hil campaign run ({cfg.controller.law}, IMU model)"
+            baseline = "raw campaign"
         rows.append(
             row(
                 f"offline closed loop, {what} / raw MuJoCo, speed",
                 f"{spread(ratios[kind], '{:.2f}')} ({spread(speeds[kind])}x vs "
-                f"{spread(speeds['raw'])}x real time)",
+                f"{spread(speeds[baseline])}x real time)",
                 ">= 0.5",
                 min(ratios[kind]) >= 0.5,
                 spread(loads, "{:.2f}"),

@@ -84,7 +84,7 @@ class OfflineImu:
         """Sample `plant` now and return the newest sample whose latency has elapsed."""
         emulator = self._emulator
         emulator.sample(plant)
-        due = emulator.due_floats(plant.time)
+        due = emulator.due_floats(float(plant.data.time))
         if due:
             self._latest = self._reading(due[-1])
         elif self._latest is None:

@@ -200,14 +200,14 @@ def run_closed_loop(
         if wire_model is not None:
             sample = None if reading is None else reading.sample
             q_in, v_in = wire_model.sense(plant, applied, sample)
+            measured[k, :3], measured[k, 3:] = q_in[QP], v_in[QP]
         elif reading is not None:
             q_in[:] = q
             v_in[:] = v
             q_in[QP], v_in[QP] = reading.angles, reading.rates
+            measured[k] = reading.angles + reading.rates
         else:
             q_in, v_in = q, v  # a perfect IMU: `measured` is the truth, copied after the loop
-        if sensed:
-            measured[k, :3], measured[k, 3:] = q_in[QP], v_in[QP]
         command = ctrl.update(t, period, q_in, v_in)
         u = command.u if wire_model is None else wire_model.actuate(command.u)
         applied = plant.apply(u)

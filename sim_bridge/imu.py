@@ -31,6 +31,7 @@ Vector3 = tuple[float, float, float]
 
 #: Samples of noise drawn from the generator at once.
 NOISE_BLOCK = 512
+_BODY = mujoco.mjtObj.mjOBJ_BODY
 _IDENTITY: Rotation9 = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
 
 
@@ -167,6 +168,7 @@ class ImuEmulator:
         self._noise: list[list[float]] = []
         self._next_noise = 0
         self._velocity = np.zeros(6)
+        self._latency = float(errors.latency)
         self._body: int | None = None
         self._queue: deque[tuple[float, FloatSample]] = deque()
 
@@ -192,7 +194,7 @@ class ImuEmulator:
         if self._bias is not None:
             R = _product9(R, self._bias)
         vel = self._velocity
-        mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_BODY, self._body, vel, 1)
+        mujoco.mj_objectVelocity(model, data, _BODY, self._body, vel, 1)
         wx, wy, wz = vel[:3].tolist()
         if self._width:
             noise = self._draw()
@@ -202,9 +204,7 @@ class ImuEmulator:
                 n = self._n_angle
                 wx, wy, wz = wx + noise[n], wy + noise[n + 1], wz + noise[n + 2]
         t = float(data.time)
-        self._queue.append(
-            (t + self.errors.latency, FloatSample(round(t * 1000.0), R, (wx, wy, wz)))
-        )
+        self._queue.append((t + self._latency, FloatSample(round(t * 1000.0), R, (wx, wy, wz))))
 
     def oldest_pending_floats(self) -> FloatSample | None:
         """The oldest sample still waiting out its latency, or None (it stays queued)."""
