@@ -42,12 +42,15 @@ def test_controller_error_brakes_then_clears_when_the_law_evaluates_again(
     monkeypatch.setattr(ctrl, "evaluate", evaluate)
     states: list[State] = []
     faults: list[tuple[str, ...]] = []
+    evaluated: list[int] = []  # evaluations of the law per cycle
     for k in range(240):  # 1.2 s at 200 Hz; the law fails from 0.1 s to 0.3 s
         t = k * 0.005
         broken = 20 <= k < 60
         if k == 60:
             updates_while_broken = calls["update"]
+        before = calls["evaluate"]
         svc._cycle(100.0 + t, t, view(100.0 + t))
+        evaluated.append(calls["evaluate"] - before)
         states.append(svc.lifecycle.state)
         faults.append(svc.lifecycle.faults)
     assert states[:20] == [State.RUNNING] * 20 and all(sent[:20])
@@ -59,5 +62,7 @@ def test_controller_error_brakes_then_clears_when_the_law_evaluates_again(
     assert all(f == ("controller_error",) for f in faults[20:cleared])
     assert not any(sent[20:cleared])  # disabled zeros while the fault lasts
     assert states[cleared:] == [State.RUNNING] * (240 - cleared) and all(sent[cleared:])
-    assert calls["evaluate"] >= cleared - 20
+    # every braked cycle after the failing one evaluates the law once (whether `update`
+    # itself goes through `evaluate` is the law's business)
+    assert evaluated[21:cleared] == [1] * (cleared - 21)
     assert svc._controller_error is None
