@@ -72,7 +72,6 @@ _Cpus = Annotated[
 ]
 _LockMemory = Annotated[bool, msgspec.Meta(description="mlockall: no page faults in the loop")]
 _Bias = Annotated[float, msgspec.Meta(ge=-0.5, le=0.5)]
-_Endpoint = Annotated[str, msgspec.Meta(max_length=4096, pattern="/")]
 
 
 class ControllerConfig(msgspec.Struct, **_STRUCT):
@@ -250,47 +249,6 @@ class PlantConfig(msgspec.Struct, **_STRUCT):
     lock_memory: _LockMemory = False
 
 
-_Z = ZenohConfig()
-
-
-class TelemetryConfig(msgspec.Struct, **_STRUCT):
-    """[telemetry]: zenoh publishing; decoded into `ZenohConfig` (its defaults are these)."""
-
-    enabled: Annotated[bool, msgspec.Meta(description="publish telemetry over zenoh")] = _Z.enabled
-    platform_id: Annotated[
-        str,
-        msgspec.Meta(
-            min_length=1,
-            max_length=64,
-            pattern=r"^[^/*$?# ]+$",
-            description="key expression chunk: no / * $ ? # or space",
-        ),
-    ] = _Z.platform_id
-    mode: Annotated[
-        Literal["peer", "client"],
-        msgspec.Meta(description="a zenoh peer, or a client of the routers in connect"),
-    ] = _Z.mode
-    listen: Annotated[
-        tuple[_Endpoint, ...],
-        msgspec.Meta(max_length=64, description="zenoh endpoints, e.g. tcp/127.0.0.1:7447"),
-    ] = _Z.listen
-    connect: Annotated[
-        tuple[_Endpoint, ...],
-        msgspec.Meta(max_length=64, description="router endpoints; client mode needs one"),
-    ] = _Z.connect
-    state_rate_hz: Annotated[float, _rng(0.1, 1000.0, "[Hz]")] = _Z.state_rate_hz
-    timing_rate_hz: Annotated[float, _rng(0.01, 100.0, "[Hz]")] = _Z.timing_rate_hz
-    status_rate_hz: Annotated[float, _rng(0.01, 100.0, "[Hz]")] = _Z.status_rate_hz
-    queue_size: Annotated[int, _rng(1, 1_000_000, "samples queued per publisher")] = _Z.queue_size
-    commands_enabled: Annotated[
-        bool, msgspec.Meta(description="accept operator commands (signed with command_secret)")
-    ] = _Z.commands_enabled
-    command_secret: Annotated[str, _text(4096, ">= 16 characters when commands are enabled")] = (
-        _Z.command_secret
-    )
-    command_rate_limit_hz: Annotated[float, _rng(0.01, 100.0, "[Hz]")] = _Z.command_rate_limit_hz
-
-
 class LoggingConfig(msgspec.Struct, **_STRUCT):
     """[logging]: what the daemon writes to stderr (journald)."""
 
@@ -389,7 +347,7 @@ _SECTIONS: dict[str, type[Any]] = {
     "mavlink": MavlinkConfig,
     "safety": SafetyConfig,
     "plant": PlantConfig,
-    "telemetry": TelemetryConfig,
+    "telemetry": ZenohConfig,
     "logging": LoggingConfig,
 }
 
@@ -536,7 +494,7 @@ def _resolve(doc: Any) -> Config:
         mavlink=doc.mavlink,
         safety=doc.safety,
         plant=doc.plant,
-        telemetry=ZenohConfig(**msgspec.structs.asdict(doc.telemetry)),
+        telemetry=doc.telemetry,
         logging=doc.logging,
     )
 

@@ -9,13 +9,13 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterator, Mapping
-from dataclasses import replace
 from pathlib import Path
 from typing import Any, TypeVar
 
 import numpy as np
 import pytest
 import zenoh
+from msgspec.structs import replace
 from telemetry_fake_loop import synthetic
 
 from hil.config import Config, ZenohConfig, as_dict
