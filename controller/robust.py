@@ -365,6 +365,7 @@ class RobustDampingController(DampingController):
             else ((1.0, 0.0),)
         )
         self._shape_t0 = 0.0
+        self._full_share = sum(a for a, _ in self._shaper)
 
     def _out_target(self) -> Vector:
         """The yaw and arm targets (8,) [rad] the PD follows now (`shape_at`)."""
@@ -386,7 +387,13 @@ class RobustDampingController(DampingController):
             start, share = None, 1.0
         else:
             tau = self._shape_t - self._shape_t0
-            share = sum(a for a, delay in self._shaper if tau >= delay)
+            shaper = self._shaper
+            # past its last step the share is the sum of all steps (1.0 for both shapers)
+            share = (
+                self._full_share
+                if tau >= shaper[-1][1]
+                else sum(a for a, delay in shaper if tau >= delay)
+            )
         last = self._target_key
         if (
             last is not None
