@@ -57,6 +57,11 @@ pytest: $(STAMP)
 soak: $(STAMP)
 	HIL_SOAK=1 $(BIN)/python -m pytest -m slow -s tests/e2e/test_faults_soak.py -k soak_random
 
+# issue 8 item 2: the real-time chain beside two CPU hogs, 5 runs in a row (one is in make test)
+.PHONY: rt-load
+rt-load: $(STAMP)
+	HIL_RT_LOAD_RUNS=5 $(BIN)/python -m pytest -s tests/e2e/test_realtime_load.py
+
 vcan-test: $(STAMP)
 	bash tools/run-vcan-lane
 

@@ -1,5 +1,6 @@
-"""The soak: minutes of lockstep with seeded random faults and gusts (``make soak``), and the
-real-time chain beside two CPU hogs.
+"""The soak: minutes of lockstep with seeded random faults and gusts (``make soak``).
+
+(The real-time chain beside two CPU hogs is tests/e2e/test_realtime_load.py.)
 
 Asserts no crash (plant, daemon and recorder exit 0), no telemetry gap (the recorded state
 stream has no hole longer than `MAX_GAP_S` of controller time) and a damped platform at the
@@ -13,8 +14,6 @@ from __future__ import annotations
 import collections
 import os
 import re
-import subprocess
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -107,39 +106,3 @@ def test_soak_random_faults_and_gusts(tmp_path: Path, write_config: Callable[...
     assert recorded.t.size > 0.8 * duration * 20 and gaps.max() < MAX_GAP_S
     assert fig["phi_max"] < 1e-3 and fig["xc_max"] < 1e-3
     assert fig["qm_err_max"] < 1e-2 and fig["qr_err_max"] < 1e-2
-
-
-@pytest.mark.timeout(600)
-def test_realtime_chain_converges_beside_two_cpu_hogs(
-    tmp_path: Path, write_config: Callable[..., Path]
-) -> None:
-    """Issue 8 item 2: a loaded machine is not a fault storm (two busy loops on 2 cores)."""
-    cfg = pin_law(write_config(mode="realtime"))
-    duration = 40.0
-    hog = [sys.executable, "-c", "while True: pass"]
-    hogs = [subprocess.Popen(hog) for _ in range(2)]
-    try:
-        with Bench(tmp_path, private_netns=True) as bench:
-            argv = ["--config", str(cfg), "--duration", str(duration), "--out", str(tmp_path)]
-            bench.start("plant", hil_command("plant", *argv))
-            bench.start("daemon", hil_command("run", "--config", str(cfg)))
-            rc = bench.wait("plant", timeout=duration + 120)
-            assert rc == 0, bench.processes["plant"].log_text()[-3000:]
-            assert bench.terminate("daemon") == 0
-    finally:
-        for h in hogs:  # only the processes this test started, by pid
-            h.terminate()
-            h.wait(timeout=10)
-    truth = read_state_log(tmp_path / "plant_log.csv")
-    daemon_log = (tmp_path / "daemon.log").read_text()
-    moves = transitions(daemon_log)
-    counters = [ln for ln in daemon_log.splitlines() if "counters:" in ln][-1].split("counters:")[1]
-    fig = converged(cfg, truth)
-    print(
-        f"\nbeside two CPU hogs: {collections.Counter(m[1] for m in moves)} state changes"
-        f"\nbeside two CPU hogs: counters {counters.strip()}"
-        f"\nbeside two CPU hogs: final 10 s " + ", ".join(f"{k} {v:.2e}" for k, v in fig.items())
-    )
-    # the bounds of the unloaded real-time test (tests/e2e/test_chain.py)
-    assert fig["xc_max"] < 2e-3 and fig["phi_max"] < 3e-3
-    assert fig["qm_err_max"] < 3e-2 and fig["qr_err_max"] < 3e-2
