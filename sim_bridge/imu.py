@@ -169,7 +169,10 @@ class ImuEmulator:
         self._next_noise = 0
         self._velocity = np.zeros(6)
         self._latency = float(errors.latency)
-        self._body: int | None = None
+        # the plant's MjData last sampled, its platform body and that body's row of xmat (a view)
+        self._data: mujoco.MjData | None = None
+        self._body = 0
+        self._xmat = np.eye(3).ravel()
         self._queue: deque[tuple[float, FloatSample]] = deque()
 
     def _draw(self) -> list[float]:
@@ -188,9 +191,11 @@ class ImuEmulator:
     def sample(self, plant: MujocoPlant) -> None:
         """Measure the plant now and queue the sample for transmission after the latency."""
         model, data = plant.model, plant.data
-        if self._body is None:
+        if data is not self._data:
+            self._data = data
             self._body = int(model.body(PLATFORM_BODY).id)
-        R: Rotation9 = tuple(data.xmat[self._body].tolist())  # type: ignore[assignment]
+            self._xmat = data.xmat[self._body]
+        R: Rotation9 = tuple(self._xmat.tolist())  # type: ignore[assignment]
         if self._bias is not None:
             R = _product9(R, self._bias)
         vel = self._velocity
