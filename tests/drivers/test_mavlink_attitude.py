@@ -202,7 +202,7 @@ def test_the_float_path_is_the_array_path_bit_for_bit() -> None:
         got = attitude.model_state_from_floats(tuple(R.ravel().tolist()), tuple(omega.tolist()))
         assert got == expected
         assert (
-            angle_error(got[:3], angles) < EXACT
+            angle_error(np.array(got[:3]), angles) < EXACT
             and np.abs(np.subtract(got[3:], rates)).max() < 1e-9
         )
     level = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
