@@ -308,6 +308,7 @@ class SensorHub:
         self._commands = CommandHistory()
         self._last_command: Any = None
         self._foreign: dict[Node, float] = {}
+        self._effort_checked: dict[Node, float] = {}  # when each node's effort was checked
         self._imu_clock_jump: float | None = None
         self.changed = threading.Condition()
         self._lock = threading.Lock()
@@ -610,14 +611,20 @@ class SensorHub:
         """Whether `node`'s applied effort in `sample` fits none of our recent commands.
 
         Each effort must lie between 0 (a drive that stopped or brakes) and a command sent in
-        the last `EFFORT_WINDOW_S` (or, when none was, one of the last `EFFORT_LAST_COMMANDS`),
-        within `EFFORT_TOLERANCE` + `EFFORT_TOLERANCE_REL` times the largest of them; anything
-        else was commanded by someone else.
+        the last `EFFORT_WINDOW_S` before this node's previous feedback set or since (or, when
+        none was, one of the last `EFFORT_LAST_COMMANDS`), within `EFFORT_TOLERANCE` +
+        `EFFORT_TOLERANCE_REL` times the largest of them; anything else was commanded by
+        someone else. The window reaching back past the previous set matters after a gap: a
+        plant or bus that stalled reports, in its first set after the stall, the effort of the
+        command it held through it, which may be older than the window while the daemon braked.
         """
         index = EFFORT_INDEX.get(node)
         if index is None:
             return False
-        recent = self._commands.recent(now, EFFORT_WINDOW_S, EFFORT_LAST_COMMANDS)
+        previous = self._effort_checked.get(node, now)
+        self._effort_checked[node] = now
+        window = EFFORT_WINDOW_S + max(0.0, now - previous)
+        recent = self._commands.recent(now, window, EFFORT_LAST_COMMANDS)
         cmds = recent[:, list(index)]
         lo = np.minimum(0.0, cmds.min(axis=0, initial=0.0))
         hi = np.maximum(0.0, cmds.max(axis=0, initial=0.0))

@@ -193,8 +193,9 @@ def _realtime(
 def test_corrupted_feedback_is_rejected_or_braked_then_resumed(
     tmp_path: Path, write_config: Callable[..., Path]
 ) -> None:
-    # Real time: in lockstep a set that the assembler refuses is never answered and the
-    # plant waits for it forever (see docs/operations.md, known limits).
+    # Real time, as on the platform (the frame timing is part of what the rules see); lockstep
+    # answers a refused set too and runs on (tests/e2e/test_chain.py,
+    # test_lockstep_runs_on_when_the_daemon_refuses_feedback_sets).
     run = _realtime(tmp_path, write_config, FaultEvent("can_corrupt", 12.0, 2.0, rate=0.02))
     counters = _counters(run.daemon_log)
     moves = transitions(run.daemon_log)

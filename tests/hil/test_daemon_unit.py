@@ -223,6 +223,31 @@ def test_applied_effort_must_match_a_recent_command(service: ControllerService) 
     assert hub._foreign_command(Node.MASS_DRIVE_X, fb(5.0), now + 0.36)
 
 
+def test_after_a_feedback_gap_the_effort_of_the_command_held_through_it_is_ours(
+    service: ControllerService,
+) -> None:
+    """A plant that stalled 0.4 s reports, in its first set after it, the 59 N m it held; the
+    daemon meanwhile braked (zeros for more than the 0.25 s window): not a foreign command."""
+    hub = service.hub
+    t0 = hub.clock() + 1000.0
+    hold = np.zeros(10)
+    hold[4] = 59.2  # tau2 holding the arm up
+    hub._commands.append(t0, hold)
+
+    def fb(tau2: float) -> FeedbackSample:
+        sample = view(t0).feedback
+        assert sample is not None
+        return replace(sample, qr_tau=np.array([0.0, tau2, *[0.0] * 5]))
+
+    assert not hub._foreign_command(Node.ARM, fb(59.2), t0 + 0.005)
+    for k in range(80):  # the stall: the daemon bridges, then brakes (zeros) for 0.4 s
+        hub._commands.append(t0 + 0.01 + 0.005 * k, np.zeros(10))
+    assert not hub._foreign_command(Node.ARM, fb(59.2), t0 + 0.41)  # the held command
+    assert hub._foreign_command(Node.ARM, fb(150.0), t0 + 0.415)  # never ours
+    # the next set, 5 ms later: only the last 0.255 s count, all zeros: 59 N m is foreign now
+    assert hub._foreign_command(Node.ARM, fb(59.2), t0 + 0.42)
+
+
 def test_one_nodes_old_feedback_is_stale_even_when_the_others_are_new(
     service: ControllerService,
 ) -> None:
