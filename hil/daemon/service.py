@@ -18,10 +18,11 @@ a period), deadline misses (cycles that started more than a period late) and los
 computes one command per plant sample, reads its sockets itself (no reader threads) and takes
 its time from the plant; a sample whose feedback set the plausibility rules refuse is answered
 with the current reaction, so the plant never waits for it. The IMU-to-command latency (a
-sample's arrival to the send of the command computed on it) is in the counters. The process's
-scheduling (``[controller] realtime_*``, ``lock_memory``) is set at start. SIGTERM/SIGINT: a
-controlled stop, the hold for `safety.stop_hold_s`, then the heartbeat says stopping and
-disabled zeros go out (the drives brake), then exit status 0.
+sample's arrival to the send of the command computed on it) and each cycle's work
+(``cycle_work_*_us``: rules, law, encoding and sending, telemetry hand-off) are in the
+counters. The process's scheduling (``[controller] realtime_*``, ``lock_memory``) is set at
+start. SIGTERM/SIGINT: a controlled stop, the hold for `safety.stop_hold_s`, then the
+heartbeat says stopping and disabled zeros go out (the drives brake), then exit status 0.
 """
 
 from __future__ import annotations
@@ -224,6 +225,9 @@ class ControllerService:
         self.realtime = RealtimeSettings.of(cfg.controller)
         self.latency = LatencyStats()  # IMU sample's arrival -> command sent
         self.set_latency = LatencyStats()  # the sample set complete (its last part) -> sent
+        #: one cycle's work: the rules, the law (or hold), encoding and sending the commands and
+        #: the telemetry hand-off (receiving and decoding run in the reader threads in real time)
+        self.cycle_work = LatencyStats()
         self._latency_imu_count = 0  # imu_count of the newest IMU sample measured
         self._period_measured = self.period
         self._compute_time = 0.0
@@ -321,6 +325,7 @@ class ControllerService:
         out.update(
             {f"set_to_command_{k}_us": v for k, v in self.set_latency.percentiles_us().items()}
         )
+        out.update({f"cycle_work_{k}_us": v for k, v in self.cycle_work.percentiles_us().items()})
         return out
 
     def config_dict(self) -> dict[str, Any]:
@@ -370,6 +375,7 @@ class ControllerService:
         imu_age: float | None = None,
     ) -> None:
         """read (done: `view`) -> update -> write, at controller time `t`."""
+        work_started = time.perf_counter()
         state, faults = self.assess(view, now, sample_fresh, imu_age)
         u = np.zeros(10)
         out: ControlOutput | None = None
@@ -424,6 +430,7 @@ class ControllerService:
         self._write(u, enable, now)
         self._measure_latency(view)
         self._publish(t, view, out, u)
+        self.cycle_work.add(time.perf_counter() - work_started)
 
     def _measure_latency(self, view: SensorView) -> None:
         """The latencies of the command just sent, if its IMU sample is new: from the IMU
