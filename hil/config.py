@@ -451,10 +451,11 @@ def _check_links(cfg: Config) -> None:
     """What can be known of the CAN bus and the MAVLink strings without opening them."""
     import can
 
+    from drivers.can.bus import EXTRA_INTERFACES
     from drivers.mavlink.connection import parse_endpoint
     from drivers.mavlink.errors import MavlinkConfigError
 
-    if cfg.can.interface not in can.VALID_INTERFACES:
+    if cfg.can.interface not in can.VALID_INTERFACES | EXTRA_INTERFACES:
         raise ConfigError(
             f"can.interface: unknown python-can interface {show(cfg.can.interface)} (python-can "
             f"knows {', '.join(sorted(can.VALID_INTERFACES)[:12])}, ...)"

@@ -18,6 +18,8 @@ from typing import Any, Self, TypeVar
 
 import can
 
+from drivers.can import benchbus
+from drivers.can.benchbus import BenchBus
 from drivers.can.errors import BusError
 from drivers.can.stats import LinkStats
 
@@ -25,13 +27,21 @@ from drivers.can.stats import LinkStats
 UDP_MULTICAST_GROUP = "239.74.163.2"
 
 #: Channel used when none is given, per interface.
-DEFAULT_CHANNELS = {"socketcan": "vcan0", "udp_multicast": UDP_MULTICAST_GROUP, "virtual": "hil"}
+DEFAULT_CHANNELS = {
+    "socketcan": "vcan0",
+    "udp_multicast": UDP_MULTICAST_GROUP,
+    benchbus.INTERFACE: benchbus.DEFAULT_GROUP,
+    "virtual": "hil",
+}
+
+#: Interfaces this package adds to python-can's list (opened by :func:`open_bus` directly).
+EXTRA_INTERFACES = frozenset({benchbus.INTERFACE})
 
 # python-can accepts `bitrate` on these interfaces but ignores it (BusABC swallows unknown
 # keyword arguments): socketcan's bitrate belongs to the kernel (`ip link set can0 type can
 # bitrate 1000000`), and the virtual buses have none. It is not passed to them, so that no one
 # believes it was applied.
-_NO_BITRATE = frozenset({"socketcan", "virtual", "udp_multicast"})
+_NO_BITRATE = frozenset({"socketcan", "virtual", "udp_multicast", benchbus.INTERFACE})
 
 _BACKPRESSURE_ERRNOS = frozenset({errno.ENOBUFS, errno.EAGAIN, errno.EWOULDBLOCK})
 _WAITABLE_ERRNOS = frozenset(
@@ -72,7 +82,8 @@ def open_bus(
     interface
         A python-can interface name: ``socketcan`` (production: ``can0``; development:
         ``vcan0``), ``udp_multicast`` (cross-process virtual bus; channel = IPv4 group),
-        ``virtual`` (in-process), or any other python-can backend.
+        ``bench`` (the desk's batching bus, :mod:`drivers.can.benchbus`; channel = IPv4
+        group), ``virtual`` (in-process), or any other python-can backend.
     channel
         The interface's channel; None picks :data:`DEFAULT_CHANNELS` (``vcan0``,
         ``239.74.163.2``, ``hil``).
@@ -111,7 +122,10 @@ def open_bus(
     else:
         kwargs["fd"] = fd
     try:
-        bus = can.Bus(channel=chan, interface=interface, ignore_config=True, **kwargs)
+        if interface == benchbus.INTERFACE:
+            bus: can.BusABC = BenchBus(channel=chan or benchbus.DEFAULT_GROUP, **kwargs)
+        else:
+            bus = can.Bus(channel=chan, interface=interface, ignore_config=True, **kwargs)
     except Exception as exc:  # python-can backends raise anything from OSError to ImportError
         reason, retryable = _explain(interface, chan, exc)
         raise BusError(interface, str(chan), reason, retryable=retryable) from exc
@@ -219,6 +233,8 @@ class CanEndpoint:
         self.label = label
         self.send_timeout = send_timeout
         self.retry_budget = retry_budget
+        if isinstance(bus, BenchBus):
+            bus.stats = self.stats  # it drops own echoes and junk itself, and counts them here
 
     @classmethod
     def open(
@@ -268,6 +284,8 @@ class CanEndpoint:
             When the bus is closed or fails otherwise (interface down, ...).
         """
         bus = self._open_bus()
+        if isinstance(bus, BenchBus):
+            return self._send_batches(bus, list(frames))
         sent = 0
         deadline: float | None = None
         for msg in frames:
@@ -277,17 +295,47 @@ class CanEndpoint:
                     sent += 1
                     break
                 except can.CanError as exc:
-                    if not _is_backpressure(exc):
-                        raise self._error(f"send failed: {_describe(exc)}") from exc
-                    now = time.monotonic()
+                    deadline = self._back_off(exc, deadline)
                     if deadline is None:
-                        deadline = now + self.retry_budget
-                    if now >= deadline:
                         self.stats.send_dropped += 1
+                        deadline = -1.0  # the budget is spent: no more retries in this call
                         break
-                    self.stats.send_retries += 1
-                    time.sleep(min(2e-4, deadline - now))
         return sent
+
+    def _send_batches(self, bus: BenchBus, frames: list[can.Message]) -> int:
+        """The bench bus: ``frames`` in order, :data:`~drivers.can.benchbus.MAX_BATCH` frames
+        per datagram (one datagram for a node's burst), with the same retry budget."""
+        sent = 0
+        deadline: float | None = None
+        for start in range(0, len(frames), benchbus.MAX_BATCH):
+            chunk = frames[start : start + benchbus.MAX_BATCH]
+            while True:
+                try:
+                    bus.send_batch(chunk)
+                    sent += len(chunk)
+                    break
+                except can.CanError as exc:
+                    deadline = self._back_off(exc, deadline)
+                    if deadline is None:
+                        self.stats.send_dropped += len(chunk)
+                        deadline = -1.0
+                        break
+        return sent
+
+    def _back_off(self, exc: can.CanError, deadline: float | None) -> float | None:
+        """After a failed send: wait a little and return the call's retry deadline, or None
+        when its budget is spent (drop the frames); raise for a failure that is no back-pressure.
+        """
+        if not _is_backpressure(exc):
+            raise self._error(f"send failed: {_describe(exc)}") from exc
+        now = time.monotonic()
+        if deadline is None:
+            deadline = now + self.retry_budget
+        if now >= deadline:
+            return None
+        self.stats.send_retries += 1
+        time.sleep(min(2e-4, deadline - now))
+        return deadline
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         """Return the next frame that is not this node's own, or None after ``timeout`` [s].
@@ -480,7 +528,7 @@ def _explain(interface: str, channel: str | None, exc: BaseException) -> tuple[s
             f"type vcan && ip link set up {channel}`",
             True,
         )
-    if code == errno.ENODEV and interface == "udp_multicast":
+    if code == errno.ENODEV and interface in ("udp_multicast", benchbus.INTERFACE):
         return (
             "no interface can carry the multicast group (no route); inside a private "
             "namespace: `ip link set lo up && ip route add 224.0.0.0/4 dev lo`",
