@@ -1,9 +1,10 @@
 """Speed of the lockstep HIL chain: `hil plant` and `hil run` as processes over CAN and MAVLink.
 
-Run: ``.venv/bin/python benchmarks/chain_lockstep.py [--repeats 3]``.
+Run: ``.venv/bin/python benchmarks/chain_lockstep.py [--repeats 3] [--interface bench]``.
 
-Inside a private network namespace (`hil.netns`, udp_multicast CAN, MAVLink on its loopback;
-no packet leaves it), each repeat runs the chain twice, for a short and a long stretch of the
+Inside a private network namespace (`hil.netns`, CAN on python-can's udp_multicast or on the
+desk's bench bus (``--interface bench``, `drivers.can.benchbus`), MAVLink on its loopback; no
+packet leaves it), each repeat runs the chain twice, for a short and a long stretch of the
 paper's scenario (law ``proposed``, telemetry off). The differences between the two runs take
 the processes' start-up out: simulated seconds per wall second (the real-time factor), and the
 daemon's CPU time (user + system, every thread, from ``/proc/<pid>/stat``) per control period.
@@ -29,7 +30,7 @@ law = "proposed"
 timing = "{mode}"
 rate_hz = {rate}
 [can]
-interface = "udp_multicast"
+interface = "{interface}"
 channel = "239.74.163.2"
 [mavlink]
 url = "udpin:127.0.0.1:14550"
@@ -44,9 +45,14 @@ enabled = false
 """
 
 
-def chain_config(mode: str, rate: float) -> str:
-    """The bench's configuration: `mode` lockstep or realtime, control and sensor `rate` [Hz]."""
-    return CONFIG.format(mode=mode, rate=rate)
+#: The CAN interfaces the benchmarks know how to run in a private namespace.
+INTERFACES = ("udp_multicast", "bench")
+
+
+def chain_config(mode: str, rate: float, interface: str = "udp_multicast") -> str:
+    """The bench's configuration: `mode` lockstep or realtime, control and sensor `rate` [Hz],
+    CAN `interface` (one of :data:`INTERFACES`, on the group 239.74.163.2)."""
+    return CONFIG.format(mode=mode, rate=rate, interface=interface)
 
 
 RATE_HZ = 200.0  # the configuration's default control rate
@@ -84,16 +90,18 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--short", type=float, default=4.0, help="simulated seconds")
     parser.add_argument("--long", type=float, default=16.0, help="simulated seconds")
+    parser.add_argument("--interface", choices=INTERFACES, default="udp_multicast")
     parser.add_argument("--json", type=Path, help="write the table rows for make bench here")
     args = parser.parse_args()
+    bus = f" ({args.interface})"
     if not netns_available():
         print("no private network namespace here: the chain benchmark does not run")
-        write_rows(args.json, [row("lockstep HIL chain", "not measured (no netns)", ">= 5x")])
+        write_rows(args.json, [row(f"lockstep HIL chain{bus}", "not measured (no netns)", ">= 5x")])
         return
     speeds, cpus, loads = [], [], []
     with tempfile.TemporaryDirectory(prefix="hil-chain-bench-") as tmp:
         cfg = Path(tmp) / "chain.toml"
-        cfg.write_text(chain_config("lockstep", RATE_HZ))
+        cfg.write_text(chain_config("lockstep", RATE_HZ, args.interface))
         for k in range(args.repeats):
             w1, c1 = one_run(cfg, Path(tmp) / f"short{k}", args.short)
             w2, c2 = one_run(cfg, Path(tmp) / f"long{k}", args.long)
@@ -109,14 +117,14 @@ def main() -> None:
         args.json,
         [
             row(
-                "lockstep HIL chain, real-time factor",
+                f"lockstep HIL chain{bus}, real-time factor",
                 f"{spread(speeds, '{:.2f}')}x",
                 ">= 5x",
                 min(speeds) >= 5.0,
                 spread(loads, "{:.2f}"),
             ),
             row(
-                "daemon CPU per lockstep period (all threads)",
+                f"daemon CPU per lockstep period (all threads){bus}",
                 f"{spread(cpus, '{:.0f}')} us",
                 "<= 400 us",
                 max(cpus) <= 400.0,

@@ -1,6 +1,7 @@
 """The daemon in real time: periods lost and IMU-to-command latency at 200 Hz and 1 kHz.
 
-Run: ``.venv/bin/python benchmarks/realtime_loop.py [--repeats 3] [--seconds 8]``.
+Run: ``.venv/bin/python benchmarks/realtime_loop.py [--repeats 3] [--seconds 8]
+[--interface bench]`` (CAN on python-can's udp_multicast, the default, or the desk's bench bus).
 
 Plant and daemon run in real time inside a private network namespace (`hil.netns`), law
 ``proposed``, telemetry off, for `--seconds` of the paper's scenario; then the daemon gets
@@ -29,7 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from bench_report import row, spread, write_rows
-from chain_lockstep import chain_config
+from chain_lockstep import INTERFACES, chain_config
 
 from hil.chain import Bench, hil_command
 from hil.netns import netns_available
@@ -107,11 +108,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--seconds", type=float, default=8.0)
+    parser.add_argument("--interface", choices=INTERFACES, default="udp_multicast")
     parser.add_argument("--json", type=Path, help="write the table rows for make bench here")
     args = parser.parse_args()
+    bus = f" ({args.interface})"
     if not netns_available():
         print("no private network namespace here: the real-time benchmark does not run")
-        write_rows(args.json, [row("real-time loop", "not measured (no netns)")])
+        write_rows(args.json, [row(f"real-time loop{bus}", "not measured (no netns)")])
         return
     cases: list[tuple[str, int, int, bool]] = [
         ("200 Hz", 200, 0, False),
@@ -122,7 +125,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="hil-rt-bench-") as tmp:
         for name, rate, n_hogs, fifo in cases:
             cfg = Path(tmp) / f"rt{rate}-{n_hogs}.toml"
-            text = chain_config("realtime", rate)
+            text = chain_config("realtime", rate, args.interface)
             for key, value in FIFO_KEYS.items() if fifo else ():
                 text = text.replace(key, value, 1)
             cfg.write_text(text)
@@ -156,7 +159,7 @@ def main() -> None:
             judged = bool(n_hogs or rate == 1000)
             rows.append(
                 row(
-                    f"real time {name}: periods late / lost",
+                    f"real time {name}{bus}: periods late / lost",
                     f"{spread(late, fmt)} % / {spread(lost, fmt)} %",
                     "<= 0.1 % each" if judged else "",
                     max(max(late), max(lost)) <= 0.1 if judged else None,
@@ -165,7 +168,7 @@ def main() -> None:
             )
             rows.append(
                 row(
-                    f"real time {name}: IMU-to-command latency p50 / p99",
+                    f"real time {name}{bus}: IMU-to-command latency p50 / p99",
                     f"{spread(p50, fmt)} / {spread(p99, fmt)} ms",
                     "p99 <= 1 ms" if rate == 200 and not n_hogs else "",
                     max(p99) <= 1.0 if rate == 200 and not n_hogs else None,
