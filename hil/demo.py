@@ -7,10 +7,11 @@ with a noisy, slightly biased IMU (`DEMO_IMU`), and judges the run by the plant'
 
 The virtual plant, the controller daemon, a telemetry viewer and a recorder run as separate
 processes over the real protocols (CAN, MAVLink, zenoh). The bus is chosen by itself, and the
-demo says which: ``socketcan`` on vcan0 when this machine has one, otherwise ``udp_multicast``
-inside a private network namespace, otherwise python-can's in-process ``virtual`` bus (plant and
-daemon then share one process). The verdict is made from the plant's own ground truth
-(``plant_log.csv``); the viewer's lines are what a subscriber sees over zenoh.
+demo says which: ``socketcan`` on vcan0 when this machine has one, otherwise the desk's
+``bench`` bus (`drivers.can.benchbus`) inside a private network namespace, otherwise
+python-can's in-process ``virtual`` bus (plant and daemon then share one process). The verdict
+is made from the plant's own ground truth (``plant_log.csv``); the viewer's lines are what a
+subscriber sees over zenoh.
 """
 
 from __future__ import annotations
@@ -78,16 +79,17 @@ def vcan0_usable() -> bool:
 
 
 def choose_bus(requested: str) -> BusChoice:
-    """The bus for `requested` ("auto", "socketcan", "udp_multicast", "virtual")."""
+    """The bus for `requested` ("auto", "socketcan", "bench", "udp_multicast", "virtual")."""
     if requested in ("auto", "socketcan") and vcan0_usable():
         return BusChoice("socketcan", "vcan0", False, False, "vcan0 is present")
     if requested == "socketcan":
         raise UsageError("--bus socketcan: this machine has no usable vcan0")
-    if requested in ("auto", "udp_multicast") and netns_available():
-        why = "no vcan0 here; udp_multicast inside a private network namespace"
-        return BusChoice("udp_multicast", "239.74.163.2", True, False, why)
-    if requested == "udp_multicast":
-        raise UsageError("--bus udp_multicast: cannot make a private network namespace here")
+    if requested in ("auto", "bench", "udp_multicast") and netns_available():
+        interface = "udp_multicast" if requested == "udp_multicast" else "bench"
+        why = f"no vcan0 here; {interface} inside a private network namespace"
+        return BusChoice(interface, "239.74.163.2", True, False, why)
+    if requested in ("bench", "udp_multicast"):
+        raise UsageError(f"--bus {requested}: cannot make a private network namespace here")
     return BusChoice(
         "virtual",
         "hil-demo",
@@ -375,8 +377,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     )
     p.add_argument(
         "--bus",
-        choices=("auto", "socketcan", "udp_multicast", "virtual"),
+        choices=("auto", "socketcan", "bench", "udp_multicast", "virtual"),
         default="auto",
-        help="CAN bus (auto: vcan0, else udp in a netns, else virtual)",
+        help="CAN bus (auto: vcan0, else the bench bus in a netns, else virtual)",
     )
     p.set_defaults(func=_cmd_demo)
