@@ -6,12 +6,13 @@ processes run there, and the test checks that their ``/proc/<pid>/ns/net`` is no
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import struct
 import subprocess
 import sys
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -19,7 +20,16 @@ import can
 import pytest
 
 from drivers.can import benchbus
-from drivers.can.benchbus import HEADER, MAGIC, MAX_BATCH, RECORD, decode_batch, encode_batch
+from drivers.can.benchbus import (
+    HEADER,
+    MAGIC,
+    MAX_BATCH,
+    RECORD,
+    BenchBus,
+    decode_batch,
+    encode_batch,
+)
+from drivers.can.bus import CanEndpoint
 from hil.config import load_config
 from hil.netns import PrivateNetns, netns_available
 
@@ -234,3 +244,40 @@ def test_the_config_accepts_the_bench_interface(tmp_path: Path) -> None:
     cfg = tmp_path / "bench.toml"
     cfg.write_text(f'[can]\ninterface = "{benchbus.INTERFACE}"\nchannel = "239.74.163.2"\n')
     assert load_config(cfg).can.interface == "bench"
+
+
+class _QueueFullBench(BenchBus):
+    """A bench bus without a socket whose transmit queue is full for the first `full` sends."""
+
+    def __init__(self, full: int) -> None:
+        can.BusABC.__init__(self, "239.74.163.2")
+        self.full = full
+        self.batches: list[list[int]] = []
+
+    def send_batch(self, msgs: Sequence[can.Message], timeout: float | None = None) -> None:
+        if self.full > 0:
+            self.full -= 1
+            raise can.CanOperationError("queue full", error_code=errno.ENOBUFS)
+        self.batches.append([m.arbitration_id for m in msgs])
+
+    def shutdown(self) -> None:
+        can.BusABC.shutdown(self)
+
+
+def _burst(n: int) -> list[can.Message]:
+    return [can.Message(arbitration_id=k, is_extended_id=False) for k in range(n)]
+
+
+def test_the_endpoint_retries_a_full_queue_then_sends_the_burst_in_batches() -> None:
+    bus = _QueueFullBench(full=2)
+    with CanEndpoint(bus) as ep:
+        assert ep.send(_burst(MAX_BATCH + 6)) == MAX_BATCH + 6
+        assert ep.stats.send_retries == 2 and ep.stats.send_dropped == 0
+    assert [len(b) for b in bus.batches] == [MAX_BATCH, 6]
+    assert [i for b in bus.batches for i in b] == list(range(MAX_BATCH + 6))
+
+
+def test_the_endpoint_drops_and_counts_every_frame_of_a_batch_that_never_fits() -> None:
+    with CanEndpoint(_QueueFullBench(full=10**9), retry_budget=0.002) as ep:
+        assert ep.send(_burst(MAX_BATCH + 6)) == 0
+        assert ep.stats.send_dropped == MAX_BATCH + 6 and ep.stats.send_retries > 0
