@@ -28,6 +28,7 @@ from drivers.can.frames import CommandFrame
 from drivers.can.protocol import CanProtocol
 from hil.chain import Bench, BenchProcess, hil_command
 from tests.e2e.conftest import bench_config, free_tcp_port
+from tests.waiting import wait_until
 
 PROBE = Path(__file__).with_name("bus_probe.py")
 COMMAND_IDS = {0x101, 0x102, 0x103, 0x104, 0x105, 0x106}
@@ -149,11 +150,15 @@ def test_notify_watchdog_and_sigterm_leaves_zero_commands(tmp_path: Path) -> Non
         env = {"NOTIFY_SOCKET": str(systemd.path), "WATCHDOG_USEC": "400000"}
         daemon = bench.start("daemon", hil_command("run", "--config", str(cfg)), env=env)
         t_ready = systemd.wait_for("READY", timeout=60)
-        time.sleep(3.0)
+        time.sleep(3.0)  # the scenario: 3 s of running (the watchdog pets are counted over it)
         t_term = time.monotonic()
         daemon.popen.send_signal(signal.SIGTERM)
         assert daemon.popen.wait(timeout=10) == 0, daemon.log_text()[-2000:]
-        time.sleep(0.3)
+        wait_until(  # the daemon's last frames have reached the probe
+            lambda: len({c.name for t, c in commands(read_probe(probe)) if t >= t_term}) == 6,
+            timeout=10.0,
+            what="the daemon's six last command frames on the bus probe",
+        )
         bench.terminate("probe")
         bench.terminate("plant")
     # READY=1 came with a STATUS line, after the buses were up and the sensors fresh.
@@ -194,6 +199,7 @@ def test_stale_sensors_stop_the_actuation_until_fresh_data_returns(tmp_path: Pat
             env={"NOTIFY_SOCKET": str(systemd.path)},
         )
         systemd.wait_for("READY", timeout=60)
+        # the scenario's durations: 1 s running, 1 s with the plant silent, 2 s after
         time.sleep(1.0)
         t_freeze = time.monotonic()
         os.kill(plant.pid, signal.SIGSTOP)  # the plant (our child) goes silent
