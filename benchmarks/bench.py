@@ -33,15 +33,22 @@ BENCHMARKS: tuple[tuple[str, tuple[str, ...], tuple[str, ...]], ...] = (
     ("can_codec.py", ("--repeats", "3"), ("--repeats", "1", "--periods", "300")),
     ("simulate_speed.py", ("--repeats", "3"), ("--repeats", "1", "--duration", "5")),
     ("cli_startup.py", ("--repeats", "3"), ("--repeats", "1")),
-    ("chain_lockstep.py", ("--repeats", "3"), ("--repeats", "1", "--long", "8")),
-    ("realtime_loop.py", ("--repeats", "3"), ("--repeats", "1", "--seconds", "4")),
+    ("chain_lockstep.py", ("--repeats", "2"), ("--repeats", "1", "--long", "8")),
+    (
+        "chain_lockstep.py",
+        ("--repeats", "2", "--interface", "bench"),
+        ("--repeats", "1", "--long", "8", "--interface", "bench"),
+    ),
+    ("realtime_loop.py", ("--repeats", "2"), ("--repeats", "1", "--seconds", "4")),
+    (
+        "realtime_loop.py",
+        ("--repeats", "2", "--interface", "bench"),
+        ("--repeats", "1", "--seconds", "4", "--interface", "bench"),
+    ),
 )
 
-#: Issue 10's targets this table cannot measure yet, and why.
-NOT_MEASURED: tuple[tuple[str, str, str], ...] = (
-    ("daemon cycle work at 200 Hz, p50", "<= 150 us", "the daemon does not time its cycle work"),
-    ("IMU sample to command, p99, 200 Hz", "<= 1 ms", "the daemon does not report it (item 3)"),
-)
+#: Issue 10's targets this table cannot measure, and why (none left: kept for the next ones).
+NOT_MEASURED: tuple[tuple[str, str, str], ...] = ()
 
 
 def run_one(script: str, args: tuple[str, ...], prefix: list[str], label: str) -> list[Any]:

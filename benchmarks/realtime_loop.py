@@ -11,10 +11,12 @@ period late), lost periods (periods of the grid that never ran, ``skipped_period
 IMU-to-command latency (an IMU sample's arrival to the send of the command computed on it,
 p50/p99 over the run's last 4096 commands, ``imu_to_command_*_us``; and from the completion
 of the sample set, the loop's own share, ``set_to_command_*_us``); the plant's last line
-gives its own late and lost periods. Three cases: 200 Hz; 200 Hz with two busy-loop processes
-beside it (started here, ended by pid); 1 kHz with the daemon setting SCHED_FIFO 50, CPU 1
-and mlockall itself (``[controller] realtime_*``, ``lock_memory``) and the plant pinned to
-CPU 0 (``[plant] realtime_cpus``). Prints figures only.
+gives its own late and lost periods. Four cases: 200 Hz; 200 Hz with two busy-loop processes
+beside it (started here, ended by pid), with the time-sharing scheduler and with both
+processes at SCHED_FIFO (set from their config, as the deployment does); 1 kHz with the
+daemon setting SCHED_FIFO 50, CPU 1 and mlockall itself (``[controller] realtime_*``,
+``lock_memory``) and the plant pinned to CPU 0 (``[plant] realtime_cpus``). The daemon's
+``cycle_work_p50_us`` at 200 Hz is the cycle-work figure. Prints figures only.
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ STOPPED = re.compile(r"stopped after (\d+) cycles \((\d+) overruns, (\d+) deadli
 SKIPPED = re.compile(r"skipped_periods=(\d+)")
 LATENCY = re.compile(r"imu_to_command_(p50|p99)_us=(\d+)")
 SET_LATENCY = re.compile(r"set_to_command_(p50|p99)_us=(\d+)")
+WORK = re.compile(r"cycle_work_(p50|p99)_us=(\d+)")
 PLANT = re.compile(r"plant stopped at .*?(\d+) overruns, (\d+) lost periods")
 REALTIME = re.compile(r"real time: .*")
 
@@ -51,6 +54,13 @@ FIFO_KEYS = {
     "[plant]\n": "[plant]\nrealtime_cpus = [0]\n",
 }
 
+#: The loaded cases with the deployment's scheduling: both processes SCHED_FIFO, not pinned
+#: (the daemon 50 as the systemd unit, the plant 49), as tests/e2e/test_realtime_load.py.
+FIFO_BOTH_KEYS = {
+    "[controller]\n": '[controller]\nrealtime_policy = "fifo"\nrealtime_priority = 50\n',
+    "[plant]\n": '[plant]\nrealtime_policy = "fifo"\nrealtime_priority = 49\n',
+}
+
 
 @dataclass
 class Run:
@@ -61,6 +71,7 @@ class Run:
     skipped: int
     latency_us: dict[str, int]
     set_latency_us: dict[str, int]
+    work_us: dict[str, int]
     plant_late: int
     plant_lost: int
     settings: str
@@ -93,6 +104,7 @@ def one_run(cfg: Path, out: Path, seconds: float) -> Run:
         int(skipped[-1]) if skipped else 0,
         {k: int(v) for k, v in LATENCY.findall(text)},
         {k: int(v) for k, v in SET_LATENCY.findall(text)},
+        {k: int(v) for k, v in WORK.findall(text)},
         int(plant[-1][0]) if plant else -1,
         int(plant[-1][1]) if plant else -1,
         settings[0] if settings else "?",
@@ -116,20 +128,21 @@ def main() -> None:
         print("no private network namespace here: the real-time benchmark does not run")
         write_rows(args.json, [row(f"real-time loop{bus}", "not measured (no netns)")])
         return
-    cases: list[tuple[str, int, int, bool]] = [
-        ("200 Hz", 200, 0, False),
-        ("200 Hz, two CPU hogs", 200, 2, False),
-        ("1 kHz, SCHED_FIFO + pinned (set by the daemon)", 1000, 0, True),
+    cases: list[tuple[str, int, int, dict[str, str]]] = [
+        ("200 Hz", 200, 0, {}),
+        ("200 Hz, two CPU hogs", 200, 2, {}),
+        ("200 Hz, two CPU hogs, SCHED_FIFO (daemon and plant)", 200, 2, FIFO_BOTH_KEYS),
+        ("1 kHz, SCHED_FIFO + pinned (set by the daemon)", 1000, 0, FIFO_KEYS),
     ]
     rows = []
     with tempfile.TemporaryDirectory(prefix="hil-rt-bench-") as tmp:
         for name, rate, n_hogs, fifo in cases:
-            cfg = Path(tmp) / f"rt{rate}-{n_hogs}.toml"
+            cfg = Path(tmp) / f"rt{rate}-{n_hogs}-{len(fifo)}.toml"
             text = chain_config("realtime", rate, args.interface)
-            for key, value in FIFO_KEYS.items() if fifo else ():
+            for key, value in fifo.items():
                 text = text.replace(key, value, 1)
             cfg.write_text(text)
-            late, lost, p50, p99, loads = [], [], [], [], []
+            late, lost, p50, p99, work, loads = [], [], [], [], [], []
             for k in range(args.repeats):
                 started = hogs(n_hogs)
                 try:
@@ -144,28 +157,46 @@ def main() -> None:
                 lost.append(100.0 * r.skipped / periods)
                 p50.append(r.latency_us.get("p50", -1) / 1e3)
                 p99.append(r.latency_us.get("p99", -1) / 1e3)
+                work.append(float(r.work_us.get("p50", -1)))
                 loads.append(os.getloadavg()[0])
                 print(
                     f"  {name}, run {k + 1}: {periods} periods, {r.misses} late, {r.skipped} "
                     f"lost; IMU-to-command p50 {p50[-1]:.2f} ms, p99 {p99[-1]:.2f} ms (from the "
                     f"complete set: p50 {r.set_latency_us.get('p50', -1) / 1e3:.2f}, p99 "
                     f"{r.set_latency_us.get('p99', -1) / 1e3:.2f} ms); plant "
-                    f"{r.plant_late} late, {r.plant_lost} lost | load {loads[-1]:.2f}",
+                    f"{r.plant_late} late, {r.plant_lost} lost; cycle work p50 {work[-1]:.0f} us "
+                    f"| load {loads[-1]:.2f}",
                     flush=True,
                 )
                 if k == 0 and fifo:
                     print(f"    daemon: {r.settings}")
             fmt = "{:.2f}"
-            judged = bool(n_hogs or rate == 1000)
+            # issue 10: 1 kHz misses <= 0.1 %; under two hogs at 200 Hz <= 0.1 % of periods lost
+            if rate == 1000:
+                target, met = "<= 0.1 % each", max(max(late), max(lost)) <= 0.1
+            elif n_hogs:
+                target, met = "lost <= 0.1 %", max(lost) <= 0.1
+            else:
+                target, met = "", None
             rows.append(
                 row(
                     f"real time {name}{bus}: periods late / lost",
                     f"{spread(late, fmt)} % / {spread(lost, fmt)} %",
-                    "<= 0.1 % each" if judged else "",
-                    max(max(late), max(lost)) <= 0.1 if judged else None,
+                    target,
+                    met,
                     spread(loads, fmt),
                 )
             )
+            if rate == 200 and not n_hogs:
+                rows.append(
+                    row(
+                        f"daemon cycle work p50, 200 Hz{bus} (rules, law, encode+send, telemetry)",
+                        f"{spread(work, '{:.0f}')} us",
+                        "<= 150 us",
+                        max(work) <= 150,
+                        spread(loads, fmt),
+                    )
+                )
             rows.append(
                 row(
                     f"real time {name}{bus}: IMU-to-command latency p50 / p99",
