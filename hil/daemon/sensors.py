@@ -16,7 +16,7 @@ import math
 import select
 import threading
 import time
-from collections import OrderedDict
+from collections import OrderedDict, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -83,7 +83,12 @@ VELOCITY_TOLERANCE = 0.05  # [m/s] or [rad/s]
 
 
 class CommandHistory:
-    """The daemon's newest commands with their send times, in preallocated arrays.
+    """The daemon's newest commands with their send times, and their bounds over a window.
+
+    `bounds` gives, per entry of u, the smallest and the largest command of a time window;
+    each caller (`key`) keeps its own sliding minimum and maximum (monotonic queues), so a
+    query costs O(1) amortized instead of a scan of the history. Commands appended out of
+    time order, or holding a NaN, switch it to scanning the whole history (the same result).
 
     Parameters
     ----------
@@ -94,28 +99,125 @@ class CommandHistory:
     """
 
     def __init__(self, size: int = 256, width: int = 10) -> None:
-        self._t = np.full(size, -np.inf)
-        self._u = np.zeros((size, width))
+        self._size = size
+        self._width = width
+        self._t: list[float] = [-math.inf] * size
+        self._u: list[list[float]] = [[0.0] * width] * size
         self._n = 0
+        self._sliding = True  # in time order and finite so far: the sliding bounds apply
+        self._windows: dict[tuple[int, ...], _SlidingBounds] = {}
 
     def __len__(self) -> int:
-        return min(self._n, self._t.size)
+        return min(self._n, self._size)
 
     def append(self, t: float, u: Any) -> None:
         """Command `u` (width,) sent at monotonic time `t` [s]."""
-        i = self._n % self._t.size
+        row = np.broadcast_to(np.asarray(u, dtype=np.float64), (self._width,)).tolist()
+        t = float(t)
+        if self._sliding and (
+            (self._n and t < self._t[(self._n - 1) % self._size])
+            or math.isnan(t)
+            or any(math.isnan(x) for x in row)
+        ):
+            self._sliding = False
+        i = self._n % self._size
         self._t[i] = t
-        self._u[i] = u
+        self._u[i] = row
         self._n += 1
 
     def recent(self, now: float, window: float, last: int) -> NDArray[np.float64]:
         """(n, width): the commands of the last `window` [s] before `now`, or when there are
         none, the newest `last` ones (a loop that stalled, a lockstep plant that held)."""
-        inside = now - self._t <= window
+        t = np.array(self._t)
+        u = np.array(self._u)
+        inside = now - t <= window
         if inside.any():
-            return self._u[inside]
-        k = min(last, self._n)
-        return self._u[(self._n - 1 - np.arange(k)) % self._t.size]
+            return u[inside]
+        k = min(last, len(self))
+        return u[(self._n - 1 - np.arange(k)) % self._size]
+
+    def bounds(
+        self, key: tuple[int, ...], now: float, window: float, last: int
+    ) -> tuple[list[float], list[float], int]:
+        """The range of entries `key` of the commands `recent` gives, each widened to 0.
+
+        Returns
+        -------
+        lo, hi : list of float
+            (len(key),) min(0, smallest command) and max(0, largest command) of each entry.
+        count
+            Number of commands they cover.
+        """
+        if not self._sliding:
+            recent = self.recent(now, window, last)
+            cmds = recent[:, list(key)]
+            lo = np.minimum(0.0, cmds.min(axis=0, initial=0.0))
+            hi = np.maximum(0.0, cmds.max(axis=0, initial=0.0))
+            return lo.tolist(), hi.tolist(), len(recent)
+        sliding = self._windows.get(key)
+        if sliding is None:
+            sliding = self._windows[key] = _SlidingBounds(key)
+        return sliding.query(self._t, self._u, self._n, now, window, last)
+
+
+class _SlidingBounds:
+    """Sliding minimum and maximum of some entries of a `CommandHistory` in time order."""
+
+    def __init__(self, key: tuple[int, ...]) -> None:
+        self.key = key
+        self.start = 0  # the oldest command inside the window (absolute count)
+        self.fed = 0  # commands [0, fed) are in the queues (or were popped)
+        # per entry: (absolute count, value), values decreasing / increasing
+        self.high: list[deque[tuple[int, float]]] = [deque() for _ in key]
+        self.low: list[deque[tuple[int, float]]] = [deque() for _ in key]
+
+    def query(
+        self,
+        t: list[float],
+        u: list[list[float]],
+        n: int,
+        now: float,
+        window: float,
+        last: int,
+    ) -> tuple[list[float], list[float], int]:
+        size = len(t)
+        oldest = max(0, n - size)
+        s = max(self.start, oldest)
+        # the commands inside are a suffix (times ascending): move its start back or forth
+        while s > oldest and now - t[(s - 1) % size] <= window:
+            s -= 1
+        while s < n and not now - t[s % size] <= window:
+            s += 1
+        if s < self.start or self.fed < s:  # moved back past what the queues forgot
+            for q in (*self.high, *self.low):
+                q.clear()
+            self.fed = s
+        for k in range(self.fed, n):
+            row = u[k % size]
+            for high, low, j in zip(self.high, self.low, self.key, strict=True):
+                v = row[j]
+                while high and high[-1][1] <= v:
+                    high.pop()
+                high.append((k, v))
+                while low and low[-1][1] >= v:
+                    low.pop()
+                low.append((k, v))
+        self.fed = n
+        self.start = s
+        if s == n:  # none inside: the newest `last` ones
+            rows = [u[(n - 1 - i) % size] for i in range(min(last, n - oldest))]
+            lo = [min([0.0, *(r[j] for r in rows)]) for j in self.key]
+            hi = [max([0.0, *(r[j] for r in rows)]) for j in self.key]
+            return lo, hi, len(rows)
+        lo, hi = [], []
+        for high, low in zip(self.high, self.low, strict=True):
+            while high[0][0] < s:
+                high.popleft()
+            while low[0][0] < s:
+                low.popleft()
+            lo.append(min(0.0, low[0][1]))
+            hi.append(max(0.0, high[0][1]))
+        return lo, hi, n - s
 
 
 class DaemonEstop:
@@ -624,23 +726,27 @@ class SensorHub:
         previous = self._effort_checked.get(node, now)
         self._effort_checked[node] = now
         window = EFFORT_WINDOW_S + max(0.0, now - previous)
-        recent = self._commands.recent(now, window, EFFORT_LAST_COMMANDS)
-        cmds = recent[:, list(index)]
-        lo = np.minimum(0.0, cmds.min(axis=0, initial=0.0))
-        hi = np.maximum(0.0, cmds.max(axis=0, initial=0.0))
-        tol = EFFORT_TOLERANCE + EFFORT_TOLERANCE_REL * np.maximum(np.abs(lo), np.abs(hi))
-        effort = np.concatenate([sample.qm_force, sample.qr_tau])[[i - 1 for i in index]]
-        bad = bool(np.any((effort < lo - tol) | (effort > hi + tol)))
+        lo, hi, count = self._commands.bounds(index, now, window, EFFORT_LAST_COMMANDS)
+        applied = sample.qm_force.tolist() + sample.qr_tau.tolist()
+        effort = [applied[i - 1] for i in index]
+        bad = False
+        for e, low, high in zip(effort, lo, hi, strict=True):
+            if math.isnan(low) or math.isnan(high):
+                continue  # a NaN command (scanned history): nothing compares outside it
+            tol = EFFORT_TOLERANCE + EFFORT_TOLERANCE_REL * max(abs(low), abs(high))
+            if e < low - tol or e > high + tol:
+                bad = True
+                break
         if bad:
             self.counters["foreign_commands"] += 1
             if now - self._foreign.get(node, -math.inf) > 1.0:  # once per episode
                 log.warning(
                     "%s applies %s, not within [%s, %s] of our %d recent commands",
                     node.name.lower(),
-                    np.array2string(effort, precision=2),
-                    np.array2string(lo, precision=2),
-                    np.array2string(hi, precision=2),
-                    len(recent),
+                    np.array2string(np.array(effort), precision=2),
+                    np.array2string(np.array(lo), precision=2),
+                    np.array2string(np.array(hi), precision=2),
+                    count,
                 )
         return bad
 
