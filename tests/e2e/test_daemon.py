@@ -249,7 +249,7 @@ def test_absent_bus_and_imu_endpoint_make_it_wait_not_crash(tmp_path: Path) -> N
         text=True,
     )
     try:
-        time.sleep(6.0)
+        time.sleep(6.0)  # the scenario: 6 s with neither input, then it must still be waiting
         assert proc.poll() is None  # still running
         proc.send_signal(signal.SIGTERM)
         out, _ = proc.communicate(timeout=10)
