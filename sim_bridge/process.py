@@ -38,6 +38,7 @@ from drivers.can.bus import CanEndpoint
 from drivers.can.errors import BusError
 from drivers.can.frames import Node
 from drivers.can.protocol import CanProtocol
+from drivers.can.sequence import wrap_seq
 from drivers.mavlink.errors import MavlinkError
 from drivers.mavlink.sender import ImuSender
 from drivers.realtime import PeriodGrid, RealtimeSettings, apply_realtime
@@ -254,7 +255,7 @@ class PlantProcess:
             p.arm_positions(),
             p.arm_velocities(),
             u[3:10],
-            seq % 256,
+            wrap_seq(seq),
         )
         self._send(frames)
         self.stats.samples_sent += 1
@@ -267,7 +268,7 @@ class PlantProcess:
             else:
                 qr = qr + offset
             forged = self.protocol.encode_feedback(
-                qm, p.mass_velocities(), u[1:3], qr, p.arm_velocities(), u[3:10], seq % 256
+                qm, p.mass_velocities(), u[1:3], qr, p.arm_velocities(), u[3:10], wrap_seq(seq)
             )
             ids = set(self.protocol.transmit_ids(Node[node])) - {0x700 + int(Node[node])}
             mine = [f for f in forged if f.arbitration_id in ids]
@@ -389,7 +390,7 @@ class PlantProcess:
                     continue
                 self._receive(min(remaining, 0.01, self._until_due()))
                 self._housekeeping(time.monotonic())
-                command = self.nodes.command_for(k % 256)
+                command = self.nodes.command_for(wrap_seq(k))
             if command is None:
                 break
             # The command of step k is fresh by construction: judged at the time it completed,

@@ -18,6 +18,7 @@ from controller.damping import DampingController
 from controller.errors import ControllerError
 from drivers.can.frames import EstopAction, EstopReason, Node
 from drivers.can.protocol import CanProtocol
+from drivers.can.sequence import next_seq
 
 log = logging.getLogger("hil.daemon")
 
@@ -117,7 +118,7 @@ class CommandHandler:
 
     def send_estop(self, action: EstopAction) -> None:
         """An operator ESTOP frame (stop or clear) with the next rolling counter."""
-        self.estop_counter = (self.estop_counter + 1) % 256
+        self.estop_counter = next_seq(self.estop_counter)
         frame = self.protocol.encode_estop(
             Node.CONTROLLER, action, EstopReason.OPERATOR, self.estop_counter
         )

@@ -45,6 +45,7 @@ from controller.errors import ControllerError
 from controller.hold import GravityHold
 from drivers.can.frames import Node, NodeState
 from drivers.can.protocol import CanProtocol
+from drivers.can.sequence import next_seq
 from drivers.realtime import PeriodGrid, RealtimeSettings, apply_realtime
 from hil.config import Config, as_dict
 from hil.daemon.commands import CommandHandler
@@ -483,7 +484,7 @@ class ControllerService:
         if self.hub.send(frames):
             self.commands_sent += 1
         self._last_frames = frames
-        self._seq = (self._seq + 1) % 256
+        self._seq = next_seq(self._seq)
         self.notifier.pet_watchdog(now)
         self.notifier.status(self._status_line())
 
@@ -502,7 +503,7 @@ class ControllerService:
             self._next_hb += self._hb_period
         state = _HB_STATE[self.lifecycle.state]
         frame = self.protocol.encode_heartbeat(Node.CONTROLLER, state, self._hb_counter)
-        self._hb_counter = (self._hb_counter + 1) % 256
+        self._hb_counter = next_seq(self._hb_counter)
         self.hub.send([frame])
 
     def _publish(self, t: float, view: SensorView, out: ControlOutput | None, u: Vector) -> None:
@@ -732,7 +733,7 @@ class ControllerService:
         """
         if answered is None or now - answered_at < LOCKSTEP_REFUSED_GRACE_S:
             return None
-        seq = (answered + 1) % 256
+        seq = next_seq(answered)
         seen = self.hub.frame_seen(seq)
         if seen is None or seen < answered_at:
             return None
@@ -753,7 +754,7 @@ class ControllerService:
         for _ in range(3):
             frames = self.protocol.encode_commands(np.zeros(10), self._seq, enable=False)
             self.hub.send(frames)
-            self._seq = (self._seq + 1) % 256
+            self._seq = next_seq(self._seq)
             time.sleep(min(self.period, 0.01))
         if self.telemetry is not None:
             try:
