@@ -1,8 +1,8 @@
 """The HIL chain end to end: `hil plant` and `hil run` as separate processes over CAN and MAVLink.
 
-The CAN bus is python-can's udp_multicast inside a private network namespace (TESTBENCH.md);
-MAVLink is UDP on the namespace's 127.0.0.1. The scenario is the paper's (gamma_des = 0,
-q_r^des = [pi/4, pi/2, 0, ...], from rest) with the default gains.
+The CAN bus is python-can's udp_multicast inside a private network namespace (hil/netns.py;
+docs/operations.md "On a desk"); MAVLink is UDP on the namespace's 127.0.0.1. The scenario is
+the paper's (gamma_des = 0, q_r^des = [pi/4, pi/2, 0, ...], from rest) with the default gains.
 """
 
 from __future__ import annotations
