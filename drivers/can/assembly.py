@@ -276,10 +276,32 @@ class FeedbackSample:
 
 @dataclass(frozen=True, slots=True)
 class _GroupSet:
-    """One node's complete set of feedback frames with their receive times."""
+    """One node's complete set of feedback, taken apart once for the samples built from it.
+
+    Attributes
+    ----------
+    seq
+        The node's counter of the set.
+    axes
+        Per frame: (is a mass, index in its part, position, velocity, effort).
+    t_oldest, t_newest
+        Receive times of its oldest and newest frame [s].
+    """
 
     seq: int
-    frames: tuple[tuple[FeedbackFrame, float], ...]
+    axes: tuple[tuple[bool, int, float, float, float], ...]
+    t_oldest: float
+    t_newest: float
+
+    @classmethod
+    def of(cls, seq: int, frames: Iterable[tuple[FeedbackFrame, float]]) -> _GroupSet:
+        axes = []
+        t_oldest, t_newest = math.inf, -math.inf
+        for f, t in frames:
+            axes.append((f.part == "mass", f.index, f.position, f.velocity, f.effort))
+            t_newest = t if t > t_newest else t_newest
+            t_oldest = t if t < t_oldest else t_oldest
+        return cls(seq, tuple(axes), t_oldest, t_newest)
 
 
 class FeedbackAssembler:
@@ -361,7 +383,7 @@ class FeedbackAssembler:
             self.implausible[frame.sender] = t_rx
             return None
         hist = self._history[frame.sender]
-        hist[frame.seq] = _GroupSet(frame.seq, tuple(done.values()))
+        hist[frame.seq] = _GroupSet.of(frame.seq, done.values())
         hist.move_to_end(frame.seq)
         while len(hist) > self._history_len:
             hist.popitem(last=False)
@@ -409,14 +431,12 @@ class FeedbackAssembler:
         node_seq: dict[Node, int] = {}
         for node, s in zip(self._history, sets, strict=True):
             node_seq[node] = s.seq
-            newest = -math.inf
-            for f, t in s.frames:
-                pos, vel, eff = mass if f.part == "mass" else arm
-                pos[f.index], vel[f.index], eff[f.index] = f.position, f.velocity, f.effort
-                newest = t if t > newest else newest
-                t_oldest = t if t < t_oldest else t_oldest
-            node_t[node] = newest
-            t_newest = newest if newest > t_newest else t_newest
+            for is_mass, i, p, v, e in s.axes:
+                pos, vel, eff = mass if is_mass else arm
+                pos[i], vel[i], eff[i] = p, v, e
+            node_t[node] = s.t_newest
+            t_newest = s.t_newest if s.t_newest > t_newest else t_newest
+            t_oldest = s.t_oldest if s.t_oldest < t_oldest else t_oldest
         seqs = set(node_seq.values())
         return FeedbackSample(
             qm=np.array(mass[0]),

@@ -47,13 +47,6 @@ class AxisLimits:
     velocity_tolerance: float
 
 
-@dataclass(frozen=True)
-class _Reference:
-    seq: int
-    position: float
-    velocity: float
-
-
 class FeedbackPlausibility:
     """Checks complete feedback sets of each node against `AxisLimits` per frame name.
 
@@ -86,7 +79,7 @@ class FeedbackPlausibility:
         self.limits = dict(limits)
         self.sample_period_s = float(sample_period_s)
         self.window = window
-        self._refs: dict[str, _Reference] = {}
+        self._refs: dict[str, tuple[int, float, float]] = {}  # seq, position, velocity
         self.rejected: dict[str, int] = {
             "range": 0,
             "velocity": 0,
@@ -106,7 +99,7 @@ class FeedbackPlausibility:
                 return False
         for f in frames:
             if f.name in self.limits:
-                self._refs[f.name] = _Reference(seq, f.position, f.velocity)
+                self._refs[f.name] = (seq, f.position, f.velocity)
         return True
 
     def _check_one(self, seq: int, f: FeedbackFrame) -> str:
@@ -120,15 +113,16 @@ class FeedbackPlausibility:
         ref = self._refs.get(f.name)
         if ref is None:
             return ""
-        d = seq_delta(seq, ref.seq)
+        ref_seq, ref_position, ref_velocity = ref
+        d = seq_delta(seq, ref_seq)
         if not 1 <= d <= self.window:
             return ""  # a gap too long to judge, or a restart: only the ranges apply
         t_lo, t_hi = 0.5 * d * self.sample_period_s, 2.0 * d * self.sample_period_s
         a = lim.max_acceleration
-        if abs(f.velocity - ref.velocity) > lim.velocity_tolerance + a * t_hi:
+        if abs(f.velocity - ref_velocity) > lim.velocity_tolerance + a * t_hi:
             return "velocity_step"
-        mean_v = 0.5 * (ref.velocity + f.velocity)
-        moved = f.position - ref.position
+        mean_v = 0.5 * (ref_velocity + f.velocity)
+        moved = f.position - ref_position
         # the smallest |moved - mean_v * dt| over dt in [t_lo, t_hi]
         ends = (moved - mean_v * t_lo, moved - mean_v * t_hi)
         residual = 0.0 if ends[0] * ends[1] <= 0 else min(abs(ends[0]), abs(ends[1]))
