@@ -112,7 +112,10 @@ class CommandHistory:
 
     def append(self, t: float, u: Any) -> None:
         """Command `u` (width,) sent at monotonic time `t` [s]."""
-        row = np.broadcast_to(np.asarray(u, dtype=np.float64), (self._width,)).tolist()
+        arr = np.asarray(u, dtype=np.float64)
+        if arr.shape != (self._width,):
+            arr = np.broadcast_to(arr, (self._width,))
+        row: list[float] = arr.tolist()
         t = float(t)
         if self._sliding and (
             (self._n and t < self._t[(self._n - 1) % self._size])
