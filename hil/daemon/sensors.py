@@ -170,9 +170,10 @@ class _SlidingBounds:
         self.key = key
         self.start = 0  # the oldest command inside the window (absolute count)
         self.fed = 0  # commands [0, fed) are in the queues (or were popped)
-        # per entry: (absolute count, value), values decreasing / increasing
-        self.high: list[deque[tuple[int, float]]] = [deque() for _ in key]
-        self.low: list[deque[tuple[int, float]]] = [deque() for _ in key]
+        # per entry j: its queues of (absolute count, value), values decreasing / increasing
+        self.queues: list[tuple[int, deque[tuple[int, float]], deque[tuple[int, float]]]] = [
+            (j, deque(), deque()) for j in key
+        ]
 
     def query(
         self,
@@ -192,12 +193,18 @@ class _SlidingBounds:
         while s < n and not now - t[s % size] <= window:
             s += 1
         if s < self.start or self.fed < s:  # moved back past what the queues forgot
-            for q in (*self.high, *self.low):
-                q.clear()
+            for _, high, low in self.queues:
+                high.clear()
+                low.clear()
             self.fed = s
-        for k in range(self.fed, n):
-            row = u[k % size]
-            for high, low, j in zip(self.high, self.low, self.key, strict=True):
+        rows = [(k, u[k % size]) for k in range(self.fed, n)]
+        self.fed = n
+        self.start = s
+        inside = s < n
+        lo: list[float] = []
+        hi: list[float] = []
+        for j, high, low in self.queues:
+            for k, row in rows:
                 v = row[j]
                 while high and high[-1][1] <= v:
                     high.pop()
@@ -205,22 +212,21 @@ class _SlidingBounds:
                 while low and low[-1][1] >= v:
                     low.pop()
                 low.append((k, v))
-        self.fed = n
-        self.start = s
-        if s == n:  # none inside: the newest `last` ones
-            rows = [u[(n - 1 - i) % size] for i in range(min(last, n - oldest))]
-            lo = [min([0.0, *(r[j] for r in rows)]) for j in self.key]
-            hi = [max([0.0, *(r[j] for r in rows)]) for j in self.key]
-            return lo, hi, len(rows)
-        lo, hi = [], []
-        for high, low in zip(self.high, self.low, strict=True):
-            while high[0][0] < s:
-                high.popleft()
-            while low[0][0] < s:
-                low.popleft()
-            lo.append(min(0.0, low[0][1]))
-            hi.append(max(0.0, high[0][1]))
-        return lo, hi, n - s
+            if inside:
+                while high[0][0] < s:
+                    high.popleft()
+                while low[0][0] < s:
+                    low.popleft()
+                smallest, largest = low[0][1], high[0][1]
+                lo.append(smallest if smallest < 0.0 else 0.0)
+                hi.append(largest if largest > 0.0 else 0.0)
+        if inside:
+            return lo, hi, n - s
+        # none inside: the newest `last` ones
+        newest = [u[(n - 1 - i) % size] for i in range(min(last, n - oldest))]
+        lo = [min([0.0, *(r[j] for r in newest)]) for j in self.key]
+        hi = [max([0.0, *(r[j] for r in newest)]) for j in self.key]
+        return lo, hi, len(newest)
 
 
 class DaemonEstop:
