@@ -60,8 +60,9 @@ def test_realtime_chain_on_the_bench_bus_runs_without_a_fault(
         for m in re.finditer(r"state (\S+) -> (\S+): [^\n]*? at t = ([0-9.]+) s", daemon_log)
     ]
     # running within a second of the start (straight from starting, or after waiting for the
-    # sensors), and still running at the plant's end (a VM stall may hold it for a moment)
-    before_end = [(new, t) for _, new, t in moves if t < duration]
+    # sensors), and still running at the plant's end (a VM stall may hold it for a moment); the
+    # daemon's clock starts after the plant's, so its stop at the plant's end may read t < 10 s
+    before_end = [(new, t) for _, new, t in moves if t < duration - 0.5]
     started = [t for new, t in before_end if new == "running"]
     assert started and started[0] < 1.0, moves
     assert before_end[-1][0] == "running", moves
