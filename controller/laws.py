@@ -17,7 +17,7 @@ Gains are diagonal (2, 2) matrices, given as a number (the same on both axes) or
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Any, ClassVar, Protocol
@@ -38,7 +38,6 @@ from description.names import PHI, QM
 Vector = NDArray[np.float64]
 Matrix = NDArray[np.float64]
 
-GainValue = float | Sequence[float]
 
 
 @dataclass(frozen=True)

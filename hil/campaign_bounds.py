@@ -42,7 +42,6 @@ from hil.errors import ConfigError
 Range = tuple[float, float]
 
 FACTOR_KEYS = ("arm_link_masses", "mass_x", "mass_y", "platform_mass", "wire_length")
-OFFSET_KEYS = ("rail_height_x", "rail_height_y", "arm_mount_depth")
 #: IMU settings that cannot be negative.
 NON_NEGATIVE_KEYS = ("imu_noise_rad", "imu_rate_noise_rad_s", "imu_latency_s")
 

@@ -185,7 +185,6 @@ class PlantProcess:
         self._applied = np.zeros(10)
         self._brakes_asked = np.zeros(10, dtype=bool)
         self._last_imu_heartbeat = -math.inf
-        self._last_imu_sample: ImuSample | None = None
         self._pending_imu: ImuSample | None = None
 
     # ---- lifecycle ------------------------------------------------------------------
@@ -288,7 +287,6 @@ class PlantProcess:
                 sample.time_boot_ms, sample.rotation, sample.omega_body
             )
         self.stats.imu_messages += 1
-        self._last_imu_sample = sample
 
     def _housekeeping(self, now: float) -> None:
         """Heartbeats of the drive nodes (CAN) and of the IMU (MAVLink, 1 Hz)."""

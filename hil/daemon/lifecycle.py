@@ -31,9 +31,6 @@ class State(enum.Enum):
     STOPPING = "stopping"
 
 
-#: States in which the daemon sends non-zero commands.
-ACTUATING = frozenset({State.RUNNING, State.HOLDING})
-
 Listener = Callable[[State, State, tuple[str, ...], str], None]
 
 

@@ -43,6 +43,7 @@ from numpy.typing import NDArray
 from controller.damping import ControlOutput, DampingController
 from controller.errors import ControllerError
 from controller.hold import GravityHold
+from controller.robust import RobustDampingController
 from drivers.can.frames import Node, NodeState
 from drivers.can.protocol import CanProtocol
 from drivers.can.sequence import next_seq
@@ -308,6 +309,14 @@ class ControllerService:
         out = self.hub.link_counters()
         out["saturations"] = int(self.controller.saturation_counts.sum())
         out["rail_guard_steps"] = int(self.controller.rail_guard_counts.sum())
+        if isinstance(self.controller, RobustDampingController):
+            # the robust law's own clamps and modes, counted (docs/control.md)
+            d = self.controller.diagnostics()
+            out["robust_stroke_limited"] = d.stroke_limited
+            out["robust_integral_clamped"] = d.integral_clamped
+            out["robust_swing_steps"] = d.swing_steps
+            out["robust_observer_restarts"] = d.restarts
+        out["fault_flapping_cycles"] = self.safety.flapping_cycles
         out["commands_sent"] = self.commands_sent
         out["lockstep_resends"] = self.timing.resends
         out["skipped_periods"] = self.timing.skipped_periods

@@ -270,3 +270,25 @@ def test_mavlink_settings_fail_fast_and_never_show_the_key(tmp_path: Path) -> No
     key.write_text("ab" * 32)
     rc = receiver_config(cfg)
     assert rc.signing_key == bytes.fromhex("ab" * 32) and "abab" not in repr(rc)
+
+
+def test_the_robust_laws_clamps_and_the_flapping_limit_are_counted(
+    service: ControllerService,
+) -> None:
+    """The default law's own clamps (stroke, integral) and modes appear among the daemon's
+    counters (status, exit line), beside the rate limit's refused recoveries."""
+    c = service.counters()
+    for name in (
+        "robust_stroke_limited",
+        "robust_integral_clamped",
+        "robust_swing_steps",
+        "robust_observer_restarts",
+        "fault_flapping_cycles",
+    ):
+        assert name in c and c[name] >= 0
+    law = service.controller
+    q = np.zeros(12)
+    q[0] = 0.3  # a large roll (0.3 rad, over the 5 cm CoM swing): the swing mode, every step
+    for k in range(20):
+        law.update(0.005 * k, 0.005, q, np.zeros(12))
+    assert service.counters()["robust_swing_steps"] == c["robust_swing_steps"] + 20
