@@ -213,33 +213,6 @@ def test_batches_are_one_to_max_batch_frames() -> None:
             encode_batch([one] * n, sender=1)
 
 
-def test_no_route_for_the_group_says_how_to_add_one(netns: PrivateNetns) -> None:
-    code = (
-        "from drivers.can.bus import open_bus\n"
-        "from drivers.can.errors import BusError\n"
-        "try:\n    open_bus('bench')\n"
-        "except BusError as e:\n    print(e.retryable, e)\n"
-    )
-    out = subprocess.run(
-        [
-            "unshare",
-            "-n",
-            "sh",
-            "-c",
-            'ip link set lo up && exec "$0" -c "$1"',
-            sys.executable,
-            code,
-        ],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    line = out.stdout.strip()
-    assert line.startswith("True CAN bus bench:239.74.163.2: "), out
-    assert "ip route add 224.0.0.0/4 dev lo" in line
-
-
 def test_the_config_accepts_the_bench_interface(tmp_path: Path) -> None:
     cfg = tmp_path / "bench.toml"
     cfg.write_text(f'[can]\ninterface = "{benchbus.INTERFACE}"\nchannel = "239.74.163.2"\n')

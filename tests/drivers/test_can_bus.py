@@ -91,12 +91,15 @@ def test_bitrate_reaches_only_interfaces_that_configure_it(
         assert seen["fd"] is False  # udp_multicast would default to CAN FD
 
 
-def test_udp_multicast_without_a_route_says_how_to_add_one(unshare_ok: None) -> None:
+@pytest.mark.parametrize("interface", ["udp_multicast", "bench"])
+def test_a_multicast_bus_without_a_route_says_how_to_add_one(
+    interface: str, unshare_ok: None
+) -> None:
     """Inside a fresh namespace with only lo up (no multicast route): a clear, retryable error."""
     code = (
         "from drivers.can.bus import open_bus\n"
         "from drivers.can.errors import BusError\n"
-        "try:\n    open_bus('udp_multicast')\n"
+        f"try:\n    open_bus({interface!r})\n"
         "except BusError as e:\n    print(e.retryable, e)\n"
     )
     out = subprocess.run(
@@ -115,7 +118,7 @@ def test_udp_multicast_without_a_route_says_how_to_add_one(unshare_ok: None) -> 
         timeout=60,
     )
     line = out.stdout.strip()
-    assert line.startswith("True CAN bus udp_multicast:239.74.163.2: "), out
+    assert line.startswith(f"True CAN bus {interface}:239.74.163.2: "), out
     assert "ip route add 224.0.0.0/4 dev lo" in line
 
 
