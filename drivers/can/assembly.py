@@ -18,6 +18,7 @@ from typing import Any, Generic, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
+from drivers.can.dbc import feedback_slot
 from drivers.can.frames import CommandFrame, FeedbackFrame, Node
 from drivers.can.plausibility import FeedbackPlausibility
 from drivers.can.protocol import CanProtocol
@@ -28,9 +29,10 @@ T = TypeVar("T")
 FloatArray = NDArray[np.float64]
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class SetProgress(Generic[T]):
-    """What one frame did to its set.
+    """What one frame did to its set (a read-only value; not ``frozen``, which costs more
+    to build).
 
     Attributes
     ----------
@@ -48,7 +50,7 @@ class SetProgress(Generic[T]):
     conflict: bool = False
 
 
-# The outcomes without a set, shared (frozen): one feed per frame need not build one.
+# The outcomes without a set, shared (never modified): one feed per frame need not build one.
 _ACCEPTED: SetProgress[Any] = SetProgress(True, None)
 _REFUSED: SetProgress[Any] = SetProgress(False, None)
 _CONFLICT: SetProgress[Any] = SetProgress(False, None, conflict=True)
@@ -86,6 +88,7 @@ class SeqSetTracker(Generic[T]):
         same: Callable[[T, T], bool] | None = None,
     ) -> None:
         self.names = frozenset(names)
+        self._size = len(self.names)
         if not self.names:
             raise ValueError("a frame set needs at least one frame name")
         if window < 1:
@@ -101,46 +104,53 @@ class SeqSetTracker(Generic[T]):
         """Add ``item``, the frame ``name`` of the set numbered ``seq``."""
         if name not in self.names:
             raise ValueError(f"{name} is not one of {sorted(self.names)}")
-        if self.last_complete is not None:
-            age = seq_delta(seq, self.last_complete)
-            if -self.window <= age <= 0:
-                earlier = self._done.get(seq, {}).get(name)
-                if earlier is not None and not self._same(earlier, item):
-                    self.stats.conflicts += 1
-                    return _CONFLICT
-                if age == 0:
-                    self.stats.duplicates += 1
-                else:
-                    self.stats.late += 1
-                return _REFUSED
-            if age < -self.window:
+        last = self.last_complete
+        if last is not None:
+            age = (seq - last + 128) % 256 - 128  # seq_delta(seq, last), inlined: the hot path
+            if age <= 0:
+                if age >= -self.window:
+                    earlier = self._done.get(seq, {}).get(name)
+                    if earlier is not None and not self._same(earlier, item):
+                        self.stats.conflicts += 1
+                        return _CONFLICT
+                    if age == 0:
+                        self.stats.duplicates += 1
+                    else:
+                        self.stats.late += 1
+                    return _REFUSED
                 self.stats.resyncs += 1
                 self.stats.incomplete += len(self._pending)
                 self._pending.clear()
                 self._done.clear()
-                self.last_complete = None
-        frames = self._pending.setdefault(seq, {})
-        if name in frames:
+                self.last_complete = last = None
+        pending = self._pending
+        frames = pending.get(seq)
+        if frames is None:
+            frames = pending[seq] = {}
+        elif name in frames:
             if not self._same(frames[name], item):
                 self.stats.conflicts += 1
                 return _CONFLICT
             self.stats.duplicates += 1
             return _REFUSED
         frames[name] = item
-        if len(frames) < len(self.names):
-            self._trim(newest=seq)
+        if len(frames) < self._size:
+            if len(pending) > self.window:
+                self._trim(newest=seq)
             return _ACCEPTED
-        del self._pending[seq]
-        for other in [s for s in self._pending if seq_delta(s, seq) < 0]:
-            del self._pending[other]
-            self.stats.incomplete += 1
-        if self.last_complete is not None:
-            self.stats.seq_gaps += max(0, seq_delta(seq, self.last_complete) - 1)
+        del pending[seq]
+        if pending:
+            for other in [s for s in pending if seq_delta(s, seq) < 0]:
+                del pending[other]
+                self.stats.incomplete += 1
+        if last is not None:
+            self.stats.seq_gaps += max(0, seq_delta(seq, last) - 1)
         self.last_complete = seq
-        self._done[seq] = frames
-        self._done.move_to_end(seq)
-        while len(self._done) > self.window + 1:
-            self._done.popitem(last=False)
+        done = self._done
+        done[seq] = frames
+        done.move_to_end(seq)
+        while len(done) > self.window + 1:
+            done.popitem(last=False)
         return SetProgress(True, frames)
 
     def _trim(self, newest: int) -> None:
@@ -158,9 +168,11 @@ def _same_frame(a: tuple[FeedbackFrame, float], b: tuple[FeedbackFrame, float]) 
     return a[0] == b[0]
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class AssembledCommand:
     """A complete control-period command, as the plant (playing the drives) applies it.
+
+    A read-only value (not ``frozen``, which costs more to build).
 
     Attributes
     ----------
@@ -228,19 +240,25 @@ class CommandAssembler:
         frames = self._sets.feed(frame.name, frame.seq, frame).complete
         if frames is None:
             return None
-        u = np.zeros(self._nu)
-        enabled = np.zeros(self._nu, dtype=bool)
+        u = [0.0] * self._nu
+        enabled = [False] * self._nu
         for f in frames.values():
-            idx = list(f.u_index)
-            enabled[idx] = f.enable
-            u[idx] = f.values if f.enable else 0.0
-        self.latest = AssembledCommand(seq=frame.seq, u=u, enabled=enabled)
+            on = f.enable
+            for i, v in zip(f.u_index, f.values, strict=True):
+                enabled[i] = on
+                u[i] = v if on else 0.0
+        self.latest = AssembledCommand(
+            seq=frame.seq, u=np.array(u), enabled=np.array(enabled, dtype=bool)
+        )
         return self.latest
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class FeedbackSample:
     """One complete set of feedback, as the controller daemon reads it.
+
+    A read-only value (not ``frozen``, which costs more to build); the six vectors are views
+    of one array made for this sample alone.
 
     Attributes
     ----------
@@ -274,7 +292,7 @@ class FeedbackSample:
     node_t: Mapping[Node, float] = field(default_factory=dict)
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class _GroupSet:
     """One node's complete set of feedback, taken apart once for the samples built from it.
 
@@ -282,26 +300,37 @@ class _GroupSet:
     ----------
     seq
         The node's counter of the set.
-    axes
-        Per frame: (is a mass, index in its part, position, velocity, effort).
+    slots
+        Where each value goes in a sample's flat vector ``[qm, qm_dot, qm_force, qr, qr_dot,
+        qr_tau]`` (see `FeedbackAssembler`).
+    values
+        The values, position, velocity and effort of each frame in turn [SI units].
     t_oldest, t_newest
         Receive times of its oldest and newest frame [s].
     """
 
     seq: int
-    axes: tuple[tuple[bool, int, float, float, float], ...]
+    slots: list[int]
+    values: list[float]
     t_oldest: float
     t_newest: float
 
     @classmethod
-    def of(cls, seq: int, frames: Iterable[tuple[FeedbackFrame, float]]) -> _GroupSet:
-        axes = []
+    def of(
+        cls,
+        seq: int,
+        frames: Iterable[tuple[FeedbackFrame, float]],
+        slots: Mapping[str, tuple[int, int, int]],
+    ) -> _GroupSet:
+        where: list[int] = []
+        values: list[float] = []
         t_oldest, t_newest = math.inf, -math.inf
         for f, t in frames:
-            axes.append((f.part == "mass", f.index, f.position, f.velocity, f.effort))
+            where += slots[f.name]
+            values += (f.position, f.velocity, f.effort)
             t_newest = t if t > t_newest else t_newest
             t_oldest = t if t < t_oldest else t_oldest
-        return cls(seq, tuple(axes), t_oldest, t_newest)
+        return cls(seq, where, values, t_oldest, t_newest)
 
 
 class FeedbackAssembler:
@@ -355,7 +384,16 @@ class FeedbackAssembler:
         }
         self._history_len = history
         #: Number of masses and of arm joints in a sample.
-        self._sizes = (protocol.spec.part_size("mass"), protocol.spec.part_size("arm"))
+        self._sizes = nm, nr = (protocol.spec.part_size("mass"), protocol.spec.part_size("arm"))
+        #: Frame name -> its (position, velocity, effort) slots in a sample's flat vector.
+        self._slots: dict[str, tuple[int, int, int]] = {}
+        for fs in protocol.spec.feedback:
+            part, index = feedback_slot(fs.name)
+            base, n = (index, nm) if part == "mass" else (3 * nm + index, nr)
+            self._slots[fs.name] = (base, base + n, base + 2 * n)
+        self._flat_len = 3 * (nm + nr)
+        #: Each node's newest complete set, in the order of ``self._history``.
+        self._newest: dict[Node, _GroupSet] = {}
         self._last_rx: dict[str, float] = {
             name: -math.inf for names in self._groups.values() for name in names
         }
@@ -369,43 +407,50 @@ class FeedbackAssembler:
             The newest sample when this frame completed its node's set and every node has a
             complete set; None otherwise (also for duplicates and late frames, counted).
         """
-        progress = self._trackers[frame.sender].feed(frame.name, frame.seq, (frame, t_rx))
+        sender, seq = frame.sender, frame.seq
+        progress = self._trackers[sender].feed(frame.name, seq, (frame, t_rx))
         if progress.conflict:
-            self.conflicts[frame.sender] = t_rx
+            self.conflicts[sender] = t_rx
         if progress.accepted:
-            self._last_rx[frame.name] = max(self._last_rx[frame.name], t_rx)
+            last_rx = self._last_rx
+            if t_rx > last_rx[frame.name]:
+                last_rx[frame.name] = t_rx
         done = progress.complete
         if done is None:
             return None
         if self.plausibility is not None and not self.plausibility.check(
-            frame.seq, [f for f, _ in done.values()]
+            seq, [f for f, _ in done.values()]
         ):
-            self.implausible[frame.sender] = t_rx
+            self.implausible[sender] = t_rx
             return None
-        hist = self._history[frame.sender]
-        hist[frame.seq] = _GroupSet.of(frame.seq, done.values())
-        hist.move_to_end(frame.seq)
+        group = _GroupSet.of(seq, done.values(), self._slots)
+        hist = self._history[sender]
+        hist[seq] = group
+        hist.move_to_end(seq)
         while len(hist) > self._history_len:
             hist.popitem(last=False)
+        newest = self._newest
+        if sender not in newest and len(newest) + 1 == len(self._history):
+            self._newest = newest = {node: newest.get(node, group) for node in self._history}
+        else:
+            newest[sender] = group
         return self.latest()
 
     def latest(self) -> FeedbackSample | None:
         """The newest complete set of every node, or None until each node sent one."""
-        sets = []
-        for hist in self._history.values():
-            if not hist:
-                return None
-            sets.append(next(reversed(hist.values())))
-        return self._combine(sets)
+        newest = self._newest
+        if len(newest) < len(self._history):
+            return None
+        return self._combine(newest)
 
     def sample(self, seq: int) -> FeedbackSample | None:
         """The sample in which every node's set has sequence number ``seq``, if complete."""
-        sets = []
-        for hist in self._history.values():
+        sets: dict[Node, _GroupSet] = {}
+        for node, hist in self._history.items():
             found = hist.get(seq)
             if found is None:
                 return None
-            sets.append(found)
+            sets[node] = found
         return self._combine(sets)
 
     def has(self, seq: int) -> bool:
@@ -420,31 +465,31 @@ class FeedbackAssembler:
         """Names of the feedback frames not accepted within ``max_age`` [s] before ``now``."""
         return tuple(name for name, age in self.frame_age(now).items() if age > max_age)
 
-    def _combine(self, sets: list[_GroupSet]) -> FeedbackSample:
-        # plain lists, one numpy array each at the end: a sample is built up to three times a
-        # period (whenever a node's set completes), so it is kept cheap
-        nm, nr = self._sizes
-        mass = [[0.0] * nm, [0.0] * nm, [0.0] * nm]
-        arm = [[0.0] * nr, [0.0] * nr, [0.0] * nr]
+    def _combine(self, sets: Mapping[Node, _GroupSet]) -> FeedbackSample:
+        # one flat list, one numpy array, six views of it: a sample is built up to three times
+        # a period (whenever a node's set completes), so it is kept cheap
+        flat = [0.0] * self._flat_len
         t_oldest, t_newest = math.inf, -math.inf
         node_t: dict[Node, float] = {}
         node_seq: dict[Node, int] = {}
-        for node, s in zip(self._history, sets, strict=True):
+        for node, s in sets.items():
             node_seq[node] = s.seq
-            for is_mass, i, p, v, e in s.axes:
-                pos, vel, eff = mass if is_mass else arm
-                pos[i], vel[i], eff[i] = p, v, e
+            for k, x in zip(s.slots, s.values, strict=True):
+                flat[k] = x
             node_t[node] = s.t_newest
             t_newest = s.t_newest if s.t_newest > t_newest else t_newest
             t_oldest = s.t_oldest if s.t_oldest < t_oldest else t_oldest
         seqs = set(node_seq.values())
+        a = np.array(flat)
+        nm, nr = self._sizes
+        m3 = 3 * nm
         return FeedbackSample(
-            qm=np.array(mass[0]),
-            qm_dot=np.array(mass[1]),
-            qm_force=np.array(mass[2]),
-            qr=np.array(arm[0]),
-            qr_dot=np.array(arm[1]),
-            qr_tau=np.array(arm[2]),
+            qm=a[0:nm],
+            qm_dot=a[nm : 2 * nm],
+            qm_force=a[2 * nm : m3],
+            qr=a[m3 : m3 + nr],
+            qr_dot=a[m3 + nr : m3 + 2 * nr],
+            qr_tau=a[m3 + 2 * nr :],
             seq=seqs.pop() if len(seqs) == 1 else None,
             node_seq=node_seq,
             t_oldest=t_oldest,

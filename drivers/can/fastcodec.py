@@ -14,7 +14,7 @@ arithmetic as the conversion class cantools picks for the signal
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from drivers.can.errors import EncodeError, ProtocolDefinitionError
@@ -48,6 +48,13 @@ class FrameCodec:
     encode
         ``encode(values) -> bytes``: `pack` with the values by signal name (every signal
         given).
+    decode_lines
+        The generated lines of `decode` before its ``return`` (unpacking into ``v0, v1, ...``
+        and the limit checks): what `compile_decoder` builds on.
+    scaled
+        Per signal, the generated expression of its physical value (in ``v0, v1, ...``).
+    namespace
+        The constants those lines use.
     """
 
     name: str
@@ -58,6 +65,9 @@ class FrameCodec:
     decode: Callable[[bytes | bytearray], tuple[float, ...] | None]
     pack: Callable[..., bytes]
     encode: Callable[[Mapping[str, float]], bytes]
+    decode_lines: tuple[str, ...] = ()
+    scaled: tuple[str, ...] = ()
+    namespace: Mapping[str, Any] = field(default_factory=dict)
 
 
 def _scaling(sig: Any, k: int, consts: dict[str, Any]) -> tuple[str, str]:
@@ -128,14 +138,17 @@ def compile_frame(message: Any, limits: Mapping[str, Limits] | None = None) -> F
         packed.append(f"((r{k} & {mask:#x}) << {start})")
         names.append(sig.name)
     args = "".join(f"x{k}, " for k in range(len(names)))
+    decode_lines = [
+        *unpack,
+        *([f"    if {' or '.join(checks)}:", "        return None"] if checks else []),
+    ]
     text = [
         "def decode_raw(data):",
         *unpack,
         f"    return ({''.join(f'v{k}, ' for k in range(len(names)))})",
         "",
         "def decode(data):",
-        *unpack,
-        *([f"    if {' or '.join(checks)}:", "        return None"] if checks else []),
+        *decode_lines,
         f"    return ({''.join(f'{s}, ' for s in scaled)})",
         "",
         f"def pack({args}):",
@@ -146,6 +159,7 @@ def compile_frame(message: Any, limits: Mapping[str, Limits] | None = None) -> F
         f"    return pack({''.join(f'values[{s!r}], ' for s in names)})",
         "",
     ]
+    namespace = dict(consts)
     code = compile("\n".join(text), f"<codec {name}>", "exec")
     exec(code, consts)  # the generated text uses only the layout's integers and names
     return FrameCodec(
@@ -157,7 +171,54 @@ def compile_frame(message: Any, limits: Mapping[str, Limits] | None = None) -> F
         decode=consts["decode"],
         pack=consts["pack"],
         encode=consts["encode"],
+        decode_lines=tuple(decode_lines),
+        scaled=tuple(scaled),
+        namespace=namespace,
     )
+
+
+def compile_decoder(
+    codec: FrameCodec, build: str, names: Mapping[str, Any] | None = None
+) -> Callable[[bytes | bytearray], Any]:
+    """A decoder of `codec`'s payload that returns ``build`` evaluated on its signals.
+
+    The generated function unpacks and checks the payload as `FrameCodec.decode` does (None
+    when a raw value lies outside its limits), then returns the expression ``build`` in which
+    ``{signal}`` stands for that signal's physical value: one call per frame from payload to
+    typed value, with no tuple in between.
+
+    Parameters
+    ----------
+    codec
+        The frame's compiled codec.
+    build
+        A Python expression with ``{signal}`` placeholders, e.g.
+        ``"Frame(NAME, float({position}), {seq})"``; it may itself yield None.
+    names
+        The globals ``build`` refers to (``Frame``, ``NAME``, ...).
+
+    Returns
+    -------
+    callable
+        ``decoder(data) -> object | None`` for payloads of ``codec.length`` bytes.
+
+    Raises
+    ------
+    ProtocolDefinitionError
+        When ``build`` names a signal the frame does not have.
+    """
+    try:
+        expr = build.format(
+            **{s: f"({e})" for s, e in zip(codec.signals, codec.scaled, strict=True)}
+        )
+    except KeyError as exc:
+        raise ProtocolDefinitionError(f"{codec.name}: no signal {exc} to build from") from None
+    scope = dict(codec.namespace)
+    scope.update(names or {})
+    text = ["def decoder(data):", *codec.decode_lines, f"    return {expr}", ""]
+    exec(compile("\n".join(text), f"<decoder {codec.name}>", "exec"), scope)
+    decoder: Callable[[bytes | bytearray], Any] = scope["decoder"]
+    return decoder
 
 
 def compile_database(

@@ -2,6 +2,11 @@
 
 The enumerations mirror the DBC's node attributes and VAL_ tables; :class:`CanProtocol`
 checks at load time that they agree, so the DBC stays the one source of truth.
+
+The frame classes are slotted dataclasses, equal and hashable by value, and treated as
+read-only values by every consumer. They are not ``frozen``: a frozen dataclass builds itself
+through ``object.__setattr__`` per field, about four times the cost of a plain one, and the
+decoder builds one per received frame (benchmarks/can_codec.py).
 """
 
 from __future__ import annotations
@@ -64,7 +69,7 @@ class EstopReason(IntEnum):
 FLAG_ENABLE = 0x01
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True, unsafe_hash=True)
 class EstopFrame:
     """A decoded ESTOP frame (id 0x000).
 
@@ -86,7 +91,7 @@ class EstopFrame:
     counter: int
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True, unsafe_hash=True)
 class CommandFrame:
     """A decoded command frame (CONTROLLER -> a drive), one of the six of a control period.
 
@@ -112,7 +117,7 @@ class CommandFrame:
     values: tuple[float, ...]
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True, unsafe_hash=True)
 class FeedbackFrame:
     """A decoded feedback frame (a drive -> CONTROLLER): the state of one mass or one joint.
 
@@ -146,7 +151,7 @@ class FeedbackFrame:
     seq: int
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True, unsafe_hash=True)
 class HeartbeatFrame:
     """A decoded heartbeat (0x700 + node id).
 

@@ -39,6 +39,7 @@ from drivers.can.errors import (
     SignalRangeError,
     UnknownFrameError,
 )
+from drivers.can.fastcodec import compile_decoder
 from drivers.can.frames import (
     FLAG_ENABLE,
     CommandFrame,
@@ -115,8 +116,9 @@ class CanProtocol:
             self._state[spec.feedback_frame("arm", j).frame_id]
             for j in range(spec.part_size("arm"))
         )
+        #: id -> (DLC, decoder of a payload straight into its frame): `decode`'s one lookup.
         self._decoders = {
-            fs.frame_id: _decode_plan(fs, spec.command_index.get(fs.name))
+            fs.frame_id: (fs.length, _frame_decoder(fs, spec.command_index.get(fs.name)))
             for fs in spec.by_id.values()
         }
 
@@ -365,19 +367,53 @@ class CanProtocol:
             not the node its id belongs to (``stats.out_of_range``).
         """
         plan = self._decoders.get(msg.arbitration_id)
-        data = msg.data
-        if (
-            plan is not None
-            and msg.dlc == plan.length
-            and len(data) == plan.length
-            and not (msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame or msg.is_fd)
-        ):
-            values = plan.decode(data)
-            if values is not None:
-                frame = plan.build(values)
+        if plan is not None:
+            data = msg.data
+            length = plan[0]
+            if (
+                msg.dlc == length
+                and len(data) == length
+                and not (
+                    msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame or msg.is_fd
+                )
+            ):
+                frame = plan[1](data)
                 if frame is not None:
                     self.stats.frames_ok += 1
                     return frame
+        return self._decode_slow(msg)
+
+    def decode_data(self, arbitration_id: int, data: bytes | bytearray) -> Frame:
+        """Decode a classic data frame with a standard (11-bit) id, given by id and payload.
+
+        The same as :meth:`decode` of ``can.Message(arbitration_id=arbitration_id,
+        is_extended_id=False, dlc=len(data), data=data)`` (same frame, same counters, same
+        errors), without building the message: for receive paths that have the id and the
+        payload at hand (the bench bus's records, `CanEndpoint.poll_frames
+        <drivers.can.bus.CanEndpoint.poll_frames>`).
+
+        Parameters
+        ----------
+        arbitration_id
+            The 11-bit id.
+        data
+            The payload, 0 to 8 bytes (its length is the DLC).
+
+        Raises
+        ------
+        FrameError
+            As :meth:`decode`.
+        """
+        plan = self._decoders.get(arbitration_id)
+        if plan is not None and len(data) == plan[0]:
+            frame = plan[1](data)
+            if frame is not None:
+                self.stats.frames_ok += 1
+                return frame
+        return self._decode_slow(_message(arbitration_id, len(data), bytes(data)))
+
+    def _decode_slow(self, msg: can.Message) -> Frame:
+        """Count and raise why `msg` failed the fast path."""
         try:
             self._reject(msg)
         except UnknownFrameError:
@@ -516,82 +552,43 @@ class _StatePlan:
         return _message(self.frame_id, self.length, self.pack(*[x[i] for i in self.order]))
 
 
-@dataclass(frozen=True, slots=True)
-class _DecodePlan:
-    """One frame's fast decode: the compiled payload decoder and the typed-value builder.
+def _frame_decoder(
+    spec: FrameSpec, command_index: tuple[int, ...] | None
+) -> Callable[[bytes | bytearray], Frame | None]:
+    """One frame's fast decode: payload -> typed frame in one generated function.
 
-    ``build`` returns None for a frame the slow path must reject (an ESTOP whose source is
-    not the owner of its id).
+    It returns None for a frame the slow path must reject (a value outside its limits, or an
+    ESTOP whose source is not the owner of its id).
     """
-
-    length: int
-    decode: Callable[[bytes | bytearray], tuple[float, ...] | None]
-    build: Callable[[tuple[float, ...]], Frame | None]
-
-
-def _decode_plan(spec: FrameSpec, command_index: tuple[int, ...] | None) -> _DecodePlan:
-    at = {name: k for k, name in enumerate(spec.codec.signals)}
-    build: Callable[[tuple[float, ...]], Frame | None]
+    names: dict[str, Any] = {"_STATES": _STATES, "_ERRORS": _ERRORS, "_ACTIONS": _ACTIONS}
+    names["_REASONS"] = _REASONS
     if spec.kind == "command":
         assert command_index is not None
-        name, u_index = spec.name, command_index
-        seq_k, flags_k = at["seq"], at["flags"]
-        bound = tuple(at[signal] for signal, _ in COMMAND_BINDING[spec.name])
-
-        def build(v: tuple[float, ...]) -> Frame | None:
-            return CommandFrame(
-                name,
-                int(v[seq_k]),
-                bool(int(v[flags_k]) & FLAG_ENABLE),
-                u_index,
-                tuple([float(v[k]) for k in bound]),
-            )
-
+        names.update(_F=CommandFrame, NAME=spec.name, U_INDEX=command_index, ENABLE=FLAG_ENABLE)
+        values = "".join(f"float({{{signal}}}), " for signal, _ in COMMAND_BINDING[spec.name])
+        build = f"_F(NAME, int({{seq}}), bool(int({{flags}}) & ENABLE), U_INDEX, ({values}))"
     elif spec.kind == "feedback":
         part, index = feedback_slot(spec.name)
-        name, sender = spec.name, Node[spec.senders[0]]
-        pos_k, vel_k, eff_k, seq_k = (
-            at[s] for s in ("position", "velocity", EFFORT_SIGNAL[part], "seq")
+        names.update(
+            _F=FeedbackFrame, NAME=spec.name, SENDER=Node[spec.senders[0]], PART=part, INDEX=index
         )
-
-        def build(v: tuple[float, ...]) -> Frame | None:
-            return FeedbackFrame(
-                name,
-                sender,
-                part,
-                index,
-                float(v[pos_k]),
-                float(v[vel_k]),
-                float(v[eff_k]),
-                int(v[seq_k]),
-            )
-
+        effort = EFFORT_SIGNAL[part]
+        build = (
+            "_F(NAME, SENDER, PART, INDEX, float({position}), float({velocity}), "
+            f"float({{{effort}}}), int({{seq}}))"
+        )
     elif spec.kind == "heartbeat":
-        node = Node[spec.senders[0]]
-        state_k, counter_k, error_k = (at[s] for s in ("state", "counter", "error_code"))
-
-        def build(v: tuple[float, ...]) -> Frame | None:
-            return HeartbeatFrame(
-                node, _STATES[int(v[state_k])], int(v[counter_k]), _ERRORS[int(v[error_k])]
-            )
-
+        names.update(_F=HeartbeatFrame, NODE=Node[spec.senders[0]])
+        build = "_F(NODE, _STATES[int({state})], int({counter}), _ERRORS[int({error_code})])"
     else:
-        owner = int(Node[ESTOP_FRAMES[spec.name]])
-        src_k, action_k, reason_k, counter_k = (
-            at[s] for s in ("source_node", "action", "reason", "counter")
+        owner = Node[ESTOP_FRAMES[spec.name]]
+        names.update(_F=EstopFrame, OWNER=owner, OWNER_ID=int(owner))
+        build = (
+            "(_F(OWNER, _ACTIONS[int({action})], _REASONS[int({reason})], int({counter})) "
+            "if int({source_node}) == OWNER_ID else None)"
         )
-
-        def build(v: tuple[float, ...]) -> Frame | None:
-            if int(v[src_k]) != owner:
-                return None
-            return EstopFrame(
-                _NODES[owner],
-                _ACTIONS[int(v[action_k])],
-                _REASONS[int(v[reason_k])],
-                int(v[counter_k]),
-            )
-
-    return _DecodePlan(spec.length, spec.codec.decode, build)
+    decoder: Callable[[bytes | bytearray], Frame | None] = compile_decoder(spec.codec, build, names)
+    return decoder
 
 
 #: Members of the protocol's enumerations by raw value (a dict lookup is cheaper than a call).
