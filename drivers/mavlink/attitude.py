@@ -35,6 +35,7 @@ in general a level platform has yaw = pi/2 - gamma, roll = alpha and pitch = -be
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -140,6 +141,23 @@ def check_rotation(R: ArrayLike, what: str = "rotation") -> Matrix:
         raise FrameError(f"{what} must have shape (3, 3), got {M.shape}")
     # plain floats: this runs on every sample, and numpy's overhead on 3x3 is ~10x the work
     (a, b, c), (d, e, f), (g, h, i) = M.tolist()
+    _check_rotation_floats(what, a, b, c, d, e, f, g, h, i)
+    return M
+
+
+def _check_rotation_floats(
+    what: str,
+    a: float,
+    b: float,
+    c: float,
+    d: float,
+    e: float,
+    f: float,
+    g: float,
+    h: float,
+    i: float,
+) -> None:
+    """`check_rotation` on the nine entries of a matrix, row by row."""
     if not all(map(math.isfinite, (a, b, c, d, e, f, g, h, i))):
         raise FrameError(f"{what} must be finite")
     orthonormality = max(
@@ -153,7 +171,6 @@ def check_rotation(R: ArrayLike, what: str = "rotation") -> Matrix:
     det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
     if orthonormality > _ROTATION_TOLERANCE or abs(det - 1.0) > _ROTATION_TOLERANCE:
         raise FrameError(f"{what} is not a proper rotation matrix")
-    return M
 
 
 # ---- model angles <-> rotation -------------------------------------------------------------------
@@ -340,13 +357,19 @@ def ned_frd_euler(R_ned_frd: ArrayLike) -> tuple[float, float, float]:
 
 
 def _ned_euler(R: Matrix) -> tuple[float, float, float]:
-    cos_pitch = math.hypot(R[0, 0], R[1, 0])
-    pitch = math.atan2(-R[2, 0], cos_pitch)
+    return _ned_euler_of(R[0, 0], R[0, 1], R[1, 0], R[1, 1], R[2, 0], R[2, 1], R[2, 2])
+
+
+def _ned_euler_of(
+    r00: float, r01: float, r10: float, r11: float, r20: float, r21: float, r22: float
+) -> tuple[float, float, float]:
+    cos_pitch = math.hypot(r00, r10)
+    pitch = math.atan2(-r20, cos_pitch)
     if cos_pitch > 1e-12:
-        roll = math.atan2(R[2, 1], R[2, 2])
-        yaw = math.atan2(R[1, 0], R[0, 0])
+        roll = math.atan2(r21, r22)
+        yaw = math.atan2(r10, r00)
     else:  # gimbal lock: with yaw = 0, R[0,1] = sin(pitch) sin(roll), R[1,1] = cos(roll)
-        roll = math.atan2(R[0, 1] * math.copysign(1.0, -R[2, 0]), R[1, 1])
+        roll = math.atan2(r01 * math.copysign(1.0, -r20), r11)
         yaw = 0.0
     return wrap_angle(roll), pitch, wrap_angle(yaw)
 
@@ -388,17 +411,28 @@ def normalize_quaternion(q_wxyz: ArrayLike, tolerance: float = QUATERNION_NORM_T
     FrameError
         Wrong shape, non-finite, or norm farther than `tolerance` from 1.
     """
+    return np.array(_normalized(*_quaternion4(q_wxyz), tolerance))
+
+
+def _quaternion4(q_wxyz: ArrayLike) -> tuple[float, float, float, float]:
     q = np.asarray(q_wxyz, dtype=np.float64)
     if q.shape != (4,):
         raise FrameError(f"quaternion must have shape (4,), got {q.shape}")
     w, x, y, z = q.tolist()
+    return w, x, y, z
+
+
+def _normalized(
+    w: float, x: float, y: float, z: float, tolerance: float
+) -> tuple[float, float, float, float]:
+    """`normalize_quaternion` on plain floats."""
     if not all(map(math.isfinite, (w, x, y, z))):
         raise FrameError(f"quaternion must be finite, got {[w, x, y, z]}")
     norm = math.sqrt(w * w + x * x + y * y + z * z)
     if abs(norm - 1.0) > tolerance:
         raise FrameError(f"quaternion norm {norm:.6g} is not within {tolerance:g} of 1")
     scale = (1.0 if w >= 0.0 else -1.0) / norm
-    return np.array([w * scale, x * scale, y * scale, z * scale])
+    return w * scale, x * scale, y * scale, z * scale
 
 
 def quaternion_from_rotation(R: ArrayLike) -> Vector:
@@ -418,20 +452,36 @@ def quaternion_from_rotation(R: ArrayLike) -> Vector:
 
 
 def _quaternion(M: Matrix) -> Vector:
-    trace = M[0, 0] + M[1, 1] + M[2, 2]
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = M.tolist()
+    return np.array(_quaternion_of(m00, m01, m02, m10, m11, m12, m20, m21, m22))
+
+
+def _quaternion_of(
+    m00: float,
+    m01: float,
+    m02: float,
+    m10: float,
+    m11: float,
+    m12: float,
+    m20: float,
+    m21: float,
+    m22: float,
+) -> tuple[float, float, float, float]:
+    """`quaternion_from_rotation` (Shepperd) on the nine entries of a rotation, row by row."""
+    trace = m00 + m11 + m22
     if trace > 0.0:
         s = 2.0 * math.sqrt(1.0 + trace)
-        q = (s / 4, (M[2, 1] - M[1, 2]) / s, (M[0, 2] - M[2, 0]) / s, (M[1, 0] - M[0, 1]) / s)
-    elif M[0, 0] > M[1, 1] and M[0, 0] > M[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + M[0, 0] - M[1, 1] - M[2, 2])
-        q = ((M[2, 1] - M[1, 2]) / s, s / 4, (M[0, 1] + M[1, 0]) / s, (M[0, 2] + M[2, 0]) / s)
-    elif M[1, 1] > M[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + M[1, 1] - M[0, 0] - M[2, 2])
-        q = ((M[0, 2] - M[2, 0]) / s, (M[0, 1] + M[1, 0]) / s, s / 4, (M[1, 2] + M[2, 1]) / s)
+        q = (s / 4, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s)
+    elif m00 > m11 and m00 > m22:
+        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        q = ((m21 - m12) / s, s / 4, (m01 + m10) / s, (m02 + m20) / s)
+    elif m11 > m22:
+        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        q = ((m02 - m20) / s, (m01 + m10) / s, s / 4, (m12 + m21) / s)
     else:
-        s = 2.0 * math.sqrt(1.0 + M[2, 2] - M[0, 0] - M[1, 1])
-        q = ((M[1, 0] - M[0, 1]) / s, (M[0, 2] + M[2, 0]) / s, (M[1, 2] + M[2, 1]) / s, s / 4)
-    return normalize_quaternion(np.array(q))
+        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+        q = ((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, s / 4)
+    return _normalized(*q, QUATERNION_NORM_TOLERANCE)
 
 
 def rotation_from_quaternion(
@@ -456,7 +506,7 @@ def rotation_from_quaternion(
     FrameError
         If the quaternion is not finite or not unit within `tolerance`.
     """
-    w, x, y, z = normalize_quaternion(q_wxyz, tolerance).tolist()
+    w, x, y, z = _normalized(*_quaternion4(q_wxyz), tolerance)
     return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
@@ -582,10 +632,52 @@ def attitude_from_rotation(R_enu_flu: ArrayLike, omega_flu: ArrayLike) -> NedAtt
     NedAttitude
         roll, pitch, yaw [rad] of R_ned_frd, (p, q, r) [rad/s] in FRD, quaternion (w, x, y, z).
     """
-    R_ned_frd = _swap_frames(check_rotation(R_enu_flu, "R_enu_flu"))
-    roll, pitch, yaw = _ned_euler(R_ned_frd)
-    p, q, r = frd_rates_from_body_flu(omega_flu).tolist()
-    return NedAttitude(roll, pitch, yaw, p, q, r, _quaternion(R_ned_frd))
+    R = np.asarray(R_enu_flu, dtype=np.float64)
+    if R.shape != (3, 3):
+        raise FrameError(f"R_enu_flu must have shape (3, 3), got {R.shape}")
+    w = np.asarray(omega_flu, dtype=np.float64)
+    if w.shape != (3,):
+        raise FrameError(f"omega_flu must have shape (3,), got {w.shape}")
+    roll, pitch, yaw, p, q, r, *quaternion = ned_state_from_floats(R.ravel().tolist(), w.tolist())
+    return NedAttitude(roll, pitch, yaw, p, q, r, np.array(quaternion))
+
+
+def ned_state_from_floats(
+    R_enu_flu: Sequence[float], omega_flu: Sequence[float]
+) -> tuple[float, float, float, float, float, float, float, float, float, float]:
+    """`attitude_from_rotation` on plain floats: MAVLink's attitude for the IMU's every sample.
+
+    Parameters
+    ----------
+    R_enu_flu : (9,)
+        Platform rotation, FLU body -> ENU world, row by row; checked as by `check_rotation`.
+    omega_flu : (3,)
+        Platform angular velocity in FLU [rad/s].
+
+    Returns
+    -------
+    tuple of float
+        roll, pitch, yaw [rad], p, q, r [rad/s] (FRD), and the quaternion w, x, y, z, the
+        same floats as `attitude_from_rotation` gives (bit for bit: the frame swap
+        reproduces the matrix product's entries, whose zeros are all +0.0).
+
+    Raises
+    ------
+    FrameError
+        Not a proper rotation, or non-finite rates.
+    """
+    a, b, c, d, e, f, g, h, i = R_enu_flu
+    _check_rotation_floats("R_enu_flu", a, b, c, d, e, f, g, h, i)
+    # R_ned_frd = T R F: rows 0 and 1 swapped, row 2 and columns 1, 2 negated
+    n00, n01, n02 = d + 0.0, -e + 0.0, -f + 0.0
+    n10, n11, n12 = a + 0.0, -b + 0.0, -c + 0.0
+    n20, n21, n22 = -g + 0.0, h + 0.0, i + 0.0
+    roll, pitch, yaw = _ned_euler_of(n00, n01, n10, n11, n20, n21, n22)
+    wx, wy, wz = omega_flu
+    if not all(map(math.isfinite, (wx, wy, wz))):
+        raise FrameError(f"omega_flu must be finite, got {[wx, wy, wz]}")
+    qw, qx, qy, qz = _quaternion_of(n00, n01, n02, n10, n11, n12, n20, n21, n22)
+    return roll, pitch, yaw, wx + 0.0, -wy + 0.0, -wz + 0.0, qw, qx, qy, qz
 
 
 def attitude_from_model(
@@ -613,15 +705,27 @@ def attitude_from_model(
 
 
 def _model_from_ned(
-    R_ned_frd: Matrix, pqr: tuple[float, float, float], min_cos_beta: float
-) -> tuple[Vector, Vector]:
-    """Model angles and angle rates from a proper R_ned_frd and FRD body rates (p, q, r).
+    n01: float,
+    n02: float,
+    n10: float,
+    n11: float,
+    n12: float,
+    n21: float,
+    n22: float,
+    p: float,
+    q: float,
+    r: float,
+    min_cos_beta: float,
+) -> tuple[float, float, float, float, float, float]:
+    """Model angles and rates from the entries n_ij of a proper R_ned_frd and FRD rates.
 
-    After the frame swap (kept as the matrix product, so that even the signs of zeros stay as
-    they were) on plain floats: this runs for every IMU sample.
+    On plain floats: this runs for every IMU sample. The frame swap ``T R F`` gives the
+    entries the matrix product gives (its zeros are all +0.0), so even the signs of zeros are
+    those of the matrix form.
     """
-    alpha, beta, gamma = _model_angles(_swap_frames(R_ned_frd))
-    p, q, r = pqr
+    alpha, beta, gamma = _angles_of(
+        n10 + 0.0, -n11 + 0.0, -n12 + 0.0, -n01 + 0.0, -n02 + 0.0, n21 + 0.0, n22 + 0.0
+    )
     wx, wy, wz = float(p), 0.0 - float(q), 0.0 - float(r)  # as F @ pqr: no -0.0
     if not all(map(math.isfinite, (wx, wy, wz))):
         raise FrameError(f"omega_flu must be finite, got {[wx, wy, wz]}")
@@ -634,7 +738,92 @@ def _model_from_ned(
     alpha_dot = (cg * wx - sg * wy) / cb
     beta_dot = sg * wx + cg * wy
     gamma_dot = wz - math.sin(beta) * alpha_dot
-    return np.array([alpha, beta, gamma]), np.array([alpha_dot, beta_dot, gamma_dot])
+    return alpha, beta, gamma, alpha_dot, beta_dot, gamma_dot
+
+
+def model_state_from_euler(
+    roll: float,
+    pitch: float,
+    yaw: float,
+    p: float,
+    q: float,
+    r: float,
+    min_cos_beta: float = MIN_COS_BETA,
+) -> tuple[float, float, float, float, float, float]:
+    """`model_from_attitude` on plain floats (what the receiver runs per ATTITUDE).
+
+    ``R_ned_frd = Rz(yaw) Ry(pitch) Rx(roll)`` is written out entry by entry; it agrees with
+    the matrix product of `ned_frd_rotation_from_euler` to rounding (~1e-16).
+
+    Returns
+    -------
+    tuple of float
+        alpha, beta, gamma [rad], alpha_dot, beta_dot, gamma_dot [rad/s].
+
+    Raises
+    ------
+    FrameError
+        Non-finite input, or at (within `min_cos_beta` of) ``beta = +-pi/2``.
+    """
+    _finite_scalars("roll, pitch, yaw", roll, pitch, yaw)
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    return _model_from_ned(
+        cy * sp * sr - sy * cr,
+        cy * sp * cr + sy * sr,
+        sy * cp,
+        sy * sp * sr + cy * cr,
+        sy * sp * cr - cy * sr,
+        cp * sr,
+        cp * cr,
+        p,
+        q,
+        r,
+        min_cos_beta,
+    )
+
+
+def model_state_from_quaternion(
+    w: float,
+    x: float,
+    y: float,
+    z: float,
+    p: float,
+    q: float,
+    r: float,
+    tolerance: float = QUATERNION_NORM_TOLERANCE,
+    min_cos_beta: float = MIN_COS_BETA,
+) -> tuple[float, float, float, float, float, float]:
+    """`model_from_attitude_quaternion` on plain floats (what the receiver runs per sample).
+
+    Returns
+    -------
+    tuple of float
+        alpha, beta, gamma [rad], alpha_dot, beta_dot, gamma_dot [rad/s]: the same floats
+        as `model_from_attitude_quaternion`.
+
+    Raises
+    ------
+    FrameError
+        A quaternion that is not finite or not unit within `tolerance`, non-finite rates, or
+        the Euler-rate singularity.
+    """
+    w, x, y, z = _normalized(w, x, y, z, tolerance)
+    # the entries of rotation_from_quaternion's matrix that the angles need
+    return _model_from_ned(
+        2 * (x * y - w * z),
+        2 * (x * z + w * y),
+        2 * (x * y + w * z),
+        1 - 2 * (x * x + z * z),
+        2 * (y * z - w * x),
+        2 * (y * z + w * x),
+        1 - 2 * (x * x + y * y),
+        p,
+        q,
+        r,
+        min_cos_beta,
+    )
 
 
 def model_from_attitude(
@@ -664,7 +853,8 @@ def model_from_attitude(
     rates : numpy.ndarray
         (alpha_dot, beta_dot, gamma_dot) (3,) [rad/s].
     """
-    return _model_from_ned(ned_frd_rotation_from_euler(roll, pitch, yaw), (p, q, r), min_cos_beta)
+    state = model_state_from_euler(roll, pitch, yaw, p, q, r, min_cos_beta)
+    return np.array(state[:3]), np.array(state[3:])
 
 
 def model_from_attitude_quaternion(
@@ -695,4 +885,5 @@ def model_from_attitude_quaternion(
     rates : numpy.ndarray
         (alpha_dot, beta_dot, gamma_dot) (3,) [rad/s].
     """
-    return _model_from_ned(rotation_from_quaternion(q_wxyz, tolerance), (p, q, r), min_cos_beta)
+    state = model_state_from_quaternion(*_quaternion4(q_wxyz), p, q, r, tolerance, min_cos_beta)
+    return np.array(state[:3]), np.array(state[3:])

@@ -23,8 +23,8 @@ from drivers.mavlink.attitude import (
     MIN_COS_BETA,
     QUATERNION_NORM_TOLERANCE,
     Vector,
-    model_from_attitude,
-    model_from_attitude_quaternion,
+    model_state_from_euler,
+    model_state_from_quaternion,
 )
 from drivers.mavlink.connection import (
     DEFAULT_BAUD,
@@ -35,6 +35,13 @@ from drivers.mavlink.connection import (
     parse_endpoint,
 )
 from drivers.mavlink.errors import FrameError, MavlinkConfigError, MavlinkLinkError
+from drivers.mavlink.fastcodec import (
+    LAYOUTS,
+    MSG_ID_ATTITUDE,
+    MSG_ID_HEARTBEAT,
+    FastDecoder,
+    message_values,
+)
 
 SampleKind = Literal["attitude", "quaternion"]
 
@@ -316,11 +323,15 @@ class _Clock:
 
 @dataclass
 class _Link:
-    """What exists while the receiver is open: the bytes, the codec's file, the codec."""
+    """What exists while the receiver is open: the bytes, the codec's file, the codec.
+
+    ``fast`` decodes the plain datagrams (UDP with the fast path on), None otherwise.
+    """
 
     connection: Connection
     file: CodecFile
     codec: Any
+    fast: FastDecoder | None
 
 
 class ImuReceiver:
@@ -332,6 +343,11 @@ class ImuReceiver:
         A `ReceiverConfig`, or just an endpoint string (defaults for the rest).
     clock
         Monotonic clock [s]; `time.monotonic` unless a test injects one.
+    fast_path
+        Decode a UDP datagram that holds one good frame of the link's messages with
+        `drivers.mavlink.fastcodec.FastDecoder` (the default), everything else with pymavlink's
+        parser; False parses everything with pymavlink (the reference the tests and
+        `benchmarks/mavlink_codec.py` compare it with). Samples and counters are the same.
 
     Notes
     -----
@@ -340,9 +356,14 @@ class ImuReceiver:
     """
 
     def __init__(
-        self, config: ReceiverConfig | str, clock: Callable[[], float] = time.monotonic
+        self,
+        config: ReceiverConfig | str,
+        clock: Callable[[], float] = time.monotonic,
+        *,
+        fast_path: bool = True,
     ) -> None:
         self.config = config if isinstance(config, ReceiverConfig) else ReceiverConfig(config)
+        self.fast_path = fast_path
         self.stats = ReceiverStats()
         self.last_heartbeat: HeartbeatInfo | None = None
         self.last_error: str | None = None
@@ -387,7 +408,8 @@ class ImuReceiver:
         codec = dialect.new_codec(file, cfg.source_system, cfg.source_component)
         if cfg.signing_key is not None:
             dialect.enable_signing(codec, cfg.signing_key)
-        self._link = _Link(connection, file, codec)
+        fast = FastDecoder(codec) if self.fast_path and connection.datagram else None
+        self._link = _Link(connection, file, codec, fast)
         self._bad_sigs_seen = 0
         self._next_heartbeat = -math.inf
         self.last_error = None
@@ -539,21 +561,48 @@ class ImuReceiver:
         if not link.connection.source_allowed:
             stats.wrong_peer += 1
             return
+        fast = link.fast
+        if fast is not None:
+            frame = fast.decode(data)
+            if frame is not None:  # one good frame: nothing left for the parser
+                stats.messages += 1
+                sample = self._accept(
+                    frame.msg_id, frame.system, frame.component, frame.values, received
+                )
+                if sample is not None:
+                    out.append(sample)
+                return
         codec = link.codec
         signing = codec.signing
         msg = codec.parse_char(data)
         while msg is not None:
             bad_sigs = signing.badsig_count
-            if msg.get_type() == "BAD_DATA" and msg.reason == dialect.SIGNATURE_REJECTED:
-                # pymavlink counts a bad signature in badsig_count before it rejects the frame
-                if signing.badsig_count > self._bad_sigs_seen:
-                    stats.bad_signature += 1
+            mtype = msg.get_type()
+            if mtype == "BAD_DATA":
+                if msg.reason == dialect.SIGNATURE_REJECTED:
+                    # pymavlink counts a bad signature in badsig_count before it rejects it
+                    if signing.badsig_count > self._bad_sigs_seen:
+                        stats.bad_signature += 1
+                    else:
+                        stats.unsigned += 1
                 else:
-                    stats.unsigned += 1
+                    stats.bad_data += 1
+                    stats.bad_bytes += len(msg.data)
             else:
-                sample = self._accept(msg, received)
-                if sample is not None:
-                    out.append(sample)
+                stats.messages += 1
+                msg_id = int(msg.get_msgId())
+                if msg_id in LAYOUTS and mtype == LAYOUTS[msg_id].name:
+                    sample = self._accept(
+                        msg_id,
+                        int(msg.get_srcSystem()),
+                        int(msg.get_srcComponent()),
+                        message_values(msg),
+                        received,
+                    )
+                    if sample is not None:
+                        out.append(sample)
+                else:
+                    stats.ignored += 1
             self._bad_sigs_seen = bad_sigs
             msg = codec.parse_char(b"")
         if link.connection.datagram:
@@ -562,18 +611,16 @@ class ImuReceiver:
                 stats.bad_data += 1
                 stats.bad_bytes += left
 
-    def _accept(self, msg: Any, received: float) -> AttitudeSample | None:
+    def _accept(
+        self,
+        msg_id: int,
+        system: int,
+        component: int,
+        values: tuple[Any, ...],
+        received: float,
+    ) -> AttitudeSample | None:
+        """Filter and convert one good frame of `LAYOUTS` (fields in wire order)."""
         stats = self.stats
-        mtype = msg.get_type()
-        if mtype == "BAD_DATA":
-            stats.bad_data += 1
-            stats.bad_bytes += len(msg.data)
-            return None
-        stats.messages += 1
-        if mtype not in ("HEARTBEAT", "ATTITUDE", "ATTITUDE_QUATERNION"):
-            stats.ignored += 1
-            return None
-        system, component = int(msg.get_srcSystem()), int(msg.get_srcComponent())
         cfg = self.config
         if cfg.expected_system and system != cfg.expected_system:
             stats.wrong_system += 1
@@ -581,68 +628,74 @@ class ImuReceiver:
         if cfg.expected_component and component != cfg.expected_component:
             stats.wrong_component += 1
             return None
-        if mtype == "HEARTBEAT":
+        if msg_id == MSG_ID_HEARTBEAT:
+            custom_mode, mav_type, autopilot, base_mode, system_status, version = values
             self.last_heartbeat = HeartbeatInfo(
                 system,
                 component,
-                int(msg.type),
-                int(msg.autopilot),
-                int(msg.base_mode),
-                int(msg.custom_mode),
-                int(msg.system_status),
-                int(msg.mavlink_version),
+                mav_type,
+                autopilot,
+                base_mode,
+                custom_mode,
+                system_status,
+                version,
                 received,
             )
             stats.heartbeats += 1
             return None
-        kind: SampleKind = "attitude" if mtype == "ATTITUDE" else "quaternion"
-        converted = self._convert(msg, kind)
-        if converted is None:
+        kind: SampleKind = "attitude" if msg_id == MSG_ID_ATTITUDE else "quaternion"
+        state = self._convert(values, kind)
+        if state is None:
             stats.out_of_range += 1
             return None
-        time_boot_ms = int(msg.time_boot_ms)
-        angles, rates = converted
-        values = (*angles.tolist(), *rates.tolist())
+        time_boot_ms = values[0]
         clock = self._fresh((system, component), kind, time_boot_ms, received)
         if clock is None:
             return None
-        clock.repeats = clock.repeats + 1 if values == clock.values else 0
-        clock.values = values
+        clock.repeats = clock.repeats + 1 if state == clock.values else 0
+        clock.values = state
         if kind == "attitude":
             stats.attitudes += 1
         else:
             stats.quaternions += 1
-        angles.flags.writeable = False
-        rates.flags.writeable = False
+        both = np.array(state)
+        both.flags.writeable = False
         return AttitudeSample(
-            time_boot_ms / 1000.0, received, angles, rates, kind, system, component, clock.repeats
+            time_boot_ms / 1000.0,
+            received,
+            both[:3],
+            both[3:],
+            kind,
+            system,
+            component,
+            clock.repeats,
         )
 
-    def _convert(self, msg: Any, kind: SampleKind) -> tuple[Vector, Vector] | None:
+    def _convert(
+        self, values: tuple[Any, ...], kind: SampleKind
+    ) -> tuple[float, float, float, float, float, float] | None:
+        """(alpha, beta, gamma, their rates) of ATTITUDE / ATTITUDE_QUATERNION `values`."""
         cfg = self.config
-        values: tuple[float, ...] = (
-            (msg.roll, msg.pitch, msg.yaw)
-            if kind == "attitude"
-            else (msg.q1, msg.q2, msg.q3, msg.q4)
-        )
-        rates = (msg.rollspeed, msg.pitchspeed, msg.yawspeed)
-        if not _finite(*values, *rates) or max(abs(v) for v in rates) > cfg.max_rate:
+        if kind == "attitude":
+            _, roll, pitch, yaw, p, q, r = values
+            if not (
+                _finite(roll, pitch, yaw, p, q, r)
+                and max(abs(p), abs(q), abs(r)) <= cfg.max_rate
+                and abs(roll) <= math.pi + ANGLE_SLACK
+                and abs(pitch) <= math.pi / 2 + ANGLE_SLACK
+                and abs(yaw) <= math.pi + ANGLE_SLACK
+            ):
+                return None
+            try:
+                return model_state_from_euler(roll, pitch, yaw, p, q, r, cfg.min_cos_beta)
+            except FrameError:
+                return None
+        _, w, x, y, z, p, q, r = values[:8]
+        if not (_finite(w, x, y, z, p, q, r) and max(abs(p), abs(q), abs(r)) <= cfg.max_rate):
             return None
         try:
-            if kind == "attitude":
-                roll, pitch, yaw = values
-                if (
-                    abs(roll) > math.pi + ANGLE_SLACK
-                    or abs(pitch) > math.pi / 2 + ANGLE_SLACK
-                    or abs(yaw) > math.pi + ANGLE_SLACK
-                ):
-                    return None
-                return model_from_attitude(roll, pitch, yaw, *rates, min_cos_beta=cfg.min_cos_beta)
-            return model_from_attitude_quaternion(
-                np.array(values, dtype=np.float64),
-                *rates,
-                tolerance=cfg.quaternion_tolerance,
-                min_cos_beta=cfg.min_cos_beta,
+            return model_state_from_quaternion(
+                w, x, y, z, p, q, r, cfg.quaternion_tolerance, cfg.min_cos_beta
             )
         except FrameError:
             return None

@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from drivers.mavlink import dialect
-from drivers.mavlink.attitude import NedAttitude, attitude_from_model, attitude_from_rotation
+from drivers.mavlink.attitude import attitude_from_model, ned_state_from_floats
 from drivers.mavlink.connection import (
     DEFAULT_BAUD,
     DEFAULT_CONNECT_TIMEOUT,
@@ -22,7 +22,8 @@ from drivers.mavlink.connection import (
     Connection,
     WriteStats,
 )
-from drivers.mavlink.errors import MavlinkConfigError
+from drivers.mavlink.errors import FrameError, MavlinkConfigError
+from drivers.mavlink.fastcodec import FastEncoder
 
 #: time_boot_ms is a uint32 on the wire: it wraps after about 49.7 days.
 TIME_BOOT_MS_MODULUS = 2**32
@@ -39,12 +40,21 @@ def _time_boot_ms(time_boot_ms: int) -> int:
     return t % TIME_BOOT_MS_MODULUS
 
 
-def _ned_attitude(attitude: ArrayLike, omega_flu: ArrayLike) -> NedAttitude:
+NedState = tuple[float, float, float, float, float, float, float, float, float, float]
+
+
+def _ned_state(attitude: ArrayLike, omega_flu: ArrayLike) -> NedState:
+    """(roll, pitch, yaw, p, q, r, w, x, y, z) of an attitude in the model's frames."""
     a = np.asarray(attitude, dtype=np.float64)
     if a.shape == (3, 3):
-        return attitude_from_rotation(a, omega_flu)
+        w = np.asarray(omega_flu, dtype=np.float64)
+        if w.shape != (3,):
+            raise FrameError(f"omega_flu must have shape (3,), got {w.shape}")
+        return ned_state_from_floats(a.ravel().tolist(), w.tolist())
     if a.shape == (3,):
-        return attitude_from_model(float(a[0]), float(a[1]), float(a[2]), omega_flu)
+        att = attitude_from_model(float(a[0]), float(a[1]), float(a[2]), omega_flu)
+        qw, qx, qy, qz = att.quaternion.tolist()
+        return att.roll, att.pitch, att.yaw, att.p, att.q, att.r, qw, qx, qy, qz
     raise MavlinkConfigError(
         f"attitude must be R_enu_flu (3, 3) or (alpha, beta, gamma) (3,), got shape {a.shape}"
     )
@@ -71,6 +81,10 @@ class ImuSender:
     signing_key
         32-byte MAVLink 2 signing key: every frame is signed with it (the receiver's key must
         be the same); None sends unsigned frames.
+    fast_path
+        Pack frames with `drivers.mavlink.fastcodec.FastEncoder` (the default; byte for byte
+        pymavlink's frames) or, False, with pymavlink's message objects (the reference the
+        tests and `benchmarks/mavlink_codec.py` compare it with).
 
     Raises
     ------
@@ -88,6 +102,7 @@ class ImuSender:
         baud: int = DEFAULT_BAUD,
         connect_timeout: float = DEFAULT_CONNECT_TIMEOUT,
         signing_key: bytes | None = None,
+        fast_path: bool = True,
     ) -> None:
         self.source_system = source_system
         self.source_component = source_component
@@ -98,6 +113,7 @@ class ImuSender:
         self._codec = dialect.new_codec(self._file, source_system, source_component)
         if signing_key is not None:
             dialect.enable_signing(self._codec, signing_key)
+        self._encoder = FastEncoder(self._codec) if fast_path else None
         #: Messages sent and dropped, bytes sent.
         self.stats: SenderStats = self._file.stats
 
@@ -135,9 +151,22 @@ class ImuSender:
     def send_heartbeat(self, system_status: int = dialect.MAV_STATE_ACTIVE) -> None:
         """Send a HEARTBEAT (type `mav_type`, autopilot MAV_AUTOPILOT_INVALID)."""
         self.service()
-        self._codec.heartbeat_send(
-            self.mav_type, dialect.MAV_AUTOPILOT_INVALID, 0, 0, system_status
+        if self._encoder is None:
+            self._codec.heartbeat_send(
+                self.mav_type, dialect.MAV_AUTOPILOT_INVALID, 0, 0, system_status
+            )
+            return
+        self._write(
+            self._encoder.heartbeat(
+                self.mav_type, dialect.MAV_AUTOPILOT_INVALID, 0, 0, system_status
+            )
         )
+
+    def _write(self, frame: bytes) -> None:
+        """Hand a frame of the fast encoder to the link, as pymavlink's ``send`` would."""
+        assert self._encoder is not None
+        self._file.write(frame)
+        self._encoder.sent(frame)
 
     def send_attitude(self, time_boot_ms: int, attitude: ArrayLike, omega_flu: ArrayLike) -> None:
         """Send ATTITUDE for the platform's attitude in the model's frames.
@@ -161,15 +190,20 @@ class ImuSender:
         MavlinkLinkError
             The link is closed or lost (TCP peer gone).
         """
-        att = _ned_attitude(attitude, omega_flu)
-        self.send_raw_attitude(time_boot_ms, att.roll, att.pitch, att.yaw, att.p, att.q, att.r)
+        roll, pitch, yaw, p, q, r, *_ = _ned_state(attitude, omega_flu)
+        self.send_raw_attitude(time_boot_ms, roll, pitch, yaw, p, q, r)
 
     def send_attitude_quaternion(
         self, time_boot_ms: int, attitude: ArrayLike, omega_flu: ArrayLike
     ) -> None:
         """Send ATTITUDE_QUATERNION; arguments as in `send_attitude`."""
-        att = _ned_attitude(attitude, omega_flu)
-        self.send_raw_attitude_quaternion(time_boot_ms, att.quaternion, att.p, att.q, att.r)
+        _, _, _, p, q, r, w, x, y, z = _ned_state(attitude, omega_flu)
+        t = _time_boot_ms(time_boot_ms)
+        self.service()
+        if self._encoder is None:
+            self._codec.attitude_quaternion_send(t, w, x, y, z, p, q, r)
+        else:
+            self._write(self._encoder.attitude_quaternion(t, w, x, y, z, p, q, r))
 
     def send_raw_attitude(
         self,
@@ -193,10 +227,12 @@ class ImuSender:
             FRD body rates [rad/s].
         """
         t = _time_boot_ms(time_boot_ms)
+        values = (float(roll), float(pitch), float(yaw), float(p), float(q), float(r))
         self.service()
-        self._codec.attitude_send(
-            t, float(roll), float(pitch), float(yaw), float(p), float(q), float(r)
-        )
+        if self._encoder is None:
+            self._codec.attitude_send(t, *values)
+        else:
+            self._write(self._encoder.attitude(t, *values))
 
     def send_raw_attitude_quaternion(
         self, time_boot_ms: int, q_wxyz: ArrayLike, p: float, q: float, r: float
@@ -218,9 +254,13 @@ class ImuSender:
         "not supported".
         """
         t = _time_boot_ms(time_boot_ms)
-        w, x, y, z = (float(v) for v in np.asarray(q_wxyz, dtype=np.float64).reshape(4))
+        w, x, y, z = np.asarray(q_wxyz, dtype=np.float64).reshape(4).tolist()
+        rates = (float(p), float(q), float(r))
         self.service()
-        self._codec.attitude_quaternion_send(t, w, x, y, z, float(p), float(q), float(r))
+        if self._encoder is None:
+            self._codec.attitude_quaternion_send(t, w, x, y, z, *rates)
+        else:
+            self._write(self._encoder.attitude_quaternion(t, w, x, y, z, *rates))
 
     # ---- lifecycle ---------------------------------------------------------------------------
     def close(self) -> None:
