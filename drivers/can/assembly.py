@@ -294,43 +294,44 @@ class FeedbackSample:
 
 @dataclass(slots=True)
 class _GroupSet:
-    """One node's complete set of feedback, taken apart once for the samples built from it.
+    """One node's complete set of feedback, kept for the samples built from it.
 
     Attributes
     ----------
     seq
         The node's counter of the set.
-    slots
-        Where each value goes in a sample's flat vector ``[qm, qm_dot, qm_force, qr, qr_dot,
-        qr_tau]`` (see `FeedbackAssembler`).
-    values
-        The values, position, velocity and effort of each frame in turn [SI units].
+    frames
+        Its frames, in arrival order.
     t_oldest, t_newest
         Receive times of its oldest and newest frame [s].
     """
 
     seq: int
-    slots: list[int]
-    values: list[float]
+    frames: tuple[FeedbackFrame, ...]
     t_oldest: float
     t_newest: float
 
     @classmethod
-    def of(
-        cls,
-        seq: int,
-        frames: Iterable[tuple[FeedbackFrame, float]],
-        slots: Mapping[str, tuple[int, int, int]],
-    ) -> _GroupSet:
-        where: list[int] = []
-        values: list[float] = []
+    def of(cls, seq: int, frames: Iterable[tuple[FeedbackFrame, float]]) -> _GroupSet:
+        kept = []
         t_oldest, t_newest = math.inf, -math.inf
         for f, t in frames:
-            where += slots[f.name]
-            values += (f.position, f.velocity, f.effort)
-            t_newest = t if t > t_newest else t_newest
-            t_oldest = t if t < t_oldest else t_oldest
-        return cls(seq, where, values, t_oldest, t_newest)
+            kept.append(f)
+            if t > t_newest:
+                t_newest = t
+            if t < t_oldest:
+                t_oldest = t
+        return cls(seq, tuple(kept), t_oldest, t_newest)
+
+    def write(self, flat: list[float], slots: Mapping[str, tuple[int, int, int]]) -> None:
+        """Put the set's values into ``flat`` at each frame's (position, velocity, effort)
+        ``slots``: the layout of `FeedbackAssembler`'s flat vector ``[qm, qm_dot, qm_force,
+        qr, qr_dot, qr_tau]``."""
+        for f in self.frames:
+            p, v, e = slots[f.name]
+            flat[p] = f.position
+            flat[v] = f.velocity
+            flat[e] = f.effort
 
 
 class FeedbackAssembler:
@@ -392,6 +393,8 @@ class FeedbackAssembler:
             base, n = (index, nm) if part == "mass" else (3 * nm + index, nr)
             self._slots[fs.name] = (base, base + n, base + 2 * n)
         self._flat_len = 3 * (nm + nr)
+        #: The flat vector of the newest complete sets (zeros where a node sent none yet).
+        self._flat = [0.0] * self._flat_len
         #: Each node's newest complete set, in the order of ``self._history``.
         self._newest: dict[Node, _GroupSet] = {}
         self._last_rx: dict[str, float] = {
@@ -423,7 +426,7 @@ class FeedbackAssembler:
         ):
             self.implausible[sender] = t_rx
             return None
-        group = _GroupSet.of(seq, done.values(), self._slots)
+        group = _GroupSet.of(seq, done.values())
         hist = self._history[sender]
         hist[seq] = group
         hist.move_to_end(seq)
@@ -434,6 +437,7 @@ class FeedbackAssembler:
             self._newest = newest = {node: newest.get(node, group) for node in self._history}
         else:
             newest[sender] = group
+        group.write(self._flat, self._slots)
         return self.latest()
 
     def latest(self) -> FeedbackSample | None:
@@ -441,7 +445,8 @@ class FeedbackAssembler:
         newest = self._newest
         if len(newest) < len(self._history):
             return None
-        return self._combine(newest)
+        # the values of the newest sets are kept in self._flat as they come: no loop over them
+        return self._sample(newest, self._flat)
 
     def sample(self, seq: int) -> FeedbackSample | None:
         """The sample in which every node's set has sequence number ``seq``, if complete."""
@@ -466,33 +471,38 @@ class FeedbackAssembler:
         return tuple(name for name, age in self.frame_age(now).items() if age > max_age)
 
     def _combine(self, sets: Mapping[Node, _GroupSet]) -> FeedbackSample:
-        # one flat list, one numpy array, six views of it: a sample is built up to three times
-        # a period (whenever a node's set completes), so it is kept cheap
         flat = [0.0] * self._flat_len
+        for s in sets.values():
+            s.write(flat, self._slots)
+        return self._sample(sets, flat)
+
+    def _sample(self, sets: Mapping[Node, _GroupSet], flat: list[float]) -> FeedbackSample:
+        # one numpy array, six views of it: a sample is built up to three times a period
+        # (whenever a node's set completes), so it is kept cheap
         t_oldest, t_newest = math.inf, -math.inf
         node_t: dict[Node, float] = {}
         node_seq: dict[Node, int] = {}
         for node, s in sets.items():
             node_seq[node] = s.seq
-            for k, x in zip(s.slots, s.values, strict=True):
-                flat[k] = x
-            node_t[node] = s.t_newest
-            t_newest = s.t_newest if s.t_newest > t_newest else t_newest
-            t_oldest = s.t_oldest if s.t_oldest < t_oldest else t_oldest
+            node_t[node] = t = s.t_newest
+            if t > t_newest:
+                t_newest = t
+            if s.t_oldest < t_oldest:
+                t_oldest = s.t_oldest
         seqs = set(node_seq.values())
         a = np.array(flat)
         nm, nr = self._sizes
         m3 = 3 * nm
         return FeedbackSample(
-            qm=a[0:nm],
-            qm_dot=a[nm : 2 * nm],
-            qm_force=a[2 * nm : m3],
-            qr=a[m3 : m3 + nr],
-            qr_dot=a[m3 + nr : m3 + 2 * nr],
-            qr_tau=a[m3 + 2 * nr :],
-            seq=seqs.pop() if len(seqs) == 1 else None,
-            node_seq=node_seq,
-            t_oldest=t_oldest,
-            t_newest=t_newest,
-            node_t=node_t,
+            a[0:nm],
+            a[nm : 2 * nm],
+            a[2 * nm : m3],
+            a[m3 : m3 + nr],
+            a[m3 + nr : m3 + 2 * nr],
+            a[m3 + 2 * nr :],
+            seqs.pop() if len(seqs) == 1 else None,
+            node_seq,
+            t_oldest,
+            t_newest,
+            node_t,
         )

@@ -53,6 +53,8 @@ class FrameCodec:
         and the limit checks): what `compile_decoder` builds on.
     scaled
         Per signal, the generated expression of its physical value (in ``v0, v1, ...``).
+    integral
+        Per signal, whether that expression yields an int (identity or integer scaling).
     namespace
         The constants those lines use.
     """
@@ -67,6 +69,7 @@ class FrameCodec:
     encode: Callable[[Mapping[str, float]], bytes]
     decode_lines: tuple[str, ...] = ()
     scaled: tuple[str, ...] = ()
+    integral: tuple[bool, ...] = ()
     namespace: Mapping[str, Any] = field(default_factory=dict)
 
 
@@ -173,6 +176,10 @@ def compile_frame(message: Any, limits: Mapping[str, Limits] | None = None) -> F
         encode=consts["encode"],
         decode_lines=tuple(decode_lines),
         scaled=tuple(scaled),
+        integral=tuple(
+            float(sig.scale).is_integer() and float(sig.offset).is_integer()
+            for sig in message.signals
+        ),
         namespace=namespace,
     )
 
@@ -192,8 +199,10 @@ def compile_decoder(
     codec
         The frame's compiled codec.
     build
-        A Python expression with ``{signal}`` placeholders, e.g.
-        ``"Frame(NAME, float({position}), {seq})"``; it may itself yield None.
+        A Python expression with placeholders for the physical values: ``{signal}`` as
+        computed, ``{f_signal}`` as a float (``float(...)`` only where the scaling yields an
+        int) and ``{i_signal}`` as an int (``int(...)`` only where it yields a float); e.g.
+        ``"Frame(NAME, {f_position}, {i_seq})"``. It may itself yield None.
     names
         The globals ``build`` refers to (``Frame``, ``NAME``, ...).
 
@@ -207,10 +216,13 @@ def compile_decoder(
     ProtocolDefinitionError
         When ``build`` names a signal the frame does not have.
     """
+    fields: dict[str, str] = {}
+    for signal, e, is_int in zip(codec.signals, codec.scaled, codec.integral, strict=True):
+        fields[signal] = f"({e})"
+        fields[f"f_{signal}"] = f"float({e})" if is_int else f"({e})"
+        fields[f"i_{signal}"] = f"({e})" if is_int else f"int({e})"
     try:
-        expr = build.format(
-            **{s: f"({e})" for s, e in zip(codec.signals, codec.scaled, strict=True)}
-        )
+        expr = build.format(**fields)
     except KeyError as exc:
         raise ProtocolDefinitionError(f"{codec.name}: no signal {exc} to build from") from None
     scope = dict(codec.namespace)

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 import operator
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -206,7 +206,7 @@ class CanProtocol:
             x = [0.0] * self.nu
             sent = np.zeros(self.nu)
         x += (seq, FLAG_ENABLE if enable else 0)  # the slots of _CommandPlan.order
-        out = [_message(p.frame_id, p.length, p.pack(*[x[i] for i in p.order])) for p in self._cmd]
+        out = [_message(p.frame_id, p.length, p.pack(*p.order(x))) for p in self._cmd]
         self._record_clamped(clamped)
         self.last_command = sent
         return out
@@ -507,13 +507,13 @@ class CanProtocol:
 class _CommandPlan:
     """How one command frame is packed from the extended command vector.
 
-    ``order[k]`` is where the codec's k-th signal comes from in ``[u_0..u_9, seq, flags]``.
+    ``order(x)`` picks the codec's signals, in its order, from ``[u_0..u_9, seq, flags]``.
     """
 
     frame_id: int
     length: int
     pack: Callable[..., bytes]
-    order: tuple[int, ...]
+    order: Callable[[Sequence[float]], tuple[float, ...]]
 
 
 def _command_plan(spec: FrameSpec, u_index: tuple[int, ...]) -> _CommandPlan:
@@ -521,8 +521,18 @@ def _command_plan(spec: FrameSpec, u_index: tuple[int, ...]) -> _CommandPlan:
     slot = {signal: i for (signal, _), i in zip(COMMAND_BINDING[spec.name], u_index, strict=True)}
     slot |= {"seq": nu, "flags": nu + 1}
     return _CommandPlan(
-        spec.frame_id, spec.length, spec.codec.pack, tuple(slot[s] for s in spec.codec.signals)
+        spec.frame_id, spec.length, spec.codec.pack, _picker(slot[s] for s in spec.codec.signals)
     )
+
+
+def _picker(indices: Iterable[int]) -> Callable[[Sequence[float]], tuple[float, ...]]:
+    """``pick(x) -> (x[i0], x[i1], ...)`` (a tuple also for one index), in C."""
+    at = tuple(indices)
+    if len(at) == 1:
+        (i,) = at
+        return lambda x: (x[i],)
+    pick: Callable[[Sequence[float]], tuple[float, ...]] = operator.itemgetter(*at)
+    return pick
 
 
 class _StatePlan:
@@ -539,17 +549,22 @@ class _StatePlan:
             (spec.signals[s].minimum, spec.signals[s].maximum, f"{spec.name}.{s}") for s in physical
         )
         slots = (*physical, "seq")
-        self.order = tuple(slots.index(s) for s in spec.codec.signals)
+        #: Picks the codec's signals, in its order, from (position, velocity, effort, seq).
+        self.order = _picker(slots.index(s) for s in spec.codec.signals)
 
     def encode(
         self, position: float, velocity: float, effort: float, seq: int, clamped: list[str]
     ) -> can.Message:
-        x = [position, velocity, effort, seq]
-        for k in range(3):
-            lo, hi, label = self.limits[k]
-            if not lo <= x[k] <= hi:  # also NaN: no comparison holds
-                x[k] = _clamp_slow(x[k], lo, hi, label, clamped)
-        return _message(self.frame_id, self.length, self.pack(*[x[i] for i in self.order]))
+        (p_lo, p_hi, p_name), (v_lo, v_hi, v_name), (e_lo, e_hi, e_name) = self.limits
+        # unrolled: the hot path is three comparisons; NaN fails them too (slow path raises)
+        if not p_lo <= position <= p_hi:
+            position = _clamp_slow(position, p_lo, p_hi, p_name, clamped)
+        if not v_lo <= velocity <= v_hi:
+            velocity = _clamp_slow(velocity, v_lo, v_hi, v_name, clamped)
+        if not e_lo <= effort <= e_hi:
+            effort = _clamp_slow(effort, e_lo, e_hi, e_name, clamped)
+        data = self.pack(*self.order((position, velocity, effort, seq)))
+        return _message(self.frame_id, self.length, data)
 
 
 def _frame_decoder(
@@ -565,8 +580,8 @@ def _frame_decoder(
     if spec.kind == "command":
         assert command_index is not None
         names.update(_F=CommandFrame, NAME=spec.name, U_INDEX=command_index, ENABLE=FLAG_ENABLE)
-        values = "".join(f"float({{{signal}}}), " for signal, _ in COMMAND_BINDING[spec.name])
-        build = f"_F(NAME, int({{seq}}), bool(int({{flags}}) & ENABLE), U_INDEX, ({values}))"
+        values = "".join(f"{{f_{signal}}}, " for signal, _ in COMMAND_BINDING[spec.name])
+        build = f"_F(NAME, {{i_seq}}, bool({{i_flags}} & ENABLE), U_INDEX, ({values}))"
     elif spec.kind == "feedback":
         part, index = feedback_slot(spec.name)
         names.update(
@@ -574,18 +589,18 @@ def _frame_decoder(
         )
         effort = EFFORT_SIGNAL[part]
         build = (
-            "_F(NAME, SENDER, PART, INDEX, float({position}), float({velocity}), "
-            f"float({{{effort}}}), int({{seq}}))"
+            "_F(NAME, SENDER, PART, INDEX, {f_position}, {f_velocity}, "
+            f"{{f_{effort}}}, {{i_seq}})"
         )
     elif spec.kind == "heartbeat":
         names.update(_F=HeartbeatFrame, NODE=Node[spec.senders[0]])
-        build = "_F(NODE, _STATES[int({state})], int({counter}), _ERRORS[int({error_code})])"
+        build = "_F(NODE, _STATES[{i_state}], {i_counter}, _ERRORS[{i_error_code}])"
     else:
         owner = Node[ESTOP_FRAMES[spec.name]]
         names.update(_F=EstopFrame, OWNER=owner, OWNER_ID=int(owner))
         build = (
-            "(_F(OWNER, _ACTIONS[int({action})], _REASONS[int({reason})], int({counter})) "
-            "if int({source_node}) == OWNER_ID else None)"
+            "(_F(OWNER, _ACTIONS[{i_action}], _REASONS[{i_reason}], {i_counter}) "
+            "if {i_source_node} == OWNER_ID else None)"
         )
     decoder: Callable[[bytes | bytearray], Frame | None] = compile_decoder(spec.codec, build, names)
     return decoder
@@ -599,8 +614,29 @@ _REASONS = {int(m): m for m in EstopReason}
 _ERRORS = {bits: NodeError(bits) for bits in range(_ERROR_BITS + 1)}
 
 
+_new_message = object.__new__
+
+
 def _message(frame_id: int, length: int, data: bytes) -> can.Message:
-    return can.Message(arbitration_id=frame_id, is_extended_id=False, dlc=length, data=data)
+    """``can.Message(arbitration_id=frame_id, is_extended_id=False, dlc=length, data=data)``.
+
+    Built slot by slot, which is half the cost of python-can's keyword constructor; every slot
+    gets the constructor's value (tests/drivers/test_can_protocol.py compares them all).
+    """
+    msg: can.Message = _new_message(can.Message)
+    msg.timestamp = 0.0
+    msg.arbitration_id = frame_id
+    msg.is_extended_id = False
+    msg.is_remote_frame = False
+    msg.is_error_frame = False
+    msg.channel = None
+    msg.is_fd = False
+    msg.is_rx = True
+    msg.bitrate_switch = False
+    msg.error_state_indicator = False
+    msg.data = bytearray(data)
+    msg.dlc = length
+    return msg
 
 
 def _clamp_slow(value: float, lo: float, hi: float, label: str, clamped: list[str]) -> float:
