@@ -642,10 +642,13 @@ def attitude_from_rotation(R_enu_flu: ArrayLike, omega_flu: ArrayLike) -> NedAtt
     return NedAttitude(roll, pitch, yaw, p, q, r, np.array(quaternion))
 
 
-def ned_state_from_floats(
+NedRotation = tuple[float, float, float, float, float, float, float, float, float]
+
+
+def ned_frd_from_floats(
     R_enu_flu: Sequence[float], omega_flu: Sequence[float]
-) -> tuple[float, float, float, float, float, float, float, float, float, float]:
-    """`attitude_from_rotation` on plain floats: MAVLink's attitude for the IMU's every sample.
+) -> tuple[NedRotation, tuple[float, float, float]]:
+    """R_ned_frd and the FRD rates from the model's rotation and rates, on plain floats.
 
     Parameters
     ----------
@@ -656,10 +659,10 @@ def ned_state_from_floats(
 
     Returns
     -------
-    tuple of float
-        roll, pitch, yaw [rad], p, q, r [rad/s] (FRD), and the quaternion w, x, y, z, the
-        same floats as `attitude_from_rotation` gives (bit for bit: the frame swap
-        reproduces the matrix product's entries, whose zeros are all +0.0).
+    R_ned_frd : tuple of 9 float
+        ``T R F`` row by row, the entries the matrix product gives (its zeros are all +0.0).
+    pqr : tuple of 3 float
+        (p, q, r) [rad/s], as ``F @ omega_flu`` gives them.
 
     Raises
     ------
@@ -668,16 +671,53 @@ def ned_state_from_floats(
     """
     a, b, c, d, e, f, g, h, i = R_enu_flu
     _check_rotation_floats("R_enu_flu", a, b, c, d, e, f, g, h, i)
-    # R_ned_frd = T R F: rows 0 and 1 swapped, row 2 and columns 1, 2 negated
-    n00, n01, n02 = d + 0.0, -e + 0.0, -f + 0.0
-    n10, n11, n12 = a + 0.0, -b + 0.0, -c + 0.0
-    n20, n21, n22 = -g + 0.0, h + 0.0, i + 0.0
-    roll, pitch, yaw = _ned_euler_of(n00, n01, n10, n11, n20, n21, n22)
     wx, wy, wz = omega_flu
     if not all(map(math.isfinite, (wx, wy, wz))):
         raise FrameError(f"omega_flu must be finite, got {[wx, wy, wz]}")
-    qw, qx, qy, qz = _quaternion_of(n00, n01, n02, n10, n11, n12, n20, n21, n22)
-    return roll, pitch, yaw, wx + 0.0, -wy + 0.0, -wz + 0.0, qw, qx, qy, qz
+    # rows 0 and 1 swapped, row 2 and columns 1, 2 negated
+    rotation = (
+        d + 0.0,
+        -e + 0.0,
+        -f + 0.0,
+        a + 0.0,
+        -b + 0.0,
+        -c + 0.0,
+        -g + 0.0,
+        h + 0.0,
+        i + 0.0,
+    )
+    return rotation, (wx + 0.0, -wy + 0.0, -wz + 0.0)
+
+
+def ned_euler_from_floats(R_ned_frd: NedRotation) -> tuple[float, float, float]:
+    """`ned_frd_euler` (roll, pitch, yaw [rad]) of a proper rotation given row by row (9,)."""
+    n00, n01, _, n10, n11, _, n20, n21, n22 = R_ned_frd
+    return _ned_euler_of(n00, n01, n10, n11, n20, n21, n22)
+
+
+def quaternion_from_floats(R_ned_frd: NedRotation) -> tuple[float, float, float, float]:
+    """`quaternion_from_rotation` (w, x, y, z) of a proper rotation given row by row (9,)."""
+    return _quaternion_of(*R_ned_frd)
+
+
+def ned_state_from_floats(
+    R_enu_flu: Sequence[float], omega_flu: Sequence[float]
+) -> tuple[float, float, float, float, float, float, float, float, float, float]:
+    """`attitude_from_rotation` on plain floats (`ned_frd_from_floats` and the two forms).
+
+    Returns
+    -------
+    tuple of float
+        roll, pitch, yaw [rad], p, q, r [rad/s] (FRD), and the quaternion w, x, y, z: the
+        same floats as `attitude_from_rotation` gives, bit for bit.
+
+    Raises
+    ------
+    FrameError
+        Not a proper rotation, or non-finite rates.
+    """
+    rotation, (p, q, r) = ned_frd_from_floats(R_enu_flu, omega_flu)
+    return (*ned_euler_from_floats(rotation), p, q, r, *quaternion_from_floats(rotation))
 
 
 def attitude_from_model(
@@ -723,11 +763,23 @@ def _model_from_ned(
     entries the matrix product gives (its zeros are all +0.0), so even the signs of zeros are
     those of the matrix form.
     """
-    alpha, beta, gamma = _angles_of(
-        n10 + 0.0, -n11 + 0.0, -n12 + 0.0, -n01 + 0.0, -n02 + 0.0, n21 + 0.0, n22 + 0.0
-    )
+    # _angles_of(T R F), written out: this is the receiver's hot path (one call per sample)
+    r00, r01 = n10 + 0.0, -n11 + 0.0
+    cos_beta = math.hypot(r00, r01)
+    beta = math.atan2(-n12 + 0.0, cos_beta)
+    if cos_beta > 1e-12:
+        alpha = math.atan2(-(-n02 + 0.0), n22 + 0.0)
+        gamma = math.atan2(-r01, r00)
+    else:  # gimbal lock: as _angles_of
+        alpha = math.atan2(n21 + 0.0, -n01 + 0.0)
+        gamma = 0.0
+    # wrap_angle of an atan2: only -pi moves (to pi)
+    if alpha == -math.pi:
+        alpha = math.pi
+    if gamma == -math.pi:
+        gamma = math.pi
     wx, wy, wz = float(p), 0.0 - float(q), 0.0 - float(r)  # as F @ pqr: no -0.0
-    if not all(map(math.isfinite, (wx, wy, wz))):
+    if not (math.isfinite(wx) and math.isfinite(wy) and math.isfinite(wz)):
         raise FrameError(f"omega_flu must be finite, got {[wx, wy, wz]}")
     cb = math.cos(beta)
     if abs(cb) < min_cos_beta:
@@ -809,7 +861,14 @@ def model_state_from_quaternion(
         A quaternion that is not finite or not unit within `tolerance`, non-finite rates, or
         the Euler-rate singularity.
     """
-    w, x, y, z = _normalized(w, x, y, z, tolerance)
+    # _normalized, written out (the receiver's hot path)
+    if not (math.isfinite(w) and math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+        raise FrameError(f"quaternion must be finite, got {[w, x, y, z]}")
+    norm = math.sqrt(w * w + x * x + y * y + z * z)
+    if abs(norm - 1.0) > tolerance:
+        raise FrameError(f"quaternion norm {norm:.6g} is not within {tolerance:g} of 1")
+    scale = (1.0 if w >= 0.0 else -1.0) / norm
+    w, x, y, z = w * scale, x * scale, y * scale, z * scale
     # the entries of rotation_from_quaternion's matrix that the angles need
     return _model_from_ned(
         2 * (x * y - w * z),

@@ -385,6 +385,13 @@ class Connection:
             raise MavlinkLinkError(
                 f"cannot open MAVLink endpoint {ep.text!r}: {_one_line(exc)}"
             ) from None
+        # UDP: ask the kernel whether a datagram waits before reading (a read that finds
+        # nothing raises EAGAIN inside the socket module, four times the cost of a poll)
+        self._udp: _Udp | None = self._port if isinstance(self._port, _Udp) else None
+        self._readable: Any = None
+        if self._udp is not None:
+            self._readable = select.poll()
+            self._readable.register(self._udp.port.fileno(), select.POLLIN)
 
     # ---- properties ------------------------------------------------------------------------
     @property
@@ -427,15 +434,20 @@ class Connection:
         """
         if self._closed:
             raise MavlinkLinkError(f"MAVLink endpoint {self.endpoint.text!r} is closed")
+        udp = self._udp
+        if udp is not None and not self._readable.poll(0):
+            return b""
         try:
             data = self._port.recv(READ_CHUNK)
         except (OSError, ValueError) as exc:
             raise MavlinkLinkError(
                 f"MAVLink link {self.endpoint.text!r} lost: {_one_line(exc)}"
             ) from None
-        if data and isinstance(self._port, _Udp):
-            self.source_allowed = peer_matches(self.peer, self._port.last_source)
-        return bytes(data) if data else b""
+        if not data:
+            return b""
+        if udp is not None:
+            self.source_allowed = not self.peer or peer_matches(self.peer, udp.last_source)
+        return bytes(data)
 
     def fileno(self) -> int:
         """The descriptor that turns readable when `read` has something: for ``select``.

@@ -84,6 +84,35 @@ class AttitudeSample:
     repeats: int = 0
 
 
+def _new_sample(
+    time_boot_s: float,
+    received_monotonic: float,
+    angles: Vector,
+    rates: Vector,
+    kind: SampleKind,
+    system: int,
+    component: int,
+    repeats: int,
+) -> AttitudeSample:
+    """``AttitudeSample(...)`` at a fifth of the cost: the fields go straight into its dict.
+
+    A frozen dataclass sets each field through ``object.__setattr__`` (~2.8 us for eight
+    fields here, per sample); the object made here is the same (same fields, equal, frozen).
+    """
+    sample = object.__new__(AttitudeSample)
+    sample.__dict__.update(
+        time_boot_s=time_boot_s,
+        received_monotonic=received_monotonic,
+        angles=angles,
+        rates=rates,
+        kind=kind,
+        system=system,
+        component=component,
+        repeats=repeats,
+    )
+    return sample
+
+
 @dataclass(frozen=True)
 class HeartbeatInfo:
     """The last accepted HEARTBEAT.
@@ -294,10 +323,6 @@ class ReceiverConfig:
                 f"{self.max_reads_per_poll!r}"
             )
         dialect.check_source_ids(self.source_system, self.source_component)
-
-
-def _finite(*values: float) -> bool:
-    return all(map(math.isfinite, values))
 
 
 @dataclass
@@ -530,7 +555,10 @@ class ImuReceiver:
             if remaining <= 0.0:
                 break
             connection.wait(remaining)
-        self.stats.peer_disconnects = self._peer_disconnects_before + connection.peer_disconnects
+        if not connection.datagram:  # only a tcpin: server has clients that leave
+            self.stats.peer_disconnects = (
+                self._peer_disconnects_before + connection.peer_disconnects
+            )
         return samples
 
     # ---- internals ---------------------------------------------------------------------------
@@ -660,7 +688,7 @@ class ImuReceiver:
             stats.quaternions += 1
         both = np.array(state)
         both.flags.writeable = False
-        return AttitudeSample(
+        return _new_sample(
             time_boot_ms / 1000.0,
             received,
             both[:3],
@@ -676,11 +704,14 @@ class ImuReceiver:
     ) -> tuple[float, float, float, float, float, float] | None:
         """(alpha, beta, gamma, their rates) of ATTITUDE / ATTITUDE_QUATERNION `values`."""
         cfg = self.config
+        # comparisons are False for NaN: every range check below rejects NaN and inf
+        limit = cfg.max_rate
         if kind == "attitude":
             _, roll, pitch, yaw, p, q, r = values
             if not (
-                _finite(roll, pitch, yaw, p, q, r)
-                and max(abs(p), abs(q), abs(r)) <= cfg.max_rate
+                abs(p) <= limit
+                and abs(q) <= limit
+                and abs(r) <= limit
                 and abs(roll) <= math.pi + ANGLE_SLACK
                 and abs(pitch) <= math.pi / 2 + ANGLE_SLACK
                 and abs(yaw) <= math.pi + ANGLE_SLACK
@@ -691,8 +722,8 @@ class ImuReceiver:
             except FrameError:
                 return None
         _, w, x, y, z, p, q, r = values[:8]
-        if not (_finite(w, x, y, z, p, q, r) and max(abs(p), abs(q), abs(r)) <= cfg.max_rate):
-            return None
+        if not (abs(p) <= limit and abs(q) <= limit and abs(r) <= limit):
+            return None  # the quaternion's finiteness is checked by the conversion
         try:
             return model_state_from_quaternion(
                 w, x, y, z, p, q, r, cfg.quaternion_tolerance, cfg.min_cos_beta

@@ -14,7 +14,13 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from drivers.mavlink import dialect
-from drivers.mavlink.attitude import attitude_from_model, ned_state_from_floats
+from drivers.mavlink.attitude import (
+    NedRotation,
+    model_angles_to_rotation,
+    ned_euler_from_floats,
+    ned_frd_from_floats,
+    quaternion_from_floats,
+)
 from drivers.mavlink.connection import (
     DEFAULT_BAUD,
     DEFAULT_CONNECT_TIMEOUT,
@@ -40,24 +46,21 @@ def _time_boot_ms(time_boot_ms: int) -> int:
     return t % TIME_BOOT_MS_MODULUS
 
 
-NedState = tuple[float, float, float, float, float, float, float, float, float, float]
-
-
-def _ned_state(attitude: ArrayLike, omega_flu: ArrayLike) -> NedState:
-    """(roll, pitch, yaw, p, q, r, w, x, y, z) of an attitude in the model's frames."""
+def _ned_frd(
+    attitude: ArrayLike, omega_flu: ArrayLike
+) -> tuple[NedRotation, tuple[float, float, float]]:
+    """R_ned_frd (9,) row by row and (p, q, r) of an attitude in the model's frames."""
     a = np.asarray(attitude, dtype=np.float64)
-    if a.shape == (3, 3):
-        w = np.asarray(omega_flu, dtype=np.float64)
-        if w.shape != (3,):
-            raise FrameError(f"omega_flu must have shape (3,), got {w.shape}")
-        return ned_state_from_floats(a.ravel().tolist(), w.tolist())
-    if a.shape == (3,):
-        att = attitude_from_model(float(a[0]), float(a[1]), float(a[2]), omega_flu)
-        qw, qx, qy, qz = att.quaternion.tolist()
-        return att.roll, att.pitch, att.yaw, att.p, att.q, att.r, qw, qx, qy, qz
-    raise MavlinkConfigError(
-        f"attitude must be R_enu_flu (3, 3) or (alpha, beta, gamma) (3,), got shape {a.shape}"
-    )
+    if a.shape == (3,):  # the platform angles: their rotation
+        a = model_angles_to_rotation(float(a[0]), float(a[1]), float(a[2]))
+    elif a.shape != (3, 3):
+        raise MavlinkConfigError(
+            f"attitude must be R_enu_flu (3, 3) or (alpha, beta, gamma) (3,), got shape {a.shape}"
+        )
+    w = np.asarray(omega_flu, dtype=np.float64)
+    if w.shape != (3,):
+        raise FrameError(f"omega_flu must have shape (3,), got {w.shape}")
+    return ned_frd_from_floats(a.ravel().tolist(), w.tolist())
 
 
 class ImuSender:
@@ -190,14 +193,15 @@ class ImuSender:
         MavlinkLinkError
             The link is closed or lost (TCP peer gone).
         """
-        roll, pitch, yaw, p, q, r, *_ = _ned_state(attitude, omega_flu)
-        self.send_raw_attitude(time_boot_ms, roll, pitch, yaw, p, q, r)
+        rotation, (p, q, r) = _ned_frd(attitude, omega_flu)
+        self.send_raw_attitude(time_boot_ms, *ned_euler_from_floats(rotation), p, q, r)
 
     def send_attitude_quaternion(
         self, time_boot_ms: int, attitude: ArrayLike, omega_flu: ArrayLike
     ) -> None:
         """Send ATTITUDE_QUATERNION; arguments as in `send_attitude`."""
-        _, _, _, p, q, r, w, x, y, z = _ned_state(attitude, omega_flu)
+        rotation, (p, q, r) = _ned_frd(attitude, omega_flu)
+        w, x, y, z = quaternion_from_floats(rotation)
         t = _time_boot_ms(time_boot_ms)
         self.service()
         if self._encoder is None:
