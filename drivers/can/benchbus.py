@@ -117,6 +117,59 @@ def encode_batch(msgs: Sequence[can.Message], sender: int, now: float | None = N
     return b"".join(parts)
 
 
+#: One frame of a bench datagram: (timestamp [s], arbitration id, dlc, flags, the dlc data
+#: bytes); ``flags`` as in the datagram (:data:`FLAG_EXTENDED`, :data:`FLAG_REMOTE`,
+#: :data:`FLAG_ERROR`; 0 for a standard data frame).
+Record = tuple[float, int, int, int, bytes]
+
+
+def decode_records(data: bytes) -> list[Record] | None:
+    """The frames of one datagram as records, in order; None when it is no bench datagram.
+
+    Parameters
+    ----------
+    data
+        The datagram.
+
+    Returns
+    -------
+    list of Record or None
+        None for a wrong magic or version, a count that does not match the length, or a
+        record out of range (dlc over 8, unknown flags, id too large): nothing of such a
+        datagram is used.
+    """
+    if len(data) < HEADER.size + RECORD.size:
+        return None
+    magic, version, count, _ = HEADER.unpack_from(data)
+    if magic != MAGIC or version != VERSION or len(data) != HEADER.size + count * RECORD.size:
+        return None
+    out: list[Record] = []
+    for stamp, ident, dlc, flags, payload in RECORD.iter_unpack(memoryview(data)[HEADER.size :]):
+        if (
+            dlc > 8
+            or flags & ~_KNOWN_FLAGS
+            or ident > (0x1FFFFFFF if flags & FLAG_EXTENDED else 0x7FF)
+        ):
+            return None
+        out.append((stamp, ident, dlc, flags, payload[:dlc]))
+    return out
+
+
+def record_message(record: Record, channel: str | None = None) -> can.Message:
+    """The :class:`can.Message` of one record (``channel`` given to it)."""
+    stamp, ident, dlc, flags, payload = record
+    return can.Message(
+        timestamp=stamp,
+        arbitration_id=ident,
+        is_extended_id=bool(flags & FLAG_EXTENDED),
+        is_remote_frame=bool(flags & FLAG_REMOTE),
+        is_error_frame=bool(flags & FLAG_ERROR),
+        dlc=dlc,
+        data=payload,
+        channel=channel,
+    )
+
+
 def decode_batch(data: bytes, channel: str | None = None) -> list[can.Message] | None:
     """The frames of one datagram, in order; None when it is not a bench datagram.
 
@@ -134,29 +187,10 @@ def decode_batch(data: bytes, channel: str | None = None) -> list[can.Message] |
         record out of range (dlc over 8, unknown flags, id too large): nothing of such a
         datagram is used.
     """
-    if len(data) < HEADER.size + RECORD.size:
+    records = decode_records(data)
+    if records is None:
         return None
-    magic, version, count, _ = HEADER.unpack_from(data)
-    if magic != MAGIC or version != VERSION or len(data) != HEADER.size + count * RECORD.size:
-        return None
-    out: list[can.Message] = []
-    for stamp, ident, dlc, flags, payload in RECORD.iter_unpack(memoryview(data)[HEADER.size :]):
-        extended = bool(flags & FLAG_EXTENDED)
-        if dlc > 8 or flags & ~_KNOWN_FLAGS or ident > (0x1FFFFFFF if extended else 0x7FF):
-            return None
-        out.append(
-            can.Message(
-                timestamp=stamp,
-                arbitration_id=ident,
-                is_extended_id=extended,
-                is_remote_frame=bool(flags & FLAG_REMOTE),
-                is_error_frame=bool(flags & FLAG_ERROR),
-                dlc=dlc,
-                data=payload[:dlc],
-                channel=channel,
-            )
-        )
-    return out
+    return [record_message(r, channel) for r in records]
 
 
 class BenchBus(can.BusABC):
@@ -222,7 +256,7 @@ class BenchBus(can.BusABC):
         self._sender_bytes = self.sender.to_bytes(4, "little")
         self._channel = group
         self._dest = (group, port)
-        self._pending: deque[can.Message] = deque()
+        self._pending: deque[Record] = deque()
         self.datagrams_sent = 0
         self.datagrams_received = 0
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -279,8 +313,51 @@ class BenchBus(can.BusABC):
     # ---- receiving --------------------------------------------------------------------
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         pending = self._pending
-        if pending:
-            return pending.popleft(), False
+        if not pending:
+            self._receive(timeout)
+            if not pending:
+                return None, False
+        return record_message(pending.popleft(), self._channel), False
+
+    def recv_records(
+        self, timeout: float | None = 0.0, max_records: int = MAX_BATCH
+    ) -> list[Record]:
+        """The next frames from other senders as records, without a :class:`can.Message` each.
+
+        Frames already waiting in the bus (the rest of a datagram) come first; else the call
+        waits up to ``timeout`` for a datagram of another sender and returns its frames. Own
+        echoes are dropped by the header and undecodable datagrams skipped, both counted as
+        in :meth:`recv`. The bus's ``can_filters`` are not applied here: with filters set, use
+        :meth:`recv`.
+
+        Parameters
+        ----------
+        timeout
+            Longest wait [s]; 0 polls, None blocks.
+        max_records
+            Most records returned; the rest of a datagram stays for the next call.
+
+        Returns
+        -------
+        list of Record
+            Oldest first; empty when nothing came within ``timeout``.
+
+        Raises
+        ------
+        can.CanOperationError
+            When the socket fails.
+        """
+        pending = self._pending
+        if not pending:
+            self._receive(timeout)
+        if len(pending) <= max_records:
+            out = list(pending)
+            pending.clear()
+            return out
+        return [pending.popleft() for _ in range(max_records)]
+
+    def _receive(self, timeout: float | None) -> None:
+        """Wait up to ``timeout`` [s] for one datagram of another sender; queue its records."""
         sock = self._sock
         deadline: float | None = None
         while True:
@@ -294,7 +371,7 @@ class BenchBus(can.BusABC):
                         deadline = now + timeout
                     wait = deadline - now
                     if wait <= 0.0:
-                        return None, False
+                        return
                 select.select([sock], [], [], wait)  # retried on EINTR by Python itself
                 continue
             except OSError as exc:
@@ -305,12 +382,17 @@ class BenchBus(can.BusABC):
             if data[4:8] == self._sender_bytes and data[:2] == MAGIC:
                 self.stats.own_dropped += data[3]  # own echo: the header alone says so
                 continue
-            frames = decode_batch(data, self._channel)
-            if frames is None:
+            records = decode_records(data)
+            if records is None:
                 self.stats.undecodable += 1
                 continue
-            pending.extend(frames)
-            return pending.popleft(), False
+            self._pending.extend(records)
+            return
+
+    @property
+    def group(self) -> str:
+        """The IPv4 multicast group (the channel) this bus sends to and receives from."""
+        return self._channel
 
     @property
     def pending(self) -> int:

@@ -14,13 +14,13 @@ import time
 import weakref
 from collections.abc import Callable, Iterable
 from types import TracebackType
-from typing import Any, Self, TypeVar
+from typing import Any, Generic, NamedTuple, Protocol, Self, TypeVar
 
 import can
 
 from drivers.can import benchbus
 from drivers.can.benchbus import BenchBus
-from drivers.can.errors import BusError
+from drivers.can.errors import BusError, FrameError
 from drivers.can.stats import LinkStats
 
 #: The IPv4 group python-can's udp_multicast uses by default; works inside a private namespace.
@@ -58,6 +58,41 @@ _WAITABLE_ERRNOS = frozenset(
 )
 
 T = TypeVar("T")
+F = TypeVar("F")
+F_co = TypeVar("F_co", covariant=True)
+
+
+class FrameDecoder(Protocol[F_co]):
+    """What :meth:`CanEndpoint.poll_frames` decodes with (a
+    :class:`~drivers.can.protocol.CanProtocol` is one).
+
+    Both methods raise a :class:`~drivers.can.errors.FrameError` for a frame that does not
+    decode, and give the same frame for the same bytes.
+    """
+
+    def decode(self, msg: can.Message) -> F_co:
+        """Decode a received message."""
+        ...
+
+    def decode_data(self, arbitration_id: int, data: bytes) -> F_co:
+        """Decode a standard (11-bit) data frame given by id and payload (its length the DLC)."""
+        ...
+
+
+class PolledFrames(NamedTuple, Generic[F]):
+    """What one :meth:`CanEndpoint.poll_frames` call received.
+
+    Attributes
+    ----------
+    frames
+        The decoded frames, oldest first.
+    rejected
+        The error of each received frame that did not decode, oldest first.
+    """
+
+    frames: list[F]
+    rejected: list[FrameError]
+
 
 # ``interface:channel`` of the buses open_bus made, so that an endpoint's errors name them.
 _LABELS: weakref.WeakKeyDictionary[can.BusABC, str] = weakref.WeakKeyDictionary()
@@ -417,6 +452,90 @@ class CanEndpoint:
         if first is None:
             return []
         return [first, *self.drain(max_frames - 1)] if max_frames > 1 else [first]
+
+    def poll_frames(
+        self, decoder: FrameDecoder[F], timeout: float = 0.0, max_frames: int = 10_000
+    ) -> PolledFrames[F]:
+        """:meth:`poll`, decoded: wait up to ``timeout`` [s], then decode every frame waiting.
+
+        The batch receive path. On the bench bus (:mod:`drivers.can.benchbus`, no
+        ``can_filters`` set) each datagram's records go straight to
+        ``decoder.decode_data(arbitration_id, data)``, with no :class:`can.Message` per frame;
+        own echoes are dropped by the datagram's header first, then frames with one of
+        :attr:`own_ids` (another sender using our ids) as in :meth:`recv`. A record that is
+        not a standard data frame (extended, remote, error) is decoded from its message by
+        ``decoder.decode``, which rejects it. Any other interface takes the per-message path:
+        :meth:`poll`, then ``decoder.decode`` of each. Both paths give the same frames, the
+        same counters and the same errors.
+
+        Parameters
+        ----------
+        decoder
+            Decodes frames, e.g. a :class:`~drivers.can.protocol.CanProtocol` (which counts
+            each outcome in its ``stats``).
+        timeout
+            Longest wait for the first frame [s]; 0 never blocks.
+        max_frames
+            Largest number of frames read in one call (bounds it under a flood); own frames
+            dropped do not count.
+
+        Returns
+        -------
+        PolledFrames
+            ``frames``: the decoded frames, oldest first; ``rejected``: the `FrameError` of
+            each frame that did not decode, oldest first (usually empty).
+
+        Raises
+        ------
+        BusError
+            When the bus is closed or fails.
+        """
+        bus = self._open_bus()
+        frames: list[F] = []
+        rejected: list[FrameError] = []
+        if not isinstance(bus, BenchBus) or bus.filters:
+            decode = decoder.decode
+            for msg in self.poll(timeout, max_frames):
+                try:
+                    frames.append(decode(msg))
+                except FrameError as exc:
+                    rejected.append(exc)
+            return PolledFrames(frames, rejected)
+        decode_data = decoder.decode_data
+        own = self.own_ids
+        stats = self.stats
+        wait: float | None = timeout
+        left = max_frames
+        while left > 0:
+            try:
+                records = bus.recv_records(wait, left)
+            except can.CanError as exc:
+                raise self._error(f"receive failed: {_describe(exc)}") from exc
+            if not records:
+                break
+            wait = 0.0
+            for record in records:
+                ident, flags = record[1], record[3]
+                if flags == 0:
+                    if ident in own:
+                        stats.own_dropped += 1
+                        continue
+                    left -= 1
+                    try:
+                        frames.append(decode_data(ident, record[4]))
+                    except FrameError as exc:
+                        rejected.append(exc)
+                    continue
+                msg = benchbus.record_message(record, bus.group)
+                if self._is_own(msg):
+                    stats.own_dropped += 1
+                    continue
+                left -= 1
+                try:
+                    frames.append(decoder.decode(msg))
+                except FrameError as exc:
+                    rejected.append(exc)
+        return PolledFrames(frames, rejected)
 
     @property
     def selectable(self) -> bool:

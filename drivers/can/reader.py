@@ -9,7 +9,9 @@ bus to a reader thread::
     for frame in reader.poll(0.0):                         # every frame pending, decoded
         ...
 
-Own frames (the loopback of udp_multicast) are dropped by the endpoint before any decoding;
+It reads through `CanEndpoint.poll_frames` (on the bench bus: records decoded straight into
+frames, no ``can.Message`` each). Own frames (the loopback of udp_multicast) are dropped by
+the endpoint before any decoding;
 frames that do not decode are counted (in the protocol's `LinkStats` and in
 `FrameReader.rejected`) and skipped, never raised.
 """
@@ -17,7 +19,6 @@ frames that do not decode are counted (in the protocol's `LinkStats` and in
 from __future__ import annotations
 
 from drivers.can.bus import CanEndpoint
-from drivers.can.errors import FrameError
 from drivers.can.frames import Frame
 from drivers.can.protocol import CanProtocol
 
@@ -72,12 +73,8 @@ class FrameReader:
         BusError
             When the bus is closed or fails (the caller reopens it).
         """
-        decode = self.protocol.decode
-        out: list[Frame] = []
-        for msg in self.endpoint.poll(timeout, max_frames):
-            try:
-                out.append(decode(msg))
-            except FrameError as exc:
-                self.rejected += 1
-                self.last_error = str(exc)
-        return out
+        frames, rejected = self.endpoint.poll_frames(self.protocol, timeout, max_frames)
+        if rejected:
+            self.rejected += len(rejected)
+            self.last_error = str(rejected[-1])
+        return frames
