@@ -181,11 +181,12 @@ class _Udp(mavutil.mavudp):  # type: ignore[misc]
             if exc.errno in (errno.EAGAIN, errno.EWOULDBLOCK, errno.ECONNREFUSED):
                 return b""
             raise
-        self.last_source = (str(addr[0]), int(addr[1]))
-        if self.udp_server and peer_matches(self.allowed_peer, self.last_source):
+        source = self.last_source = (addr[0], addr[1])  # (host, port) of IPv4 and IPv6
+        if self.udp_server and (not self.allowed_peer or peer_matches(self.allowed_peer, source)):
             self.clients.add(addr)
             self.clients_last_alive[addr] = time.time()
-        return bytes(data)
+        datagram: bytes = data
+        return datagram
 
 
 class _TcpClient(mavutil.mavtcp):  # type: ignore[misc]

@@ -148,24 +148,10 @@ for _id, _names in _EXPECTED_FIELDS.items():
 _ZEROS = bytes(max(layout.payload.size for layout in LAYOUTS.values()))
 
 
-class Frame(NamedTuple):
-    """One decoded frame.
-
-    Attributes
-    ----------
-    msg_id
-        Message id (one of `LAYOUTS`).
-    system, component
-        The sender's MAVLink ids.
-    values
-        The payload's fields in wire order (`MessageLayout.fields`; an array field is spread
-        over as many values as it has elements).
-    """
-
-    msg_id: int
-    system: int
-    component: int
-    values: tuple[Any, ...]
+#: One decoded frame: (msg_id, system, component, values), with `values` the payload's fields
+#: in wire order (`MessageLayout.fields`, an array field spread over its elements). A plain
+#: tuple: a NamedTuple costs 1 us more per frame here.
+Frame = tuple[int, int, int, tuple[Any, ...]]
 
 
 def message_values(msg: Any) -> tuple[Any, ...]:
@@ -330,10 +316,11 @@ class FastDecoder:
             frame, a wrong signature or a timestamp pymavlink would refuse.
         """
         n = len(data)
-        if n < HEADER_LEN + CRC_LEN or data[0] != MAGIC_V2:
+        if n < HEADER_LEN + CRC_LEN:
             return None
-        mlen = data[1]
-        flags = data[2]
+        magic, mlen, flags, _, _, system, component, id_low, id_high = _HEADER.unpack_from(data)
+        if magic != MAGIC_V2:
+            return None
         if flags == 0:
             if n != HEADER_LEN + CRC_LEN + mlen:
                 return None
@@ -342,7 +329,7 @@ class FastDecoder:
                 return None
         else:
             return None
-        layout = LAYOUTS.get(data[7] | (data[8] << 8) | (data[9] << 16))
+        layout = LAYOUTS.get(id_low | (id_high << 16))
         if layout is None:
             return None
         size = layout.payload.size
@@ -351,7 +338,6 @@ class FastDecoder:
         end = HEADER_LEN + mlen
         if crc16(layout.extra, crc16(data[1:end], 0xFFFF)) != data[end] | (data[end + 1] << 8):
             return None
-        system, component = data[5], data[6]
         signing = self._signing
         key = signing.secret_key
         if flags:
@@ -381,4 +367,4 @@ class FastDecoder:
         codec = self._codec
         codec.total_bytes_received += n
         codec.total_packets_received += 1
-        return Frame(layout.msg_id, system, component, values)
+        return layout.msg_id, system, component, values

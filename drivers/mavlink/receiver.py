@@ -594,9 +594,8 @@ class ImuReceiver:
             frame = fast.decode(data)
             if frame is not None:  # one good frame: nothing left for the parser
                 stats.messages += 1
-                sample = self._accept(
-                    frame.msg_id, frame.system, frame.component, frame.values, received
-                )
+                msg_id, system, component, values = frame
+                sample = self._accept(msg_id, system, component, values, received)
                 if sample is not None:
                     out.append(sample)
                 return
