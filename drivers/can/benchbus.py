@@ -117,6 +117,43 @@ def encode_batch(msgs: Sequence[can.Message], sender: int, now: float | None = N
     return b"".join(parts)
 
 
+def encode_data_batch(
+    frames: Sequence[tuple[int, bytes]], sender: int, now: float | None = None
+) -> bytes:
+    """One datagram carrying standard (11-bit) data frames given as (id, payload) pairs.
+
+    The same bytes as :func:`encode_batch` of the equivalent ``can.Message`` objects (no
+    timestamp of their own), without them.
+
+    Parameters
+    ----------
+    frames
+        1 to :data:`MAX_BATCH` pairs (arbitration id 0..0x7FF, payload of 0 to 8 bytes).
+    sender
+        The sending bus's id, 0 .. 2**32 - 1.
+    now
+        Timestamp of every frame [s, ``time.time()``]; None reads the clock.
+
+    Raises
+    ------
+    can.CanOperationError
+        For an empty or too long batch, more than 8 data bytes, or an id out of 0..0x7FF.
+    """
+    n = len(frames)
+    if not 1 <= n <= MAX_BATCH:
+        raise can.CanOperationError(f"a bench datagram carries 1 to {MAX_BATCH} frames, not {n}")
+    stamp = time.time() if now is None else now
+    parts = [HEADER.pack(MAGIC, VERSION, n, sender)]
+    pack = RECORD.pack
+    for ident, data in frames:
+        if len(data) > 8 or not 0 <= ident <= 0x7FF:
+            raise can.CanOperationError(
+                f"not a standard data frame: id 0x{ident:X} with {len(data)} data bytes"
+            )
+        parts.append(pack(stamp, ident, len(data), 0, data))  # "8s" pads with zero bytes
+    return b"".join(parts)
+
+
 #: One frame of a bench datagram: (timestamp [s], arbitration id, dlc, flags, the dlc data
 #: bytes); ``flags`` as in the datagram (:data:`FLAG_EXTENDED`, :data:`FLAG_REMOTE`,
 #: :data:`FLAG_ERROR`; 0 for a standard data frame).
@@ -300,7 +337,14 @@ class BenchBus(can.BusABC):
             A frame the bench bus cannot carry (see :func:`encode_batch`), or the socket's
             error, its errno in ``error_code`` and as the cause.
         """
-        datagram = encode_batch(msgs, self.sender)
+        self._sendto(encode_batch(msgs, self.sender))
+
+    def send_data(self, frames: Sequence[tuple[int, bytes]]) -> None:
+        """Send up to :data:`MAX_BATCH` standard data frames, given as (id, payload) pairs,
+        in ONE datagram (see :func:`encode_data_batch`; errors as :meth:`send_batch`)."""
+        self._sendto(encode_data_batch(frames, self.sender))
+
+    def _sendto(self, datagram: bytes) -> None:
         try:
             self._sock.sendto(datagram, socket.MSG_DONTWAIT, self._dest)
         except OSError as exc:

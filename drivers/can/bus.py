@@ -12,7 +12,7 @@ import contextlib
 import errno
 import time
 import weakref
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from types import TracebackType
 from typing import Any, Generic, NamedTuple, Protocol, Self, TypeVar
 
@@ -320,7 +320,7 @@ class CanEndpoint:
         """
         bus = self._open_bus()
         if isinstance(bus, BenchBus):
-            return self._send_batches(bus, list(frames))
+            return self._send_batches(bus.send_batch, list(frames))
         sent = 0
         deadline: float | None = None
         for msg in frames:
@@ -337,7 +337,31 @@ class CanEndpoint:
                         break
         return sent
 
-    def _send_batches(self, bus: BenchBus, frames: list[can.Message]) -> int:
+    def send_data(self, frames: Sequence[tuple[int, bytes]]) -> int:
+        """Send standard (11-bit) data frames given as (id, payload) pairs; return how many
+        went out.
+
+        :meth:`send` of the same frames (same retries, drops and counters, same bytes on the
+        wire), for encoders that give pairs (`CanProtocol.encode_commands_data
+        <drivers.can.protocol.CanProtocol.encode_commands_data>`, ...). On the bench bus the
+        pairs go into the datagram directly, with no ``can.Message`` each; other interfaces
+        get a message per frame.
+
+        Raises
+        ------
+        BusError
+            When the bus is closed or fails otherwise (interface down, a frame no bus can
+            carry, ...).
+        """
+        bus = self._open_bus()
+        if isinstance(bus, BenchBus):
+            return self._send_batches(bus.send_data, list(frames))
+        return self.send(
+            can.Message(arbitration_id=i, is_extended_id=False, dlc=len(d), data=d)
+            for i, d in frames
+        )
+
+    def _send_batches(self, send: Callable[[Sequence[T]], None], frames: list[T]) -> int:
         """The bench bus: ``frames`` in order, :data:`~drivers.can.benchbus.MAX_BATCH` frames
         per datagram (one datagram for a node's burst), with the same retry budget."""
         sent = 0
@@ -346,7 +370,7 @@ class CanEndpoint:
             chunk = frames[start : start + benchbus.MAX_BATCH]
             while True:
                 try:
-                    bus.send_batch(chunk)
+                    send(chunk)
                     sent += len(chunk)
                     break
                 except can.CanError as exc:

@@ -171,6 +171,8 @@ class CanProtocol:
     def encode_commands(self, u: ArrayLike, seq: int, enable: bool = True) -> list[can.Message]:
         """Encode one control period's command frames.
 
+        The frames of :meth:`encode_commands_data`, as ``can.Message`` objects.
+
         Parameters
         ----------
         u
@@ -192,6 +194,37 @@ class CanProtocol:
             When ``u`` has the wrong shape or a value that is not finite, or ``seq`` is not
             in 0..255. Values outside the DBC range are clamped and counted, not raised.
         """
+        return [_message(i, len(d), d) for i, d in self.encode_commands_data(u, seq, enable)]
+
+    def encode_commands_data(
+        self, u: ArrayLike, seq: int, enable: bool = True
+    ) -> list[tuple[int, bytes]]:
+        """Encode one control period's command frames as (id, payload) pairs.
+
+        For :meth:`CanEndpoint.send_data <drivers.can.bus.CanEndpoint.send_data>`: the same
+        bytes and counters as :meth:`encode_commands`, without a ``can.Message`` per frame.
+
+        Parameters
+        ----------
+        u
+            (10,) commands [yaw torque [N m], mass x force [N], mass y force [N],
+            tau1..tau7 [N m]] (the order of ``description.names.ACTUATORS``).
+        seq
+            Control-period counter, 0..255; the same in all six frames.
+        enable
+            False sends zero force/torque with the enable flag cleared (``u`` is ignored).
+
+        Returns
+        -------
+        list of (int, bytes)
+            The six frames' standard ids and payloads, in id order (0x101..0x106).
+
+        Raises
+        ------
+        EncodeError
+            When ``u`` has the wrong shape or a value that is not finite, or ``seq`` is not
+            in 0..255. Values outside the DBC range are clamped and counted, not raised.
+        """
         vec = _vector(u, self.nu, "u")
         seq = _counter(seq, "seq")
         clamped: list[str] = []
@@ -206,7 +239,7 @@ class CanProtocol:
             x = [0.0] * self.nu
             sent = np.zeros(self.nu)
         x += (seq, FLAG_ENABLE if enable else 0)  # the slots of _CommandPlan.order
-        out = [_message(p.frame_id, p.length, p.pack(*p.order(x))) for p in self._cmd]
+        out = [(p.frame_id, p.pack(*p.order(x))) for p in self._cmd]
         self._record_clamped(clamped)
         self.last_command = sent
         return out
@@ -233,11 +266,11 @@ class CanProtocol:
             raise EncodeError(f"mass axis must be 0 (x) or 1 (y), got {axis!r}")
         plan = self._state[self.spec.feedback_frame("mass", axis).frame_id]
         clamped: list[str] = []
-        msg = plan.encode(
+        frame_id, data = plan.encode(
             float(position), float(velocity), float(force), _counter(seq, "seq"), clamped
         )
         self._record_clamped(clamped)
-        return msg
+        return _message(frame_id, len(data), data)
 
     def encode_arm_state(
         self, qr: ArrayLike, qr_dot: ArrayLike, qr_tau: ArrayLike, seq: int
@@ -258,7 +291,7 @@ class CanProtocol:
         clamped: list[str] = []
         out = self._arm_frames(qr, qr_dot, qr_tau, _counter(seq, "seq"), clamped)
         self._record_clamped(clamped)
-        return out
+        return [_message(i, len(d), d) for i, d in out]
 
     def encode_feedback(
         self,
@@ -285,6 +318,39 @@ class CanProtocol:
         -------
         list of can.Message
             MASS_X_STATE, MASS_Y_STATE, ARM_J1_STATE..ARM_J7_STATE, in id order.
+        """
+        data = self.encode_feedback_data(qm, qm_dot, qm_force, qr, qr_dot, qr_tau, seq)
+        return [_message(i, len(d), d) for i, d in data]
+
+    def encode_feedback_data(
+        self,
+        qm: ArrayLike,
+        qm_dot: ArrayLike,
+        qm_force: ArrayLike,
+        qr: ArrayLike,
+        qr_dot: ArrayLike,
+        qr_tau: ArrayLike,
+        seq: int,
+    ) -> list[tuple[int, bytes]]:
+        """Encode the nine feedback frames of one sample as (id, payload) pairs.
+
+        For :meth:`CanEndpoint.send_data <drivers.can.bus.CanEndpoint.send_data>`: the same
+        bytes and counters as :meth:`encode_feedback`, without a ``can.Message`` per frame.
+
+        Parameters
+        ----------
+        qm, qm_dot, qm_force
+            (2,) mass positions [m], velocities [m/s], applied forces [N] (x, y).
+        qr, qr_dot, qr_tau
+            (7,) joint angles [rad], velocities [rad/s], applied torques [N m].
+        seq
+            Sample counter, 0..255 (in lockstep: the seq of the commands being answered).
+
+        Returns
+        -------
+        list of (int, bytes)
+            The standard ids and payloads of MASS_X_STATE, MASS_Y_STATE,
+            ARM_J1_STATE..ARM_J7_STATE, in id order.
         """
         seq = _counter(seq, "seq")
         clamped: list[str] = []
@@ -469,7 +535,7 @@ class CanProtocol:
 
     def _arm_frames(
         self, qr: ArrayLike, qr_dot: ArrayLike, qr_tau: ArrayLike, seq: int, clamped: list[str]
-    ) -> list[can.Message]:
+    ) -> list[tuple[int, bytes]]:
         return self._part_frames(self._arm_plans, qr, qr_dot, qr_tau, "qr", seq, clamped)
 
     def _part_frames(
@@ -481,7 +547,7 @@ class CanProtocol:
         name: str,
         seq: int,
         clamped: list[str],
-    ) -> list[can.Message]:
+    ) -> list[tuple[int, bytes]]:
         n = len(plans)
         tau_name = f"{name}_force" if name == "qm" else f"{name}_tau"
         p = _vector(q, n, name).tolist()
@@ -554,7 +620,8 @@ class _StatePlan:
 
     def encode(
         self, position: float, velocity: float, effort: float, seq: int, clamped: list[str]
-    ) -> can.Message:
+    ) -> tuple[int, bytes]:
+        """(id, payload) of the frame; clamped values named in ``clamped``."""
         (p_lo, p_hi, p_name), (v_lo, v_hi, v_name), (e_lo, e_hi, e_name) = self.limits
         # unrolled: the hot path is three comparisons; NaN fails them too (slow path raises)
         if not p_lo <= position <= p_hi:
@@ -563,8 +630,7 @@ class _StatePlan:
             velocity = _clamp_slow(velocity, v_lo, v_hi, v_name, clamped)
         if not e_lo <= effort <= e_hi:
             effort = _clamp_slow(effort, e_lo, e_hi, e_name, clamped)
-        data = self.pack(*self.order((position, velocity, effort, seq)))
-        return _message(self.frame_id, self.length, data)
+        return self.frame_id, self.pack(*self.order((position, velocity, effort, seq)))
 
 
 def _frame_decoder(

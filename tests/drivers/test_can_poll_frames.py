@@ -20,6 +20,7 @@ import can
 import numpy as np
 import pytest
 
+from drivers.can import benchbus
 from drivers.can.bus import CanEndpoint
 from drivers.can.errors import (
     FrameError,
@@ -268,3 +269,46 @@ def test_poll_frames_elsewhere_takes_the_per_message_path() -> None:
             frames += reader.poll(1.0)
         assert frames == [HeartbeatFrame(Node.ARM, NodeState.IDLE, 2, NodeError.NONE)]
         assert reader.last_error is not None and "unknown arbitration id" in reader.last_error
+
+
+def test_the_pair_encoders_give_the_bytes_and_counters_of_the_message_encoders() -> None:
+    pairs, msgs = CanProtocol(), CanProtocol()
+    u = np.array([5.0, 400.0, -1e4, 1.0, -2.0, 3.0, 0.0, 0.5, -0.5, 99.0])  # two clamped
+    qm, qr = np.array([0.1, -9.0]), np.linspace(-1.0, 1.0, 7)  # qm[1] beyond its range
+    for seq in (0, 17, 255):
+        got = pairs.encode_commands_data(u, seq) + pairs.encode_feedback_data(
+            qm, qm, qm, qr, qr, qr, seq
+        )
+        want = msgs.encode_commands(u, seq) + msgs.encode_feedback(qm, qm, qm, qr, qr, qr, seq)
+        assert got == [(m.arbitration_id, bytes(m.data)) for m in want]
+        assert pairs.last_clamped == msgs.last_clamped and len(pairs.last_clamped) == 1
+        assert pairs.last_command is not None and msgs.last_command is not None
+        assert np.array_equal(pairs.last_command, msgs.last_command)
+    assert pairs.stats.as_dict() == msgs.stats.as_dict()
+    assert pairs.stats.clamped == 3 * (2 + 1)
+    # one bench datagram of them, byte for byte the one of the messages
+    stamp, sender = 1_700_000_000.25, 0x1234_5678
+    assert benchbus.encode_data_batch(got, sender, stamp) == benchbus.encode_batch(
+        want, sender, stamp
+    )
+    for bad in ([], [(0x800, b"")], [(0x100, bytes(9))], [(0x100, b"")] * 65):
+        with pytest.raises(can.CanOperationError):
+            benchbus.encode_data_batch(bad, sender, stamp)
+
+
+def test_send_data_elsewhere_sends_the_same_frames_as_send() -> None:
+    proto = CanProtocol()
+    with (
+        CanEndpoint.open("virtual", "send-data") as ep,
+        CanEndpoint.open("virtual", "send-data") as other,
+    ):
+        pairs = proto.encode_commands_data(np.linspace(-1.0, 1.0, proto.nu), 3)
+        assert ep.send_data(pairs) == 6
+        got = other.poll(1.0)
+        while len(got) < 6:
+            more = other.poll(1.0)
+            assert more, "the virtual bus lost a frame"
+            got += more
+        assert [(m.arbitration_id, m.dlc, bytes(m.data), m.is_extended_id) for m in got] == [
+            (i, len(d), d, False) for i, d in pairs
+        ]
