@@ -5,9 +5,12 @@ Run: ``.venv/bin/python benchmarks/can_codec.py [--periods 2000]``.
 Controller side: encode the six command frames, decode the nine feedback frames and assemble
 them, and decode the four drives' heartbeats (an upper bound: they come at their own, slower
 rate); plant side: decode and assemble the six command frames, encode the nine feedback
-frames. `CanProtocol` packs and unpacks through the precompiled `FrameSpec.codec`
-(`drivers.can.fastcodec`). Then the codec layer alone, side by side in one loop: the
-controller's payload work (encode 6 command payloads, decode 9 feedback payloads) through
+frames. Both sides twice: through ``can.Message`` (`encode_commands`, `decode`: what
+socketcan and udp_multicast need), and through the bench bus's (id, payload) path
+(`encode_commands_data`, `decode_data`: what `CanEndpoint.send_data` and `poll_frames` use,
+with no ``can.Message`` per frame). `CanProtocol` packs and unpacks through the precompiled
+`FrameSpec.codec` (`drivers.can.fastcodec`). Then the codec layer alone, side by side in one
+loop: the controller's payload work (encode 6 command payloads, decode 9 feedback payloads) through
 cantools and through the precompiled codec. Prints figures only (per period, and as a share of
 the 5 ms period at 200 Hz); asserts nothing.
 """
@@ -40,49 +43,19 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3, help="of the codec-layer comparison")
     parser.add_argument("--json", type=Path, help="write the table rows for make bench here")
     args = parser.parse_args()
+    ctrl, plant = period_costs(args.periods, raw=False)
+    ctrl_raw, plant_raw = period_costs(args.periods, raw=True)
     proto = CanProtocol()
-    commands, feedback = CommandAssembler(proto), FeedbackAssembler(proto)
-    rng = np.random.default_rng(0)
-    ctrl = np.zeros(args.periods)
-    plant = np.zeros(args.periods)
-    drives = (Node.MASS_DRIVE_X, Node.MASS_DRIVE_Y, Node.YAW_ESC, Node.ARM)
-    gc.collect()
-    gc.freeze()
-    for k in range(args.periods):
-        seq = wrap_seq(k)
-        u = rng.uniform(-100.0, 100.0, 10)
-        qm, qr = rng.uniform(-0.7, 0.7, 2), rng.uniform(-3.0, 3.0, 7)
-        hb_msgs = [proto.encode_heartbeat(n, NodeState.OPERATIONAL, seq) for n in drives]
-
-        t0 = time.perf_counter_ns()
-        cmd_msgs = proto.encode_commands(u, seq)
-        t1 = time.perf_counter_ns()
-        done = None
-        for m in cmd_msgs:
-            frame = proto.decode(m)
-            assert isinstance(frame, CommandFrame)
-            done = commands.feed(frame)
-        assert done is not None
-        fb_msgs = proto.encode_feedback(qm, qm, qm, qr, qr, qr, seq)
-        t2 = time.perf_counter_ns()
-        for m in fb_msgs:
-            frame = proto.decode(m)
-            assert isinstance(frame, FeedbackFrame)
-            feedback.feed(frame, 0.0)
-        assert feedback.has(seq)
-        for m in hb_msgs:
-            assert isinstance(proto.decode(m), HeartbeatFrame)
-        t3 = time.perf_counter_ns()
-        ctrl[k] = ((t1 - t0) + (t3 - t2)) / 1e3
-        plant[k] = (t2 - t1) / 1e3
 
     print(f"CAN codec, {args.periods} control periods (6 command + 9 feedback frames each)")
     print(f"  controller (encode 6, decode+assemble 9, 4 HB): {percentiles(ctrl)}")
     print(f"  plant      (decode+assemble 6, encode 9): {percentiles(plant)}")
+    print("  the same through (id, payload) pairs (the bench bus's path, no can.Message):")
+    print(f"  controller (encode 6, decode+assemble 9, 4 HB): {percentiles(ctrl_raw)}")
+    print(f"  plant      (decode+assemble 6, encode 9): {percentiles(plant_raw)}")
     share = 100 * (np.median(ctrl) + np.median(plant)) / 5000.0
     print(f"  controller alone: {100 * np.median(ctrl) / 5000.0:.1f} % of a 5 ms period (200 Hz)")
     print(f"  both sides together: {share:.1f} % of a 5 ms period (200 Hz), medians")
-    print(f"  link stats: {proto.stats.as_dict()}")
     layer = [codec_layer(proto, args.periods) for _ in range(args.repeats)]
     print("codec layer, controller's period (encode 6 + decode 9), p50 per period:")
     for k, (slow, fast) in enumerate(layer):
@@ -99,12 +72,88 @@ def main() -> None:
                 f"{c50:.0f} us",
             ),
             row(
+                "CAN codec per period, plant side (CanProtocol, precompiled)",
+                f"{float(np.median(plant)):.0f} us",
+            ),
+            row(
+                "CAN codec per period, controller / plant, bench bus (id, payload) path",
+                f"{float(np.median(ctrl_raw)):.0f} / {float(np.median(plant_raw)):.0f} us",
+            ),
+            row(
                 "codec layer per period: cantools vs precompiled (p50)",
                 f"{spread([s for s, _ in layer], '{:.0f}')} vs "
                 f"{spread([f for _, f in layer], '{:.0f}')} us",
             ),
         ],
     )
+
+
+def period_costs(periods: int, raw: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Per-period cost [us] of the controller's and the plant's side, ``periods`` each.
+
+    ``raw`` encodes (id, payload) pairs and decodes them with `CanProtocol.decode_data`
+    instead of building and reading ``can.Message`` objects.
+    """
+    proto = CanProtocol()
+    commands, feedback = CommandAssembler(proto), FeedbackAssembler(proto)
+    rng = np.random.default_rng(0)
+    ctrl = np.zeros(periods)
+    plant = np.zeros(periods)
+    drives = (Node.MASS_DRIVE_X, Node.MASS_DRIVE_Y, Node.YAW_ESC, Node.ARM)
+    gc.collect()
+    gc.freeze()
+    clock = time.perf_counter_ns
+    for k in range(periods):
+        seq = wrap_seq(k)
+        u = rng.uniform(-100.0, 100.0, 10)
+        qm, qr = rng.uniform(-0.7, 0.7, 2), rng.uniform(-3.0, 3.0, 7)
+        hb_msgs = [proto.encode_heartbeat(n, NodeState.OPERATIONAL, seq) for n in drives]
+        hb_pairs = [(m.arbitration_id, bytes(m.data)) for m in hb_msgs]
+        if raw:
+            decode_data = proto.decode_data
+            t0 = clock()
+            cmd = proto.encode_commands_data(u, seq)
+            t1 = clock()
+            done = None
+            for ident, data in cmd:
+                frame = decode_data(ident, data)
+                assert isinstance(frame, CommandFrame)
+                done = commands.feed(frame)
+            assert done is not None
+            fb = proto.encode_feedback_data(qm, qm, qm, qr, qr, qr, seq)
+            t2 = clock()
+            for ident, data in fb:
+                frame = decode_data(ident, data)
+                assert isinstance(frame, FeedbackFrame)
+                feedback.feed(frame, 0.0)
+            assert feedback.has(seq)
+            for ident, data in hb_pairs:
+                assert isinstance(decode_data(ident, data), HeartbeatFrame)
+            t3 = clock()
+        else:
+            t0 = clock()
+            cmd_msgs = proto.encode_commands(u, seq)
+            t1 = clock()
+            done = None
+            for m in cmd_msgs:
+                frame = proto.decode(m)
+                assert isinstance(frame, CommandFrame)
+                done = commands.feed(frame)
+            assert done is not None
+            fb_msgs = proto.encode_feedback(qm, qm, qm, qr, qr, qr, seq)
+            t2 = clock()
+            for m in fb_msgs:
+                frame = proto.decode(m)
+                assert isinstance(frame, FeedbackFrame)
+                feedback.feed(frame, 0.0)
+            assert feedback.has(seq)
+            for m in hb_msgs:
+                assert isinstance(proto.decode(m), HeartbeatFrame)
+            t3 = clock()
+        ctrl[k] = ((t1 - t0) + (t3 - t2)) / 1e3
+        plant[k] = (t2 - t1) / 1e3
+    gc.unfreeze()
+    return ctrl, plant
 
 
 def codec_layer(proto: CanProtocol, periods: int) -> tuple[float, float]:

@@ -1,14 +1,17 @@
 """Lockstep round trip over a real CAN link: 6 command frames out, 9 feedback frames back.
 
 Run: ``.venv/bin/python benchmarks/can_lockstep.py [--periods 2000] [--rate 200]``
-(``--interface socketcan --channel vcan0`` where a vcan0 exists; ``--receive recv`` for the
-threaded daemon's way of reading, one frame per `CanEndpoint.recv` call).
+(``--interface bench`` for the desk's batching bus; ``--interface socketcan --channel vcan0``
+where a vcan0 exists; ``--receive recv`` for the threaded daemon's way of reading, one frame
+per `CanEndpoint.recv` call; ``--path messages`` to send and read ``can.Message`` objects
+instead of the (id, payload) pairs of `CanEndpoint.send_data` and `poll_frames`).
 
 The controller (this process) sends one period's commands with seq k and waits until the
 feedback sample with seq k is complete; a plant process decodes and assembles the commands
 and answers with nine feedback frames carrying the same seq, as the virtual plant does in
 lockstep. The controller reads without threads by default: ``select`` on `CanEndpoint.fileno`,
-then `FrameReader.poll(0)` for every frame pending. With ``udp_multicast`` (the default) the
+then `FrameReader.poll(0)` for every frame pending. With ``udp_multicast`` (the default) or
+``bench`` the
 script first re-runs itself inside a private network namespace made with ``unshare -n`` (only
 ``lo``, multicast routed to it), so no packet leaves it. Prints figures only; asserts nothing.
 """
@@ -38,7 +41,7 @@ _INSIDE = "PENDULUM_HIL_CAN_BENCH_NETNS"
 PLANT_NODES = (Node.MASS_DRIVE_X, Node.MASS_DRIVE_Y, Node.ARM)
 
 
-def plant(interface: str, channel: str | None) -> None:
+def plant(interface: str, channel: str | None, pairs: bool) -> None:
     """Answer every complete command with one feedback sample of the same seq."""
     proto = CanProtocol()
     own = frozenset().union(*(proto.transmit_ids(n) for n in PLANT_NODES))
@@ -49,21 +52,29 @@ def plant(interface: str, channel: str | None) -> None:
     with CanEndpoint.open(interface, channel, own) as ep:
         print("ready", flush=True)
         while True:
-            msg = ep.recv(1.0)
-            if msg is None:
-                continue
-            try:
-                frame = proto.decode(msg)
-            except FrameError:
-                continue
-            if isinstance(frame, CommandFrame) and (cmd := asm.feed(frame)) is not None:
-                ep.send(proto.encode_feedback(qm, qm, cmd.u[1:3], qr, qr, cmd.u[3:], cmd.seq))
+            if pairs:
+                frames = ep.poll_frames(proto, 1.0).frames
+            else:
+                frames = []
+                for msg in ep.poll(1.0):
+                    try:
+                        frames.append(proto.decode(msg))
+                    except FrameError:
+                        continue
+            for frame in frames:
+                if isinstance(frame, CommandFrame) and (cmd := asm.feed(frame)) is not None:
+                    args = (qm, qm, cmd.u[1:3], qr, qr, cmd.u[3:], cmd.seq)
+                    if pairs:
+                        ep.send_data(proto.encode_feedback_data(*args))
+                    else:
+                        ep.send(proto.encode_feedback(*args))
 
 
 def controller(args: argparse.Namespace) -> None:
     """Run the lockstep loop against a plant child process and print the round trips."""
     child = subprocess.Popen(
         [sys.executable, __file__, "--role", "plant", "--interface", args.interface]
+        + ["--path", args.path]
         + (["--channel", args.channel] if args.channel else []),
         stdout=subprocess.PIPE,
         text=True,
@@ -90,7 +101,10 @@ def controller(args: argparse.Namespace) -> None:
                     time.sleep(left)
                 seq = wrap_seq(k)
                 t0 = time.monotonic_ns()
-                ep.send(proto.encode_commands(u, seq))
+                if args.path == "pairs":
+                    ep.send_data(proto.encode_commands_data(u, seq))
+                else:
+                    ep.send(proto.encode_commands(u, seq))
                 deadline = time.monotonic() + min(period, 0.05)
                 while not fb.has(seq) and (left := deadline - time.monotonic()) > 0:
                     if fd is None:  # --receive recv: one frame per call
@@ -104,7 +118,15 @@ def controller(args: argparse.Namespace) -> None:
                     else:  # --receive select: wait on the descriptor, take all pending
                         if not select.select([fd], [], [], left)[0]:
                             break
-                        frames = reader.poll(0.0)
+                        if args.path == "pairs":
+                            frames = reader.poll(0.0)
+                        else:
+                            frames = []
+                            for msg in ep.poll(0.0):
+                                try:
+                                    frames.append(proto.decode(msg))
+                                except FrameError:
+                                    continue
                     now = time.monotonic()
                     for frame in frames:
                         if isinstance(frame, FeedbackFrame):
@@ -113,7 +135,8 @@ def controller(args: argparse.Namespace) -> None:
                     rtt[k] = (time.monotonic_ns() - t0) / 1e3
         ok = rtt[~np.isnan(rtt)]
         print(
-            f"CAN lockstep on {args.interface} ({args.receive}), {args.periods} periods at "
+            f"CAN lockstep on {args.interface} ({args.receive}, {args.path}), {args.periods} "
+            f"periods at "
             f"{args.rate:g} Hz: "
             f"{ok.size} answered in time, {args.periods - ok.size} missed"
         )
@@ -143,11 +166,17 @@ def main() -> None:
         default="select",
         help="controller: select on fileno() + FrameReader.poll(0), or recv() frame by frame",
     )
+    parser.add_argument(
+        "--path",
+        choices=("pairs", "messages"),
+        default="pairs",
+        help="(id, payload) pairs (send_data, poll_frames) or can.Message objects",
+    )
     args = parser.parse_args()
     if args.role == "plant":
-        plant(args.interface, args.channel)
+        plant(args.interface, args.channel, args.path == "pairs")
         return
-    if args.interface == "udp_multicast" and os.environ.get(_INSIDE) != "1":
+    if args.interface in ("udp_multicast", "bench") and os.environ.get(_INSIDE) != "1":
         inner = " ".join(shlex.quote(a) for a in [sys.executable, __file__, *sys.argv[1:]])
         setup = "ip link set lo up && ip route add 224.0.0.0/4 dev lo"
         env = {**os.environ, _INSIDE: "1"}
