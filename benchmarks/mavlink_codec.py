@@ -142,16 +142,16 @@ def main() -> None:
         ("send", tx, "send_attitude_quaternion: frame change, pack, signature, sendto"),
     ):
         for name, _ in cases:
-            slow, fast = table[(name, False)], table[(name, True)]
-            s50, f50 = float(np.median(slow)), float(np.median(fast))
+            slow, quick = table[(name, False)], table[(name, True)]
+            s50, f50 = float(np.median(slow)), float(np.median(quick))
             print(
-                f"  {side:7s} {name:8s} pymavlink {spread(slow)}  fast {spread(fast)}  "
+                f"  {side:7s} {name:8s} pymavlink {spread(slow)}  fast {spread(quick)}  "
                 f"(medians {s50:.1f} vs {f50:.1f}, {s50 / f50:.1f}x)"
             )
             rows.append(
                 row(
                     f"MAVLink {side} per IMU sample, {name} ({what}), p50: pymavlink vs fast",
-                    f"{spread(slow, '{:.0f}')} vs {spread(fast, '{:.0f}')} us",
+                    f"{spread(slow, '{:.0f}')} vs {spread(quick, '{:.0f}')} us",
                     f"<= {TARGET_US:.0f} us",
                     f50 <= TARGET_US,
                     spread(loads, "{:.2f}"),
