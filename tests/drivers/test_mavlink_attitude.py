@@ -346,3 +346,47 @@ def test_mavlink_euler_and_quaternion_agree_with_scipy() -> None:
         assert angle_error([sample.roll, sample.pitch, sample.yaw], [roll, pitch, yaw]) < EXACT
         x, y, z, w = ref.as_quat(canonical=True)
         assert np.abs(np.asarray(sample.quaternion) - [w, x, y, z]).max() < EXACT
+
+
+# ---- the receiver's float path -------------------------------------------------------------
+def reference_model_state(R_ned_frd: np.ndarray, pqr: tuple[float, float, float]) -> np.ndarray:
+    """Model angles and rates through the array functions: the reference of the float path."""
+    a, b, g = attitude.rotation_to_model_angles(attitude.ned_frd_to_model(R_ned_frd))
+    omega = attitude.body_flu_from_frd_rates(np.array(pqr))
+    return np.array([a, b, g, *attitude.model_rates_from_body(omega, a, b, g)])
+
+
+def test_the_receivers_float_path_is_the_array_path() -> None:
+    """Quaternion: the same floats (angles bit for bit); Euler: within 1e-12."""
+    rng = np.random.default_rng(5)
+    cases = 0
+    for angles, rates in random_attitudes(seed=3):
+        R = attitude.model_angles_to_rotation(*angles)
+        omega = attitude.body_from_model_rates(rates, *angles)
+        att = attitude.attitude_from_rotation(R, omega)
+        pqr = (att.p, att.q, att.r)
+        # as on the wire: float32, and a little off unit (within the tolerance)
+        q = att.quaternion.astype(np.float32).astype(np.float64) * (1 + rng.uniform(-5e-4, 5e-4))
+        expected = reference_model_state(attitude.rotation_from_quaternion(q), pqr)
+        w, x, y, z = q.tolist()
+        got = attitude.model_state_from_quaternion(w, x, y, z, *pqr)
+        assert [math.copysign(1.0, v) for v in got[:3]] == [
+            math.copysign(1.0, v) for v in expected[:3]
+        ]
+        assert np.array_equal(got, expected)
+        euler = attitude.model_state_from_euler(att.roll, att.pitch, att.yaw, *pqr)
+        reference = reference_model_state(
+            attitude.ned_frd_rotation_from_euler(att.roll, att.pitch, att.yaw), pqr
+        )
+        assert angle_error(np.array(euler[:3]), reference[:3]) < EXACT
+        assert np.abs(np.subtract(euler[3:], reference[3:])).max() < EXACT
+        assert angle_error(np.array(got[:3]), angles) < 1e-6  # float32 on the wire
+        cases += 1
+    assert cases == N
+    with pytest.raises(FrameError, match="norm"):
+        attitude.model_state_from_quaternion(1.01, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    with pytest.raises(FrameError, match="finite"):
+        attitude.model_state_from_quaternion(1.0, 0.0, 0.0, 0.0, math.inf, 0.0, 0.0)
+    with pytest.raises(FrameError, match="singular"):
+        # nose up by pi/2 while the platform's x points East (yaw pi/2): beta = -pi/2
+        attitude.model_state_from_euler(0.0, math.pi / 2, math.pi / 2, 0.1, 0.0, 0.0)
