@@ -22,6 +22,7 @@ that `controller.robust_tuning` can linearize the loop with them in it.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -127,15 +128,23 @@ class AttitudeObserver:
         return np.array(self.derivative_xy(p0, p1, r0, r1, a0, a1)).reshape(2, 3).T
 
     def derivative_xy(
-        self, p0: float, p1: float, r0: float, r1: float, a0: float, a1: float
+        self,
+        p0: float,
+        p1: float,
+        r0: float,
+        r1: float,
+        a0: float,
+        a1: float,
+        s_rows: Sequence[Sequence[float]] | None = None,
     ) -> list[float]:
         """`derivative` on Python floats, axis-major: [phi, phi_dot, d] of roll, then of pitch.
 
         Measured attitude (p0, p1) [rad], rates (r0, r1) [rad/s], model acceleration (a0, a1)
         [rad/s^2]: ``s_dot = [phi_dot, a + d, 0] + L [phi_m - phi, phi_dot_m - phi_dot]``.
+        `s_rows` is the state as ``s.tolist()`` gives it, when the caller has read it already.
         """
         (l00, l01), (l10, l11), (l20, l21) = self._L_rows
-        (s00, s01), (s10, s11), (s20, s21) = self.s.tolist()
+        (s00, s01), (s10, s11), (s20, s21) = self.s.tolist() if s_rows is None else s_rows
         i0, j0 = p0 - s00, r0 - s10  # innovations of roll: attitude, rate
         i1, j1 = p1 - s01, r1 - s11
         return [
@@ -191,9 +200,15 @@ class BalanceObserver:
         x0, x1 = np.asarray(xc_yaw, dtype=float).tolist()
         self.step_xy(dt, x0, x1)
 
-    def step_xy(self, dt: float, x0: float, x1: float) -> None:
-        """`step` for the model's CoM (x0, x1) [m] in the yaw frame, given as floats."""
-        b0, b1 = self.b.tolist()
+    def step_xy(
+        self, dt: float, x0: float, x1: float, b0: float | None = None, b1: float = 0.0
+    ) -> None:
+        """`step` for the model's CoM (x0, x1) [m] in the yaw frame, given as floats.
+
+        (b0, b1) is the estimate now as floats, when the caller has read it already.
+        """
+        if b0 is None:
+            b0, b1 = self.b.tolist()
         tau, lim = self.tau, self.limit
         b0 = b0 + dt * ((x0 - b0) / tau)
         b1 = b1 + dt * ((x1 - b1) / tau)

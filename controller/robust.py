@@ -50,11 +50,10 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
-from controller.com_coordinates import com_coupling
 from controller.damping import ControlOutput, DampingController, OutputGains, Targets
 from controller.dynamics import PlatformDynamics
 from controller.equilibrium import equilibrium_state
-from controller.errors import ControllerError
+from controller.errors import ControllerError, ModelError
 from controller.estimators import (
     AttitudeObserver,
     BalanceObserver,
@@ -63,7 +62,6 @@ from controller.estimators import (
 )
 from controller.gains import LAW_GAIN_NAMES, PROPOSED_PART, ROBUST_LAW, SCALAR_GAINS, check_gains
 from controller.laws import LawInputs
-from controller.pfl import pfl_input
 from controller.rail_guard import RailGuard
 from description.names import ACTUATED, NQ, NU, PHI, QM, QR, YAW
 
@@ -283,21 +281,49 @@ class RobustDampingController(DampingController):
         self._shape_t: float | None = None
         # per-step work buffers (`evaluate`, `update`)
         self._qe, self._ve, self._rhs = np.empty(NQ), np.empty(NQ), np.empty(NQ)
-        self._y_target, self._err = np.empty(NU), np.empty(NU)
-        self._u_int_l, self._over_l = [0.0] * NU, [False] * NU
-        self._tmp8 = np.empty(NU - 2)
-        # their y = [gamma, q_m, q_r] parts, and that of the model's bias (the terms' arrays
-        # are the same at every step, `PlatformDynamics`)
+        # their y = [gamma, q_m, q_r] parts, and that of the model's bias; the views of the
+        # terms the step reads as floats: Jc's roll, pitch and mass columns (2, 5), M's roll
+        # and pitch rows up to the masses (2, 5) (the terms' arrays are the same at every
+        # step, `PlatformDynamics`)
         self._qe_a, self._ve_a, self._rhs_a = (x[ACTUATED] for x in (self._qe, self._ve, self._rhs))
-        self._nle_a = dynamics.terms.nle[ACTUATED]
-        self._last_ds: list[float] = [0.0] * 6  # the attitude state's derivative, last evaluate
+        terms = dynamics.terms
+        self._nle_a = terms.nle[ACTUATED]
+        self._Jc5, self._M5 = terms.Jc[:, :5], terms.M[PHI, :5]
+        # the PFL's views of M (all rows x actuated columns, actuated x passive) and its work
+        self._M_xa, self._M_ap = terms.M[:, ACTUATED], terms.M[ACTUATED, PHI]
+        self._w, self._a_p = np.empty(NQ), np.empty(2)
+        self._w_a = self._w[ACTUATED]
+        self._u_int, self._abs_u_int = np.empty(NU), np.empty(NU)
+        self._over = np.empty(NU, dtype=bool)
+        self._none_saturated = np.zeros(NU, dtype=bool).tobytes()
+        self._last_saturated = False
+        self._law_diag = law._diag_pairs
+        guard = rail_guard
+        self._guard = (
+            None if guard is None else (guard.travel - guard.margin, 2.0 * guard.brake, guard.tau)
+        )
+        # the PD of yaw and arm on y: D and -K (mass entries 0: the mass law goes there)
+        self._pd_D = np.concatenate([[g.D_gamma], np.zeros(2), g.D_r])
+        self._pd_negK = -np.concatenate([[g.K_gamma], np.zeros(2), g.K_r])
+        sc = law.scalars
+        self._swing_gains = tuple(
+            float(sc[k]) for k in ("swing_enter", "swing_exit", "swing_speed", "swing_omega")
+        )
+        self._accel_limit = float(sc["accel_limit"])
+        self._deadband = float(sc["deadband"])
+        self._integral_band = float(sc["integral_band"])
+        self._last_s: list[list[float]] = [[0.0, 0.0]] * 3  # the attitude state, last evaluate
+        self._last_ds: list[float] = [0.0] * 6  # its derivative, axis-major
         # the integral and its derivative that evaluate last read and gave (`update`)
         self._last_integral: list[float] = [0.0] * NU
         self._last_d_int: list[float] = [0.0] * NU
         self._last_db = (0.0, 0.0)
+        self._last_b = [0.0, 0.0]  # the balance estimate, last evaluate
         self._s_flat = self.attitude.s.reshape(-1)  # a view: s row by row
-        # what `_out_target_into` last wrote: (buffer, target, start of the move, share)
-        self._target_key: tuple[Vector, Vector, Vector | None, float] | None = None
+        # the PD's targets on y that `_y_targets` last gave (mass entries written per step),
+        # and for what: (target, start of the move, share); its scratch, and y's error
+        self._y_target, self._tmp8, self._err = np.zeros(NU), np.empty(NU - 2), np.empty(NU)
+        self._target_key: tuple[Vector, Vector | None, float] | None = None
         self._prepare_targets()
 
     # ---- targets -----------------------------------------------------------------------
@@ -340,10 +366,9 @@ class RobustDampingController(DampingController):
         self._int_torque_limit = self.robust.integral_limit * self.limits
         # the per-step forms of the above (`evaluate`)
         self._int_gain = -self._lam_out * self._K_i  # u_int = int_gain * integral
-        # their entries as floats, with the limits: (gain, limit) per output (`evaluate`)
-        self._int_terms = tuple(
-            zip(self._int_gain.tolist(), self._int_torque_limit.tolist(), strict=True)
-        )
+        # their entries as floats, and the limits' (`evaluate`)
+        self._int_gain_l = self._int_gain.tolist()
+        self._int_limit_l = self._int_torque_limit.tolist()
         self._G_pairs = tuple(tuple(r) for r in self._G.tolist())
         self._K_g_pairs = tuple(tuple(r) for r in self._K_g.tolist())
         self._qm_star_pair = tuple(np.asarray(tg.qm_star, dtype=float).tolist())
@@ -376,11 +401,12 @@ class RobustDampingController(DampingController):
         share = sum(a for a, delay in self._shaper if tau >= delay)
         return np.asarray(self._shape_from + share * (final - self._shape_from))
 
-    def _out_target_into(self, y_target: Vector) -> None:
-        """`_out_target` into entries 0 (yaw) and 3: (arm) of `y_target` (10,) [rad].
+    def _y_targets(self) -> Vector:
+        """`_out_target` as the PD's targets on y (10,) [rad]: yaw at 0, the arm at 3: (1 and 2
+        are the caller's to write).
 
         The shaper's output changes only at its steps: when the target, the move's start and
-        the share reached are those of the last call into the same buffer, it is already there.
+        the share reached are those of the last call, the list of that call is returned.
         """
         final, start = self._final_out, self._shape_from
         if start is None or self._shape_t is None:
@@ -395,23 +421,19 @@ class RobustDampingController(DampingController):
                 else sum(a for a, delay in shaper if tau >= delay)
             )
         last = self._target_key
-        if (
-            last is not None
-            and last[0] is y_target
-            and last[1] is final
-            and last[2] is start
-            and last[3] == share
-        ):
-            return
+        y_target = self._y_target
+        if last is not None and last[0] is final and last[1] is start and last[2] == share:
+            return y_target
         if start is None:
             shaped = final
-        else:
+        else:  # start + share (final - start), as `_out_target`
             shaped = np.subtract(final, start, out=self._tmp8)
             np.multiply(shaped, share, out=shaped)
             np.add(shaped, start, out=shaped)
         y_target[0] = shaped[0]
         y_target[3:] = shaped[1:]
-        self._target_key = (y_target, final, start, share)
+        self._target_key = (final, start, share)
+        return y_target
 
     def balancing_point(self) -> Vector:
         """The balancing mass position the law drives to now, ``q_m* + G b`` (2,) [m]."""
@@ -449,21 +471,28 @@ class RobustDampingController(DampingController):
     def _command(self, q: Vector, qdot: Vector) -> ControlOutput:
         """`evaluate`'s command; the parts of dz/dt are left in ``_last_ds``, ``_last_db``
         (the balance estimate's) and ``_last_d_int`` (the integral's), with the integral read
-        in ``_last_integral`` and the model's x_c in the yaw frame in ``_last_xc_yaw``."""
+        in ``_last_integral``, the attitude state read in ``_last_s`` and the model's x_c in
+        the yaw frame in ``_last_xc_yaw``.
+
+        Everything but the model's terms, the PFL's two products and the mass matrix solve is
+        worked on Python floats in the order of the matrix form's operations, so the command
+        is the same to the last bit as that of the array code it replaces.
+        """
         obs = self.attitude
         if not obs.started:
             obs.start(q[PHI], qdot[PHI])
-        (p0, p1), (r0, r1), _ = obs.s.tolist()
+        s_rows = obs.s.tolist()
+        (p0, p1), (r0, r1), _ = s_rows
         qe, ve = self._qe, self._ve
         qe[:] = q
         ve[:] = qdot
         qe[0], qe[1], ve[0], ve[1] = p0, p1, r0, r1
         terms = self.dynamics.compute(qe, ve)
-        law = self.robust
-        sc = law.scalars  # the scalar gains (floats), without __getattr__ per read
-        gamma = qe.item(YAW)
+        ya, va = self._qe_a.tolist(), self._ve_a.tolist()  # y = [gamma, q_m, q_r] and its rate
+        gamma, qm0, qm1 = ya[0], ya[1], ya[2]
+        vm0, vm1 = va[1], va[2]
         c, s = math.cos(gamma), math.sin(gamma)  # R(gamma), yaw frame to world
-        b0, b1 = self.balance.b.tolist()
+        b0, b1 = self._last_b = self.balance.b.tolist()
         bw0, bw1 = c * b0 - s * b1, s * b0 + c * b1  # b in the world
         x0, x1 = terms.xc.tolist()
         v0, v1 = terms.xc_dot.tolist()
@@ -471,23 +500,26 @@ class RobustDampingController(DampingController):
         # the model, corrected by its CoM error: K_g b_world out of the roll/pitch gravity
         (kg00, kg01), (kg10, kg11) = self._K_g_pairs
         nle = terms.nle
-        nle[0] = nle.item(0) - (kg00 * bw0 + kg01 * bw1)
-        nle[1] = nle.item(1) - (kg10 * bw0 + kg11 * bw1)
+        n0 = nle.item(0) - (kg00 * bw0 + kg01 * bw1)
+        n1 = nle.item(1) - (kg10 * bw0 + kg11 * bw1)
+        nle[0], nle[1] = n0, n1
         (g00, g01), (g10, g11) = self._G_pairs
         s0, s1 = self._qm_star_pair
         qs0, qs1 = s0 + (g00 * b0 + g01 * b1), s1 + (g10 * b0 + g11 * b1)  # balancing point
         soft = self._soft
         lo0, lo1, hi0, hi1 = -soft - qs0, -soft - qs1, soft - qs0, soft - qs1
-        qm0, qm1, vm0, vm1 = qe.item(3), qe.item(4), ve.item(3), ve.item(4)
         e0, e1 = qm0 - qs0, qm1 - qs1
-        m00, m01, m10, m11 = com_coupling(terms)
+        (p00, p01, p10, p11), (m00, m01, m10, m11) = self._coupling()
         # x_c and its rate in the yaw frame, and the swing amplitude per axis
         y0, y1 = c * xc0 + s * xc1, -s * xc0 + c * xc1
         w0, w1 = c * v0 + s * v1, -s * v0 + c * v1
         om = self._omega_p
-        amp = max(math.hypot(y0, w0 / om), math.hypot(y1, w1 / om))
-        swing = amp > (sc["swing_exit"] if self._swing else sc["swing_enter"])
-        lim = sc["accel_limit"]
+        # (min and max of two floats are written out as conditionals, in their own order of
+        # comparison, here and below: the builtins cost several times the arithmetic)
+        amp0, amp1 = math.hypot(y0, w0 / om), math.hypot(y1, w1 / om)
+        amp = amp1 if amp1 > amp0 else amp0  # max(amp0, amp1)
+        enter, leave, speed, w = self._swing_gains
+        swing = amp > (leave if self._swing else enter)
         if swing:
             # full-stroke oscillation in the phase that takes energy out of the swing
             mid0, mid1, half0, half1 = (
@@ -496,77 +528,156 @@ class RobustDampingController(DampingController):
                 0.5 * (hi0 - lo0),
                 0.5 * (hi1 - lo1),
             )
-            speed = sc["swing_speed"]
             t0 = mid0 - half0 * math.tanh(_sign(m00) * w0 / speed)
             t1 = mid1 - half1 * math.tanh(_sign(m11) * w1 / speed)
-            w = sc["swing_omega"]
-            a0 = min(max(w * w * (t0 - e0) - 2.0 * w * vm0, -lim), lim)
-            a1 = min(max(w * w * (t1 - e1) - 2.0 * w * vm1, -lim), lim)
+            a0 = w * w * (t0 - e0) - 2.0 * w * vm0
+            a1 = w * w * (t1 - e1) - 2.0 * w * vm1
             self._last_cut = False
         else:
-            d0, d1 = law.mass_demand_xy(m00, m01, m10, m11, xc0, xc1, v0, v1)
-            band = sc["deadband"]
+            # `RobustLaw.mass_demand_xy`, kept within the stroke, then `RobustLaw.reference_xy`
+            (dd0, dd1), (dc0, dc1), (kc0, kc1), (km0, km1), (dm0, dm1) = self._law_diag
+            f0 = dc0 * v0 + kc0 * xc0
+            f1 = dc1 * v1 + kc1 * xc1
+            d0, d1 = (m00 * f0 + m10 * f1) / km0, (m01 * f0 + m11 * f1) / km1
+            band = self._deadband
             if band > 0 and self.deadband_active:
-                scale = min(max(amp / band - 1.0, 0.0), 1.0)
+                scale = amp / band - 1.0
+                scale = 0.0 if scale < 0.0 else scale
+                scale = 1.0 if scale > 1.0 else scale
                 d0, d1 = d0 * scale, d1 * scale
-            t0, t1 = min(max(d0, lo0), hi0), min(max(d1, lo1), hi1)
+            t0 = lo0 if lo0 > d0 else d0
+            t0 = hi0 if hi0 < t0 else t0
+            t1 = lo1 if lo1 > d1 else d1
+            t1 = hi1 if hi1 < t1 else t1
             self._last_cut = t0 != d0 or t1 != d1
-            a0, a1 = law.reference_xy(t0, t1, e0, e1, vm0, vm1)
+            a0 = dd0 * (km0 * (t0 - e0) - dm0 * vm0)
+            a1 = dd1 * (km1 * (t1 - e1) - dm1 * vm1)
+        # within accel_limit
+        lim = self._accel_limit
+        a0 = -lim if -lim > a0 else a0
+        a0 = lim if lim < a0 else a0
+        a1 = -lim if -lim > a1 else a1
+        a1 = lim if lim < a1 else a1
         self._last_swing = swing
-        # y = [gamma, q_m, q_r]: its target now (yaw and arm shaped, the masses' balancing
-        # point), the PD of yaw and arm, the mass reference in the middle
-        target = self._y_target
-        self._out_target_into(target)
+        if self._guard is not None:  # `RailGuard.limit_xy`
+            g_soft, two_brake, g_tau = self._guard
+            d_up, d_lo = g_soft - qm0, qm0 + g_soft
+            v_up = math.copysign(math.sqrt(two_brake * abs(d_up)), d_up)
+            v_lo = math.copysign(math.sqrt(two_brake * abs(d_lo)), d_lo)
+            g0, g_lo, g_hi = a0, (-v_lo - vm0) / g_tau, (v_up - vm0) / g_tau
+            g0 = g_lo if g_lo > g0 else g0
+            g0 = g_hi if g_hi < g0 else g0
+            d_up, d_lo = g_soft - qm1, qm1 + g_soft
+            v_up = math.copysign(math.sqrt(two_brake * abs(d_up)), d_up)
+            v_lo = math.copysign(math.sqrt(two_brake * abs(d_lo)), d_lo)
+            g1, g_lo, g_hi = a1, (-v_lo - vm1) / g_tau, (v_up - vm1) / g_tau
+            g1 = g_lo if g_lo > g1 else g1
+            g1 = g_hi if g_hi < g1 else g1
+            if g0 != a0:
+                self.rail_guard_counts[0] += 1
+            if g1 != a1:
+                self.rail_guard_counts[1] += 1
+            a0, a1 = g0, g1
+        # y's target now (yaw and arm shaped, the masses' balancing point), its error, the PD
+        # of yaw and arm ``-(K (y - target) + D y_dot)`` and the mass reference in the middle
+        # (written (K' (y - target)) - D y_dot with K' = -K: the same numbers)
+        target = self._y_targets()
         target[1], target[2] = qs0, qs1
-        ref = self.pd_reference(self._qe_a, self._ve_a, target, np.empty(NU))
-        if self.rail_guard is not None:
-            a0, a1, g0, g1 = self.rail_guard.limit_xy(qm0, qm1, vm0, vm1, a0, a1)
-            if g0 or g1:
-                self.rail_guard_counts[0] += g0
-                self.rail_guard_counts[1] += g1
+        err_a = np.subtract(self._qe_a, target, out=self._err)
+        ref = np.multiply(err_a, self._pd_negK)
+        np.subtract(ref, np.multiply(self._ve_a, self._pd_D, out=self._pd_tmp), out=ref)
         ref[1], ref[2] = a0, a1
-        u_raw = pfl_input(terms, ref, self._pfl_work)  # a singular solve is a ModelError
-        # integral action, kept within its share of the actuator limits
-        # (on floats: u_int = int_gain * integral clipped to +-limit, over where |u_int| > limit)
+        # `controller.pfl.pfl_input`: qddot_p = -M_pp^-1 (M_pa ref + nle_p),
+        # u = M_ap qddot_p + M_aa ref + nle_a
+        wv = self._w
+        self._M_xa.dot(ref, out=wv)
+        np.add(wv, nle, out=wv)
+        wv0, wv1 = wv.item(0), wv.item(1)
+        det = p00 * p11 - p01 * p10
+        if det == 0.0:
+            raise ModelError("the PFL's roll-pitch inertia block is singular")
+        a_p = self._a_p
+        a_p[0] = (p01 * wv1 - p11 * wv0) / det
+        a_p[1] = (p10 * wv0 - p00 * wv1) / det
+        u_raw: Vector = self._M_ap.dot(a_p)
+        np.add(u_raw, self._w_a, out=u_raw)
+        # integral action, kept within its share of the actuator limits: u_int = int_gain *
+        # integral clipped to +-limit, over where |u_int| > limit
         integral = self.integral.tolist()
-        u_int = self._u_int_l
-        over_l = self._over_l
-        for k, ((gain, limit), i) in enumerate(zip(self._int_terms, integral, strict=True)):
-            x = gain * i
-            if x > limit:
-                u_int[k], over_l[k] = limit, True
-            elif x < -limit:
-                u_int[k], over_l[k] = -limit, True
-            else:
-                u_int[k], over_l[k] = x, False
+        u_int = np.multiply(self._int_gain, self.integral, out=self._u_int)
+        over_l = np.greater(
+            np.abs(u_int, out=self._abs_u_int), self._int_torque_limit, out=self._over
+        ).tolist()
+        over = True in over_l
+        if over:
+            np.maximum(u_int, -self._int_torque_limit, out=u_int)
+            np.minimum(u_int, self._int_torque_limit, out=u_int)
         u_raw += u_int
-        out = self.output(u_raw, ref, terms)
+        # `DampingController.output`: checked finite, clamped to the limits
+        if not math.isfinite(u_raw.dot(self._zeros_u)):
+            raise ControllerError("the control law produced a non-finite command")
+        u = np.maximum(u_raw, self._neg_limits)
+        np.minimum(u, self.limits, out=u)
+        saturated = u != u_raw
+        # (whether any entry was clamped, from the mask's bytes: ndarray.any costs 2 us)
+        self._last_saturated = saturated.tobytes() != self._none_saturated
+        out = ControlOutput(u, u_raw, ref, terms.xc.copy(), terms.xc_dot.copy(), saturated)
         # the internal state's derivative, with the command actually applied:
         # M qddot = B u - nle, by the model's tree-sparse Cholesky
         rhs = self._rhs
-        np.subtract(out.u, self._nle_a, out=self._rhs_a)
-        rhs[0], rhs[1] = -nle.item(0), -nle.item(1)
+        np.subtract(u, self._nle_a, out=self._rhs_a)
+        rhs[0], rhs[1] = -n0, -n1
         acc0, acc1 = self.dynamics.solve_mass(rhs)[:2].tolist()
-        ds = obs.derivative_xy(q.item(0), q.item(1), qdot.item(0), qdot.item(1), acc0, acc1)
-        self._last_ds = ds
+        self._last_s = s_rows
+        self._last_ds = obs.derivative_xy(
+            q.item(0), q.item(1), qdot.item(0), qdot.item(1), acc0, acc1, s_rows
+        )
         xy0, xy1 = c * x0 + s * x1, -s * x0 + c * x1  # the model's x_c in the yaw frame
         self._last_xc_yaw = (xy0, xy1)
         tau_b = self.balance.tau
         # conditional integration: only near the target (the transient of a new target is the
         # PD's job), not for the masses while the swing mode moves them on purpose, and not
         # further into a torque limit already reached (anti-windup)
-        err = np.subtract(self._qe_a, target, out=self._err)  # [gamma, e, q_r] errors
-        band = sc["integral_band"]
-        d_int = [
-            0.0 if abs(x) > band or (o and _sign(x) == _sign(i)) else x
-            for x, o, i in zip(err.tolist(), over_l, integral, strict=True)
-        ]
+        band = self._integral_band
+        err = err_a.tolist()
+        if over:
+            d_int = [
+                0.0 if abs(x) > band or (o and _sign(x) == _sign(i)) else x
+                for x, o, i in zip(err, over_l, integral, strict=True)
+            ]
+        else:
+            d_int = [0.0 if abs(x) > band else x for x in err]
         if swing:
             d_int[1] = d_int[2] = 0.0
-        self._last_over = True in over_l
+        self._last_over = over
         self._last_integral, self._last_d_int = integral, d_int
         self._last_db = ((xy0 - b0) / tau_b, (xy1 - b1) / tau_b)
         return out
+
+    def _coupling(
+        self,
+    ) -> tuple[tuple[float, float, float, float], tuple[float, float, float, float]]:
+        """The roll-pitch block of M [kg m^2] and `controller.com_coordinates.com_coupling`
+        (M_cm [kg]) of the last `compute`, entries row by row, on the same floats in the same
+        order from the terms' views."""
+        (a, b, _, j03, j04), (c, d, _, j13, j14) = self._Jc5.tolist()
+        det = a * d - b * c
+        if not math.isfinite(det) or abs(det) < 1e-9:
+            raise ModelError(
+                "the CoM Jacobian is singular in roll/pitch (platform near horizontal?)"
+            )
+        a00, a01, a10, a11 = d / det, -b / det, -c / det, a / det  # A = J_phi^-1
+        (p00, p01, _, m03, m04), (p10, p11, _, m13, m14) = self._M5.tolist()
+        b00, b01 = a00 * j03 + a01 * j13, a00 * j04 + a01 * j14  # A J_m
+        b10, b11 = a10 * j03 + a11 * j13, a10 * j04 + a11 * j14
+        r00, r01 = m03 - (p00 * b00 + p01 * b10), m04 - (p00 * b01 + p01 * b11)
+        r10, r11 = m13 - (p10 * b00 + p11 * b10), m14 - (p10 * b01 + p11 * b11)
+        return (p00, p01, p10, p11), (
+            a00 * r00 + a10 * r10,
+            a00 * r01 + a10 * r11,
+            a01 * r00 + a11 * r10,
+            a01 * r01 + a11 * r11,
+        )
 
     def update(self, t: float, period: float, q: Vector, qdot: Vector) -> ControlOutput:
         """The command for measurement (q, qdot) at `t` [s]; advances the state by `period`."""
@@ -580,32 +691,36 @@ class RobustDampingController(DampingController):
         self._shape_t = t
         out = self._command(q, qdot)
         if period > 0:
-            s = self.attitude.s  # s[k, axis] += period * ds/dt, ds axis-major (evaluate)
-            flat = self._s_flat
-            if flat.base is not s:  # s was replaced, not written into
-                flat = self._s_flat = s.reshape(-1)
-            s00, s01, s10, s11, s20, s21 = flat.tolist()
-            d = self._last_ds
-            flat[:] = [
-                s00 + period * d[0],
-                s01 + period * d[3],
-                s10 + period * d[1],
-                s11 + period * d[4],
-                s20 + period * d[2],
-                s21 + period * d[5],
-            ]
-            self.balance.step_xy(period, *self._last_xc_yaw)
-            # integral += period * d_int (dz[8:]), on the floats evaluate read and gave
-            self.integral[:] = [
-                i + d_i * period
-                for i, d_i in zip(self._last_integral, self._last_d_int, strict=True)
-            ]
-        np.add(self.saturation_counts, out.saturated, out=self.saturation_counts)
+            self._advance(period)
+        if self._last_saturated:
+            np.add(self.saturation_counts, out.saturated, out=self.saturation_counts)
         self.stroke_limited += self._last_cut
         self.integral_clamped += self._last_over
         self.swing_steps += self._last_swing
         self._swing = self._last_swing
         return out
+
+    def _advance(self, period: float) -> None:
+        """Advance the observers and the integrals by `period` [s] with what `_command` left."""
+        s = self.attitude.s  # s[k, axis] += period * ds/dt, ds axis-major (evaluate)
+        flat = self._s_flat
+        if flat.base is not s:  # s was replaced, not written into
+            flat = self._s_flat = s.reshape(-1)
+        (s00, s01), (s10, s11), (s20, s21) = self._last_s
+        d = self._last_ds
+        flat[:] = [
+            s00 + period * d[0],
+            s01 + period * d[3],
+            s10 + period * d[1],
+            s11 + period * d[4],
+            s20 + period * d[2],
+            s21 + period * d[5],
+        ]
+        self.balance.step_xy(period, *self._last_xc_yaw, *self._last_b)
+        # integral += period * d_int (dz[8:]), on the floats evaluate read and gave
+        self.integral[:] = [
+            i + d_i * period for i, d_i in zip(self._last_integral, self._last_d_int, strict=True)
+        ]
 
     def diagnostics(self) -> RobustDiagnostics:
         """The estimates and counters now."""

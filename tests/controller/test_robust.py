@@ -2,16 +2,23 @@
 
 from __future__ import annotations
 
+import math
+from pathlib import Path
+
 import numpy as np
 import pytest
+from numpy.typing import NDArray
 
+from controller.equilibrium import equilibrium_state
 from controller.errors import GainError
 from controller.estimators import AttitudeObserver, BalanceObserver, kalman_gain
 from controller.laws import ALL_LAW_NAMES, LAW_NAMES, gain_names, make_law
 from controller.robust import ROBUST_GAIN_NAMES, RobustDampingController, RobustLaw
 from controller.robust_tuning import PlantCase, UncertaintySet, analyse_loop, analyse_over
-from hil.config import DEFAULT_LAW_GAINS, config_from_mapping
+from description.names import PHI, QM
+from hil.config import DEFAULT_LAW_GAINS, Config, config_from_mapping
 from hil.factory import build_controller
+from tests.conftest import random_states
 
 
 def robust_gains(**changes: object) -> dict[str, object]:
@@ -148,3 +155,104 @@ def test_robust_equilibrium_is_level_with_the_masses_at_the_true_balance_point()
     assert np.max(np.abs(q[:2])) < 1e-9  # level (the IMU is exact here)
     np.testing.assert_allclose(q[3:5], true_qm, atol=1e-6)
     assert np.max(np.abs(q[3:5] - ctrl.targets.qm_star)) > 0.015  # the model's q_m* is 21 mm off
+
+
+#: The robust step's numbers as the array code before the float rewrite of issue 10 gave them
+#: (commit b0bb6da) on `recorded_run`'s inputs; regenerate only for an intended change of the
+#: law: ``.venv/bin/python -m tests.controller.test_robust`` (it says what it wrote).
+RECORDED = Path(__file__).with_name("data") / "robust_step_recorded.npz"
+
+
+def recorded_run() -> dict[str, NDArray[np.float64]]:
+    """Drive a default robust controller through fixed inputs; what it gives, by name.
+
+    ``evaluate``: 80 single evaluations at set internal states, half in the swing mode with the
+    masses anywhere on the rails (the rail guard acts), half near the balance (the stroke cuts
+    the demand, the deadband's ramp, integrals large enough to be clamped and to saturate the
+    command): [u, u_raw, y_ddot_ref, dz/dt] per row. ``update``: 300 updates of a fresh
+    controller from integrals large enough to be clamped, on a decaying noisy swing (swing
+    mode, then the law near the balance), with new targets at step 100 (the input shaper), a
+    0.5 s gap at step 200 (the observer restarts) and a jolt of the arm at steps 150 and 250
+    (the command saturates):
+    [u, u_raw, y_ddot_ref] per row; ``final``: its state vector and counters at the end.
+    """
+    cfg = Config()
+    ctrl = build_controller(cfg, law="robust")
+    assert isinstance(ctrl, RobustDampingController)
+    rng = np.random.default_rng(2026)
+    tg = ctrl.targets
+    q_eq = equilibrium_state(tg.qm_star, tg.qr_des, tg.gamma_des)
+    evaluated = []
+    for k, (q, qdot) in enumerate(random_states(80, seed=41)):
+        swing = k % 2 == 0
+        if swing:
+            q[QM] = rng.uniform(-0.8, 0.8, 2)
+        else:
+            q = q_eq + rng.normal(scale=1e-5, size=12)
+            qdot = rng.normal(scale=(2e-3, 1.5e-4)[(k // 2) % 2], size=12)
+        off = 0.02 if swing else 1e-5
+        z = np.concatenate([rng.normal(scale=off, size=8), rng.normal(scale=40.0, size=10)])
+        z[[0, 1, 3, 4]] += [q[0], qdot[0], q[1], qdot[1]]
+        ctrl.set_state_vector(z)
+        ctrl._swing = swing
+        out, dz = ctrl.evaluate(q, qdot)
+        evaluated.append(np.concatenate([out.u, out.u_raw, out.y_ddot_ref, dz]))
+    ctrl = build_controller(cfg, law="robust")
+    assert isinstance(ctrl, RobustDampingController)
+    z = np.zeros(18)
+    z[8:] = rng.normal(scale=2.0, size=10)
+    ctrl.set_state_vector(z)
+    period, t = cfg.period, 0.0
+    updated = []
+    for k in range(300):
+        if k == 100:
+            ctrl.set_targets(ctrl.targets_for(tg.qr_des + 0.1, tg.gamma_des + 0.2))
+        t += 0.5 if k == 200 else period
+        amp = 0.005 * math.exp(-t / 0.4)
+        q, qdot = q_eq.copy(), rng.normal(scale=1e-4, size=12)
+        q[PHI] += amp * np.array([math.sin(3.0 * t), math.cos(2.5 * t)])
+        qdot[PHI] += amp * np.array([3.0 * math.cos(3.0 * t), -2.5 * math.sin(2.5 * t)])
+        q += rng.normal(scale=1e-4, size=12)
+        if k in (150, 250):  # a jolt of the arm: the command saturates
+            qdot[5:] += 30.0
+        out = ctrl.update(t, period, q, qdot)
+        updated.append(np.concatenate([out.u, out.u_raw, out.y_ddot_ref]))
+    counters = [
+        *ctrl.saturation_counts,
+        *ctrl.rail_guard_counts,
+        ctrl.stroke_limited,
+        ctrl.integral_clamped,
+        ctrl.swing_steps,
+        ctrl.restarts,
+        ctrl.balance.clamped,
+    ]
+    return {
+        "evaluate": np.array(evaluated),
+        "update": np.array(updated),
+        "final": np.concatenate([ctrl.state_vector(), np.asarray(counters, dtype=float)]),
+    }
+
+
+def test_robust_step_gives_the_recorded_numbers() -> None:
+    """The lean step is the array code it replaced: same commands, derivatives and counters."""
+    want = np.load(RECORDED)
+    got = recorded_run()
+    for name in ("evaluate", "update", "final"):
+        np.testing.assert_allclose(got[name], want[name], rtol=1e-12, atol=1e-12, err_msg=name)
+    # the inputs exercise what they are meant to: every branch and counter of the step
+    final = want["final"]
+    saturations, guarded = final[18:28].sum(), final[28:30]
+    clamped, swing, restarts = final[31:34]
+    assert saturations > 0 and guarded.min() > 0 and clamped > 0 and restarts == 1
+    assert 0 < swing < 300
+    ev = want["evaluate"]
+    assert np.any(ev[:, :10] != ev[:, 10:20])  # some evaluations saturate
+
+
+if __name__ == "__main__":
+    RECORDED.parent.mkdir(exist_ok=True)
+    run = recorded_run()
+    np.savez_compressed(
+        RECORDED, evaluate=run["evaluate"], update=run["update"], final=run["final"]
+    )
+    print(f"wrote {RECORDED}")
