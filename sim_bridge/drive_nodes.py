@@ -13,6 +13,7 @@ object serves the real-time and the lockstep plant.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import can
@@ -42,6 +43,28 @@ DRIVE_NODES: dict[Node, tuple[int, ...]] = {
     Node.MASS_DRIVE_Y: (2,),
     Node.ARM: tuple(range(3, 10)),
 }
+
+# Each node's entries of u as a slice (they are contiguous), in DRIVE_NODES order.
+_NODE_SLICES: tuple[tuple[Node, slice], ...] = tuple(
+    (node, slice(idx[0], idx[-1] + 1)) for node, idx in DRIVE_NODES.items()
+)
+assert all(tuple(range(sl.start, sl.stop)) == DRIVE_NODES[node] for node, sl in _NODE_SLICES), (
+    "a node's entries of u must be contiguous"
+)
+
+_TIMEOUT_BIT = int(NodeError.COMMAND_TIMEOUT)
+_CLAMPED_BIT = int(NodeError.COMMAND_CLAMPED)
+_END_STOP_BIT = int(NodeError.AT_END_STOP)
+
+
+def _braked(states: dict[Node, NodeState]) -> NDArray[np.bool_]:
+    """The brake mask (10,) of the node states: a read-only array (see `DriveNodes.brakes`)."""
+    out = np.zeros(10, dtype=bool)
+    for node, sl in _NODE_SLICES:
+        if node != Node.YAW_ESC and states[node] != NodeState.OPERATIONAL:
+            out[sl] = True
+    out.setflags(write=False)
+    return out
 
 
 @dataclass
@@ -90,10 +113,14 @@ class DriveNodes:
         self._controller_hb_time = -np.inf
         self._controller_state = NodeState.BOOT
         self._states = {node: NodeState.IDLE for node in DRIVE_NODES}
-        self._errors = {node: NodeError.NONE for node in DRIVE_NODES}
+        self._errors: dict[Node, int] = {node: int(NodeError.NONE) for node in DRIVE_NODES}
         self._hb_counter = 0
         self._next_hb = -np.inf
         self._timed_out = False
+        # The command's per-node enable flags, worked out once per complete command.
+        self._enabled_for: AssembledCommand | None = None
+        self._node_enabled: tuple[bool, ...] = ()
+        self._brakes = _braked(self._states)
 
     # ---- input ----------------------------------------------------------------------
     def feed(self, msg: can.Message, now: float) -> AssembledCommand | None:
@@ -126,6 +153,19 @@ class DriveNodes:
             self.estop.feed(frame)
         return None
 
+    def feed_all(self, msgs: Iterable[can.Message], now: float) -> AssembledCommand | None:
+        """`feed` every frame of a received burst at time `now` [s], in order.
+
+        Returns the newest command that one of them completed, or None.
+        """
+        done = None
+        feed = self.feed
+        for msg in msgs:
+            cmd = feed(msg, now)
+            if cmd is not None:
+                done = cmd
+        return done
+
     # ---- output ---------------------------------------------------------------------
     def output(self, now: float, clamped: NDArray[np.bool_] | None = None) -> Vector:
         """The forces/torques the drives apply at `now` (10,) [N, N m], and update states.
@@ -141,46 +181,55 @@ class DriveNodes:
         if timed_out and not self._timed_out:
             self.counters.command_timeouts += 1
         self._timed_out = timed_out
-        for node, idx in DRIVE_NODES.items():
-            err = NodeError.NONE
-            if timed_out:
-                err |= NodeError.COMMAND_TIMEOUT
-            if clamped is not None and bool(np.any(clamped[list(idx)])):
-                err |= NodeError.COMMAND_CLAMPED
-            if self.estop.latched:
+        clamp = clamped.tolist() if clamped is not None and clamped.any() else None
+        applies = cmd is not None and fresh and controller_alive and not controller_stopping
+        if applies and cmd is not self._enabled_for:
+            assert cmd is not None
+            enabled = cmd.enabled.tolist()
+            self._node_enabled = tuple(all(enabled[sl]) for _, sl in _NODE_SLICES)
+            self._enabled_for = cmd
+        latched = self.estop.latched
+        states, errors = self._states, self._errors
+        changed = False
+        for k, (node, sl) in enumerate(_NODE_SLICES):
+            err = _TIMEOUT_BIT if timed_out else 0
+            if clamp is not None and any(clamp[sl]):
+                err |= _CLAMPED_BIT
+            if latched:
                 state = NodeState.ESTOP
-            elif (
-                cmd is not None
-                and fresh
-                and controller_alive
-                and not controller_stopping
-                and bool(cmd.enabled[list(idx)].all())
-            ):
+            elif applies and self._node_enabled[k]:
+                assert cmd is not None
                 state = NodeState.OPERATIONAL
-                u[list(idx)] = cmd.u[list(idx)]
-            elif self._states[node] == NodeState.OPERATIONAL:
+                u[sl] = cmd.u[sl]
+            elif states[node] == NodeState.OPERATIONAL:
                 state = NodeState.STOPPING  # outputs go to zero within this period
             else:
                 state = NodeState.IDLE
-            self._states[node] = state
-            self._errors[node] = err
-        if np.any(u != 0.0):
+            if state != states[node]:
+                states[node] = state
+                changed = True
+            errors[node] = err
+        if changed:
+            braked = _braked(states)
+            if not np.array_equal(braked, self._brakes):
+                self._brakes = braked
+        if u.any():
             self.counters.commands_applied += 1
         return u
 
     def brakes(self) -> NDArray[np.bool_]:
         """Which entries of u (10,) are braked: every mass and arm entry of a node that is not
-        operational (the yaw ESC has no brake)."""
-        out = np.zeros(10, dtype=bool)
-        for node, idx in DRIVE_NODES.items():
-            if node != Node.YAW_ESC and self._states[node] != NodeState.OPERATIONAL:
-                out[list(idx)] = True
-        return out
+        operational (the yaw ESC has no brake).
+
+        Read-only, and the same array object for as long as the set of brakes does not change
+        (a caller may compare it by identity to see a change).
+        """
+        return self._brakes
 
     def set_end_stop(self, node: Node, at_stop: bool) -> None:
         """Flag (error bit1) that a mass sits on its end stop."""
         if at_stop:
-            self._errors[node] |= NodeError.AT_END_STOP
+            self._errors[node] |= _END_STOP_BIT
 
     def heartbeats(self, now: float) -> list[can.Message]:
         """The nodes' heartbeat frames if one is due at `now` [s], else [].
@@ -198,9 +247,7 @@ class DriveNodes:
         counter = self._hb_counter
         self._hb_counter = next_seq(counter)
         return [
-            self.protocol.encode_heartbeat(
-                node, self._states[node], counter, int(self._errors[node])
-            )
+            self.protocol.encode_heartbeat(node, self._states[node], counter, self._errors[node])
             for node in DRIVE_NODES
         ]
 

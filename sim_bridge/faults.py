@@ -316,6 +316,8 @@ class FaultInjector:
     # ---- time -------------------------------------------------------------------------
     def advance(self, t: float) -> None:
         """Make the events of simulated time `t` [s] the active ones (logs starts and ends)."""
+        if not self.events:
+            return
         active = []
         payload = 0.0
         for i, ev in enumerate(self.events):
@@ -335,6 +337,11 @@ class FaultInjector:
         if not self.is_active("imu_freeze"):
             self._frozen = None
 
+    @property
+    def active(self) -> bool:
+        """Whether any event acts now (none: every filter passes everything unchanged)."""
+        return bool(self._active)
+
     def is_active(self, kind: str) -> bool:
         """Whether an event of `kind` acts now."""
         return any(ev.kind == kind for ev in self._active)
@@ -345,6 +352,8 @@ class FaultInjector:
     # ---- IMU --------------------------------------------------------------------------
     def imu(self, sample: ImuSample) -> ImuSample | None:
         """The sample as the faulty IMU sends it, or None when it sends nothing."""
+        if not self._active:
+            return sample
         if self.is_active("imu_dropout"):
             self.counters.imu_dropped += 1
             return None
@@ -361,6 +370,8 @@ class FaultInjector:
     # ---- CAN --------------------------------------------------------------------------
     def rx(self, msg: can.Message) -> bool:
         """Whether a received frame reaches the drives (False: lost)."""
+        if not self._active:
+            return True
         for ev in self._of("can_loss"):
             if ev.direction in ("rx", "both") and self._rng.random() < ev.rate:
                 self.counters.frames_lost_rx += 1
@@ -369,6 +380,8 @@ class FaultInjector:
 
     def tx(self, frames: list[can.Message], now: float) -> list[can.Message]:
         """The frames to send at wall time `now` [s] out of `frames` (some lost, some held)."""
+        if not self._active:
+            return list(frames)
         out: list[can.Message] = []
         lost_hb = {0x700 + int(Node[ev.node]) for ev in self._of("heartbeat_loss")}
         losses = [ev for ev in self._of("can_loss") if ev.direction in ("tx", "both")]
@@ -408,6 +421,8 @@ class FaultInjector:
 
     def second_sender(self) -> tuple[str, float] | None:
         """(node name, offset) of an active second sender, or None."""
+        if not self._active:
+            return None
         evs = self._of("second_sender")
         return (evs[0].node, evs[0].offset) if evs else None
 

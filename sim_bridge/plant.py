@@ -35,6 +35,8 @@ from sim_bridge.errors import PlantError
 Vector = NDArray[np.float64]
 Matrix = NDArray[np.float64]
 
+_BITS = 1 << np.arange(NU)  # u's entry i -> bit i of `MujocoPlant.brake_mask`
+
 
 def steps_per_period(period: float, timestep: float = PHYSICS_TIMESTEP) -> int:
     """Physics steps in one control period; raises `PlantError` unless it is a whole number.
@@ -114,6 +116,8 @@ class MujocoPlant:
         self._brake_since = np.full(NU, np.inf)
         self._brake_on = np.zeros(NU, dtype=bool)
         self._brakes_settled = True  # every brake is as requested (`step`'s fast path)
+        self._brakes_checked_at = math.nan  # simulated time of the last `_update_brakes`
+        self._brake_bits = 0
         #: Times each brake engaged.
         self.brake_engagements = np.zeros(NU, dtype=np.int64)
         #: External wrench on the platform: force (3,) [N] and torque (3,) [N m], world frame.
@@ -245,10 +249,13 @@ class MujocoPlant:
         """Ask for the brakes of u's entries (10,) (entry 0, yaw, has none and is ignored).
 
         A newly requested brake engages `brake_engage_s` later (simulated time); a brake no
-        longer requested releases at once.
+        longer requested releases at once. Asking again for the brakes already asked for, at
+        the simulated time they were last updated at, changes nothing and returns at once.
         """
         req = np.asarray(request, dtype=bool).copy()
         req[0] = False
+        if self.data.time == self._brakes_checked_at and np.array_equal(req, self._brake_request):
+            return
         new = req & ~self._brake_request
         self._brake_since[new] = self.time
         self._brake_since[~req] = np.inf
@@ -259,15 +266,23 @@ class MujocoPlant:
         """Which brakes hold now (10,) (entry 0 always False)."""
         return self._brake_on.copy()
 
+    @property
+    def brake_mask(self) -> int:
+        """The engaged brakes as a bit mask: bit i for u's entry i (the log's ``brakes``)."""
+        return self._brake_bits
+
     def _update_brakes(self) -> None:
-        on = self._brake_request & (self.time - self._brake_since >= self.brake_engage_s - 1e-12)
+        t = self.data.time
+        on = self._brake_request & (t - self._brake_since >= self.brake_engage_s - 1e-12)
         if not np.array_equal(on, self._brake_on):
             self.brake_engagements += on & ~self._brake_on
             self._brake_on = on
+            self._brake_bits = int(np.dot(on, _BITS))
             self.model.dof_frictionloss[self._brake_dofs] = np.where(
                 on[1:], self.brake_holding, 0.0
             )
         self._brakes_settled = np.array_equal(self._brake_on, self._brake_request)
+        self._brakes_checked_at = t
 
     def set_external_wrench(self, force: Vector, torque: Vector) -> None:
         """An external force (3,) [N] and torque (3,) [N m] on the platform (world frame)."""

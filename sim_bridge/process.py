@@ -33,6 +33,7 @@ import can
 import numpy as np
 from numpy.typing import NDArray
 
+from description.names import QM, QR
 from description.params import SystemParams
 from drivers.can.bus import CanEndpoint
 from drivers.can.errors import BusError
@@ -47,12 +48,15 @@ from sim_bridge.errors import PlantError
 from sim_bridge.faults import FaultEvent, FaultInjector
 from sim_bridge.imu import ImuEmulator, ImuErrorModel, ImuSample
 from sim_bridge.plant import MujocoPlant, steps_per_period
-from sim_bridge.truth_log import StateLogWriter
+from sim_bridge.truth_log import LOG_EXTRA, LOG_Q, LOG_QDOT, LOG_U, LOG_XC, StateLogWriter
 
 log = logging.getLogger("hil.plant")
 
 #: Real time: periods a late plant catches up in a burst before it loses them.
 CATCH_UP_PERIODS = 5
+
+#: Lockstep: rows of the ground-truth log formatted and written at once.
+LOCKSTEP_LOG_BLOCK = 4096
 
 Vector = NDArray[np.float64]
 
@@ -184,6 +188,11 @@ class PlantProcess:
         self._log: StateLogWriter | None = None
         self._applied = np.zeros(10)
         self._brakes_asked = np.zeros(10, dtype=bool)
+        self._wrench = (np.zeros(3), np.zeros(3))  # the external wrench last set on the plant
+        self._wrench_on = False  # ... and whether it is not zero
+        # The plant's state, read once per use into these (no allocation per period).
+        self._q = np.zeros(12)
+        self._qdot = np.zeros(12)
         self._last_imu_heartbeat = -math.inf
         self._pending_imu: ImuSample | None = None
 
@@ -212,8 +221,13 @@ class PlantProcess:
             self._endpoint.close()
             raise PlantError(f"cannot open the IMU link {s.mavlink_url}: {exc}") from None
         if s.log_path is not None:
+            # Lockstep writes the log in large blocks (a run's speed is its throughput); real
+            # time a row per period, so that no period pays for formatting a block.
             self._log = StateLogWriter(
-                s.log_path, decimation=s.log_decimation, extra_columns=("brakes",)
+                s.log_path,
+                decimation=s.log_decimation,
+                extra_columns=("brakes",),
+                block_rows=LOCKSTEP_LOG_BLOCK if s.mode == "lockstep" else 1,
             )
 
     def close(self) -> None:
@@ -227,15 +241,20 @@ class PlantProcess:
 
     # ---- I/O helpers ----------------------------------------------------------------
     def _receive(self, timeout: float) -> None:
-        """Wait up to `timeout` [s] for a frame, then take everything already queued."""
+        """Wait up to `timeout` [s] for a frame, then take everything already queued.
+
+        The burst is fed to the drives at one time, when it was received.
+        """
         assert self._endpoint is not None
-        msg = self._endpoint.recv(timeout=timeout)
-        if msg is None:
+        msgs = self._endpoint.poll(timeout)
+        if not msgs:
             return
-        for m in (msg, *self._endpoint.drain()):
-            self.stats.frames_received += 1
-            if self.faults.rx(m):
-                self.nodes.feed(m, time.monotonic())
+        now = time.monotonic()
+        self.stats.frames_received += len(msgs)
+        faults = self.faults
+        if faults.active:
+            msgs = [m for m in msgs if faults.rx(m)]
+        self.nodes.feed_all(msgs, now)
 
     def _send(self, frames: list[can.Message]) -> None:
         """Send through the fault script (frames may be lost, corrupted or held)."""
@@ -246,15 +265,10 @@ class PlantProcess:
 
     def _send_feedback(self, seq: int) -> None:
         assert self._endpoint is not None
-        p, u = self.plant, self._applied
+        p, u, q, qd = self.plant, self._applied, self._q, self._qdot
+        p.read_state(q, qd)
         frames = self.protocol.encode_feedback(
-            p.mass_positions(),
-            p.mass_velocities(),
-            u[1:3],
-            p.arm_positions(),
-            p.arm_velocities(),
-            u[3:10],
-            wrap_seq(seq),
+            q[QM], qd[QM], u[1:3], q[QR], qd[QR], u[3:10], wrap_seq(seq)
         )
         self._send(frames)
         self.stats.samples_sent += 1
@@ -302,32 +316,51 @@ class PlantProcess:
             self._sender.send_heartbeat()
 
     def _apply(self, u: Vector) -> None:
-        p = self.plant
-        self.faults.advance(p.time)
-        force, torque = self.faults.wrench()
-        p.set_external_wrench(force, torque)
-        payload = self.faults.payload_change()
+        p, faults = self.plant, self.faults
+        t = p.time
+        faults.advance(t)
+        if faults.active or self._wrench_on:
+            force, torque = faults.wrench()  # zero once the last gust has ended
+            self._set_wrench(force, torque)
+        payload = faults.payload_change()
         if payload:
             p.add_arm_payload(payload)
         brakes = self.nodes.brakes()
-        if not np.array_equal(brakes, self._brakes_asked):
+        if brakes is not self._brakes_asked:  # the same object while the brakes stay as asked
+            if not np.array_equal(brakes, self._brakes_asked):
+                held = [n.name.lower() for n, idx in DRIVE_NODES.items() if brakes[idx[0]]]
+                log.info(
+                    "brakes at t = %.3f s (monotonic %.3f s): %s",
+                    t,
+                    time.monotonic(),
+                    ", ".join(held) or "released",
+                )
             self._brakes_asked = brakes
-            held = [n.name.lower() for n, idx in DRIVE_NODES.items() if brakes[idx[0]]]
-            log.info(
-                "brakes at t = %.3f s (monotonic %.3f s): %s",
-                p.time,
-                time.monotonic(),
-                ", ".join(held) or "released",
-            )
-        p.set_brakes(brakes)
+            p.set_brakes(brakes)
         self._applied = p.apply(u)
-        travel = p.params.rail_travel
-        qm = p.mass_positions()
-        self.nodes.set_end_stop(Node.MASS_DRIVE_X, abs(qm[0]) >= travel - 1e-3)
-        self.nodes.set_end_stop(Node.MASS_DRIVE_Y, abs(qm[1]) >= travel - 1e-3)
+        q, qd = self._q, self._qdot
+        p.read_state(q, qd)
+        limit = p.params.rail_travel - 1e-3
+        qm_x, qm_y = q[QM].tolist()
+        self.nodes.set_end_stop(Node.MASS_DRIVE_X, abs(qm_x) >= limit)
+        self.nodes.set_end_stop(Node.MASS_DRIVE_Y, abs(qm_y) >= limit)
         if self._log is not None:
-            mask = float(np.dot(p.brakes_engaged(), 1 << np.arange(10)))
-            self._log.write(p.time, p.q(), p.qdot(), p.centre_of_mass()[:2], self._applied, (mask,))
+            row = self._log.next_row()
+            if row is not None:
+                row[0] = t
+                row[LOG_Q] = q
+                row[LOG_XC] = p.data.subtree_com[0, :2]
+                row[LOG_QDOT] = qd
+                row[LOG_U] = self._applied
+                row[LOG_EXTRA] = p.brake_mask
+
+    def _set_wrench(self, force: Vector, torque: Vector) -> None:
+        """Put the external wrench on the platform when it differs from the one it has."""
+        old_force, old_torque = self._wrench
+        if not (np.array_equal(force, old_force) and np.array_equal(torque, old_torque)):
+            self.plant.set_external_wrench(force, torque)
+            self._wrench = (np.array(force, dtype=float), np.array(torque, dtype=float))
+            self._wrench_on = bool(self._wrench[0].any() or self._wrench[1].any())
 
     def _until_due(self) -> float:
         """Seconds until the next delayed frame is due (0.01 when none)."""

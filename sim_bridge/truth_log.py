@@ -40,44 +40,105 @@ U_COLUMNS: tuple[str, ...] = ("u_yaw", "u_mx", "u_my", *(f"u{i}" for i in range(
 REQUIRED_COLUMNS: tuple[str, ...] = ("t", *Q_COLUMNS, "xc", "yc")
 LOG_COLUMNS: tuple[str, ...] = (*REQUIRED_COLUMNS, *QDOT_COLUMNS, *U_COLUMNS)
 
+#: Where a row's parts sit (a row of `StateLogWriter.next_row`): t at 0, then these.
+LOG_Q = slice(1, 1 + NQ)
+LOG_XC = slice(LOG_Q.stop, LOG_Q.stop + 2)
+LOG_QDOT = slice(LOG_XC.stop, LOG_XC.stop + NQ)
+LOG_U = slice(LOG_QDOT.stop, LOG_QDOT.stop + NU)
+#: The extra columns, after the fixed ones.
+LOG_EXTRA = slice(LOG_U.stop, None)
+
 
 class StateLogWriter:
-    """Writes state rows to a CSV file; a context manager that flushes on exit."""
+    """Writes state rows to a CSV file; a context manager that flushes on exit.
+
+    Parameters
+    ----------
+    path
+        The CSV file (its folder is made).
+    decimation
+        Every `decimation`-th row given is written, starting with the first.
+    extra_columns
+        Names of the columns after `LOG_COLUMNS` (each row fills them).
+    block_rows
+        Rows kept in a preallocated block and formatted together once it is full (and on
+        `flush` and `close`); 1 formats each row when the next one is asked for. The file's
+        text is the same for every block size.
+    """
 
     def __init__(
-        self, path: str | Path, decimation: int = 1, extra_columns: Sequence[str] = ()
+        self,
+        path: str | Path,
+        decimation: int = 1,
+        extra_columns: Sequence[str] = (),
+        block_rows: int = 1,
     ) -> None:
+        if block_rows < 1:
+            raise ValueError(f"a log block holds at least one row, got {block_rows}")
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._fh: IO[str] = self.path.open("w", newline="", encoding="utf-8")
-        self._writer = csv.writer(self._fh)
-        self._writer.writerow((*LOG_COLUMNS, *extra_columns))
+        self._fh.write(",".join((*LOG_COLUMNS, *extra_columns)) + "\r\n")
         self._extra = len(extra_columns)
         self._decimation = max(1, int(decimation))
         self._count = 0
+        self._block = np.zeros((block_rows, len(LOG_COLUMNS) + self._extra))
+        self._filled = 0  # rows of the block handed out and not yet written
+        self._row_format = row_format(self._extra)
         self.rows = 0
+
+    def next_row(self) -> Vector | None:
+        """The row to fill for one step, or None when the decimation leaves this step out.
+
+        The row (len(LOG_COLUMNS) + extra,) is a view into the block, in column order (t at
+        0, then `LOG_Q`, `LOG_XC`, `LOG_QDOT`, `LOG_U`, `LOG_EXTRA`); the caller fills every
+        entry before the next call, `flush` or `close`. Each call counts as one step, as
+        `write` does.
+        """
+        self._count += 1
+        if (self._count - 1) % self._decimation:
+            return None
+        if self._filled == self._block.shape[0]:
+            self._write_block()
+        row: Vector = self._block[self._filled]
+        self._filled += 1
+        self.rows += 1
+        return row
 
     def write(
         self, t: float, q: Vector, qdot: Vector, xc: Vector, u: Vector, extra: Sequence[float] = ()
     ) -> None:
-        """Log one step (every `decimation`-th call is written); `extra` fills the extra columns."""
-        self._count += 1
-        if (self._count - 1) % self._decimation:
+        """Log one step (every `decimation`-th call is written); `extra` fills the extra columns.
+
+        Raises ValueError when `extra` does not have one value per extra column.
+        """
+        if len(extra) != self._extra:
+            raise ValueError(f"{self._extra} extra log values expected, got {len(extra)}")
+        row = self.next_row()
+        if row is None:
             return
-        row = [f"{t:.6f}"]
-        row += [f"{v:.9g}" for v in q[:NQ]]
-        row += [f"{v:.9g}" for v in xc[:2]]
-        row += [f"{v:.9g}" for v in qdot[:NQ]]
-        row += [f"{v:.9g}" for v in u[:NU]]
-        row += [f"{v:.9g}" for v in extra[: self._extra]]
-        self._writer.writerow(row)
-        self.rows += 1
+        row[0] = t
+        row[LOG_Q] = q[:NQ]
+        row[LOG_XC] = xc[:2]
+        row[LOG_QDOT] = qdot[:NQ]
+        row[LOG_U] = u[:NU]
+        row[LOG_EXTRA] = extra
+
+    def _write_block(self) -> None:
+        n = self._filled
+        if n:
+            self._fh.write((self._row_format * n) % tuple(self._block[:n].ravel().tolist()))
+            self._filled = 0
 
     def flush(self) -> None:
+        """Write the rows given so far and flush the file."""
+        self._write_block()
         self._fh.flush()
 
     def close(self) -> None:
+        """Write the rows given so far and close the file (idempotent)."""
         if not self._fh.closed:
+            self._write_block()
             self._fh.close()
 
     def __enter__(self) -> StateLogWriter:
