@@ -107,6 +107,7 @@ class CanProtocol:
         #: (u index, lowest, highest, FRAME.signal) of every command, in frame order.
         self._u_limits = tuple(u_limits)
         self._cmd = tuple(_command_plan(fs, spec.command_index[fs.name]) for fs in spec.commands)
+        self._encode_enabled = _commands_encoder(self._u_limits, self._cmd)
         self._state = {fs.frame_id: _StatePlan(fs) for fs in spec.feedback}
         self._mass_plans = tuple(
             self._state[spec.feedback_frame("mass", i).frame_id]
@@ -116,6 +117,8 @@ class CanProtocol:
             self._state[spec.feedback_frame("arm", j).frame_id]
             for j in range(spec.part_size("arm"))
         )
+        self._mass_encoder = _states_encoder(self._mass_plans)
+        self._arm_encoder = _states_encoder(self._arm_plans)
         #: id -> (DLC, decoder of a payload straight into its frame): `decode`'s one lookup.
         self._decoders = {
             fs.frame_id: (fs.length, _frame_decoder(fs, spec.command_index.get(fs.name)))
@@ -230,16 +233,14 @@ class CanProtocol:
         clamped: list[str] = []
         if enable:
             x = vec.tolist()
-            for i, lo, hi, label in self._u_limits:
-                v = x[i]
-                if not lo <= v <= hi:  # also NaN: no comparison holds
-                    x[i] = _clamp_slow(v, lo, hi, label, clamped)
-            sent = np.array(x)
+            x += (seq, FLAG_ENABLE)  # the slots of _CommandPlan.order
+            out = self._encode_enabled(x, clamped)  # clamps x[:nu] in place, in frame order
+            sent = np.array(x[: self.nu])
         else:
             x = [0.0] * self.nu
             sent = np.zeros(self.nu)
-        x += (seq, FLAG_ENABLE if enable else 0)  # the slots of _CommandPlan.order
-        out = [(p.frame_id, p.pack(*p.order(x))) for p in self._cmd]
+            x += (seq, 0)
+            out = [(p.frame_id, p.pack(*p.order(x))) for p in self._cmd]
         self._record_clamped(clamped)
         self.last_command = sent
         return out
@@ -553,7 +554,8 @@ class CanProtocol:
         p = _vector(q, n, name).tolist()
         v = _vector(q_dot, n, f"{name}_dot").tolist()
         e = _vector(effort, n, tau_name).tolist()
-        return [plans[i].encode(p[i], v[i], e[i], seq, clamped) for i in range(n)]
+        encode = self._mass_encoder if plans is self._mass_plans else self._arm_encoder
+        return encode(p, v, e, seq, clamped)
 
     def _record_clamped(self, clamped: Sequence[str]) -> None:
         self.last_clamped = tuple(clamped)
@@ -580,15 +582,42 @@ class _CommandPlan:
     length: int
     pack: Callable[..., bytes]
     order: Callable[[Sequence[float]], tuple[float, ...]]
+    order_index: tuple[int, ...]
 
 
 def _command_plan(spec: FrameSpec, u_index: tuple[int, ...]) -> _CommandPlan:
     nu = len(ACTUATORS)
     slot = {signal: i for (signal, _), i in zip(COMMAND_BINDING[spec.name], u_index, strict=True)}
     slot |= {"seq": nu, "flags": nu + 1}
-    return _CommandPlan(
-        spec.frame_id, spec.length, spec.codec.pack, _picker(slot[s] for s in spec.codec.signals)
-    )
+    at = tuple(slot[s] for s in spec.codec.signals)
+    return _CommandPlan(spec.frame_id, spec.length, spec.codec.pack, _picker(at), at)
+
+
+#: ``encode(x, clamped) -> [(id, payload), ...]`` of the command frames, ``x`` being
+#: ``[u_0..u_9, seq, flags]``; clamps ``x[:10]`` in place.
+_CommandsEncoder = Callable[[list[float], list[str]], list[tuple[int, bytes]]]
+
+
+def _commands_encoder(
+    limits: Sequence[tuple[int, float, float, str]], plans: Sequence[_CommandPlan]
+) -> _CommandsEncoder:
+    """The enabled command frames in one generated function: each u clamped in frame order
+    (as `CanProtocol.encode_commands` does), then every frame packed, limits as constants."""
+    scope: dict[str, Any] = {"_clamp": _clamp_slow}
+    lines = ["def encode(x, clamped):"]
+    for i, low, high, label in limits:
+        lo, hi = float(low), float(high)
+        lines.append(f"    if not {lo!r} <= x[{i}] <= {hi!r}:  # also NaN")
+        lines.append(f"        x[{i}] = _clamp(x[{i}], {lo!r}, {hi!r}, {label!r}, clamped)")
+    out = []
+    for k, plan in enumerate(plans):
+        scope[f"pack{k}"] = plan.pack
+        args = ", ".join(f"x[{i}]" for i in plan.order_index)
+        out.append(f"({plan.frame_id}, pack{k}({args}))")
+    lines.append(f"    return [{', '.join(out)}]")
+    exec(compile("\n".join(lines), "<command frames>", "exec"), scope)  # constants and names only
+    encode: _CommandsEncoder = scope["encode"]
+    return encode
 
 
 def _picker(indices: Iterable[int]) -> Callable[[Sequence[float]], tuple[float, ...]]:
@@ -604,7 +633,7 @@ def _picker(indices: Iterable[int]) -> Callable[[Sequence[float]], tuple[float, 
 class _StatePlan:
     """How one feedback frame is packed: clamp limits, and the codec's signal order."""
 
-    __slots__ = ("frame_id", "length", "limits", "order", "pack")
+    __slots__ = ("frame_id", "length", "limits", "order", "order_index", "pack")
 
     def __init__(self, spec: FrameSpec) -> None:
         part, _ = feedback_slot(spec.name)
@@ -615,8 +644,10 @@ class _StatePlan:
             (spec.signals[s].minimum, spec.signals[s].maximum, f"{spec.name}.{s}") for s in physical
         )
         slots = (*physical, "seq")
-        #: Picks the codec's signals, in its order, from (position, velocity, effort, seq).
-        self.order = _picker(slots.index(s) for s in spec.codec.signals)
+        #: Where the codec's signals, in its order, are in (position, velocity, effort, seq).
+        self.order_index = tuple(slots.index(s) for s in spec.codec.signals)
+        #: Picks them.
+        self.order = _picker(self.order_index)
 
     def encode(
         self, position: float, velocity: float, effort: float, seq: int, clamped: list[str]
@@ -631,6 +662,36 @@ class _StatePlan:
         if not e_lo <= effort <= e_hi:
             effort = _clamp_slow(effort, e_lo, e_hi, e_name, clamped)
         return self.frame_id, self.pack(*self.order((position, velocity, effort, seq)))
+
+
+#: ``encode(p, v, e, seq, clamped) -> [(id, payload), ...]``: one node part's state frames.
+_StatesEncoder = Callable[
+    [Sequence[float], Sequence[float], Sequence[float], int, list[str]], list[tuple[int, bytes]]
+]
+
+
+def _states_encoder(plans: Sequence[_StatePlan]) -> _StatesEncoder:
+    """The state frames of ``plans`` in one generated function: `_StatePlan.encode` of each
+    in turn (same clamps, in the same order, same payloads), with the limits as constants."""
+    scope: dict[str, Any] = {"_clamp": _clamp_slow}
+    lines = ["def encode(p, v, e, seq, clamped):"]
+    out = []
+    for i, plan in enumerate(plans):
+        scope[f"pack{i}"] = plan.pack
+        values = []
+        for (low, high, label), var in zip(plan.limits, ("p", "v", "e"), strict=True):
+            lo, hi, x = float(low), float(high), f"{var}{i}"
+            lines.append(f"    {x} = {var}[{i}]")
+            lines.append(f"    if not {lo!r} <= {x} <= {hi!r}:")
+            lines.append(f"        {x} = _clamp({x}, {lo!r}, {hi!r}, {label!r}, clamped)")
+            values.append(x)
+        values.append("seq")
+        args = ", ".join(values[k] for k in plan.order_index)
+        out.append(f"({plan.frame_id}, pack{i}({args}))")
+    lines.append(f"    return [{', '.join(out)}]")
+    exec(compile("\n".join(lines), "<state frames>", "exec"), scope)  # constants and names only
+    encode: _StatesEncoder = scope["encode"]
+    return encode
 
 
 def _frame_decoder(
