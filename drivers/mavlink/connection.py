@@ -398,7 +398,7 @@ class Connection:
     @property
     def datagram(self) -> bool:
         """True when every `read` returns one whole UDP datagram."""
-        return self.endpoint.datagram
+        return self._udp is not None
 
     @property
     def closed(self) -> bool:

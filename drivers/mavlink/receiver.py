@@ -742,7 +742,9 @@ class ImuReceiver:
         samples if the old clock sends nothing meanwhile.
         """
         cfg = self.config
-        clocks = self._clocks.setdefault(source, {})
+        clocks = self._clocks.get(source)
+        if clocks is None:
+            clocks = self._clocks[source] = {}
         clock = clocks.get(kind)
         if clock is None:
             clock = clocks[kind] = _Clock(time_boot_ms, received)
