@@ -28,6 +28,7 @@ from bench_report import row, spread, write_rows
 
 from drivers.can.assembly import CommandAssembler, FeedbackAssembler
 from drivers.can.frames import CommandFrame, FeedbackFrame, HeartbeatFrame, Node, NodeState
+from drivers.can.plausibility import AxisLimits, FeedbackPlausibility
 from drivers.can.protocol import CanProtocol
 from drivers.can.sequence import wrap_seq
 
@@ -45,6 +46,7 @@ def main() -> None:
     args = parser.parse_args()
     ctrl, plant = period_costs(args.periods, raw=False)
     ctrl_raw, plant_raw = period_costs(args.periods, raw=True)
+    ctrl_checked, _ = period_costs(args.periods, raw=True, plausible=True)
     proto = CanProtocol()
 
     print(f"CAN codec, {args.periods} control periods (6 command + 9 feedback frames each)")
@@ -53,6 +55,7 @@ def main() -> None:
     print("  the same through (id, payload) pairs (the bench bus's path, no can.Message):")
     print(f"  controller (encode 6, decode+assemble 9, 4 HB): {percentiles(ctrl_raw)}")
     print(f"  plant      (decode+assemble 6, encode 9): {percentiles(plant_raw)}")
+    print(f"  controller, feedback plausibility checked (daemon): {percentiles(ctrl_checked)}")
     share = 100 * (np.median(ctrl) + np.median(plant)) / 5000.0
     print(f"  controller alone: {100 * np.median(ctrl) / 5000.0:.1f} % of a 5 ms period (200 Hz)")
     print(f"  both sides together: {share:.1f} % of a 5 ms period (200 Hz), medians")
@@ -88,14 +91,21 @@ def main() -> None:
     )
 
 
-def period_costs(periods: int, raw: bool) -> tuple[np.ndarray, np.ndarray]:
+def period_costs(periods: int, raw: bool, plausible: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Per-period cost [us] of the controller's and the plant's side, ``periods`` each.
 
     ``raw`` encodes (id, payload) pairs and decodes them with `CanProtocol.decode_data`
-    instead of building and reading ``can.Message`` objects.
+    instead of building and reading ``can.Message`` objects; ``plausible`` checks every
+    feedback set as the daemon does (`FeedbackPlausibility`, limits wide enough for the
+    random values here to pass, so that every rule is evaluated).
     """
     proto = CanProtocol()
-    commands, feedback = CommandAssembler(proto), FeedbackAssembler(proto)
+    checks = None
+    if plausible:
+        wide = AxisLimits(-10.0, 10.0, 100.0, 1e9, 1.0, 1.0)
+        checks = FeedbackPlausibility({name: wide for name in proto.feedback_frames}, 0.005)
+    commands = CommandAssembler(proto)
+    feedback = FeedbackAssembler(proto, plausibility=checks)
     rng = np.random.default_rng(0)
     ctrl = np.zeros(periods)
     plant = np.zeros(periods)

@@ -20,7 +20,6 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 from drivers.can.frames import FeedbackFrame
-from drivers.can.sequence import seq_delta
 
 
 @dataclass(frozen=True)
@@ -91,41 +90,43 @@ class FeedbackPlausibility:
     def check(self, seq: int, frames: Sequence[FeedbackFrame]) -> bool:
         """Whether the complete set `frames` with counter `seq` is plausible (then it is the
         new reference of its frames)."""
+        limits, refs = self.limits, self._refs
+        period, window = self.sample_period_s, self.window
         for f in frames:
-            reason = self._check_one(seq, f)
-            if reason:
-                self.rejected[reason] += 1
-                self.last_reason = f"{f.name} {reason}"
-                return False
+            lim = limits.get(f.name)
+            if lim is None:
+                continue
+            # inlined (one call per frame costs as much as the rules): range, speed, steps
+            position, velocity = f.position, f.velocity
+            if not lim.position_min <= position <= lim.position_max:
+                reason = "range"
+            elif abs(velocity) > lim.max_velocity:
+                reason = "velocity"
+            else:
+                ref = refs.get(f.name)
+                if ref is None:
+                    continue
+                ref_seq, ref_position, ref_velocity = ref
+                d = (seq - ref_seq + 128) % 256 - 128  # seq_delta(seq, ref_seq)
+                if not 1 <= d <= window:
+                    continue  # a gap too long to judge, or a restart: only the ranges apply
+                t_lo, t_hi = 0.5 * d * period, 2.0 * d * period
+                a = lim.max_acceleration
+                if abs(velocity - ref_velocity) > lim.velocity_tolerance + a * t_hi:
+                    reason = "velocity_step"
+                else:
+                    mean_v = 0.5 * (ref_velocity + velocity)
+                    moved = position - ref_position
+                    # the smallest |moved - mean_v * dt| over dt in [t_lo, t_hi]
+                    end_lo, end_hi = moved - mean_v * t_lo, moved - mean_v * t_hi
+                    residual = 0.0 if end_lo * end_hi <= 0 else min(abs(end_lo), abs(end_hi))
+                    if residual <= lim.position_tolerance + 0.5 * a * t_hi * t_hi:
+                        continue
+                    reason = "position_step"
+            self.rejected[reason] += 1
+            self.last_reason = f"{f.name} {reason}"
+            return False
         for f in frames:
-            if f.name in self.limits:
-                self._refs[f.name] = (seq, f.position, f.velocity)
+            if f.name in limits:
+                refs[f.name] = (seq, f.position, f.velocity)
         return True
-
-    def _check_one(self, seq: int, f: FeedbackFrame) -> str:
-        lim = self.limits.get(f.name)
-        if lim is None:
-            return ""
-        if not lim.position_min <= f.position <= lim.position_max:
-            return "range"
-        if abs(f.velocity) > lim.max_velocity:
-            return "velocity"
-        ref = self._refs.get(f.name)
-        if ref is None:
-            return ""
-        ref_seq, ref_position, ref_velocity = ref
-        d = seq_delta(seq, ref_seq)
-        if not 1 <= d <= self.window:
-            return ""  # a gap too long to judge, or a restart: only the ranges apply
-        t_lo, t_hi = 0.5 * d * self.sample_period_s, 2.0 * d * self.sample_period_s
-        a = lim.max_acceleration
-        if abs(f.velocity - ref_velocity) > lim.velocity_tolerance + a * t_hi:
-            return "velocity_step"
-        mean_v = 0.5 * (ref_velocity + f.velocity)
-        moved = f.position - ref_position
-        # the smallest |moved - mean_v * dt| over dt in [t_lo, t_hi]
-        ends = (moved - mean_v * t_lo, moved - mean_v * t_hi)
-        residual = 0.0 if ends[0] * ends[1] <= 0 else min(abs(ends[0]), abs(ends[1]))
-        if residual > lim.position_tolerance + 0.5 * a * t_hi * t_hi:
-            return "position_step"
-        return ""
