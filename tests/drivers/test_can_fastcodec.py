@@ -9,7 +9,7 @@ import pytest
 
 from drivers.can.dbc import load_database, load_spec
 from drivers.can.errors import EncodeError, ProtocolDefinitionError
-from drivers.can.fastcodec import compile_database, compile_frame
+from drivers.can.fastcodec import compile_database, compile_decoder, compile_frame
 
 DATABASE = load_database()
 MESSAGES = sorted(DATABASE.messages, key=lambda m: m.frame_id)
@@ -95,3 +95,31 @@ def test_checked_decode_scales_as_cantools_and_refuses_what_is_out_of_limits(spe
         assert spec.codec.pack(*got) == data  # and back, bit for bit
     if any(s.raw_max - s.raw_min + 1 < 1 << 8 for s in spec.signals.values()):
         assert refused > 0  # random bytes do leave a narrow range
+
+
+@pytest.mark.parametrize("spec", SPECS, ids=lambda s: s.name)
+def test_a_generated_decoder_sees_the_checked_decodes_values_typed_as_asked(spec: Any) -> None:
+    names = spec.codec.signals
+    exact = compile_decoder(spec.codec, "(" + "".join(f"{{{n}}}, " for n in names) + ")")
+    typed = compile_decoder(
+        spec.codec, "(" + "".join(f"{{f_{n}}}, {{i_{n}}}, " for n in names) + ")"
+    )
+    rng = np.random.default_rng(3000 + spec.frame_id)
+    for _ in range(200):
+        data = rng.bytes(spec.length)
+        want = spec.codec.decode(data)
+        assert exact(data) == want, data.hex()
+        got = typed(data)
+        if want is None:
+            assert got is None
+            continue
+        assert got[0::2] == tuple(float(v) for v in want)
+        assert got[1::2] == tuple(int(v) for v in want)
+        assert all(type(v) is float for v in got[0::2])
+        assert all(type(v) is int for v in got[1::2])
+
+
+def test_a_decoder_naming_a_signal_the_frame_lacks_is_refused() -> None:
+    codec = CODECS[DATABASE.get_message_by_name("MASS_X_CMD").frame_id]
+    with pytest.raises(ProtocolDefinitionError, match=r"MASS_X_CMD: no signal 'torque'"):
+        compile_decoder(codec, "({force}, {torque})")
