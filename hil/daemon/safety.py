@@ -7,6 +7,7 @@ active faults; the loop actuates only when the list is empty. Each rule is one e
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -166,6 +167,8 @@ class SafetyMonitor:
                 faults.append(f"node_lost:{node}")
         if view.estop or any(s == "estop" for s in view.node_states.values()):
             faults.append("estop")
-        if view.phi is not None and float(np.max(np.abs(view.phi))) > lim.max_tilt_rad:
-            faults.append("tilt_limit")
+        if view.phi is not None:
+            tilt = [abs(float(x)) for x in view.phi]  # as np.max: a NaN is no tilt
+            if max(tilt) > lim.max_tilt_rad and not any(math.isnan(x) for x in tilt):
+                faults.append("tilt_limit")
         return tuple(sorted(faults))

@@ -16,7 +16,7 @@ import math
 import select
 import threading
 import time
-from collections import OrderedDict, deque
+from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -69,6 +69,14 @@ EFFORT_TOLERANCE_REL = 0.05
 #: (the nodes go to idle on the clear, and say so in their next heartbeat, 100 ms later).
 ESTOP_RESUME_GRACE_S = 0.25
 
+#: Polled mode: the IMU link is read at least this often, readable or not [s].
+IMU_POLL_INTERVAL = 0.1
+
+#: The drive nodes with their names in views, node names, state names (enum lookups once).
+_DRIVE_NAMES = tuple((n, n.name.lower()) for n in DRIVE_NODES)
+_NODE_NAMES = {n: n.name.lower() for n in Node}
+_STATE_NAMES = {s: s.name.lower() for s in NodeState}
+
 #: Sequence numbers whose newest feedback frame's arrival is kept (lockstep's refused sets).
 SEQ_SEEN_KEPT = 8
 
@@ -85,10 +93,10 @@ VELOCITY_TOLERANCE = 0.05  # [m/s] or [rad/s]
 class CommandHistory:
     """The daemon's newest commands with their send times, and their bounds over a window.
 
-    `bounds` gives, per entry of u, the smallest and the largest command of a time window;
-    each caller (`key`) keeps its own sliding minimum and maximum (monotonic queues), so a
-    query costs O(1) amortized instead of a scan of the history. Commands appended out of
-    time order, or holding a NaN, switch it to scanning the whole history (the same result).
+    A ring of the newest `size` commands, in two arrays; `bounds` scans it (a few
+    microseconds), `newest` gives the newest command alone (the foreign-command check's fast
+    path: an effort within the bounds of the newest command is within those of any set of
+    commands that holds it).
 
     Parameters
     ----------
@@ -101,11 +109,11 @@ class CommandHistory:
     def __init__(self, size: int = 256, width: int = 10) -> None:
         self._size = size
         self._width = width
-        self._t: list[float] = [-math.inf] * size
-        self._u: list[list[float]] = [[0.0] * width] * size
+        self._t: NDArray[np.float64] = np.full(size, -math.inf)  # (size,) send times [s]
+        self._u: NDArray[np.float64] = np.zeros((size, width))  # (size, width) commands
         self._n = 0
-        self._sliding = True  # in time order and finite so far: the sliding bounds apply
-        self._windows: dict[tuple[int, ...], _SlidingBounds] = {}
+        self._newest: list[float] | None = None  # the newest command, None if not finite
+        self._newest_t = math.nan  # its send time [s]
 
     def __len__(self) -> int:
         return min(self._n, self._size)
@@ -115,29 +123,29 @@ class CommandHistory:
         arr = np.asarray(u, dtype=np.float64)
         if arr.shape != (self._width,):
             arr = np.broadcast_to(arr, (self._width,))
-        row: list[float] = arr.tolist()
-        t = float(t)
-        if self._sliding and (
-            (self._n and t < self._t[(self._n - 1) % self._size])
-            or math.isnan(t)
-            or any(math.isnan(x) for x in row)
-        ):
-            self._sliding = False
         i = self._n % self._size
         self._t[i] = t
-        self._u[i] = row
+        self._u[i] = arr
         self._n += 1
+        row: list[float] = arr.tolist()
+        self._newest_t = float(t)
+        self._newest = row if all(math.isfinite(x) for x in row) else None
+
+    def newest(self, now: float, window: float) -> list[float] | None:
+        """The newest command (width,) if it is finite and sent in the last `window` [s]
+        before `now` (then `recent` holds it); else None."""
+        if self._newest is not None and now - self._newest_t <= window:
+            return self._newest
+        return None
 
     def recent(self, now: float, window: float, last: int) -> NDArray[np.float64]:
         """(n, width): the commands of the last `window` [s] before `now`, or when there are
         none, the newest `last` ones (a loop that stalled, a lockstep plant that held)."""
-        t = np.array(self._t)
-        u = np.array(self._u)
-        inside = now - t <= window
+        inside = now - self._t <= window
         if inside.any():
-            return u[inside]
+            return self._u[inside]
         k = min(last, len(self))
-        return u[(self._n - 1 - np.arange(k)) % self._size]
+        return self._u[(self._n - 1 - np.arange(k)) % self._size]
 
     def bounds(
         self, key: tuple[int, ...], now: float, window: float, last: int
@@ -147,86 +155,28 @@ class CommandHistory:
         Returns
         -------
         lo, hi : list of float
-            (len(key),) min(0, smallest command) and max(0, largest command) of each entry.
+            (len(key),) min(0, smallest command) and max(0, largest command) of each entry
+            (NaN where a command holds a NaN).
         count
             Number of commands they cover.
         """
-        if not self._sliding:
-            recent = self.recent(now, window, last)
-            cmds = recent[:, list(key)]
-            lo = np.minimum(0.0, cmds.min(axis=0, initial=0.0))
-            hi = np.maximum(0.0, cmds.max(axis=0, initial=0.0))
-            return lo.tolist(), hi.tolist(), len(recent)
-        sliding = self._windows.get(key)
-        if sliding is None:
-            sliding = self._windows[key] = _SlidingBounds(key)
-        return sliding.query(self._t, self._u, self._n, now, window, last)
+        recent = self.recent(now, window, last)
+        cmds = recent[:, list(key)]
+        lo = np.minimum(0.0, cmds.min(axis=0, initial=0.0))
+        hi = np.maximum(0.0, cmds.max(axis=0, initial=0.0))
+        return lo.tolist(), hi.tolist(), len(recent)
 
 
-class _SlidingBounds:
-    """Sliding minimum and maximum of some entries of a `CommandHistory` in time order."""
-
-    def __init__(self, key: tuple[int, ...]) -> None:
-        self.key = key
-        self.start = 0  # the oldest command inside the window (absolute count)
-        self.fed = 0  # commands [0, fed) are in the queues (or were popped)
-        # per entry j: its queues of (absolute count, value), values decreasing / increasing
-        self.queues: list[tuple[int, deque[tuple[int, float]], deque[tuple[int, float]]]] = [
-            (j, deque(), deque()) for j in key
-        ]
-
-    def query(
-        self,
-        t: list[float],
-        u: list[list[float]],
-        n: int,
-        now: float,
-        window: float,
-        last: int,
-    ) -> tuple[list[float], list[float], int]:
-        size = len(t)
-        oldest = max(0, n - size)
-        s = max(self.start, oldest)
-        # the commands inside are a suffix (times ascending): move its start back or forth
-        while s > oldest and now - t[(s - 1) % size] <= window:
-            s -= 1
-        while s < n and not now - t[s % size] <= window:
-            s += 1
-        if s < self.start or self.fed < s:  # moved back past what the queues forgot
-            for _, high, low in self.queues:
-                high.clear()
-                low.clear()
-            self.fed = s
-        rows = [(k, u[k % size]) for k in range(self.fed, n)]
-        self.fed = n
-        self.start = s
-        inside = s < n
-        lo: list[float] = []
-        hi: list[float] = []
-        for j, high, low in self.queues:
-            for k, row in rows:
-                v = row[j]
-                while high and high[-1][1] <= v:
-                    high.pop()
-                high.append((k, v))
-                while low and low[-1][1] >= v:
-                    low.pop()
-                low.append((k, v))
-            if inside:
-                while high[0][0] < s:
-                    high.popleft()
-                while low[0][0] < s:
-                    low.popleft()
-                smallest, largest = low[0][1], high[0][1]
-                lo.append(smallest if smallest < 0.0 else 0.0)
-                hi.append(largest if largest > 0.0 else 0.0)
-        if inside:
-            return lo, hi, n - s
-        # none inside: the newest `last` ones
-        newest = [u[(n - 1 - i) % size] for i in range(min(last, n - oldest))]
-        lo = [min([0.0, *(r[j] for r in newest)]) for j in self.key]
-        hi = [max([0.0, *(r[j] for r in newest)]) for j in self.key]
-        return lo, hi, len(newest)
+def _effort_fits(effort: list[float], lo: list[float], hi: list[float]) -> bool:
+    """Whether each effort lies within [lo - tol, hi + tol], tol = `EFFORT_TOLERANCE` +
+    `EFFORT_TOLERANCE_REL` max(|lo|, |hi|) (a NaN bound compares nothing)."""
+    for e, low, high in zip(effort, lo, hi, strict=True):
+        if math.isnan(low) or math.isnan(high):
+            continue  # a NaN command: nothing compares outside it
+        tol = EFFORT_TOLERANCE + EFFORT_TOLERANCE_REL * max(abs(low), abs(high))
+        if e < low - tol or e > high + tol:
+            return False
+    return True
 
 
 class DaemonEstop:
@@ -434,6 +384,10 @@ class SensorHub:
         self._seq_seen: OrderedDict[int, float] = OrderedDict()
         self._node_seen: dict[Node, float] = {}
         self._node_states: dict[Node, NodeState] = {}
+        self._nodes_changed = True  # node_seen or node_states changed since the last view
+        self._view_node_seen: dict[str, float | None] = {}
+        self._view_node_states: dict[str, str] = {}
+        self._named: dict[str, tuple[dict[Node, float], dict[str, float]]] = {}
         self._threads: list[threading.Thread] = []
         self._version = 0
         self.counters: dict[str, int] = {
@@ -452,6 +406,7 @@ class SensorHub:
         self._imu_log = -1e18
         self._can_retry = -math.inf  # polled mode: next attempt to open a link [s]
         self._imu_retry = -math.inf
+        self._imu_polled = -math.inf  # polled mode: when the IMU link was last read [s]
         self._imu_jumps = 0
 
     # ---- lifecycle ------------------------------------------------------------------
@@ -519,16 +474,40 @@ class SensorHub:
     def wait_for_sample_set(self, timeout: float) -> bool:
         """Wait up to `timeout` [s] for a complete sample set newer than the one used: a new
         IMU sample and a new feedback set of every node. The reader threads wake the loop
-        once, when the set is complete (not on every frame)."""
+        once, when the set is complete (not on every frame); unthreaded, it reads the sockets
+        until the set is complete (`poll`), and returns as soon as it is."""
+        if not self.threaded:
+            deadline = self.clock() + timeout
+            while not self._sample_set_ready():
+                left = deadline - self.clock()
+                if left <= 0 or self._stop.is_set():
+                    return False
+                self.poll(left)
+            return True
         return self._set_ready.wait(max(0.0, timeout))
 
-    def _check_sample_set(self) -> None:
+    def pump(self, seconds: float) -> None:
+        """Unthreaded: read the sockets for `seconds` [s] (what arrives is taken as it
+        arrives); threaded: sleep that long (the reader threads read)."""
+        if self.threaded:
+            self._stop.wait(max(0.0, seconds))
+            return
+        deadline = self.clock() + seconds
+        while not self._stop.is_set():
+            left = deadline - self.clock()
+            if left <= 0:
+                return
+            self.poll(left)
+
+    def _sample_set_ready(self) -> bool:
         with self._lock:
             fb = self._feedback_sample
-            ready = (
+            return (
                 self._imu_count > self._used[0] and fb is not None and fb.t_oldest > self._used[1]
             )
-        if ready:
+
+    def _check_sample_set(self) -> None:
+        if self._sample_set_ready():
             self._set_ready.set()
 
     def frame_seen(self, seq: int) -> float | None:
@@ -542,38 +521,53 @@ class SensorHub:
         with self._lock:
             self.estop.operator_resume()
             self._node_states.clear()
+            self._nodes_changed = True
 
     def view(self) -> SensorView:
-        """A snapshot of everything received so far."""
+        """A snapshot of everything received so far.
+
+        Its dicts are built when what they show changed, and shared between the snapshots
+        until then (read-only, like the snapshot).
+        """
         now = self.clock()
         with self._lock:
             imu = self._imu
+            if self._nodes_changed:
+                self._nodes_changed = False
+                seen, states = self._node_seen, self._node_states
+                self._view_node_seen = {name: seen.get(n) for n, name in _DRIVE_NAMES}
+                self._view_node_states = {
+                    name: _STATE_NAMES[states[n]] for n, name in _DRIVE_NAMES if n in states
+                }
             checks = InputChecks(
                 now=now,
                 imu_repeats=imu.repeats if imu is not None else 0,
                 imu_clock_jump=self._imu_clock_jump,
-                feedback_implausible={
-                    n.name.lower(): t for n, t in self.feedback.implausible.items()
-                },
-                feedback_conflict={n.name.lower(): t for n, t in self.feedback.conflicts.items()},
-                foreign_command={n.name.lower(): t for n, t in self._foreign.items()},
+                feedback_implausible=self._by_name("implausible", self.feedback.implausible),
+                feedback_conflict=self._by_name("conflict", self.feedback.conflicts),
+                foreign_command=self._by_name("foreign", self._foreign),
             )
             return SensorView(
                 can_open=self._endpoint is not None,
                 imu_open=self._receiver is not None,
                 feedback=self._feedback_sample,
                 feedback_completed=self._feedback_completed,
-                imu=self._imu,
+                imu=imu,
                 imu_count=self._imu_count,
-                node_seen={n.name.lower(): self._node_seen.get(n) for n in DRIVE_NODES},
-                node_states={
-                    n.name.lower(): self._node_states[n].name.lower()
-                    for n in DRIVE_NODES
-                    if n in self._node_states
-                },
+                node_seen=self._view_node_seen,
+                node_states=self._view_node_states,
                 estop=self.estop.latched,
                 checks=checks,
             )
+
+    def _by_name(self, what: str, times: dict[Node, float]) -> dict[str, float]:
+        """`times` keyed by node name, rebuilt only when `times` changed (call under the lock)."""
+        cached = self._named.get(what)
+        if cached is not None and cached[0] == times:
+            return cached[1]
+        named = {_NODE_NAMES[n]: t for n, t in times.items()}
+        self._named[what] = (dict(times), named)
+        return named
 
     @property
     def version(self) -> int:
@@ -612,6 +606,9 @@ class SensorHub:
 
     # ---- threads --------------------------------------------------------------------
     def _notify(self) -> None:
+        if not self.threaded:  # the loop reads the sockets itself: nobody waits to be woken
+            self._version += 1
+            return
         with self.changed:
             self._version += 1
             self.changed.notify_all()
@@ -692,11 +689,14 @@ class SensorHub:
             self.counters["can_bad_frames"] += 1
             return
         if isinstance(frame, FeedbackFrame):
+            seq = frame.seq
             with self._lock:
-                self._seq_seen[frame.seq] = now
-                self._seq_seen.move_to_end(frame.seq)
-                if len(self._seq_seen) > SEQ_SEEN_KEPT:
-                    self._seq_seen.popitem(last=False)
+                seen = self._seq_seen
+                if seq in seen and seq != next(reversed(seen)):
+                    seen.move_to_end(seq)
+                seen[seq] = now
+                if len(seen) > SEQ_SEEN_KEPT:
+                    seen.popitem(last=False)
                 sample = self.feedback.feed(frame, now)
             if sample is not None:
                 foreign = self._foreign_command(frame.sender, sample, now)
@@ -711,6 +711,7 @@ class SensorHub:
                 with self._lock:
                     self._node_seen[frame.node] = now
                     self._node_states[frame.node] = frame.state
+                    self._nodes_changed = True
                     self.estop.node_state(frame.node, frame.state)
         elif isinstance(frame, EstopFrame):
             with self._lock:
@@ -735,29 +736,31 @@ class SensorHub:
         previous = self._effort_checked.get(node, now)
         self._effort_checked[node] = now
         window = EFFORT_WINDOW_S + max(0.0, now - previous)
-        lo, hi, count = self._commands.bounds(index, now, window, EFFORT_LAST_COMMANDS)
         applied = sample.qm_force.tolist() + sample.qr_tau.tolist()
         effort = [applied[i - 1] for i in index]
-        bad = False
-        for e, low, high in zip(effort, lo, hi, strict=True):
-            if math.isnan(low) or math.isnan(high):
-                continue  # a NaN command (scanned history): nothing compares outside it
-            tol = EFFORT_TOLERANCE + EFFORT_TOLERANCE_REL * max(abs(low), abs(high))
-            if e < low - tol or e > high + tol:
-                bad = True
-                break
-        if bad:
-            self.counters["foreign_commands"] += 1
-            if now - self._foreign.get(node, -math.inf) > 1.0:  # once per episode
-                log.warning(
-                    "%s applies %s, not within [%s, %s] of our %d recent commands",
-                    node.name.lower(),
-                    np.array2string(np.array(effort), precision=2),
-                    np.array2string(np.array(lo), precision=2),
-                    np.array2string(np.array(hi), precision=2),
-                    count,
-                )
-        return bad
+        newest = self._commands.newest(now, window)
+        if newest is not None:
+            # the newest command is among those the window covers, so bounds of them all
+            # are at least as wide: an effort that fits it fits them (no scan needed)
+            mine = [newest[i] for i in index]
+            lo_new = [x if x < 0.0 else 0.0 for x in mine]
+            hi_new = [x if x > 0.0 else 0.0 for x in mine]
+            if _effort_fits(effort, lo_new, hi_new):
+                return False
+        lo, hi, count = self._commands.bounds(index, now, window, EFFORT_LAST_COMMANDS)
+        if _effort_fits(effort, lo, hi):
+            return False
+        self.counters["foreign_commands"] += 1
+        if now - self._foreign.get(node, -math.inf) > 1.0:  # once per episode
+            log.warning(
+                "%s applies %s, not within [%s, %s] of our %d recent commands",
+                node.name.lower(),
+                np.array2string(np.array(effort), precision=2),
+                np.array2string(np.array(lo), precision=2),
+                np.array2string(np.array(hi), precision=2),
+                count,
+            )
+        return True
 
     def _open_imu(self) -> ImuReceiver | None:
         """One attempt to open the IMU link (says so while it fails); None when it fails."""
@@ -824,25 +827,33 @@ class SensorHub:
         if receiver is None and now >= self._imu_retry:
             self._imu_retry = now + 1.0
             receiver = self._open_imu()
-        fds: list[int] = []
-        if endpoint is not None and endpoint.selectable:
-            fds.append(endpoint.fileno())
-        if receiver is not None:
-            fds.append(receiver.fileno())
-        if endpoint is not None and not endpoint.selectable:
+        can_fd = endpoint.fileno() if endpoint is not None and endpoint.selectable else None
+        imu_fd = receiver.fileno() if receiver is not None else None
+        fds = [fd for fd in (can_fd, imu_fd) if fd is not None]
+        if endpoint is not None and can_fd is None:
             timeout = min(timeout, 0.001)  # python-can's virtual bus: poll it often
+        readable: list[int] = []
         if fds:
-            select.select(fds, [], [], max(0.0, timeout))
+            readable = select.select(fds, [], [], max(0.0, timeout))[0]
         else:
             self._stop.wait(max(0.0, min(timeout, self._can_retry - now, self._imu_retry - now)))
-        if endpoint is not None:
-            try:
-                for msg in endpoint.poll(0.0):
-                    self._can_frame(msg, self.clock())
-            except Exception as exc:  # the bus went away
-                self._lost_can(endpoint, exc)
-        if receiver is not None:
+        # Read what is readable (all of it after a timeout); the IMU first: its samples are
+        # stamped on arrival, before the CAN frames' decoding. The IMU link is read at least
+        # every `IMU_POLL_INTERVAL` (its poll sends our heartbeat to the IMU when due).
+        if receiver is not None and (
+            not readable or imu_fd in readable or now - self._imu_polled >= IMU_POLL_INTERVAL
+        ):
+            self._imu_polled = now
             try:
                 self._imu_samples(receiver, receiver.poll(0.0))
             except MavlinkError as exc:
                 self._lost_imu(receiver, exc)
+        if endpoint is not None and (not readable or can_fd is None or can_fd in readable):
+            try:
+                msgs = endpoint.poll(0.0)
+                if msgs:
+                    at = self.clock()  # read together: one arrival time
+                    for msg in msgs:
+                        self._can_frame(msg, at)
+            except Exception as exc:  # the bus went away
+                self._lost_can(endpoint, exc)

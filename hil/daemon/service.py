@@ -383,10 +383,17 @@ class ControllerService:
         view: SensorView,
         sample_fresh: bool = False,
         imu_age: float | None = None,
+        assessed: tuple[State, tuple[str, ...]] | None = None,
     ) -> None:
-        """read (done: `view`) -> update -> write, at controller time `t`."""
+        """read (done: `view`) -> update -> write, at controller time `t`.
+
+        `assessed` is what `assess` gave for these arguments when the caller ran it already
+        (the rules are stateful: evaluated once per cycle).
+        """
         work_started = time.perf_counter()
-        state, faults = self.assess(view, now, sample_fresh, imu_age)
+        if assessed is None:
+            assessed = self.assess(view, now, sample_fresh, imu_age)
+        state, faults = assessed
         u = np.zeros(10)
         out: ControlOutput | None = None
         enable = False
@@ -431,15 +438,16 @@ class ControllerService:
             if state in (State.RUNNING, State.FAULT, State.HOLDING):
                 state = State.FAULT
                 self.timing.brake_cycles += 1
-        reason = self._reason(state, faults, t)
-        self.lifecycle.set(state, reason, faults)
+        lc = self.lifecycle
+        if state != lc.state or faults != lc.faults:  # the reason is only read on a change
+            lc.set(state, self._reason(state, faults, t), faults)
         if state == State.RUNNING and not self._ready_sent:
             self._ready_sent = True
             self.notifier.ready(self._status_line())
             log.info("ready: buses up and sensors fresh")
         self._write(u, enable, now)
         self._measure_latency(view)
-        self._publish(t, view, out, u)
+        self._publish(t, qs, out, u)
         self.cycle_work.add(time.perf_counter() - work_started)
 
     def _measure_latency(self, view: SensorView) -> None:
@@ -495,7 +503,12 @@ class ControllerService:
         self._last_frames = frames
         self._seq = next_seq(self._seq)
         self.notifier.pet_watchdog(now)
-        self.notifier.status(self._status_line())
+        self._notify_status()
+
+    def _notify_status(self) -> None:
+        """The status line to systemd (sent when it changed; nothing to build without it)."""
+        if self.notifier.enabled:
+            self.notifier.status(self._status_line())
 
     def _heartbeat(self, now: float, force: bool = False) -> None:
         """The controller's heartbeat when due on its fixed grid (or now, with `force`).
@@ -515,10 +528,13 @@ class ControllerService:
         self._hb_counter = next_seq(self._hb_counter)
         self.hub.send([frame])
 
-    def _publish(self, t: float, view: SensorView, out: ControlOutput | None, u: Vector) -> None:
+    def _publish(
+        self, t: float, qs: tuple[Vector, Vector] | None, out: ControlOutput | None, u: Vector
+    ) -> None:
+        """Hand the cycle to telemetry; `qs` is the cycle's (q, qdot) (its own arrays, made by
+        `assemble_state` for this cycle: handed over without a copy), None when incomplete."""
         if self.telemetry is None:
             return
-        qs = assemble_state(view)
         q, qdot = qs if qs is not None else (np.full(12, np.nan), np.full(12, np.nan))
         tg = self.controller.targets
         self.telemetry.on_cycle(
@@ -527,8 +543,8 @@ class ControllerService:
                 cycle=self.timing.cycles,
                 state=self.lifecycle.state.value,
                 law=self.controller.law.name,
-                q=q.copy(),
-                qdot=qdot.copy(),
+                q=q,
+                qdot=qdot,
                 xc=out.xc.copy() if out is not None else np.full(2, np.nan),
                 xc_dot=out.xc_dot.copy() if out is not None else np.full(2, np.nan),
                 y_ddot_ref=out.y_ddot_ref.copy() if out is not None else np.zeros(10),
@@ -562,10 +578,11 @@ class ControllerService:
             self.cfg.mavlink.url,
         )
         self.notifier.status("starting")
-        # Before the reader threads start: they inherit the policy (they wake the loop).
         apply_realtime(self.realtime, log, freeze=False)
-        # Lockstep: the loop reads its sockets itself (no hand-off from reader threads).
-        self.hub.start(threaded=self.timing_mode != "lockstep")
+        # The loop reads its sockets itself (no hand-off from reader threads): in lockstep
+        # while it waits for the plant's next sample, in real time while it waits for the
+        # period's sample set (so it computes the moment the set is complete).
+        self.hub.start(threaded=False)
         if self.telemetry is not None:
             try:
                 self.telemetry.start()
@@ -621,7 +638,7 @@ class ControllerService:
         while not self._stop_done(time.monotonic() - self._started):
             # In the controlled stop the loop keeps its grid (the stop event is set by then).
             stop = None if self._stop.is_set() else self._stop
-            now = grid.wait(stop, self.hub.wait_for_sample_set)
+            now = grid.wait(stop, self.hub.wait_for_sample_set, self.hub.pump)
             self._period_measured = grid.started(now)
             view = self.hub.view()
             self.hub.sample_set_used(view)
@@ -672,14 +689,15 @@ class ControllerService:
                         self.hub.wait_for_change(version, 0.002 if answered is not None else 0.01)
                         continue
                 imu_age = max(0.0, t_next - imu.time_boot_s)
-                state, faults = self.assess(view, now, sample_fresh=True, imu_age=imu_age)
+                assessed = self.assess(view, now, sample_fresh=True, imu_age=imu_age)
+                state, faults = assessed
                 if state in (State.STARTING, State.WAITING):
                     # Not ready: leave the sample unanswered (the plant holds and resends it),
                     # so that the run starts with the law's first command, as offline.
                     self.lifecycle.set(state, self._reason(state, faults), faults)
                     self._heartbeat(now)
                     self.notifier.pet_watchdog(now)
-                    self.notifier.status(self._status_line())
+                    self._notify_status()
                     self.hub.wait_for_change(version, 0.01)
                     continue
                 self._t_sim = max(t_next, imu.time_boot_s)  # the plant's simulated time
@@ -689,7 +707,7 @@ class ControllerService:
                 if not imu_new:
                     self.timing.lockstep_imu_missing += 1
                 imu_had = imu_new
-                self._cycle(now, self._t_sim, view, sample_fresh=True, imu_age=imu_age)
+                self._cycle(now, self._t_sim, view, True, imu_age, assessed)
                 self._service_commands()
                 answered = fb.seq
                 imu_time_used = max(imu_time_used, imu.time_boot_s)
@@ -724,7 +742,7 @@ class ControllerService:
                     self.lifecycle.set(state, self._reason(state, faults), faults)
             self._heartbeat(now)
             self.notifier.pet_watchdog(now)
-            self.notifier.status(self._status_line())
+            self._notify_status()
             self.hub.wait_for_change(version, 0.01)
 
     def _refused_sample(
