@@ -311,18 +311,6 @@ class _GroupSet:
     t_oldest: float
     t_newest: float
 
-    @classmethod
-    def of(cls, seq: int, frames: Iterable[tuple[FeedbackFrame, float]]) -> _GroupSet:
-        kept = []
-        t_oldest, t_newest = math.inf, -math.inf
-        for f, t in frames:
-            kept.append(f)
-            if t > t_newest:
-                t_newest = t
-            if t < t_oldest:
-                t_oldest = t
-        return cls(seq, tuple(kept), t_oldest, t_newest)
-
     def write(self, flat: list[float], slots: Mapping[str, tuple[int, int, int]]) -> None:
         """Put the set's values into ``flat`` at each frame's (position, velocity, effort)
         ``slots``: the layout of `FeedbackAssembler`'s flat vector ``[qm, qm_dot, qm_force,
@@ -410,23 +398,37 @@ class FeedbackAssembler:
             The newest sample when this frame completed its node's set and every node has a
             complete set; None otherwise (also for duplicates and late frames, counted).
         """
-        sender, seq = frame.sender, frame.seq
-        progress = self._trackers[sender].feed(frame.name, seq, (frame, t_rx))
-        if progress.conflict:
-            self.conflicts[sender] = t_rx
-        if progress.accepted:
-            last_rx = self._last_rx
-            if t_rx > last_rx[frame.name]:
-                last_rx[frame.name] = t_rx
+        name, sender, seq = frame.name, frame.sender, frame.seq
+        progress = self._trackers[sender].feed(name, seq, (frame, t_rx))
         done = progress.complete
         if done is None:
+            if progress.accepted:
+                if t_rx > self._last_rx[name]:
+                    self._last_rx[name] = t_rx
+            elif progress.conflict:
+                self.conflicts[sender] = t_rx
             return None
+        if t_rx > self._last_rx[name]:  # a completing frame is accepted, never a conflict
+            self._last_rx[name] = t_rx
         if self.plausibility is not None and not self.plausibility.check(
             seq, [f for f, _ in done.values()]
         ):
             self.implausible[sender] = t_rx
             return None
-        group = _GroupSet.of(seq, done.values())
+        # the set taken apart once: its frames kept, its values written into the newest
+        # sample's flat vector, its receive times bounded (`_GroupSet.write`, inlined)
+        slots, flat = self._slots, self._flat
+        kept = []
+        t_oldest, t_newest = math.inf, -math.inf
+        for f, t in done.values():
+            kept.append(f)
+            i_p, i_v, i_e = slots[f.name]
+            flat[i_p], flat[i_v], flat[i_e] = f.position, f.velocity, f.effort
+            if t > t_newest:
+                t_newest = t
+            if t < t_oldest:
+                t_oldest = t
+        group = _GroupSet(seq, tuple(kept), t_oldest, t_newest)
         hist = self._history[sender]
         hist[seq] = group
         hist.move_to_end(seq)
@@ -437,7 +439,6 @@ class FeedbackAssembler:
             self._newest = newest = {node: newest.get(node, group) for node in self._history}
         else:
             newest[sender] = group
-        group.write(self._flat, self._slots)
         return self.latest()
 
     def latest(self) -> FeedbackSample | None:
