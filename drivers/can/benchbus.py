@@ -259,7 +259,10 @@ class BenchBus(can.BusABC):
     :meth:`recv` returns the frames of one datagram one by one; after :meth:`fileno` reports
     readable, read until ``recv(0)`` returns None, as :meth:`CanEndpoint.poll
     <drivers.can.bus.CanEndpoint.poll>` does (the rest of a batch waits in the bus, not in the
-    socket).
+    socket). :meth:`recv_records` and :meth:`send_data` move frames as records and (id,
+    payload) pairs, with no ``can.Message`` each (`CanEndpoint.poll_frames
+    <drivers.can.bus.CanEndpoint.poll_frames>`, `CanEndpoint.send_data
+    <drivers.can.bus.CanEndpoint.send_data>`).
     """
 
     def __init__(
