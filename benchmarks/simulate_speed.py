@@ -1,6 +1,7 @@
 """Speed of the offline closed loop against raw MuJoCo stepping the same model.
 
-Run: ``.venv/bin/python benchmarks/simulate_speed.py [--duration 20] [--repeats 3] [--cli]``.
+Run: ``.venv/bin/python benchmarks/simulate_speed.py [--duration 20] [--repeats 3] [--cli]
+[--clock cpu|wall]``.
 
 Each repeat runs, one after the other on the same machine: ``mujoco.mj_step`` on a fresh plant
 of the model and integrator the loop uses, for the same number of periods and physics steps, no
@@ -13,7 +14,13 @@ biased, delayed IMU model, the default law; its ratio is to raw stepping of its 
 "raw campaign", in the same repeat); with ``--cli`` also ``hil simulate`` end to end (a
 process: start-up, the loop, log.csv, run.json and the figure; and the default law with
 ``--no-figure``). Reports each as a real-time factor and its ratio to the raw stepping of the
-same repeat. The MuJoCo step's cost
+same repeat. Times are the process's CPU time by default (``--clock cpu``; for ``--cli`` the
+child's): on this shared machine another process's load stretches the wall clock of both sides
+by different amounts, not the CPU time each takes; ``--clock wall`` times by the wall clock.
+Before the first repeat each loop runs once for a tenth of a second, untimed, so
+that one-off costs of a process (the first import of scipy's Riccati solver by the robust law's
+Kalman gain, 0.2 s, a fifth of a 20 s run) fall outside the repeats; the ``--cli`` rows, a
+process each, include them. The MuJoCo step's cost
 depends on the trajectory (joint limits and brakes add constraints), so each loop's commands
 are also replayed open loop through bare mj_step ("replay"): the physics of that very run
 without the controller, the loop's share beside it. Prints figures only.
@@ -23,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -42,6 +50,16 @@ from sim_bridge.truth_log import U_COLUMNS
 LAWS = ("proposed", "robust")
 #: One run of ``hil campaign``: seed and index of its draw within the default bounds.
 CAMPAIGN_SEED, CAMPAIGN_INDEX = 0, 0
+#: The clocks a real-time factor can be taken on [s].
+CLOCKS = {"cpu": time.process_time, "wall": time.perf_counter}
+#: The one in use (`main` sets it from --clock).
+clock = time.process_time
+
+
+def children_cpu() -> float:
+    """CPU time of the finished child processes so far [s] (user and system)."""
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
 
 
 def scenario_of(cfg: Config, duration: float) -> Scenario:
@@ -59,10 +77,10 @@ def raw_speed(cfg: Config, scenario: Scenario) -> float:
     plant.reset(scenario.initial_state())
     n_sub = steps_per_period(cfg.period, plant.timestep)
     n_periods = round(scenario.duration / cfg.period)
-    t0 = time.perf_counter()
+    t0 = clock()
     for _ in range(n_periods):
         mujoco.mj_step(plant.model, plant.data, nstep=n_sub)
-    return scenario.duration / (time.perf_counter() - t0)
+    return scenario.duration / (clock() - t0)
 
 
 def campaign_config(cfg: Config) -> Config:
@@ -75,19 +93,19 @@ def campaign_config(cfg: Config) -> Config:
 
 def loop_speed(cfg: Config, law: str, scenario: Scenario) -> tuple[float, float]:
     """Real-time factors of the closed loop and of bare mj_step replaying its commands."""
-    t0 = time.perf_counter()
+    t0 = clock()
     run = run_closed_loop(cfg, law, scenario)
-    loop = scenario.duration / (time.perf_counter() - t0)
+    loop = scenario.duration / (clock() - t0)
     commands = run.log.stack(U_COLUMNS)
     plant = MujocoPlant(cfg.plant_model, joint_damping=cfg.plant.joint_damping)
     plant.reset(scenario.initial_state())
     model, data = plant.model, plant.data
     n_sub = steps_per_period(cfg.period, plant.timestep)
-    t0 = time.perf_counter()
+    t0 = clock()
     for u in commands[:-1]:
         data.ctrl[:] = u  # the actuators are in the paper's order (MujocoPlant.apply)
         mujoco.mj_step(model, data, nstep=n_sub)
-    return loop, scenario.duration / (time.perf_counter() - t0)
+    return loop, scenario.duration / (clock() - t0)
 
 
 def cli_speed(law: str, duration: float, figure: bool = True) -> float:
@@ -97,14 +115,15 @@ def cli_speed(law: str, duration: float, figure: bool = True) -> float:
         cmd = [str(hil), "simulate", "--law", law, "--duration", f"{duration:g}"]
         if not figure:
             cmd.append("--no-figure")
-        t0 = time.perf_counter()
+        child = children_cpu if clock is time.process_time else clock
+        t0 = child()
         subprocess.run(
             [*cmd, "--initial-roll", "0.05", "--out", out],
             check=True,
             capture_output=True,
             timeout=600,
         )
-        return duration / (time.perf_counter() - t0)
+        return duration / (child() - t0)
 
 
 def main() -> None:
@@ -112,14 +131,24 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=20.0, help="simulated seconds")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--cli", action="store_true", help="also time hil simulate end to end")
+    parser.add_argument("--clock", choices=sorted(CLOCKS), default="cpu", help="what to time")
     parser.add_argument("--json", type=Path, help="write the table rows for make bench here")
     args = parser.parse_args()
+    global clock
+    clock = CLOCKS[args.clock]
     cfg = Config()
     scenario = scenario_of(cfg, args.duration)
     campaign_cfg = campaign_config(cfg)
     cli = [*(f"cli {law}" for law in LAWS), f"cli {cfg.controller.law} --no-figure"]
     kinds = [*LAWS, "campaign", *(cli if args.cli else [])]
-    print(f"closed loop vs raw MuJoCo, {args.duration:g} s simulated (real-time factors)")
+    print(
+        f"closed loop vs raw MuJoCo, {args.duration:g} s simulated "
+        f"(real-time factors on {args.clock} time)"
+    )
+    warm_up = scenario_of(cfg, 0.1)
+    for law in LAWS:
+        run_closed_loop(cfg, law, warm_up)
+    run_closed_loop(campaign_cfg, campaign_cfg.controller.law, warm_up)
     ratios: dict[str, list[float]] = {k: [] for k in kinds}
     speeds: dict[str, list[float]] = {k: [] for k in ["raw", "raw campaign", *kinds]}
     loads = []
@@ -157,7 +186,7 @@ def main() -> None:
             row(
                 f"offline closed loop, {what} / raw MuJoCo, speed",
                 f"{spread(ratios[kind], '{:.2f}')} ({spread(speeds[kind])}x vs "
-                f"{spread(speeds[baseline])}x real time)",
+                f"{spread(speeds[baseline])}x real time, {args.clock} time)",
                 ">= 0.5",
                 min(ratios[kind]) >= 0.5,
                 spread(loads, "{:.2f}"),

@@ -22,6 +22,7 @@ that `controller.robust_tuning` can linearize the loop with them in it.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -60,25 +61,39 @@ def kalman_gain(
     Returns
     -------
     L : (3, 2)
-        ``s_dot = A s + b a_model + L (y - C s)`` with ``y = [phi, phi_dot]``.
+        ``s_dot = A s + b a_model + L (y - C s)`` with ``y = [phi, phi_dot]``. A new array;
+        the Riccati equation is solved once per set of figures in a process (a campaign
+        builds a controller per run with the same ones).
     """
-    from scipy.linalg import solve_continuous_are
-
-    for name, v in (
-        ("attitude_noise", attitude_noise),
-        ("rate_noise", rate_noise),
-        ("sample_period", sample_period),
-        ("accel_noise", accel_noise),
-        ("disturbance_rate", disturbance_rate),
+    figures = (attitude_noise, rate_noise, sample_period, accel_noise, disturbance_rate)
+    for name, v in zip(
+        ("attitude_noise", "rate_noise", "sample_period", "accel_noise", "disturbance_rate"),
+        figures,
+        strict=True,
     ):
         if not np.isfinite(v) or v <= 0:
             raise GainError(f"estimator {name} must be positive and finite, got {v!r}")
+    return np.array(_steady_state_gain(*(float(v) for v in figures)))
+
+
+@functools.lru_cache(maxsize=64)
+def _steady_state_gain(
+    attitude_noise: float,
+    rate_noise: float,
+    sample_period: float,
+    accel_noise: float,
+    disturbance_rate: float,
+) -> tuple[tuple[float, ...], ...]:
+    """`kalman_gain`'s L (3, 2) as rows of floats, for figures already checked."""
+    from scipy.linalg import solve_continuous_are
+
     A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]])
     C = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
     Q = np.diag([0.0, accel_noise**2, disturbance_rate**2])
     R = np.diag([attitude_noise**2, rate_noise**2]) * sample_period
     P = solve_continuous_are(A.T, C.T, Q, R)
-    return np.asarray(P @ C.T @ np.linalg.inv(R))
+    L = np.asarray(P @ C.T @ np.linalg.inv(R), dtype=float)
+    return tuple(tuple(row) for row in L.tolist())
 
 
 @dataclass

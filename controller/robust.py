@@ -315,8 +315,7 @@ class RobustDampingController(DampingController):
         self._last_s: list[list[float]] = [[0.0, 0.0]] * 3  # the attitude state, last evaluate
         self._last_ds: list[float] = [0.0] * 6  # its derivative, axis-major
         # the integral and its derivative that evaluate last read and gave (`update`)
-        self._last_integral: list[float] = [0.0] * NU
-        self._last_d_int: list[float] = [0.0] * NU
+        self._last_d_int: list[float] = [0.0] * NU  # the integral's derivative, last evaluate
         self._last_db = (0.0, 0.0)
         self._last_b = [0.0, 0.0]  # the balance estimate, last evaluate
         self._s_flat = self.attitude.s.reshape(-1)  # a view: s row by row
@@ -603,12 +602,11 @@ class RobustDampingController(DampingController):
         np.add(u_raw, self._w_a, out=u_raw)
         # integral action, kept within its share of the actuator limits: u_int = int_gain *
         # integral clipped to +-limit, over where |u_int| > limit
-        integral = self.integral.tolist()
         u_int = np.multiply(self._int_gain, self.integral, out=self._u_int)
-        over_l = np.greater(
+        over_mask = np.greater(
             np.abs(u_int, out=self._abs_u_int), self._int_torque_limit, out=self._over
-        ).tolist()
-        over = True in over_l
+        )
+        over = over_mask.tobytes() != self._none_saturated
         if over:
             np.maximum(u_int, -self._int_torque_limit, out=u_int)
             np.minimum(u_int, self._int_torque_limit, out=u_int)
@@ -641,16 +639,17 @@ class RobustDampingController(DampingController):
         band = self._integral_band
         err = err_a.tolist()
         if over:
+            integral = self.integral.tolist()
             d_int = [
                 0.0 if abs(x) > band or (o and _sign(x) == _sign(i)) else x
-                for x, o, i in zip(err, over_l, integral, strict=True)
+                for x, o, i in zip(err, over_mask.tolist(), integral, strict=True)
             ]
         else:
             d_int = [0.0 if abs(x) > band else x for x in err]
         if swing:
             d_int[1] = d_int[2] = 0.0
         self._last_over = over
-        self._last_integral, self._last_d_int = integral, d_int
+        self._last_d_int = d_int
         self._last_db = ((xy0 - b0) / tau_b, (xy1 - b1) / tau_b)
         return out
 
@@ -708,19 +707,16 @@ class RobustDampingController(DampingController):
             flat = self._s_flat = s.reshape(-1)
         (s00, s01), (s10, s11), (s20, s21) = self._last_s
         d = self._last_ds
-        flat[:] = [
-            s00 + period * d[0],
-            s01 + period * d[3],
-            s10 + period * d[1],
-            s11 + period * d[4],
-            s20 + period * d[2],
-            s21 + period * d[5],
-        ]
+        flat[0] = s00 + period * d[0]
+        flat[1] = s01 + period * d[3]
+        flat[2] = s10 + period * d[1]
+        flat[3] = s11 + period * d[4]
+        flat[4] = s20 + period * d[2]
+        flat[5] = s21 + period * d[5]
         self.balance.step_xy(period, *self._last_xc_yaw, *self._last_b)
-        # integral += period * d_int (dz[8:]), on the floats evaluate read and gave
-        self.integral[:] = [
-            i + d_i * period for i, d_i in zip(self._last_integral, self._last_d_int, strict=True)
-        ]
+        # integral += period * d_int (dz[8:])
+        integral = self.integral
+        np.add(integral, np.multiply(self._last_d_int, period), out=integral)
 
     def diagnostics(self) -> RobustDiagnostics:
         """The estimates and counters now."""

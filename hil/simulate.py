@@ -191,6 +191,8 @@ def run_closed_loop(
     applied = np.zeros(NU)
     q_in, v_in = np.empty(NQ), np.empty(NQ)
     sensed = imu is not None or wire_model is not None  # the controller reads other than the truth
+    readings: list[tuple[float, ...]] = []  # the IMU's, without the wire (rows of `measured`)
+    com_xy = plant.data.subtree_com[0, :2]
     for k in range(n_steps + 1):
         t = k * period
         row = rows[k]
@@ -202,17 +204,19 @@ def run_closed_loop(
             q_in, v_in = wire_model.sense(plant, applied, sample)
             measured[k, :3], measured[k, 3:] = q_in[QP], v_in[QP]
         elif reading is not None:
+            angles, rates = reading.angles, reading.rates
             q_in[:] = q
             v_in[:] = v
-            q_in[QP], v_in[QP] = reading.angles, reading.rates
-            measured[k] = reading.angles + reading.rates
+            q_in[0], q_in[1], q_in[2] = angles  # QP, entry by entry (cheaper than a slice)
+            v_in[0], v_in[1], v_in[2] = rates
+            readings.append(angles + rates)
         else:
             q_in, v_in = q, v  # a perfect IMU: `measured` is the truth, copied after the loop
         command = ctrl.update(t, period, q_in, v_in)
         u = command.u if wire_model is None else wire_model.actuate(command.u)
         applied = plant.apply(u)
         row[0] = t
-        row[_XC] = plant.centre_of_mass()[:2]
+        row[_XC] = com_xy  # the plant's CoM (`MujocoPlant.centre_of_mass`), a view
         row[_U] = applied
         if k == n_steps:
             break
@@ -223,6 +227,8 @@ def run_closed_loop(
         progress(scenario.duration, scenario.duration)
     if not sensed:
         measured[:, :3], measured[:, 3:] = rows[:, _Q][:, QP], rows[:, _QDOT][:, QP]
+    elif readings:
+        measured[:] = readings
     log = StateLog({name: rows[:, i].copy() for i, name in enumerate(LOG_COLUMNS)})
     return ClosedLoopRun(
         law=law,

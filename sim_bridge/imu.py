@@ -31,7 +31,6 @@ Vector3 = tuple[float, float, float]
 
 #: Samples of noise drawn from the generator at once.
 NOISE_BLOCK = 512
-_BODY = mujoco.mjtObj.mjOBJ_BODY
 _IDENTITY: Rotation9 = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
 
 
@@ -167,12 +166,13 @@ class ImuEmulator:
         self._width = self._n_angle + (3 if self._rate_noise else 0)
         self._noise: list[list[float]] = []
         self._next_noise = 0
-        self._velocity = np.zeros(6)
         self._latency = float(errors.latency)
-        # the plant's MjData last sampled, its platform body and that body's row of xmat (a view)
+        # the plant's MjData last sampled, its platform body and that body's rows of xmat and
+        # of cvel's rotation part (views)
         self._data: mujoco.MjData | None = None
         self._body = 0
         self._xmat = np.eye(3).ravel()
+        self._cvel_rot = np.zeros(3)
         self._queue: deque[tuple[float, FloatSample]] = deque()
 
     def _draw(self) -> list[float]:
@@ -190,17 +190,22 @@ class ImuEmulator:
 
     def sample(self, plant: MujocoPlant) -> None:
         """Measure the plant now and queue the sample for transmission after the latency."""
-        model, data = plant.model, plant.data
+        data = plant.data
         if data is not self._data:
             self._data = data
-            self._body = int(model.body(PLATFORM_BODY).id)
+            self._body = int(plant.model.body(PLATFORM_BODY).id)
             self._xmat = data.xmat[self._body]
+            self._cvel_rot = data.cvel[self._body, :3]
         R: Rotation9 = tuple(self._xmat.tolist())  # type: ignore[assignment]
+        # the body rates: mj_objectVelocity(..., flg_local=1)'s rotation part, xmat^T cvel[:3],
+        # in its order of operations (the same numbers, without the call's 3 us)
+        r0, r1, r2, r3, r4, r5, r6, r7, r8 = R
+        c0, c1, c2 = self._cvel_rot.tolist()
+        wx = r0 * c0 + r3 * c1 + r6 * c2
+        wy = r1 * c0 + r4 * c1 + r7 * c2
+        wz = r2 * c0 + r5 * c1 + r8 * c2
         if self._bias is not None:
             R = _product9(R, self._bias)
-        vel = self._velocity
-        mujoco.mj_objectVelocity(model, data, _BODY, self._body, vel, 1)
-        wx, wy, wz = vel[:3].tolist()
         if self._width:
             noise = self._draw()
             if self._angle_noise:
