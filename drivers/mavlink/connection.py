@@ -500,10 +500,11 @@ class Connection:
         """
         if self._closed:
             raise MavlinkLinkError(f"MAVLink endpoint {self.endpoint.text!r} is closed")
-        if isinstance(self._port, mavutil.mavudp):
-            if self._port.udp_server and not self._port.clients:
+        udp = self._udp
+        if udp is not None:
+            if udp.udp_server and not udp.clients:
                 return False
-            self._port.write(data)  # mavutil ignores socket errors on UDP (e.g. ECONNREFUSED)
+            udp.write(data)  # mavutil ignores socket errors on UDP (e.g. ECONNREFUSED)
             return True
         try:
             return bool(self._port.write(data))

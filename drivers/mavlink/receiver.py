@@ -10,6 +10,7 @@ unplugged) raises `MavlinkLinkError`, after which `open` / `try_open` reconnects
 from __future__ import annotations
 
 import math
+import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
@@ -49,6 +50,8 @@ SampleKind = Literal["attitude", "quaternion"]
 ANGLE_SLACK = 1e-6
 #: Default largest accepted body rate [rad/s]: 2000 deg/s, a common gyro full scale.
 DEFAULT_MAX_RATE = math.radians(2000.0)
+
+_SIX_DOUBLES = struct.Struct("6d")  # angles and rates, native float64 (numpy's default dtype)
 
 
 @dataclass(frozen=True)
@@ -685,8 +688,7 @@ class ImuReceiver:
             stats.attitudes += 1
         else:
             stats.quaternions += 1
-        both = np.array(state)
-        both.flags.writeable = False
+        both = np.frombuffer(_SIX_DOUBLES.pack(*state))  # read-only: its buffer is bytes
         return _new_sample(
             time_boot_ms / 1000.0,
             received,
