@@ -315,7 +315,7 @@ class RobustDampingController(DampingController):
         self._last_s: list[list[float]] = [[0.0, 0.0]] * 3  # the attitude state, last evaluate
         self._last_ds: list[float] = [0.0] * 6  # its derivative, axis-major
         # the integral and its derivative that evaluate last read and gave (`update`)
-        self._last_d_int: list[float] = [0.0] * NU  # the integral's derivative, last evaluate
+        self._d_int, self._int_step = np.zeros(NU), np.empty(NU)  # d_int/dt, last evaluate
         self._last_db = (0.0, 0.0)
         self._last_b = [0.0, 0.0]  # the balance estimate, last evaluate
         self._s_flat = self.attitude.s.reshape(-1)  # a view: s row by row
@@ -405,9 +405,9 @@ class RobustDampingController(DampingController):
         are the caller's to write).
 
         The shaper's output changes only at its steps: when the target, the move's start and
-        the share reached are those of the last call, the list of that call is returned.
+        the share reached are those of the last call, its array is returned as it is.
         """
-        final, start = self._final_out, self._shape_from
+        final, start, last = self._final_out, self._shape_from, self._target_key
         if start is None or self._shape_t is None:
             start, share = None, 1.0
         else:
@@ -419,7 +419,6 @@ class RobustDampingController(DampingController):
                 if tau >= shaper[-1][1]
                 else sum(a for a, delay in shaper if tau >= delay)
             )
-        last = self._target_key
         y_target = self._y_target
         if last is not None and last[0] is final and last[1] is start and last[2] == share:
             return y_target
@@ -460,22 +459,24 @@ class RobustDampingController(DampingController):
         """The command for measurement (q, qdot) (12,) each, and dz/dt (18,).
 
         q[PHI] and qdot[PHI] are the IMU's attitude and rates; the rest are the drives'
-        encoders. Does not change the internal state. The two-axis quantities (roll/pitch, the
-        masses, x_c) and the integral action are worked on Python floats, the ten outputs in
-        preallocated buffers.
+        encoders. Does not change the internal state (`_command` says how it is worked).
         """
         out = self._command(q, qdot)
-        return out, np.array([*self._last_ds, *self._last_db, *self._last_d_int])
+        return out, np.array([*self._last_ds, *self._last_db, *self._d_int.tolist()])
 
     def _command(self, q: Vector, qdot: Vector) -> ControlOutput:
-        """`evaluate`'s command; the parts of dz/dt are left in ``_last_ds``, ``_last_db``
-        (the balance estimate's) and ``_last_d_int`` (the integral's), with the integral read
-        in ``_last_integral``, the attitude state read in ``_last_s`` and the model's x_c in
-        the yaw frame in ``_last_xc_yaw``.
+        """`evaluate`'s command; the parts of dz/dt are left in ``_last_ds`` (the attitude
+        state's, axis-major), ``_last_db`` (the balance estimate's) and ``_d_int`` (the
+        integral's), with the attitude state and the balance estimate read in ``_last_s`` and
+        ``_last_b`` and the model's x_c in the yaw frame in ``_last_xc_yaw`` (`update` advances
+        the state with them).
 
-        Everything but the model's terms, the PFL's two products and the mass matrix solve is
-        worked on Python floats in the order of the matrix form's operations, so the command
-        is the same to the last bit as that of the array code it replaces.
+        The two-axis quantities (roll/pitch, the masses, x_c, the 2 x 2 blocks) are worked on
+        Python floats, the ten outputs in preallocated buffers, each in the order of operations
+        of the array code this replaced (`controller.com_coordinates.com_coupling`,
+        `controller.pfl.pfl_input`, `controller.rail_guard.RailGuard.limit_xy`,
+        `DampingController.output`), so that the numbers are the same to the last bit
+        (tests/controller/test_robust.py replays a recorded run).
         """
         obs = self.attitude
         if not obs.started:
@@ -611,14 +612,15 @@ class RobustDampingController(DampingController):
             np.maximum(u_int, -self._int_torque_limit, out=u_int)
             np.minimum(u_int, self._int_torque_limit, out=u_int)
         u_raw += u_int
-        # `DampingController.output`: checked finite, clamped to the limits
-        if not math.isfinite(u_raw.dot(self._zeros_u)):
-            raise ControllerError("the control law produced a non-finite command")
+        # `DampingController.output`: clamped to the limits, checked finite
         u = np.maximum(u_raw, self._neg_limits)
         np.minimum(u, self.limits, out=u)
         saturated = u != u_raw
-        # (whether any entry was clamped, from the mask's bytes: ndarray.any costs 2 us)
+        # (whether any entry was clamped, from the mask's bytes: ndarray.any costs 2 us; a
+        # NaN or inf entry is always among them: NaN != NaN, and inf is clamped)
         self._last_saturated = saturated.tobytes() != self._none_saturated
+        if self._last_saturated and not math.isfinite(u_raw.dot(self._zeros_u)):
+            raise ControllerError("the control law produced a non-finite command")
         out = ControlOutput(u, u_raw, ref, terms.xc.copy(), terms.xc_dot.copy(), saturated)
         # the internal state's derivative, with the command actually applied:
         # M qddot = B u - nle, by the model's tree-sparse Cholesky
@@ -637,19 +639,19 @@ class RobustDampingController(DampingController):
         # PD's job), not for the masses while the swing mode moves them on purpose, and not
         # further into a torque limit already reached (anti-windup)
         band = self._integral_band
+        d_int = self._d_int
         err = err_a.tolist()
-        if over:
+        if over or max(err) > band or min(err) < -band:
             integral = self.integral.tolist()
-            d_int = [
+            d_int[:] = [
                 0.0 if abs(x) > band or (o and _sign(x) == _sign(i)) else x
                 for x, o, i in zip(err, over_mask.tolist(), integral, strict=True)
             ]
-        else:
-            d_int = [0.0 if abs(x) > band else x for x in err]
+        else:  # every error within the band, no limit reached: d_int = err
+            np.copyto(d_int, err_a)
         if swing:
             d_int[1] = d_int[2] = 0.0
         self._last_over = over
-        self._last_d_int = d_int
         self._last_db = ((xy0 - b0) / tau_b, (xy1 - b1) / tau_b)
         return out
 
@@ -716,7 +718,7 @@ class RobustDampingController(DampingController):
         self.balance.step_xy(period, *self._last_xc_yaw, *self._last_b)
         # integral += period * d_int (dz[8:])
         integral = self.integral
-        np.add(integral, np.multiply(self._last_d_int, period), out=integral)
+        np.add(integral, np.multiply(self._d_int, period, out=self._int_step), out=integral)
 
     def diagnostics(self) -> RobustDiagnostics:
         """The estimates and counters now."""
