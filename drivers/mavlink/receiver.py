@@ -5,6 +5,10 @@ drops (and counts) what must not reach the controller, and returns `AttitudeSamp
 the model's coordinates (alpha, beta, gamma and their rates). Bad input never raises out of
 `poll` and never keeps it beyond its timeout; only a lost link (TCP peer gone, serial device
 unplugged) raises `MavlinkLinkError`, after which `open` / `try_open` reconnects.
+
+A UDP datagram that holds exactly one good frame of those three is decoded by
+`drivers.mavlink.fastcodec` (CRC, signature and replay rules as pymavlink's); anything else goes
+through pymavlink's parser, so odd input is rejected and counted as it always was.
 """
 
 from __future__ import annotations

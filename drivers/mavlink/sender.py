@@ -3,7 +3,8 @@
 Used by the virtual plant that emulates the IMU (and by tests and benchmarks). Attitudes are
 given in the model's frames (ENU world, FLU body) and converted by `drivers.mavlink.attitude`;
 the ``send_raw_*`` methods put NED/FRD values on the wire exactly as given, for fault
-injection (NaN, out-of-range angles, non-unit quaternions).
+injection (NaN, out-of-range angles, non-unit quaternions). Frames are packed by
+`drivers.mavlink.fastcodec.FastEncoder`, byte for byte as pymavlink packs them.
 """
 
 from __future__ import annotations
