@@ -365,9 +365,6 @@ class RobustDampingController(DampingController):
         self._int_torque_limit = self.robust.integral_limit * self.limits
         # the per-step forms of the above (`evaluate`)
         self._int_gain = -self._lam_out * self._K_i  # u_int = int_gain * integral
-        # their entries as floats, and the limits' (`evaluate`)
-        self._int_gain_l = self._int_gain.tolist()
-        self._int_limit_l = self._int_torque_limit.tolist()
         self._G_pairs = tuple(tuple(r) for r in self._G.tolist())
         self._K_g_pairs = tuple(tuple(r) for r in self._K_g.tolist())
         self._qm_star_pair = tuple(np.asarray(tg.qm_star, dtype=float).tolist())
@@ -580,7 +577,8 @@ class RobustDampingController(DampingController):
             a0, a1 = g0, g1
         # y's target now (yaw and arm shaped, the masses' balancing point), its error, the PD
         # of yaw and arm ``-(K (y - target) + D y_dot)`` and the mass reference in the middle
-        # (written (K' (y - target)) - D y_dot with K' = -K: the same numbers)
+        # (written K' (y - target) - D y_dot with K' = -K: the same numbers, but that an exact
+        # zero may come out +0 where it was -0)
         target = self._y_targets()
         target[1], target[2] = qs0, qs1
         err_a = np.subtract(self._qe_a, target, out=self._err)
