@@ -41,6 +41,7 @@ linearized (`controller.robust_tuning`).
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -387,6 +388,13 @@ class RobustDampingController(DampingController):
         )
         self._shape_t0 = 0.0
         self._full_share = sum(a for a, _ in self._shaper)
+        # the share reached once past each step (the steps' delays ascend): the running sums
+        # in sum()'s order, 0 before the first (`_y_targets`)
+        self._shape_delays = [delay for _, delay in self._shaper]
+        shares: list[float] = [0]
+        for a, _ in self._shaper:
+            shares.append(shares[-1] + a)
+        self._shape_shares = shares
 
     def _out_target(self) -> Vector:
         """The yaw and arm targets (8,) [rad] the PD follows now (`shape_at`)."""
@@ -408,13 +416,12 @@ class RobustDampingController(DampingController):
         if start is None or self._shape_t is None:
             start, share = None, 1.0
         else:
+            # the sum of the steps whose delay tau has reached (`_out_target`)
             tau = self._shape_t - self._shape_t0
-            shaper = self._shaper
-            # past its last step the share is the sum of all steps (1.0 for both shapers)
             share = (
-                self._full_share
-                if tau >= shaper[-1][1]
-                else sum(a for a, delay in shaper if tau >= delay)
+                self._shape_shares[bisect.bisect_right(self._shape_delays, tau)]
+                if tau == tau  # (a NaN reaches no step)
+                else 0
             )
         y_target = self._y_target
         if last is not None and last[0] is final and last[1] is start and last[2] == share:
@@ -642,7 +649,7 @@ class RobustDampingController(DampingController):
         if over or max(err) > band or min(err) < -band:
             integral = self.integral.tolist()
             d_int[:] = [
-                0.0 if abs(x) > band or (o and _sign(x) == _sign(i)) else x
+                0.0 if abs(x) > band or (o and (x > 0) - (x < 0) == (i > 0) - (i < 0)) else x
                 for x, o, i in zip(err, over_mask.tolist(), integral, strict=True)
             ]
         else:  # every error within the band, no limit reached: d_int = err
