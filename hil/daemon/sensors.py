@@ -1,12 +1,13 @@
-"""The daemon's inputs: CAN and MAVLink, read in two threads or by the loop itself, as a snapshot.
+"""The daemon's inputs: CAN and MAVLink, read by the loop itself, as a snapshot.
 
-In real time each link has its own thread, which opens the link (and keeps retrying, saying
-so, while the bus or the endpoint is not there), decodes what arrives, counts what is
-malformed or foreign, and stores the newest data under a lock; the loop takes a `SensorView`
-snapshot, and waits for a complete sample set (`SensorHub.wait_for_sample_set`: the threads
-wake it once per set, not per frame). In lockstep the loop reads the sockets itself
-(`SensorHub.start(threaded=False)`, then `poll` / `wait_for_change` select on both
-descriptors): the same decoding and counting, with no hand-off between threads.
+The loop reads both sockets itself, with no reader threads and no hand-off between threads:
+`SensorHub.poll` opens what is not open yet (and keeps retrying once a second, saying so,
+while the bus or the endpoint is not there), waits with ``select`` on both descriptors,
+decodes what arrives, counts what is malformed or foreign, and keeps the newest data. The
+loop waits in `SensorHub.wait_for_sample_set` (real time: until a complete sample set, so it
+computes the moment the set is complete), `SensorHub.pump` (real time: until a given time)
+or `SensorHub.wait_for_change` (lockstep: until anything new), all of which read the sockets
+meanwhile, and takes a `SensorView` snapshot.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+import can
 import numpy as np
 from numpy.typing import NDArray
 
@@ -31,6 +33,7 @@ from drivers.can.frames import (
     EstopAction,
     EstopFrame,
     FeedbackFrame,
+    Frame,
     HeartbeatFrame,
     Node,
     NodeState,
@@ -350,7 +353,7 @@ def sensor_hub(cfg: Config, protocol: CanProtocol) -> SensorHub:
 
 
 class SensorHub:
-    """Owns the CAN endpoint and the IMU receiver and their reader threads."""
+    """Owns the CAN endpoint and the IMU receiver; the loop reads them through it (`poll`)."""
 
     def __init__(
         self,
@@ -371,7 +374,8 @@ class SensorHub:
         self._foreign: dict[Node, float] = {}
         self._effort_checked: dict[Node, float] = {}  # when each node's effort was checked
         self._imu_clock_jump: float | None = None
-        self.changed = threading.Condition()
+        # The loop's thread does all the reading; the lock keeps a snapshot consistent for a
+        # reader in another thread (telemetry's status query reads the counters).
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._endpoint: CanEndpoint | None = None
@@ -388,7 +392,6 @@ class SensorHub:
         self._view_node_seen: dict[str, float | None] = {}
         self._view_node_states: dict[str, str] = {}
         self._named: dict[str, tuple[dict[Node, float], dict[str, float]]] = {}
-        self._threads: list[threading.Thread] = []
         self._version = 0
         self.counters: dict[str, int] = {
             "can_bad_frames": 0,
@@ -399,39 +402,18 @@ class SensorHub:
         }
         self.can_waiting_reason: str | None = None
         self.imu_waiting_reason: str | None = None
-        self.threaded = True
         self._used: tuple[int, float] = (0, -math.inf)  # the sample set the loop used
-        self._set_ready = threading.Event()
         self._can_log = -1e18  # last "waiting for" lines [s]
         self._imu_log = -1e18
-        self._can_retry = -math.inf  # polled mode: next attempt to open a link [s]
+        self._can_retry = -math.inf  # next attempt to open a link [s]
         self._imu_retry = -math.inf
-        self._imu_polled = -math.inf  # polled mode: when the IMU link was last read [s]
+        self._imu_polled = -math.inf  # when the IMU link was last read [s]
         self._imu_jumps = 0
 
     # ---- lifecycle ------------------------------------------------------------------
-    def start(self, threaded: bool = True) -> None:
-        """Start reading: in reader threads (they open the links themselves), or not.
-
-        With ``threaded=False`` the caller's loop reads the sockets itself through `poll`
-        (and `wait_for_change`, which polls): no hand-off between threads, which is what a
-        lockstep loop that waits on every sample wants. `poll` opens the links, too.
-        """
-        self.threaded = threaded
-        if not threaded:
-            return
-        for name, target in (("can-rx", self._can_loop), ("imu-rx", self._imu_loop)):
-            thread = threading.Thread(target=target, name=name, daemon=True)
-            thread.start()
-            self._threads.append(thread)
-
     def stop(self) -> None:
-        """Stop the threads and close the links."""
+        """Close the links (a wait in progress in another thread returns)."""
         self._stop.set()
-        with self.changed:
-            self.changed.notify_all()
-        for thread in self._threads:
-            thread.join(timeout=2.0)
         with self._lock:
             endpoint, self._endpoint = self._endpoint, None
             receiver, self._receiver = self._receiver, None
@@ -441,18 +423,29 @@ class SensorHub:
             receiver.close()
 
     # ---- what the loop uses ---------------------------------------------------------
-    def send(self, frames: list[Any]) -> bool:
+    def send(self, frames: list[can.Message]) -> bool:
         """Send CAN frames if the bus is up; False when it is not."""
+        return self._send(frames, None)
+
+    def send_data(self, frames: list[tuple[int, bytes]]) -> bool:
+        """`send` of frames given as (id, payload) pairs (`CanProtocol.encode_commands_data`):
+        no ``can.Message`` each on the bench bus."""
+        return self._send(None, frames)
+
+    def _send(self, msgs: list[can.Message] | None, pairs: list[tuple[int, bytes]] | None) -> bool:
         with self._lock:
             endpoint = self._endpoint
         if endpoint is None:
             return False
         command = self.protocol.last_command
         if command is not None and command is not self._last_command:
-            self._last_command = command  # the commands in `frames` (the newest encoded)
+            self._last_command = command  # the commands in these frames (the newest encoded)
             self._commands.append(self.clock(), command)
         try:
-            endpoint.send(frames)
+            if pairs is not None:
+                endpoint.send_data(pairs)
+            elif msgs is not None:
+                endpoint.send(msgs)
         except BusError as exc:
             log.warning("CAN send failed on %s: %s", self.can_settings.label, exc)
             return False
@@ -468,30 +461,21 @@ class SensorHub:
         fb = view.feedback
         with self._lock:
             self._used = (view.imu_count, -math.inf if fb is None else fb.t_newest)
-            self._set_ready.clear()
-        self._check_sample_set()  # a newer one may have come meanwhile
 
     def wait_for_sample_set(self, timeout: float) -> bool:
         """Wait up to `timeout` [s] for a complete sample set newer than the one used: a new
-        IMU sample and a new feedback set of every node. The reader threads wake the loop
-        once, when the set is complete (not on every frame); unthreaded, it reads the sockets
-        until the set is complete (`poll`), and returns as soon as it is."""
-        if not self.threaded:
-            deadline = self.clock() + timeout
-            while not self._sample_set_ready():
-                left = deadline - self.clock()
-                if left <= 0 or self._stop.is_set():
-                    return False
-                self.poll(left)
-            return True
-        return self._set_ready.wait(max(0.0, timeout))
+        IMU sample and a new feedback set of every node. It reads the sockets meanwhile
+        (`poll`) and returns as soon as the set is complete; False when it is not."""
+        deadline = self.clock() + timeout
+        while not self._sample_set_ready():
+            left = deadline - self.clock()
+            if left <= 0 or self._stop.is_set():
+                return False
+            self.poll(left)
+        return True
 
     def pump(self, seconds: float) -> None:
-        """Unthreaded: read the sockets for `seconds` [s] (what arrives is taken as it
-        arrives); threaded: sleep that long (the reader threads read)."""
-        if self.threaded:
-            self._stop.wait(max(0.0, seconds))
-            return
+        """Read the sockets for `seconds` [s]: what arrives is taken as it arrives."""
         deadline = self.clock() + seconds
         while not self._stop.is_set():
             left = deadline - self.clock()
@@ -505,10 +489,6 @@ class SensorHub:
             return (
                 self._imu_count > self._used[0] and fb is not None and fb.t_oldest > self._used[1]
             )
-
-    def _check_sample_set(self) -> None:
-        if self._sample_set_ready():
-            self._set_ready.set()
 
     def frame_seen(self, seq: int) -> float | None:
         """When the newest feedback frame with `seq` arrived [s] (its set complete or not,
@@ -577,19 +557,15 @@ class SensorHub:
     def wait_for_change(self, seen: int, timeout: float) -> int:
         """Block until the version moves past `seen` or `timeout` [s]; returns the version.
 
-        Unthreaded (`start` with ``threaded=False``) it reads the sockets meanwhile (`poll`).
+        It reads the sockets meanwhile (`poll`).
         """
-        if not self.threaded:
-            deadline = self.clock() + timeout
-            while self._version == seen and not self._stop.is_set():
-                left = deadline - self.clock()
-                if left <= 0:
-                    break
-                self.poll(left)
-            return self._version
-        with self.changed:
-            self.changed.wait_for(lambda: self._version != seen or self._stop.is_set(), timeout)
-            return self._version
+        deadline = self.clock() + timeout
+        while self._version == seen and not self._stop.is_set():
+            left = deadline - self.clock()
+            if left <= 0:
+                break
+            self.poll(left)
+        return self._version
 
     def link_counters(self) -> dict[str, int]:
         """All counters of both links, flat, for telemetry."""
@@ -604,15 +580,9 @@ class SensorHub:
             out.update({f"feedback_implausible_{k}": v for k, v in checks.rejected.items()})
         return out
 
-    # ---- threads --------------------------------------------------------------------
+    # ---- reading --------------------------------------------------------------------
     def _notify(self) -> None:
-        if not self.threaded:  # the loop reads the sockets itself: nobody waits to be woken
-            self._version += 1
-            return
-        with self.changed:
-            self._version += 1
-            self.changed.notify_all()
-        self._check_sample_set()
+        self._version += 1  # new input (the loop reads it itself: nobody waits to be woken)
 
     def _waiting(self, what: str, reason: str, last: float) -> float:
         now = self.clock()
@@ -659,35 +629,17 @@ class SensorHub:
         endpoint.close()
         self._notify()
 
-    def _can_loop(self) -> None:
-        while not self._stop.is_set():
-            endpoint = self._open_can()
-            if endpoint is None:
-                self._stop.wait(1.0)
-                continue
-            try:
-                self._can_read(endpoint)
-            except Exception as exc:  # the bus went away (device removed, interface down)
-                self._lost_can(endpoint, exc)
-                continue
-            with self._lock:
-                self._endpoint = None
-            endpoint.close()
-            self._notify()
-
-    def _can_read(self, endpoint: CanEndpoint) -> None:
-        while not self._stop.is_set():
-            msg = endpoint.recv(timeout=0.05)
-            if msg is not None:
-                self._can_frame(msg, self.clock())
-
     def _can_frame(self, msg: Any, now: float) -> None:
-        """Decode one received frame and take what it says."""
+        """Decode one received message and take what it says."""
         try:
             frame = self.protocol.decode(msg)
         except FrameError:
             self.counters["can_bad_frames"] += 1
             return
+        self._take_frame(frame, now)
+
+    def _take_frame(self, frame: Frame, now: float) -> None:
+        """Take what one decoded frame, received at `now` [s], says."""
         if isinstance(frame, FeedbackFrame):
             seq = frame.seq
             with self._lock:
@@ -800,23 +752,8 @@ class SensorHub:
                 self._imu_count += len(samples)
             self._notify()
 
-    def _imu_loop(self) -> None:
-        while not self._stop.is_set():
-            receiver = self._open_imu()
-            if receiver is None:
-                self._stop.wait(1.0)
-                continue
-            error: MavlinkError | None = None
-            try:
-                while not self._stop.is_set():
-                    self._imu_samples(receiver, receiver.poll(0.05))
-            except MavlinkError as exc:
-                error = exc
-            self._lost_imu(receiver, error)
-
-    # ---- without threads ------------------------------------------------------------
     def poll(self, timeout: float) -> None:
-        """Unthreaded: open what is not open yet (once a second), wait up to `timeout` [s]
+        """Open what is not open yet (once a second), wait up to `timeout` [s]
         for either link to be readable, and take everything that arrived."""
         now = self.clock()
         with self._lock:
@@ -850,10 +787,12 @@ class SensorHub:
                 self._lost_imu(receiver, exc)
         if endpoint is not None and (not readable or can_fd is None or can_fd in readable):
             try:
-                msgs = endpoint.poll(0.0)
-                if msgs:
+                frames, rejected = endpoint.poll_frames(self.protocol, 0.0)
+                if rejected:
+                    self.counters["can_bad_frames"] += len(rejected)
+                if frames:
                     at = self.clock()  # read together: one arrival time
-                    for msg in msgs:
-                        self._can_frame(msg, at)
+                    for frame in frames:
+                        self._take_frame(frame, at)
             except Exception as exc:  # the bus went away
                 self._lost_can(endpoint, exc)

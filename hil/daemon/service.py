@@ -9,15 +9,17 @@
   heartbeat (on a fixed grid), the systemd watchdog, telemetry; operator commands go to
   `hil.daemon.commands.CommandHandler`.
 
-Timing (the scheduler is `drivers.realtime`, shared with the plant process): ``realtime``
-runs one cycle per period of a fixed grid on the monotonic clock; a cycle computes as soon as
-its sample set is complete (a new IMU sample and a new feedback set of every node), at the
-latest `SAMPLE_DEADLINE` into its period on what it has; it counts overruns (work longer than
-a period), deadline misses (cycles that started more than a period late) and lost periods
-(``skipped_periods``: grid periods that never ran). ``lockstep`` (with a lockstep plant)
-computes one command per plant sample, reads its sockets itself (no reader threads) and takes
-its time from the plant; a sample whose feedback set the plausibility rules refuse is answered
-with the current reaction, so the plant never waits for it. The IMU-to-command latency (a
+Timing (the scheduler is `drivers.realtime`, shared with the plant process). The loop reads
+its sockets itself in both modes, while it waits (`hil.daemon.sensors.SensorHub.poll`: no
+reader threads, no hand-off between threads). ``realtime`` runs one cycle per period of a
+fixed grid on the monotonic clock; a cycle computes as soon as its sample set is complete (a
+new IMU sample and a new feedback set of every node: the wait returns on the read that
+completes it), at the latest `SAMPLE_DEADLINE` into its period on what it has; it counts
+overruns (work longer than a period), deadline misses (cycles that started more than a period
+late) and lost periods (``skipped_periods``: grid periods that never ran). ``lockstep`` (with
+a lockstep plant) computes one command per plant sample and takes its time from the plant;
+a sample whose feedback set the plausibility rules refuse is answered with the current
+reaction, so the plant never waits for it. The IMU-to-command latency (a
 sample's arrival to the send of the command computed on it) and each cycle's work
 (``cycle_work_*_us``: rules, law, encoding and sending, telemetry hand-off) are in the
 counters. The process's scheduling (``[controller] realtime_*``, ``lock_memory``) is set at
@@ -218,7 +220,7 @@ class ControllerService:
         self._hb_period = 1.0 / s.heartbeat_rate_hz
         self._started = time.monotonic()
         self._t_sim = 0.0
-        self._last_frames: list[Any] = []
+        self._last_frames: list[tuple[int, bytes]] = []  # the last commands, (id, payload)
         self._had_data = False
         self._controller_error: str | None = None
         self._controller_error_t = -math.inf  # controller time of the last failure [s]
@@ -228,7 +230,7 @@ class ControllerService:
         self.latency = LatencyStats()  # IMU sample's arrival -> command sent
         self.set_latency = LatencyStats()  # the sample set complete (its last part) -> sent
         #: one cycle's work: the rules, the law (or hold), encoding and sending the commands and
-        #: the telemetry hand-off (receiving and decoding run in the reader threads in real time)
+        #: the telemetry hand-off (receiving and decoding happen in the waits between cycles)
         self.cycle_work = LatencyStats()
         self._latency_imu_count = 0  # imu_count of the newest IMU sample measured
         self._period_measured = self.period
@@ -497,8 +499,8 @@ class ControllerService:
         # The heartbeat goes first, so a drive that sees our first command has seen us alive.
         self._heartbeat(now, force=enable and not self._actuated_before)
         self._actuated_before = self._actuated_before or enable
-        frames = self.protocol.encode_commands(u, self._seq, enable=enable)
-        if self.hub.send(frames):
+        frames = self.protocol.encode_commands_data(u, self._seq, enable=enable)
+        if self.hub.send_data(frames):
             self.commands_sent += 1
         self._last_frames = frames
         self._seq = next_seq(self._seq)
@@ -579,10 +581,9 @@ class ControllerService:
         )
         self.notifier.status("starting")
         apply_realtime(self.realtime, log, freeze=False)
-        # The loop reads its sockets itself (no hand-off from reader threads): in lockstep
-        # while it waits for the plant's next sample, in real time while it waits for the
-        # period's sample set (so it computes the moment the set is complete).
-        self.hub.start(threaded=False)
+        # No reader threads: the loop reads its sockets itself (opening the links first), in
+        # lockstep while it waits for the plant's next sample, in real time while it waits
+        # for the period's sample set (so it computes the moment the set is complete).
         if self.telemetry is not None:
             try:
                 self.telemetry.start()
@@ -731,7 +732,7 @@ class ControllerService:
                 self.timing.cycles += 1
                 continue
             if answered is not None and now - last_send > resend_after and self._last_frames:
-                self.hub.send(self._last_frames)  # the plant may have lost a command frame
+                self.hub.send_data(self._last_frames)  # the plant may have lost a command frame
                 self.timing.resends += 1
                 last_send = now
             # Keep the lifecycle, heartbeat and watchdog alive while the plant is silent; a
@@ -779,8 +780,8 @@ class ControllerService:
         now = time.monotonic()
         self._heartbeat(now, force=True)
         for _ in range(3):
-            frames = self.protocol.encode_commands(np.zeros(10), self._seq, enable=False)
-            self.hub.send(frames)
+            frames = self.protocol.encode_commands_data(np.zeros(10), self._seq, enable=False)
+            self.hub.send_data(frames)
             self._seq = next_seq(self._seq)
             time.sleep(min(self.period, 0.01))
         if self.telemetry is not None:

@@ -1,4 +1,4 @@
-"""The daemon's inputs read without threads (lockstep): the loop's own `poll` opens and reads."""
+"""The daemon's inputs read without threads: the loop's own `poll` opens and reads."""
 
 from __future__ import annotations
 
@@ -28,11 +28,10 @@ def test_the_loop_reads_can_and_the_imu_itself_with_no_reader_thread() -> None:
         ReceiverConfig("udpin:127.0.0.1:0", heartbeat_interval_s=None),
     )
     threads = threading.active_count()
-    hub.start(threaded=False)
     try:
         wait(hub, lambda: hub.view().can_open and hub.view().imu_open)  # poll opened both
         assert threading.active_count() == threads  # and started no thread
-        port = hub._receiver.local_address[1]  # type: ignore[union-attr]
+        port = hub._receiver.local_address[1]  # type: ignore[union-attr,index]
         qm, qr = np.array([0.1, -0.2]), np.linspace(-0.3, 0.3, 7)
         frames = proto.encode_feedback(
             qm, np.zeros(2), np.zeros(2), qr, np.zeros(7), np.zeros(7), 7
@@ -52,5 +51,40 @@ def test_the_loop_reads_can_and_the_imu_itself_with_no_reader_thread() -> None:
         imu = hub.view().imu
         assert imu is not None and imu.time_boot_s == 1.0
         assert threading.active_count() == threads
+    finally:
+        hub.stop()
+
+
+def test_the_real_time_wait_ends_when_the_sample_set_is_complete() -> None:
+    """`wait_for_sample_set` reads the sockets itself and returns True once a new IMU sample
+    and a new feedback set are both in (False at its timeout); after `sample_set_used` it
+    waits for a newer set."""
+    proto = CanProtocol()
+    hub = SensorHub(
+        proto,
+        CanSettings("virtual", "polled-set", None, False),
+        ReceiverConfig("udpin:127.0.0.1:0", heartbeat_interval_s=None),
+    )
+    try:
+        wait(hub, lambda: hub.view().can_open and hub.view().imu_open)
+        assert not hub.wait_for_sample_set(0.02)  # nothing yet: False at the timeout
+        port = hub._receiver.local_address[1]  # type: ignore[union-attr,index]
+        z2, z7 = np.zeros(2), np.zeros(7)
+        with (
+            can.Bus(interface="virtual", channel="polled-set") as bus,
+            ImuSender(f"udpout:127.0.0.1:{port}") as tx,
+        ):
+            for f in proto.encode_feedback(z2, z2, z2, z7, z7, z7, 1):
+                bus.send(f)
+            assert not hub.wait_for_sample_set(0.05)  # the feedback alone is not a set
+            tx.send_attitude(1000, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+            assert hub.wait_for_sample_set(5.0)  # True: it came back on the set (not timed out)
+            hub.sample_set_used(hub.view())
+            assert not hub.wait_for_sample_set(0.02)  # used: a newer one is waited for
+            tx.send_attitude(1005, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+            assert not hub.wait_for_sample_set(0.05)  # a new IMU sample, the old feedback
+            for f in proto.encode_feedback(z2, z2, z2, z7, z7, z7, 2):
+                bus.send(f)
+            assert hub.wait_for_sample_set(5.0)
     finally:
         hub.stop()
