@@ -26,6 +26,7 @@ from drivers.can.estop import EstopLatch
 from drivers.can.frames import (
     CommandFrame,
     EstopFrame,
+    Frame,
     HeartbeatFrame,
     Node,
     NodeError,
@@ -120,6 +121,7 @@ class DriveNodes:
         # The command's per-node enable flags, worked out once per complete command.
         self._enabled_for: AssembledCommand | None = None
         self._node_enabled: tuple[bool, ...] = ()
+        self._node_nonzero: tuple[bool, ...] = ()  # ... and which carry an entry not zero
         self._brakes = _braked(self._states)
 
     # ---- input ----------------------------------------------------------------------
@@ -134,6 +136,10 @@ class DriveNodes:
         except FrameError:
             self.counters.bad_frames += 1
             return None
+        return self.feed_frame(frame, now)
+
+    def feed_frame(self, frame: Frame, now: float) -> AssembledCommand | None:
+        """Take one decoded frame at time `now` [s] (see `feed`)."""
         if isinstance(frame, CommandFrame):
             done = self.assembler.feed(frame)
             if done is not None:
@@ -166,13 +172,26 @@ class DriveNodes:
                 done = cmd
         return done
 
+    def feed_frames(
+        self, frames: Iterable[Frame], now: float, rejected: int = 0
+    ) -> AssembledCommand | None:
+        """`feed_all` for a burst already decoded (`CanEndpoint.poll_frames`): `rejected`
+        frames of it did not decode (counted as bad frames)."""
+        self.counters.bad_frames += rejected
+        done = None
+        feed = self.feed_frame
+        for frame in frames:
+            cmd = feed(frame, now)
+            if cmd is not None:
+                done = cmd
+        return done
+
     # ---- output ---------------------------------------------------------------------
     def output(self, now: float, clamped: NDArray[np.bool_] | None = None) -> Vector:
         """The forces/torques the drives apply at `now` (10,) [N, N m], and update states.
 
         `clamped` marks the entries the plant had to clamp last time (error bit2).
         """
-        u = np.zeros(10)
         cmd = self._command
         fresh = cmd is not None and now - self._command_time <= self.command_timeout
         controller_alive = now - self._controller_hb_time <= self.controller_timeout
@@ -181,26 +200,33 @@ class DriveNodes:
         if timed_out and not self._timed_out:
             self.counters.command_timeouts += 1
         self._timed_out = timed_out
-        clamp = clamped.tolist() if clamped is not None and clamped.any() else None
+        clamp: list[bool] | None = None
+        if clamped is not None:
+            clamp = clamped.tolist()
+            if True not in clamp:
+                clamp = None
         applies = cmd is not None and fresh and controller_alive and not controller_stopping
         if applies and cmd is not self._enabled_for:
             assert cmd is not None
-            enabled = cmd.enabled.tolist()
+            enabled, values = cmd.enabled.tolist(), cmd.u.tolist()
             self._node_enabled = tuple(all(enabled[sl]) for _, sl in _NODE_SLICES)
+            self._node_nonzero = tuple(any(v != 0.0 for v in values[sl]) for _, sl in _NODE_SLICES)
             self._enabled_for = cmd
         latched = self.estop.latched
         states, errors = self._states, self._errors
         changed = False
+        operational: list[slice] = []
+        nonzero = False  # some node applies a command entry that is not zero
         for k, (node, sl) in enumerate(_NODE_SLICES):
             err = _TIMEOUT_BIT if timed_out else 0
-            if clamp is not None and any(clamp[sl]):
+            if clamp is not None and True in clamp[sl]:
                 err |= _CLAMPED_BIT
             if latched:
                 state = NodeState.ESTOP
             elif applies and self._node_enabled[k]:
-                assert cmd is not None
                 state = NodeState.OPERATIONAL
-                u[sl] = cmd.u[sl]
+                operational.append(sl)
+                nonzero = nonzero or self._node_nonzero[k]
             elif states[node] == NodeState.OPERATIONAL:
                 state = NodeState.STOPPING  # outputs go to zero within this period
             else:
@@ -213,8 +239,16 @@ class DriveNodes:
             braked = _braked(states)
             if not np.array_equal(braked, self._brakes):
                 self._brakes = braked
-        if u.any():
+        if nonzero:
             self.counters.commands_applied += 1
+        if not operational:
+            return np.zeros(10)
+        assert cmd is not None
+        if len(operational) == len(_NODE_SLICES):
+            return cmd.u.copy()
+        u = np.zeros(10)
+        for sl in operational:
+            u[sl] = cmd.u[sl]
         return u
 
     def brakes(self) -> NDArray[np.bool_]:

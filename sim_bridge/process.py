@@ -17,6 +17,15 @@ Two timing modes:
 The plant writes its own ground truth to ``plant_log.csv`` (sim_bridge.truth_log), with a last
 column ``brakes``: the bit mask of the engaged brakes (bit i for u's entry i). A fault script
 (sim_bridge.faults) acts on what the plant sends and receives and on its physics.
+
+The loop has the process to itself and reads its socket itself (no reader thread). While no
+fault acts, frames go between the bus and the drives without a ``can.Message`` each
+(`CanEndpoint.poll_frames`, `CanEndpoint.send_data`); a fault script works on messages, so
+while one of its events acts the message path is taken. The plant's state is read once per use
+into preallocated arrays, the brakes are set only when the drives change them, and the log row
+is filled in place (lockstep formats the log in blocks). In real time a plant that falls
+behind says so: a warning when periods are lost (then at most every 10 s), and the count with
+its share of the wall clock's periods in the last line, a warning then.
 """
 
 from __future__ import annotations
@@ -246,15 +255,22 @@ class PlantProcess:
         The burst is fed to the drives at one time, when it was received.
         """
         assert self._endpoint is not None
-        msgs = self._endpoint.poll(timeout)
-        if not msgs:
+        faults = self.faults
+        if faults.active:  # the script filters the frames as they came (can.Message)
+            msgs = self._endpoint.poll(timeout)
+            if not msgs:
+                return
+            now = time.monotonic()
+            self.stats.frames_received += len(msgs)
+            self.nodes.feed_all([m for m in msgs if faults.rx(m)], now)
+            return
+        # no fault acts: decoded straight from the bus (no can.Message per frame on the bench)
+        frames, rejected = self._endpoint.poll_frames(self.protocol, timeout)
+        if not frames and not rejected:
             return
         now = time.monotonic()
-        self.stats.frames_received += len(msgs)
-        faults = self.faults
-        if faults.active:
-            msgs = [m for m in msgs if faults.rx(m)]
-        self.nodes.feed_all(msgs, now)
+        self.stats.frames_received += len(frames) + len(rejected)
+        self.nodes.feed_frames(frames, now, rejected=len(rejected))
 
     def _send(self, frames: list[can.Message]) -> None:
         """Send through the fault script (frames may be lost, corrupted or held)."""
@@ -267,10 +283,17 @@ class PlantProcess:
         assert self._endpoint is not None
         p, u, q, qd = self.plant, self._applied, self._q, self._qdot
         p.read_state(q, qd)
-        frames = self.protocol.encode_feedback(
-            q[QM], qd[QM], u[1:3], q[QR], qd[QR], u[3:10], wrap_seq(seq)
-        )
-        self._send(frames)
+        if self.faults.active:  # the script acts on can.Message frames
+            frames = self.protocol.encode_feedback(
+                q[QM], qd[QM], u[1:3], q[QR], qd[QR], u[3:10], wrap_seq(seq)
+            )
+            self._send(frames)
+        else:
+            self._endpoint.send_data(
+                self.protocol.encode_feedback_data(
+                    q[QM], qd[QM], u[1:3], q[QR], qd[QR], u[3:10], wrap_seq(seq)
+                )
+            )
         self.stats.samples_sent += 1
         forger = self.faults.second_sender()
         if forger is not None:
@@ -393,14 +416,17 @@ class PlantProcess:
                 self._run_realtime()
         finally:
             self.close()
-        log.info(
-            "plant stopped at t = %.3f s: %d steps, %d resends, %d overruns, %d lost periods, "
-            "%d clamps",
+        st = self.stats
+        log.log(
+            logging.WARNING if st.lost_periods else logging.INFO,
+            "plant stopped at t = %.3f s: %d steps, %d resends, %d overruns, %d lost periods "
+            "(%.2f %% of the wall clock's), %d clamps",
             self.plant.time,
-            self.stats.steps,
-            self.stats.resends,
-            self.stats.overruns,
-            self.stats.lost_periods,
+            st.steps,
+            st.resends,
+            st.overruns,
+            st.lost_periods,
+            100.0 * st.lost_periods / max(1, st.steps + st.lost_periods),
             self.plant.saturation.total,
         )
         return self.stats

@@ -129,5 +129,9 @@ def test_a_real_time_plant_that_falls_behind_at_1_khz_says_so(
     said = [r.getMessage() for r in caplog.records if "cannot keep up" in r.getMessage()]
     assert said and said[0].startswith("plant cannot keep up at 1000 Hz:")
     stopped = [r.getMessage() for r in caplog.records if r.getMessage().startswith("plant stopped")]
-    assert f"{stats.lost_periods} lost periods" in stopped[0]
+    assert [r.levelno for r in caplog.records if "plant stopped" in r.getMessage()] == [
+        logging.WARNING  # a plant that lost periods says so at its end too
+    ]
+    share = 100.0 * stats.lost_periods / (stats.steps + stats.lost_periods)
+    assert f"{stats.lost_periods} lost periods ({share:.2f} % of the wall clock's)" in stopped[0]
     assert len(read_state_log(tmp_path / "plant_log.csv")) == 60
