@@ -528,7 +528,8 @@ class CanEndpoint:
         decode_data = decoder.decode_data
         own = self.own_ids
         stats = self.stats
-        wait: float | None = timeout
+        deadline = time.monotonic() + timeout
+        wait = timeout
         left = max_frames
         while left > 0:
             try:
@@ -537,7 +538,6 @@ class CanEndpoint:
                 raise self._error(f"receive failed: {_describe(exc)}") from exc
             if not records:
                 break
-            wait = 0.0
             for record in records:
                 ident, flags = record[1], record[3]
                 if flags == 0:
@@ -559,6 +559,9 @@ class CanEndpoint:
                     frames.append(decoder.decode(msg))
                 except FrameError as exc:
                     rejected.append(exc)
+            # as poll: wait until the timeout for a first frame that is not our own, then
+            # take only what is already there
+            wait = 0.0 if left < max_frames else max(0.0, deadline - time.monotonic())
         return PolledFrames(frames, rejected)
 
     @property

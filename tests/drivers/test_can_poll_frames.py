@@ -312,3 +312,50 @@ def test_send_data_elsewhere_sends_the_same_frames_as_send() -> None:
         assert [(m.arbitration_id, m.dlc, bytes(m.data), m.is_extended_id) for m in got] == [
             (i, len(d), d, False) for i, d in pairs
         ]
+
+
+# One process: `fast` waits in ONE poll_frames call; a second bus on the group first sends a
+# datagram of frames with fast's own ids only (dropped), then, once fast has dropped them,
+# a heartbeat. The call must wait on for the heartbeat, as poll does, not return empty.
+WAIT_ON = """
+import json, threading, time
+from drivers.can.bus import CanEndpoint
+from drivers.can.frames import Node, NodeState
+from drivers.can.protocol import CanProtocol
+import numpy as np
+proto = CanProtocol()
+own = proto.transmit_ids(Node.CONTROLLER)
+with CanEndpoint.open("bench", None, own, stats=proto.stats) as fast, \\
+        CanEndpoint.open("bench") as forger:
+    forged = proto.encode_commands_data(np.zeros(proto.nu), 1)
+    def play():
+        forger.send_data(forged)
+        end = time.monotonic() + 10.0
+        while fast.stats.own_dropped < len(forged) and time.monotonic() < end:
+            time.sleep(0.001)
+        forger.send([proto.encode_heartbeat(Node.ARM, NodeState.IDLE, 7)])
+    thread = threading.Thread(target=play)
+    t0 = time.monotonic()
+    thread.start()
+    got = fast.poll_frames(proto, 10.0)
+    waited = time.monotonic() - t0
+    thread.join()
+    print(json.dumps({"frames": [repr(f) for f in got.frames], "rejected": len(got.rejected),
+                      "own_dropped": fast.stats.own_dropped, "within": waited < 10.0}))
+"""
+
+
+def test_poll_frames_waits_past_a_datagram_of_own_ids_for_the_first_frame(
+    netns: PrivateNetns,
+) -> None:
+    proc = subprocess.run(
+        netns.wrap([sys.executable, "-c", WAIT_ON]),
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    want = HeartbeatFrame(Node.ARM, NodeState.IDLE, 7, NodeError.NONE)
+    assert out == {"frames": [repr(want)], "rejected": 0, "own_dropped": 6, "within": True}
