@@ -513,7 +513,22 @@ class RobustDampingController(DampingController):
         soft = self._soft
         lo0, lo1, hi0, hi1 = -soft - qs0, -soft - qs1, soft - qs0, soft - qs1
         e0, e1 = qm0 - qs0, qm1 - qs1
-        (p00, p01, p10, p11), (m00, m01, m10, m11) = self._coupling()
+        # M's roll-pitch block and M_cm, as `controller.com_coordinates.com_coupling` (same
+        # floats, same order): M_cm = A^T (M_phim - M_phiphi A J_m), A = J_phi^-1
+        (ja, jb, _, j03, j04), (jc, jd, _, j13, j14) = self._Jc5.tolist()
+        det = ja * jd - jb * jc
+        if not math.isfinite(det) or abs(det) < 1e-9:
+            raise ModelError(
+                "the CoM Jacobian is singular in roll/pitch (platform near horizontal?)"
+            )
+        a00, a01, a10, a11 = jd / det, -jb / det, -jc / det, ja / det
+        (p00, p01, _, m03, m04), (p10, p11, _, m13, m14) = self._M5.tolist()
+        b00, b01 = a00 * j03 + a01 * j13, a00 * j04 + a01 * j14  # A J_m
+        b10, b11 = a10 * j03 + a11 * j13, a10 * j04 + a11 * j14
+        r00, r01 = m03 - (p00 * b00 + p01 * b10), m04 - (p00 * b01 + p01 * b11)
+        r10, r11 = m13 - (p10 * b00 + p11 * b10), m14 - (p10 * b01 + p11 * b11)
+        m00, m01 = a00 * r00 + a10 * r10, a00 * r01 + a10 * r11
+        m10, m11 = a01 * r00 + a11 * r10, a01 * r01 + a11 * r11
         # x_c and its rate in the yaw frame, and the swing amplitude per axis
         y0, y1 = c * xc0 + s * xc1, -s * xc0 + c * xc1
         w0, w1 = c * v0 + s * v1, -s * v0 + c * v1
@@ -659,31 +674,6 @@ class RobustDampingController(DampingController):
         self._last_over = over
         self._last_db = ((xy0 - b0) / tau_b, (xy1 - b1) / tau_b)
         return out
-
-    def _coupling(
-        self,
-    ) -> tuple[tuple[float, float, float, float], tuple[float, float, float, float]]:
-        """The roll-pitch block of M [kg m^2] and `controller.com_coordinates.com_coupling`
-        (M_cm [kg]) of the last `compute`, entries row by row, on the same floats in the same
-        order from the terms' views."""
-        (a, b, _, j03, j04), (c, d, _, j13, j14) = self._Jc5.tolist()
-        det = a * d - b * c
-        if not math.isfinite(det) or abs(det) < 1e-9:
-            raise ModelError(
-                "the CoM Jacobian is singular in roll/pitch (platform near horizontal?)"
-            )
-        a00, a01, a10, a11 = d / det, -b / det, -c / det, a / det  # A = J_phi^-1
-        (p00, p01, _, m03, m04), (p10, p11, _, m13, m14) = self._M5.tolist()
-        b00, b01 = a00 * j03 + a01 * j13, a00 * j04 + a01 * j14  # A J_m
-        b10, b11 = a10 * j03 + a11 * j13, a10 * j04 + a11 * j14
-        r00, r01 = m03 - (p00 * b00 + p01 * b10), m04 - (p00 * b01 + p01 * b11)
-        r10, r11 = m13 - (p10 * b00 + p11 * b10), m14 - (p10 * b01 + p11 * b11)
-        return (p00, p01, p10, p11), (
-            a00 * r00 + a10 * r10,
-            a00 * r01 + a10 * r11,
-            a01 * r00 + a11 * r10,
-            a01 * r01 + a11 * r11,
-        )
 
     def update(self, t: float, period: float, q: Vector, qdot: Vector) -> ControlOutput:
         """The command for measurement (q, qdot) at `t` [s]; advances the state by `period`."""

@@ -207,7 +207,12 @@ class ImuEmulator:
         if self._bias is not None:
             R = _product9(R, self._bias)
         if self._width:
-            noise = self._draw()
+            k = self._next_noise  # `_draw`, without its call while the block lasts
+            if k < len(self._noise):
+                noise = self._noise[k]
+                self._next_noise = k + 1
+            else:
+                noise = self._draw()
             if self._angle_noise:
                 R = _product9(R, _rotation9(noise[0], noise[1], noise[2]))
             if self._rate_noise:
