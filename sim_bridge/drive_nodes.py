@@ -210,7 +210,8 @@ class DriveNodes:
             assert cmd is not None
             enabled, values = cmd.enabled.tolist(), cmd.u.tolist()
             self._node_enabled = tuple(all(enabled[sl]) for _, sl in _NODE_SLICES)
-            self._node_nonzero = tuple(any(v != 0.0 for v in values[sl]) for _, sl in _NODE_SLICES)
+            # truthiness is `!= 0.0` for floats (NaN included, -0.0 not)
+            self._node_nonzero = tuple(any(values[sl]) for _, sl in _NODE_SLICES)
             self._enabled_for = cmd
         latched = self.estop.latched
         states, errors = self._states, self._errors
