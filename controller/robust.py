@@ -222,11 +222,6 @@ class RobustDiagnostics:
     restarts: int
 
 
-def _sign(x: float) -> int:
-    """np.sign of a Python float: -1, 0 or 1."""
-    return (x > 0) - (x < 0)
-
-
 class RobustDampingController(DampingController):
     """The proposed law with estimators, integral action and the stroke (module docstring).
 
@@ -547,8 +542,8 @@ class RobustDampingController(DampingController):
                 0.5 * (hi0 - lo0),
                 0.5 * (hi1 - lo1),
             )
-            t0 = mid0 - half0 * math.tanh(_sign(m00) * w0 / speed)
-            t1 = mid1 - half1 * math.tanh(_sign(m11) * w1 / speed)
+            t0 = mid0 - half0 * math.tanh(((m00 > 0) - (m00 < 0)) * w0 / speed)  # sign(m00)
+            t1 = mid1 - half1 * math.tanh(((m11 > 0) - (m11 < 0)) * w1 / speed)
             a0 = w * w * (t0 - e0) - 2.0 * w * vm0
             a1 = w * w * (t1 - e1) - 2.0 * w * vm1
             self._last_cut = False
@@ -647,7 +642,8 @@ class RobustDampingController(DampingController):
         rhs = self._rhs
         np.subtract(u, self._nle_a, out=self._rhs_a)
         rhs[0], rhs[1] = -n0, -n1
-        acc0, acc1 = self.dynamics.solve_mass(rhs)[:2].tolist()
+        acc = self.dynamics.solve_mass(rhs)
+        acc0, acc1 = acc.item(0), acc.item(1)
         self._last_s = s_rows
         self._last_ds = obs.derivative_xy(
             q.item(0), q.item(1), qdot.item(0), qdot.item(1), acc0, acc1, s_rows
@@ -690,9 +686,12 @@ class RobustDampingController(DampingController):
             self._advance(period)
         if self._last_saturated:
             np.add(self.saturation_counts, out.saturated, out=self.saturation_counts)
-        self.stroke_limited += self._last_cut
-        self.integral_clamped += self._last_over
-        self.swing_steps += self._last_swing
+        if self._last_cut:
+            self.stroke_limited += 1
+        if self._last_over:
+            self.integral_clamped += 1
+        if self._last_swing:
+            self.swing_steps += 1
         self._swing = self._last_swing
         return out
 
@@ -710,7 +709,8 @@ class RobustDampingController(DampingController):
         flat[3] = s11 + period * d[4]
         flat[4] = s20 + period * d[2]
         flat[5] = s21 + period * d[5]
-        self.balance.step_xy(period, *self._last_xc_yaw, *self._last_b)
+        (x0, x1), (b0, b1) = self._last_xc_yaw, self._last_b
+        self.balance.step_xy(period, x0, x1, b0, b1)
         # integral += period * d_int (dz[8:])
         integral = self.integral
         np.add(integral, np.multiply(self._d_int, period, out=self._int_step), out=integral)
