@@ -60,7 +60,7 @@ EFFORT_INDEX: dict[Node, tuple[int, ...]] = {
     Node.MASS_DRIVE_X: (1,),
     Node.MASS_DRIVE_Y: (2,),
     Node.ARM: tuple(range(3, 10)),
-}
+}  # (each a run of consecutive entries: qm_force holds u[1:3], qr_tau u[3:10])
 #: Commands this recent count when the applied effort is compared with them [s]; when none
 #: is (a lockstep plant that held its step, a stalled loop), the last few commands count.
 EFFORT_WINDOW_S = 0.25
@@ -386,6 +386,7 @@ class SensorHub:
         self._imu_count = 0
         # when the newest feedback frame of each recent seq arrived [s]
         self._seq_seen: OrderedDict[int, float] = OrderedDict()
+        self._seq_newest: int | None = None  # the newest (last) key of _seq_seen
         self._node_seen: dict[Node, float] = {}
         self._node_states: dict[Node, NodeState] = {}
         self._nodes_changed = True  # node_seen or node_states changed since the last view
@@ -644,11 +645,13 @@ class SensorHub:
             seq = frame.seq
             with self._lock:
                 seen = self._seq_seen
-                if seq in seen and seq != next(reversed(seen)):
-                    seen.move_to_end(seq)
+                if seq != self._seq_newest:  # (a set's frames share their seq: once a set)
+                    self._seq_newest = seq
+                    if seq in seen:
+                        seen.move_to_end(seq)
+                    elif len(seen) >= SEQ_SEEN_KEPT:
+                        seen.popitem(last=False)
                 seen[seq] = now
-                if len(seen) > SEQ_SEEN_KEPT:
-                    seen.popitem(last=False)
                 sample = self.feedback.feed(frame, now)
             if sample is not None:
                 foreign = self._foreign_command(frame.sender, sample, now)
@@ -688,16 +691,17 @@ class SensorHub:
         previous = self._effort_checked.get(node, now)
         self._effort_checked[node] = now
         window = EFFORT_WINDOW_S + max(0.0, now - previous)
-        applied = sample.qm_force.tolist() + sample.qr_tau.tolist()
-        effort = [applied[i - 1] for i in index]
+        first, applied = (1, sample.qm_force) if index[0] < 3 else (3, sample.qr_tau)
+        effort = applied[index[0] - first : index[-1] - first + 1].tolist()
         newest = self._commands.newest(now, window)
         if newest is not None:
-            # the newest command is among those the window covers, so bounds of them all
-            # are at least as wide: an effort that fits it fits them (no scan needed)
-            mine = [newest[i] for i in index]
-            lo_new = [x if x < 0.0 else 0.0 for x in mine]
-            hi_new = [x if x > 0.0 else 0.0 for x in mine]
-            if _effort_fits(effort, lo_new, hi_new):
+            # The newest command is among those the window covers, so their bounds are at
+            # least as wide as its own: an effort that fits it fits them (no scan needed).
+            for e, c in zip(effort, newest[index[0] : index[-1] + 1], strict=True):
+                tol = EFFORT_TOLERANCE + EFFORT_TOLERANCE_REL * abs(c)
+                if e < (c if c < 0.0 else 0.0) - tol or e > (c if c > 0.0 else 0.0) + tol:
+                    break
+            else:
                 return False
         lo, hi, count = self._commands.bounds(index, now, window, EFFORT_LAST_COMMANDS)
         if _effort_fits(effort, lo, hi):
