@@ -72,7 +72,8 @@ EFFORT_TOLERANCE_REL = 0.05
 #: (the nodes go to idle on the clear, and say so in their next heartbeat, 100 ms later).
 ESTOP_RESUME_GRACE_S = 0.25
 
-#: Polled mode: the IMU link is read at least this often, readable or not [s].
+#: The IMU link is read at least this often, readable or not [s] (its poll sends our
+#: heartbeat to the IMU when due).
 IMU_POLL_INTERVAL = 0.1
 
 #: The drive nodes with their names in views, node names, state names (enum lookups once).
@@ -96,8 +97,8 @@ VELOCITY_TOLERANCE = 0.05  # [m/s] or [rad/s]
 class CommandHistory:
     """The daemon's newest commands with their send times, and their bounds over a window.
 
-    A ring of the newest `size` commands, in two arrays; `bounds` scans it (a few
-    microseconds), `newest` gives the newest command alone (the foreign-command check's fast
+    A ring of the newest `size` commands, in two arrays; `bounds` scans it (numpy, over the
+    whole ring), `newest` gives the newest command alone (the foreign-command check's fast
     path: an effort within the bounds of the newest command is within those of any set of
     commands that holds it).
 
