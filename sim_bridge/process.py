@@ -64,8 +64,11 @@ log = logging.getLogger("hil.plant")
 #: Real time: periods a late plant catches up in a burst before it loses them.
 CATCH_UP_PERIODS = 5
 
-#: Lockstep: rows of the ground-truth log formatted and written at once.
-LOCKSTEP_LOG_BLOCK = 4096
+#: Lockstep: rows of the ground-truth log formatted and written at once. 256 rows are 1.28 s
+#: simulated at 200 Hz (a quarter of a second of wall time at 5x real time): what a plant that
+#: is killed (SIGKILL, no flush) loses at most beside the file's own buffer; formatting in
+#: blocks of 256 costs per row what blocks of 4096 do.
+LOCKSTEP_LOG_BLOCK = 256
 
 Vector = NDArray[np.float64]
 
