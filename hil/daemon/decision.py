@@ -146,3 +146,39 @@ def decide(
     """
     state, found = classify(links_open, faults, had_data)
     return Decision(state, found, reaction_for(state, found, episode_age, limits, stopping))
+
+
+class LockstepImuWait:
+    """Lockstep: how long a complete feedback set waits for its IMU message.
+
+    The plant sends a sample's feedback frames and its IMU message one after the other; the
+    daemon answers the sample once both are in. When the IMU message does not follow within
+    `grace` [s] of the moment the set was first seen without it (`grace_missing` when the
+    previous sample went without one too), the sample is answered without it (counted by the
+    caller). The sequence number of the set wraps at 256, so the time a set was first seen is
+    forgotten when a sample is answered: a later sample that carries the same number waits
+    its own grace, not what is left of an old one.
+
+    Parameters
+    ----------
+    grace, grace_missing
+        The waits [s].
+    """
+
+    def __init__(self, grace: float, grace_missing: float) -> None:
+        self.grace = grace
+        self.grace_missing = grace_missing
+        self._seq: int | None = None  # the set waiting since `_since`
+        self._since = 0.0
+
+    def keep_waiting(self, seq: int, now: float, previous_had_imu: bool) -> bool:
+        """Whether the set `seq`, complete but without a new IMU message at `now` [s], waits
+        on (True) or is answered without it (False)."""
+        if self._seq != seq:
+            self._seq, self._since = seq, now
+        grace = self.grace if previous_had_imu else self.grace_missing
+        return now - self._since < grace
+
+    def answered(self) -> None:
+        """A sample was answered (with or without its IMU message): forget the wait."""
+        self._seq = None

@@ -52,7 +52,7 @@ from drivers.can.sequence import next_seq
 from drivers.realtime import PeriodGrid, RealtimeSettings, apply_realtime
 from hil.config import Config, as_dict
 from hil.daemon.commands import CommandHandler
-from hil.daemon.decision import classify, inputs_view, reaction_for
+from hil.daemon.decision import LockstepImuWait, classify, inputs_view, reaction_for
 from hil.daemon.latency import LatencyStats
 from hil.daemon.lifecycle import Lifecycle, State
 from hil.daemon.notify import Notifier
@@ -667,8 +667,7 @@ class ControllerService:
         answered: int | None = None  # seq of the sample last answered
         imu_time_used = -math.inf  # stamp of the IMU sample last used [s]
         imu_had = True  # the previous sample had its IMU message
-        seen_seq: int | None = None  # seq of the new sample first seen at `seen_at`
-        seen_at = 0.0
+        imu_wait = LockstepImuWait(LOCKSTEP_IMU_GRACE_S, LOCKSTEP_IMU_GRACE_MISSING_S)
         last_send = answered_at = time.monotonic()
         last_start = time.monotonic()
         while not self._stop_done(self._t_sim):
@@ -680,15 +679,13 @@ class ControllerService:
             if fresh and fb is not None and fb.seq is not None and imu is not None:
                 t_next = self._t_sim + self.period if answered is not None else imu.time_boot_s
                 imu_new = imu.time_boot_s > max(imu_time_used, t_next - self.period / 2) + 1e-6
-                if not imu_new:
-                    if seen_seq != fb.seq:
-                        seen_seq, seen_at = fb.seq, now
-                    grace = LOCKSTEP_IMU_GRACE_S if imu_had else LOCKSTEP_IMU_GRACE_MISSING_S
-                    if answered is None or now - seen_at < grace:
-                        self._heartbeat(now)
-                        self.notifier.pet_watchdog(now)
-                        self.hub.wait_for_change(version, 0.002 if answered is not None else 0.01)
-                        continue
+                if not imu_new and (
+                    answered is None or imu_wait.keep_waiting(fb.seq, now, imu_had)
+                ):
+                    self._heartbeat(now)
+                    self.notifier.pet_watchdog(now)
+                    self.hub.wait_for_change(version, 0.002 if answered is not None else 0.01)
+                    continue
                 imu_age = max(0.0, t_next - imu.time_boot_s)
                 assessed = self.assess(view, now, sample_fresh=True, imu_age=imu_age)
                 state, faults = assessed
@@ -711,6 +708,7 @@ class ControllerService:
                 self._cycle(now, self._t_sim, view, True, imu_age, assessed)
                 self._service_commands()
                 answered = fb.seq
+                imu_wait.answered()
                 imu_time_used = max(imu_time_used, imu.time_boot_s)
                 last_send = answered_at = time.monotonic()
                 self._compute_time = last_send - now
@@ -726,6 +724,7 @@ class ControllerService:
                 self._cycle(now, self._t_sim, view, sample_fresh=True, imu_age=imu_age)
                 self._service_commands()
                 answered = refused
+                imu_wait.answered()
                 imu_time_used = max(imu_time_used, imu.time_boot_s)
                 last_send = answered_at = time.monotonic()
                 self.timing.lockstep_refused_answered += 1

@@ -7,7 +7,7 @@ from dataclasses import replace
 
 import pytest
 
-from hil.daemon.decision import classify, decide, inputs_view, reaction_for
+from hil.daemon.decision import LockstepImuWait, classify, decide, inputs_view, reaction_for
 from hil.daemon.lifecycle import State
 from hil.daemon.policy import PolicyLimits, Reaction
 from hil.daemon.safety import SafetyLimits, SafetyMonitor
@@ -84,3 +84,22 @@ def test_decide_is_classify_then_the_reaction() -> None:
     longer = replace(LIM, hold_timeout_s=0.05)
     d = decide(True, ("imu_stale",), had_data=True, episode_age=0.3, limits=longer)
     assert d.reaction == Reaction.BRAKE  # the hold lasted its 0.05 s after the 0.2 s bridge
+
+
+def test_a_lockstep_set_waits_its_own_grace_for_the_imu_even_when_its_seq_came_round_again() -> (
+    None
+):
+    # 50 ms for the IMU message after a complete feedback set, 5 ms after a sample without one
+    wait = LockstepImuWait(grace=0.05, grace_missing=0.005)
+    assert wait.keep_waiting(seq=7, now=10.000, previous_had_imu=True)
+    assert wait.keep_waiting(seq=7, now=10.049, previous_had_imu=True)
+    assert not wait.keep_waiting(seq=7, now=10.051, previous_had_imu=True)  # answered without
+    wait.answered()
+    # 256 samples (1.28 s at 200 Hz) later the counter shows 7 again: a fresh 50 ms, not the
+    # old set's wait (which would answer at once, without the IMU message on its way)
+    assert wait.keep_waiting(seq=7, now=11.330, previous_had_imu=True)
+    assert wait.keep_waiting(seq=7, now=11.370, previous_had_imu=True)
+    # after a sample without its IMU message, the next waits 5 ms only
+    wait.answered()
+    assert wait.keep_waiting(seq=8, now=11.400, previous_had_imu=False)
+    assert not wait.keep_waiting(seq=8, now=11.406, previous_had_imu=False)
