@@ -2,9 +2,10 @@
 
 Run: ``.venv/bin/python benchmarks/can_lockstep.py [--periods 2000] [--rate 200]``
 (``--interface bench`` for the desk's batching bus; ``--interface socketcan --channel vcan0``
-where a vcan0 exists; ``--receive recv`` to read one frame per `CanEndpoint.recv` call (a reader
-thread's way; the daemon reads batches); ``--path messages`` to send and read ``can.Message`` objects
-instead of the (id, payload) pairs of `CanEndpoint.send_data` and `poll_frames`).
+where a vcan0 exists; ``--receive recv`` to read one frame per `CanEndpoint.recv` call (a
+reader thread's way; the daemon reads batches); ``--path messages`` to send and read
+``can.Message`` objects instead of the (id, payload) pairs of `CanEndpoint.send_data` and
+`poll_frames`).
 
 The controller (this process) sends one period's commands with seq k and waits until the
 feedback sample with seq k is complete; a plant process decodes and assembles the commands
