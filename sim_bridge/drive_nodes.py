@@ -164,13 +164,7 @@ class DriveNodes:
 
         Returns the newest command that one of them completed, or None.
         """
-        done = None
-        feed = self.feed
-        for msg in msgs:
-            cmd = feed(msg, now)
-            if cmd is not None:
-                done = cmd
-        return done
+        return _newest(self.feed(msg, now) for msg in msgs)
 
     def feed_frames(
         self, frames: Iterable[Frame], now: float, rejected: int = 0
@@ -178,13 +172,7 @@ class DriveNodes:
         """`feed_all` for a burst already decoded (`CanEndpoint.poll_frames`): `rejected`
         frames of it did not decode (counted as bad frames)."""
         self.counters.bad_frames += rejected
-        done = None
-        feed = self.feed_frame
-        for frame in frames:
-            cmd = feed(frame, now)
-            if cmd is not None:
-                done = cmd
-        return done
+        return _newest(self.feed_frame(frame, now) for frame in frames)
 
     # ---- output ---------------------------------------------------------------------
     def output(self, now: float, clamped: NDArray[np.bool_] | None = None) -> Vector:
@@ -309,3 +297,12 @@ class DriveNodes:
             ids |= set(self.protocol.transmit_ids(node))
         ids.discard(0)  # ESTOP may come from anyone
         return frozenset(ids)
+
+
+def _newest(commands: Iterable[AssembledCommand | None]) -> AssembledCommand | None:
+    """The last command that is not None of `commands` (fed in order), or None."""
+    done = None
+    for cmd in commands:
+        if cmd is not None:
+            done = cmd
+    return done

@@ -172,30 +172,10 @@ class CanProtocol:
     # ----- encoders --------------------------------------------------------------------------
 
     def encode_commands(self, u: ArrayLike, seq: int, enable: bool = True) -> list[can.Message]:
-        """Encode one control period's command frames.
+        """Encode one control period's command frames as ``can.Message`` objects.
 
-        The frames of :meth:`encode_commands_data`, as ``can.Message`` objects.
-
-        Parameters
-        ----------
-        u
-            (10,) commands [yaw torque [N m], mass x force [N], mass y force [N],
-            tau1..tau7 [N m]] (the order of ``description.names.ACTUATORS``).
-        seq
-            Control-period counter, 0..255; the same in all six frames.
-        enable
-            False sends zero force/torque with the enable flag cleared (``u`` is ignored).
-
-        Returns
-        -------
-        list of can.Message
-            The six frames, in id order (0x101..0x106).
-
-        Raises
-        ------
-        EncodeError
-            When ``u`` has the wrong shape or a value that is not finite, or ``seq`` is not
-            in 0..255. Values outside the DBC range are clamped and counted, not raised.
+        The frames of :meth:`encode_commands_data` (its parameters, clamping and errors), in
+        id order (0x101..0x106).
         """
         return [_message(i, len(d), d) for i, d in self.encode_commands_data(u, seq, enable)]
 
@@ -304,21 +284,10 @@ class CanProtocol:
         qr_tau: ArrayLike,
         seq: int,
     ) -> list[can.Message]:
-        """Encode the nine feedback frames of one sample, all with the same ``seq``.
+        """Encode the nine feedback frames of one sample as ``can.Message`` objects.
 
-        Parameters
-        ----------
-        qm, qm_dot, qm_force
-            (2,) mass positions [m], velocities [m/s], applied forces [N] (x, y).
-        qr, qr_dot, qr_tau
-            (7,) joint angles [rad], velocities [rad/s], applied torques [N m].
-        seq
-            Sample counter, 0..255 (in lockstep: the seq of the commands being answered).
-
-        Returns
-        -------
-        list of can.Message
-            MASS_X_STATE, MASS_Y_STATE, ARM_J1_STATE..ARM_J7_STATE, in id order.
+        The frames of :meth:`encode_feedback_data` (its parameters), all with the same
+        ``seq``: MASS_X_STATE, MASS_Y_STATE, ARM_J1_STATE..ARM_J7_STATE, in id order.
         """
         data = self.encode_feedback_data(qm, qm_dot, qm_force, qr, qr_dot, qr_tau, seq)
         return [_message(i, len(d), d) for i, d in data]
