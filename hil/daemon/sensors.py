@@ -468,22 +468,22 @@ class SensorHub:
         """Wait up to `timeout` [s] for a complete sample set newer than the one used: a new
         IMU sample and a new feedback set of every node. It reads the sockets meanwhile
         (`poll`) and returns as soon as the set is complete; False when it is not."""
+        return self._poll_until(self._sample_set_ready, timeout)
+
+    def pump(self, seconds: float) -> None:
+        """Read the sockets for `seconds` [s]: what arrives is taken as it arrives."""
+        self._poll_until(lambda: False, seconds)
+
+    def _poll_until(self, done: Callable[[], bool], timeout: float) -> bool:
+        """Read the sockets (`poll`) until `done()` or `timeout` [s] passed or `stop`; the
+        last `done()`."""
         deadline = self.clock() + timeout
-        while not self._sample_set_ready():
+        while not done():
             left = deadline - self.clock()
             if left <= 0 or self._stop.is_set():
                 return False
             self.poll(left)
         return True
-
-    def pump(self, seconds: float) -> None:
-        """Read the sockets for `seconds` [s]: what arrives is taken as it arrives."""
-        deadline = self.clock() + seconds
-        while not self._stop.is_set():
-            left = deadline - self.clock()
-            if left <= 0:
-                return
-            self.poll(left)
 
     def _sample_set_ready(self) -> bool:
         with self._lock:
@@ -561,12 +561,7 @@ class SensorHub:
 
         It reads the sockets meanwhile (`poll`).
         """
-        deadline = self.clock() + timeout
-        while self._version == seen and not self._stop.is_set():
-            left = deadline - self.clock()
-            if left <= 0:
-                break
-            self.poll(left)
+        self._poll_until(lambda: self._version != seen, timeout)
         return self._version
 
     def link_counters(self) -> dict[str, int]:
