@@ -27,7 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from controller.dynamics import PlatformDynamics
 from controller.equilibrium import balancing_mass_position
-from hil.analysis import SettleLimits, judge, tilt_allowance
+from hil.analysis import SettleLimits, judge, level_tilt
 from hil.config import config_from_mapping
 from hil.simulate import Scenario, run_closed_loop
 
@@ -82,7 +82,7 @@ def run_case(case: Case, law: str) -> dict[str, Any]:
         qm_star_true=true_qm,
         rail_travel=run.rail_travel,
         actuator_limits=run.actuator_limits,
-        tilt_allowance=tilt_allowance(cfg.plant.imu_bias_rad),
+        level_tilt=level_tilt(cfg.plant.imu_bias_rad),
     )
     j = judge(run.log, run.targets, lim, run.divergence_warnings)
     log = run.log

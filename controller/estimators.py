@@ -13,6 +13,13 @@ that `controller.robust_tuning` can linearize the loop with them in it.
     length, masses, latency). It measures the IMU attitude and the gyro rates. With ``d`` in
     the state, the estimate has no steady-state offset from the measurement whatever the model
     error, so the law's equilibrium is the one of the measured attitude.
+`SwingEstimator`
+    A narrow-band observer of the CoM swing in the yaw frame: a harmonic oscillator at the
+    swing's frequency, ``x_dot = v + k (x_m - x)``, ``v_dot = -omega^2 x + k (v_m - v)``,
+    fed with the law's CoM position and velocity. A swing at omega passes without lag or loss;
+    noise passes only within the band k around it, so its amplitude ``hypot(x, v / omega)`` is
+    what the law's switches read (deadband, swing mode). The innovations' variance gives the
+    estimate's own noise floor.
 `BalanceObserver`
     A first-order low-pass of the model's CoM position x_c, expressed in the yaw frame: at rest
     the true CoM hangs under the suspension point, so whatever x_c the model computes at rest
@@ -231,6 +238,66 @@ class BalanceObserver:
             self.clamped += 1
             b0, b1 = min(max(b0, -lim), lim), min(max(b1, -lim), lim)
         self.b[0], self.b[1] = b0, b1
+
+
+@dataclass
+class SwingEstimator:
+    """Narrow-band estimate of the CoM swing per yaw-frame axis, with its noise floor.
+
+    Attributes
+    ----------
+    omega
+        The swing's angular frequency the oscillator runs at [rad/s] (``sqrt(g / L_c)``).
+    k
+        Bandwidth: how fast the estimate follows the measurement [1/s]; noise outside about
+        +-k of omega is cut.
+    tau_noise
+        Time constant of the innovations' variance estimate [s].
+    h : (2, 2)
+        State: row 0 the CoM position x [m], row 1 its velocity v [m/s], columns the axes.
+    noise : (2,)
+        Variance of one sample's innovation per axis, ``(x_m - x)^2 + ((v_m - v) / omega)^2``
+        low-passed over `tau_noise` [m^2].
+    """
+
+    omega: float
+    k: float
+    tau_noise: float = 10.0
+    h: Matrix = field(default_factory=lambda: np.zeros((2, 2)))
+    noise: Vector = field(default_factory=lambda: np.zeros(2))
+
+    def __post_init__(self) -> None:
+        for name in ("omega", "k", "tau_noise"):
+            v = getattr(self, name)
+            if not np.isfinite(v) or v <= 0:
+                raise GainError(f"swing estimator {name} must be positive, got {v!r}")
+        self._A = np.array([[-self.k, 1.0], [-(self.omega**2), -self.k]])
+
+    def amplitude(self) -> Vector:
+        """The swing's amplitude per axis ``hypot(x, v / omega)`` (2,) [m]."""
+        return np.asarray(np.hypot(self.h[0], self.h[1] / self.omega))
+
+    def floor(self, dt: float) -> Vector:
+        """The amplitude estimate's own noise, 1 sigma per axis (2,) [m].
+
+        For white innovations of variance ``noise`` per sample of `dt` [s], each of x and
+        v / omega carries ``k dt noise / 2`` of it, so the amplitude carries ``sqrt(k dt noise)``.
+        """
+        return np.asarray(np.sqrt(self.k * dt * self.noise))
+
+    def derivative(self, x_m: Vector, v_m: Vector) -> Matrix:
+        """dh/dt (2, 2) for the measured CoM position `x_m` and velocity `v_m` (2,) each."""
+        return np.asarray(self._A @ self.h + self.k * np.stack([x_m, v_m]))
+
+    def step(self, dt: float, x_m: Vector, v_m: Vector) -> None:
+        """Advance the state and the innovations' variance by `dt` [s] (explicit Euler)."""
+        innovation = np.hypot(x_m - self.h[0], (v_m - self.h[1]) / self.omega)
+        self.noise += dt * (innovation**2 - self.noise) / self.tau_noise
+        self.h += dt * self.derivative(x_m, v_m)
+
+    def reset(self) -> None:
+        """Forget the swing (the noise estimate is kept: the sensor is the same)."""
+        self.h[:] = 0.0
 
 
 def yaw_rotation(gamma: float) -> Matrix:

@@ -42,6 +42,8 @@ SCALAR_GAINS: dict[str, tuple[str, float, float]] = {
     "est_disturbance_rate": ("rad/s^3/sqrt(Hz)", 0.0, 1e3),
     "accel_limit": ("m/s^2", 0.0, 1e3),
     "deadband": ("m", -1e-12, 1.0),
+    "deadband_exit": ("m", -1e-12, 1.0),
+    "swing_filter": ("1/s", 0.0, 100.0),
     "shaping": ("1", -1e-12, 1.0),
     "swing_enter": ("m", 0.0, 10.0),
     "swing_exit": ("m", 0.0, 10.0),
@@ -60,7 +62,9 @@ SCALAR_GAIN_DOCS: dict[str, str] = {
     "est_accel_noise": "unmodelled roll/pitch acceleration",
     "est_disturbance_rate": "how fast the model's error may change",
     "accel_limit": "largest mass acceleration the law asks for",
-    "deadband": "CoM swings below this amplitude are left alone (0: off)",
+    "deadband": "CoM swings above this amplitude are damped (0: always)",
+    "deadband_exit": "... and below this one left alone again (<= deadband)",
+    "swing_filter": "bandwidth of the narrow-band swing estimate the switches read",
     "shaping": "1: yaw and arm move through a ZVD input shaper; 0: off",
     "swing_enter": "swing amplitude of x_c above which the swing mode runs",
     "swing_exit": "... and below which the linear law takes over again (< swing_enter)",
@@ -102,7 +106,9 @@ DEFAULT_LAW_GAINS: dict[str, dict[str, float | list[float]]] = {
         "est_accel_noise": 0.01,
         "est_disturbance_rate": 0.01,
         "accel_limit": 10.0,
-        "deadband": 1e-3,
+        "deadband": 2e-3,
+        "deadband_exit": 1e-3,
+        "swing_filter": 0.3,
         "shaping": 1.0,
         "swing_enter": 0.05,
         "swing_exit": 0.02,
@@ -199,6 +205,11 @@ def check_gains(law: str, gains: Mapping[str, Any], where: str = "gains") -> dic
                 f"{where}: the proposed law needs D_c, K_c >> D_m, K_m (Theorem 2); "
                 f"got min(D_c, K_c) = {fast:g} <= max(D_m, K_m) = {slow:g}"
             )
+    if law == ROBUST_LAW and scalars["deadband_exit"] > scalars["deadband"]:
+        raise GainError(
+            f"{where}: deadband_exit ({scalars['deadband_exit']:g} m) must not be above "
+            f"deadband ({scalars['deadband']:g} m)"
+        )
     if law == ROBUST_LAW and scalars["swing_exit"] >= scalars["swing_enter"]:
         raise GainError(
             f"{where}: swing_exit ({scalars['swing_exit']:g} m) must be below swing_enter "

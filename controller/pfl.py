@@ -55,10 +55,17 @@ class PflWork:
         self.M, self.M_xa, self.M_ap = M, M[:, ACTUATED], M[ACTUATED, PHI]
 
 
-def pfl_input(terms: DynamicsTerms, y_ddot_ref: Vector, work: PflWork | None = None) -> Vector:
+def pfl_input(
+    terms: DynamicsTerms,
+    y_ddot_ref: Vector,
+    work: PflWork | None = None,
+    nle: Vector | None = None,
+) -> Vector:
     """u (10,) from the joint-space form [N, N m]; `y_ddot_ref` is (10,).
 
     `work` holds the intermediate vectors (a fresh set when None); u itself is a new array.
+    `nle` (12,) replaces the model's nonlinear effects ``terms.nle`` (a law that corrects
+    the model's gravity passes its own).
     Raises `ModelError` (a `ControllerError`) when the roll-pitch inertia block is singular.
     """
     if work is None:
@@ -67,7 +74,7 @@ def pfl_input(terms: DynamicsTerms, y_ddot_ref: Vector, work: PflWork | None = N
     if work.M is not M:
         work.bind(M)
     work.M_xa.dot(y_ddot_ref, out=w)
-    np.add(w, terms.nle, out=w)  # [M_pa y + nle_p, M_aa y + nle_a] (12,)
+    np.add(w, terms.nle if nle is None else nle, out=w)  # [M_pa y + nle_p, M_aa y + nle_a] (12,)
     m00, m01, m10, m11 = M.item(0, 0), M.item(0, 1), M.item(1, 0), M.item(1, 1)
     w0, w1 = w.item(0), w.item(1)
     det = m00 * m11 - m01 * m10

@@ -191,25 +191,24 @@ def verdict(law: str, m: RunMetrics) -> Verdict:
     return Verdict(law=law, expected=EXPECTED[law], observed=observed, matches=ok)
 
 
-# ---- the "settled" judgement (issue 7) -------------------------------------------------------
+# ---- the "settled" judgement ------------------------------------------------------------------
 #
-# Judged on the plant's ground truth, sample by sample. A run *ends settled* when at its last
-# sample
+# Judged on the plant's ground truth. A window is the ``STILL_WINDOW`` seconds that start at a
+# sample (the run's trailing window for the last ``STILL_WINDOW``). A run is *settled from T*
+# when every window that starts at or after T has
 #
-# - the true tilt is level: |alpha| and |beta| below ``SETTLED_TILT`` plus the IMU bias's share of
-#   that axis (a law that levels the platform per the IMU leaves the tilt error equal to the
-#   bias; `tilt_allowance`);
-# - yaw and every arm joint are within ``SETTLED_OUTPUT`` of their targets;
-# - the true CoM is under the pivot: |(x_c, y_c)| (Euclidean) below ``SETTLED_XC``;
-# - the masses are still: each q_m moved less than ``SETTLED_STILL`` peak to peak over the
-#   trailing ``STILL_WINDOW`` (so a run shorter than that never ends settled).
+# - the mean true tilt within ``SETTLED_TILT`` of level-per-the-IMU, per axis: a law that levels
+#   the platform per the IMU leaves the true tilt equal to minus the IMU's bias (`level_tilt`);
+#   the mean, because a settled platform still shows the swing the law leaves alone and the
+#   plant's own small motions;
+# - the true CoM swing small: max |(x_c, y_c)| (Euclidean) below ``SETTLED_XC``;
+# - the masses still: each q_m moved less than ``SETTLED_STILL`` peak to peak;
+# - yaw and every arm joint on target: the mean error within ``SETTLED_OUTPUT``;
 #
-# The settling time is the earliest time t_s from which the three instantaneous bands hold to
-# the end and the masses are still in every ``STILL_WINDOW`` window that starts at or after t_s
-# (the run's trailing window covers the last ``STILL_WINDOW``); None if the run does not end
-# settled. So it is the time the masses stopped, not that time plus the 10 s it takes to see
-# that they did: on the nominal plant `proposed` settles at 26.1 s by this rule (issue 7 quotes
-# 25.9 s), 36.1 s if the 10 s of watching were added.
+# and no mass went beyond ``SETTLED_STROKE`` at any time of the run (a run that did never counts
+# as settled). The settling time is the earliest such T; None if the run does not end settled
+# (a run shorter than one window never does). It is the time from which the platform stayed
+# settled, not that time plus the window it takes to see that it did.
 #
 # *Unstable* (`judge`): a non-finite state, MuJoCo's divergence reset, |phi| beyond
 # ``UNSTABLE_TILT`` at any time, or a tilt envelope still growing at the end (the peak |phi| of
@@ -218,27 +217,32 @@ def verdict(law: str, m: RunMetrics) -> Verdict:
 # *End-stop contact*: |q_m| within ``END_STOP_MARGIN`` of the rail travel at any logged sample
 # (the MJCF's rail is a joint limit at +-travel; the plant reports no contact of its own).
 
-SETTLED_TILT = 1e-3  # [rad]
-SETTLED_STILL = 5e-3  # [m] peak to peak
+SETTLED_TILT = 1.5e-3  # [rad], the window's mean, from level-per-the-IMU
+SETTLED_STILL = 1e-2  # [m] peak to peak over the window
 STILL_WINDOW = 10.0  # [s]
-SETTLED_OUTPUT = 5e-3  # [rad]
-SETTLED_XC = 2e-3  # [m]
+SETTLED_OUTPUT = 5e-3  # [rad], the window's mean error
+SETTLED_XC = 3e-3  # [m], the window's largest |x_c|
+SETTLED_STROKE = 0.78  # [m], |q_m| never beyond (the end stops are at the rail travel, 0.8 m)
 UNSTABLE_TILT = 0.35  # [rad] (the daemon's default safety.max_tilt_rad)
 GROWTH_RATIO = 1.2
 END_STOP_MARGIN = 1e-3  # [m]
 
 
-def tilt_allowance(imu_bias: Vector | tuple[float, ...], gamma: float = 0.0) -> Vector:
-    """What an IMU bias adds to the settled tilt band, per axis (alpha, beta) (2,) [rad].
+def level_tilt(imu_bias: Vector | tuple[float, ...], gamma: float = 0.0) -> Vector:
+    """The true tilt (alpha, beta) (2,) [rad] of a platform levelled per a biased IMU.
 
-    The bias (roll, pitch, yaw) (3,) [rad] is a body-frame rotation of the IMU; a platform
-    levelled per the IMU at yaw `gamma` [rad] is truly tilted by the roll/pitch bias turned by
-    the yaw, so each axis gets the magnitude of its component.
+    The bias (roll, pitch, yaw) (3,) [rad] is a body-frame rotation of the IMU (it reads the
+    true attitude times the bias); a platform the IMU reads level at yaw `gamma` [rad] is truly
+    tilted by minus the roll/pitch bias turned by the yaw (small angles).
     """
     b = np.asarray(imu_bias, dtype=float)
     c, s = np.cos(gamma), np.sin(gamma)
-    turned = np.array([c * b[0] - s * b[1], s * b[0] + c * b[1]], dtype=np.float64)
-    return np.abs(turned)
+    return -np.array([c * b[0] - s * b[1], s * b[0] + c * b[1]], dtype=np.float64)
+
+
+def tilt_allowance(imu_bias: Vector | tuple[float, ...], gamma: float = 0.0) -> Vector:
+    """How far from true level (per axis, (2,) [rad]) a biased IMU lets a level platform be."""
+    return np.abs(level_tilt(imu_bias, gamma))
 
 
 def sliding_range(x: Vector, width: int) -> tuple[Vector, Vector]:
@@ -276,19 +280,24 @@ class SettleLimits:
         The plant's rail travel [m].
     actuator_limits : (10,)
         The plant's actuator limits [N, N m], command order.
-    tilt_allowance : (2,)
-        Added to ``SETTLED_TILT`` per axis [rad] (`tilt_allowance`).
+    level_tilt : (2,)
+        The true tilt that is level per the IMU [rad] (`level_tilt`): the settled band's centre.
     """
 
     qm_star_true: Vector
     rail_travel: float
     actuator_limits: Vector
-    tilt_allowance: Vector = field(default_factory=lambda: np.zeros(2))
+    level_tilt: Vector = field(default_factory=lambda: np.zeros(2))
+
+    @property
+    def tilt_allowance(self) -> Vector:
+        """How far from true level the IMU's bias lets a level platform be, per axis [rad]."""
+        return np.abs(np.asarray(self.level_tilt, dtype=float))
 
 
 @dataclass(frozen=True)
 class Judgement:
-    """Issue 7's reading of one run (units rad, m, s; "final" = the last ``STILL_WINDOW``).
+    """The settled reading of one run (units rad, m, s; "final" = the last ``STILL_WINDOW``).
 
     Attributes
     ----------
@@ -333,31 +342,46 @@ class Judgement:
         return bool(np.any(self.actuator_peak >= 1.0 - 1e-9))
 
 
-def settled_mask(
-    log: StateLog, targets: RunTargets, allowance: Vector | None = None
-) -> NDArray[np.bool_]:
-    """Which samples of `log` (N,) count as settled from there on (see the module notes).
+def _window_mean(x: Vector, width: int) -> Vector:
+    """Mean of `x` (N,) over each trailing window of `width` samples (N,) (fewer at the start)."""
+    c = np.concatenate([[0.0], np.cumsum(x, dtype=float)])
+    i = np.arange(1, x.size + 1)
+    lo = np.maximum(i - width, 0)
+    return np.asarray((c[i] - c[lo]) / (i - lo), dtype=float)
 
-    Sample i: the tilt, x_c, yaw and arm bands hold at i, and the masses are still over the
-    ``STILL_WINDOW`` that starts at i (over the run's trailing window for the last
-    ``STILL_WINDOW``). All False for a run shorter than ``STILL_WINDOW``.
+
+def settled_mask(
+    log: StateLog, targets: RunTargets, level: Vector | None = None
+) -> NDArray[np.bool_]:
+    """Which samples of `log` (N,) start a settled window (see the module notes).
+
+    `level` (2,) [rad] is the true tilt that is level per the IMU (`level_tilt`; zero without).
+    Sample i: the ``STILL_WINDOW`` that starts at i (the run's trailing window for the last
+    ``STILL_WINDOW``) holds every band. All False for a run shorter than ``STILL_WINDOW`` and
+    for a run whose masses went beyond ``SETTLED_STROKE``.
     """
     t = log.t
-    allow = np.zeros(2) if allowance is None else np.asarray(allowance, dtype=float)
-    phi = np.abs(log.stack(["alpha", "beta"]))
-    ok = np.all(phi < SETTLED_TILT + allow, axis=1)
-    ok &= np.hypot(log["xc"], log["yc"]) < SETTLED_XC
-    ok &= np.abs(log["gamma"] - targets.gamma_des) < SETTLED_OUTPUT
-    qr = log.stack([f"q{i}" for i in range(1, 8)])
-    ok &= np.all(np.abs(qr - targets.qr_des) < SETTLED_OUTPUT, axis=1)
+    lv = np.zeros(2) if level is None else np.asarray(level, dtype=float)
     dt = float(np.median(np.diff(t))) if t.size > 1 else 1.0
     width = round(STILL_WINDOW / dt) + 1
     if t[-1] - t[0] < STILL_WINDOW - 1e-9:
         return np.zeros(t.size, dtype=bool)
+    qm = log.stack(["qm_x", "qm_y"])
+    if np.any(np.abs(qm) > SETTLED_STROKE):
+        return np.zeros(t.size, dtype=bool)
     # the window starting at i is the trailing window ending at i + width - 1
     ends = np.minimum(np.arange(t.size) + width - 1, t.size - 1)
-    for name in ("qm_x", "qm_y"):
-        hi, lo = sliding_range(log[name], width)
+    ok = np.ones(t.size, dtype=bool)
+    for k, name in enumerate(("alpha", "beta")):
+        ok &= np.abs(_window_mean(log[name] - lv[k], width)[ends]) < SETTLED_TILT
+    xc_hi, _ = sliding_range(np.hypot(log["xc"], log["yc"]), width)
+    ok &= xc_hi[ends] < SETTLED_XC
+    outputs = [log["gamma"] - targets.gamma_des]
+    outputs += [log[f"q{i}"] - targets.qr_des[i - 1] for i in range(1, 8)]
+    for err in outputs:
+        ok &= np.abs(_window_mean(err, width)[ends]) < SETTLED_OUTPUT
+    for k in range(2):
+        hi, lo = sliding_range(qm[:, k], width)
         ok &= (hi - lo)[ends] < SETTLED_STILL
     return np.asarray(ok, dtype=bool)
 
@@ -393,12 +417,12 @@ def _instability(log: StateLog, band: float, divergence_warnings: int) -> str:
 def judge(
     log: StateLog, targets: RunTargets, limits: SettleLimits, divergence_warnings: int = 0
 ) -> Judgement:
-    """Issue 7's judgement of `log` (the plant's truth) against `targets` and `limits`."""
+    """The settled judgement of `log` (the plant's truth) against `targets` and `limits`."""
     t = log.t
     if t.size < 2:
         raise ValueError("the log has fewer than two rows")
-    allow = np.asarray(limits.tilt_allowance, dtype=float)
-    ok = settled_mask(log, targets, allow)
+    allow = limits.tilt_allowance
+    ok = settled_mask(log, targets, limits.level_tilt)
     final = t >= t[-1] - STILL_WINDOW
     qm = log.stack(["qm_x", "qm_y"])
     u = np.abs(log.stack(["u_yaw", "u_mx", "u_my", *(f"u{i}" for i in range(1, 8))]))

@@ -17,7 +17,7 @@ from controller.dynamics import PlatformDynamics
 from controller.equilibrium import balancing_mass_position
 from controller.errors import EquilibriumError
 from description.params import N_ARM
-from hil.analysis import Judgement, SettleLimits, judge, tilt_allowance
+from hil.analysis import Judgement, SettleLimits, judge, level_tilt
 from hil.campaign_bounds import CampaignBounds, draw_plant, run_config
 from hil.config import Config
 from hil.simulate import ClosedLoopRun, Scenario, run_closed_loop
@@ -152,7 +152,7 @@ def run_one(
         qm_star_true=qm_true,
         rail_travel=run.rail_travel,
         actuator_limits=run.actuator_limits,
-        tilt_allowance=tilt_allowance(cfg.plant.imu_bias_rad, scenario.gamma_des),
+        level_tilt=level_tilt(cfg.plant.imu_bias_rad, scenario.gamma_des),
     )
     row.update(_results(judge(run.log, run.targets, limits, run.divergence_warnings), run, qm_true))
     return row

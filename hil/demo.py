@@ -140,7 +140,7 @@ def _summarize(out: Path, cfg_path: Path, title: str, source: str) -> tuple[bool
 
     from controller.dynamics import PlatformDynamics
     from controller.equilibrium import balancing_mass_position
-    from hil.analysis import SettleLimits, judge, tilt_allowance
+    from hil.analysis import SettleLimits, judge, level_tilt
     from hil.config import load_config
     from hil.figures import plot_run
     from hil.simulate import read_run_targets
@@ -159,7 +159,7 @@ def _summarize(out: Path, cfg_path: Path, title: str, source: str) -> tuple[bool
         qm_star_true=true_qm,
         rail_travel=cfg.plant_model.rail_travel,
         actuator_limits=MujocoPlant(cfg.plant_model).actuator_limits(),
-        tilt_allowance=tilt_allowance(cfg.plant.imu_bias_rad, targets.gamma_des),
+        level_tilt=level_tilt(cfg.plant.imu_bias_rad, targets.gamma_des),
     )
     j = judge(state_log, targets, limits)
     shown = type(targets)(targets.gamma_des, targets.qr_des, true_qm)

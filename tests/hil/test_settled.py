@@ -1,4 +1,4 @@
-"""The "settled" judgement of issue 7 (hil.analysis.judge) on synthetic logs."""
+"""The settled judgement (hil.analysis.judge) on synthetic logs."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ from hil.analysis import (
     RunTargets,
     SettleLimits,
     judge,
+    level_tilt,
     settled_mask,
     sliding_range,
     tilt_allowance,
@@ -39,24 +40,28 @@ def make_log(duration: float, rate: float = 20.0, **columns: Column) -> StateLog
     return StateLog(data)
 
 
-def limits(allowance: tuple[float, float] = (0.0, 0.0), travel: float = 0.8) -> SettleLimits:
+def limits(level: tuple[float, float] = (0.0, 0.0), travel: float = 0.8) -> SettleLimits:
     return SettleLimits(
         qm_star_true=QM_STAR,
         rail_travel=travel,
         actuator_limits=LIMITS_U,
-        tilt_allowance=np.array(allowance),
+        level_tilt=np.array(level),
     )
 
 
 def test_settling_time_is_when_it_stays_settled() -> None:
-    # tilt 5 mrad until t = 12 s, then 0.5 mrad: settled from 12 s (the masses were still)
-    log = make_log(30.0, alpha=lambda t: np.where(t < 12.0, 5e-3, 5e-4))
+    # tilt 8 mrad until t = 12 s, then 0: the 10 s windows from 10.125 s on have a mean under
+    # 1.5 mrad (the masses were still throughout)
+    log = make_log(30.0, alpha=lambda t: np.where(t < 12.0, 8e-3, 0.0))
     j = judge(log, TARGETS, limits())
-    assert j.settled and j.settling_time == pytest.approx(12.0)
+    assert j.settled and j.settling_time == pytest.approx(10.125, abs=0.1)
     assert not j.unstable and not j.end_stop
-    # a single excursion at 20 s restarts the clock
-    log = make_log(30.0, alpha=lambda t: np.where((t < 12.0) | (np.abs(t - 20.0) < 0.01), 5e-3, 0))
-    assert judge(log, TARGETS, limits()).settling_time == pytest.approx(20.05)
+    # a short excursion at 20 s does not move a 10 s window's mean out of the band ...
+    log = make_log(30.0, alpha=lambda t: np.where((t < 12.0) | (np.abs(t - 20.0) < 0.01), 8e-3, 0))
+    assert judge(log, TARGETS, limits()).settling_time == pytest.approx(10.125, abs=0.1)
+    # ... a 3 s one does: settled only once a window holds less than 1.875 s of it
+    log = make_log(40.0, alpha=lambda t: np.where((t < 12.0) | (np.abs(t - 22.0) < 1.5), 8e-3, 0))
+    assert judge(log, TARGETS, limits()).settling_time == pytest.approx(21.625, abs=0.1)
 
 
 def test_a_run_shorter_than_the_stillness_window_never_settles() -> None:
@@ -66,32 +71,44 @@ def test_a_run_shorter_than_the_stillness_window_never_settles() -> None:
 
 
 def test_masses_must_be_still_over_the_trailing_ten_seconds() -> None:
-    # a 1 cm step of mass x at 20 s: settled from the step on (the masses stopped there)
-    step = make_log(40.0, qm_x=lambda t: QM_STAR[0] + np.where(t < 20.0, 0.01, 0.0))
+    # a 2 cm step of mass x at 20 s: settled from the step on (the masses stopped there)
+    step = make_log(40.0, qm_x=lambda t: QM_STAR[0] + np.where(t < 20.0, 0.02, 0.0))
     assert judge(step, TARGETS, limits()).settling_time == pytest.approx(20.0)
     # ... but a step within the last 10 s leaves the run unsettled: the trailing window sees it
-    late = make_log(40.0, qm_x=lambda t: QM_STAR[0] + np.where(t < 35.0, 0.01, 0.0))
+    late = make_log(40.0, qm_x=lambda t: QM_STAR[0] + np.where(t < 35.0, 0.02, 0.0))
     assert judge(late, TARGETS, limits()).settling_time is None
     assert not judge(late, TARGETS, limits()).settled
-    # 4 mm peak to peak is still
-    wobble = make_log(40.0, qm_y=lambda t: QM_STAR[1] + 2e-3 * np.sin(t))
+    # 9 mm peak to peak is still
+    wobble = make_log(40.0, qm_y=lambda t: QM_STAR[1] + 4.5e-3 * np.sin(t))
     assert judge(wobble, TARGETS, limits()).settling_time == 0.0
-    # 6 mm is not
-    wobble = make_log(40.0, qm_y=lambda t: QM_STAR[1] + 3e-3 * np.sin(t))
+    # 11 mm is not
+    wobble = make_log(40.0, qm_y=lambda t: QM_STAR[1] + 5.5e-3 * np.sin(t))
     j = judge(wobble, TARGETS, limits())
     assert j.settling_time is None and not j.settled
-    assert j.final_qm_err == pytest.approx([0.0, 3e-3], abs=1e-5)
+    assert j.final_qm_err == pytest.approx([0.0, 5.5e-3], abs=1e-5)
 
 
-def test_the_imu_bias_widens_the_tilt_band_on_its_axis() -> None:
-    tilted = make_log(20.0, alpha=lambda t: 2.5e-3 + 0 * t)
+def test_the_band_is_centred_on_level_per_the_imu() -> None:
+    # a platform levelled per an IMU with a +2 mrad roll bias is truly at -2 mrad
+    tilted = make_log(20.0, alpha=lambda t: -2.5e-3 + 0 * t)
     assert judge(tilted, TARGETS, limits()).settling_time is None
-    j = judge(tilted, TARGETS, limits(allowance=(2e-3, 0.0)))
+    j = judge(tilted, TARGETS, limits(level=(-2e-3, 0.0)))
     assert j.settling_time == 0.0
     assert j.final_tilt == pytest.approx([2.5e-3, 0.0])
-    assert judge(tilted, TARGETS, limits(allowance=(0.0, 2e-3))).settling_time is None
+    # the other sign, or the other axis, is 4.5 mrad (and 2.5 mrad) from level per the IMU
+    assert judge(tilted, TARGETS, limits(level=(2e-3, 0.0))).settling_time is None
+    assert judge(tilted, TARGETS, limits(level=(0.0, -2e-3))).settling_time is None
+    assert level_tilt((2e-3, -1e-3, 5e-3)) == pytest.approx([-2e-3, 1e-3])
+    assert level_tilt((2e-3, 0.0, 0.0), math.pi / 2) == pytest.approx([0.0, -2e-3])
     assert tilt_allowance((2e-3, -1e-3, 5e-3)) == pytest.approx([2e-3, 1e-3])
-    assert tilt_allowance((2e-3, 0.0, 0.0), math.pi / 2) == pytest.approx([0.0, 2e-3])
+
+
+def test_the_tilt_band_is_on_the_window_mean() -> None:
+    # a 4 mrad swing about level is settled (its mean is 0); the same about 2 mrad is not
+    swing = make_log(30.0, beta=lambda t: 4e-3 * np.sin(1.0 * t))
+    assert judge(swing, TARGETS, limits()).settled
+    offset = make_log(30.0, beta=lambda t: 2e-3 + 4e-3 * np.sin(1.0 * t))
+    assert not judge(offset, TARGETS, limits()).settled
 
 
 def test_yaw_arm_and_com_bands() -> None:
@@ -99,12 +116,26 @@ def test_yaw_arm_and_com_bands() -> None:
     assert not judge(make_log(20.0, gamma=lambda t: 6e-3 + 0 * t), TARGETS, limits()).settled
     j = judge(make_log(20.0, q2=lambda t: QR_DES[1] + 6e-3 + 0 * t), TARGETS, limits())
     assert not j.settled and j.final_qr_err == pytest.approx(6e-3)
-    # |x_c| is the Euclidean norm: 1.5 mm on each axis is 2.1 mm
+    # the outputs are judged on their window mean: +-8 mrad about the target is on it
+    assert judge(
+        make_log(30.0, q1=lambda t: QR_DES[0] + 8e-3 * np.sin(t)), TARGETS, limits()
+    ).settled
+    # |x_c| is the Euclidean norm and its largest value counts: 2.5 mm on each axis is 3.5 mm
     j = judge(
-        make_log(20.0, xc=lambda t: 1.5e-3 + 0 * t, yc=lambda t: 1.5e-3 + 0 * t), TARGETS, limits()
+        make_log(20.0, xc=lambda t: 2.5e-3 + 0 * t, yc=lambda t: 2.5e-3 + 0 * t), TARGETS, limits()
     )
-    assert not j.settled and j.final_xc == pytest.approx(math.hypot(1.5e-3, 1.5e-3))
-    assert judge(make_log(20.0, xc=lambda t: 1.9e-3 + 0 * t), TARGETS, limits()).settled
+    assert not j.settled and j.final_xc == pytest.approx(math.hypot(2.5e-3, 2.5e-3))
+    assert judge(make_log(20.0, xc=lambda t: 2.9e-3 * np.sin(t)), TARGETS, limits()).settled
+    assert not judge(make_log(20.0, xc=lambda t: 3.1e-3 * np.sin(t)), TARGETS, limits()).settled
+
+
+def test_a_mass_beyond_the_stroke_limit_never_settles() -> None:
+    # one sample at 0.785 m, early in the run: never settled, the rest of the run aside
+    log = make_log(40.0, qm_x=lambda t: np.where(np.abs(t - 3.0) < 0.01, -0.785, QM_STAR[0]))
+    j = judge(log, TARGETS, limits())
+    assert j.settling_time is None and not j.settled and not j.end_stop
+    log = make_log(40.0, qm_x=lambda t: np.where(np.abs(t - 3.0) < 0.01, -0.775, QM_STAR[0]))
+    assert judge(log, TARGETS, limits()).settled
 
 
 def test_unstable_rules() -> None:
