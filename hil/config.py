@@ -163,6 +163,10 @@ class MavlinkConfig(msgspec.Struct, **_STRUCT):
     signing_key_file: Annotated[
         str, _text(4096, 'MAVLink 2 signing key file (32 bytes or 64 hex digits; "": off)')
     ] = ""
+    signing_window_s: Annotated[
+        float,
+        _rng(0.1, 60.0, "a new signed stream's timestamp this far from our clock at most [s]"),
+    ] = 5.0
     imu_peer: Annotated[
         str,
         _text(

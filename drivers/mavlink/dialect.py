@@ -13,11 +13,19 @@ from __future__ import annotations
 import hashlib
 import hmac
 import time
+from collections.abc import Callable
 from typing import Any
 
 from pymavlink.dialects.v20 import common as _common
 
 from drivers.mavlink.errors import MavlinkConfigError
+from drivers.mavlink.signing import (
+    DEFAULT_WINDOW_S,
+    SigningState,
+    Verdict,
+)
+from drivers.mavlink.signing import SIGNING_EPOCH_UNIX_S as SIGNING_EPOCH_UNIX_S
+from drivers.mavlink.signing import signing_timestamp as signing_timestamp
 
 #: The generated dialect module (messages, enums, the MAVLink codec class).
 mavlink: Any = _common
@@ -50,33 +58,42 @@ def check_source_ids(system: int, component: int) -> None:
 
 #: Length of a MAVLink 2 signing key [bytes] (SHA-256 secret).
 SIGNING_KEY_LEN = 32
-#: 2015-01-01T00:00:00Z, the epoch of MAVLink 2 signing timestamps [s since the Unix epoch].
-SIGNING_EPOCH_UNIX_S = 1420070400
 #: BAD_DATA reason pymavlink gives a frame whose signature is missing or wrong.
 SIGNATURE_REJECTED = "Invalid signature"
 
 
-def signing_timestamp(unix_time_s: float | None = None) -> int:
-    """MAVLink 2 signing timestamp: 10 us units since 2015-01-01 UTC (the spec's clock)."""
-    now = time.time() if unix_time_s is None else unix_time_s
-    return max(0, int((now - SIGNING_EPOCH_UNIX_S) * 100_000))
-
-
 class _Codec(_common.MAVLink):  # type: ignore[misc]
-    """pymavlink's codec with the signature checked before the stream's timestamp is advanced.
+    """pymavlink's codec with `SigningState` and its own check of a signed frame.
 
     pymavlink 2.4 records a frame's signing timestamp before it compares the signature, so one
     forged frame with a bad signature and a timestamp far in the future made every later good
-    frame of that stream "old" and rejected. Here a frame must carry a good signature first.
+    frame of that stream "old" and rejected; it also logs one INFO line per refused frame (a
+    flood of replays is a flood of log lines) and accepts a new stream up to a minute old.
+    Here the signature is compared first, the timestamp rule is `SigningState.verdict` (the
+    one the fast decoder asks too), and nothing is logged per frame: the receiver counts
+    refusals and logs a summary at a bounded rate.
     """
 
+    def __init__(
+        self, file: Any, srcSystem: int, srcComponent: int, signing: SigningState
+    ) -> None:
+        super().__init__(file, srcSystem=srcSystem, srcComponent=srcComponent)
+        self.signing = signing
+
     def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
-        key = self.signing.secret_key
+        signing = self.signing
+        key = signing.secret_key
         assert key is not None
         digest = hashlib.sha256(bytes(key) + bytes(msgbuf[:-6])).digest()[:6]
         if not hmac.compare_digest(digest, bytes(msgbuf[-6:])):
+            signing.last_verdict = None
             return False
-        return bool(super().check_signature(msgbuf, srcSystem, srcComponent))
+        timestamp = int.from_bytes(msgbuf[-12:-6], "little")
+        stream = (int(msgbuf[-13]), int(srcSystem), int(srcComponent))
+        if signing.verdict(stream, timestamp) is not Verdict.ACCEPT:
+            return False
+        signing.accept(stream, timestamp)
+        return True
 
 
 def enable_signing(codec: Any, key: bytes, link_id: int = 0) -> None:
@@ -85,7 +102,8 @@ def enable_signing(codec: Any, key: bytes, link_id: int = 0) -> None:
     Parameters
     ----------
     codec
-        A codec from `new_codec`.
+        A codec from `new_codec` (its ``signing`` is a `SigningState`: the timestamp follows
+        the clock, a new stream must lie within the window).
     key
         The 32-byte secret shared by both ends.
     link_id
@@ -103,11 +121,17 @@ def enable_signing(codec: Any, key: bytes, link_id: int = 0) -> None:
     codec.signing.secret_key = bytes(key)
     codec.signing.sign_outgoing = True
     codec.signing.link_id = int(link_id)
-    codec.signing.timestamp = signing_timestamp()
     codec.signing.allow_unsigned_callback = None
 
 
-def new_codec(file: Any, source_system: int, source_component: int) -> Any:
+def new_codec(
+    file: Any,
+    source_system: int,
+    source_component: int,
+    *,
+    wall_clock: Callable[[], float] = time.time,
+    signing_window_s: float = DEFAULT_WINDOW_S,
+) -> Any:
     """A MAVLink 2 codec (``common`` dialect) that writes to `file` and parses robustly.
 
     Parameters
@@ -117,6 +141,11 @@ def new_codec(file: Any, source_system: int, source_component: int) -> Any:
         for a codec that only parses.
     source_system, source_component
         System and component id stamped on every message sent (1..255, 0..255).
+    wall_clock
+        The clock its signing timestamps follow [s since the Unix epoch].
+    signing_window_s
+        How far a new signed stream's timestamp may lie from `wall_clock`, either way [s]
+        (`drivers.mavlink.signing`); used once `enable_signing` is called.
 
     Returns
     -------
@@ -127,10 +156,14 @@ def new_codec(file: Any, source_system: int, source_component: int) -> Any:
     Raises
     ------
     MavlinkConfigError
-        Ids out of range.
+        Ids out of range, or a window that is not a positive number.
     """
     check_source_ids(source_system, source_component)
-    codec = _Codec(file, srcSystem=source_system, srcComponent=source_component)
+    try:
+        signing = SigningState(wall_clock, signing_window_s)
+    except ValueError as exc:
+        raise MavlinkConfigError(str(exc)) from None
+    codec = _Codec(file, source_system, source_component, signing)
     codec.robust_parsing = True
     return codec
 

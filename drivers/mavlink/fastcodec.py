@@ -15,7 +15,9 @@ parsed either way interleave.
 The decoder handles only the plain case: one UDP datagram holding exactly one well-formed
 MAVLink 2 frame of a known id, CRC good and, with signing on, a good signature with a fresh
 timestamp. It returns None for anything else, *without changing any state*, and the caller
-hands the datagram to pymavlink's parser, which rejects and counts it as before.
+hands the datagram to pymavlink's parser, which rejects and counts it as before. The signing
+timestamp rule is the codec's own (`drivers.mavlink.signing.SigningState.verdict`), asked by
+both parsers.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from collections.abc import Callable
 from typing import Any, NamedTuple
 
 from drivers.mavlink import dialect
+from drivers.mavlink.signing import Verdict
 
 _common = dialect.mavlink
 
@@ -40,8 +43,6 @@ CRC_LEN = 2
 SIGNATURE_LEN = int(_common.MAVLINK_SIGNATURE_BLOCK_LEN)  # 13
 #: incompat_flags bit of a signed frame.
 IFLAG_SIGNED = int(_common.MAVLINK_IFLAG_SIGNED)  # 1
-#: How far a new signing stream's timestamp may lag this end's [10 us units] (pymavlink's rule).
-NEW_STREAM_LAG = 6000 * 1000
 
 MSG_ID_HEARTBEAT = int(_common.MAVLINK_MSG_ID_HEARTBEAT)  # 0
 MSG_ID_ATTITUDE = int(_common.MAVLINK_MSG_ID_ATTITUDE)  # 30
@@ -202,7 +203,8 @@ class FastEncoder:
         Returns
         -------
         bytes
-            The frame; with signing on, the codec's signing timestamp is advanced by one.
+            The frame; with signing on, signed with the codec's signing timestamp, max(previous
+            + 1, now) (`drivers.mavlink.signing.SigningState`).
         """
         codec = self._codec
         signing = self._signing
@@ -225,9 +227,10 @@ class FastEncoder:
         crc = crc16(layout.extra, crc16(frame[1:], 0xFFFF))
         frame += bytes((crc & 0xFF, crc >> 8))
         if sign:
-            frame += _SIGN_PREFIX.pack(signing.link_id, signing.timestamp)[:7]
+            timestamp = signing.timestamp  # max(previous + 1, now): see drivers.mavlink.signing
+            frame += _SIGN_PREFIX.pack(signing.link_id, timestamp)[:7]
             frame += hashlib.sha256(signing.secret_key + frame).digest()[:6]
-            signing.timestamp += 1
+            signing.timestamp = timestamp + 1
         return frame
 
     def sent(self, frame: bytes) -> None:
@@ -347,15 +350,9 @@ class FastDecoder:
                     return None
                 timestamp = int.from_bytes(data[n - 12 : n - 6], "little")
                 stream = (data[n - 13], system, component)
-                last = signing.stream_timestamps.get(stream)
-                if last is not None:
-                    if timestamp <= last:
-                        return None
-                elif timestamp + NEW_STREAM_LAG < signing.timestamp:
-                    return None
-                signing.stream_timestamps[stream] = timestamp
-                if timestamp > signing.timestamp:
-                    signing.timestamp = timestamp
+                if signing.verdict(stream, timestamp) is not Verdict.ACCEPT:
+                    return None  # pymavlink's parser refuses it again, and it is counted
+                signing.accept(stream, timestamp)
                 signing.goodsig_count += 1
             signing.sig_count += 1
         elif key is not None:

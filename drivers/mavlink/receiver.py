@@ -7,12 +7,15 @@ the model's coordinates (alpha, beta, gamma and their rates). Bad input never ra
 unplugged) raises `MavlinkLinkError`, after which `open` / `try_open` reconnects.
 
 A UDP datagram that holds exactly one good frame of those three is decoded by
-`drivers.mavlink.fastcodec` (CRC, signature and replay rules as pymavlink's); anything else goes
-through pymavlink's parser, so odd input is rejected and counted as it always was.
+`drivers.mavlink.fastcodec` (CRC and signature as pymavlink's, the signing timestamp rule of
+`drivers.mavlink.signing`); anything else goes through pymavlink's parser, so odd input is
+rejected and counted as it always was. Frames refused by signing are counted and summed up in
+one log line per ``signing_log_interval_s`` at most, never one line per frame.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 import struct
 import time
@@ -47,6 +50,9 @@ from drivers.mavlink.fastcodec import (
     FastDecoder,
     message_values,
 )
+from drivers.mavlink.signing import DEFAULT_WINDOW_S, Verdict
+
+log = logging.getLogger("drivers.mavlink.receiver")
 
 SampleKind = Literal["attitude", "quaternion"]
 
@@ -54,6 +60,8 @@ SampleKind = Literal["attitude", "quaternion"]
 ANGLE_SLACK = 1e-6
 #: Default largest accepted body rate [rad/s]: 2000 deg/s, a common gyro full scale.
 DEFAULT_MAX_RATE = math.radians(2000.0)
+#: Default shortest time between two log lines that sum up frames refused by signing [s].
+DEFAULT_SIGNING_LOG_INTERVAL_S = 10.0
 
 _SIX_DOUBLES = struct.Struct("6d")  # angles and rates, native float64 (numpy's default dtype)
 
@@ -169,7 +177,14 @@ class ReceiverStats:
         UDP datagrams from another address than ``peer`` (their frames are not parsed).
     unsigned, bad_signature
         With signing on: frames without a signature (MAVLink 1 included), and frames whose
-        signature or signing timestamp is wrong (a zero signature, another key, a replay).
+        signature is wrong (a zero signature, another key, a corrupted frame).
+    replayed
+        With signing on: correctly signed frames whose signing timestamp is not newer than the
+        newest of their stream (link id, system, component): a replay, or a reordered frame.
+    outside_window
+        With signing on: correctly signed frames of a stream new to this receiver whose
+        timestamp is further than ``signing_window_s`` from this end's clock, behind (a
+        replayed old capture, a sender clock behind) or ahead (a sender clock ahead).
     out_of_range
         ATTITUDE / ATTITUDE_QUATERNION with NaN or inf, an angle out of range, a rate above
         ``max_rate``, a non-unit quaternion, or at the Euler-rate singularity.
@@ -205,6 +220,8 @@ class ReceiverStats:
     wrong_peer: int = 0
     unsigned: int = 0
     bad_signature: int = 0
+    replayed: int = 0
+    outside_window: int = 0
     out_of_range: int = 0
     stale: int = 0
     clock_jumps: int = 0
@@ -250,6 +267,11 @@ class ReceiverConfig:
     signing_key
         32-byte MAVLink 2 signing key: when set, only frames signed with it are accepted and
         this end signs its own; None accepts unsigned frames (and does not check signatures).
+    signing_window_s
+        With signing on: how far the timestamp of a stream this receiver has not seen yet may
+        lie from its own wall clock, behind or ahead [s] (`drivers.mavlink.signing`).
+    signing_log_interval_s
+        With signing on: shortest time between two log lines that sum up refused frames [s].
     peer
         UDP: ``""`` (any), ``HOST`` or ``HOST:PORT`` of the only address datagrams are
         accepted from.
@@ -279,6 +301,8 @@ class ReceiverConfig:
     max_clock_step_s: float = 0.1
     reboot_confirm_samples: int = 10
     signing_key: bytes | None = field(default=None, repr=False)
+    signing_window_s: float = DEFAULT_WINDOW_S
+    signing_log_interval_s: float = DEFAULT_SIGNING_LOG_INTERVAL_S
     peer: str = ""
     quaternion_tolerance: float = QUATERNION_NORM_TOLERANCE
     max_rate: float = DEFAULT_MAX_RATE
@@ -305,6 +329,8 @@ class ReceiverConfig:
             "max_rate",
             "min_cos_beta",
             "connect_timeout",
+            "signing_window_s",
+            "signing_log_interval_s",
         ):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
@@ -375,6 +401,9 @@ class ImuReceiver:
         A `ReceiverConfig`, or just an endpoint string (defaults for the rest).
     clock
         Monotonic clock [s]; `time.monotonic` unless a test injects one.
+    wall_clock
+        Wall clock [s since the Unix epoch] that signing timestamps are compared with and
+        this end's own follow; `time.time` unless a test injects one.
     fast_path
         Decode a UDP datagram that holds one good frame of the link's messages with
         `drivers.mavlink.fastcodec.FastDecoder` (the default), everything else with pymavlink's
@@ -392,10 +421,12 @@ class ImuReceiver:
         config: ReceiverConfig | str,
         clock: Callable[[], float] = time.monotonic,
         *,
+        wall_clock: Callable[[], float] = time.time,
         fast_path: bool = True,
     ) -> None:
         self.config = config if isinstance(config, ReceiverConfig) else ReceiverConfig(config)
         self.fast_path = fast_path
+        self._wall_clock = wall_clock
         self.stats = ReceiverStats()
         self.last_heartbeat: HeartbeatInfo | None = None
         self.last_error: str | None = None
@@ -406,6 +437,10 @@ class ImuReceiver:
         self._next_heartbeat = -math.inf
         self._peer_disconnects_before = 0  # from connections already closed
         self._bad_sigs_seen = 0
+        # the refusals by signing last summed up in the log, and when
+        self._refused_logged = (0, 0, 0, 0)
+        self._refused_logged_at: float | None = None
+        self._window_offset_s = 0.0  # of the newest frame refused as outside the window [s]
 
     # ---- lifecycle ---------------------------------------------------------------------------
     @property
@@ -437,7 +472,13 @@ class ImuReceiver:
             peer=cfg.peer,
         )
         file = CodecFile(connection)
-        codec = dialect.new_codec(file, cfg.source_system, cfg.source_component)
+        codec = dialect.new_codec(
+            file,
+            cfg.source_system,
+            cfg.source_component,
+            wall_clock=self._wall_clock,
+            signing_window_s=cfg.signing_window_s,
+        )
         if cfg.signing_key is not None:
             dialect.enable_signing(codec, cfg.signing_key)
         fast = FastDecoder(codec) if self.fast_path and connection.datagram else None
@@ -566,6 +607,8 @@ class ImuReceiver:
             self.stats.peer_disconnects = (
                 self._peer_disconnects_before + connection.peer_disconnects
             )
+        if self.config.signing_key is not None:
+            self._log_refused()
         return samples
 
     # ---- internals ---------------------------------------------------------------------------
@@ -575,6 +618,39 @@ class ImuReceiver:
                 f"MAVLink endpoint {self.config.endpoint!r} is not open (call open())"
             )
         return self._link
+
+    def _log_refused(self) -> None:
+        """One warning that sums up the frames refused by signing since the last one.
+
+        At most one per ``signing_log_interval_s``, the first at once: a flood of replays or
+        forgeries is counted frame by frame but costs one log line per interval.
+        """
+        st = self.stats
+        counts = (st.unsigned, st.bad_signature, st.replayed, st.outside_window)
+        last = self._refused_logged
+        if counts == last:
+            return
+        now = self._clock()
+        since = self._refused_logged_at
+        if since is not None and now - since < self.config.signing_log_interval_s:
+            return
+        self._refused_logged, self._refused_logged_at = counts, now
+        new = [b - a for a, b in zip(last, counts, strict=True)]
+        names = ("unsigned", "bad_signature", "replayed", "outside_window")
+        detail = " ".join(f"{k}={v}" for k, v in zip(names, new, strict=True) if v)
+        if new[3]:
+            detail += (
+                f" (newest {self._window_offset_s:+.1f} s from this end's clock,"
+                f" window +-{self.config.signing_window_s:g} s)"
+            )
+        span = "" if since is None else f" in the last {now - since:.1f} s"
+        log.warning(
+            "IMU link %s: %d frames refused by signing%s: %s",
+            self.config.endpoint,
+            sum(new),
+            span,
+            detail,
+        )
 
     def _maybe_send_heartbeat(self) -> None:
         interval = self.config.heartbeat_interval_s
@@ -614,11 +690,17 @@ class ImuReceiver:
             mtype = msg.get_type()
             if mtype == "BAD_DATA":
                 if msg.reason == dialect.SIGNATURE_REJECTED:
-                    # pymavlink counts a bad signature in badsig_count before it rejects it
-                    if signing.badsig_count > self._bad_sigs_seen:
-                        stats.bad_signature += 1
-                    else:
+                    # pymavlink counts a refused signature block in badsig_count; the codec's
+                    # check leaves why in last_verdict (None: the signature itself is wrong)
+                    if signing.badsig_count <= self._bad_sigs_seen:
                         stats.unsigned += 1
+                    elif signing.last_verdict is Verdict.REPLAYED:
+                        stats.replayed += 1
+                    elif signing.last_verdict in (Verdict.TOO_OLD, Verdict.TOO_NEW):
+                        stats.outside_window += 1
+                        self._window_offset_s = signing.last_offset_s
+                    else:
+                        stats.bad_signature += 1
                 else:
                     stats.bad_data += 1
                     stats.bad_bytes += len(msg.data)

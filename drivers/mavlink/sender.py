@@ -9,6 +9,8 @@ injection (NaN, out-of-range angles, non-unit quaternions). Frames are packed by
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
 from types import TracebackType
 
 import numpy as np
@@ -84,7 +86,12 @@ class ImuSender:
         TCP client connect timeout [s].
     signing_key
         32-byte MAVLink 2 signing key: every frame is signed with it (the receiver's key must
-        be the same); None sends unsigned frames.
+        be the same); None sends unsigned frames. Each frame's signing timestamp is
+        max(previous + 1, now) of `wall_clock`, on either path (`drivers.mavlink.signing`), so
+        a receiver started at any time accepts the stream at once.
+    wall_clock
+        Wall clock [s since the Unix epoch] the signing timestamps follow; `time.time` unless
+        a test injects one.
     fast_path
         Pack frames with `drivers.mavlink.fastcodec.FastEncoder` (the default; byte for byte
         pymavlink's frames) or, False, with pymavlink's message objects (the reference the
@@ -106,6 +113,7 @@ class ImuSender:
         baud: int = DEFAULT_BAUD,
         connect_timeout: float = DEFAULT_CONNECT_TIMEOUT,
         signing_key: bytes | None = None,
+        wall_clock: Callable[[], float] = time.time,
         fast_path: bool = True,
     ) -> None:
         self.source_system = source_system
@@ -114,7 +122,9 @@ class ImuSender:
         dialect.check_source_ids(source_system, source_component)  # before opening anything
         self._connection = Connection(endpoint, baud=baud, connect_timeout=connect_timeout)
         self._file = CodecFile(self._connection)
-        self._codec = dialect.new_codec(self._file, source_system, source_component)
+        self._codec = dialect.new_codec(
+            self._file, source_system, source_component, wall_clock=wall_clock
+        )
         if signing_key is not None:
             dialect.enable_signing(self._codec, signing_key)
         self._encoder = FastEncoder(self._codec) if fast_path else None

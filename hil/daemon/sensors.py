@@ -305,6 +305,7 @@ def receiver_config(cfg: Config) -> ReceiverConfig:
             max_clock_step_s=m.max_clock_step_s,
             reboot_confirm_samples=m.reboot_confirm_samples,
             signing_key=key,
+            signing_window_s=m.signing_window_s,
             peer=m.imu_peer,
             source_system=m.source_system,
             source_component=m.source_component,

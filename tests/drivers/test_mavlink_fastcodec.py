@@ -35,6 +35,18 @@ from drivers.mavlink.link import AttitudeSample, ImuReceiver, ImuSender, Receive
 KEY = bytes(range(32))
 OTHER_KEY = bytes(range(1, 33))
 LOCAL = "127.0.0.1"
+#: The wall clock the tests' codecs start at [s since the Unix epoch] (2025-06-01 UTC).
+WALL0 = 1748736000.0
+
+
+class Wall:
+    """An injected wall clock [s since the Unix epoch], moved by the test."""
+
+    def __init__(self, now: float = WALL0) -> None:
+        self.now = now
+
+    def __call__(self) -> float:
+        return self.now
 
 
 class Sink:
@@ -47,14 +59,13 @@ class Sink:
         self.frames.append(bytes(buf))
 
 
-def codec_pair(key: bytes | None, system: int = 1, component: int = 200) -> tuple[Any, Any]:
-    """Two codecs in the same state (the second one's signing clock copied from the first)."""
-    a = dialect.new_codec(Sink(), system, component)
-    b = dialect.new_codec(Sink(), system, component)
+def codec_pair(key: bytes | None, wall: Wall) -> tuple[Any, Any]:
+    """Two codecs in the same state, their signing timestamps following the same clock."""
+    a = dialect.new_codec(Sink(), 1, 200, wall_clock=wall)
+    b = dialect.new_codec(Sink(), 1, 200, wall_clock=wall)
     if key is not None:
         dialect.enable_signing(a, key)
         dialect.enable_signing(b, key)
-        b.signing.timestamp = a.signing.timestamp
     return a, b
 
 
@@ -86,10 +97,13 @@ def same_values(a: tuple[Any, ...], b: tuple[Any, ...]) -> bool:
 @pytest.mark.parametrize("key", [None, KEY], ids=["unsigned", "signed"])
 def test_encoder_frames_are_pymavlinks_and_decode_to_the_same_values(key: bytes | None) -> None:
     rnd = random.Random(7)
-    ref, fast = codec_pair(key)
+    wall = Wall()
+    ref, fast = codec_pair(key, wall)
     encoder = FastEncoder(fast)
     sent: list[bytes] = []
     for i in range(3000):
+        # a clock that stands (the timestamp counts on by one a frame) or moves on (it jumps)
+        wall.now += rnd.choice([0.0, 0.0, 3e-6, 1e-5, 1e-3, 0.5])
         t = rnd.choice([0, 1, 2**32 - 1, rnd.randrange(2**32)])
         v = [a_float(rnd) for _ in range(7)]
         kind = i % 3
@@ -111,11 +125,16 @@ def test_encoder_frames_are_pymavlinks_and_decode_to_the_same_values(key: bytes 
     # a frame whose payload is all zeros keeps one byte, as pymavlink's
     assert len(encoder.heartbeat(0, 0, 0, 0, 0, 0)) == 10 + 1 + 2 + (13 if key else 0)
 
-    parser, other = dialect.new_codec(None, 1, 191), dialect.new_codec(None, 1, 191)
+    if key is not None:  # every frame's timestamp followed the clock: max(previous + 1, now)
+        stamps = [int.from_bytes(f[-12:-6], "little") for f in sent]
+        assert all(b > a for a, b in zip(stamps, stamps[1:], strict=False))
+        assert stamps[-1] >= dialect.signing_timestamp(wall.now) > stamps[0] + 100_000
+    receiver_wall = Wall()  # the receivers' clock: where the stream began
+    parser = dialect.new_codec(None, 1, 191, wall_clock=receiver_wall)
+    other = dialect.new_codec(None, 1, 191, wall_clock=receiver_wall)
     if key is not None:
         dialect.enable_signing(parser, key)
         dialect.enable_signing(other, key)
-        other.signing.timestamp = parser.signing.timestamp
     decoder = FastDecoder(other)
     kinds = set()
     for frame in sent:
@@ -146,8 +165,9 @@ def test_the_sender_puts_the_same_bytes_on_the_wire_either_way() -> None:
     for fast in (False, True):
         rng = np.random.default_rng(3)
         got: list[bytes] = []
-        with ImuSender(f"udpout:{LOCAL}:{port}", signing_key=KEY, fast_path=fast) as tx:
-            tx._codec.signing.timestamp = 10**12  # both runs: the same signing clock
+        with ImuSender(  # both runs: the same signing clock
+            f"udpout:{LOCAL}:{port}", signing_key=KEY, wall_clock=Wall(), fast_path=fast
+        ) as tx:
             for i in range(200):
                 angles = rng.uniform(-1.2, 1.2, 3)
                 omega = rng.normal(size=3)
@@ -194,10 +214,10 @@ ATT = attitude_from_rotation(model_angles_to_rotation(0.2, -0.1, 0.4), [0.1, 0.2
 class Imu:
     """Frames from a pymavlink codec, made (and, with a key, signed) in the order asked for."""
 
-    def __init__(self, key: bytes | None) -> None:
-        self.codec = dialect.new_codec(None, 1, 200)
+    def __init__(self, key: bytes | None, wall: Wall, link_id: int = 0) -> None:
+        self.codec = dialect.new_codec(None, 1, 200, wall_clock=wall)
         if key is not None:
-            dialect.enable_signing(self.codec, key)
+            dialect.enable_signing(self.codec, key, link_id)
 
     def pack(self, msg: Any) -> bytes:
         frame = bytes(msg.pack(self.codec))
@@ -214,13 +234,14 @@ class Imu:
         return self.pack(self.codec.attitude_encode(t_ms, ATT.roll, ATT.pitch, ATT.yaw, p, 0, 0))
 
 
-def odd_datagrams(key: bytes | None) -> list[bytes]:
+def odd_datagrams(key: bytes | None, wall: Wall) -> list[bytes]:
     """Good, corrupted, truncated, doubled, replayed, foreign and garbage datagrams, in order.
 
-    With a key, every frame is signed when it is made, so the signing timestamps rise in the
-    order the good frames are first sent.
+    With a key, every frame is signed when it is made (at `wall`), so the signing timestamps
+    rise in the order the good frames are first sent; two more streams (link ids 1 and 2)
+    come from clocks 60 s behind and 60 s ahead of `wall`.
     """
-    imu, foreign = Imu(key), Imu(OTHER_KEY if key is not None else KEY)
+    imu, foreign = Imu(key, wall), Imu(OTHER_KEY if key is not None else KEY, wall)
     mav1 = dialect.new_codec(None, 1, 200)
     v1 = bytes(mav1.attitude_encode(5, 0.1, 0.2, 0.3, 0, 0, 0).pack(mav1, force_mavlink1=True))
 
@@ -259,6 +280,11 @@ def odd_datagrams(key: bytes | None) -> list[bytes]:
     imu.codec.srcSystem = 7
     out.append(imu.euler(33))
     imu.codec.srcSystem = 1
+    if key is not None:
+        out += [
+            Imu(key, Wall(wall.now - 60.0), link_id=1).quaternion(34),  # an old capture
+            Imu(key, Wall(wall.now + 60.0), link_id=2).quaternion(35),  # a clock ahead
+        ]
     out += [imu.quaternion(40), imu.euler(40), imu.quaternion(50), imu.euler(50)]
     return out
 
@@ -270,10 +296,12 @@ def sample_fields(s: AttitudeSample) -> tuple[Any, ...]:
 @pytest.mark.parametrize("key", [None, KEY], ids=["unsigned", "signed"])
 def test_fast_and_pymavlink_receivers_hand_over_and_count_the_same(key: bytes | None) -> None:
     now = [100.0]
+    wall = Wall()
     receivers = [
         ImuReceiver(
             ReceiverConfig(f"udpin:{LOCAL}:0", heartbeat_interval_s=None, signing_key=key),
             clock=lambda: now[0],
+            wall_clock=lambda: wall.now + now[0],
             fast_path=fast,
         )
         for fast in (False, True)
@@ -282,7 +310,7 @@ def test_fast_and_pymavlink_receivers_hand_over_and_count_the_same(key: bytes | 
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
         for rx in receivers:
             rx.open()
-        datagrams = odd_datagrams(key)
+        datagrams = odd_datagrams(key, Wall(wall.now + now[0]))
         for datagram in datagrams:
             now[0] += 0.005
             for k, rx in enumerate(receivers):
@@ -318,13 +346,16 @@ def test_fast_and_pymavlink_receivers_hand_over_and_count_the_same(key: bytes | 
         }
     else:
         # the duplicate and the pair are replays, the flipped last byte and the foreign key bad
-        # signatures; the MAVLink 1 frame is unsigned
+        # signatures, the streams 60 s behind and ahead outside the window; the MAVLink 1
+        # frame is unsigned
         assert counts == {
             **common,
             "messages": 13,
             "quaternions": 4,
             "attitudes": 4,
-            "bad_signature": 5,
+            "bad_signature": 2,
+            "replayed": 3,
+            "outside_window": 2,
             "unsigned": 1,
             "bad_data": 9,
             "bad_bytes": 242,
@@ -345,7 +376,7 @@ def test_a_sample_built_on_the_fast_path_is_a_frozen_attitude_sample() -> None:
     ):
         address = rx.local_address
         assert address is not None
-        tx.sendto(Imu(None).quaternion(10), address)
+        tx.sendto(Imu(None, Wall()).quaternion(10), address)
         assert select.select([rx.fileno()], [], [], 2.0)[0]
         (sample,) = rx.poll()
     assert type(sample) is AttitudeSample
