@@ -74,9 +74,7 @@ class _Codec(_common.MAVLink):  # type: ignore[misc]
     refusals and logs a summary at a bounded rate.
     """
 
-    def __init__(
-        self, file: Any, srcSystem: int, srcComponent: int, signing: SigningState
-    ) -> None:
+    def __init__(self, file: Any, srcSystem: int, srcComponent: int, signing: SigningState) -> None:
         super().__init__(file, srcSystem=srcSystem, srcComponent=srcComponent)
         self.signing = signing
 

@@ -8,6 +8,7 @@ foreign datagrams over UDP on 127.0.0.1, hand over the same samples and count th
 
 from __future__ import annotations
 
+import itertools
 import math
 import random
 import select
@@ -127,7 +128,7 @@ def test_encoder_frames_are_pymavlinks_and_decode_to_the_same_values(key: bytes 
 
     if key is not None:  # every frame's timestamp followed the clock: max(previous + 1, now)
         stamps = [int.from_bytes(f[-12:-6], "little") for f in sent]
-        assert all(b > a for a, b in zip(stamps, stamps[1:], strict=False))
+        assert all(b > a for a, b in itertools.pairwise(stamps))
         assert stamps[-1] >= dialect.signing_timestamp(wall.now) > stamps[0] + 100_000
     receiver_wall = Wall()  # the receivers' clock: where the stream began
     parser = dialect.new_codec(None, 1, 191, wall_clock=receiver_wall)

@@ -114,7 +114,8 @@ def test_replayed_signed_frame_is_rejected(signed_rx: ImuReceiver) -> None:
     frame = signed_frame(KEY, 10)
     raw_send(signed_rx, frame, frame)
     assert len(collect(signed_rx, 1)) == 1
-    assert signed_rx.stats.bad_signature == 1  # same signing timestamp: a replay
+    st = signed_rx.stats
+    assert (st.replayed, st.bad_signature) == (1, 0)  # same signing timestamp: a replay
 
 
 def test_without_a_key_signed_frames_are_not_checked() -> None:
