@@ -22,7 +22,6 @@ from drivers.mavlink.errors import MavlinkConfigError
 from drivers.mavlink.signing import (
     DEFAULT_WINDOW_S,
     SigningState,
-    Verdict,
 )
 from drivers.mavlink.signing import SIGNING_EPOCH_UNIX_S as SIGNING_EPOCH_UNIX_S
 from drivers.mavlink.signing import signing_timestamp as signing_timestamp
@@ -69,7 +68,7 @@ class _Codec(_common.MAVLink):  # type: ignore[misc]
     forged frame with a bad signature and a timestamp far in the future made every later good
     frame of that stream "old" and rejected; it also logs one INFO line per refused frame (a
     flood of replays is a flood of log lines) and accepts a new stream up to a minute old.
-    Here the signature is compared first, the timestamp rule is `SigningState.verdict` (the
+    Here the signature is compared first, the timestamp rule is `SigningState.admit` (the
     one the fast decoder asks too), and nothing is logged per frame: the receiver counts
     refusals and logs a summary at a bounded rate.
     """
@@ -88,10 +87,7 @@ class _Codec(_common.MAVLink):  # type: ignore[misc]
             return False
         timestamp = int.from_bytes(msgbuf[-12:-6], "little")
         stream = (int(msgbuf[-13]), int(srcSystem), int(srcComponent))
-        if signing.verdict(stream, timestamp) is not Verdict.ACCEPT:
-            return False
-        signing.accept(stream, timestamp)
-        return True
+        return bool(signing.admit(stream, timestamp))
 
 
 def enable_signing(codec: Any, key: bytes, link_id: int = 0) -> None:

@@ -16,7 +16,7 @@ The decoder handles only the plain case: one UDP datagram holding exactly one we
 MAVLink 2 frame of a known id, CRC good and, with signing on, a good signature with a fresh
 timestamp. It returns None for anything else, *without changing any state*, and the caller
 hands the datagram to pymavlink's parser, which rejects and counts it as before. The signing
-timestamp rule is the codec's own (`drivers.mavlink.signing.SigningState.verdict`), asked by
+timestamp rule is the codec's own (`drivers.mavlink.signing.SigningState.admit`), asked by
 both parsers.
 """
 
@@ -29,7 +29,6 @@ from collections.abc import Callable
 from typing import Any, NamedTuple
 
 from drivers.mavlink import dialect
-from drivers.mavlink.signing import Verdict
 
 _common = dialect.mavlink
 
@@ -350,9 +349,8 @@ class FastDecoder:
                     return None
                 timestamp = int.from_bytes(data[n - 12 : n - 6], "little")
                 stream = (data[n - 13], system, component)
-                if signing.verdict(stream, timestamp) is not Verdict.ACCEPT:
+                if not signing.admit(stream, timestamp):
                     return None  # pymavlink's parser refuses it again, and it is counted
-                signing.accept(stream, timestamp)
                 signing.goodsig_count += 1
             signing.sig_count += 1
         elif key is not None:

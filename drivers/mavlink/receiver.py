@@ -441,6 +441,7 @@ class ImuReceiver:
         self._refused_logged = (0, 0, 0, 0)
         self._refused_logged_at: float | None = None
         self._window_offset_s = 0.0  # of the newest frame refused as outside the window [s]
+        self._refused_pending = False  # refusals not yet summed up in the log
 
     # ---- lifecycle ---------------------------------------------------------------------------
     @property
@@ -607,7 +608,7 @@ class ImuReceiver:
             self.stats.peer_disconnects = (
                 self._peer_disconnects_before + connection.peer_disconnects
             )
-        if self.config.signing_key is not None:
+        if self._refused_pending:
             self._log_refused()
         return samples
 
@@ -628,13 +629,12 @@ class ImuReceiver:
         st = self.stats
         counts = (st.unsigned, st.bad_signature, st.replayed, st.outside_window)
         last = self._refused_logged
-        if counts == last:
-            return
         now = self._clock()
         since = self._refused_logged_at
         if since is not None and now - since < self.config.signing_log_interval_s:
             return
         self._refused_logged, self._refused_logged_at = counts, now
+        self._refused_pending = False
         new = [b - a for a, b in zip(last, counts, strict=True)]
         names = ("unsigned", "bad_signature", "replayed", "outside_window")
         detail = " ".join(f"{k}={v}" for k, v in zip(names, new, strict=True) if v)
@@ -690,6 +690,7 @@ class ImuReceiver:
             mtype = msg.get_type()
             if mtype == "BAD_DATA":
                 if msg.reason == dialect.SIGNATURE_REJECTED:
+                    self._refused_pending = True
                     # pymavlink counts a refused signature block in badsig_count; the codec's
                     # check leaves why in last_verdict (None: the signature itself is wrong)
                     if signing.badsig_count <= self._bad_sigs_seen:

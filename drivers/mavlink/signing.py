@@ -19,7 +19,7 @@ spec's rules matter across restarts, and pymavlink 2.4 follows neither:
 `SigningState` holds both rules. It replaces a pymavlink codec's ``signing`` object
 (`drivers.mavlink.dialect.new_codec`), so pymavlink's own packing and the fast codec
 (`drivers.mavlink.fastcodec`) stamp the same clock-following timestamp, and both parsers ask
-the same `SigningState.verdict`.
+the same `SigningState.admit`.
 """
 
 from __future__ import annotations
@@ -57,10 +57,8 @@ def signing_timestamp(unix_time_s: float | None = None) -> int:
 
 
 class Verdict(enum.Enum):
-    """What the timestamp rule says of a correctly signed frame."""
+    """Why the timestamp rule refused a correctly signed frame."""
 
-    #: newer than its stream's newest, or a new stream within the window
-    ACCEPT = "accept"
     #: not newer than the newest of its stream: a replay or a reordered frame
     REPLAYED = "replayed"
     #: a new stream older than the window: an old capture, or a sender clock behind ours
@@ -82,8 +80,8 @@ class SigningState(_common.MAVLinkSigning):  # type: ignore[misc]
     Attributes
     ----------
     last_verdict
-        The verdict on the last correctly signed frame a parser checked (what a receiver
-        counts a refusal as).
+        Why the last refused frame was refused (what a receiver counts it as); None after a
+        wrong signature (set by the codec's check, `drivers.mavlink.dialect`).
     last_offset_s
         That frame's timestamp minus this end's clock [s] (how far off a refused new stream
         was).
@@ -118,36 +116,32 @@ class SigningState(_common.MAVLinkSigning):  # type: ignore[misc]
     def timestamp(self, value: int) -> None:
         self._stored = int(value)
 
-    def now(self) -> int:
-        """This end's clock as a signing timestamp [10 us]."""
-        return signing_timestamp(self._clock())
-
-    def verdict(self, stream: tuple[int, int, int], timestamp: int) -> Verdict:
+    def admit(self, stream: tuple[int, int, int], timestamp: int) -> bool:
         """The rule for a correctly signed frame of `stream` (link id, system, component).
 
-        Changes nothing but `last_verdict` and `last_offset_s`; `accept` records an accepted
-        frame.
+        True: it is newer than the newest of its stream, or its stream is new and it lies
+        within the window of this end's clock; it is then recorded as its stream's newest, and
+        this end's own timestamp becomes max(its own, the frame's) as the spec asks, so that
+        what this end sends next is not older than what it has seen. False: refused, nothing
+        recorded, why in `last_verdict` (and the frame's offset in `last_offset_s`).
         """
-        last = self.stream_timestamps.get(stream)
-        now = self.now()
-        self.last_offset_s = (timestamp - now) / TICKS_PER_S
+        streams = self.stream_timestamps
+        last = streams.get(stream)
         if last is not None:
-            verdict = Verdict.ACCEPT if timestamp > last else Verdict.REPLAYED
-        elif timestamp < now - self._window:
-            verdict = Verdict.TOO_OLD
-        elif timestamp > now + self._window:
-            verdict = Verdict.TOO_NEW
+            if timestamp <= last:
+                return self._refuse(Verdict.REPLAYED, timestamp)
         else:
-            verdict = Verdict.ACCEPT
-        self.last_verdict = verdict
-        return verdict
-
-    def accept(self, stream: tuple[int, int, int], timestamp: int) -> None:
-        """Record an accepted frame: its stream's newest timestamp, and this end's own.
-
-        This end's timestamp becomes max(its own, the frame's), as the spec asks, so that what
-        it sends next is not older than what it has seen.
-        """
-        self.stream_timestamps[stream] = timestamp
+            now = signing_timestamp(self._clock())
+            if timestamp < now - self._window:
+                return self._refuse(Verdict.TOO_OLD, timestamp)
+            if timestamp > now + self._window:
+                return self._refuse(Verdict.TOO_NEW, timestamp)
+        streams[stream] = timestamp
         if timestamp > self._stored:
             self._stored = timestamp
+        return True
+
+    def _refuse(self, verdict: Verdict, timestamp: int) -> bool:
+        self.last_verdict = verdict
+        self.last_offset_s = (timestamp - signing_timestamp(self._clock())) / TICKS_PER_S
+        return False

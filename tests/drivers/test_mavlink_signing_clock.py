@@ -135,7 +135,8 @@ def test_a_restarted_receiver_accepts_a_long_running_signed_stream_at_once() -> 
     # pymavlink's rule, 1 per frame from the start, would have put that frame 180 s behind the
     # clock: outside any window a fresh receiver could allow
     fresh = SigningState(clock.wall)
-    assert fresh.verdict((0, 1, 200), start + 9001) is Verdict.TOO_OLD
+    assert not fresh.admit((0, 1, 200), start + 9001)
+    assert fresh.last_verdict is Verdict.TOO_OLD
     assert fresh.last_offset_s == pytest.approx(-180.5 + 0.09, abs=1e-3)  # 9001 frames: 0.09 s
 
 
