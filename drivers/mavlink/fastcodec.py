@@ -9,7 +9,7 @@ function (``fastcrc``'s MCRF4XX when installed) and one SHA-256 per signed frame
 Everything about a message comes from the generated dialect (`drivers.mavlink.dialect`): its
 payload ``struct``, length and CRC_EXTRA, so the two codecs cannot disagree on the format.
 Both work on the state of a pymavlink codec (sequence number, signing key, timestamps, the
-replay table, the signature counters) and leave it as pymavlink would, so frames sent or
+replay table, the signature counters) and leave it as that codec would, so frames sent or
 parsed either way interleave.
 
 The decoder handles only the plain case: one UDP datagram holding exactly one well-formed
@@ -315,7 +315,7 @@ class FastDecoder:
         Frame or None
             None for: not exactly one MAVLink 2 frame, an unknown id or a payload longer than
             the message's, a bad CRC, unknown incompat flags, and with signing on an unsigned
-            frame, a wrong signature or a timestamp pymavlink would refuse.
+            frame, a wrong signature or a timestamp its signing rule refuses.
         """
         n = len(data)
         if n < HEADER_LEN + CRC_LEN:
