@@ -15,13 +15,16 @@ from __future__ import annotations
 from collections.abc import Iterable
 from dataclasses import dataclass
 
+from drivers.can.frames import Node
 from hil.daemon.lifecycle import State
-from hil.daemon.policy import PolicyLimits, Reaction, allows_hold, react
+from hil.daemon.policy import PolicyLimits, Reaction, allows_hold, base_name, react
 from hil.daemon.safety import InputsView
 from hil.daemon.sensors import SensorView
 
-#: Faults that only mean "no data yet" while starting up.
-STARTUP_FAULTS = frozenset({"imu_stale", "feedback_stale"})
+#: Faults that only mean "no data yet" while starting up (base names, `base_name`).
+STARTUP_FAULTS = frozenset({"imu_stale", "feedback_stale", "node_lost"})
+
+_NODE_NAMES = {n: n.name.lower() for n in Node}
 
 
 @dataclass(frozen=True)
@@ -68,10 +71,14 @@ def inputs_view(
         age_imu = imu_age if imu_age is not None else 0.0
     else:
         age_imu = now - view.imu.received_monotonic
+    node_ages: dict[str, float] = {}
     if view.feedback is None:
         age_fb = None
+    elif sample_fresh:
+        age_fb = 0.0
     else:
-        age_fb = 0.0 if sample_fresh else now - view.feedback.t_oldest
+        age_fb = now - view.feedback.t_oldest
+        node_ages = {_NODE_NAMES[n]: now - t for n, t in view.feedback.node_t.items()}
     return InputsView(
         imu_age=age_imu,
         feedback_age=age_fb,
@@ -80,6 +87,7 @@ def inputs_view(
         estop=view.estop,
         phi=view.imu.angles[:2] if view.imu is not None else None,
         checks=view.checks,
+        feedback_node_ages=node_ages,
     )
 
 
@@ -105,7 +113,7 @@ def classify(
     found = tuple(sorted(set(faults)))
     if not found:
         return State.RUNNING, ()
-    if not had_data and all(f in STARTUP_FAULTS or f.startswith("node_lost:") for f in found):
+    if not had_data and all(base_name(f) in STARTUP_FAULTS for f in found):
         return State.WAITING, found
     return State.FAULT, found
 

@@ -5,7 +5,7 @@ about it, as a pure function of the active faults and of how long the episode ha
 
 ========= ===================================================================================
 act       no fault: the damping law
-bridge    only late inputs (``imu_stale``, ``feedback_stale``, ``node_lost:*``) for at most
+bridge    only late inputs (``imu_stale``, ``feedback_stale:*``, ``node_lost:*``) for at most
           `PolicyLimits.bridge_s`: the law keeps running on the newest samples (held), counted
 hold      every fault leaves the arm and mass positions trustworthy (IMU faults, ``tilt_limit``,
           ``node_lost:*``), for at most `PolicyLimits.hold_timeout_s` after the bridge: a
@@ -14,7 +14,9 @@ brake     anything else, or a hold that lasted too long: disabled zero commands,
           drives engage their holding brakes (docs/can-protocol.md)
 ========= ===================================================================================
 
-A fault name this module does not know is braked: new rules are safe by default.
+A fault name may carry the node it concerns after a colon (``feedback_stale:arm``,
+``node_lost:mass_drive_x``); the reaction is decided on the name before it (`base_name`). A
+fault name this module does not know is braked: new rules are safe by default.
 """
 
 from __future__ import annotations
@@ -24,8 +26,34 @@ import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 
-#: Faults that only say an input is late.
-LATE_INPUT_FAULTS = frozenset({"imu_stale", "feedback_stale"})
+#: Faults that only say an input is late (base names).
+LATE_INPUT_FAULTS = frozenset({"imu_stale", "feedback_stale", "node_lost"})
+
+#: Every fault the daemon raises, by base name: the safety rules' (`hil.daemon.safety`), the
+#: daemon's own (``controller_error``, ``operator_stop``, ``plant_lost``: no new sample from a
+#: lockstep plant) and the rate limit's (``fault_flapping``). docs/operations.md lists them
+#: with their reactions (tests/hil/test_daemon_policy.py compares the two).
+FAULT_NAMES = frozenset(
+    {
+        "imu_stale",
+        "imu_frozen",
+        "imu_clock_jump",
+        "feedback_stale",
+        "feedback_implausible",
+        "feedback_conflict",
+        "foreign_command",
+        "node_lost",
+        "estop",
+        "tilt_limit",
+        "fault_flapping",
+        "controller_error",
+        "operator_stop",
+        "plant_lost",
+    }
+)
+
+#: The lockstep plant sent no new sample for the lockstep timeout (hil.daemon.service).
+PLANT_LOST = "plant_lost"
 
 
 class Reaction(enum.Enum):
@@ -53,9 +81,14 @@ class PolicyLimits:
     hold_timeout_s: float = 10.0
 
 
+def base_name(fault: str) -> str:
+    """`fault` without the node it names: ``feedback_stale:arm`` -> ``feedback_stale``."""
+    return fault.partition(":")[0]
+
+
 def is_late_input(fault: str) -> bool:
     """Whether `fault` only says that an input is late (bridgeable)."""
-    return fault in LATE_INPUT_FAULTS or fault.startswith("node_lost:")
+    return base_name(fault) in LATE_INPUT_FAULTS
 
 
 def allows_hold(fault: str) -> bool:
@@ -65,7 +98,8 @@ def allows_hold(fault: str) -> bool:
     ``imu_*``), the tilt limit and a lost heartbeat of one node allow it; feedback faults,
     e-stops, operator stops and controller errors do not.
     """
-    return fault.startswith("imu_") or fault == "tilt_limit" or fault.startswith("node_lost:")
+    base = base_name(fault)
+    return base.startswith("imu_") or base in ("tilt_limit", "node_lost")
 
 
 def react(faults: Iterable[str], episode_age: float, limits: PolicyLimits) -> Reaction:

@@ -99,6 +99,9 @@ class InputsView:
         Roll and pitch (2,) [rad] when known.
     checks
         The plausibility findings (none by default).
+    feedback_node_ages
+        Age of each feedback node's newest complete set, by node name (empty: unknown); a
+        stale feedback is named after the nodes it comes from.
     """
 
     imu_age: float | None
@@ -108,6 +111,19 @@ class InputsView:
     estop: bool
     phi: Vector | None
     checks: InputChecks = field(default_factory=InputChecks)
+    feedback_node_ages: dict[str, float] = field(default_factory=dict)
+
+
+def _stale_feedback(node_ages: dict[str, float], timeout: float) -> list[str]:
+    """The names of a stale feedback: ``feedback_stale:<node>`` for each node older than
+    `timeout` [s], else for the oldest node (its set's first frame is what made the feedback
+    old); plain ``feedback_stale`` when no node is known (no complete set yet)."""
+    if not node_ages:
+        return ["feedback_stale"]
+    stale = [n for n, age in node_ages.items() if age > timeout]
+    if not stale:
+        stale = [max(node_ages, key=lambda n: node_ages[n])]
+    return [f"feedback_stale:{n}" for n in stale]
 
 
 class SafetyMonitor:
@@ -161,7 +177,7 @@ class SafetyMonitor:
         if view.imu_age is None or view.imu_age > lim.imu_timeout_s:
             faults.append("imu_stale")
         if view.feedback_age is None or view.feedback_age > lim.feedback_timeout_s:
-            faults.append("feedback_stale")
+            faults.extend(_stale_feedback(view.feedback_node_ages, lim.feedback_timeout_s))
         for node, age in view.node_ages.items():
             if age is None or age > lim.node_heartbeat_timeout_s:
                 faults.append(f"node_lost:{node}")

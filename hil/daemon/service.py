@@ -56,7 +56,7 @@ from hil.daemon.decision import LockstepImuWait, classify, inputs_view, reaction
 from hil.daemon.latency import LatencyStats
 from hil.daemon.lifecycle import Lifecycle, State
 from hil.daemon.notify import Notifier
-from hil.daemon.policy import FaultEpisode, PolicyLimits, Reaction
+from hil.daemon.policy import PLANT_LOST, FaultEpisode, PolicyLimits, Reaction
 from hil.daemon.safety import SafetyLimits, SafetyMonitor
 from hil.daemon.sensors import SensorView, sensor_hub
 from hil.factory import build_controller
@@ -75,7 +75,9 @@ _HB_STATE = {
     State.STOPPING: NodeState.STOPPING,
 }
 
-#: Lockstep: silence of the plant after which the inputs count as stale [s].
+#: Lockstep: no new sample from the plant for this long is a lost plant (``plant_lost``,
+#: braked) [s]. A live lockstep plant resends its sample every ``plant.lockstep_resend_s``
+#: and pauses only briefly (its log, this machine's stalls), so a second is no pause.
 LOCKSTEP_STALL_S = 1.0
 
 #: Lockstep: how long a new feedback sample waits for its IMU message [s], when the previous
@@ -225,6 +227,8 @@ class ControllerService:
         self._controller_error: str | None = None
         self._controller_error_t = -math.inf  # controller time of the last failure [s]
         self._controller_error_hold_s = s.fault_hold_s
+        self._plant_lost = False  # lockstep: no new sample for LOCKSTEP_STALL_S
+        self._plant_lost_episodes = 0
         self.commands = CommandHandler(self.controller, self.protocol, self.hub)
         self.realtime = RealtimeSettings.of(cfg.controller)
         self.latency = LatencyStats()  # IMU sample's arrival -> command sent
@@ -330,6 +334,7 @@ class ControllerService:
         out["brake_cycles"] = self.timing.brake_cycles
         out["lockstep_imu_missing"] = self.timing.lockstep_imu_missing
         out["lockstep_refused_answered"] = self.timing.lockstep_refused_answered
+        out["plant_lost_episodes"] = self._plant_lost_episodes
         out["lost_periods"] = self.timing.skipped_periods
         out["early_cycles"] = self.timing.early_cycles
         out["notify_errors"] = self.notifier.errors
@@ -363,7 +368,8 @@ class ControllerService:
 
         Runs the (stateful) safety rules on `view` at monotonic time `now` [s]
         (`hil.daemon.decision.inputs_view`, where `sample_fresh` and `imu_age` are explained)
-        and adds the daemon's own faults (``controller_error``, ``operator_stop``).
+        and adds the daemon's own faults (``controller_error``, ``operator_stop``,
+        ``plant_lost``).
         """
         links_open = view.can_open and view.imu_open
         faults: list[str] = []
@@ -373,6 +379,8 @@ class ControllerService:
                 faults.append("controller_error")
             if self.commands.stop_requested:
                 faults.append("operator_stop")
+            if self._plant_lost:
+                faults.append(PLANT_LOST)
         state, found = classify(links_open, faults, self._had_data)
         if state == State.RUNNING:
             self._had_data = True
@@ -493,6 +501,11 @@ class ControllerService:
         if state == State.HOLDING:
             why = ", ".join(faults) or "stop requested"
             return f"{why}: holding arm and masses{at}"
+        if PLANT_LOST in faults:
+            # the cause first: the stale inputs that come with it are its consequences
+            others = ", ".join(f for f in faults if f != PLANT_LOST)
+            lost = f"{PLANT_LOST} (no sample from the lockstep plant for {LOCKSTEP_STALL_S:g} s)"
+            return lost + (f", {others}" if others else "") + at
         return ", ".join(faults) + at
 
     def _write(self, u: Vector, enable: bool, now: float) -> None:
@@ -677,6 +690,7 @@ class ControllerService:
             fb, imu = view.feedback, view.imu
             fresh = fb is not None and fb.seq is not None and fb.seq != answered and imu is not None
             if fresh and fb is not None and fb.seq is not None and imu is not None:
+                self._plant_back()
                 t_next = self._t_sim + self.period if answered is not None else imu.time_boot_s
                 imu_new = imu.time_boot_s > max(imu_time_used, t_next - self.period / 2) + 1e-6
                 if not imu_new and (
@@ -718,6 +732,7 @@ class ControllerService:
             if refused is not None and imu is not None:
                 # Its feedback set never completes: answer it with the current reaction
                 # (the feedback faults brake), or the plant waits for it forever.
+                self._plant_back()
                 self._t_sim += self.period
                 self._seq = refused
                 imu_age = max(0.0, self._t_sim - imu.time_boot_s)
@@ -730,13 +745,25 @@ class ControllerService:
                 self.timing.lockstep_refused_answered += 1
                 self.timing.cycles += 1
                 continue
-            if answered is not None and now - last_send > resend_after and self._last_frames:
+            lost = answered is not None and now - answered_at > LOCKSTEP_STALL_S
+            if lost and answered is not None and now - last_send > resend_after:
+                # No new sample for LOCKSTEP_STALL_S (measured from the last answer, which
+                # the resends do not move): the plant is lost. Brake: disabled zeros for the
+                # sample answered last, so that a plant still waiting for that answer applies
+                # the brakes, and the telemetry carries the fault.
+                if not self._plant_lost:
+                    self._plant_lost = True
+                    self._plant_lost_episodes += 1
+                self._seq = answered
+                self._cycle(now, self._t_sim, view)
+                last_send = now
+            elif answered is not None and now - last_send > resend_after and self._last_frames:
                 self.hub.send_data(self._last_frames)  # the plant may have lost a command frame
                 self.timing.resends += 1
                 last_send = now
-            # Keep the lifecycle, heartbeat and watchdog alive while the plant is silent; a
-            # lockstep plant may pause between samples, so only a long silence is a fault.
-            if now - last_send > LOCKSTEP_STALL_S or answered is None:
+            # Keep the lifecycle, heartbeat and watchdog alive while the plant has not sent
+            # its first sample.
+            if answered is None:
                 state, faults = self.assess(view, now)
                 if state != State.RUNNING:
                     self.lifecycle.set(state, self._reason(state, faults), faults)
@@ -744,6 +771,12 @@ class ControllerService:
             self.notifier.pet_watchdog(now)
             self._notify_status()
             self.hub.wait_for_change(version, 0.01)
+
+    def _plant_back(self) -> None:
+        """Lockstep: a new sample came; a lost plant is back (its fault clears)."""
+        if self._plant_lost:
+            self._plant_lost = False
+            log.warning("the lockstep plant is back: %s cleared", PLANT_LOST)
 
     def _refused_sample(
         self, view: SensorView, answered: int | None, answered_at: float, now: float

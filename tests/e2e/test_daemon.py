@@ -220,7 +220,8 @@ def test_stale_sensors_stop_the_actuation_until_fresh_data_returns(tmp_path: Pat
     log = (tmp_path / "daemon.log").read_text()
     # Whichever input is noticed first, both end up stale, then fresh again.
     assert re.search(r"state running -> fault: (feedback_stale|imu_stale)", log)
-    assert re.search(r"faults now feedback_stale, imu_stale|fault: feedback_stale, imu_stale", log)
+    # each node's stale feedback is named (feedback_stale:<node>)
+    assert re.search(r"(faults now|fault:) (feedback_stale:\w+, )+imu_stale", log)
     # back to running once both are fresh; the feedback may return a few ms before the IMU,
     # and that moment is a hold (positions fresh, the last good attitude), not a brake
     assert re.search(r"state (fault|holding) -> running: inputs fresh", log)

@@ -2,15 +2,22 @@
 
 from __future__ import annotations
 
+import logging
 import math
+import re
 from dataclasses import replace
 
+import msgspec
 import pytest
 
+from drivers.can.frames import Node
+from hil.config import CanConfig, Config
 from hil.daemon.decision import LockstepImuWait, classify, decide, inputs_view, reaction_for
 from hil.daemon.lifecycle import State
-from hil.daemon.policy import PolicyLimits, Reaction
+from hil.daemon.policy import FAULT_NAMES, PolicyLimits, Reaction, react
 from hil.daemon.safety import SafetyLimits, SafetyMonitor
+from hil.daemon.sensors import SensorView
+from hil.daemon.service import ControllerService
 from tests.hil.test_daemon_unit import view
 
 LIM = PolicyLimits(bridge_s=0.2, hold_timeout_s=10.0)
@@ -103,3 +110,89 @@ def test_a_lockstep_set_waits_its_own_grace_for_the_imu_even_when_its_seq_came_r
     wait.answered()
     assert wait.keep_waiting(seq=8, now=11.400, previous_had_imu=False)
     assert not wait.keep_waiting(seq=8, now=11.406, previous_had_imu=False)
+
+
+# ---- the lost peers are named -------------------------------------------------------------
+
+
+def node_view(now: float, ages: dict[Node, float]) -> SensorView:
+    """A view whose feedback sets came from the nodes `ages` [s] ago (the others fresh)."""
+    v = view(now)
+    assert v.feedback is not None
+    node_t = {n: now - ages.get(n, 0.0) for n in (Node.MASS_DRIVE_X, Node.MASS_DRIVE_Y, Node.ARM)}
+    fb = replace(v.feedback, t_oldest=min(node_t.values()), node_t=node_t)
+    return replace(v, feedback=fb)
+
+
+def test_a_stale_feedback_names_its_node_and_keeps_its_reaction() -> None:
+    rules = SafetyMonitor(RULES)
+    now = 100.0
+    # mass y silent for 0.15 s (> 0.1 s), the others fresh: the fault names mass_drive_y only
+    faults = rules.evaluate(inputs_view(node_view(now, {Node.MASS_DRIVE_Y: 0.15}), now))
+    assert faults == ("feedback_stale:mass_drive_y",)
+    both = {Node.MASS_DRIVE_X: 0.2, Node.ARM: 0.5}
+    assert rules.evaluate(inputs_view(node_view(now, both), now)) == (
+        "feedback_stale:arm",
+        "feedback_stale:mass_drive_x",
+    )
+    # 0.09 s is not stale; neither is any age for a lockstep sample new by its seq
+    assert rules.evaluate(inputs_view(node_view(now, {Node.MASS_DRIVE_Y: 0.09}), now)) == ()
+    fresh = inputs_view(node_view(now, {Node.ARM: 5.0}), now, sample_fresh=True)
+    assert rules.evaluate(fresh) == ()
+    # the policy reads the base name: bridged for 0.2 s, then braked (no hold without feedback)
+    named = ("feedback_stale:mass_drive_y",)
+    assert reaction_for(State.FAULT, named, 0.15, LIM) == Reaction.BRIDGE
+    assert reaction_for(State.FAULT, named, 0.25, LIM) == Reaction.BRAKE
+    assert reaction_for(State.FAULT, (*named, "imu_stale"), 0.1, LIM, True) == Reaction.BRAKE
+    # ... and at start-up it is waiting, not a fault
+    assert classify(True, named, had_data=False) == (State.WAITING, named)
+
+
+def test_the_daemon_logs_the_stale_node(caplog: pytest.LogCaptureFixture) -> None:
+    svc = ControllerService(
+        msgspec.structs.replace(Config(), can=CanConfig(interface="virtual", channel="dec"))
+    )
+    svc._write = lambda u, enable, now: None  # type: ignore[method-assign]
+    svc._publish = lambda *a: None  # type: ignore[method-assign]
+    with caplog.at_level(logging.WARNING, logger="hil.lifecycle"):
+        for k in range(120):  # 0.6 s at 200 Hz; mass y's feedback stops at 0.1 s
+            t = k * 0.005
+            ages = {Node.MASS_DRIVE_Y: max(0.0, t - 0.1)}
+            svc._cycle(100.0 + t, t, node_view(100.0 + t, ages))
+    assert svc.lifecycle.state == State.FAULT
+    assert svc.lifecycle.faults == ("feedback_stale:mass_drive_y",)
+    lines = [r.getMessage() for r in caplog.records]
+    # stale 0.1 s after its last set, bridged 0.2 s: braked from 0.4 s on (one period's
+    # steps: the rules are strict), the node named in the log line
+    found = [
+        re.match(r"state running -> fault: feedback_stale:mass_drive_y at t = ([0-9.]+) s$", m)
+        for m in lines
+    ]
+    times = [float(m.group(1)) for m in found if m]
+    assert len(times) == 1 and 0.4 <= times[0] <= 0.42, lines
+    assert svc.counters()["brake_cycles"] >= 35
+
+
+def test_a_lost_lockstep_plant_is_a_fault_that_brakes() -> None:
+    # plant_lost: a named fault the policy knows, braked whatever else is active or how long
+    assert "plant_lost" in FAULT_NAMES
+    for others in ((), ("imu_stale",), ("node_lost:arm",)):
+        faults = tuple(sorted({"plant_lost", *others}))
+        for age in (0.0, 0.1, 5.0):
+            assert react(faults, age, LIM) == Reaction.BRAKE
+            assert reaction_for(State.FAULT, faults, age, LIM, stopping=True) == Reaction.BRAKE
+    # a lost plant is a fault even before the first complete data (never "waiting")
+    assert classify(True, ("plant_lost",), had_data=False) == (State.FAULT, ("plant_lost",))
+    svc = ControllerService(
+        msgspec.structs.replace(Config(), can=CanConfig(interface="virtual", channel="pl"))
+    )
+    now = 100.0
+    assert svc.assess(view(now), now) == (State.RUNNING, ())
+    svc._plant_lost = True
+    state, faults = svc.assess(view(now, imu_age=1.0, fb_age=1.0, hb_age=1.0), now)
+    assert state == State.FAULT and "plant_lost" in faults and "imu_stale" in faults
+    reason = svc._reason(state, faults, 20.0)
+    assert reason.startswith("plant_lost (no sample from the lockstep plant for 1 s), ")
+    assert reason.endswith(" at t = 20.000 s")
+    svc._plant_back()
+    assert svc.assess(view(now), now) == (State.RUNNING, ())
