@@ -14,18 +14,26 @@ depends only on (seed, index). This module imports nothing heavy until a campaig
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
 import shlex
+import signal
+import sys
+import threading
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from types import FrameType
+from typing import TYPE_CHECKING, Any
 
+from hil.cli_args import MAX_DURATION_S, bounded, range_text
 from hil.errors import HilError, UsageError
 
 if TYPE_CHECKING:
+    from concurrent.futures import Future, ProcessPoolExecutor
+
     from hil.campaign_bounds import CampaignBounds
     from hil.campaign_report import CampaignInfo, CampaignSummary
     from hil.campaign_run import Row
@@ -33,6 +41,16 @@ if TYPE_CHECKING:
     from hil.simulate import Scenario
 
 ProgressFn = Callable[[float, float], None]
+
+#: Most runs of one campaign: every row is kept for the report (a few kB each).
+MAX_RUNS = 100_000
+#: Largest seed (the runs draw from ``SeedSequence([seed, index])``).
+MAX_SEED = 2**32 - 1
+#: Most local worker processes.
+MAX_WORKERS = 1024
+#: Runs in flight per worker (local pool) or per Dask thread: the runs are submitted as
+#: earlier ones finish, so a campaign's memory does not grow with its number of runs.
+IN_FLIGHT_PER_WORKER = 4
 
 
 @dataclass(frozen=True)
@@ -69,8 +87,27 @@ def _collect(results: Iterable[Row], runs: int, progress: ProgressFn | None) -> 
     return rows
 
 
+class Terminated(BaseException):
+    """SIGTERM arrived while a campaign ran (raised in the main thread by its handler)."""
+
+
+def _stream(submit: Callable[[int], Future[Row]], runs: int, window: int) -> Iterator[Row]:
+    """The rows of runs 0..`runs`-1, at most `window` of them submitted and not yet done."""
+    from concurrent.futures import FIRST_COMPLETED, wait
+
+    pending: set[Future[Row]] = set()
+    submitted = 0
+    while submitted < runs or pending:
+        while submitted < runs and len(pending) < window:
+            pending.add(submit(submitted))
+            submitted += 1
+        done, pending = wait(pending, return_when=FIRST_COMPLETED)
+        for f in done:
+            yield f.result()
+
+
 def _pool(job: _Job, workers: int, progress: ProgressFn | None) -> list[Row]:
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import ProcessPoolExecutor
     from multiprocessing import get_context
 
     from hil.campaign_run import run_one
@@ -80,10 +117,27 @@ def _pool(job: _Job, workers: int, progress: ProgressFn | None) -> list[Row]:
     # spawn: a fresh interpreter per worker, whatever threads this process runs
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"))
     try:
-        futures = [pool.submit(run_one, *job.args(i)) for i in range(job.runs)]
-        return _collect((f.result() for f in as_completed(futures)), job.runs, progress)
+        rows = _stream(
+            lambda i: pool.submit(run_one, *job.args(i)), job.runs, IN_FLIGHT_PER_WORKER * workers
+        )
+        return _collect(rows, job.runs, progress)
+    except BaseException:
+        # stopped (SIGTERM, Ctrl-C) or failed: the workers are ended now rather than after
+        # their current run, so the pool, its queues and semaphores go away with this process
+        _end_workers(pool)
+        raise
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _end_workers(pool: ProcessPoolExecutor) -> None:
+    """Terminate the pool's worker processes (ours, by their Process objects) and reap them."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    for proc in procs:
+        if proc.is_alive():
+            proc.terminate()
+    for proc in procs:
+        proc.join(timeout=5)
 
 
 def _dask(job: _Job, address: str, timeout: float, progress: ProgressFn | None) -> list[Row]:
@@ -100,10 +154,47 @@ def _dask(job: _Job, address: str, timeout: float, progress: ProgressFn | None) 
     except (OSError, TimeoutError) as exc:
         raise HilError(f"cannot reach the Dask scheduler at {address}: {exc}") from None
     with client:
-        futures = [client.submit(run_one, *job.args(i), pure=False) for i in range(job.runs)]
+        threads = sum(client.nthreads().values())  # type: ignore[no-untyped-call]
+        window = IN_FLIGHT_PER_WORKER * max(threads, 1)
+
+        def submit(i: int) -> Any:
+            return client.submit(run_one, *job.args(i), pure=False)
+
+        first = [submit(i) for i in range(min(window, job.runs))]
+        submitted = len(first)
         # the client's own loop: as_completed would look for a default client otherwise
-        done = as_completed(futures, loop=client.loop)  # type: ignore[no-untyped-call]
-        return _collect((f.result() for f in done), job.runs, progress)
+        done = as_completed(first, loop=client.loop)  # type: ignore[no-untyped-call]
+        rows: list[Row] = []
+        for f in done:
+            rows.append(_dask_result(f, address))
+            if progress is not None:
+                progress(len(rows), job.runs)
+            if submitted < job.runs:
+                done.add(submit(submitted))  # type: ignore[no-untyped-call]
+                submitted += 1
+        return rows
+
+
+def _dask_result(future: Any, address: str) -> Row:
+    """A Dask run's row; a run the cluster could not load or run is one line naming why."""
+    try:
+        row: Row = future.result()
+    except (ModuleNotFoundError, ImportError) as exc:
+        raise HilError(
+            f"the Dask cluster at {address} cannot load this project ({exc}): its scheduler "
+            "and workers need pendulum-hil installed (docs/campaign.md)"
+        ) from None
+    except Exception as exc:
+        text = str(exc).splitlines()[0] if str(exc) else ""
+        if "deserializ" in text.lower() or "pickl" in text.lower() or "No module" in text:
+            raise HilError(
+                f"the Dask cluster at {address} cannot load this project's runs ({text[:120]}): "
+                "its scheduler and workers need pendulum-hil installed (docs/campaign.md)"
+            ) from None
+        raise HilError(
+            f"a run failed on the Dask cluster at {address}: {type(exc).__name__}: {text[:160]}"
+        ) from None
+    return row
 
 
 def run_campaign(
@@ -162,14 +253,7 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
 
     cfg = load_config(args.config)
     law = checked_law(args.law or cfg.controller.law)
-    if args.runs < 1:
-        raise UsageError(f"--runs must be at least 1, got {args.runs}")
-    for name, value in (("--duration", args.duration), ("--settle-by", args.settle_by)):
-        if not (value > 0 and math.isfinite(value)):
-            raise UsageError(f"{name} must be positive, got {value}")
     workers = (os.cpu_count() or 1) if args.workers is None else args.workers
-    if workers < 1:
-        raise UsageError(f"--workers must be at least 1, got {workers}")
     if args.dask is not None and "://" not in args.dask:
         raise UsageError(
             f"--dask wants a scheduler address such as tcp://127.0.0.1:8786, got {args.dask!r}"
@@ -183,17 +267,24 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
         initial_pitch=pitch,
     )
     bounds = load_bounds(args.bounds)
-    result = run_campaign(
-        cfg,
-        law,
-        scenario,
-        bounds,
-        runs=args.runs,
-        seed=args.seed,
-        workers=min(workers, args.runs),
-        dask=args.dask,
-        progress=Progress(f"campaign {law}", unit="runs"),
-    )
+    with _sigterm_raises():
+        try:
+            result = run_campaign(
+                cfg,
+                law,
+                scenario,
+                bounds,
+                runs=args.runs,
+                seed=args.seed,
+                workers=min(workers, args.runs),
+                dask=args.dask,
+                progress=Progress(f"campaign {law}", unit="runs"),
+            )
+        except Terminated:
+            print(
+                "hil: campaign stopped by SIGTERM: workers ended, nothing written", file=sys.stderr
+            )
+            return 128 + signal.SIGTERM
     info = CampaignInfo(
         law=law,
         runs=args.runs,
@@ -212,6 +303,26 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
     summary = write_report(info, result.rows, out)
     _print_summary(summary, info, out)
     return 0
+
+
+@contextlib.contextmanager
+def _sigterm_raises() -> Iterator[None]:
+    """While inside: SIGTERM raises `Terminated` in the main thread, so that the campaign ends
+    its workers and this process exits through its clean-up (the default action would leave
+    the pool's semaphores and processes behind)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        del signum, frame
+        raise Terminated
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _command(args: argparse.Namespace, law: str) -> str:
@@ -259,20 +370,40 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         "campaign",
         help="many offline runs on perturbed plants and IMUs: settled share, settling times",
     )
-    p.add_argument("--runs", type=int, default=200, help="number of perturbed plants (200)")
-    p.add_argument("--duration", type=float, default=60.0, help="simulated seconds per run (60)")
-    p.add_argument("--seed", type=int, default=1, help="campaign seed; run i draws from (seed, i)")
+    p.add_argument(
+        "--runs",
+        type=bounded(int, 1, MAX_RUNS),
+        default=200,
+        help=f"number of perturbed plants, 1..{MAX_RUNS} (200)",
+    )
+    p.add_argument(
+        "--duration",
+        type=bounded(float, 0.0, MAX_DURATION_S, lo_open=True),
+        default=60.0,
+        help=f"simulated seconds per run, {range_text(0.0, MAX_DURATION_S, True)} (60)",
+    )
+    p.add_argument(
+        "--seed",
+        type=bounded(int, 0, MAX_SEED),
+        default=1,
+        help=f"campaign seed, 0..{MAX_SEED}; run i draws from (seed, i) (1)",
+    )
     p.add_argument("--law", help="the controller's law (default: the config's controller.law)")
     p.add_argument("--initial-roll", default="0", help="initial roll of every run [rad]")
     p.add_argument("--initial-pitch", default="0", help="initial pitch of every run [rad]")
     p.add_argument(
-        "--settle-by", type=float, default=60.0, help="settled counts up to this time [s] (60)"
+        "--settle-by",
+        type=bounded(float, 0.0, MAX_DURATION_S, lo_open=True),
+        default=60.0,
+        help="settled counts up to this time [s], capped at the duration (60)",
     )
     p.add_argument(
         "--bounds", metavar="FILE", help="TOML with a [campaign] table of ranges (docs/campaign.md)"
     )
     p.add_argument(
-        "--workers", type=int, help="local worker processes (default: the CPU count; 1: inline)"
+        "--workers",
+        type=bounded(int, 1, MAX_WORKERS),
+        help=f"local worker processes, 1..{MAX_WORKERS} (default: the CPU count; 1: inline)",
     )
     p.add_argument(
         "--dask", metavar="ADDRESS", help="run on this Dask scheduler, e.g. tcp://127.0.0.1:8786"

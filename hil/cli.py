@@ -13,17 +13,21 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import math
 import re
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import NoReturn
 
+from hil.cli_args import MAX_DURATION_S, bounded, range_text
 from hil.cli_args import parse_angle as parse_angle
 from hil.cli_args import parse_list as parse_list
 from hil.errors import HilError, UsageError
 from hil.extras import missing_extra
+
+#: ``--duration`` of the offline commands: (0, MAX_DURATION_S] simulated seconds.
+DURATION = bounded(float, 0.0, MAX_DURATION_S, lo_open=True)
+DURATION_RANGE = range_text(0.0, MAX_DURATION_S, lo_open=True)
 
 
 def checked_law(name: str) -> str:
@@ -114,9 +118,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     gamma = (
         parse_angle(args.gamma_des, "--gamma-des") if args.gamma_des else cfg.controller.gamma_des
     )
-    if args.duration <= 0 or not math.isfinite(args.duration):
-        raise UsageError(f"--duration must be positive, got {args.duration}")
     roll, pitch = initial_tilt(args)
+    if args.log_every < 1:
+        raise UsageError(f"--log-every must be a positive whole number, got {args.log_every}")
     scenario = Scenario(
         duration=args.duration,
         gamma_des=gamma,
@@ -124,8 +128,6 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         initial_roll=roll,
         initial_pitch=pitch,
     )
-    if args.log_every < 1:
-        raise UsageError(f"--log-every must be a positive whole number, got {args.log_every}")
     res = simulate(
         cfg,
         law,
@@ -156,8 +158,6 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     from hil.reproduce import PAPER_SCENARIO, reproduce
 
     cfg = load_config(args.config)
-    if args.duration <= 0 or not math.isfinite(args.duration):
-        raise UsageError(f"--duration must be positive, got {args.duration}")
     outcomes = reproduce(cfg, args.out, replace(PAPER_SCENARIO, duration=args.duration))
     for o in outcomes:
         v = verdict(o.law, o.metrics)
@@ -309,7 +309,9 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
         "--law",
         help="robust, or the paper's pfl, com-only, pfl-pd, proposed (default: the config's)",
     )
-    p.add_argument("--duration", type=float, default=60.0, help="simulated seconds (60)")
+    p.add_argument(
+        "--duration", type=DURATION, default=60.0, help=f"simulated seconds, {DURATION_RANGE} (60)"
+    )
     p.add_argument("--qr-des", help="arm targets q1,..,q7 [rad]; pi/4 style allowed")
     p.add_argument("--gamma-des", help="yaw target [rad]")
     p.add_argument("--initial-roll", default="0", help="initial roll [rad]")
@@ -324,7 +326,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
         type=int,
         default=1,
         metavar="N",
-        help="write every N-th control period to log.csv (1: all; the figure and the "
+        help="write every N-th control period to log.csv (>= 1; 1: all; the figure and the "
         "printed metrics use every period)",
     )
     p.add_argument(
@@ -337,7 +339,12 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_simulate)
 
     p = sub.add_parser("reproduce", help="the paper's scenario for all four laws + summary.md")
-    p.add_argument("--duration", type=float, default=90.0, help="simulated seconds per law (90)")
+    p.add_argument(
+        "--duration",
+        type=DURATION,
+        default=90.0,
+        help=f"simulated seconds per law, {DURATION_RANGE} (90)",
+    )
     _add_config(p)
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.set_defaults(func=_cmd_reproduce)
@@ -351,13 +358,28 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p = sub.add_parser("tune", help="design the default gains from the linearized closed loop")
     p.add_argument(
         "--separation",
-        type=float,
+        type=bounded(float, 0.0, 1e6, lo_open=True),
         default=10.0,
-        help="min(D_c, K_c) >= separation * max(D_m, K_m) (10)",
+        help="min(D_c, K_c) >= separation * max(D_m, K_m); > 0 (10)",
     )
-    p.add_argument("--omega-phi", type=float, default=1.0, help="pfl roll/pitch poles [rad/s]")
-    p.add_argument("--zeta-phi", type=float, default=0.7, help="pfl roll/pitch damping ratio")
-    p.add_argument("--evaluations", type=int, default=600, help="search budget (600)")
+    p.add_argument(
+        "--omega-phi",
+        type=bounded(float, 0.0, 100.0, lo_open=True),
+        default=1.0,
+        help="pfl roll/pitch poles [rad/s], > 0 and <= 100 (1)",
+    )
+    p.add_argument(
+        "--zeta-phi",
+        type=bounded(float, 0.0, 10.0, lo_open=True),
+        default=0.7,
+        help="pfl roll/pitch damping ratio, > 0 and <= 10 (0.7)",
+    )
+    p.add_argument(
+        "--evaluations",
+        type=bounded(int, 1, 100_000),
+        default=600,
+        help="search budget, 1..100000 (600)",
+    )
     p.add_argument(
         "--law",
         default="proposed",
@@ -366,7 +388,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--max-jitter",
-        type=float,
+        type=bounded(float, 0.0, 1e6, lo_open=True),
         default=10.0,
         help="robust: bound on the RMS mass motion per mrad of IMU noise [mm] (10)",
     )

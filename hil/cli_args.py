@@ -1,4 +1,5 @@
-"""Command-line value parsers: angles (numbers or multiples of pi) and lists of them.
+"""Command-line value parsers: angles (numbers or multiples of pi), lists of them, and numbers
+within a documented range (`bounded`, an argparse ``type``).
 
 Light on purpose (no numpy at import, nothing of the physics): the operator tools
 (`hil.telemetry.cli`) and the main command line (`hil.cli`) share them.
@@ -6,14 +7,22 @@ Light on purpose (no numpy at import, nothing of the physics): the operator tool
 
 from __future__ import annotations
 
+import argparse
 import math
 import re
-from typing import TYPE_CHECKING
+from collections.abc import Callable
+from typing import TYPE_CHECKING, TypeVar
 
 from hil.errors import UsageError
 
 if TYPE_CHECKING:  # numpy is imported where it is used: `hil --help` needs none of it
     import numpy as np
+
+N = TypeVar("N", int, float)
+
+#: Longest simulated run of the offline commands (simulate, reproduce, campaign, demo) [s]:
+#: a run's log is kept in memory, so an absurd duration would only exhaust it.
+MAX_DURATION_S = 3600.0
 
 _PI_TERM = re.compile(r"^([+-]?)(\d+(?:\.\d*)?|\.\d+)?\s*\*?\s*pi\s*(?:/\s*(\d+(?:\.\d*)?))?$")
 
@@ -46,3 +55,36 @@ def parse_list(text: str, count: int, what: str) -> np.ndarray:
     if len(parts) != count or any(not p.strip() for p in parts):
         raise UsageError(f"{what} needs {count} comma-separated numbers, got {text!r}")
     return np.array([parse_angle(p, f"{what}[{i + 1}]") for i, p in enumerate(parts)])
+
+
+def bounded(kind: type[N], lo: N, hi: N, lo_open: bool = False) -> Callable[[str], N]:
+    """An argparse ``type``: a whole number (`kind` int) or a finite number (float) in
+    [`lo`, `hi`] (`lo_open`: (`lo`, `hi`]); anything else is argparse's one-line error
+    naming the option, e.g. ``argument --runs: must be 1..100000, got 1000000000``.
+
+    The range also reads in ``--help`` through `range_text`.
+    """
+    what = "a whole number" if kind is int else "a number"
+    span = range_text(lo, hi, lo_open)
+
+    def parse(text: str) -> N:
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text[:40]!r} is not {what} ({span})") from None
+        low_ok = value > lo if lo_open else value >= lo
+        if not (low_ok and value <= hi):  # NaN fails both
+            raise argparse.ArgumentTypeError(f"must be {span}, got {text[:40]}")
+        return value
+
+    parse.__name__ = kind.__name__  # argparse names the type in its own messages
+    return parse
+
+
+def range_text(lo: float, hi: float, lo_open: bool = False) -> str:
+    """``1..100000``, or ``> 0 and <= 3600`` for a range open at `lo`."""
+
+    def num(v: float) -> str:
+        return str(v) if isinstance(v, int) else f"{v:g}"
+
+    return f"> {num(lo)} and <= {num(hi)}" if lo_open else f"{num(lo)}..{num(hi)}"

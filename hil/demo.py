@@ -30,6 +30,7 @@ from pathlib import Path
 # light at import (`hil demo --help`): the plant, the controller, the figures and numpy are
 # imported by the functions that use them
 from hil.chain import Bench, hil_command
+from hil.cli_args import MAX_DURATION_S, bounded, range_text
 from hil.errors import HilError, UsageError
 from hil.netns import netns_available
 
@@ -368,7 +369,12 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     """Add ``hil demo``."""
     p = sub.add_parser("demo", help="the whole HIL chain on the paper's scenario (make demo)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    p.add_argument("--duration", type=float, default=120.0, help="simulated seconds (120)")
+    p.add_argument(
+        "--duration",
+        type=bounded(float, 0.0, MAX_DURATION_S, lo_open=True),
+        default=120.0,
+        help=f"simulated seconds, {range_text(0.0, MAX_DURATION_S, True)} (120)",
+    )
     p.add_argument(
         "--mode",
         choices=("realtime", "lockstep"),

@@ -108,9 +108,15 @@ def test_bad_bounds_are_one_line_errors(
 @pytest.mark.parametrize(
     ("args", "fragment"),
     [
-        (["--runs", "0"], "--runs must be at least 1"),
-        (["--workers", "0"], "--workers must be at least 1"),
-        (["--duration", "-2"], "--duration must be positive"),
+        (["--runs", "0"], "argument --runs: must be 1..100000, got 0"),
+        (["--runs", "1000000000"], "argument --runs: must be 1..100000, got 1000000000"),
+        (["--runs", "2.5"], "argument --runs: '2.5' is not a whole number (1..100000)"),
+        (["--seed", "-1"], "argument --seed: must be 0..4294967295, got -1"),
+        (["--seed", "4294967296"], "argument --seed: must be 0..4294967295, got 4294967296"),
+        (["--workers", "0"], "argument --workers: must be 1..1024, got 0"),
+        (["--duration", "-2"], "argument --duration: must be > 0 and <= 3600, got -2"),
+        (["--duration", "nan"], "argument --duration: must be > 0 and <= 3600, got nan"),
+        (["--settle-by", "0"], "argument --settle-by: must be > 0 and <= 3600, got 0"),
         (["--law", "lqr"], "unknown law 'lqr'"),
         (["--dask", "localhost"], "--dask wants a scheduler address"),
         (["--initial-roll", "0.7"], "--initial-roll = 0.7 rad"),
