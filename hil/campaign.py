@@ -176,25 +176,40 @@ def _dask(job: _Job, address: str, timeout: float, progress: ProgressFn | None) 
 
 
 def _dask_result(future: Any, address: str) -> Row:
-    """A Dask run's row; a run the cluster could not load or run is one line naming why."""
+    """A Dask run's row; a run the cluster could not load or run is one line naming why.
+
+    A scheduler or worker without this project cannot unpickle the runs: Dask says
+    "Error during deserialization of the task graph" (the scheduler) or raises the
+    ModuleNotFoundError itself (a worker); either is named as such.
+    """
     try:
         row: Row = future.result()
-    except (ModuleNotFoundError, ImportError) as exc:
-        raise HilError(
-            f"the Dask cluster at {address} cannot load this project ({exc}): its scheduler "
-            "and workers need pendulum-hil installed (docs/campaign.md)"
-        ) from None
     except Exception as exc:
-        text = str(exc).splitlines()[0] if str(exc) else ""
-        if "deserializ" in text.lower() or "pickl" in text.lower() or "No module" in text:
+        missing = _missing_module(exc)
+        first = (str(exc).splitlines() or [""])[0]
+        if missing is not None or "deserializ" in first.lower():
+            why = f"No module named {missing!r}" if missing is not None else first[:120]
             raise HilError(
-                f"the Dask cluster at {address} cannot load this project's runs ({text[:120]}): "
-                "its scheduler and workers need pendulum-hil installed (docs/campaign.md)"
+                f"the Dask cluster at {address} cannot load this project's runs ({why}): "
+                "its scheduler and workers need pendulum-hil installed, as here "
+                "(docs/campaign.md)"
             ) from None
         raise HilError(
-            f"a run failed on the Dask cluster at {address}: {type(exc).__name__}: {text[:160]}"
+            f"a run failed on the Dask cluster at {address}: {type(exc).__name__}: {first[:160]}"
         ) from None
     return row
+
+
+def _missing_module(exc: BaseException) -> str | None:
+    """The module an import failed on, in `exc` or what caused it (None: no import failed)."""
+    seen: set[int] = set()
+    cur: BaseException | None = exc
+    while cur is not None and id(cur) not in seen:
+        seen.add(id(cur))
+        if isinstance(cur, ImportError):
+            return cur.name or str(cur)
+        cur = cur.__cause__ or cur.__context__
+    return None
 
 
 def run_campaign(

@@ -526,8 +526,12 @@ def config_from_mapping(data: Any) -> Config:
 MAX_CONFIG_BYTES = 1 << 20
 
 
+_UTF8_BOM = b"\xef\xbb\xbf"
+
+
 def _read_text(p: Path) -> str:
-    """The file's text: at most `MAX_CONFIG_BYTES`, UTF-8, no NUL bytes."""
+    """The file's text: at most `MAX_CONFIG_BYTES`, UTF-8 (a leading byte-order mark is
+    dropped), no NUL bytes."""
     try:
         with p.open("rb") as fh:
             raw = fh.read(MAX_CONFIG_BYTES + 1)
@@ -539,11 +543,15 @@ def _read_text(p: Path) -> str:
         raise ConfigError(f"{p}: config is UTF-16; save it as UTF-8 TOML")
     if b"\x00" in raw:
         raise ConfigError(f"{p}: config is a binary file, not UTF-8 TOML text")
+    # Editors on Windows save UTF-8 with a byte-order mark, which TOML does not allow: the
+    # mark says nothing but "UTF-8", so it is dropped (the byte offsets below still count it).
+    start = len(_UTF8_BOM) if raw.startswith(_UTF8_BOM) else 0
     try:
-        return raw.decode("utf-8")
+        return raw[start:].decode("utf-8")
     except UnicodeDecodeError as exc:
-        bad = show(raw[exc.start : exc.start + 4])
-        raise ConfigError(f"{p}: config is not UTF-8 text (byte {exc.start}: {bad})") from None
+        at = start + exc.start
+        bad = show(raw[at : at + 4])
+        raise ConfigError(f"{p}: config is not UTF-8 text (byte {at}: {bad})") from None
 
 
 def load_config(path: str | Path | None) -> Config:
