@@ -66,13 +66,6 @@ def _children(pid: int) -> set[int]:
     return out
 
 
-def _cmdline(pid: int) -> str:
-    try:
-        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()[-80:]
-    except OSError:
-        return "gone"
-
-
 def _alive(pid: int) -> bool:
     try:
         state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
@@ -115,9 +108,9 @@ def test_a_campaign_stopped_by_sigterm_ends_its_workers_and_leaks_nothing(
     assert stopped < 10  # the workers are ended, not waited for (a run is seconds)
     # the workers are reaped by the campaign; the resource tracker ends once it has seen the
     # campaign's end (it has nothing left to clean up, or it would have warned above)
-    for k in kids:
-        what = _cmdline(k)
-        wait_until(lambda k=k: not _alive(k), 10, f"the end of the campaign's child {k} ({what})")
+    assert kids is not None
+    ended = wait_until(lambda: not any(_alive(k) for k in kids), 10, "the campaign's children")
+    assert ended
     assert not (out / "campaign.csv").exists()
 
 
