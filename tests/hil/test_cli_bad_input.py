@@ -156,3 +156,30 @@ def test_a_dask_scheduler_without_the_project_is_one_line(
         "as here (docs/campaign.md)"
     ], err
     assert "Traceback" not in err
+
+
+def test_a_campaign_keeps_a_bounded_number_of_runs_in_flight() -> None:
+    from concurrent.futures import Future, ThreadPoolExecutor
+
+    from hil.campaign import _stream
+
+    in_flight = peak = 0
+
+    def run(i: int) -> dict[str, int]:
+        time.sleep(0.001)
+        return {"index": i}
+
+    with ThreadPoolExecutor(max_workers=4) as pool:
+
+        def submit(i: int) -> Future[dict[str, int]]:
+            nonlocal in_flight, peak
+            in_flight += 1
+            peak = max(peak, in_flight)
+            return pool.submit(run, i)
+
+        rows = []
+        for row in _stream(submit, 200, window=8):  # type: ignore[arg-type]
+            in_flight -= 1
+            rows.append(row["index"])
+    assert sorted(rows) == list(range(200))
+    assert peak <= 8  # 200 runs, never more than the window submitted and not yet done
