@@ -14,8 +14,8 @@ from drivers.can.frames import Node
 from hil.config import CanConfig, Config
 from hil.daemon.decision import LockstepImuWait, classify, decide, inputs_view, reaction_for
 from hil.daemon.lifecycle import State
-from hil.daemon.policy import FAULT_NAMES, PolicyLimits, Reaction, react
-from hil.daemon.safety import SafetyLimits, SafetyMonitor
+from hil.daemon.policy import FAULT_NAMES, PolicyLimits, Reaction, base_name, react
+from hil.daemon.safety import InputChecks, SafetyLimits, SafetyMonitor
 from hil.daemon.sensors import SensorView
 from hil.daemon.service import ControllerService
 from tests.hil.test_daemon_unit import view
@@ -196,3 +196,20 @@ def test_a_lost_lockstep_plant_is_a_fault_that_brakes() -> None:
     assert reason.endswith(" at t = 20.000 s")
     svc._plant_back()
     assert svc.assess(view(now), now) == (State.RUNNING, ())
+
+
+def test_every_name_the_rules_give_is_one_of_the_policys() -> None:
+    now = 100.0
+    checks = InputChecks(
+        now=now,
+        imu_repeats=200,
+        imu_clock_jump=now,
+        feedback_implausible={"arm": now},
+        feedback_conflict={"arm": now},
+        foreign_command={"arm": now},
+    )
+    everything = view(now, imu_age=1.0, fb_age=1.0, hb_age=1.0, phi=(0.5, 0.0), estop=True)
+    found = SafetyMonitor(RULES).evaluate(replace(inputs_view(everything, now), checks=checks))
+    # the rules' names and the daemon's own make up the policy's list, no more, no less
+    daemon_own = {"fault_flapping", "controller_error", "operator_stop", "plant_lost"}
+    assert {base_name(f) for f in found} | daemon_own == FAULT_NAMES

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,7 +14,7 @@ from controller.hold import GravityHold
 from description.params import SystemParams
 from hil.config import CanConfig, Config
 from hil.daemon.lifecycle import State
-from hil.daemon.policy import FaultEpisode, PolicyLimits, Reaction, react
+from hil.daemon.policy import FAULT_NAMES, FaultEpisode, PolicyLimits, Reaction, base_name, react
 from hil.daemon.service import ControllerService
 from sim_bridge.plant import MujocoPlant
 from tests.hil.test_daemon_unit import view
@@ -91,3 +92,40 @@ def test_the_loop_bridges_then_holds_then_resumes_on_a_lost_imu() -> None:
     assert states[-1] == State.RUNNING and all(e for e, _ in sent)  # never disabled
     c = svc.counters()
     assert c["bridged_cycles"] > 30 and c["hold_episodes"] == 1 and c["brake_cycles"] == 0
+
+
+# ---- docs/operations.md's table of fault names against the policy -------------------------
+
+OPERATIONS_MD = Path(__file__).resolve().parents[2] / "docs" / "operations.md"
+
+
+def _fault_names_table() -> dict[str, str]:
+    """docs/operations.md's table "fault | reaction alone": {fault as written: reaction}."""
+    text = OPERATIONS_MD.read_text(encoding="utf-8")
+    start = text.index("| fault | reaction alone |")
+    rows = {}
+    for line in text[start:].splitlines()[2:]:
+        if not line.startswith("|"):
+            break
+        name, reaction = (c.strip() for c in line.strip("|").split("|"))
+        rows[name.strip("`")] = reaction
+    return rows
+
+
+def _alone(fault: str) -> str:
+    """The policy's reaction to `fault` alone, in the table's words."""
+    first = react((fault,), 0.0, LIM)
+    later = react((fault,), LIM.bridge_s + 0.01, LIM)
+    return f"bridge, then {later.value}" if first == Reaction.BRIDGE else first.value
+
+
+def test_the_fault_names_in_operations_md_are_the_policys() -> None:
+    rows = _fault_names_table()
+    assert {base_name(f) for f in rows} == FAULT_NAMES
+    for written, reaction in rows.items():
+        fault = written.replace("<node>", "arm")  # the node leaves the reaction alone
+        assert reaction == _alone(fault), written
+        if "<node>" in written:
+            assert _alone(base_name(fault)) == reaction
+    # and the table says what matters: late inputs bridge, the positions decide hold or brake
+    assert rows["plant_lost"] == "brake" and rows["feedback_stale:<node>"] == "bridge, then brake"
