@@ -114,4 +114,5 @@ def test_property_any_file_bytes_give_a_config_or_one_config_error(
     except ConfigError as exc:
         _one_line(exc)
     else:
-        tomllib.loads(raw.decode("utf-8"))  # it was valid TOML after all
+        # it was valid TOML after all (a leading UTF-8 byte-order mark is dropped)
+        tomllib.loads(raw.decode("utf-8-sig"))
