@@ -51,6 +51,8 @@ MAX_WORKERS = 1024
 #: Runs in flight per worker (local pool) or per Dask thread: the runs are submitted as
 #: earlier ones finish, so a campaign's memory does not grow with its number of runs.
 IN_FLIGHT_PER_WORKER = 4
+#: Fewest runs in flight on a Dask cluster (its workers may not have joined yet).
+DASK_MIN_IN_FLIGHT = 64
 
 
 @dataclass(frozen=True)
@@ -154,22 +156,29 @@ def _dask(job: _Job, address: str, timeout: float, progress: ProgressFn | None) 
     except (OSError, TimeoutError) as exc:
         raise HilError(f"cannot reach the Dask scheduler at {address}: {exc}") from None
     with client:
-        threads = sum(client.nthreads().values())  # type: ignore[no-untyped-call]
-        window = IN_FLIGHT_PER_WORKER * max(threads, 1)
+
+        def window() -> int:
+            """Runs to keep in flight: per thread of the workers there now (they may join
+            late, so it is asked again as runs finish), and at least `DASK_MIN_IN_FLIGHT`."""
+            threads = sum(client.nthreads().values())  # type: ignore[no-untyped-call]
+            return max(IN_FLIGHT_PER_WORKER * threads, DASK_MIN_IN_FLIGHT)
 
         def submit(i: int) -> Any:
             return client.submit(run_one, *job.args(i), pure=False)
 
-        first = [submit(i) for i in range(min(window, job.runs))]
+        first = [submit(i) for i in range(min(window(), job.runs))]
         submitted = len(first)
         # the client's own loop: as_completed would look for a default client otherwise
         done = as_completed(first, loop=client.loop)  # type: ignore[no-untyped-call]
         rows: list[Row] = []
+        limit = len(first)
         for f in done:
             rows.append(_dask_result(f, address))
             if progress is not None:
                 progress(len(rows), job.runs)
-            if submitted < job.runs:
+            if len(rows) % DASK_MIN_IN_FLIGHT == 0:
+                limit = window()
+            while submitted < job.runs and submitted - len(rows) < limit:
                 done.add(submit(submitted))  # type: ignore[no-untyped-call]
                 submitted += 1
         return rows
