@@ -277,6 +277,10 @@ OTHER_COMMANDS: dict[str, tuple[str, str]] = {
         "hil.analyze",
         "linearize the loop over the uncertainty set (eigenvalues, noise gain)",
     ),
+    "identify": (
+        "hil.identify",
+        "estimate wire length, mass shares and CoM offset from a recording (MCAP or CSV)",
+    ),
 }
 
 

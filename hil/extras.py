@@ -31,6 +31,7 @@ EXTRA_OF_COMMAND: dict[str, str] = {
     "equilibrium": "platform",
     "tune": "platform",
     "analyze": "platform",
+    "identify": "platform",
     "simulate": "desk",
     "reproduce": "desk",
     "plant": "desk",
