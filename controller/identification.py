@@ -57,9 +57,13 @@ prediction-error view of RLS: with no swing states and a linear model it *is* RL
 parameters' random walk playing the forgetting factor). Forgetting is a random walk of the
 parameters at ``prior_variance / forgetting_time`` per second, applied **only while the motion
 excites** (`Identified.excitation` above `excitation_threshold`), and each parameter's variance
-is kept at most its prior (bounded covariance, Kulhavy's and Parkum et al.'s directional
-forgetting, in its simplest form): at rest the covariance neither winds up nor shrinks by
-forgetting, and the estimates do not move (the rest's information on ``c`` still counts).
+is kept at most its prior (bounded covariance). Without excitation ``L_c`` and ``S`` are
+not updated at all (they become *consider* states of a Schmidt-Kalman filter: their rows of the
+gain are zero, the covariance follows the Joseph form for that gain), since at rest the tilt
+only tells ``c / L_c`` and the filter would trade one for the other on noise: at rest the
+covariance neither winds up nor shrinks, ``L_c`` and ``S`` do not move, and the rest's
+information on ``c`` still counts. (An EKF here and no RLS: see above; the guards are the
+ones RLS needs, "no update" and "bounded covariance", both.)
 The reported 1-sigma is the filter's, scaled by the innovations' normalized variance (the
 residual variance) when that exceeds 1, so a noise figure set too low does not make it
 overconfident. Both axes' ``L_c`` estimate the same wire: `Identified.wire_length` is their
@@ -306,7 +310,9 @@ class OnlineIdentifier:
             if not math.isfinite(v) or v <= 0:
                 raise GainError(f"identification {name} must be positive and finite, got {v!r}")
         if not math.isfinite(excitation_threshold) or excitation_threshold < 0:
-            raise GainError(f"identification excitation_threshold must be >= 0, got {excitation_threshold!r}")
+            raise GainError(
+                f"identification excitation_threshold must be >= 0, got {excitation_threshold!r}"
+            )
         if delay_samples < 0:
             raise GainError(f"identification delay_samples must be >= 0, got {delay_samples!r}")
         self.model = model
@@ -362,7 +368,7 @@ class OnlineIdentifier:
             (`other_com`); zero when not given.
         """
         zero = np.zeros(2)
-        inputs = (
+        inputs: tuple[Vector, ...] = (
             np.asarray(e, dtype=float),
             np.asarray(e_dot, dtype=float),
             np.asarray(e_ddot, dtype=float),
@@ -410,8 +416,15 @@ class OnlineIdentifier:
         det = a * d - b * c
         Sinv = np.stack([np.stack([d, -b], -1), np.stack([-c, a], -1)], -2) / det[:, None, None]
         K = PHt @ Sinv  # (2, 5, 2)
+        excited = self._ms_speed > self._threshold2
+        if excited:
+            P -= K @ H @ P
+        else:  # L_c and S held (consider states, Schmidt): the Joseph form for the gain used
+            K[:, _L] = 0.0
+            K[:, _S] = 0.0
+            A = self._eye - K @ H
+            P[:] = A @ P @ A.transpose(0, 2, 1) + K @ self._R @ K.transpose(0, 2, 1)
         s += (K @ r[:, :, None])[:, :, 0]
-        P -= K @ H @ P
         nis = float(np.einsum("ai,aij,aj->", r, Sinv, r)) / 4.0
         self._nis += self._exc_gain * (nis - self._nis)
         # prediction over the sample period
@@ -429,7 +442,7 @@ class OnlineIdentifier:
         s[:, _V] = v + dt * (-w2 * x + self.model.coupling * edd)
         P[:] = F @ P @ F.transpose(0, 2, 1)
         P[:, _V, _V] += self._q_swing
-        if self._ms_speed > self._threshold2:  # RLS's forgetting, on the parameters only
+        if excited:  # RLS's forgetting, on the parameters only
             self.excited += 1
             P *= self._forget_scale[:, None] * self._forget_scale[None, :]
         # bounded covariance: no parameter more uncertain than its prior

@@ -1,0 +1,148 @@
+"""`controller.identification`: the online estimate of wire length, mass share and CoM offset.
+
+On the paper's scenario (the arm's move from rest excites the swing) run offline by
+`hil.simulate.run_closed_loop` with the robust law, the plant's wire 10 % longer or shorter than
+the model's and a noisy IMU (1 mrad, 2 mrad/s), the estimator fed what the controller read.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from controller.dynamics import PlatformDynamics
+from controller.equilibrium import balancing_mass_position, equilibrium_state
+from controller.errors import GainError
+from controller.identification import OnlineIdentifier, PendulumModel, other_com
+from description.params import SystemParams
+from hil.config import config_from_mapping
+from hil.identify import IdentifyRun, identify_log
+from hil.simulate import ClosedLoopRun, Scenario, run_closed_loop
+
+PAPER_QR = (math.pi / 4, math.pi / 2, 0.0, 0.0, 0.0, 0.0, 0.0)
+NOISY = {"imu_noise_rad": 1e-3, "imu_rate_noise_rad_s": 2e-3}
+#: The plant's true mass share (10 kg of 45.002 kg), whatever the wire.
+TRUE_SHARE = 10.0 / 45.002
+
+
+def _run(wire: float, duration: float = 60.0) -> tuple[ClosedLoopRun, IdentifyRun]:
+    cfg = config_from_mapping(
+        {"controller": {"law": "robust"}, "plant": NOISY, "model": {"plant": {"wire_length": wire}}}
+    )
+    run = run_closed_loop(cfg, "robust", Scenario(duration, 0.0, PAPER_QR))
+    ident = identify_log(run.log, cfg.model, measured=run.measured, checkpoints=(30.0, 60.0))
+    return run, ident
+
+
+@pytest.fixture(scope="module", params=[11.0, 9.0], ids=["wire+10%", "wire-10%"])
+def flight(request: pytest.FixtureRequest) -> tuple[float, ClosedLoopRun, IdentifyRun]:
+    run, ident = _run(request.param)
+    return request.param, run, ident
+
+
+@pytest.fixture(scope="module")
+def model() -> PendulumModel:
+    dyn = PlatformDynamics(SystemParams())
+    qr = np.array(PAPER_QR)
+    return PendulumModel.from_dynamics(
+        dyn, equilibrium_state(balancing_mass_position(dyn, qr), qr)
+    )
+
+
+def test_the_model_pendulum(model: PendulumModel) -> None:
+    # CoM 10.022 m below the pivot, equivalent length 16.6 mm more, S = 10 / 45.002
+    assert model.com_depth == pytest.approx([10.0221, 10.0221], abs=1e-3)
+    assert model.inertia_depth == pytest.approx([0.0166, 0.0166], abs=1e-3)
+    assert model.mass_share == pytest.approx([TRUE_SHARE] * 2, rel=1e-3)
+    assert model.coupling == pytest.approx([0.0036, 0.0069], abs=3e-4)
+
+
+def test_sign_convention_on_the_truth_log(flight: tuple[float, ClosedLoopRun, IdentifyRun]) -> None:
+    # x_c moves with -beta and y_c with +alpha (p = (-beta, alpha)), by about L_c per rad
+    wire, run, _ = flight
+    log = run.log
+    xc, yc = log["xc"], log["yc"]
+    sx = np.polyfit(-log["beta"], xc - TRUE_SHARE * log["qm_x"], 1)[0]
+    sy = np.polyfit(log["alpha"], yc - TRUE_SHARE * log["qm_y"], 1)[0]
+    assert sx > 0 and sy > 0
+
+
+def test_wire_length_within_the_bound_with_an_honest_sigma(
+    flight: tuple[float, ClosedLoopRun, IdentifyRun],
+) -> None:
+    wire, _, ident = flight
+    for at, bound in ((30.0, 0.03), (60.0, 0.02)):
+        est = ident.checkpoints[at]
+        err = est.wire_length - wire
+        assert abs(err) < bound * wire, (at, est.wire_length)
+        assert abs(err) < 3.0 * est.wire_length_sigma, (at, err, est.wire_length_sigma)
+        assert est.wire_length_sigma < 0.03 * wire  # it learnt: the prior is 1 m per axis
+
+
+def test_mass_share_within_the_bound(flight: tuple[float, ClosedLoopRun, IdentifyRun]) -> None:
+    _, _, ident = flight
+    for at in (30.0, 60.0):
+        est = ident.checkpoints[at]
+        err = est.mass_share - TRUE_SHARE
+        assert np.all(np.abs(err) < 0.04 * TRUE_SHARE), (at, est.mass_share)
+        assert np.all(np.abs(err) < 3.0 * est.mass_share_sigma), (at, err, est.mass_share_sigma)
+        assert est.masses == pytest.approx([10.0, 10.0], abs=0.5)
+    assert np.all(np.abs(ident.estimate.offset) < 1e-3)  # the model's CoM is right but the wire
+
+
+def test_at_rest_nothing_moves_and_nothing_winds_up(model: PendulumModel) -> None:
+    # 60 s of a still platform: a constant tilt, the masses still, IMU noise only
+    ident = OnlineIdentifier(model, 0.005)
+    before = ident.estimate()
+    rng = np.random.default_rng(3)
+    tilt = np.array([2e-4, -1e-4])  # the CoM offset (rest -> c): p = (-beta, alpha) L_c
+    zero = np.zeros(2)
+    for _ in range(12_000):
+        ident.update(
+            tilt + rng.normal(0.0, 1e-3, 2), rng.normal(0.0, 2e-3, 2), zero, zero, zero, zero, zero
+        )
+    after = ident.estimate()
+    assert after.excited == 0 and after.samples == 12_000
+    assert after.com_depth == pytest.approx(before.com_depth, abs=0.01)
+    assert after.mass_share == pytest.approx(before.mass_share, abs=1e-4)
+    assert np.all(after.com_depth_sigma <= before.com_depth_sigma * 1.0001)
+    assert np.all(after.mass_share_sigma <= before.mass_share_sigma * 1.0001)
+    # the rest's information on c: -c / L_c is the measured tilt, c = (-(-1e-4), -2e-4) L_c
+    expected_c = -np.array([-tilt[1], tilt[0]]) * model.com_depth
+    assert np.all(np.abs(after.offset - expected_c) < 3.0 * after.offset_sigma)
+    assert np.all(after.offset_sigma < 5e-4)  # from 50 mm of prior to under 0.5 mm
+
+
+def test_other_com_is_the_arm_and_yaw_part() -> None:
+    dyn = PlatformDynamics(SystemParams())
+    qr = np.array(PAPER_QR)
+    qm = balancing_mass_position(dyn, qr)
+    q = equilibrium_state(qm, qr)
+    w, w_dot = other_com(dyn, q, np.zeros(12), qm)
+    assert np.abs(w).max() < 1e-9 and np.abs(w_dot).max() == 0.0  # balanced: no offset
+    q2 = q.copy()
+    q2[0], q2[3] = 0.01, 0.2  # tilt and masses do not count
+    qd = np.zeros(12)
+    qd[6] = 0.1  # joint 2 at 0.1 rad/s
+    w2, w2_dot = other_com(dyn, q2, qd, qm)
+    assert np.abs(w2).max() < 1e-9 and np.abs(w2_dot).max() > 1e-3
+
+
+@pytest.mark.parametrize(
+    "kw", [{"attitude_noise": 0.0}, {"forgetting_time": -1.0}, {"delay_samples": -1}]
+)
+def test_bad_figures_are_refused(model: PendulumModel, kw: dict[str, float]) -> None:
+    with pytest.raises(GainError):
+        OnlineIdentifier(model, 0.005, **kw)  # type: ignore[arg-type]
+
+
+def test_the_delay_holds_the_encoders_back(model: PendulumModel) -> None:
+    ident = OnlineIdentifier(model, 0.005, delay_samples=3)
+    z = np.zeros(2)
+    for _ in range(3):
+        ident.update(z, z, z, z, z)
+    assert ident.estimate().samples == 0
+    ident.update(z, z, z, z, z)
+    assert ident.estimate().samples == 1
