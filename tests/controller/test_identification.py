@@ -125,7 +125,7 @@ def test_other_com_is_the_arm_and_yaw_part() -> None:
     q2 = q.copy()
     q2[0], q2[3] = 0.01, 0.2  # tilt and masses do not count
     qd = np.zeros(12)
-    qd[6] = 0.1  # joint 2 at 0.1 rad/s
+    qd[5] = 0.1  # joint 1 at 0.1 rad/s turns the outstretched arm
     w2, w2_dot = other_com(dyn, q2, qd, qm)
     assert np.abs(w2).max() < 1e-9 and np.abs(w2_dot).max() > 1e-3
 
