@@ -113,7 +113,7 @@ def identify_log(
     from controller.errors import ControllerError
     from controller.identification import OnlineIdentifier, PendulumModel, other_com
     from description.names import QM, QR, YAW
-    from sim_bridge.truth_log import QDOT_COLUMNS, Q_COLUMNS
+    from sim_bridge.truth_log import Q_COLUMNS, QDOT_COLUMNS
 
     t = np.asarray(log.t, dtype=float)
     lo = float(t[0]) if t_from is None else t_from
@@ -165,8 +165,8 @@ def identify_log(
 
 def _load(path: Path) -> tuple[StateLog, dict[str, Any] | None]:
     """The state log of `path` and the recording's configuration (None for a CSV)."""
-    from hil.telemetry.recording import is_mcap, read_recording
     from hil.telemetry.errors import TelemetryError
+    from hil.telemetry.recording import is_mcap, read_recording
 
     if not path.is_file():
         raise UsageError(f"{path}: no such file")
@@ -273,7 +273,5 @@ def register(sub: Any) -> None:
         "--rate-noise", default="2e-3", metavar="RAD_S", help="IMU gyro noise, 1-sigma (2e-3)"
     )
     p.add_argument("--latency", default="0", metavar="S", help="IMU latency [s] (0)")
-    p.add_argument(
-        "--config", metavar="FILE", help="TOML configuration whose [model] is the prior"
-    )
+    p.add_argument("--config", metavar="FILE", help="TOML configuration whose [model] is the prior")
     p.set_defaults(func=cmd_identify)

@@ -46,9 +46,7 @@ def flight(request: pytest.FixtureRequest) -> tuple[float, ClosedLoopRun, Identi
 def model() -> PendulumModel:
     dyn = PlatformDynamics(SystemParams())
     qr = np.array(PAPER_QR)
-    return PendulumModel.from_dynamics(
-        dyn, equilibrium_state(balancing_mass_position(dyn, qr), qr)
-    )
+    return PendulumModel.from_dynamics(dyn, equilibrium_state(balancing_mass_position(dyn, qr), qr))
 
 
 def test_the_model_pendulum(model: PendulumModel) -> None:
@@ -66,7 +64,7 @@ def test_sign_convention_on_the_truth_log(flight: tuple[float, ClosedLoopRun, Id
     xc, yc = log["xc"], log["yc"]
     sx = np.polyfit(-log["beta"], xc - TRUE_SHARE * log["qm_x"], 1)[0]
     sy = np.polyfit(log["alpha"], yc - TRUE_SHARE * log["qm_y"], 1)[0]
-    assert sx > 0 and sy > 0
+    assert 0.7 * wire < sx < 1.3 * wire and 0.7 * wire < sy < 1.3 * wire, (sx, sy)
 
 
 def test_wire_length_within_the_bound_with_an_honest_sigma(

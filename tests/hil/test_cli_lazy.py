@@ -54,7 +54,8 @@ def test_listing_lines_equal_the_modules_own() -> None:
 
 def test_every_help_imports_none_of_the_physics() -> None:
     commands = list(_helps(build_parser("")))
-    assert len(commands) >= 13 and {"simulate", "run", "plant", "demo", "plot"} <= set(commands)
+    assert len(commands) >= 13
+    assert {"simulate", "run", "plant", "demo", "plot", "identify"} <= set(commands)
     argvs = [["--help"], *([name, "--help"] for name in commands)]
     code = PROBE.format(heavy=repr(set(HEAVY)))
     proc = subprocess.run(
