@@ -20,6 +20,7 @@ from description.params import SystemParams
 from hil.config import config_from_mapping
 from hil.identify import IdentifyRun, identify_log
 from hil.simulate import ClosedLoopRun, Scenario, run_closed_loop
+from sim_bridge.truth_log import Q_COLUMNS, QDOT_COLUMNS
 
 PAPER_QR = (math.pi / 4, math.pi / 2, 0.0, 0.0, 0.0, 0.0, 0.0)
 NOISY = {"imu_noise_rad": 1e-3, "imu_rate_noise_rad_s": 2e-3}
@@ -58,13 +59,19 @@ def test_the_model_pendulum(model: PendulumModel) -> None:
 
 
 def test_sign_convention_on_the_truth_log(flight: tuple[float, ClosedLoopRun, IdentifyRun]) -> None:
-    # x_c moves with -beta and y_c with +alpha (p = (-beta, alpha)), by about L_c per rad
+    # x_c = L_c p + S q_m + w with p = (-beta, alpha): the plant's own CoM against its tilt
     wire, run, _ = flight
     log = run.log
-    xc, yc = log["xc"], log["yc"]
-    sx = np.polyfit(-log["beta"], xc - TRUE_SHARE * log["qm_x"], 1)[0]
-    sy = np.polyfit(log["alpha"], yc - TRUE_SHARE * log["qm_y"], 1)[0]
-    assert 0.7 * wire < sx < 1.3 * wire and 0.7 * wire < sy < 1.3 * wire, (sx, sy)
+    dyn = PlatformDynamics(SystemParams(wire_length=wire))
+    q, qd = log.stack(Q_COLUMNS), log.stack(QDOT_COLUMNS)
+    w = np.array([other_com(dyn, q[k], qd[k], np.zeros(2))[0] for k in range(0, len(q), 10)])
+    rest = log.stack(["xc", "yc"])[::10] - w
+    p = np.column_stack([-log["beta"], log["alpha"]])[::10]
+    for ax, qm in enumerate(("qm_x", "qm_y")):
+        X = np.column_stack([p[:, ax], log[qm][::10]])
+        (depth, share), *_ = np.linalg.lstsq(X, rest[:, ax], rcond=None)
+        assert depth == pytest.approx(wire + 0.022, rel=0.05)  # sign and size
+        assert share == pytest.approx(TRUE_SHARE, rel=0.05)
 
 
 def test_wire_length_within_the_bound_with_an_honest_sigma(
