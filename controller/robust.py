@@ -432,6 +432,13 @@ class RobustDampingController(DampingController):
         self._target_key = (final, start, share)
         return y_target
 
+    def integral_torque(self) -> Vector:
+        """The integral action's command now, ``-Lambda K_i int(e) dt`` within its limit (10,)
+        [N m, N]: what the law has learned of the model's error (the arm's gravity, a payload,
+        a rail force), for a hold that must not forget it (`controller.hold.GravityHold`)."""
+        u = self._int_gain * self.integral
+        return np.asarray(np.clip(u, -self._int_torque_limit, self._int_torque_limit))
+
     def balancing_point(self) -> Vector:
         """The balancing mass position the law drives to now, ``q_m* + G b`` (2,) [m]."""
         return np.asarray(self.targets.qm_star + self._G @ self.balance.b)

@@ -7,6 +7,10 @@ controller clears it. Their heartbeats report their state at a fixed rate. The m
 the arm hold a brake whenever they are not operational (command timeout, disabled commands, the
 controller's heartbeat in state stopping, e-stop, idle): `brakes` says which, and the plant
 applies them (sim_bridge.plant). Only a fresh, complete, enabled command releases a brake.
+A node that leaves operational other than by an e-stop keeps its last torque until its brake
+holds (a real drive's brake delay: the brake takes tens of milliseconds to close, and zero
+torque meanwhile lets the arm fall freely); an e-stop removes the torque at once (safe torque
+off).
 Everything is decided from the frames received and the time passed in (`now`), so the same
 object serves the real-time and the lockstep plant.
 """
@@ -123,6 +127,8 @@ class DriveNodes:
         self._node_enabled: tuple[bool, ...] = ()
         self._node_nonzero: tuple[bool, ...] = ()  # ... and which carry an entry not zero
         self._brakes = _braked(self._states)
+        # the values each node applied last while operational, held while its brake closes
+        self._last_applied = np.zeros(10)
 
     # ---- input ----------------------------------------------------------------------
     def feed(self, msg: can.Message, now: float) -> AssembledCommand | None:
@@ -175,10 +181,19 @@ class DriveNodes:
         return _newest(self.feed_frame(frame, now) for frame in frames)
 
     # ---- output ---------------------------------------------------------------------
-    def output(self, now: float, clamped: NDArray[np.bool_] | None = None) -> Vector:
+    def output(
+        self,
+        now: float,
+        clamped: NDArray[np.bool_] | None = None,
+        engaged: NDArray[np.bool_] | None = None,
+    ) -> Vector:
         """The forces/torques the drives apply at `now` (10,) [N, N m], and update states.
 
-        `clamped` marks the entries the plant had to clamp last time (error bit2).
+        `clamped` marks the entries the plant had to clamp last time (error bit2). `engaged`
+        (10,) says which brakes hold now (the plant's `brakes_engaged`): a node that left
+        operational (not by an e-stop) stays in state stopping, applying the values it applied
+        last, until every brake of its entries holds. Without it such a node outputs zero at
+        once.
         """
         cmd = self._command
         fresh = cmd is not None and now - self._command_time <= self.command_timeout
@@ -205,19 +220,28 @@ class DriveNodes:
         states, errors = self._states, self._errors
         changed = False
         operational: list[slice] = []
+        closing: list[slice] = []  # stopping, the last values held until the brake holds
         nonzero = False  # some node applies a command entry that is not zero
         for k, (node, sl) in enumerate(_NODE_SLICES):
             err = _TIMEOUT_BIT if timed_out else 0
             if clamp is not None and True in clamp[sl]:
                 err |= _CLAMPED_BIT
+            was = states[node]
             if latched:
                 state = NodeState.ESTOP
             elif applies and self._node_enabled[k]:
                 state = NodeState.OPERATIONAL
                 operational.append(sl)
                 nonzero = nonzero or self._node_nonzero[k]
-            elif states[node] == NodeState.OPERATIONAL:
-                state = NodeState.STOPPING  # outputs go to zero within this period
+            elif was == NodeState.OPERATIONAL or (
+                was == NodeState.STOPPING
+                and engaged is not None
+                and node != Node.YAW_ESC
+                and not bool(engaged[sl].all())
+            ):
+                state = NodeState.STOPPING
+                if engaged is not None and node != Node.YAW_ESC and not bool(engaged[sl].all()):
+                    closing.append(sl)
             else:
                 state = NodeState.IDLE
             if state != states[node]:
@@ -230,14 +254,19 @@ class DriveNodes:
                 self._brakes = braked
         if nonzero:
             self.counters.commands_applied += 1
-        if not operational:
+        if not operational and not closing:
             return np.zeros(10)
-        assert cmd is not None
         if len(operational) == len(_NODE_SLICES):
-            return cmd.u.copy()
+            assert cmd is not None
+            u = cmd.u.copy()
+            self._last_applied[:] = u
+            return u
         u = np.zeros(10)
+        for sl in closing:
+            u[sl] = self._last_applied[sl]
         for sl in operational:
-            u[sl] = cmd.u[sl]
+            assert cmd is not None
+            u[sl] = self._last_applied[sl] = cmd.u[sl]
         return u
 
     def brakes(self) -> NDArray[np.bool_]:

@@ -115,6 +115,7 @@ class MujocoPlant:
         self._brake_request = np.zeros(NU, dtype=bool)
         self._brake_since = np.full(NU, np.inf)
         self._brake_on = np.zeros(NU, dtype=bool)
+        self._brake_on.setflags(write=False)
         self._brakes_settled = True  # every brake is as requested (`step`'s fast path)
         self._brakes_checked_at = math.nan  # simulated time of the last `_update_brakes`
         self._brake_bits = 0
@@ -267,6 +268,11 @@ class MujocoPlant:
         return self._brake_on.copy()
 
     @property
+    def brakes_on(self) -> NDArray[np.bool_]:
+        """`brakes_engaged` without the copy: a read-only array, replaced when a brake changes."""
+        return self._brake_on
+
+    @property
     def brake_mask(self) -> int:
         """The engaged brakes as a bit mask: bit i for u's entry i (the log's ``brakes``)."""
         return self._brake_bits
@@ -276,6 +282,7 @@ class MujocoPlant:
         on = self._brake_request & (t - self._brake_since >= self.brake_engage_s - 1e-12)
         if not np.array_equal(on, self._brake_on):
             self.brake_engagements += on & ~self._brake_on
+            on.setflags(write=False)
             self._brake_on = on
             self._brake_bits = int(np.dot(on, _BITS))
             self.model.dof_frictionloss[self._brake_dofs] = np.where(

@@ -456,7 +456,11 @@ class PlantProcess:
             # The command of step k is fresh by construction: judged at the time it completed,
             # so a pause of this process cannot time it out (the run stays deterministic); the
             # drive rules (estop, enable, controller heartbeat) still apply.
-            self._apply(self.nodes.output(self.nodes.command_time, self.plant.saturation_mask()))
+            self._apply(
+                self.nodes.output(
+                    self.nodes.command_time, self.plant.saturation_mask(), self.plant.brakes_on
+                )
+            )
             p.step(self.n_sub)
             self.stats.steps += 1
             k += 1
@@ -503,7 +507,7 @@ class PlantProcess:
             self.stats.lost_periods = lost
             self._receive(0.0)
             self._housekeeping(now)
-            self._apply(self.nodes.output(now, self.plant.saturation_mask()))
+            self._apply(self.nodes.output(now, self.plant.saturation_mask(), self.plant.brakes_on))
             for _ in range(self.n_sub):
                 p.step(1)
                 step += 1

@@ -425,7 +425,7 @@ class ControllerService:
             assert qs is not None
             try:
                 if not self.hold.holding:
-                    self.hold.capture(qs[0])
+                    self.hold.capture(qs[0], self._learned_torque())
                     self._hold_episodes += 1
                 attitude_fresh = not any(f.startswith("imu_") for f in faults)
                 u, enable = self.hold.update(*qs, attitude_fresh=attitude_fresh), True
@@ -451,6 +451,14 @@ class ControllerService:
         self._measure_latency(view)
         self._publish(t, qs, out, u)
         self.cycle_work.add(time.perf_counter() - work_started)
+
+    def _learned_torque(self) -> Vector | None:
+        """What the law has learned of the model's error, as a command (10,) [N m, N], for the
+        hold to keep (the robust law's integral action: a heavier arm, a payload); None for
+        the paper's laws, which learn nothing."""
+        if isinstance(self.controller, RobustDampingController):
+            return self.controller.integral_torque()
+        return None
 
     def _measure_latency(self, view: SensorView) -> None:
         """The latencies of the command just sent, if its IMU sample is new: from the IMU

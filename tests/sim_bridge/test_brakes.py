@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from controller.dynamics import PlatformDynamics
+from controller.hold import GravityHold
 from description.params import SystemParams
-from drivers.can.frames import Node, NodeState
+from drivers.can.frames import EstopAction, EstopReason, Node, NodeState
 from drivers.can.protocol import CanProtocol
 from sim_bridge.drive_nodes import DriveNodes
 from sim_bridge.plant import MujocoPlant
@@ -82,6 +84,51 @@ def test_brakes_engage_unless_operational_and_release_only_on_enabled_commands()
     _feed(nodes, proto.encode_commands(np.ones(10), 3, enable=True), 0.22)
     assert not nodes.output(0.22).any() and nodes.brakes()[1:].all()
     assert nodes.counters.controller_stopping == 1
+
+
+def _brake_event(hold_torque: bool, estop: bool = False) -> tuple[float, np.ndarray]:
+    """Drives holding the arm (the controller's gravity-compensated hold), then disabled zeros
+    (or an e-stop): the largest arm excursion over the 0.15 s after the stop [rad], and what
+    the drives applied 10 ms after it."""
+    nodes, proto = _nodes()
+    params = SystemParams()
+    plant = MujocoPlant(params)
+    plant.reset(Q0)
+    hold = GravityHold(PlatformDynamics(params), plant.actuator_limits())
+    hold.capture(Q0)
+    _feed(nodes, [proto.encode_heartbeat(Node.CONTROLLER, NodeState.OPERATIONAL, 0)], 0.0)
+    worst, applied, q_stop = 0.0, np.zeros(10), Q0
+    for k in range(50):  # 0.25 s at 200 Hz: 0.1 s enabled, then the stop
+        t = k * 0.005
+        if k == 20:
+            q_stop = plant.q()
+            if estop:
+                stop = proto.encode_estop(Node.ARM, EstopAction.STOP, EstopReason.OPERATOR, 0)
+                _feed(nodes, [stop], t)
+        enabled = k < 20
+        u_cmd = hold.update(plant.q(), plant.qdot()) if enabled else np.zeros(10)
+        _feed(nodes, proto.encode_commands(u_cmd, k, enabled), t)
+        u = nodes.output(t, engaged=plant.brakes_on if hold_torque else None)
+        if k == 22:
+            applied = u
+        plant.set_brakes(nodes.brakes())
+        plant.apply(u)
+        plant.step(5)
+        if k >= 20:
+            worst = max(worst, float(np.max(np.abs(plant.q()[5:] - q_stop[5:]))))
+    return worst, applied
+
+
+def test_a_stopping_drive_keeps_its_torque_until_its_brake_holds() -> None:
+    held, applied = _brake_event(hold_torque=True)
+    fell, zeroed = _brake_event(hold_torque=False)
+    print(f"\nbrake event: torque kept {held * 1e3:.3f} mrad, dropped {fell * 1e3:.2f} mrad")
+    assert abs(applied[4]) > 50.0  # joint 2's gravity torque, held while the brake closes
+    assert not zeroed.any()
+    _, at_estop = _brake_event(hold_torque=True, estop=True)
+    assert not at_estop.any()  # an e-stop removes the torque at once (safe torque off)
+    assert held < 1e-4  # measured 0.05 mrad: the torque held until the brake closed
+    assert fell > 2e-3  # measured 4.5 mrad of free fall in the brake's 20 ms
 
 
 def test_a_payload_step_keeps_the_state_and_loads_the_arm() -> None:
