@@ -123,6 +123,10 @@ class MujocoPlant:
         self.brake_engagements = np.zeros(NU, dtype=np.int64)
         #: External wrench on the platform: force (3,) [N] and torque (3,) [N m], world frame.
         self.external_wrench = np.zeros(6)
+        #: The payload the arm carries at its flange [kg] (`add_arm_payload`).
+        self.payload = 0.0
+        # the last arm body's own mass, CoM and inertia, and the flange (`add_arm_payload`)
+        self._tool_own: tuple[float, Vector, Vector, Vector] | None = None
         mujoco.mj_forward(self.model, self.data)
 
     # ---- time -------------------------------------------------------------------------
@@ -298,14 +302,41 @@ class MujocoPlant:
         self.data.xfrc_applied[self._platform] = self.external_wrench
 
     def add_arm_payload(self, mass: float) -> None:
-        """Add `mass` [kg] at the arm's last body (a picked-up payload; negative drops it).
+        """Add `mass` [kg] at the arm's flange (a picked-up payload; negative drops it).
 
-        The mass sits at the body's centre of mass (its inertia about it is unchanged); MuJoCo
-        computes the composite inertias from `body_mass` at every step, so nothing else needs
+        The payload is a point mass at the flange site of the arm's last body: the body's mass,
+        centre of mass (`body_ipos`, along the flange axis) and inertia about it (parallel
+        axes) are recomputed from the body's own and the payload carried in all. MuJoCo derives
+        the composite inertias and the CoM from these at every step, so nothing else needs
         recomputing (`mj_setConst` would also reset the state to qpos0).
         """
+        m = self.model
         body = self._tool_body()
-        self.model.body_mass[body] = max(1e-6, float(self.model.body_mass[body]) + mass)
+        if self._tool_own is None:
+            site = m.site("flange").id
+            if int(m.site_bodyid[site]) != body or not np.array_equal(
+                m.body_iquat[body], [1, 0, 0, 0]
+            ):
+                raise PlantError(
+                    "the flange must lie on the last arm body, its inertia axis-aligned"
+                )
+            self._tool_own = (
+                float(m.body_mass[body]),
+                m.body_ipos[body].copy(),
+                m.body_inertia[body].copy(),
+                m.site_pos[site].copy(),
+            )
+        own_mass, own_com, own_inertia, flange = self._tool_own
+        self.payload = max(0.0, self.payload + float(mass))
+        total = own_mass + self.payload
+        com = (own_mass * own_com + self.payload * flange) / total
+        inertia = own_inertia.copy()
+        for point, weight in ((own_com, own_mass), (flange, self.payload)):
+            d = point - com
+            inertia += weight * (float(d @ d) - d * d)  # parallel axes, principal diagonal
+        m.body_mass[body] = total
+        m.body_ipos[body] = com
+        m.body_inertia[body] = inertia
 
     def _tool_body(self) -> int:
         """Id of the arm's last body (the one its seventh joint moves)."""

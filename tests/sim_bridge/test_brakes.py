@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 
 from controller.dynamics import PlatformDynamics
@@ -140,6 +141,22 @@ def test_a_payload_step_keeps_the_state_and_loads_the_arm() -> None:
     assert np.array_equal(p.q(), q)
     p.step(1)
     assert abs(p.bias_forces()[6]) > abs(g) + 1.0  # joint 2 carries the payload's weight
+
+
+def test_a_payload_sits_at_the_flange_and_leaves_no_trace_when_dropped() -> None:
+    p = MujocoPlant(SystemParams())
+    p.reset(Q0)
+    m, body = p.model, p._tool_body()
+    own = (float(m.body_mass[body]), m.body_ipos[body].copy(), m.body_inertia[body].copy())
+    com_before, flange = p.data.xipos[body].copy(), p.data.site_xpos[m.site("flange").id].copy()
+    p.add_arm_payload(1.0)  # the last body weighs 1 kg: the CoM moves half-way to the flange
+    mujoco.mj_forward(m, p.data)
+    assert p.payload == 1.0 and m.body_mass[body] == own[0] + 1.0
+    assert np.allclose(p.data.xipos[body], (own[0] * com_before + flange) / (own[0] + 1.0))
+    assert np.all(m.body_inertia[body][:2] > own[2][:2])  # the point mass off the CoM
+    p.add_arm_payload(-1.0)
+    assert p.payload == 0.0 and m.body_mass[body] == own[0]
+    assert np.allclose(m.body_ipos[body], own[1]) and np.allclose(m.body_inertia[body], own[2])
 
 
 def test_drive_heartbeats_keep_their_grid() -> None:
