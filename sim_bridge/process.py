@@ -34,7 +34,7 @@ import logging
 import math
 import threading
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -432,6 +432,9 @@ class PlantProcess:
             100.0 * st.lost_periods / max(1, st.steps + st.lost_periods),
             self.plant.saturation.total,
         )
+        if self.faults.events:
+            done = asdict(self.faults.counters)
+            log.info("faults injected: %s", " ".join(f"{k}={v}" for k, v in done.items()))
         return self.stats
 
     def _run_lockstep(self) -> None:

@@ -9,9 +9,12 @@ from pathlib import Path
 
 import numpy as np
 
+from controller.dynamics import PlatformDynamics
+from controller.equilibrium import balancing_mass_position
 from hil.analysis import RunTargets, analyse
 from hil.chain import Bench, hil_command
 from hil.config import load_config
+from hil.demo import DEMO_IMU, DEMO_PLANT
 from hil.factory import build_controller
 from sim_bridge.faults import FaultEvent, script_toml
 from sim_bridge.truth_log import StateLog, read_state_log
@@ -29,18 +32,31 @@ class Chain:
     daemon_log: str
 
 
-#: The law the fault tests run: the paper's by default (docs/operations.md's figures are measured
-#: with it; it settles the nominal plant fastest); ``HIL_FAULT_LAW=robust`` re-measures them with
-#: the service's default law (docs/operations.md gives both where they were measured).
-LAW = os.environ.get("HIL_FAULT_LAW", "proposed")
+#: The law the fault tests run: the service's default (``HIL_FAULT_LAW=proposed`` re-measures
+#: them with the paper's law).
+LAW = os.environ.get("HIL_FAULT_LAW", "robust")
+#: The plant they run against: the demo's, which is not the controller's model, with its noisy,
+#: biased IMU (`hil.demo.DEMO_PLANT`, `DEMO_IMU`); ``HIL_FAULT_PLANT=model`` runs the model.
+IMPERFECT = os.environ.get("HIL_FAULT_PLANT", "demo") != "model"
+
+
+def _toml(value: object) -> str:
+    return repr(list(value)) if isinstance(value, (list, tuple)) else repr(value)
 
 
 def pin_law(cfg: Path) -> Path:
-    """Set ``controller.law`` to `LAW` in the bench config `cfg` (whatever the default is)."""
+    """Make the bench config `cfg` a fault bench: ``controller.law`` = `LAW` (whatever the
+    default is) and, with `IMPERFECT`, the demo's plant (``[model.plant]``) and IMU errors
+    (``[plant]``)."""
     text = cfg.read_text()
-    assert "[controller]\n" in text
+    assert "[controller]\n" in text and "[plant]\n" in text
     text = re.sub(r'(?m)^law = "[^"]*"\n', "", text)
-    cfg.write_text(text.replace("[controller]\n", f'[controller]\nlaw = "{LAW}"\n', 1))
+    text = text.replace("[controller]\n", f'[controller]\nlaw = "{LAW}"\n', 1)
+    if IMPERFECT:
+        imu = "".join(f"{k} = {_toml(v)}\n" for k, v in DEMO_IMU.items())
+        text = text.replace("[plant]\n", "[plant]\n" + imu, 1)
+        text += "\n[model.plant]\n" + "".join(f"{k} = {_toml(v)}\n" for k, v in DEMO_PLANT.items())
+    cfg.write_text(text)
     return cfg
 
 
@@ -90,11 +106,20 @@ def transitions(daemon_log: str) -> list[tuple[str, str, str, float]]:
     return out
 
 
+def true_targets(cfg: Path) -> RunTargets:
+    """The targets of the run judged on the plant's truth: yaw and arm as the controller's, the
+    masses at the plant's own balancing point (where a level platform has them; on an
+    imperfect plant not the model's q_m*)."""
+    c = load_config(cfg)
+    tg = build_controller(c).targets
+    qm = balancing_mass_position(PlatformDynamics(c.plant_model), tg.qr_des, tg.gamma_des)
+    return RunTargets(tg.gamma_des, tg.qr_des, np.asarray(qm))
+
+
 def converged(cfg: Path, log: StateLog, window_s: float = 10.0) -> dict[str, float]:
-    """The convergence figures of the last `window_s` of the run (hil.analysis)."""
-    c = build_controller(load_config(cfg))
-    tg = c.targets
-    m = analyse(log, RunTargets(tg.gamma_des, tg.qr_des, tg.qm_star), window=window_s)
+    """The convergence figures of the last `window_s` of the run (hil.analysis), against the
+    plant's true balancing point (`true_targets`)."""
+    m = analyse(log, true_targets(cfg), window=window_s)
     return {
         "xc_max": m.xc_max,
         "phi_max": m.phi_max,

@@ -1,9 +1,12 @@
 """The stop that holds, in real time: SIGTERM (controlled stop, then brakes), a restart, SIGKILL.
 
-The daemon runs against a real-time plant; each signal goes out once the plant's ground truth
-shows the arm on its target and at rest, and after each stop the plant runs on for 1.5 s of
-simulated time (read from its ground truth as it is written): arm and masses must be held, under
-0.02 rad and 2 cm from where they were at the signal. The brakes' log lines of the plant (with
+The daemon (the service's default law) runs against a real-time plant that is not its model,
+with a noisy IMU (`tests.e2e.faults_bench.pin_law`); each signal goes out once the plant's
+ground truth shows the arm near its target and at rest, and after each stop the plant runs on
+for 1.5 s of simulated time (read from its ground truth as it is written): arm and masses must
+be held where they were at the signal, and the brakes' engagement must cost the arm next to
+nothing (the drives keep their torque until the brake holds). Bounds about twice the figures
+measured (printed with ``pytest -s``). The brakes' log lines of the plant (with
 their monotonic time, the same clock as this test's) map the signal's wall time onto the plant's
 simulated time.
 """
@@ -30,9 +33,12 @@ pytestmark = [pytest.mark.e2e, pytest.mark.usefixtures("netns_ok")]
 
 BRAKE_LINE = re.compile(r"brakes at t = ([0-9.]+) s \(monotonic ([0-9.]+) s\): (.*)")
 ALL_BRAKED = "mass_drive_x, mass_drive_y, arm"
-#: The arm on its target and at rest [rad, rad/s], the masses slow [m/s]: a signal then tests the
-#: stop, not a stop in mid-move (the offline run reaches it about 9 s after the start).
-ARM_TOL, ARM_RATE_TOL, MASS_RATE_TOL = 2e-3, 2e-3, 0.03
+#: The arm near its target and at rest [rad, rad/s], the masses slow [m/s]: a signal then tests
+#: the stop, not a stop in mid-move (on the imperfect plant the arm's integral takes a while to
+#: reach the target, so "near" is wider than the arm's settled error).
+ARM_TOL, ARM_RATE_TOL, MASS_RATE_TOL = 0.02, 2e-3, 0.03
+#: Bounds over the 1.4 s after a stop [rad, m], and of one brake engagement [rad].
+STOP_ARM, STOP_QM, BRAKE_ARM = 0.01, 0.008, 2e-3
 #: Simulated time the plant runs on after a stop [s] (motion is judged over the first 1.4 s).
 AFTER_STOP_S = 1.5
 
@@ -117,18 +123,24 @@ def test_sigterm_and_sigkill_leave_arm_and_masses_held_and_a_restart_resumes(
     b_kill = min(e[0] for e in braked if e[0] > s_kill)
     arm_term, qm_term = motion(log, s_term, s_term + 1.4)
     arm_kill, qm_kill = motion(log, s_kill, s_kill + 1.4)
+    # one brake event: from a period before the stopping command to 0.5 s after the brake holds
+    brake_term, _ = motion(log, b_term - 0.03, b_term + 0.5)
+    brake_kill, _ = motion(log, b_kill - 0.03, b_kill + 0.5)
     print(
         f"\nSIGTERM: brakes {b_term - s_term:.3f} s after the signal; over 1.4 s arm "
-        f"{arm_term:.4f} rad, masses {qm_term * 100:.2f} cm"
+        f"{arm_term * 1e3:.2f} mrad, masses {qm_term * 1e3:.2f} mm; the brake event arm "
+        f"{brake_term * 1e3:.2f} mrad"
         f"\nSIGKILL: brakes {b_kill - s_kill:.3f} s after the signal; over 1.4 s arm "
-        f"{arm_kill:.4f} rad, masses {qm_kill * 100:.2f} cm"
+        f"{arm_kill * 1e3:.2f} mrad, masses {qm_kill * 1e3:.2f} mm; the brake event arm "
+        f"{brake_kill * 1e3:.2f} mrad"
     )
     # SIGTERM: the hold (0.3 s), then the heartbeat says stopping and the drives brake.
     assert 0.25 <= b_term - s_term <= 0.6
     # SIGKILL: the drives' command timeout (0.1 s) plus the brake's 20 ms engagement.
     assert 0.08 <= b_kill - s_kill <= 0.4
-    assert arm_term < 0.02 and qm_term < 0.02
-    assert arm_kill < 0.02 and qm_kill < 0.02
+    assert arm_term < STOP_ARM and qm_term < STOP_QM
+    assert arm_kill < STOP_ARM and qm_kill < STOP_QM
+    assert brake_term < BRAKE_ARM and brake_kill < BRAKE_ARM
     # The restarted daemon released the brakes and actuated between the two stops.
     released = [e for e in events if e[2] == "released" and b_term < e[0] < s_kill]
     assert released

@@ -2,8 +2,10 @@
 commander and a forged e-stop clear, against the real plant and daemon processes.
 
 Plant and daemon run in lockstep (the foreign commander in real time) over udp_multicast in a
-private network namespace; an injector process in the same namespace plays the attacker once
-the daemon is ready. The figures are printed (``pytest -s``) and quoted in docs/operations.md.
+private network namespace, with the service's default law on a plant that is not its model and
+a noisy IMU (`tests.e2e.faults_bench.pin_law`); an injector process in the same namespace
+plays the attacker once the daemon is ready. The figures are printed (``pytest -s``) and quoted
+in docs/operations.md.
 """
 
 from __future__ import annotations
@@ -20,11 +22,15 @@ import pytest
 from drivers.mavlink.keys import write_signing_key
 from hil.chain import Bench, hil_command
 from sim_bridge.truth_log import read_state_log
+from tests.e2e.faults_bench import pin_law, true_targets
 from tests.waiting import wait_for_text
 
 pytestmark = [pytest.mark.e2e, pytest.mark.usefixtures("netns_ok")]
 
 ROOT = Path(__file__).resolve().parents[2]
+#: The masses 30 s into the run, from the plant's true balancing point: about twice the
+#: distance measured [m].
+QM_OFF_30S = 0.1
 
 INJECTOR = r"""
 import socket, sys, time
@@ -35,6 +41,7 @@ from drivers.can.frames import EstopAction, EstopReason, Node
 from drivers.can.protocol import CanProtocol
 from drivers.can.sequence import next_seq
 from drivers.mavlink.dialect import enable_signing, new_codec
+from tests.e2e.faults_bench import pin_law, true_targets
 from tests.waiting import wait_for_text
 
 what, port, seconds, daemon_log = sys.argv[1], int(sys.argv[2]), float(sys.argv[3]), sys.argv[4]
@@ -133,7 +140,7 @@ def test_signed_imu_link_rejects_forgeries_and_the_bench_bus_survives_junk(
 ) -> None:
     key = tmp_path / "mavlink.key"
     write_signing_key(key)
-    cfg = write_config(mode="lockstep", extra="")
+    cfg = pin_law(write_config(mode="lockstep"))
     cfg.write_text(
         cfg.read_text().replace(
             'url = "udpin:127.0.0.1:14550"\n',
@@ -143,25 +150,27 @@ def test_signed_imu_link_rejects_forgeries_and_the_bench_bus_survives_junk(
     daemon_log, plant_log, _ = _run(tmp_path, cfg, "imu", seconds=4.0, duration=30.0)
     c = _counters(daemon_log)
     log = read_state_log(tmp_path / "plant_log.csv")
-    qm_end = np.abs(log.stack(("qm_x", "qm_y"))[-1])
+    qm_end = log.stack(("qm_x", "qm_y"))[-1]
+    qm_off = float(np.max(np.abs(qm_end - true_targets(cfg).qm_star)))
     print(
         f"\nsigned link, 4 s of forgeries at 100 Hz: unsigned {c.get('imu_unsigned', 0)}, "
         f"bad signature {c.get('imu_bad_signature', 0)}, accepted {c.get('imu_attitudes', 0)} "
         f"+ {c.get('imu_quaternions', 0)}; junk datagrams on the bench bus: daemon "
-        f"{c.get('can_undecodable', 0)}; masses at the end {qm_end}"
+        f"{c.get('can_undecodable', 0)}; masses at the end {qm_end}, "
+        f"{qm_off * 1e3:.0f} mm from the true balancing point"
     )
     assert c["imu_unsigned"] >= 300 and c["imu_bad_signature"] >= 600
     assert c["imu_quaternions"] > 5000  # the plant's own signed samples (30 s at 200 Hz)
     assert c.get("imu_attitudes", 0) == 0  # not one forged ATTITUDE got through
     assert c["can_undecodable"] >= 300
     assert "Traceback" not in plant_log and "-> fault" not in daemon_log, daemon_log[-2000:]
-    assert float(np.max(qm_end)) < 0.6  # near q_m* (0.427 m), not at the 0.8 m end stop
+    assert qm_off < QM_OFF_30S  # on the way to the true balancing point, not off to an end stop
 
 
 def test_a_foreign_commander_is_a_fault(tmp_path: Path, write_config: Callable[..., Path]) -> None:
     # real time: in lockstep the plant and the daemon ended up waiting for each other once the
     # forged frames had taken sequence numbers (seen in 2 of 2 runs, not understood yet)
-    cfg = write_config(mode="realtime")
+    cfg = pin_law(write_config(mode="realtime"))
     daemon_log, _, _ = _run(tmp_path, cfg, "command", seconds=2.0, duration=8.0)
     c = _counters(daemon_log)
     faults = re.findall(r"-> (\S+): ([^\n]*foreign_command:mass_drive_x[^\n]*)", daemon_log)
@@ -174,7 +183,7 @@ def test_a_foreign_commander_is_a_fault(tmp_path: Path, write_config: Callable[.
 def test_an_estop_clear_from_another_node_leaves_the_daemon_stopped(
     tmp_path: Path, write_config: Callable[..., Path]
 ) -> None:
-    cfg = write_config(mode="lockstep")
+    cfg = pin_law(write_config(mode="lockstep"))
     daemon_log, _, _ = _run(tmp_path, cfg, "estop", seconds=2.0, duration=25.0)
     c = _counters(daemon_log)
     after = daemon_log.split("estop", 1)[-1]

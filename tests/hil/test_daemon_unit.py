@@ -11,6 +11,7 @@ import msgspec
 import numpy as np
 import pytest
 
+from controller.robust import RobustDampingController
 from drivers.can.assembly import FeedbackSample
 from drivers.can.frames import EstopAction, EstopFrame, EstopReason, Node, NodeState
 from drivers.mavlink.receiver import AttitudeSample
@@ -285,10 +286,17 @@ def test_the_robust_laws_clamps_and_the_flapping_limit_are_counted(
         "robust_observer_restarts",
         "fault_flapping_cycles",
     ):
-        assert name in c and c[name] >= 0
+        assert c[name] == 0  # a fresh daemon: nothing clamped, no swing, no restart, no flap
     law = service.controller
     q = np.zeros(12)
     q[0] = 0.3  # a large roll (0.3 rad, over the 5 cm CoM swing): the swing mode, every step
     for k in range(20):
         law.update(0.005 * k, 0.005, q, np.zeros(12))
-    assert service.counters()["robust_swing_steps"] == c["robust_swing_steps"] + 20
+    assert service.counters()["robust_swing_steps"] == 20
+    assert isinstance(law, RobustDampingController)
+    law.integral[6] = 1e3  # far beyond what the integral may command: clamped
+    law.update(0.1, 0.005, np.zeros(12), np.zeros(12))
+    law.update(5.0, 0.005, np.zeros(12), np.zeros(12))  # a gap of 4.9 s: the observer restarts
+    after = service.counters()
+    assert after["robust_integral_clamped"] == 2 and after["robust_observer_restarts"] == 1
+    assert after["fault_flapping_cycles"] == 0
