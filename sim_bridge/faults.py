@@ -23,7 +23,9 @@ second_sender  another sender transmits ``node``'s feedback with the same seq, i
                ``offset`` [m or rad] off
 gust           an external ``force = [x, y, z]`` [N] and ``torque = [x, y, z]`` [N m] on the
                platform (world frame)
-payload        the arm's last body gains ``mass`` [kg] (removed again after ``duration``)
+payload        a payload of ``mass`` [kg] picked up at the arm's flange at ``start`` (a point
+               mass: `sim_bridge.plant.MujocoPlant.add_arm_payload`), dropped again after
+               ``duration`` (leave it out to carry it to the end)
 ============== ==========================================================================
 
 Everything is decided on the plant's simulated time and a seeded generator, so a lockstep run
@@ -101,7 +103,7 @@ class FaultEvent:
     force, torque : (3,)
         gust: on the platform, world frame [N], [N m].
     mass
-        payload: added mass [kg].
+        payload: the mass picked up at the flange [kg].
     """
 
     kind: str

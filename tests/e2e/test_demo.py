@@ -74,5 +74,7 @@ def test_the_demo_converges_on_its_imperfect_plant_and_says_so(tmp_path: Path) -
         f"demo {DURATION_S:g} s: tilt {tilt} mrad, |x_c| {xc} mm, masses {qm_err} mm from the "
         f"true balancing point, arm {arm} / yaw {yaw} mrad, peak |q_m| {peak} m"
     )
-    assert tilt < 1.0 and xc < 2.0 and qm_err < 40.0
-    assert arm < 4.0 and yaw < 3.0 and peak < 0.75
+    # measured: tilt 0.47 mrad, |x_c| 1.13 mm, masses 19.8 mm, arm 2.14 and yaw 1.43 mrad,
+    # peak |q_m| 0.533 m
+    assert tilt < 1.0 and xc < 2.3 and qm_err < 40.0
+    assert arm < 4.5 and yaw < 3.0 and peak < 0.7

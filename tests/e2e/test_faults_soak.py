@@ -104,6 +104,7 @@ def test_soak_random_faults_and_gusts(tmp_path: Path, write_config: Callable[...
     )
     assert truth.t[-1] == pytest.approx(duration - 0.005, abs=0.01)
     assert recorded.t.size > 0.8 * duration * 20 and gaps.max() < MAX_GAP_S
-    # about twice the figures measured (seed 1, 180 s), against the plant's true balancing point
+    # the 45 s fault runs' bounds (tests/e2e/test_faults.py, CONVERGED), against the plant's
+    # true balancing point: a soak that ends 30 s after its last fault settles at least as far
     assert fig["phi_max"] < 1e-3 and fig["xc_max"] < 2e-3
     assert fig["qm_err_max"] < 0.04 and fig["qr_err_max"] < 6e-3
