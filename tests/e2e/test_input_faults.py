@@ -30,7 +30,7 @@ pytestmark = [pytest.mark.e2e, pytest.mark.usefixtures("netns_ok")]
 ROOT = Path(__file__).resolve().parents[2]
 #: The masses 30 s into the run, from the plant's true balancing point: about twice the
 #: distance measured [m].
-QM_OFF_30S = 0.1
+QM_OFF_30S = 0.04  # measured 19 mm
 
 INJECTOR = r"""
 import socket, sys, time
