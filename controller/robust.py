@@ -373,7 +373,7 @@ class RobustDampingController(DampingController):
         dh = self.swing_estimate.derivative(step.xc_yaw, step.vc_yaw)
         return out, np.concatenate([step.ds.T.ravel(), step.db, step.d_int, dh.ravel()])
 
-    def integral_effort(self) -> Vector:
+    def integral_torque(self) -> Vector:
         """The integral action's forces and torques now (10,) [N, N m], within its limits.
 
         ``-Lambda_jj K_i,j int(e_j) dt`` per output, kept within ``integral_limit`` of each

@@ -34,7 +34,7 @@ import logging
 import math
 import threading
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -432,6 +432,9 @@ class PlantProcess:
             100.0 * st.lost_periods / max(1, st.steps + st.lost_periods),
             self.plant.saturation.total,
         )
+        if self.faults.events:
+            done = asdict(self.faults.counters)
+            log.info("faults injected: %s", " ".join(f"{k}={v}" for k, v in done.items()))
         return self.stats
 
     def _run_lockstep(self) -> None:
@@ -456,7 +459,11 @@ class PlantProcess:
             # The command of step k is fresh by construction: judged at the time it completed,
             # so a pause of this process cannot time it out (the run stays deterministic); the
             # drive rules (estop, enable, controller heartbeat) still apply.
-            self._apply(self.nodes.output(self.nodes.command_time, self.plant.saturation_mask()))
+            self._apply(
+                self.nodes.output(
+                    self.nodes.command_time, self.plant.saturation_mask(), self.plant.brakes_on
+                )
+            )
             p.step(self.n_sub)
             self.stats.steps += 1
             k += 1
@@ -503,7 +510,7 @@ class PlantProcess:
             self.stats.lost_periods = lost
             self._receive(0.0)
             self._housekeeping(now)
-            self._apply(self.nodes.output(now, self.plant.saturation_mask()))
+            self._apply(self.nodes.output(now, self.plant.saturation_mask(), self.plant.brakes_on))
             for _ in range(self.n_sub):
                 p.step(1)
                 step += 1
