@@ -39,7 +39,6 @@ Vector = NDArray[np.float64]
 Matrix = NDArray[np.float64]
 
 
-
 @dataclass(frozen=True)
 class LawInputs:
     """What a mass law may read at one control step.

@@ -306,6 +306,7 @@ class RobustDampingController(DampingController):
         lam = np.linalg.inv(np.linalg.inv(M)[ACTUATED, ACTUATED])
         self._lam_out = np.diag(lam)  # every output has integral action
         self._int_torque_limit = self.robust.integral_limit * self.limits
+        self._int_gain = -self._lam_out * self._K_i  # the integral's effort per unit of it
         self._final_out = np.concatenate([[tg.gamma_des], tg.qr_des])
         self._soft = self.dynamics.params.rail_travel - (
             self.rail_guard.margin if self.rail_guard is not None else 0.0
@@ -380,7 +381,7 @@ class RobustDampingController(DampingController):
         actuator's limit: what the loop has learned that the model's gravity and the PD lack
         (the arm's and a payload's weight error, the rails' tilt under an IMU bias).
         """
-        u_int = -self._lam_out * self._K_i * self.integral
+        u_int = self._int_gain * self.integral
         return np.asarray(np.clip(u_int, -self._int_torque_limit, self._int_torque_limit))
 
     def _mass_reference(
@@ -442,7 +443,7 @@ class RobustDampingController(DampingController):
         self._swing_now = amp > (law.swing_exit if self._swing else law.swing_enter)
         qm_ref, cut = self._mass_reference(e, e_dot, M_cm, xc, xc_dot)
         # masses' integral as acceleration (so the rail guard sees it), yaw and arm's as effort
-        u_int = -self._lam_out * self._K_i * self.integral
+        u_int = self._int_gain * self.integral
         over_mask = np.abs(u_int) > self._int_torque_limit
         u_int = np.clip(u_int, -self._int_torque_limit, self._int_torque_limit)
         qm_ref = qm_ref + u_int[_QM_Y] / self._lam_out[_QM_Y]

@@ -292,7 +292,7 @@ class SettleLimits:
     @property
     def tilt_allowance(self) -> Vector:
         """How far from true level the IMU's bias lets a level platform be, per axis [rad]."""
-        return np.abs(np.asarray(self.level_tilt, dtype=float))
+        return np.asarray(np.abs(np.asarray(self.level_tilt, dtype=float)), dtype=np.float64)
 
 
 @dataclass(frozen=True)

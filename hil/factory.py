@@ -53,7 +53,11 @@ def build_controller(
         ctrl: DampingController
         if isinstance(mass_law, RobustLaw):
             ctrl = RobustDampingController(
-                dyn, mass_law, output_gains(cfg), placeholder, rail_guard=guard,
+                dyn,
+                mass_law,
+                output_gains(cfg),
+                placeholder,
+                rail_guard=guard,
                 sample_period=cfg.period,
             )
         else:

@@ -170,7 +170,8 @@ def recorded_run() -> dict[str, NDArray[np.float64]]:
     the demand, the deadband's ramp, integrals large enough to be clamped and to saturate the
     command): [u, u_raw, y_ddot_ref, dz/dt] per row. ``update``: 300 updates of a fresh
     controller from integrals large enough to be clamped, on a decaying noisy swing (swing
-    mode from a large swing estimate, then the law near the balance), with new targets at step 100 (the input shaper), a
+    mode from a large swing estimate, then the law near the balance), with new targets at
+    step 100 (the input shaper), a
     0.5 s gap at step 200 (the observer restarts) and a jolt of the arm at steps 150 and 250
     (the command saturates):
     [u, u_raw, y_ddot_ref] per row; ``final``: its state vector and counters at the end.
