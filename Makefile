@@ -34,13 +34,13 @@ demo: $(STAMP)
 reproduce: $(STAMP)
 	$(BIN)/hil reproduce --out $(OUT)/reproduce
 
-# issue 7's campaign: 200 perturbed plants and IMUs, 60 s of the paper's scenario each
+# the campaign: 200 perturbed plants and IMUs, 60 s of the paper's scenario each
 # (several minutes; not part of `make test`); docs/campaign.md
 .PHONY: campaign
 campaign: $(STAMP)
 	$(BIN)/hil campaign --runs 200 --duration 60 --out $(OUT)/campaign
 
-# issue 7's target table for the robust law (about 10 minutes): docs/control.md
+# the default law's settling targets, measured (about 10 minutes): docs/control.md
 .PHONY: robust-targets
 robust-targets: $(STAMP)
 	$(BIN)/python benchmarks/robust_targets.py --out $(OUT)/robust-targets.md
