@@ -261,7 +261,7 @@ def analyse_loop(
     )
 
 
-#: The uncertainty box of issue 7: relative for masses and lengths, absolute [m] for positions.
+#: The uncertainty box: relative for masses and lengths, absolute [m] for positions.
 RELATIVE_PARAMS = ("wire_length", "platform_mass", "mass_x", "mass_y", "arm_link_masses")
 ABSOLUTE_PARAMS = ("rail_height_x", "rail_height_y", "arm_mount_depth")
 

@@ -2,7 +2,7 @@
 
 Each run draws its plant and IMU within the bounds (`hil.campaign_bounds`), runs the offline
 closed loop in memory against the configuration's controller model (`hil.simulate`), and is
-judged by issue 7's settled definition (`hil.analysis.judge`); `hil.campaign_report` writes
+judged by the settled definition (`hil.analysis.judge`); `hil.campaign_report` writes
 the table, the per-run CSV and the figure. Execution is a
 `concurrent.futures.ProcessPoolExecutor` (``--workers``, spawned processes; ``--workers 1``
 runs in this process) or, with ``--dask tcp://HOST:PORT``, an existing Dask distributed

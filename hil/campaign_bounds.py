@@ -13,7 +13,7 @@ The controller keeps ``[model]``. Three kinds of bound, each a range ``[lo, hi]`
   ``imu_latency_s`` [s]; each run's ``imu_seed`` is drawn too. A zero-width range ``[v, v]``
   fixes a value.
 
-The defaults are issue 7's campaign: +-10 % on the masses and the wire, +-1 cm on the rail
+The defaults are the project's campaign: +-10 % on the masses and the wire, +-1 cm on the rail
 heights and the arm mount, IMU noise in [0, 1] mrad, bias in [-2, 2] mrad per axis, latency in
 [0, 20] ms, plus gyro noise in [0, 1] mrad/s (a real IMU has both; the issue names none).
 

@@ -205,7 +205,7 @@ def _summarize(out: Path, cfg_path: Path, title: str, source: str) -> tuple[bool
         f"| final \\|x_c\\| | {j.final_xc * 1e3:.3f} mm |",
         f"| arm / yaw error | {j.final_qr_err * 1e3:.2f} / {j.final_gamma_err * 1e3:.2f} mrad |",
         f"| peak \\|q_m\\| | {np.max(j.qm_peak):.3f} m (end stop {limits.rail_travel:g} m) |",
-        f"| settled (issue 7's definition) from | {settle} |",
+        f"| settled (docs/control.md, the settled definition) from | {settle} |",
         "",
         f"Verdict: {'OK' if ok else 'NOT OK'}: {observed}.",
         "",
