@@ -24,6 +24,7 @@ import socket
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -233,8 +234,41 @@ def _write_targets(cfg_path: Path, out: Path) -> None:
     )
 
 
-def _run_in_process(cfg_path: Path, out: Path, duration: float) -> None:
-    """Plant and daemon as threads of this process on python-can's virtual bus."""
+#: The recorder's readiness line (`hil record`: a sample came through its subscription).
+RECORDER_READY = "record: recording "
+#: Longest wait for the recorder's readiness line [s].
+RECORDER_READY_S = 60.0
+
+
+def _wait_recorder_ready(bench: Bench, timeout: float = RECORDER_READY_S) -> None:
+    """Wait until the recorder says it records (so it has the run from its first sample).
+
+    Raises
+    ------
+    HilError
+        The recorder exited, or said nothing within `timeout` seconds.
+    """
+    proc = bench.processes["recorder"]
+    deadline = time.monotonic() + timeout
+    while RECORDER_READY not in proc.log_text():
+        if proc.popen.poll() is not None:
+            raise HilError(
+                f"the recorder exited with status {proc.popen.returncode}; see {proc.log_path}"
+            )
+        if time.monotonic() > deadline:
+            raise HilError(
+                f"the recorder was not recording within {timeout:g} s; see {proc.log_path}"
+            )
+        time.sleep(0.05)  # polling the recorder's log for its readiness line
+
+
+def _run_in_process(
+    cfg_path: Path, out: Path, duration: float, before_plant: Callable[[], None]
+) -> None:
+    """Plant and daemon as threads of this process on python-can's virtual bus.
+
+    `before_plant` is called once the daemon runs, before the plant takes its first step.
+    """
     from hil.config import load_config
     from hil.daemon.service import ControllerService
     from hil.plant_cli import plant_settings
@@ -248,6 +282,7 @@ def _run_in_process(cfg_path: Path, out: Path, duration: float) -> None:
     daemon = threading.Thread(target=service.run, name="daemon")
     daemon.start()
     try:
+        before_plant()
         plant.run()
     finally:
         service.stop()
@@ -280,12 +315,39 @@ def run_demo(out_dir: str | Path, duration: float, mode: str, bus_request: str) 
     started = time.monotonic()
     wall_limit = duration * (3.0 if mode == "lockstep" else 1.5) + 60.0
     with Bench(out, private_netns=in_ns) as bench:
+        # The recorder is subscribed and routed before the plant takes its first step: in
+        # lockstep the plant drives time, so the recording then holds the whole run (its
+        # first state and every lifecycle event).
+        hil_exe = Path(sys.executable).with_name("hil")
+        tool = str(hil_exe) if hil_exe.exists() else (shutil.which("hil") or "hil")
+        attach = f"{tool} telemetry --connect {endpoint}"
+        if bench.netns is not None:
+            attach = f"nsenter --net=/proc/{bench.netns.pid}/ns/net {attach}"
+        recorder = hil_command(
+            "record",
+            "--connect",
+            endpoint,
+            "--out",
+            str(out / "telemetry.mcap"),
+            "--csv",
+            str(out / "telemetry.csv"),
+        )
+        viewer = hil_command("telemetry", "--connect", endpoint, "--timeout", "30")
         if bus.in_process:
+            bench.start("recorder", recorder)
             worker = threading.Thread(
-                target=_run_in_process, args=(cfg_path, out, duration), name="chain"
+                target=_run_in_process,
+                args=(cfg_path, out, duration, lambda: _wait_recorder_ready(bench)),
+                name="chain",
             )
             worker.start()
         else:
+            bench.start("daemon", hil_command("run", "--config", str(cfg_path)))
+            bench.start("recorder", recorder)
+            _wait_recorder_ready(bench)
+        print(f"demo: telemetry on {endpoint}; to watch it from another terminal: {attach}")
+        bench.start("viewer", viewer, echo=True)
+        if not bus.in_process:
             bench.start(
                 "plant",
                 hil_command(
@@ -298,28 +360,6 @@ def run_demo(out_dir: str | Path, duration: float, mode: str, bus_request: str) 
                     str(out),
                 ),
             )
-            bench.start("daemon", hil_command("run", "--config", str(cfg_path)))
-        hil_exe = Path(sys.executable).with_name("hil")
-        tool = str(hil_exe) if hil_exe.exists() else (shutil.which("hil") or "hil")
-        attach = f"{tool} telemetry --connect {endpoint}"
-        if bench.netns is not None:
-            attach = f"nsenter --net=/proc/{bench.netns.pid}/ns/net {attach}"
-        print(f"demo: telemetry on {endpoint}; to watch it from another terminal: {attach}")
-        bench.start(
-            "recorder",
-            hil_command(
-                "record",
-                "--connect",
-                endpoint,
-                "--out",
-                str(out / "telemetry.mcap"),
-                "--csv",
-                str(out / "telemetry.csv"),
-            ),
-        )
-        bench.start(
-            "viewer", hil_command("telemetry", "--connect", endpoint, "--timeout", "30"), echo=True
-        )
         if bus.in_process:
             worker.join(timeout=wall_limit)
             if worker.is_alive():

@@ -60,6 +60,7 @@ from hil.daemon.policy import FaultEpisode, PolicyLimits, Reaction
 from hil.daemon.safety import SafetyLimits, SafetyMonitor
 from hil.daemon.sensors import SensorView, sensor_hub
 from hil.factory import build_controller
+from hil.telemetry.auth import redact
 from hil.telemetry.snapshot import CycleSnapshot, LifecycleEvent
 
 log = logging.getLogger("hil.daemon")
@@ -341,10 +342,8 @@ class ControllerService:
         return out
 
     def config_dict(self) -> dict[str, Any]:
-        """The active configuration as plain data (without the command secret)."""
-        data: dict[str, Any] = as_dict(self.cfg)
-        data.get("telemetry", {}).pop("command_secret", None)
-        return dict(data)
+        """The active configuration as plain data, its secrets shown as ``<redacted>``."""
+        return redact(as_dict(self.cfg))
 
     def _now_t(self) -> float:
         if self.timing_mode == "lockstep":

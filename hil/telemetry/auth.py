@@ -5,6 +5,9 @@ request, ``hmac`` is HMAC-SHA256(secret, body). The body is signed exactly as se
 no canonical re-encoding to agree on: the verifier MACs the bytes it received and compares in
 constant time (`hmac.compare_digest`). Replays are refused by the body's ``timestamp`` (within
 `ReplayGuard.max_skew_s` of the daemon's clock) and ``nonce`` (never seen within that window).
+
+The secret never leaves the daemon: `redact` is the one place that hides it (and any other
+``*secret*`` entry) in a configuration handed out, e.g. the ``config`` queryable's answer.
 """
 
 from __future__ import annotations
@@ -14,7 +17,8 @@ import hmac
 import math
 import secrets
 from collections import OrderedDict
-from typing import TypeVar
+from collections.abc import Mapping
+from typing import Any, TypeVar
 
 from hil.telemetry.messages import SCHEMA_VERSION, Message, Signed
 from hil.telemetry.schema import decode, encode
@@ -23,6 +27,31 @@ M = TypeVar("M", bound=Message)
 
 MAC_BYTES = 32
 NONCE_MIN, NONCE_MAX = 16, 64
+#: Entries whose key contains this word are secrets (`redact`).
+SECRET_WORD = "secret"
+#: What a non-empty secret is shown as.
+REDACTED = "<redacted>"
+
+
+def redact(config: Mapping[str, Any]) -> dict[str, Any]:
+    """A copy of `config` with every non-empty ``*secret*`` string replaced by `REDACTED`.
+
+    Parameters
+    ----------
+    config
+        Section name -> table (nested tables allowed). An empty secret stays empty (it says
+        "none set"); a key is never removed, so the answer keeps every entry of the file.
+    """
+    out: dict[str, Any] = {}
+    for k, v in config.items():
+        key = str(k)
+        if SECRET_WORD in key.lower() and isinstance(v, str):
+            out[key] = REDACTED if v else ""
+        elif isinstance(v, Mapping):
+            out[key] = redact(v)
+        else:
+            out[key] = v
+    return out
 
 
 def mac(secret: bytes, body: bytes) -> bytes:
@@ -133,7 +162,7 @@ class ReplayGuard:
             return f"nonce must have {NONCE_MIN} to {NONCE_MAX} characters, got {len(nonce)}"
         if not math.isfinite(timestamp) or abs(now - timestamp) > self.max_skew_s:
             return (
-                f"timestamp {timestamp:.3f} is {now - timestamp:+.3f} s from the daemon's "
+                f"timestamp {timestamp:.3f} is {timestamp - now:+.3f} s from the daemon's "
                 f"clock (allowed +-{self.max_skew_s:g} s; clocks in sync?)"
             )
         if nonce in self._seen:

@@ -53,6 +53,12 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         "--export", metavar="MCAP", help="no recording: export an existing MCAP recording to --csv"
     )
     p.add_argument(
+        "--recover",
+        metavar="MCAP",
+        help="no recording: rewrite a recording cut short (recorder killed) as a complete file "
+        "(--out, default MCAP with .recovered.mcap)",
+    )
+    p.add_argument(
         "--duration", type=float, help="stop after this many seconds (default: on Ctrl-C / SIGTERM)"
     )
     p.add_argument(
@@ -276,8 +282,10 @@ class _Counter:
 
 
 def _cmd_record(args: argparse.Namespace) -> int:
-    from hil.telemetry.recording import export_csv, is_mcap, read_recording
+    from hil.telemetry.recording import export_csv, is_mcap
 
+    if args.recover is not None:
+        return _recover(args)
     if args.export is not None:
         if args.out is not None:
             raise UsageError("--export converts an existing recording: give --csv, not --out")
@@ -285,11 +293,11 @@ def _cmd_record(args: argparse.Namespace) -> int:
             raise UsageError("--export needs --csv FILE")
         if not is_mcap(args.export):
             raise UsageError(f"--export {args.export}: not an MCAP file")
-        rows = export_csv(read_recording(args.export), args.csv)
+        rows = export_csv(_read(args.export), args.csv)
         print(f"wrote {args.csv} ({rows} rows)")
         return 0
     if args.out is None:
-        raise UsageError("--out FILE is required (or --export MCAP --csv FILE)")
+        raise UsageError("--out FILE is required (or --export MCAP --csv FILE, or --recover MCAP)")
     _positive(args.duration, "--duration")
     _positive(args.timeout, "--timeout")
     out = Path(args.out)
@@ -299,37 +307,131 @@ def _cmd_record(args: argparse.Namespace) -> int:
     if status != 0:
         return status
     if args.csv is not None:
-        rows = export_csv(read_recording(out), args.csv)
+        rows = export_csv(_read(out), args.csv)
         print(f"wrote {args.csv} ({rows} rows)")
     return 0
 
 
+def _read(path: str | Path) -> Any:
+    """`read_recording`, saying on stderr when the file was cut short (read up to the cut)."""
+    from hil.telemetry.recording import read_recording
+
+    rec = read_recording(path)
+    if rec.damaged:
+        n = sum(len(m) for m in rec.messages.values())
+        print(
+            f"hil record: {path} is incomplete ({rec.damaged}): read the {n} messages before "
+            f"that; `hil record --recover {path}` rewrites it as a complete file",
+            file=sys.stderr,
+        )
+    return rec
+
+
+def _recover(args: argparse.Namespace) -> int:
+    from hil.telemetry.errors import TelemetryError
+    from hil.telemetry.recording import export_csv, is_mcap, recover
+
+    if args.export is not None:
+        raise UsageError("give either --recover or --export, not both")
+    if args.duration is not None:
+        raise UsageError("--recover rewrites an existing recording: --duration does not apply")
+    src = Path(args.recover)
+    if not src.is_file():
+        raise UsageError(f"--recover {src}: no such file")
+    if not is_mcap(src):
+        raise UsageError(f"--recover {src}: not an MCAP file")
+    dst = Path(args.out) if args.out is not None else src.with_suffix(".recovered.mcap")
+    if dst.is_dir():
+        raise UsageError(f"--out {dst} is a folder; give a file name such as fixed.mcap")
+    if dst.exists() and dst.samefile(src):
+        raise UsageError(f"--out {dst} is the file to recover; give another name")
+    try:
+        report = recover(src, dst)
+    except TelemetryError as exc:
+        raise UsageError(str(exc)) from None
+    if report.messages == 0:
+        dst.unlink(missing_ok=True)
+        return _fail(f"{src}: no whole message to recover ({report.reason or 'empty'})")
+    how = "the file was complete" if report.complete else report.reason
+    topics = ", ".join(f"{n} {t.rsplit('/', 1)[-1]}" for t, n in report.per_topic.items())
+    print(
+        f"recovered {report.messages} messages ({topics}) over {report.span_s:.3f} s of log "
+        f"time, {report.metadata} metadata records, from {report.good_bytes} of "
+        f"{report.size} bytes ({how})"
+    )
+    print(f"wrote {dst}")
+    if args.csv is not None:
+        rows = export_csv(_read(dst), args.csv)
+        print(f"wrote {args.csv} ({rows} rows)")
+    return 0
+
+
+#: Pauses between two queries for the configuration and the status while they go unanswered
+#: (the recorder still connecting, the daemon not up yet) [s]: doubling from the first to the
+#: last, then staying there.
+_ASK_BACKOFF_S = (0.1, 2.0)
+#: Each query waits this long for its answer [s].
+_ASK_TIMEOUT_S = 1.0
+
+
+def _ask_daemon(
+    session: zenoh.Session,
+    keys: Any,
+    answers: queue.SimpleQueue[Any],
+    done: threading.Event,
+) -> None:
+    """Ask for the configuration and the status until both are answered or `done` is set.
+
+    Runs on its own thread (a query waits up to `_ASK_TIMEOUT_S`), so the recorder keeps
+    writing what arrives meanwhile; each answer is put in `answers` once, for the recording
+    thread to write.
+    """
+    from hil.telemetry.client import query
+    from hil.telemetry.messages import Config, Status
+
+    wanted: dict[str, type[Any]] = {keys.config: Config, keys.status: Status}
+    pause = _ASK_BACKOFF_S[0]
+    while wanted and not done.is_set():
+        for key, kind in list(wanted.items()):
+            try:
+                answer = query(session, key, kind, timeout_s=_ASK_TIMEOUT_S)
+            except Exception:  # the session closing under us: nothing more to ask
+                return
+            if answer is not None:
+                answers.put((key, answer, time.time_ns()))
+                del wanted[key]
+        if wanted and done.wait(pause):
+            return
+        pause = min(2 * pause, _ASK_BACKOFF_S[1])
+
+
 def _record(args: argparse.Namespace, out: Path) -> int:
-    from hil.telemetry.client import query, subscribe
+    from hil.telemetry.client import subscribe
     from hil.telemetry.errors import SchemaError
     from hil.telemetry.keys import Keys
-    from hil.telemetry.messages import Config, Status
+    from hil.telemetry.messages import Config
     from hil.telemetry.recording import McapRecorder
     from hil.telemetry.schema import decode_any
 
     session, source = _open(args)
     keys = Keys(args.id)
     inbox: queue.SimpleQueue[tuple[str, bytes, int]] = queue.SimpleQueue()
+    answers: queue.SimpleQueue[tuple[str, Any, int]] = queue.SimpleQueue()
+    asked = threading.Event()
     progress = _Counter()
     invalid = 0
+    have_config = ready = False
+    first_data: float | None = None
     try:
         rec = McapRecorder(out, args.id, {"connect": source})
         with rec, _stop_on_signals() as stop:
             sub = subscribe(session, keys, lambda key, data, t_ns: inbox.put((key, data, t_ns)))
+            asker = threading.Thread(
+                target=_ask_daemon, args=(session, keys, answers, asked), daemon=True
+            )
+            asker.start()
             start = time.monotonic()
-            config = query(session, keys.config, Config, timeout_s=1.0)
-            if config is not None:
-                rec.add_config(config.config)
-            status = query(session, keys.status, Status, timeout_s=1.0)
-            if status is not None:
-                rec.write(keys.status, status, time.time_ns())
-            # the readiness line: subscribed (and the configuration asked for)
-            print(f"record: recording {keys.streams} to {out}", file=sys.stderr, flush=True)
+            print(f"record: subscribed to {keys.streams} via {source}", file=sys.stderr, flush=True)
             while not stop.is_set():
                 now = time.monotonic()
                 elapsed = now - start
@@ -337,11 +439,40 @@ def _record(args: argparse.Namespace, out: Path) -> int:
                     break
                 if sum(rec.counts.values()) == 0 and elapsed > args.timeout:
                     break
+                while True:
+                    try:
+                        key, answer, t_ns = answers.get_nowait()
+                    except queue.Empty:
+                        break
+                    if isinstance(answer, Config):
+                        rec.add_config(answer.config)
+                        have_config = True
+                    else:
+                        rec.write(key, answer, t_ns)
+                if (
+                    not have_config
+                    and first_data is not None
+                    and now - first_data > args.timeout
+                    and not asked.is_set()
+                ):
+                    asked.set()  # bounded: the daemon is there and does not answer
+                    print(
+                        f"hil record: no configuration answer from {keys.config} within "
+                        f"{args.timeout:g} s of the first data: recording without hil.config",
+                        file=sys.stderr,
+                    )
                 try:
                     key, data, t_ns = inbox.get(timeout=0.05)
                 except queue.Empty:
+                    rec.tick()
                     progress(elapsed, rec.counts)
                     continue
+                if not ready:
+                    # the readiness line: a sample came through, so the daemon routes this
+                    # subscription (what it publishes from now on is recorded)
+                    ready = True
+                    first_data = now
+                    print(f"record: recording {keys.streams} to {out}", file=sys.stderr, flush=True)
                 try:
                     rec.write(key, decode_any(data), t_ns)
                 except SchemaError as exc:
@@ -349,6 +480,7 @@ def _record(args: argparse.Namespace, out: Path) -> int:
                     if invalid == 1:
                         print(f"hil record: skipping an invalid payload: {exc}", file=sys.stderr)
                 progress(elapsed, rec.counts)
+            asked.set()
             _zcall(sub.undeclare)
             # what arrived before the stop still goes in
             while True:
@@ -358,7 +490,17 @@ def _record(args: argparse.Namespace, out: Path) -> int:
                     break
                 with contextlib.suppress(SchemaError):
                     rec.write(key, decode_any(data), t_ns)
+            while True:
+                try:
+                    key, answer, t_ns = answers.get_nowait()
+                except queue.Empty:
+                    break
+                if isinstance(answer, Config):
+                    rec.add_config(answer.config)
+                else:
+                    rec.write(key, answer, t_ns)
             progress(time.monotonic() - start, rec.counts, final=True)
+            asker.join(timeout=_ASK_TIMEOUT_S + 1.0)
     finally:
         _close(session)
     if sum(rec.counts.values()) == 0:
@@ -374,7 +516,7 @@ def _record(args: argparse.Namespace, out: Path) -> int:
 
 def _cmd_plot(args: argparse.Namespace) -> int:
     from hil.figures import plot_run
-    from hil.telemetry.recording import is_mcap, read_recording
+    from hil.telemetry.recording import is_mcap
     from sim_bridge.truth_log import read_state_log
 
     path = Path(args.file)
@@ -382,7 +524,7 @@ def _cmd_plot(args: argparse.Namespace) -> int:
         raise UsageError(f"{path}: no such file")
     targets = None
     if is_mcap(path):
-        rec = read_recording(path)
+        rec = _read(path)
         log = rec.state_log()
         targets = rec.targets()
         title = args.title or f"{rec.platform or path.stem}: law {rec.law or '?'} (recorded)"

@@ -34,7 +34,7 @@ from typing import Any
 import zenoh
 from msgspec import UNSET
 
-from hil.telemetry.auth import seal
+from hil.telemetry.auth import redact, seal
 from hil.telemetry.commands import CommandGate, CommandRequest, PendingCommand, Rejection
 from hil.telemetry.keys import Keys
 from hil.telemetry.messages import (
@@ -60,29 +60,12 @@ from hil.telemetry.timing import PeriodStats
 
 _log = logging.getLogger(__name__)
 
-#: Entries whose key contains this word are replaced by `REDACTED` in the config answer.
-_SECRET_WORD = "secret"
-REDACTED = "<redacted>"
 #: Most lifecycle events queued (they are rare; a burst beyond this drops the oldest).
 _MIN_EVENT_QUEUE = 64
 #: Most validated commands waiting for the loop.
 _COMMAND_QUEUE = 64
 #: Controller-time slack of the state decimation [s].
 _DECIMATION_SLACK = 1e-6
-
-
-def redact(config: Mapping[str, Any]) -> dict[str, Any]:
-    """A copy of `config` with every non-empty ``*secret*`` entry replaced by `REDACTED`."""
-    out: dict[str, Any] = {}
-    for k, v in config.items():
-        key = str(k)
-        if _SECRET_WORD in key.lower() and isinstance(v, str):
-            out[key] = REDACTED if v else ""
-        elif isinstance(v, Mapping):
-            out[key] = redact(v)
-        else:
-            out[key] = v
-    return out
 
 
 def _joint_limits(config: Mapping[str, Any]) -> tuple[float, ...]:

@@ -13,13 +13,25 @@ The daemon's configuration (the ``hil.config`` answer's ``config``: exactly the 
 so the tables are flattened (`flatten_config`): one entry per leaf, its key the dotted path
 (``controller.rate_hz``), its value the leaf's JSON (``200.0``, ``"platform1"``, ``[1, 2]``; an
 empty table ``{}``). Recordings made before this (one entry ``json``) still read.
+
+Surviving a kill. While it records, `McapRecorder` writes unchunked (every record goes to the
+file as it comes, nothing waits in an in-memory chunk) and flushes and fsyncs the file every
+`SYNC_INTERVAL_S`, so a SIGKILL or a power cut loses at most about that much. A file that was
+never finished has no summary and no footer, which mcap's `make_reader` needs; `recover`
+reads it record by record (mcap's `StreamReader`) up to the first damaged or missing record
+and rewrites what it read as a complete file. A clean stop finishes the file and compacts it
+the same way (`rewrite`) into zstd chunks with their indexes: the small, indexed file Foxglove
+opens quickly; the rewrite goes to a temporary file that replaces the recording only once it is
+complete, so a kill during it leaves the finished unchunked file.
 """
 
 from __future__ import annotations
 
 import json
 import math
-from collections.abc import Mapping
+import os
+import time
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
@@ -27,8 +39,12 @@ from typing import Any
 
 import msgspec
 import numpy as np
+from mcap.exceptions import EndOfFile
 from mcap.reader import make_reader
-from mcap.writer import Writer
+from mcap.records import Attachment, Channel, DataEnd, Footer, Header, Metadata, Schema
+from mcap.records import Message as McapMessage
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
 
 from hil.analysis import RunTargets
 from hil.telemetry.errors import SchemaError, TelemetryError
@@ -57,6 +73,8 @@ from sim_bridge.truth_log import (
 RECORDED: tuple[str, ...] = (STATE, TIMING, LIFECYCLE, STATUS)
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 PROFILE = "hil-telemetry"
+#: How often a recording in progress is flushed and fsynced: what a kill may lose [s].
+SYNC_INTERVAL_S = 1.0
 
 
 def is_mcap(path: str | Path) -> bool:
@@ -131,8 +149,28 @@ def _read_config(entry: Mapping[str, str] | None) -> dict[str, Any] | None:
         return None
 
 
+def _fsync_dir(path: Path) -> None:
+    """Make `path`'s entry in its folder durable (a power cut then keeps the file)."""
+    try:
+        fd = os.open(path.parent, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass  # some file systems refuse fsync on a folder; the data itself is synced
+    finally:
+        os.close(fd)
+
+
 class McapRecorder:
     """Writes decoded telemetry messages to an MCAP file; a context manager.
+
+    Every record goes to the file as it is written (no chunking), and the file is flushed and
+    fsynced at least every `sync_interval_s` (on the next `write` or `tick`), so a process
+    killed while recording leaves a file that `recover` turns into a complete one, short of
+    at most that interval. `close` finishes the file and compacts it (`rewrite`: zstd chunks,
+    indexed).
 
     Parameters
     ----------
@@ -142,11 +180,19 @@ class McapRecorder:
         The platform recorded (stored as metadata ``hil.recording``).
     metadata
         More ``hil.recording`` entries (e.g. the endpoints).
+    sync_interval_s
+        Longest time between two fsyncs of the file while recording [s].
     """
 
     def __init__(
-        self, path: str | Path, platform_id: str, metadata: Mapping[str, str] | None = None
+        self,
+        path: str | Path,
+        platform_id: str,
+        metadata: Mapping[str, str] | None = None,
+        sync_interval_s: float = SYNC_INTERVAL_S,
     ) -> None:
+        if not sync_interval_s > 0:
+            raise ValueError("sync_interval_s must be positive")
         self.path = Path(path)
         self.platform_id = platform_id
         try:
@@ -154,12 +200,14 @@ class McapRecorder:
             self._fh = self.path.open("wb")
         except OSError as exc:
             raise TelemetryError(f"cannot write {self.path}: {exc.strerror or exc}") from None
-        self._writer = Writer(self._fh)
+        self._writer = Writer(self._fh, use_chunking=False, compression=CompressionType.NONE)
         self._writer.start(profile=PROFILE, library=f"pendulum-hil telemetry v{SCHEMA_VERSION}")
         self._channels: dict[str, int] = {}
         self._schemas: dict[str, int] = {}
         self.counts: dict[str, int] = {name: 0 for name in RECORDED}
         self._closed = False
+        self._sync_interval = sync_interval_s
+        self.syncs = 0
         self._writer.add_metadata(
             "hil.recording",
             {
@@ -168,11 +216,26 @@ class McapRecorder:
                 **dict(metadata or {}),
             },
         )
+        self.sync()
+        _fsync_dir(self.path)
+
+    def sync(self) -> None:
+        """Flush what was written to the file and fsync it (it then survives a power cut)."""
+        self._fh.flush()
+        os.fsync(self._fh.fileno())
+        self._last_sync = time.monotonic()
+        self.syncs += 1
+
+    def tick(self) -> None:
+        """`sync` when the last one is `sync_interval_s` old (call it while idle too)."""
+        if time.monotonic() - self._last_sync >= self._sync_interval:
+            self.sync()
 
     def add_config(self, config: Mapping[str, Any]) -> None:
         """Store the daemon's active configuration (the ``hil.config`` answer's ``config``) as
         it is: metadata ``hil.config``, flattened (`flatten_config`)."""
         self._writer.add_metadata("hil.config", flatten_config(config))
+        self.sync()  # asked for once: worth keeping at once
 
     def _channel(self, topic: str, name: str) -> int:
         ch = self._channels.get(topic)
@@ -214,14 +277,38 @@ class McapRecorder:
             data=to_json(msg),
         )
         self.counts[name] += 1
+        self.tick()
 
-    def close(self) -> None:
-        """Write the summary and close the file."""
-        if not self._closed:
-            self._closed = True
-            finish: Any = self._writer.finish  # untyped in mcap
-            finish()
-            self._fh.close()
+    def close(self, compact: bool = True) -> RewriteReport | None:
+        """Write the summary, close the file and (with `compact`) compact it.
+
+        Returns
+        -------
+        RewriteReport or None
+            The compaction's report (None without it, or when it failed: the finished
+            unchunked file is then kept, complete).
+        """
+        if self._closed:
+            return None
+        self._closed = True
+        finish: Any = self._writer.finish  # untyped in mcap
+        finish()
+        self.sync()
+        self._fh.close()
+        if not compact:
+            return None
+        tmp = self.path.with_name(f".{self.path.name}.compacting")
+        try:
+            report = rewrite(self.path, tmp)
+            if not report.complete:  # cannot happen to a file just finished; keep it as it is
+                tmp.unlink(missing_ok=True)
+                return None
+            os.replace(tmp, self.path)
+            _fsync_dir(self.path)
+        except (OSError, TelemetryError):
+            tmp.unlink(missing_ok=True)
+            return None
+        return report
 
     def __enter__(self) -> McapRecorder:
         return self
@@ -233,6 +320,216 @@ class McapRecorder:
         tb: TracebackType | None,
     ) -> None:
         self.close()
+
+
+@dataclass
+class _Salvage:
+    """How far a record-by-record read of an MCAP file got."""
+
+    size: int
+    good_bytes: int = 0
+    complete: bool = False
+    error: str = ""
+
+
+def _salvaged_records(fh: Any, state: _Salvage) -> Iterator[Any]:
+    """The records of an MCAP file in order, up to its data end or its first damaged record.
+
+    Parameters
+    ----------
+    fh
+        The file, at its start (binary, seekable).
+    state
+        Filled in as the read goes: bytes read up to the end of the last whole record, whether
+        the data section ended properly, and what stopped the read otherwise.
+    """
+    # a record longer than the file is damage; the limit keeps such a length from being
+    # allocated
+    records = StreamReader(fh, record_size_limit=max(state.size, 1)).records
+    while True:
+        try:
+            record = next(records)
+        except StopIteration:
+            state.complete = True
+            return
+        except EndOfFile:
+            state.error = (
+                "the file ends before its data end (never finished)"
+                if fh.tell() <= state.good_bytes
+                else f"the file ends inside a record at byte {state.good_bytes}"
+            )
+            return
+        except Exception as exc:  # mcap's own, struct, decoding and record length errors
+            detail = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+            state.error = f"damaged record at byte {state.good_bytes} ({detail})"
+            return
+        state.good_bytes = fh.tell()
+        if isinstance(record, DataEnd | Footer):
+            state.complete = True
+            return
+        yield record
+
+
+@dataclass(frozen=True)
+class RewriteReport:
+    """What `rewrite` (and `recover`) read and wrote.
+
+    Attributes
+    ----------
+    messages
+        Messages written.
+    per_topic
+        Messages written, by channel topic.
+    first_ns, last_ns
+        Smallest and largest log time of those messages [ns, UNIX]; 0 without messages.
+    metadata
+        Metadata records written.
+    complete
+        Whether the source file's data section ended properly (False: it was cut short or
+        damaged, and `reason` says how).
+    good_bytes, size
+        Bytes of the source read up to the end of its last whole record, and its size.
+    reason
+        Why the read stopped early ('' when `complete`).
+    """
+
+    messages: int
+    per_topic: dict[str, int]
+    first_ns: int
+    last_ns: int
+    metadata: int
+    complete: bool
+    good_bytes: int
+    size: int
+    reason: str
+
+    @property
+    def span_s(self) -> float:
+        """Log time from the first to the last message [s]."""
+        return (self.last_ns - self.first_ns) / 1e9 if self.messages else 0.0
+
+
+def rewrite(src: str | Path, dst: str | Path) -> RewriteReport:
+    """Read `src` record by record and write what it holds to `dst` as a complete MCAP file.
+
+    Reads with mcap's `StreamReader` up to the data end, or up to the first damaged or cut
+    record (a file whose writer was killed), and writes the header, schemas, channels,
+    messages, metadata and attachments read, in their order, with mcap's `Writer` (zstd
+    chunks, indexes and summary). Records after the first damage are not read: past a damaged
+    length nothing says where the next record starts.
+
+    Parameters
+    ----------
+    src
+        An MCAP file, finished or not.
+    dst
+        The file to write (replaced).
+
+    Raises
+    ------
+    TelemetryError
+        `src` cannot be read or is not MCAP (no magic, no header); `dst` cannot be written.
+    """
+    src, dst = Path(src), Path(dst)
+    if not is_mcap(src):
+        raise TelemetryError(f"{src}: not an MCAP file")
+    try:
+        fin = src.open("rb")
+    except OSError as exc:
+        raise TelemetryError(f"cannot read {src}: {exc.strerror or exc}") from None
+    with fin:
+        state = _Salvage(size=os.fstat(fin.fileno()).st_size)
+        records = _salvaged_records(fin, state)
+        header = next(records, None)
+        if not isinstance(header, Header):
+            raise TelemetryError(f"{src}: no MCAP header")
+        try:
+            fout = dst.open("wb")
+        except OSError as exc:
+            raise TelemetryError(f"cannot write {dst}: {exc.strerror or exc}") from None
+        with fout:
+            writer = Writer(fout, compression=CompressionType.ZSTD)
+            writer.start(profile=header.profile, library=header.library)
+            schemas: dict[int, int] = {0: 0}
+            channels: dict[int, tuple[int, str]] = {}
+            per_topic: dict[str, int] = {}
+            first = last = 0
+            n = n_meta = 0
+            for record in records:
+                if isinstance(record, Schema):
+                    schemas[record.id] = writer.register_schema(
+                        name=record.name, encoding=record.encoding, data=record.data
+                    )
+                elif isinstance(record, Channel) and record.schema_id in schemas:
+                    channels[record.id] = (
+                        writer.register_channel(
+                            topic=record.topic,
+                            message_encoding=record.message_encoding,
+                            schema_id=schemas[record.schema_id],
+                            metadata=dict(record.metadata),
+                        ),
+                        record.topic,
+                    )
+                elif isinstance(record, McapMessage) and record.channel_id in channels:
+                    cid, topic = channels[record.channel_id]
+                    writer.add_message(
+                        channel_id=cid,
+                        log_time=record.log_time,
+                        data=record.data,
+                        publish_time=record.publish_time,
+                        sequence=record.sequence,
+                    )
+                    first = record.log_time if n == 0 else min(first, record.log_time)
+                    last = max(last, record.log_time)
+                    n += 1
+                    per_topic[topic] = per_topic.get(topic, 0) + 1
+                elif isinstance(record, Metadata):
+                    writer.add_metadata(record.name, dict(record.metadata))
+                    n_meta += 1
+                elif isinstance(record, Attachment):
+                    writer.add_attachment(
+                        create_time=record.create_time,
+                        log_time=record.log_time,
+                        name=record.name,
+                        media_type=record.media_type,
+                        data=record.data,
+                    )
+            finish: Any = writer.finish  # untyped in mcap
+            finish()
+            fout.flush()
+            os.fsync(fout.fileno())
+    return RewriteReport(
+        messages=n,
+        per_topic=per_topic,
+        first_ns=first,
+        last_ns=last,
+        metadata=n_meta,
+        complete=state.complete,
+        good_bytes=state.good_bytes,
+        size=state.size,
+        reason=state.error,
+    )
+
+
+def recover(src: str | Path, dst: str | Path) -> RewriteReport:
+    """Repair a recording whose writer was killed: `rewrite` it into a complete file.
+
+    Parameters
+    ----------
+    src
+        The recording, cut short or whole.
+    dst
+        The complete file to write; must not be `src`.
+
+    Raises
+    ------
+    TelemetryError
+        As `rewrite`, or `dst` is `src`.
+    """
+    src, dst = Path(src), Path(dst)
+    if dst.exists() and src.exists() and dst.samefile(src):
+        raise TelemetryError(f"{dst}: the recovered file must not replace {src}")
+    return rewrite(src, dst)
 
 
 @dataclass(frozen=True)
@@ -253,6 +550,9 @@ class Recording:
         Messages that did not match the schema (skipped).
     metadata
         The MCAP metadata records, by name.
+    damaged
+        Empty for a complete file; else why the file could only be read up to some record (a
+        recorder killed while writing): what came before it is here, `recover` rewrites it.
     """
 
     path: Path
@@ -261,6 +561,7 @@ class Recording:
     config: dict[str, Any] | None = None
     invalid: int = 0
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    damaged: str = ""
 
     @property
     def states(self) -> list[State]:
@@ -308,6 +609,10 @@ class Recording:
 def read_recording(path: str | Path) -> Recording:
     """Read an MCAP recording made by `McapRecorder` (or any with the same JSON channels).
 
+    A complete file is read with mcap's `make_reader`; one that is not (no footer: its writer
+    was killed) is read record by record up to its first damaged record, and the result says
+    so (`Recording.damaged`).
+
     Raises
     ------
     TelemetryError
@@ -316,27 +621,14 @@ def read_recording(path: str | Path) -> Recording:
     p = Path(path)
     if not is_mcap(p):
         raise TelemetryError(f"{p}: not an MCAP file")
-    messages: dict[str, list[Message]] = {}
-    invalid = 0
-    metadata: dict[str, dict[str, str]] = {}
     try:
-        with p.open("rb") as fh:
-            reader = make_reader(fh)
-            for schema, channel, message in reader.iter_messages():
-                if channel.message_encoding != "json" or schema is None:
-                    continue
-                try:
-                    msg = from_json(message.data)
-                except SchemaError:
-                    invalid += 1
-                    continue
-                messages.setdefault(msg.schema, []).append(msg)
-            for md in reader.iter_metadata():
-                metadata[md.name] = dict(md.metadata)
-    except TelemetryError:
-        raise
+        messages, invalid, metadata = _read_complete(p)
+        damaged = ""
     except Exception as exc:  # mcap raises its own error types, and struct/EOF errors
-        raise TelemetryError(f"{p}: unreadable MCAP ({type(exc).__name__}: {exc})") from None
+        try:
+            messages, invalid, metadata, damaged = _read_salvaged(p)
+        except OSError:
+            raise TelemetryError(f"{p}: unreadable MCAP ({type(exc).__name__}: {exc})") from None
     config = _read_config(metadata.get("hil.config"))
     platform = metadata.get("hil.recording", {}).get("platform", "")
     if not platform:
@@ -344,7 +636,57 @@ def read_recording(path: str | Path) -> Recording:
             if msgs:
                 platform = str(getattr(msgs[0], "platform", ""))
                 break
-    return Recording(p, platform, messages, config, invalid, metadata)
+    return Recording(p, platform, messages, config, invalid, metadata, damaged)
+
+
+_Read = tuple[dict[str, list[Message]], int, dict[str, dict[str, str]]]
+
+
+def _add(messages: dict[str, list[Message]], data: bytes) -> bool:
+    """Decode one recorded message into `messages`; False when it is invalid."""
+    try:
+        msg = from_json(data)
+    except SchemaError:
+        return False
+    messages.setdefault(msg.schema, []).append(msg)
+    return True
+
+
+def _read_complete(p: Path) -> _Read:
+    messages: dict[str, list[Message]] = {}
+    invalid = 0
+    metadata: dict[str, dict[str, str]] = {}
+    with p.open("rb") as fh:
+        reader = make_reader(fh)
+        for schema, channel, message in reader.iter_messages():
+            if channel.message_encoding != "json" or schema is None:
+                continue
+            invalid += not _add(messages, message.data)
+        for md in reader.iter_metadata():
+            metadata[md.name] = dict(md.metadata)
+    return messages, invalid, metadata
+
+
+def _read_salvaged(p: Path) -> tuple[dict[str, list[Message]], int, dict[str, dict[str, str]], str]:
+    messages: dict[str, list[Message]] = {}
+    invalid = 0
+    metadata: dict[str, dict[str, str]] = {}
+    json_channels: set[int] = set()
+    with p.open("rb") as fh:
+        state = _Salvage(size=os.fstat(fh.fileno()).st_size)
+        timed: list[tuple[int, bytes]] = []
+        for record in _salvaged_records(fh, state):
+            if isinstance(record, Channel):
+                if record.message_encoding == "json" and record.schema_id != 0:
+                    json_channels.add(record.id)
+            elif isinstance(record, McapMessage) and record.channel_id in json_channels:
+                timed.append((record.log_time, record.data))
+            elif isinstance(record, Metadata):
+                metadata[record.name] = dict(record.metadata)
+    timed.sort(key=lambda item: item[0])  # log-time order, as make_reader gives
+    for _, data in timed:
+        invalid += not _add(messages, data)
+    return messages, invalid, metadata, state.error or "its summary or footer is unreadable"
 
 
 def export_csv(recording: Recording, csv_path: str | Path) -> int:

@@ -19,12 +19,13 @@ from msgspec.structs import replace
 from telemetry_fake_loop import synthetic
 
 from hil.config import Config, ZenohConfig, as_dict
+from hil.telemetry.auth import REDACTED
 from hil.telemetry.client import query, subscribe
 from hil.telemetry.errors import TelemetryError
 from hil.telemetry.keys import Keys
 from hil.telemetry.messages import Config as ConfigMsg
 from hil.telemetry.messages import Lifecycle, Message, State, Status, Timing
-from hil.telemetry.publisher import REDACTED, TelemetryService
+from hil.telemetry.publisher import TelemetryService
 from hil.telemetry.schema import decode, decode_any
 from hil.telemetry.session import open_session, tool_settings
 from hil.telemetry.snapshot import CycleSnapshot, LifecycleEvent
