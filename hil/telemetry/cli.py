@@ -359,6 +359,8 @@ def _recover(args: argparse.Namespace) -> int:
         f"time, {report.metadata} metadata records, from {report.good_bytes} of "
         f"{report.size} bytes ({how})"
     )
+    if report.dropped:
+        print(f"left out {report.dropped} messages whose data was damaged (not JSON)")
     print(f"wrote {dst}")
     if args.csv is not None:
         rows = export_csv(_read(dst), args.csv)

@@ -352,22 +352,28 @@ def _salvaged_records(fh: Any, state: _Salvage) -> Iterator[Any]:
         except StopIteration:
             state.complete = True
             return
-        except EndOfFile:
-            state.error = (
-                "the file ends before its data end (never finished)"
-                if fh.tell() <= state.good_bytes
-                else f"the file ends inside a record at byte {state.good_bytes}"
-            )
-            return
-        except Exception as exc:  # mcap's own, struct, decoding and record length errors
-            detail = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
-            state.error = f"damaged record at byte {state.good_bytes} ({detail})"
+        except Exception as exc:  # mcap's EndOfFile and own errors, short struct reads, ...
+            if state.good_bytes >= state.size:
+                state.error = "the file ends before its data end (never finished)"
+            elif isinstance(exc, EndOfFile) or fh.tell() >= state.size:
+                state.error = f"the file ends inside a record at byte {state.good_bytes}"
+            else:
+                detail = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+                state.error = f"damaged record at byte {state.good_bytes} ({detail})"
             return
         state.good_bytes = fh.tell()
         if isinstance(record, DataEnd | Footer):
             state.complete = True
             return
         yield record
+
+
+def _is_json(data: bytes) -> bool:
+    try:
+        msgspec.json.decode(data)
+    except msgspec.DecodeError:
+        return False
+    return True
 
 
 @dataclass(frozen=True)
@@ -384,6 +390,9 @@ class RewriteReport:
         Smallest and largest log time of those messages [ns, UNIX]; 0 without messages.
     metadata
         Metadata records written.
+    dropped
+        Messages left out because their data is not what their channel says (JSON that does
+        not parse: a write torn by a power cut).
     complete
         Whether the source file's data section ended properly (False: it was cut short or
         damaged, and `reason` says how).
@@ -398,6 +407,7 @@ class RewriteReport:
     first_ns: int
     last_ns: int
     metadata: int
+    dropped: int
     complete: bool
     good_bytes: int
     size: int
@@ -416,7 +426,9 @@ def rewrite(src: str | Path, dst: str | Path) -> RewriteReport:
     record (a file whose writer was killed), and writes the header, schemas, channels,
     messages, metadata and attachments read, in their order, with mcap's `Writer` (zstd
     chunks, indexes and summary). Records after the first damage are not read: past a damaged
-    length nothing says where the next record starts.
+    length nothing says where the next record starts. A message of a ``json`` channel whose
+    data does not parse (a frame written whole, its data not: a torn write) is left out and
+    counted.
 
     Parameters
     ----------
@@ -453,14 +465,17 @@ def rewrite(src: str | Path, dst: str | Path) -> RewriteReport:
             schemas: dict[int, int] = {0: 0}
             channels: dict[int, tuple[int, str]] = {}
             per_topic: dict[str, int] = {}
+            json_channels: set[int] = set()
             first = last = 0
-            n = n_meta = 0
+            n = n_meta = dropped = 0
             for record in records:
                 if isinstance(record, Schema):
                     schemas[record.id] = writer.register_schema(
                         name=record.name, encoding=record.encoding, data=record.data
                     )
                 elif isinstance(record, Channel) and record.schema_id in schemas:
+                    if record.message_encoding == "json":
+                        json_channels.add(record.id)
                     channels[record.id] = (
                         writer.register_channel(
                             topic=record.topic,
@@ -472,6 +487,9 @@ def rewrite(src: str | Path, dst: str | Path) -> RewriteReport:
                     )
                 elif isinstance(record, McapMessage) and record.channel_id in channels:
                     cid, topic = channels[record.channel_id]
+                    if record.channel_id in json_channels and not _is_json(record.data):
+                        dropped += 1  # a torn write: the record's frame is whole, its data not
+                        continue
                     writer.add_message(
                         channel_id=cid,
                         log_time=record.log_time,
@@ -504,6 +522,7 @@ def rewrite(src: str | Path, dst: str | Path) -> RewriteReport:
         first_ns=first,
         last_ns=last,
         metadata=n_meta,
+        dropped=dropped,
         complete=state.complete,
         good_bytes=state.good_bytes,
         size=state.size,
