@@ -357,7 +357,7 @@ def _recover(args: argparse.Namespace) -> int:
     print(
         f"recovered {report.messages} messages ({topics}) over {report.span_s:.3f} s of log "
         f"time, {report.metadata} metadata records, from {report.good_bytes} of "
-        f"{report.size} bytes ({how})"
+        f"{report.size} bytes: {how}"
     )
     if report.dropped:
         print(f"left out {report.dropped} messages whose data was damaged (not JSON)")

@@ -4,17 +4,19 @@ from __future__ import annotations
 
 import json
 import signal
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 from mcap.reader import make_reader
 from telemetry_fake_loop import synthetic
-from telemetry_helpers import Procs, finish, free_port, wait_stderr
+from telemetry_helpers import Procs, finish, free_port, stop, wait_stderr
 
 from hil.config import Config, as_dict
 from hil.telemetry.recording import read_recording, unflatten_config
 from sim_bridge.truth_log import LOG_COLUMNS, Q_COLUMNS, QDOT_COLUMNS, U_COLUMNS, read_state_log
+from tests.waiting import wait_until
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(120)]
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -184,3 +186,66 @@ def test_record_without_a_daemon_says_so(procs: Procs, tmp_path: Path) -> None:
     )
     assert rc == 1 and "hil: error: no telemetry from platform 'platform1'" in err
     assert not out_path.exists()
+
+
+def test_a_recorder_killed_mid_run_loses_at_most_about_a_second(
+    procs: Procs, port: int, tmp_path: Path
+) -> None:
+    procs.fake_loop(port, "--state-rate", "20", "--fault-every", "1.0")
+    path = tmp_path / "killed.mcap"
+    p = procs.hil("record", "--connect", f"tcp/127.0.0.1:{port}", "--out", str(path))
+    wait_stderr(p, "record: recording hil/platform1/* to ", 30.0)
+    # a few seconds on disk (about 1.4 kB a state at 20 Hz, plus timing, status, events)
+    wait_until(lambda: path.stat().st_size > 120_000, 60.0, "4 s of recording on disk")
+    killed_at = time.time()
+    p.kill()  # SIGKILL: no handler runs, nothing is finished
+    p.wait(10)
+    with path.open("rb") as fh, pytest.raises(Exception):  # noqa: B017 (mcap's own types)
+        list(make_reader(fh).iter_messages())  # never finished: no summary, no footer
+    fixed = tmp_path / "fixed.mcap"
+    rc, out, err = finish(procs.hil("record", "--recover", str(path), "--out", str(fixed)))
+    assert rc == 0 and out.startswith("recovered "), err
+    with fixed.open("rb") as fh:
+        got = [(c.topic, m) for _, c, m in make_reader(fh).iter_messages()]
+    states = [m for topic, m in got if topic == "hil/platform1/state"]
+    assert len(states) >= 60
+    # a kill loses what the recorder had not handed to the kernel yet: its write buffer
+    # (8 KiB, a few states) and what it had not yet taken from zenoh; the fsync interval
+    # (1 s) bounds what a power cut loses on top
+    lost_s = killed_at - states[-1].publish_time / 1e9
+    assert 0.0 <= lost_s < 0.75, lost_s
+    seqs = [m.sequence for m in states]
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))  # no gap before the cut
+    rec = read_recording(fixed)
+    assert rec.damaged == "" and rec.config is not None and rec.invalid == 0
+    assert len(rec.messages["hil.lifecycle"]) >= 2
+
+
+def test_a_recorder_started_before_the_daemon_records_its_configuration(
+    procs: Procs, port: int, tmp_path: Path
+) -> None:
+    path = tmp_path / "early.mcap"
+    p = procs.hil(
+        "record", "--connect", f"tcp/127.0.0.1:{port}", "--out", str(path), "--timeout", "60"
+    )
+    wait_stderr(p, "record: subscribed to hil/platform1/* via ", 30.0)
+    # as the demo does it: the loop moves only once the recorder says it records
+    go = tmp_path / "go"
+    loop = procs.fake_loop(port, "--state-rate", "20", "--wait-for", str(go))
+    wait_stderr(p, "record: recording hil/platform1/* to ", 30.0)
+    go.touch()
+    # the configuration is asked for until answered, then written at once
+    wait_until(lambda: b"hil.config" in path.read_bytes(), 30.0, "the config in the file")
+    wait_until(lambda: read_recording(path).states, 30.0, "states in the file")
+    rc, _out, err = stop(p)
+    assert rc == 0, err
+    rec = read_recording(path)
+    assert rec.config is not None, err
+    assert rec.config["telemetry"]["listen"] == [f"tcp/127.0.0.1:{port}"]
+    assert rec.config["telemetry"]["command_secret"] == ""  # none set: shown empty
+    assert len(rec.messages["hil.status"]) >= 1
+    # the recording starts with the loop: the fake loop's first event and first state
+    events = rec.messages["hil.lifecycle"]
+    assert events[0].previous == "starting" and events[0].state == "running"  # type: ignore[attr-defined]
+    assert rec.states[0].t < 0.2 and rec.states[0].seq == 0
+    stop(loop)
