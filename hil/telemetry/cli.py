@@ -407,6 +407,43 @@ def _ask_daemon(
         pause = min(2 * pause, _ASK_BACKOFF_S[1])
 
 
+def _subscribe_events(
+    session: zenoh.Session, key: str, inbox: queue.SimpleQueue[tuple[str, bytes, int]]
+) -> Any:
+    """Subscribe to the lifecycle events with their history (zenoh-ext advanced subscriber).
+
+    The daemon's events publisher keeps its recent events; this subscriber asks every
+    publisher it finds for them, also one that comes up later, so events published before
+    the recorder was connected (the daemon's first ones) are recorded too. Its samples go to
+    `inbox` like the others'.
+    """
+    import zenoh.ext
+
+    def callback(sample: zenoh.Sample) -> None:
+        inbox.put((str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
+
+    return zenoh.ext.declare_advanced_subscriber(
+        session,
+        key,
+        callback,
+        history=zenoh.ext.HistoryConfig(detect_late_publishers=True),
+    )
+
+
+def _seen_before(msg: Any, seen: set[tuple[int, float]]) -> bool:
+    """Whether lifecycle event `msg` was recorded already (history and live may both bring
+    it); notes it. Other messages are never "seen before"."""
+    from hil.telemetry.messages import Lifecycle
+
+    if not isinstance(msg, Lifecycle):
+        return False
+    ident = (msg.seq, msg.wall_time)
+    if ident in seen:
+        return True
+    seen.add(ident)
+    return False
+
+
 def _record(args: argparse.Namespace, out: Path) -> int:
     from hil.telemetry.client import subscribe
     from hil.telemetry.errors import SchemaError
@@ -424,10 +461,18 @@ def _record(args: argparse.Namespace, out: Path) -> int:
     invalid = 0
     have_config = ready = False
     first_data: float | None = None
+    seen_events: set[tuple[int, float]] = set()
     try:
         rec = McapRecorder(out, args.id, {"connect": source})
         with rec, _stop_on_signals() as stop:
-            sub = subscribe(session, keys, lambda key, data, t_ns: inbox.put((key, data, t_ns)))
+            lifecycle_key = keys.lifecycle
+
+            def sink(key: str, data: bytes, t_ns: int) -> None:
+                if key != lifecycle_key:  # the events come with their history, below
+                    inbox.put((key, data, t_ns))
+
+            sub = subscribe(session, keys, sink)
+            events = _subscribe_events(session, lifecycle_key, inbox)
             asker = threading.Thread(
                 target=_ask_daemon, args=(session, keys, answers, asked), daemon=True
             )
@@ -476,14 +521,18 @@ def _record(args: argparse.Namespace, out: Path) -> int:
                     first_data = now
                     print(f"record: recording {keys.streams} to {out}", file=sys.stderr, flush=True)
                 try:
-                    rec.write(key, decode_any(data), t_ns)
+                    msg = decode_any(data)
                 except SchemaError as exc:
                     invalid += 1
                     if invalid == 1:
                         print(f"hil record: skipping an invalid payload: {exc}", file=sys.stderr)
+                else:
+                    if not _seen_before(msg, seen_events):
+                        rec.write(key, msg, t_ns)
                 progress(elapsed, rec.counts)
             asked.set()
             _zcall(sub.undeclare)
+            _zcall(events.undeclare)
             # what arrived before the stop still goes in
             while True:
                 try:
@@ -491,7 +540,9 @@ def _record(args: argparse.Namespace, out: Path) -> int:
                 except queue.Empty:
                     break
                 with contextlib.suppress(SchemaError):
-                    rec.write(key, decode_any(data), t_ns)
+                    msg = decode_any(data)
+                    if not _seen_before(msg, seen_events):
+                        rec.write(key, msg, t_ns)
             while True:
                 try:
                     key, answer, t_ns = answers.get_nowait()

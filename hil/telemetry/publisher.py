@@ -16,6 +16,11 @@ Congestion: state, timing and status are published with ``CongestionControl.DROP
 subscriber loses samples, visible as ``seq`` gaps on its side, and slows nobody);
 lifecycle events with ``BLOCK`` and a higher priority (they are rare and must arrive). A blocked
 publisher thread only makes the queue drop, never the loop wait.
+
+Lifecycle events are published by a zenoh-ext advanced publisher that keeps the last
+`EVENT_HISTORY` of them: a subscriber that comes later (a recorder still dialling when the daemon
+starts) and asks for history (zenoh-ext's advanced subscriber, as ``hil record`` does) gets the
+events it missed; plain subscribers see ordinary publications.
 """
 
 from __future__ import annotations
@@ -32,6 +37,7 @@ from types import TracebackType
 from typing import Any
 
 import zenoh
+import zenoh.ext
 from msgspec import UNSET
 
 from hil.telemetry.auth import redact, seal
@@ -60,6 +66,8 @@ from hil.telemetry.timing import PeriodStats
 
 _log = logging.getLogger(__name__)
 
+#: Lifecycle events kept for subscribers that come later (zenoh-ext publication cache).
+EVENT_HISTORY = 64
 #: Most lifecycle events queued (they are rare; a burst beyond this drops the oldest).
 _MIN_EVENT_QUEUE = 64
 #: Most validated commands waiting for the loop.
@@ -205,7 +213,7 @@ class TelemetryService:
         self._incoming: deque[tuple[str, zenoh.Query]] = deque(maxlen=1024)
         # ---- the publisher thread's own ----
         self._session: zenoh.Session | None = None
-        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._publishers: dict[str, zenoh.Publisher | zenoh.ext.AdvancedPublisher] = {}
         self._queryables: list[zenoh.Queryable[None]] = []
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -358,11 +366,17 @@ class TelemetryService:
                 congestion_control=cc.DROP,
                 priority=prio.DATA,
             )
-        self._publishers["lifecycle"] = session.declare_publisher(
+        self._publishers["lifecycle"] = zenoh.ext.declare_advanced_publisher(
+            session,
             self.keys.lifecycle,
             encoding=zenoh.Encoding(Lifecycle.zenoh_encoding()),
             congestion_control=cc.BLOCK,
             priority=prio.INTERACTIVE_HIGH,
+            cache=zenoh.ext.CacheConfig(max_samples=EVENT_HISTORY),
+            # numbered samples (rather than timestamped ones, which would need timestamping
+            # on in the session): a subscriber then tells history from live, and sees gaps
+            sample_miss_detection=zenoh.ext.MissDetectionConfig(),
+            publisher_detection=True,  # a subscriber that asks for history finds it later
         )
         served = [("status", self.keys.status), ("config", self.keys.config)]
         if self._gate is not None:

@@ -249,3 +249,33 @@ def test_a_recorder_started_before_the_daemon_records_its_configuration(
     assert events[0].previous == "starting" and events[0].state == "running"  # type: ignore[attr-defined]
     assert rec.states[0].t < 0.2 and rec.states[0].seq == 0
     stop(loop)
+
+
+def test_a_recorder_that_comes_later_still_records_the_events_it_missed(
+    procs: Procs, port: int, tmp_path: Path
+) -> None:
+    # the fake loop publishes its first event (starting -> running) as its loop starts, long
+    # before this recorder exists; only the events' history can bring it
+    procs.fake_loop(port, "--state-rate", "20", "--fault-every", "2.0")
+    path = tmp_path / "late.mcap"
+    p = procs.hil("record", "--connect", f"tcp/127.0.0.1:{port}", "--out", str(path))
+    wait_stderr(p, "record: recording hil/platform1/* to ", 30.0)
+    wait_until(
+        lambda: len(read_recording(path).messages.get("hil.lifecycle", [])) >= 3,
+        30.0,
+        "the first event and two fault toggles",
+    )
+    rc, _out, err = stop(p)
+    assert rc == 0, err
+    events = read_recording(path).messages["hil.lifecycle"]
+    seqs = [e.seq for e in events]  # type: ignore[attr-defined]
+    assert seqs == list(range(len(seqs))), seqs  # from the first, each once
+    first = events[0]
+    assert (first.previous, first.state, first.t) == ("starting", "running", 0.0)  # type: ignore[attr-defined]
+    assert rec_started_after(first, path)
+
+
+def rec_started_after(first: object, path: Path) -> bool:
+    """Whether the recording's first state came after `first` was published (it was missed)."""
+    states = read_recording(path).states
+    return bool(states) and states[0].wall_time > first.wall_time  # type: ignore[attr-defined]
