@@ -160,9 +160,12 @@ def test_replays_and_stale_requests(gate: CommandGate, clocks: tuple[Clock, Cloc
     old = command_payload(SECRET, _req(wall, gamma_des=0.2, timestamp=wall.now - 5.5))
     out = _check(gate, mono, old)
     assert _code(out) == "replayed"
-    assert "+5.500 s" in out.reason  # type: ignore[union-attr]
+    # the offset is the request's time minus the daemon's: a late request is behind (-)
+    assert " is -5.500 s from the daemon's clock" in out.reason  # type: ignore[union-attr]
     future = command_payload(SECRET, _req(wall, gamma_des=0.2, timestamp=wall.now + 6.0))
-    assert _code(_check(gate, mono, future)) == "replayed"
+    out = _check(gate, mono, future)
+    assert _code(out) == "replayed"
+    assert " is +6.000 s from the daemon's clock" in out.reason  # type: ignore[union-attr]
     short = command_payload(SECRET, _req(wall, gamma_des=0.2, nonce="abc"))
     assert _code(_check(gate, mono, short)) == "replayed"
     # within the skew: fine
