@@ -60,3 +60,10 @@ def test_a_late_command_is_refused_with_the_text_and_sign_the_doc_shows() -> Non
 )
 def test_the_sync_interval_the_doc_gives_is_the_recorders(statement: str) -> None:
     assert statement.format(sync=SYNC_INTERVAL_S) in _flat(DOC)
+
+
+def test_the_event_history_the_doc_gives_is_the_publishers() -> None:
+    from hil.telemetry.publisher import EVENT_HISTORY
+
+    assert f"the last {EVENT_HISTORY} kept for later subscribers" in _flat(DOC)
+    assert f"a publication cache of the last {EVENT_HISTORY} events" in _flat(DOC)
