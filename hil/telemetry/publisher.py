@@ -375,7 +375,9 @@ class TelemetryService:
             cache=zenoh.ext.CacheConfig(max_samples=EVENT_HISTORY),
             # numbered samples (rather than timestamped ones, which would need timestamping
             # on in the session): a subscriber then tells history from live, and sees gaps
-            sample_miss_detection=zenoh.ext.MissDetectionConfig(),
+            sample_miss_detection=zenoh.ext.MissDetectionConfig(
+                heartbeat=None, sporadic_heartbeat=None
+            ),
             publisher_detection=True,  # a subscriber that asks for history finds it later
         )
         served = [("status", self.keys.status), ("config", self.keys.config)]
