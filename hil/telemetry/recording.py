@@ -73,8 +73,11 @@ from sim_bridge.truth_log import (
 RECORDED: tuple[str, ...] = (STATE, TIMING, LIFECYCLE, STATUS)
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 PROFILE = "hil-telemetry"
-#: How often a recording in progress is flushed and fsynced: what a kill may lose [s].
+#: How often a recording in progress is flushed and fsynced: what a power cut may lose [s].
 SYNC_INTERVAL_S = 1.0
+#: The recorder's write buffer [bytes]: what a SIGKILL may lose (a few states); the kernel
+#: has everything before it.
+WRITE_BUFFER = 8192
 
 
 def is_mcap(path: str | Path) -> bool:
@@ -197,7 +200,7 @@ class McapRecorder:
         self.platform_id = platform_id
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._fh = self.path.open("wb")
+            self._fh = self.path.open("wb", buffering=WRITE_BUFFER)
         except OSError as exc:
             raise TelemetryError(f"cannot write {self.path}: {exc.strerror or exc}") from None
         self._writer = Writer(self._fh, use_chunking=False, compression=CompressionType.NONE)
