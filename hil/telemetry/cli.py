@@ -25,6 +25,9 @@ from hil.telemetry.keys import DEFAULT_ENDPOINT
 if TYPE_CHECKING:
     import zenoh
 
+    from hil.telemetry.keys import Keys
+    from hil.telemetry.recording import McapRecorder
+
 DEFAULT_PLATFORM = "platform1"
 SECRET_ENV = "HIL_COMMAND_SECRET"
 #: ``--once`` waits this long after the first state for a timing message too [s].
@@ -378,33 +381,70 @@ _ASK_TIMEOUT_S = 1.0
 
 def _ask_daemon(
     session: zenoh.Session,
-    keys: Any,
+    keys: Keys,
     answers: queue.SimpleQueue[Any],
     done: threading.Event,
+    finished: threading.Event,
 ) -> None:
     """Ask for the configuration and the status until both are answered or `done` is set.
 
     Runs on its own thread (a query waits up to `_ASK_TIMEOUT_S`), so the recorder keeps
     writing what arrives meanwhile; each answer is put in `answers` once, for the recording
-    thread to write.
+    thread to write; `finished` is set when it stops asking (after its last answer is put).
     """
     from hil.telemetry.client import query
     from hil.telemetry.messages import Config, Status
 
     wanted: dict[str, type[Any]] = {keys.config: Config, keys.status: Status}
     pause = _ASK_BACKOFF_S[0]
-    while wanted and not done.is_set():
-        for key, kind in list(wanted.items()):
-            try:
-                answer = query(session, key, kind, timeout_s=_ASK_TIMEOUT_S)
-            except Exception:  # the session closing under us: nothing more to ask
+    try:
+        while wanted and not done.is_set():
+            for key, kind in list(wanted.items()):
+                try:
+                    answer = query(session, key, kind, timeout_s=_ASK_TIMEOUT_S)
+                except Exception:  # the session closing under us: nothing more to ask
+                    return
+                if answer is not None:
+                    answers.put((key, answer, time.time_ns()))
+                    del wanted[key]
+            if wanted and done.wait(pause):
                 return
-            if answer is not None:
-                answers.put((key, answer, time.time_ns()))
-                del wanted[key]
-        if wanted and done.wait(pause):
-            return
-        pause = min(2 * pause, _ASK_BACKOFF_S[1])
+            pause = min(2 * pause, _ASK_BACKOFF_S[1])
+    finally:
+        finished.set()
+
+
+def _write_answers(answers: queue.SimpleQueue[tuple[str, Any, int]], rec: McapRecorder) -> bool:
+    """Write the answers that came (configuration as metadata); whether one was the config."""
+    from hil.telemetry.messages import Config
+
+    config = False
+    while True:
+        try:
+            key, answer, t_ns = answers.get_nowait()
+        except queue.Empty:
+            return config
+        if isinstance(answer, Config):
+            rec.add_config(answer.config)
+            config = True
+        else:
+            rec.write(key, answer, t_ns)
+
+
+def _write_sample(
+    rec: McapRecorder, key: str, data: bytes, t_ns: int, seen_events: set[tuple[int, float]]
+) -> Exception | None:
+    """Decode and record one sample (a lifecycle event once); the schema error, if any."""
+    from hil.telemetry.errors import SchemaError
+    from hil.telemetry.schema import decode_any
+
+    try:
+        msg = decode_any(data)
+    except SchemaError as exc:
+        return exc
+    if not _seen_before(msg, seen_events):
+        rec.write(key, msg, t_ns)
+    return None
 
 
 def _subscribe_events(
@@ -446,17 +486,15 @@ def _seen_before(msg: Any, seen: set[tuple[int, float]]) -> bool:
 
 def _record(args: argparse.Namespace, out: Path) -> int:
     from hil.telemetry.client import subscribe
-    from hil.telemetry.errors import SchemaError
     from hil.telemetry.keys import Keys
-    from hil.telemetry.messages import Config
     from hil.telemetry.recording import McapRecorder
-    from hil.telemetry.schema import decode_any
 
     session, source = _open(args)
     keys = Keys(args.id)
     inbox: queue.SimpleQueue[tuple[str, bytes, int]] = queue.SimpleQueue()
     answers: queue.SimpleQueue[tuple[str, Any, int]] = queue.SimpleQueue()
-    asked = threading.Event()
+    asked = threading.Event()  # set: stop asking
+    answered = threading.Event()  # set by the asker once it is done
     progress = _Counter()
     invalid = 0
     have_config = ready = False
@@ -474,7 +512,7 @@ def _record(args: argparse.Namespace, out: Path) -> int:
             sub = subscribe(session, keys, sink)
             events = _subscribe_events(session, lifecycle_key, inbox)
             asker = threading.Thread(
-                target=_ask_daemon, args=(session, keys, answers, asked), daemon=True
+                target=_ask_daemon, args=(session, keys, answers, asked, answered), daemon=True
             )
             asker.start()
             start = time.monotonic()
@@ -486,16 +524,13 @@ def _record(args: argparse.Namespace, out: Path) -> int:
                     break
                 if sum(rec.counts.values()) == 0 and elapsed > args.timeout:
                     break
-                while True:
-                    try:
-                        key, answer, t_ns = answers.get_nowait()
-                    except queue.Empty:
-                        break
-                    if isinstance(answer, Config):
-                        rec.add_config(answer.config)
-                        have_config = True
-                    else:
-                        rec.write(key, answer, t_ns)
+                have_config |= _write_answers(answers, rec)
+                if not ready and first_data is not None and answered.is_set() and answers.empty():
+                    # the readiness line: a sample came through (the daemon routes this
+                    # subscription: what it publishes from now on is recorded), and the
+                    # status and the configuration are written (or given up)
+                    ready = True
+                    print(f"record: recording {keys.streams} to {out}", file=sys.stderr, flush=True)
                 if (
                     not have_config
                     and first_data is not None
@@ -514,21 +549,13 @@ def _record(args: argparse.Namespace, out: Path) -> int:
                     rec.tick()
                     progress(elapsed, rec.counts)
                     continue
-                if not ready:
-                    # the readiness line: a sample came through, so the daemon routes this
-                    # subscription (what it publishes from now on is recorded)
-                    ready = True
+                if first_data is None:
                     first_data = now
-                    print(f"record: recording {keys.streams} to {out}", file=sys.stderr, flush=True)
-                try:
-                    msg = decode_any(data)
-                except SchemaError as exc:
+                bad = _write_sample(rec, key, data, t_ns, seen_events)
+                if bad is not None:
                     invalid += 1
                     if invalid == 1:
-                        print(f"hil record: skipping an invalid payload: {exc}", file=sys.stderr)
-                else:
-                    if not _seen_before(msg, seen_events):
-                        rec.write(key, msg, t_ns)
+                        print(f"hil record: skipping an invalid payload: {bad}", file=sys.stderr)
                 progress(elapsed, rec.counts)
             asked.set()
             _zcall(sub.undeclare)
@@ -539,19 +566,8 @@ def _record(args: argparse.Namespace, out: Path) -> int:
                     key, data, t_ns = inbox.get_nowait()
                 except queue.Empty:
                     break
-                with contextlib.suppress(SchemaError):
-                    msg = decode_any(data)
-                    if not _seen_before(msg, seen_events):
-                        rec.write(key, msg, t_ns)
-            while True:
-                try:
-                    key, answer, t_ns = answers.get_nowait()
-                except queue.Empty:
-                    break
-                if isinstance(answer, Config):
-                    rec.add_config(answer.config)
-                else:
-                    rec.write(key, answer, t_ns)
+                invalid += _write_sample(rec, key, data, t_ns, seen_events) is not None
+            _write_answers(answers, rec)
             progress(time.monotonic() - start, rec.counts, final=True)
             asker.join(timeout=_ASK_TIMEOUT_S + 1.0)
     finally:
