@@ -25,6 +25,9 @@ from hil.telemetry.keys import DEFAULT_ENDPOINT
 if TYPE_CHECKING:
     import zenoh
 
+    from hil.telemetry.keys import Keys
+    from hil.telemetry.recording import McapRecorder
+
 DEFAULT_PLATFORM = "platform1"
 SECRET_ENV = "HIL_COMMAND_SECRET"
 #: ``--once`` waits this long after the first state for a timing message too [s].
@@ -51,6 +54,12 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--csv", metavar="FILE", help="also export the states as log.csv columns")
     p.add_argument(
         "--export", metavar="MCAP", help="no recording: export an existing MCAP recording to --csv"
+    )
+    p.add_argument(
+        "--recover",
+        metavar="MCAP",
+        help="no recording: rewrite a recording cut short (recorder killed) as a complete file "
+        "(--out, default MCAP with .recovered.mcap)",
     )
     p.add_argument(
         "--duration", type=float, help="stop after this many seconds (default: on Ctrl-C / SIGTERM)"
@@ -276,8 +285,10 @@ class _Counter:
 
 
 def _cmd_record(args: argparse.Namespace) -> int:
-    from hil.telemetry.recording import export_csv, is_mcap, read_recording
+    from hil.telemetry.recording import export_csv, is_mcap
 
+    if args.recover is not None:
+        return _recover(args)
     if args.export is not None:
         if args.out is not None:
             raise UsageError("--export converts an existing recording: give --csv, not --out")
@@ -285,11 +296,11 @@ def _cmd_record(args: argparse.Namespace) -> int:
             raise UsageError("--export needs --csv FILE")
         if not is_mcap(args.export):
             raise UsageError(f"--export {args.export}: not an MCAP file")
-        rows = export_csv(read_recording(args.export), args.csv)
+        rows = export_csv(_read(args.export), args.csv)
         print(f"wrote {args.csv} ({rows} rows)")
         return 0
     if args.out is None:
-        raise UsageError("--out FILE is required (or --export MCAP --csv FILE)")
+        raise UsageError("--out FILE is required (or --export MCAP --csv FILE, or --recover MCAP)")
     _positive(args.duration, "--duration")
     _positive(args.timeout, "--timeout")
     out = Path(args.out)
@@ -299,37 +310,213 @@ def _cmd_record(args: argparse.Namespace) -> int:
     if status != 0:
         return status
     if args.csv is not None:
-        rows = export_csv(read_recording(out), args.csv)
+        rows = export_csv(_read(out), args.csv)
         print(f"wrote {args.csv} ({rows} rows)")
     return 0
 
 
-def _record(args: argparse.Namespace, out: Path) -> int:
-    from hil.telemetry.client import query, subscribe
-    from hil.telemetry.errors import SchemaError
-    from hil.telemetry.keys import Keys
+def _read(path: str | Path) -> Any:
+    """`read_recording`, saying on stderr when the file was cut short (read up to the cut)."""
+    from hil.telemetry.recording import read_recording
+
+    rec = read_recording(path)
+    if rec.damaged:
+        n = sum(len(m) for m in rec.messages.values())
+        print(
+            f"hil record: {path} is incomplete ({rec.damaged}): read the {n} messages before "
+            f"that; `hil record --recover {path}` rewrites it as a complete file",
+            file=sys.stderr,
+        )
+    return rec
+
+
+def _recover(args: argparse.Namespace) -> int:
+    from hil.telemetry.errors import TelemetryError
+    from hil.telemetry.recording import export_csv, is_mcap, recover
+
+    if args.export is not None:
+        raise UsageError("give either --recover or --export, not both")
+    if args.duration is not None:
+        raise UsageError("--recover rewrites an existing recording: --duration does not apply")
+    src = Path(args.recover)
+    if not src.is_file():
+        raise UsageError(f"--recover {src}: no such file")
+    if not is_mcap(src):
+        raise UsageError(f"--recover {src}: not an MCAP file")
+    dst = Path(args.out) if args.out is not None else src.with_suffix(".recovered.mcap")
+    if dst.is_dir():
+        raise UsageError(f"--out {dst} is a folder; give a file name such as fixed.mcap")
+    if dst.exists() and dst.samefile(src):
+        raise UsageError(f"--out {dst} is the file to recover; give another name")
+    try:
+        report = recover(src, dst)
+    except TelemetryError as exc:
+        raise UsageError(str(exc)) from None
+    if report.messages == 0:
+        dst.unlink(missing_ok=True)
+        return _fail(f"{src}: no whole message to recover ({report.reason or 'empty'})")
+    how = "the file was complete" if report.complete else report.reason
+    topics = ", ".join(f"{n} {t.rsplit('/', 1)[-1]}" for t, n in report.per_topic.items())
+    print(
+        f"recovered {report.messages} messages ({topics}) over {report.span_s:.3f} s of log "
+        f"time, {report.metadata} metadata records, from {report.good_bytes} of "
+        f"{report.size} bytes: {how}"
+    )
+    if report.dropped:
+        print(f"left out {report.dropped} messages whose data was damaged (not JSON)")
+    print(f"wrote {dst}")
+    if args.csv is not None:
+        rows = export_csv(_read(dst), args.csv)
+        print(f"wrote {args.csv} ({rows} rows)")
+    return 0
+
+
+#: Pauses between two queries for the configuration and the status while they go unanswered
+#: (the recorder still connecting, the daemon not up yet) [s]: doubling from the first to the
+#: last, then staying there.
+_ASK_BACKOFF_S = (0.1, 2.0)
+#: Each query waits this long for its answer [s].
+_ASK_TIMEOUT_S = 1.0
+
+
+def _ask_daemon(
+    session: zenoh.Session,
+    keys: Keys,
+    answers: queue.SimpleQueue[Any],
+    done: threading.Event,
+    finished: threading.Event,
+) -> None:
+    """Ask for the configuration and the status until both are answered or `done` is set.
+
+    Runs on its own thread (a query waits up to `_ASK_TIMEOUT_S`), so the recorder keeps
+    writing what arrives meanwhile; each answer is put in `answers` once, for the recording
+    thread to write; `finished` is set when it stops asking (after its last answer is put).
+    """
+    from hil.telemetry.client import query
     from hil.telemetry.messages import Config, Status
-    from hil.telemetry.recording import McapRecorder
+
+    wanted: dict[str, type[Any]] = {keys.config: Config, keys.status: Status}
+    pause = _ASK_BACKOFF_S[0]
+    try:
+        while wanted and not done.is_set():
+            for key, kind in list(wanted.items()):
+                try:
+                    answer = query(session, key, kind, timeout_s=_ASK_TIMEOUT_S)
+                except Exception:  # the session closing under us: nothing more to ask
+                    return
+                if answer is not None:
+                    answers.put((key, answer, time.time_ns()))
+                    del wanted[key]
+            if wanted and done.wait(pause):
+                return
+            pause = min(2 * pause, _ASK_BACKOFF_S[1])
+    finally:
+        finished.set()
+
+
+def _write_answers(answers: queue.SimpleQueue[tuple[str, Any, int]], rec: McapRecorder) -> bool:
+    """Write the answers that came (configuration as metadata); whether one was the config."""
+    from hil.telemetry.messages import Config
+
+    config = False
+    while True:
+        try:
+            key, answer, t_ns = answers.get_nowait()
+        except queue.Empty:
+            return config
+        if isinstance(answer, Config):
+            rec.add_config(answer.config)
+            config = True
+        else:
+            rec.write(key, answer, t_ns)
+
+
+def _write_sample(
+    rec: McapRecorder, key: str, data: bytes, t_ns: int, seen_events: set[tuple[int, float]]
+) -> Exception | None:
+    """Decode and record one sample (a lifecycle event once); the schema error, if any."""
+    from hil.telemetry.errors import SchemaError
     from hil.telemetry.schema import decode_any
+
+    try:
+        msg = decode_any(data)
+    except SchemaError as exc:
+        return exc
+    if not _seen_before(msg, seen_events):
+        rec.write(key, msg, t_ns)
+    return None
+
+
+def _subscribe_events(
+    session: zenoh.Session, key: str, inbox: queue.SimpleQueue[tuple[str, bytes, int]]
+) -> Any:
+    """Subscribe to the lifecycle events with their history (zenoh-ext advanced subscriber).
+
+    The daemon's events publisher keeps its recent events; this subscriber asks every
+    publisher it finds for them, also one that comes up later, so events published before
+    the recorder was connected (the daemon's first ones) are recorded too. Its samples go to
+    `inbox` like the others'.
+    """
+    import zenoh.ext
+
+    def callback(sample: zenoh.Sample) -> None:
+        inbox.put((str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
+
+    return zenoh.ext.declare_advanced_subscriber(
+        session,
+        key,
+        callback,
+        history=zenoh.ext.HistoryConfig(detect_late_publishers=True),
+    )
+
+
+def _seen_before(msg: Any, seen: set[tuple[int, float]]) -> bool:
+    """Whether lifecycle event `msg` was recorded already (history and live may both bring
+    it); notes it. Other messages are never "seen before"."""
+    from hil.telemetry.messages import Lifecycle
+
+    if not isinstance(msg, Lifecycle):
+        return False
+    ident = (msg.seq, msg.wall_time)
+    if ident in seen:
+        return True
+    seen.add(ident)
+    return False
+
+
+def _record(args: argparse.Namespace, out: Path) -> int:
+    from hil.telemetry.client import subscribe
+    from hil.telemetry.keys import Keys
+    from hil.telemetry.recording import McapRecorder
 
     session, source = _open(args)
     keys = Keys(args.id)
     inbox: queue.SimpleQueue[tuple[str, bytes, int]] = queue.SimpleQueue()
+    answers: queue.SimpleQueue[tuple[str, Any, int]] = queue.SimpleQueue()
+    asked = threading.Event()  # set: stop asking
+    answered = threading.Event()  # set by the asker once it is done
     progress = _Counter()
     invalid = 0
+    have_config = ready = False
+    first_data: float | None = None
+    seen_events: set[tuple[int, float]] = set()
     try:
         rec = McapRecorder(out, args.id, {"connect": source})
         with rec, _stop_on_signals() as stop:
-            sub = subscribe(session, keys, lambda key, data, t_ns: inbox.put((key, data, t_ns)))
+            lifecycle_key = keys.lifecycle
+
+            def sink(key: str, data: bytes, t_ns: int) -> None:
+                if key != lifecycle_key:  # the events come with their history, below
+                    inbox.put((key, data, t_ns))
+
+            sub = subscribe(session, keys, sink)
+            events = _subscribe_events(session, lifecycle_key, inbox)
+            asker = threading.Thread(
+                target=_ask_daemon, args=(session, keys, answers, asked, answered), daemon=True
+            )
+            asker.start()
             start = time.monotonic()
-            config = query(session, keys.config, Config, timeout_s=1.0)
-            if config is not None:
-                rec.add_config(config.config)
-            status = query(session, keys.status, Status, timeout_s=1.0)
-            if status is not None:
-                rec.write(keys.status, status, time.time_ns())
-            # the readiness line: subscribed (and the configuration asked for)
-            print(f"record: recording {keys.streams} to {out}", file=sys.stderr, flush=True)
+            print(f"record: subscribed to {keys.streams} via {source}", file=sys.stderr, flush=True)
             while not stop.is_set():
                 now = time.monotonic()
                 elapsed = now - start
@@ -337,28 +524,52 @@ def _record(args: argparse.Namespace, out: Path) -> int:
                     break
                 if sum(rec.counts.values()) == 0 and elapsed > args.timeout:
                     break
+                have_config |= _write_answers(answers, rec)
+                if not ready and first_data is not None and answered.is_set() and answers.empty():
+                    # the readiness line: a sample came through (the daemon routes this
+                    # subscription: what it publishes from now on is recorded), and the
+                    # status and the configuration are written (or given up)
+                    ready = True
+                    print(f"record: recording {keys.streams} to {out}", file=sys.stderr, flush=True)
+                if (
+                    not have_config
+                    and first_data is not None
+                    and now - first_data > args.timeout
+                    and not asked.is_set()
+                ):
+                    asked.set()  # bounded: the daemon is there and does not answer
+                    print(
+                        f"hil record: no configuration answer from {keys.config} within "
+                        f"{args.timeout:g} s of the first data: recording without hil.config",
+                        file=sys.stderr,
+                    )
                 try:
                     key, data, t_ns = inbox.get(timeout=0.05)
                 except queue.Empty:
+                    rec.tick()
                     progress(elapsed, rec.counts)
                     continue
-                try:
-                    rec.write(key, decode_any(data), t_ns)
-                except SchemaError as exc:
+                if first_data is None:
+                    first_data = now
+                bad = _write_sample(rec, key, data, t_ns, seen_events)
+                if bad is not None:
                     invalid += 1
                     if invalid == 1:
-                        print(f"hil record: skipping an invalid payload: {exc}", file=sys.stderr)
+                        print(f"hil record: skipping an invalid payload: {bad}", file=sys.stderr)
                 progress(elapsed, rec.counts)
+            asked.set()
             _zcall(sub.undeclare)
+            _zcall(events.undeclare)
             # what arrived before the stop still goes in
             while True:
                 try:
                     key, data, t_ns = inbox.get_nowait()
                 except queue.Empty:
                     break
-                with contextlib.suppress(SchemaError):
-                    rec.write(key, decode_any(data), t_ns)
+                invalid += _write_sample(rec, key, data, t_ns, seen_events) is not None
+            _write_answers(answers, rec)
             progress(time.monotonic() - start, rec.counts, final=True)
+            asker.join(timeout=_ASK_TIMEOUT_S + 1.0)
     finally:
         _close(session)
     if sum(rec.counts.values()) == 0:
@@ -374,7 +585,7 @@ def _record(args: argparse.Namespace, out: Path) -> int:
 
 def _cmd_plot(args: argparse.Namespace) -> int:
     from hil.figures import plot_run
-    from hil.telemetry.recording import is_mcap, read_recording
+    from hil.telemetry.recording import is_mcap
     from sim_bridge.truth_log import read_state_log
 
     path = Path(args.file)
@@ -382,7 +593,7 @@ def _cmd_plot(args: argparse.Namespace) -> int:
         raise UsageError(f"{path}: no such file")
     targets = None
     if is_mcap(path):
-        rec = read_recording(path)
+        rec = _read(path)
         log = rec.state_log()
         targets = rec.targets()
         title = args.title or f"{rec.platform or path.stem}: law {rec.law or '?'} (recorded)"
