@@ -82,6 +82,8 @@ _RESTART_GAP = 0.25
 _FLOOR_SIGMAS = 4.0
 #: The coupling term fades in and out over this time constant at the deadband [s].
 _FADE = 0.5
+#: The smooth step's duration without input shaping [s].
+_UNSHAPED_STEP = 2.0
 #: The masses' entries of y = [gamma, q_m, q_r].
 _QM_Y = slice(1, 3)
 
@@ -311,9 +313,12 @@ class RobustDampingController(DampingController):
         self._soft = self.dynamics.params.rail_travel - (
             self.rail_guard.margin if self.rail_guard is not None else 0.0
         )
-        # ZVD input shaper on the yaw and arm targets: three steps of 1/4, 1/2, 1/4 at 0, T/2,
-        # T of the model's pendulum period T = 2 pi sqrt(I_phiphi / (M g L_c)); a new target
-        # then leaves (almost) no swing at the pendulum frequency, robust to +-15 % error in T
+        # ZVD input shaper on the yaw and arm targets: three smooth steps of 1/4, 1/2, 1/4 of
+        # the move starting at 0, T/2, T of the model's pendulum period
+        # T = 2 pi sqrt(I_phiphi / (M g L_c)); a new target then leaves (almost) no swing at the
+        # pendulum frequency, robust to +-15 % error in T. Each step is a quintic of T/2: the
+        # PD follows a reference with its rate and acceleration fed forward, so that a move
+        # asks for no step in torque (no saturation, no overshoot, no push on the other joints)
         com_z = float(self.dynamics.com(q_eq)[2])
         p = self.dynamics.params
         omega = math.sqrt(p.total_mass * p.gravity * abs(com_z) / float(M[0, 0]))
@@ -323,15 +328,33 @@ class RobustDampingController(DampingController):
             if self.robust.shaping > 0
             else ((1.0, 0.0),)
         )
+        self._step_time = period / 2 if self.robust.shaping > 0 else _UNSHAPED_STEP
 
     def _out_target(self) -> Vector:
-        """The yaw and arm targets (8,) [rad] the PD follows now, through the input shaper."""
+        """The yaw and arm targets (8,) [rad] the PD follows now (`_shaped_target`)."""
+        return self._shaped_target()[0]
+
+    def _shaped_target(self) -> tuple[Vector, Vector, Vector]:
+        """The shaped yaw and arm reference now: position, rate, acceleration (8,) each.
+
+        ``y_d = start + (final - start) sum_i a_i s((tau - t_i) / T_s)`` with the shaper's
+        shares a_i and delays t_i, and the quintic smooth step
+        ``s(u) = 10 u^3 - 15 u^4 + 6 u^5`` on [0, 1] of duration T_s [rad, rad/s, rad/s^2].
+        """
         final = self._final_out
+        zero = np.zeros_like(final)
         if self._shape_from is None or self._shape_t is None:
-            return final.copy()
+            return final.copy(), zero, zero.copy()
         tau = self._shape_t - self._shape_t0
-        share = sum(a for a, delay in self._shaper if tau >= delay)
-        return np.asarray(self._shape_from + share * (final - self._shape_from))
+        Ts = self._step_time
+        share = rate = accel = 0.0
+        for a, delay in self._shaper:
+            u = min(max((tau - delay) / Ts, 0.0), 1.0)
+            share += a * (10 * u**3 - 15 * u**4 + 6 * u**5)
+            rate += a * (30 * u**2 - 60 * u**3 + 30 * u**4) / Ts
+            accel += a * (60 * u - 180 * u**2 + 120 * u**3) / Ts**2
+        move = final - self._shape_from
+        return self._shape_from + share * move, rate * move, accel * move
 
     def balancing_point(self) -> Vector:
         """The balancing mass position the law drives to now, ``q_m* + G b`` (2,) [m]."""
@@ -451,12 +474,16 @@ class RobustDampingController(DampingController):
         self._last_guarded = np.zeros(2, dtype=bool)
         if self.rail_guard is not None:
             qm_ref, self._last_guarded = self.rail_guard.limit(qe[QM], ve[QM], qm_ref)
-        # y = [gamma, q_m, q_r]: the PD of yaw and arm to their shaped targets, the masses' law
-        target = np.concatenate([[0.0], qm_star, [0.0] * 7])
-        shaped = self._out_target()
+        # y = [gamma, q_m, q_r]: yaw and arm follow their shaped reference (its acceleration
+        # fed forward, the PD on the error), the masses their law
+        target, target_rate, ff = (np.zeros(NU) for _ in range(3))
+        shaped, shaped_rate, shaped_accel = self._shaped_target()
         target[0], target[3:] = shaped[0], shaped[1:]
+        target[_QM_Y] = qm_star
+        target_rate[0], target_rate[3:] = shaped_rate[0], shaped_rate[1:]
+        ff[0], ff[3:] = shaped_accel[0], shaped_accel[1:]
         y, y_dot = qe[ACTUATED], ve[ACTUATED]
-        ref = -self._pd_D_full * y_dot - self._pd_K_full * (y - target)
+        ref = ff - self._pd_D_full * (y_dot - target_rate) - self._pd_K_full * (y - target)
         ref[_QM_Y] = qm_ref
         # the collocated PFL on the corrected model, plus the yaw and arm integral
         u_raw = pfl_input(terms, ref, self._pfl_work, nle) + u_int
@@ -468,9 +495,11 @@ class RobustDampingController(DampingController):
         ds = obs.derivative(q[PHI], qdot[PHI], acc[PHI])
         xc_model_yaw = R.T @ terms.xc
         db = self.balance.derivative(xc_model_yaw)
-        # conditional integration: only near the target (the transient of a new target is the
-        # PD's job), not for the masses while the swing mode moves them on purpose, and not
-        # further into a torque limit already reached (anti-windup)
+        # conditional integration: not far from the target, not for the masses while the swing
+        # mode moves them on purpose, and not further into a torque limit already reached
+        # (anti-windup); a shaped move keeps its error small (the reference's rate and
+        # acceleration are fed forward), so the integral goes on learning the model's error
+        # through it and a move does not wind it up
         err = y - target
         band = law.integral_band
         winding = over_mask & (np.sign(err) == np.sign(self.integral))
