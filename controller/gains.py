@@ -108,7 +108,7 @@ DEFAULT_LAW_GAINS: dict[str, dict[str, float | list[float]]] = {
         "accel_limit": 10.0,
         "deadband": 2e-3,
         "deadband_exit": 1e-3,
-        "swing_filter": 0.1,
+        "swing_filter": 0.3,
         "shaping": 1.0,
         "swing_enter": 0.05,
         "swing_exit": 0.02,

@@ -288,12 +288,13 @@ def test_the_robust_laws_clamps_and_the_flapping_limit_are_counted(
     ):
         assert c[name] == 0  # a fresh daemon: nothing clamped, no swing, no restart, no flap
     law = service.controller
+    assert isinstance(law, RobustDampingController)
     q = np.zeros(12)
-    q[0] = 0.3  # a large roll (0.3 rad, over the 5 cm CoM swing): the swing mode, every step
+    q[0] = 0.3  # a large roll (0.3 rad, 3 m of CoM), and the swing estimate already there:
+    law.swing_estimate.h[0] = [3.0, 0.0]  # the swing mode, every step
     for k in range(20):
         law.update(0.005 * k, 0.005, q, np.zeros(12))
     assert service.counters()["robust_swing_steps"] == 20
-    assert isinstance(law, RobustDampingController)
     law.integral[6] = 1e3  # far beyond what the integral may command: clamped
     law.update(0.1, 0.005, np.zeros(12), np.zeros(12))
     law.update(5.0, 0.005, np.zeros(12), np.zeros(12))  # a gap of 4.9 s: the observer restarts
