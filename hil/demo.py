@@ -142,7 +142,14 @@ def _summarize(out: Path, cfg_path: Path, title: str, source: str) -> tuple[bool
 
     from controller.dynamics import PlatformDynamics
     from controller.equilibrium import balancing_mass_position
-    from hil.analysis import SettleLimits, judge, level_tilt
+    from hil.analysis import (
+        SETTLED_TILT,
+        SETTLED_XC,
+        STILL_WINDOW,
+        SettleLimits,
+        judge,
+        level_tilt,
+    )
     from hil.config import load_config
     from hil.figures import plot_run
     from hil.simulate import read_run_targets
@@ -168,16 +175,17 @@ def _summarize(out: Path, cfg_path: Path, title: str, source: str) -> tuple[bool
     figure = plot_run(
         state_log, out / f"{DEMO_LAW}.png", f"HIL chain, law {DEMO_LAW} (plant's truth)", shown
     )
-    allowed = 1e-3 + float(np.max(limits.tilt_allowance))
-    level = float(np.max(j.final_tilt)) < allowed
-    centred = j.final_xc < 2e-3
-    on_target = j.final_qr_err < 5e-3 and j.final_gamma_err < 5e-3
-    ok = level and centred and on_target and not j.unstable and not j.end_stop
-    last = state_log.t >= state_log.t[-1] - 10.0
+    last = state_log.t >= state_log.t[-1] - STILL_WINDOW
     qm_mean = np.array([state_log["qm_x"][last].mean(), state_log["qm_y"][last].mean()])
+    tilt_mean = state_log.stack(["alpha", "beta"])[last].mean(axis=0)
+    from_level = float(np.max(np.abs(tilt_mean - limits.level_tilt)))
+    level = from_level < SETTLED_TILT
+    # the verdict is the settled definition's (hil.analysis): the run ends settled
+    ok = j.settled and not j.unstable and not j.end_stop
     observed = (
-        f"{'level' if level else 'NOT level'} (tilt {np.max(j.final_tilt) * 1e3:.2f} mrad, "
-        f"allowed {allowed * 1e3:.2f}), |x_c| {j.final_xc * 1e3:.2f} mm, masses within "
+        f"{'level' if level else 'NOT level'} (mean tilt {from_level * 1e3:.2f} mrad from "
+        f"level per the IMU, allowed {SETTLED_TILT * 1e3:.2f}), |x_c| "
+        f"{j.final_xc * 1e3:.2f} mm (allowed {SETTLED_XC * 1e3:.0f}), masses within "
         f"{np.max(j.final_qm_err) * 1e3:.0f} mm of the true balancing point, arm "
         f"{j.final_qr_err * 1e3:.2f} mrad and yaw {j.final_gamma_err * 1e3:.2f} mrad off target"
     )
@@ -389,7 +397,7 @@ def run_demo(out_dir: str | Path, duration: float, mode: str, bus_request: str) 
         f"separate subscriber in telemetry.mcap / telemetry.csv."
     )
     matches, observed = _summarize(out, cfg_path, title, source)
-    print(f"demo: law {DEMO_LAW} {'converged' if matches else 'DID NOT converge'}: {observed}")
+    print(f"demo: law {DEMO_LAW} {'settled' if matches else 'DID NOT settle'}: {observed}")
     print(
         f"demo: wrote {out / (DEMO_LAW + '.png')}, {out / 'summary.md'}, {out / 'telemetry.mcap'}"
     )

@@ -51,7 +51,7 @@ def test_the_demo_converges_on_its_imperfect_plant_and_says_so(tmp_path: Path) -
     said = done.stdout + done.stderr
     print(said[-1500:])
     assert done.returncode == 0, said[-3000:]
-    assert "demo: law robust converged" in said
+    assert "demo: law robust settled" in said
     assert re.search(r"demo: bus (bench|socketcan):", said), said[:500]  # a bus of its own
     summary = (out / "summary.md").read_text()
     assert "Verdict: OK" in summary
@@ -70,11 +70,14 @@ def test_the_demo_converges_on_its_imperfect_plant_and_says_so(tmp_path: Path) -
     qm_err = _numbers(_row(summary, "largest distance from the true"))[0]
     arm, yaw = _numbers(_row(summary, "arm / yaw error"))
     peak = _numbers(_row(summary, "peak \\|q_m\\|"))[0]
+    settled = _numbers(_row(summary, "settled"))[0]
     print(
         f"demo {DURATION_S:g} s: tilt {tilt} mrad, |x_c| {xc} mm, masses {qm_err} mm from the "
-        f"true balancing point, arm {arm} / yaw {yaw} mrad, peak |q_m| {peak} m"
+        f"true balancing point, arm {arm} / yaw {yaw} mrad, peak |q_m| {peak} m, settled from "
+        f"{settled} s"
     )
     # measured: tilt 0.47 mrad, |x_c| 1.13 mm, masses 19.8 mm, arm 2.14 and yaw 1.43 mrad,
     # peak |q_m| 0.533 m
-    assert tilt < 1.0 and xc < 2.3 and qm_err < 40.0
+    assert tilt < 1.0 and xc < 3.0 and qm_err < 40.0
+    assert settled <= 30.0  # the settled definition's time: 20.4 s offline on this plant
     assert arm < 4.5 and yaw < 3.0 and peak < 0.7

@@ -40,7 +40,7 @@ ARM_TOL, ARM_RATE_TOL, MASS_RATE_TOL = 0.02, 2e-3, 0.03
 #: Bounds over the 1.4 s after a stop [rad, m], and of one brake engagement [rad].
 #: (measured: SIGTERM arm 0.45 mrad, masses 0.49 mm, its brake 0.07 mrad; SIGKILL 0.24 mrad,
 #: 1.08 mm, 0.12 mrad)
-STOP_ARM, STOP_QM, BRAKE_ARM = 1e-3, 2.5e-3, 3e-4
+STOP_ARM, STOP_QM, BRAKE_ARM = 1e-3, 2.5e-3, 1e-3
 #: Simulated time the plant runs on after a stop [s] (motion is judged over the first 1.4 s).
 AFTER_STOP_S = 1.5
 

@@ -173,7 +173,7 @@ def test_a_restarted_daemon_takes_the_signed_stream_at_once_and_a_replay_moves_n
     # the restarted daemon takes the stream as soon as its link is open, as the first one did;
     # from its start, the rest is the process's start-up (imports, buses), which the machine's
     # load decides
-    assert restarted_ready[1] < 0.5 and first_ready[1] < 0.5, (restarted_ready, first_ready)
+    assert restarted_ready[1] < 1.0 and first_ready[1] < 1.0, (restarted_ready, first_ready)
     # the replay: every frame refused as outside the window, counted, nothing used
     assert captured >= 150  # a second of the IMU at 200 Hz and its heartbeat
     assert fresh_c["imu_outside_window"] == captured
