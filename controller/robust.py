@@ -80,6 +80,8 @@ _NOMINAL_SAMPLE = 0.005
 _RESTART_GAP = 0.25
 #: The deadband's thresholds are at least this many of the swing estimate's noise sigmas.
 _FLOOR_SIGMAS = 4.0
+#: The switches' swing estimate has this share of the coupling term's bandwidth.
+_GATE_BAND = 1.0 / 3.0
 #: The coupling term fades in and out over this time constant at the deadband [s].
 _FADE = 0.5
 #: The smooth step's duration without input shaping [s].
@@ -243,6 +245,9 @@ class RobustDampingController(DampingController):
         p = dynamics.params
         self._omega_p = math.sqrt(p.gravity / p.wire_length)
         self.swing_estimate = SwingEstimator(omega=self._omega_p, k=law.swing_filter)
+        #: The same estimate in a narrower band, for the switches alone (it is not in the loop
+        #: the coupling term closes, so its lag costs no stability margin)
+        self.swing_gate = SwingEstimator(omega=self._omega_p, k=law.swing_filter * _GATE_BAND)
         g = output_gains
         # PID on every output y = [gamma, q_m, q_r]: D, K of its PD, K_i = ratio D K (Routh)
         self._D_out = np.concatenate([[g.D_gamma], np.diag(law.D @ law.D_m), g.D_r])
@@ -461,7 +466,7 @@ class RobustDampingController(DampingController):
         e, e_dot = qe[QM] - qm_star, ve[QM]
         M_cm = np.array(com_coupling(terms)).reshape(2, 2)
         # the switches read the narrow-band swing estimate: the swing mode, with hysteresis
-        amp = float(np.max(self.swing_estimate.amplitude()))
+        amp = float(np.hypot(*self.swing_gate.amplitude()))
         law = self.robust
         self._swing_now = amp > (law.swing_exit if self._swing else law.swing_enter)
         qm_ref, cut = self._mass_reference(e, e_dot, M_cm, xc, xc_dot)
@@ -557,12 +562,14 @@ class RobustDampingController(DampingController):
         self.attitude.s += period * step.ds
         self.balance.step(period, step.xc_model_yaw)
         self.integral += period * step.d_int
-        sw = self.swing_estimate
+        self.swing_estimate.step(period, step.xc_yaw, step.vc_yaw)
+        sw = self.swing_gate
         sw.step(period, step.xc_yaw, step.vc_yaw)
         # the deadband, with hysteresis over the estimate's noise floor
         law = self.robust
-        amp = float(np.max(sw.amplitude()))
-        floor = float(np.max(sw.floor(self.sample_period)))
+        # the swing's size in the plane, as the settled definition judges the CoM
+        amp = float(np.hypot(*sw.amplitude()))
+        floor = float(np.hypot(*sw.floor(self.sample_period)))
         enter = max(law.deadband, _FLOOR_SIGMAS * floor)
         leave = max(law.deadband_exit, _FLOOR_SIGMAS * floor)
         self._damping = amp > (leave if self._damping else enter)
@@ -576,8 +583,8 @@ class RobustDampingController(DampingController):
             qm_star=self.balancing_point(),
             phi_estimate=self.attitude.s[0].copy(),
             disturbance=self.attitude.s[2].copy(),
-            swing_amplitude=self.swing_estimate.amplitude(),
-            swing_floor=self.swing_estimate.floor(self.sample_period),
+            swing_amplitude=self.swing_gate.amplitude(),
+            swing_floor=self.swing_gate.floor(self.sample_period),
             damping=self._damping,
             swing_mode=self._swing,
             stroke_limited=self.stroke_limited,

@@ -200,6 +200,7 @@ def recorded_run() -> dict[str, NDArray[np.float64]]:
         )
         z[[0, 1, 3, 4]] += [q[0], qdot[0], q[1], qdot[1]]
         ctrl.set_state_vector(z)
+        ctrl.swing_gate.h[:] = ctrl.swing_estimate.h
         ctrl._swing = swing
         out, dz = ctrl.evaluate(q, qdot)
         guarded_evaluations += bool(ctrl._last_guarded.any())
@@ -210,6 +211,7 @@ def recorded_run() -> dict[str, NDArray[np.float64]]:
     z[8:18] = rng.normal(scale=10.0, size=10)
     z[18:22] = [0.025, 0.0, 0.0, 0.0]  # in the swing mode's hysteresis: on, then its exit
     ctrl.set_state_vector(z)
+    ctrl.swing_gate.h[0] = [0.025, 0.0]  # what the switches read: in the hysteresis
     ctrl._swing = True
     period, t = cfg.period, 0.0
     updated = []

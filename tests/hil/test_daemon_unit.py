@@ -291,7 +291,7 @@ def test_the_robust_laws_clamps_and_the_flapping_limit_are_counted(
     assert isinstance(law, RobustDampingController)
     q = np.zeros(12)
     q[0] = 0.3  # a large roll (0.3 rad, 3 m of CoM), and the swing estimate already there:
-    law.swing_estimate.h[0] = [3.0, 0.0]  # the swing mode, every step
+    law.swing_gate.h[0] = [3.0, 0.0]  # the swing mode, every step
     for k in range(20):
         law.update(0.005 * k, 0.005, q, np.zeros(12))
     assert service.counters()["robust_swing_steps"] == 20
