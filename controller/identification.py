@@ -93,9 +93,13 @@ covariance wind-up (Astrom and Wittenmark, *Adaptive Control*, ch. 2 and 11).
 
 from __future__ import annotations
 
+import functools
+import logging
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -107,6 +111,8 @@ from description.names import NQ, PHI, QM
 
 Vector = NDArray[np.float64]
 Matrix = NDArray[np.float64]
+
+_log = logging.getLogger(__name__)
 
 #: State layout per axis.
 _X, _V, _L, _S, _C = range(5)
@@ -277,6 +283,9 @@ class OnlineIdentifier:
         Time constant of the excitation's running mean square [s].
     delay_samples
         The IMU's latency in samples: the encoder inputs are delayed by as many updates.
+    compiled
+        Run the filter step compiled by numba where numba is importable (`compiled` says
+        whether it is); False runs the same function as plain numpy.
     """
 
     def __init__(
@@ -294,6 +303,7 @@ class OnlineIdentifier:
         excitation_threshold: float = 0.01,
         excitation_time: float = 5.0,
         delay_samples: int = 0,
+        compiled: bool = True,
     ) -> None:
         figures = {
             "sample_period": sample_period,
@@ -319,14 +329,31 @@ class OnlineIdentifier:
         self.dt = float(sample_period)
         self._R = np.diag([attitude_noise**2, rate_noise**2])
         self._prior_var = np.array([length_sigma, share_sigma, offset_sigma]) ** 2
-        self._q_swing = swing_noise**2 * self.dt
-        self._forget = math.sqrt(1.0 + self.dt / forgetting_time)
-        self._threshold2 = excitation_threshold**2
         self._exc_gain = self.dt / excitation_time
         self._delay = int(delay_samples)
-        self._eye = np.eye(5)
-        self._forget_scale = np.array([1.0, 1.0, self._forget, self._forget, self._forget])
+        forget = math.sqrt(1.0 + self.dt / forgetting_time)
+        self._figures = _Figures(
+            R=self._R,
+            q_swing=swing_noise**2 * self.dt,
+            forget=np.array([1.0, 1.0, forget, forget, forget]),
+            prior_var=self._prior_var,
+            com_depth=np.array(model.com_depth, dtype=float),
+            inertia_depth=np.array(model.inertia_depth, dtype=float),
+            coupling=np.array(model.coupling, dtype=float),
+            dt=self.dt,
+            gravity=float(model.gravity),
+            exc_gain=self._exc_gain,
+            threshold2=float(excitation_threshold) ** 2,
+        )
+        self._step: Callable[..., tuple[float, bool, float]] = (
+            _step_function() if compiled else _filter_step
+        )
+        self.compiled = self._step is not _filter_step
         self.reset()
+        # the compiled step's first call compiles it (or loads it from numba's cache): here,
+        # not in the control loop
+        z = np.zeros(2)
+        self._step(self.s.copy(), self.P.copy(), z, z, z, z, z, z, z, 0.0, self._figures)
 
     def reset(self) -> None:
         """Back to the prior; the next update starts the swing states from its measurement."""
@@ -367,93 +394,49 @@ class OnlineIdentifier:
             The model's CoM displacement of arm and yaw [m] and its rate [m/s]
             (`other_com`); zero when not given.
         """
-        zero = np.zeros(2)
+        # copies: the delay line keeps them past the caller's next write, and the compiled
+        # step is specialized for writable C-contiguous float64 arrays only
         inputs: tuple[Vector, ...] = (
-            np.asarray(e, dtype=float),
-            np.asarray(e_dot, dtype=float),
-            np.asarray(e_ddot, dtype=float),
-            zero if w is None else np.asarray(w, dtype=float),
-            zero if w_dot is None else np.asarray(w_dot, dtype=float),
+            _vector(e),
+            _vector(e_dot),
+            _vector(e_ddot),
+            np.zeros(2) if w is None else _vector(w),
+            np.zeros(2) if w_dot is None else _vector(w_dot),
         )
         if self._delay:
             self._inputs.append(inputs)
             if len(self._inputs) <= self._delay:
                 return
             inputs = self._inputs.popleft()
-        ee, ed, edd, ww, wd = inputs
-        phi = np.asarray(phi, dtype=float)
-        phi_dot = np.asarray(phi_dot, dtype=float)
-        p = np.array([-phi[1], phi[0]])
-        p_dot = np.array([-phi_dot[1], phi_dot[0]])
-        s, P = self.s, self.P
-        if not self.started:  # the swing states from this measurement, with c = 0
-            s[:, _X] = s[:, _L] * p + s[:, _S] * ee + ww
-            s[:, _V] = s[:, _L] * p_dot + s[:, _S] * ed + wd
-            var = np.diag(self._R)
-            P[:, _X, _X] = s[:, _L] ** 2 * var[0] + self._prior_var[2] + 1e-6
-            P[:, _V, _V] = s[:, _L] ** 2 * var[1] + 1e-6
-            self.started = True
+        phi, phi_dot = _vector(phi), _vector(phi_dot)
+        if not self.started:
+            self._start(phi, phi_dot, *inputs)
         self.samples += 1
-        # excitation: the running mean square of the masses', the arm's and the CoM's speeds
-        speed2 = float(np.max(ed**2 + wd**2 + s[:, _V] ** 2))
-        self._ms_speed += self._exc_gain * (speed2 - self._ms_speed)
-        # measurement update
-        L, S = s[:, _L], s[:, _S]
-        h1 = (s[:, _X] - S * ee - ww - s[:, _C]) / L
-        h2 = (s[:, _V] - S * ed - wd) / L
-        H = np.zeros((2, 2, 5))
-        H[:, 0, _X] = 1.0 / L
-        H[:, 0, _L] = -h1 / L
-        H[:, 0, _S] = -ee / L
-        H[:, 0, _C] = -1.0 / L
-        H[:, 1, _V] = 1.0 / L
-        H[:, 1, _L] = -h2 / L
-        H[:, 1, _S] = -ed / L
-        r = np.stack([p - h1, p_dot - h2], axis=1)  # (2 axes, 2 measurements)
-        PHt = P @ H.transpose(0, 2, 1)  # (2, 5, 2)
-        Sig = H @ PHt + self._R
-        a, b, c, d = Sig[:, 0, 0], Sig[:, 0, 1], Sig[:, 1, 0], Sig[:, 1, 1]
-        det = a * d - b * c
-        Sinv = np.stack([np.stack([d, -b], -1), np.stack([-c, a], -1)], -2) / det[:, None, None]
-        K = PHt @ Sinv  # (2, 5, 2)
-        excited = self._ms_speed > self._threshold2
-        if excited:
-            P -= K @ H @ P
-        else:  # L_c and S held (consider states, Schmidt): the Joseph form for the gain used
-            K[:, _L] = 0.0
-            K[:, _S] = 0.0
-            A = self._eye - K @ H
-            P[:] = A @ P @ A.transpose(0, 2, 1) + K @ self._R @ K.transpose(0, 2, 1)
-        s += (K @ r[:, :, None])[:, :, 0]
-        nis = float(np.einsum("ai,aij,aj->", r, Sinv, r)) / 4.0
+        self._ms_speed, excited, nis = self._step(
+            self.s, self.P, phi, phi_dot, *inputs, self._ms_speed, self._figures
+        )
+        self.excited += excited
         self._nis += self._exc_gain * (nis - self._nis)
-        # prediction over the sample period
-        dt = self.dt
-        g = self.model.gravity
-        x, v, L = s[:, _X], s[:, _V], s[:, _L]
-        leq = L + self.model.inertia_depth * self.model.com_depth / L
-        w2 = g / leq
-        dleq = 1.0 - self.model.inertia_depth * self.model.com_depth / L**2
-        F = np.broadcast_to(self._eye, (2, 5, 5)).copy()
-        F[:, _X, _V] = dt
-        F[:, _V, _X] = -w2 * dt
-        F[:, _V, _L] = g * x * dleq / leq**2 * dt
-        s[:, _X] = x + dt * v
-        s[:, _V] = v + dt * (-w2 * x + self.model.coupling * edd)
-        P[:] = F @ P @ F.transpose(0, 2, 1)
-        P[:, _V, _V] += self._q_swing
-        if excited:  # RLS's forgetting, on the parameters only
-            self.excited += 1
-            P *= self._forget_scale[:, None] * self._forget_scale[None, :]
-        # bounded covariance: no parameter more uncertain than its prior
-        var = np.diagonal(P, axis1=1, axis2=2)[:, 2:]
-        scale = np.sqrt(np.minimum(1.0, self._prior_var / np.maximum(var, 1e-300)))
-        if np.any(scale < 1.0):
-            full = np.ones((2, 5))
-            full[:, 2:] = scale
-            P *= full[:, :, None] * full[:, None, :]
-        P += P.transpose(0, 2, 1)
-        P *= 0.5
+
+    def _start(
+        self,
+        phi: Vector,
+        phi_dot: Vector,
+        e: Vector,
+        e_dot: Vector,
+        e_ddot: Vector,
+        w: Vector,
+        w_dot: Vector,
+    ) -> None:
+        """The swing states from the first measurement, with c = 0."""
+        s, P = self.s, self.P
+        p = np.array([_TILT_SIGN[ax] * phi[_TILT_INDEX[ax]] for ax in range(2)])
+        p_dot = np.array([_TILT_SIGN[ax] * phi_dot[_TILT_INDEX[ax]] for ax in range(2)])
+        s[:, _X] = s[:, _L] * p + s[:, _S] * e + w
+        s[:, _V] = s[:, _L] * p_dot + s[:, _S] * e_dot + w_dot
+        P[:, _X, _X] = s[:, _L] ** 2 * self._R[0, 0] + self._prior_var[2] + 1e-6
+        P[:, _V, _V] = s[:, _L] ** 2 * self._R[1, 1] + 1e-6
+        self.started = True
 
     def estimate(self) -> Identified:
         """The estimates now, with their 1-sigma (`Identified`)."""
@@ -482,3 +465,123 @@ class OnlineIdentifier:
             excitation=math.sqrt(self._ms_speed),
             residual_ratio=float(self._nis),
         )
+
+
+class _Figures(NamedTuple):
+    """What the filter step reads besides the state: the noise figures and the model's pendulum."""
+
+    R: Matrix  # (2, 2) measurement noise covariance [rad^2, (rad/s)^2]
+    q_swing: float  # the swing's process noise per sample, on v_c [(m/s)^2]
+    forget: Vector  # (5,) the random walk per excited sample, as a scale of the state's sigma
+    prior_var: Vector  # (3,) the parameters' prior variances, their upper bounds
+    com_depth: Vector  # (2,) the model's L_c [m] (with inertia_depth: delta = I_cm / (M L_c))
+    inertia_depth: Vector  # (2,) the model's delta [m]
+    coupling: Vector  # (2,) k_m [m/m]
+    dt: float  # [s]
+    gravity: float  # [m/s^2]
+    exc_gain: float  # the excitation's running mean square: gain per sample
+    threshold2: float  # excited above this mean square speed [m^2/s^2]
+
+
+def _vector(x: Vector) -> Vector:
+    """`x` as a new writable C-contiguous float64 array."""
+    return np.array(x, dtype=np.float64, order="C")
+
+
+def _filter_step(
+    s: Matrix,
+    P: NDArray[np.float64],
+    phi: Vector,
+    phi_dot: Vector,
+    e: Vector,
+    e_dot: Vector,
+    e_ddot: Vector,
+    w: Vector,
+    w_dot: Vector,
+    ms_speed: float,
+    f: _Figures,
+) -> tuple[float, bool, float]:
+    """One update of both axes' filters, in place on ``s`` (2, 5) and ``P`` (2, 5, 5).
+
+    The measurement update at this sample, then the prediction over ``f.dt`` (the module
+    docstring: the model, the filter). The inputs are update's (the encoders' already delayed).
+    Returns the excitation's new running mean square speed, whether it excites (forgetting
+    on, ``L_c`` and ``S`` updated) and the normalized innovation squared per measurement.
+
+    Written for numba's nopython mode as much as for numpy: one function, compiled or not
+    (`_step_function`).
+    """
+    # excitation: the running mean square of the masses', the arm's and the CoM's speeds
+    speed2 = 0.0
+    for ax in range(2):
+        speed2 = max(speed2, e_dot[ax] ** 2 + w_dot[ax] ** 2 + s[ax, _V] ** 2)
+    ms_speed += f.exc_gain * (speed2 - ms_speed)
+    excited = ms_speed > f.threshold2
+    eye = np.eye(5)
+    nis = 0.0
+    for ax in range(2):
+        x, Pa = s[ax], P[ax]
+        # measurement update: the tilt and its rate along this axis, p = (-beta, alpha)
+        z = np.array(
+            [_TILT_SIGN[ax] * phi[_TILT_INDEX[ax]], _TILT_SIGN[ax] * phi_dot[_TILT_INDEX[ax]]]
+        )
+        L, S = x[_L], x[_S]
+        h = np.array(
+            [(x[_X] - S * e[ax] - w[ax] - x[_C]) / L, (x[_V] - S * e_dot[ax] - w_dot[ax]) / L]
+        )
+        H = np.zeros((2, 5))
+        H[0, _X] = 1.0 / L
+        H[0, _L] = -h[0] / L
+        H[0, _S] = -e[ax] / L
+        H[0, _C] = -1.0 / L
+        H[1, _V] = 1.0 / L
+        H[1, _L] = -h[1] / L
+        H[1, _S] = -e_dot[ax] / L
+        r = z - h
+        PHt = Pa @ H.T
+        Sinv = np.linalg.inv(H @ PHt + f.R)
+        K = PHt @ Sinv
+        if excited:
+            Pa[:] = Pa - K @ H @ Pa
+        else:  # L_c and S held (consider states, Schmidt): the Joseph form for the gain used
+            K[_L] = 0.0
+            K[_S] = 0.0
+            A = eye - K @ H
+            Pa[:] = A @ Pa @ A.T + K @ f.R @ K.T
+        x += K @ r
+        nis += r @ Sinv @ r
+        # prediction over the sample period
+        xc, v, L = x[_X], x[_V], x[_L]
+        delta_depth = f.inertia_depth[ax] * f.com_depth[ax]  # delta L_c, fixed by the model
+        leq = L + delta_depth / L
+        w2 = f.gravity / leq
+        F = eye.copy()
+        F[_X, _V] = f.dt
+        F[_V, _X] = -w2 * f.dt
+        F[_V, _L] = f.gravity * xc * (1.0 - delta_depth / L**2) / leq**2 * f.dt
+        # semi-implicit Euler: the rate from the advanced position (a swing's energy neither
+        # grows nor decays by the integration); F is the explicit step's Jacobian
+        x[_X] = xc + f.dt * v
+        x[_V] = v + f.dt * (-w2 * x[_X] + f.coupling[ax] * e_ddot[ax])
+        Pa[:] = F @ Pa @ F.T
+        Pa[_V, _V] += f.q_swing
+        if excited:  # RLS's forgetting, on the parameters only
+            Pa *= np.outer(f.forget, f.forget)
+        # bounded covariance: no parameter more uncertain than its prior
+        bound = np.ones(5)
+        bound[2:] = np.sqrt(np.minimum(1.0, f.prior_var / np.maximum(np.diag(Pa)[2:], 1e-300)))
+        Pa *= np.outer(bound, bound)
+        Pa[:] = 0.5 * (Pa + Pa.T)
+    return ms_speed, excited, nis / 4.0
+
+
+@functools.cache
+def _step_function() -> Callable[..., tuple[float, bool, float]]:
+    """`_filter_step` compiled by numba (cached on disk), or itself where numba is missing."""
+    try:
+        import numba
+    except ImportError:
+        _log.warning("numba is not importable: the identification filter runs as plain numpy")
+        return _filter_step
+    step: Callable[..., tuple[float, bool, float]] = numba.njit(cache=True)(_filter_step)
+    return step
