@@ -7,17 +7,24 @@ the model's and a noisy IMU (1 mrad, 2 mrad/s), the estimator fed what the contr
 
 from __future__ import annotations
 
+import dataclasses
+import logging
 import math
+import sys
+from pathlib import Path
+from unittest import mock
 
 import numpy as np
 import pytest
+from numpy.typing import NDArray
 
+from controller import identification
 from controller.dynamics import PlatformDynamics
 from controller.equilibrium import balancing_mass_position, equilibrium_state
 from controller.errors import GainError
 from controller.identification import OnlineIdentifier, PendulumModel, other_com
 from description.params import SystemParams
-from hil.config import config_from_mapping
+from hil.config import Config, config_from_mapping
 from hil.identify import IdentifyRun, identify_log
 from hil.simulate import ClosedLoopRun, Scenario, run_closed_loop
 from sim_bridge.truth_log import Q_COLUMNS, QDOT_COLUMNS
@@ -28,10 +35,15 @@ NOISY = {"imu_noise_rad": 1e-3, "imu_rate_noise_rad_s": 2e-3}
 TRUE_SHARE = 10.0 / 45.002
 
 
-def _run(wire: float, duration: float = 60.0) -> tuple[ClosedLoopRun, IdentifyRun]:
-    cfg = config_from_mapping(
+def _config(wire: float) -> Config:
+    """The robust law, the noisy IMU and a plant on a wire of `wire` m (the model's is 10 m)."""
+    return config_from_mapping(
         {"controller": {"law": "robust"}, "plant": NOISY, "model": {"plant": {"wire_length": wire}}}
     )
+
+
+def _run(wire: float, duration: float = 60.0) -> tuple[ClosedLoopRun, IdentifyRun]:
+    cfg = _config(wire)
     run = run_closed_loop(cfg, "robust", Scenario(duration, 0.0, PAPER_QR))
     ident = identify_log(run.log, cfg.model, measured=run.measured, checkpoints=(30.0, 60.0))
     return run, ident
@@ -151,3 +163,69 @@ def test_the_delay_holds_the_encoders_back(model: PendulumModel) -> None:
     assert ident.estimate().samples == 0
     ident.update(z, z, z, z, z)
     assert ident.estimate().samples == 1
+
+
+#: What `hil identify` fed the identifier on a recorded flight (`recorded_inputs`); regenerate
+#: with ``.venv/bin/python -m tests.controller.test_identification`` (it says what it wrote).
+RECORDED = Path(__file__).with_name("data") / "identification_inputs.npz"
+
+
+def recorded_inputs() -> NDArray[np.float32]:
+    """The update arguments, one row per call, of `identify_log` on 6 s of the paper's scenario.
+
+    Wire +10 %, the noisy IMU: the first samples at rest (not excited), then the arm's move.
+    Each row is ``phi, phi_dot, e, e_dot, e_ddot, w, w_dot`` (2 each), single precision as an
+    IMU and the encoders give them.
+    """
+    cfg = _config(11.0)
+    run = run_closed_loop(cfg, "robust", Scenario(10.0, 0.0, PAPER_QR))  # identify's least
+    rows: list[NDArray[np.float64]] = []
+    update = OnlineIdentifier.update
+
+    def recording(self: OnlineIdentifier, *args: NDArray[np.float64]) -> None:
+        rows.append(np.concatenate(args))
+        update(self, *args)
+
+    with mock.patch.object(OnlineIdentifier, "update", recording):
+        identify_log(run.log, cfg.model, measured=run.measured)
+    return np.array(rows[:1200], dtype=np.float32)
+
+
+def test_the_compiled_step_is_the_plain_one(model: PendulumModel) -> None:
+    # numba's compiled filter step against the same function in numpy, on a recorded flight
+    pytest.importorskip("numba")
+    inputs = np.load(RECORDED)["inputs"].astype(np.float64)
+    fast = OnlineIdentifier(model, 0.005, delay_samples=2)
+    plain = OnlineIdentifier(model, 0.005, delay_samples=2, compiled=False)
+    assert fast.compiled and not plain.compiled
+    for k, row in enumerate(inputs):
+        args = np.split(row, 7)
+        fast.update(*args)
+        plain.update(*args)
+        if k % 100 == 99 or k == len(inputs) - 1:
+            got, want = dataclasses.asdict(fast.estimate()), dataclasses.asdict(plain.estimate())
+            for name, value in want.items():
+                assert got[name] == pytest.approx(value, rel=1e-9, abs=1e-15), (k, name)
+    done = plain.estimate()
+    assert 0 < done.excited < done.samples  # both branches: held (at rest) and excited
+
+
+def test_without_numba_the_plain_step_with_one_log_line(
+    model: PendulumModel, caplog: pytest.LogCaptureFixture
+) -> None:
+    identification._step_function.cache_clear()
+    try:
+        with mock.patch.dict(sys.modules, {"numba": None}), caplog.at_level(logging.WARNING):
+            first = OnlineIdentifier(model, 0.005)
+            second = OnlineIdentifier(model, 0.005)
+    finally:
+        identification._step_function.cache_clear()
+    assert not first.compiled and not second.compiled
+    lines = [r.getMessage() for r in caplog.records if r.name == "controller.identification"]
+    assert len(lines) == 1 and "numba" in lines[0], lines
+
+
+if __name__ == "__main__":
+    RECORDED.parent.mkdir(exist_ok=True)
+    np.savez_compressed(RECORDED, inputs=recorded_inputs())
+    print(f"wrote {RECORDED}")

@@ -19,6 +19,7 @@ HEAVY = (
     "can",
     "cantools",
     "pymavlink",
+    "numba",
 )
 
 # One interpreter runs ``hil --help`` and then every ``hil <command> --help`` in turn; after
