@@ -30,6 +30,7 @@ HERE = Path(__file__).resolve().parent
 #: (script, arguments, arguments with --quick).
 BENCHMARKS: tuple[tuple[str, tuple[str, ...], tuple[str, ...]], ...] = (
     ("controller_step.py", ("--repeats", "3"), ("--repeats", "1", "--steps", "1000")),
+    ("identification_step.py", ("--repeats", "3"), ("--repeats", "1", "--steps", "1000")),
     ("can_codec.py", ("--repeats", "3"), ("--repeats", "1", "--periods", "300")),
     ("mavlink_codec.py", ("--repeats", "5"), ("--repeats", "1", "--samples", "500")),
     ("simulate_speed.py", ("--repeats", "3"), ("--repeats", "1", "--duration", "5")),

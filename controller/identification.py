@@ -577,11 +577,20 @@ def _filter_step(
 
 @functools.cache
 def _step_function() -> Callable[..., tuple[float, bool, float]]:
-    """`_filter_step` compiled by numba (cached on disk), or itself where numba is missing."""
+    """`_filter_step` compiled by numba, or itself where numba is missing.
+
+    The compiled code is cached on disk (``__pycache__`` beside this file, else the user's
+    cache directory, or ``NUMBA_CACHE_DIR``), so that a later process loads it instead of
+    compiling it again.
+    """
     try:
         import numba
     except ImportError:
         _log.warning("numba is not importable: the identification filter runs as plain numpy")
         return _filter_step
-    step: Callable[..., tuple[float, bool, float]] = numba.njit(cache=True)(_filter_step)
+    try:
+        step: Callable[..., tuple[float, bool, float]] = numba.njit(cache=True)(_filter_step)
+    except RuntimeError as exc:  # no writable cache directory (read-only install and home)
+        _log.warning("identification filter: %s; numba compiles it at each start", exc)
+        step = numba.njit(_filter_step)
     return step
