@@ -84,6 +84,11 @@ A wrong arm mass makes ``w`` wrong in proportion and biases ``L_c`` (it is a mod
 estimator does not separate); a gyro bias is not modelled (the attitude bias goes into ``c``).
 The IMU latency is matched by delaying the encoder inputs (`delay_samples`).
 
+The filter step of both axes is one function in matrix notation (`_filter_step`) that numba
+compiles where it is importable: the 200 Hz loop cannot afford it as numpy. Without numba the
+same function runs as numpy (`OnlineIdentifier.compiled` says which); the compile happens at
+construction, never in `update`.
+
 Built on: adaptive mass balancing (Kim and Agrawal 2009; Chesi, Gabrielli et al. 2014: the
 balance offset from the tilt's response to known mass moves), recursive least squares with
 forgetting and its equivalence to Kalman filtering of random-walk parameters (Ljung and
@@ -592,5 +597,5 @@ def _step_function() -> Callable[..., tuple[float, bool, float]]:
         step: Callable[..., tuple[float, bool, float]] = numba.njit(cache=True)(_filter_step)
     except RuntimeError as exc:  # no writable cache directory (read-only install and home)
         _log.warning("identification filter: %s; numba compiles it at each start", exc)
-        step = numba.njit(_filter_step)
+        step = numba.njit(cache=False)(_filter_step)
     return step
