@@ -417,11 +417,12 @@ class OnlineIdentifier:
         if not self.started:
             self._start(phi, phi_dot, *inputs)
         self.samples += 1
-        self._ms_speed, excited, nis = self._step(
+        ms_speed, excited, nis = self._step(
             self.s, self.P, phi, phi_dot, *inputs, self._ms_speed, self._figures
         )
-        self.excited += excited
-        self._nis += self._exc_gain * (nis - self._nis)
+        self._ms_speed = float(ms_speed)  # numpy scalars from the plain step: plain floats
+        self.excited += bool(excited)
+        self._nis += self._exc_gain * (float(nis) - self._nis)
 
     def _start(
         self,
