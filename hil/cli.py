@@ -269,6 +269,10 @@ OTHER_COMMANDS: dict[str, tuple[str, str]] = {
         "hil.telemetry.cli",
         "send a signed command to a daemon (needs telemetry.commands_enabled)",
     ),
+    "foxglove": (
+        "hil.telemetry.foxglove_cli",
+        "serve a daemon's telemetry and 3D scene to Foxglove (WebSocket, ws://127.0.0.1:8765)",
+    ),
     "campaign": (
         "hil.campaign",
         "many offline runs on perturbed plants and IMUs: settled share, settling times",

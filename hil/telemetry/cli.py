@@ -50,6 +50,11 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--out", metavar="FILE", help="MCAP file to write")
     p.add_argument("--csv", metavar="FILE", help="also export the states as log.csv columns")
     p.add_argument(
+        "--no-scene",
+        action="store_true",
+        help="leave out the 3D scene channels (hil/<id>/scene, hil/<id>/tf) Foxglove draws",
+    )
+    p.add_argument(
         "--export", metavar="MCAP", help="no recording: export an existing MCAP recording to --csv"
     )
     p.add_argument(
@@ -145,6 +150,16 @@ def _zcall(fn: Any) -> None:
 
 def _close(session: zenoh.Session) -> None:
     _zcall(session.close)
+
+
+def _recorder_class(args: argparse.Namespace, plain: Any) -> Any:
+    """`plain` (`McapRecorder`) with ``--no-scene``, else `SceneRecorder`: the same with the
+    3D scene's channels."""
+    if getattr(args, "no_scene", False):
+        return plain
+    from hil.telemetry.foxglove_bridge import SceneRecorder
+
+    return SceneRecorder
 
 
 def _fail(message: str) -> int:
@@ -318,7 +333,7 @@ def _record(args: argparse.Namespace, out: Path) -> int:
     progress = _Counter()
     invalid = 0
     try:
-        rec = McapRecorder(out, args.id, {"connect": source})
+        rec = _recorder_class(args, McapRecorder)(out, args.id, {"connect": source})
         with rec, _stop_on_signals() as stop:
             sub = subscribe(session, keys, lambda key, data, t_ns: inbox.put((key, data, t_ns)))
             start = time.monotonic()

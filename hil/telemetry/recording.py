@@ -189,6 +189,53 @@ class McapRecorder:
             self._channels[topic] = ch
         return ch
 
+    def write_encoded(
+        self,
+        topic: str,
+        schema: tuple[str, str, bytes],
+        message_encoding: str,
+        data: bytes,
+        log_time_ns: int,
+        publish_time_ns: int,
+        sequence: int = 0,
+    ) -> None:
+        """Record one message encoded elsewhere, on a channel of its own schema.
+
+        For channels that are not telemetry messages (the Foxglove scene, in protobuf):
+        `read_recording` reads the ``json`` channels only, so it passes these by.
+
+        Parameters
+        ----------
+        topic
+            The channel's topic (one schema per topic).
+        schema
+            (name, encoding, data) of the schema, e.g. ``("foxglove.SceneUpdate", "protobuf",
+            <FileDescriptorSet>)``.
+        message_encoding
+            E.g. ``protobuf``.
+        data
+            The encoded message.
+        log_time_ns, publish_time_ns
+            Receive time and the daemon's time [ns, UNIX].
+        sequence
+            The message's sequence number.
+        """
+        ch = self._channels.get(topic)
+        if ch is None:
+            name, encoding, schema_data = schema
+            sid = self._writer.register_schema(name=name, encoding=encoding, data=schema_data)
+            ch = self._writer.register_channel(
+                topic=topic, message_encoding=message_encoding, schema_id=sid
+            )
+            self._channels[topic] = ch
+        self._writer.add_message(
+            channel_id=ch,
+            log_time=log_time_ns,
+            publish_time=publish_time_ns,
+            sequence=sequence & 0xFFFFFFFF,
+            data=data,
+        )
+
     def write(self, topic: str, msg: Message, log_time_ns: int) -> None:
         """Record one validated message.
 
