@@ -407,7 +407,10 @@ class FoxgloveBridge:
             return False
         last = self._last_seq.get(msg.schema)
         self._last_seq[msg.schema] = seq
-        return last is not None and seq < last
+        if last is None or seq >= last:
+            return False
+        self._last_seq = {msg.schema: seq}  # the other topics start again too: one restart
+        return True
 
     def _run(self) -> None:
         while not self._stop.is_set():
@@ -450,7 +453,10 @@ class FoxgloveBridge:
             if now < self._next_state:
                 self.rate_skipped += 1
                 return
-            self._next_state = max(self._next_state + 1.0 / self.max_rate_hz, now - 0.5)
+            # on a grid of one period; a state up to half a period early passes (arrival
+            # jitter), and the grid never falls behind by more than that (no bursts)
+            period = 1.0 / self.max_rate_hz
+            self._next_state = max(self._next_state + period, now + period / 2)
         channel.log(to_json(msg), log_time=t_ns)
         self.counts[name] += 1
         if isinstance(msg, State) and self._builder is not None:
