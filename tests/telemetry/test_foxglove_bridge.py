@@ -293,3 +293,53 @@ def test_a_taken_port_is_one_line_and_exit_2(procs: Procs, port: int) -> None:
         err.strip().startswith("hil: error: cannot serve on 127.0.0.1:")
         and len(err.strip().splitlines()) == 1
     )
+
+
+def test_a_recording_carries_the_scene_of_every_state(
+    procs: Procs, port: int, tmp_path: Path
+) -> None:
+    from mcap.reader import make_reader
+
+    from hil.telemetry.recording import read_recording
+
+    go = tmp_path / "go"
+    stats = tmp_path / "stats.json"
+    loop = procs.fake_loop(port, "--duration", "2", "--wait-for", str(go), "--stats", str(stats))
+    out = tmp_path / "run.mcap"
+    rec = procs.hil("record", "--connect", f"tcp/127.0.0.1:{port}", "--out", str(out))
+    wait_stderr(rec, "record: recording ", 30.0)
+    go.touch()
+    loop.wait(60)
+    published = read_json(stats)["published"]["state"]
+    rc, _, err = stop(rec)
+    assert rc == 0, err
+    recording = read_recording(out)
+    assert recording.invalid == 0 and len(recording.states) == published > 30
+    with out.open("rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        assert summary is not None
+        channels = {ch.topic: ch for ch in summary.channels.values()}
+        scene_ch = channels["hil/platform1/scene"]
+        schema = summary.schemas[scene_ch.schema_id]
+        assert (schema.name, schema.encoding, scene_ch.message_encoding) == (
+            "foxglove.SceneUpdate",
+            "protobuf",
+            "protobuf",
+        )
+        assert summary.schemas[channels["hil/platform1/tf"].schema_id].name == (
+            "foxglove.FrameTransforms"
+        )
+        pb = Protobuf(schema.data)
+        scenes = [
+            (m.log_time, pb.decode("foxglove.SceneUpdate", m.data))
+            for _, _, m in reader.iter_messages(topics=["hil/platform1/scene"])
+        ]
+    assert len(scenes) == published
+    geo = Geometry(SystemParams())
+    for st, (_, update) in zip(recording.states, scenes, strict=True):
+        kin = geo.kinematics(np.array(st.q))
+        masses = _entity(update, "masses")
+        assert _close(_xyz(masses["cubes"][0]["pose"]["position"]), kin.mass_x)
+        arm = _entity(update, "arm")["lines"][0]
+        assert _close(np.array([_xyz(p) for p in arm["points"]]), kin.joints)

@@ -64,7 +64,7 @@ def test_every_telemetry_module_imports_none_of_the_physics() -> None:
     assert _physics(loaded) == []
 
 
-@pytest.mark.parametrize("tool", ["telemetry", "record", "plot", "command"])
+@pytest.mark.parametrize("tool", ["telemetry", "record", "plot", "command", "foxglove"])
 def test_operator_tool_help_imports_none_of_the_physics(tool: str) -> None:
     assert _physics(_loaded(tool, "--help")) == []
 

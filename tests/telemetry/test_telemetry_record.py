@@ -54,6 +54,9 @@ def test_record_export_and_plot_round_trip(procs: Procs, port: int, tmp_path: Pa
             "hil/platform1/status",
         }
         for ch in topics.values():
+            if ch.topic.rsplit("/", 1)[1] in ("scene", "tf"):  # Foxglove's scene, protobuf
+                assert ch.message_encoding == "protobuf"
+                continue
             assert ch.message_encoding == "json"
             schema = summary.schemas[ch.schema_id]
             assert schema.encoding == "jsonschema"
