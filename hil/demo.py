@@ -306,6 +306,13 @@ def run_demo(out_dir: str | Path, duration: float, mode: str, bus_request: str) 
         if bench.netns is not None:
             attach = f"nsenter --net=/proc/{bench.netns.pid}/ns/net {attach}"
         print(f"demo: telemetry on {endpoint}; to watch it from another terminal: {attach}")
+        print(
+            "demo: the live 3D view and plots: "
+            + attach.replace(" telemetry ", " foxglove ", 1)
+            + ", then Foxglove > Open connection > ws://127.0.0.1:8765 with the layout "
+            "docs/foxglove/layout.json"
+            + (" (the port is the namespace's own loopback)" if bench.netns is not None else "")
+        )
         bench.start(
             "recorder",
             hil_command(

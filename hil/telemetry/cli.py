@@ -72,6 +72,12 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("file", metavar="FILE", help="MCAP recording or log.csv")
     p.add_argument("--out", metavar="PNG", help="figure to write (default: FILE with .png)")
     p.add_argument("--title", help="figure title (default: platform and law)")
+    p.add_argument(
+        "--scene",
+        action="store_true",
+        help="draw the recording's 3D scene (the geometry Foxglove shows) instead, MCAP only",
+    )
+    p.add_argument("--at", type=float, help="with --scene: controller time drawn [s] (the last)")
     p.set_defaults(func=_cmd_plot, out_is_file=True)  # --out is the .png, not a folder
 
     p = sub.add_parser(
@@ -395,6 +401,8 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     path = Path(args.file)
     if not path.is_file():
         raise UsageError(f"{path}: no such file")
+    if args.scene:
+        return _plot_scene(args, path)
     targets = None
     if is_mcap(path):
         rec = read_recording(path)
@@ -412,6 +420,22 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else path.with_suffix(".png")
     plot_run(log, out, title, targets)
     print(f"wrote {out} ({len(log)} samples)")
+    return 0
+
+
+def _plot_scene(args: argparse.Namespace, path: Path) -> int:
+    from hil.telemetry.errors import TelemetryError
+    from hil.telemetry.recording import is_mcap
+    from hil.telemetry.scene_figure import render
+
+    if not is_mcap(path):
+        raise UsageError(f"--scene {path}: not an MCAP recording")
+    out = Path(args.out) if args.out else path.with_suffix(".scene.png")
+    try:
+        t = render(path, out, args.at)
+    except TelemetryError as exc:
+        raise UsageError(str(exc)) from None
+    print(f"wrote {out} (the scene at t = {t:.2f} s)")
     return 0
 
 

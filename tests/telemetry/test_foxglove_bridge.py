@@ -343,3 +343,28 @@ def test_a_recording_carries_the_scene_of_every_state(
         assert _close(_xyz(masses["cubes"][0]["pose"]["position"]), kin.mass_x)
         arm = _entity(update, "arm")["lines"][0]
         assert _close(np.array([_xyz(p) for p in arm["points"]]), kin.joints)
+
+
+def test_the_layout_plots_only_fields_the_bridge_serves() -> None:
+    import re
+
+    from hil.telemetry.foxglove_bridge import SCENE_TOPIC, SERVED, TF_TOPIC
+    from hil.telemetry.messages import MESSAGES
+
+    layout = json.loads((Path(__file__).parents[2] / "docs/foxglove/layout.json").read_text())
+    panels = layout["configById"]
+    assert {"3D!scene", "Plot!xc", "Plot!qm", "Plot!qp", "Plot!qr"} <= set(panels)
+    fields = {
+        f"hil/platform1/{MESSAGES[n].KEY}": set(MESSAGES[n].__struct_fields__) for n in SERVED
+    }
+    paths = [p["value"] for c in panels.values() for p in c.get("paths", [])]
+    paths += [c["topicPath"] for c in panels.values() if "topicPath" in c]
+    assert len(paths) >= 20
+    for path in paths:
+        m = re.fullmatch(r"(hil/platform1/\w+)\.(\w+)(\[\d+\])?", path)
+        assert m is not None, path
+        assert m.group(2) in fields[m.group(1)], path
+    assert set(panels["3D!scene"]["topics"]) == {
+        f"hil/platform1/{SCENE_TOPIC}",
+        f"hil/platform1/{TF_TOPIC}",
+    }
