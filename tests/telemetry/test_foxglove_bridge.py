@@ -336,6 +336,10 @@ def test_a_recording_carries_the_scene_of_every_state(
             for _, _, m in reader.iter_messages(topics=["hil/platform1/scene"])
         ]
     assert len(scenes) == published
+    png = tmp_path / "scene.png"
+    p = procs.hil("plot", str(out), "--scene", "--out", str(png))
+    rc, stdout, _ = p.wait(60), p.stdout.read() if p.stdout else "", ""
+    assert rc == 0 and png.stat().st_size > 20_000 and "the scene at t = " in stdout
     geo = Geometry(SystemParams())
     for st, (_, update) in zip(recording.states, scenes, strict=True):
         kin = geo.kinematics(np.array(st.q))
