@@ -53,6 +53,11 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--out", metavar="FILE", help="MCAP file to write")
     p.add_argument("--csv", metavar="FILE", help="also export the states as log.csv columns")
     p.add_argument(
+        "--no-scene",
+        action="store_true",
+        help="leave out the 3D scene channels (hil/<id>/scene, hil/<id>/tf) Foxglove draws",
+    )
+    p.add_argument(
         "--export", metavar="MCAP", help="no recording: export an existing MCAP recording to --csv"
     )
     p.add_argument(
@@ -76,6 +81,12 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("file", metavar="FILE", help="MCAP recording or log.csv")
     p.add_argument("--out", metavar="PNG", help="figure to write (default: FILE with .png)")
     p.add_argument("--title", help="figure title (default: platform and law)")
+    p.add_argument(
+        "--scene",
+        action="store_true",
+        help="draw the recording's 3D scene (the geometry Foxglove shows) instead, MCAP only",
+    )
+    p.add_argument("--at", type=float, help="with --scene: controller time drawn [s] (the last)")
     p.set_defaults(func=_cmd_plot, out_is_file=True)  # --out is the .png, not a folder
 
     p = sub.add_parser(
@@ -154,6 +165,16 @@ def _zcall(fn: Any) -> None:
 
 def _close(session: zenoh.Session) -> None:
     _zcall(session.close)
+
+
+def _recorder_class(args: argparse.Namespace, plain: Any) -> Any:
+    """`plain` (`McapRecorder`) with ``--no-scene``, else `SceneRecorder`: the same with the
+    3D scene's channels."""
+    if getattr(args, "no_scene", False):
+        return plain
+    from hil.telemetry.foxglove_bridge import SceneRecorder
+
+    return SceneRecorder
 
 
 def _fail(message: str) -> int:
@@ -501,7 +522,7 @@ def _record(args: argparse.Namespace, out: Path) -> int:
     first_data: float | None = None
     seen_events: set[tuple[int, float]] = set()
     try:
-        rec = McapRecorder(out, args.id, {"connect": source})
+        rec = _recorder_class(args, McapRecorder)(out, args.id, {"connect": source})
         with rec, _stop_on_signals() as stop:
             lifecycle_key = keys.lifecycle
 
@@ -591,6 +612,8 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     path = Path(args.file)
     if not path.is_file():
         raise UsageError(f"{path}: no such file")
+    if args.scene:
+        return _plot_scene(args, path)
     targets = None
     if is_mcap(path):
         rec = _read(path)
@@ -608,6 +631,22 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else path.with_suffix(".png")
     plot_run(log, out, title, targets)
     print(f"wrote {out} ({len(log)} samples)")
+    return 0
+
+
+def _plot_scene(args: argparse.Namespace, path: Path) -> int:
+    from hil.telemetry.errors import TelemetryError
+    from hil.telemetry.recording import is_mcap
+    from hil.telemetry.scene_figure import render
+
+    if not is_mcap(path):
+        raise UsageError(f"--scene {path}: not an MCAP recording")
+    out = Path(args.out) if args.out else path.with_suffix(".scene.png")
+    try:
+        t = render(path, out, args.at)
+    except TelemetryError as exc:
+        raise UsageError(str(exc)) from None
+    print(f"wrote {out} (the scene at t = {t:.2f} s)")
     return 0
 
 
