@@ -88,10 +88,11 @@ class EmulatedDrive(canopen.LocalNode):
         super().__init__(node_id, od)
         self._write_callbacks.remove(self.nmt.on_write)
         self.nmt = _Nmt(node_id, self)
-        self.add_write_callback(self.nmt.on_write)
-        self.add_write_callback(self._on_write)
-        self.add_read_callback(self._on_read)
+        self._write_callbacks.append(self.nmt.on_write)
+        self._write_callbacks.append(self._on_write)
+        self._read_callbacks.append(self._on_read)
         self.name = name
+        self.node_id = node_id
         self.index = DRIVE_NAMES.index(name)
         self.rated_milli = rated_milli
         self.state = Cia402State.SWITCH_ON_DISABLED
@@ -108,8 +109,8 @@ class EmulatedDrive(canopen.LocalNode):
     # ---- object dictionary ----------------------------------------------------------
     def on_reset(self) -> None:
         """NMT reset: the drive's power stage off, its PDOs to be read again."""
-        self.state = Cia402State.SWITCH_ON_DISABLED if self.fault_code is None else (
-            Cia402State.FAULT
+        self.state = (
+            Cia402State.SWITCH_ON_DISABLED if self.fault_code is None else (Cia402State.FAULT)
         )
         self._layouts, self._rpdo = [], None
 
@@ -216,8 +217,17 @@ class EmulatedDrive(canopen.LocalNode):
         """An RPDO: its values are applied at the next SYNC."""
         if self._rpdo is None or len(data) != self._rpdo[1].size:
             return
-        values = dict(zip((m[0] for m in self._rpdo[1].mapping), self._rpdo[1].struct.unpack(data), strict=True))
-        self._rpdo_target = (values.get(p.CONTROLWORD, self.controlword), values.get(p.TARGET_TORQUE, 0))
+        values = dict(
+            zip(
+                (m[0] for m in self._rpdo[1].mapping),
+                self._rpdo[1].struct.unpack(data),
+                strict=True,
+            )
+        )
+        self._rpdo_target = (
+            values.get(p.CONTROLWORD, self.controlword),
+            values.get(p.TARGET_TORQUE, 0),
+        )
 
     def on_sync(self) -> None:
         """SYNC: apply the RPDO received before it."""
@@ -357,21 +367,23 @@ class Cia402Drives:
     def emcy(self, name: str, code: int = EMCY_GENERIC) -> None:
         """Drive `name` faults with EMCY `code` (the frame goes to the outbox)."""
         d = self.drive(name)
-        self.network.outbox.append((p.EMCY_BASE + d.id, d.fault(code)))
+        self.network.outbox.append((p.EMCY_BASE + d.node_id, d.fault(code)))
         self.emcys_sent += 1
 
     def clear(self, name: str) -> None:
         """The cause of drive `name`'s fault is gone (EMCY 'no error' to the outbox)."""
         d = self.drive(name)
         if d.fault_code is not None:
-            self.network.outbox.append((p.EMCY_BASE + d.id, d.clear_fault()))
+            self.network.outbox.append((p.EMCY_BASE + d.node_id, d.clear_fault()))
 
     def take_outbox(self) -> list[tuple[int, bytes]]:
         """Frames the drives produced since (SDO answers, boot-ups, EMCY)."""
         out, self.network.outbox = self.network.outbox, []
         return out
 
-    def tpdos(self, q: Sequence[float], qd: Sequence[float], e: Sequence[float]) -> list[tuple[int, bytes]]:
+    def tpdos(
+        self, q: Sequence[float], qd: Sequence[float], e: Sequence[float]
+    ) -> list[tuple[int, bytes]]:
         """Every operational drive's TPDOs for the state (q, qd, effort), each (10,) in u's
         order [SI]."""
         out: list[tuple[int, bytes]] = []
@@ -387,7 +399,7 @@ class Cia402Drives:
         if per <= 0 or now < self._next_hb:
             return []
         self._next_hb = now + per if now - self._next_hb > per else self._next_hb + per
-        return [(p.HEARTBEAT_BASE + d.id, bytes([d.nmt._state])) for d in self.drives]
+        return [(p.HEARTBEAT_BASE + d.node_id, bytes([d.nmt._state])) for d in self.drives]
 
     def output(self) -> Vector:
         """The torques and forces the drives apply (10,) in u's order [N m, N]."""
@@ -408,7 +420,7 @@ class Cia402Drives:
         """The ids the drives send: TPDOs, SDO answers, heartbeats, EMCY."""
         ids: set[int] = set()
         for d in self.drives:
-            n = d.id
+            n = d.node_id
             ids |= {p.TPDO1_BASE + n, p.TPDO2_BASE + n, p.SDO_TX_BASE + n}
             ids |= {p.HEARTBEAT_BASE + n, p.EMCY_BASE + n}
         return frozenset(ids)

@@ -26,6 +26,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import canopen
 import numpy as np
@@ -81,6 +82,7 @@ class DriveStatus:
     heartbeat_at: float = -math.inf
     tpdo_sync: tuple[int, int] = (-1, -1)  # the SYNC count each TPDO last answered
     emcy: tuple[int, float] | None = None  # (error code, when) of the newest EMCY
+    emcy_faulted: bool = False  # the drive went to Fault since (a reset and enable clear it)
     enable_since: float | None = None  # enabled commands since, without Operation Enabled
     tpdo_missed: int = 0  # SYNCs in a row without both TPDOs
 
@@ -262,7 +264,7 @@ class Cia402Master:
             network.pop(n, None)
 
     @staticmethod
-    def _map(sdo: canopen.sdo.SdoClient, comm: int, mapidx: int, cob: int, lay: PdoLayout) -> None:
+    def _map(sdo: Any, comm: int, mapidx: int, cob: int, lay: PdoLayout) -> None:
         """Write one PDO's mapping: disable it, map, enable it synchronous (type 1)."""
         sdo[comm][1].raw = cob | 0x8000_0000
         sdo[mapidx][0].raw = 0
@@ -272,7 +274,7 @@ class Cia402Master:
         sdo[comm][2].raw = 1  # synchronous, every SYNC
         sdo[comm][1].raw = cob
 
-    def _switch_on(self, sdo: canopen.sdo.SdoClient, drv: _Drive, timeout: float) -> None:
+    def _switch_on(self, sdo: Any, drv: _Drive, timeout: float) -> None:
         """Power state machine to Switched On by SDO (fault reset on the way)."""
         deadline = self.clock() + 4 * timeout
         toggle = False
@@ -348,6 +350,10 @@ class Cia402Master:
         if kind == 1 and len(data) == drv.tpdo1.size:
             sw, torque, pos = drv.tpdo1.struct.unpack(data)
             st.statusword, st.state = sw, p.state_of(sw)
+            if st.emcy is not None and st.state == Cia402State.FAULT:
+                st.emcy_faulted = True
+            elif st.emcy_faulted and st.state == Cia402State.OPERATION_ENABLED:
+                st.emcy, st.emcy_faulted = None, False  # reset and enabled again
             st.effort = drv.scaling.torque_si(torque)
             st.position = drv.scaling.position_si(pos)
             st.tpdo_sync = (self.sync_count, st.tpdo_sync[1])
@@ -362,7 +368,10 @@ class Cia402Master:
             st.heartbeat_at = now
         elif kind == 4 and len(data) == 8:
             code = int.from_bytes(data[0:2], "little")
-            st.emcy = (code, now) if code != 0 else None  # code 0: the error is gone
+            if code == 0:  # error reset: the error is gone
+                st.emcy, st.emcy_faulted = None, False
+            else:
+                st.emcy = (code, now)
         else:
             return False
         return True

@@ -235,17 +235,17 @@ def load_eds(path: str | Path, node_id: int) -> canopen.ObjectDictionary:
         raise EdsError(f"{p}: not a readable EDS file ({type(exc).__name__}: {first})") from None
     for (index, sub), dtype in REQUIRED.items():
         try:
-            obj = od[index] if sub == 0 and index in od and _is_var(od[index]) else od[index][sub]
+            obj = od_var(od, index, sub)
         except (KeyError, TypeError):
             raise EdsError(f"{p}: object 0x{index:04X}:{sub:02X} is missing") from None
-        if not isinstance(obj, odmod.ODVariable) or obj.data_type != dtype:
-            got = getattr(obj, "data_type", None)
+        if obj.data_type != dtype:
+            got = obj.data_type
             raise EdsError(
                 f"{p}: object 0x{index:04X}:{sub:02X} has data type "
                 f"{got if got is None else hex(got)}, the loop needs 0x{dtype:04X}"
             )
-    for index, _sub, _bits in RPDO1_MAPPING + TPDO1_MAPPING + TPDO2_MAPPING:
-        if not od[index].pdo_mappable:
+    for index, sub, _bits in RPDO1_MAPPING + TPDO1_MAPPING + TPDO2_MAPPING:
+        if not od_var(od, index, sub).pdo_mappable:
             raise EdsError(f"{p}: object 0x{index:04X} is not PDO-mappable")
     return od
 
@@ -254,8 +254,24 @@ def _is_var(obj: object) -> bool:
     return isinstance(obj, odmod.ODVariable)
 
 
+def od_var(od: canopen.ObjectDictionary, index: int, sub: int = 0) -> odmod.ODVariable:
+    """Object `index` (a variable) or its sub-index `sub` (of a record or array).
+
+    Raises
+    ------
+    KeyError
+        No such object or sub-index, or not a variable.
+    """
+    obj = od[index]
+    if not isinstance(obj, odmod.ODVariable):
+        obj = obj[sub]
+    if not isinstance(obj, odmod.ODVariable):
+        raise KeyError(f"0x{index:04X}:{sub:02X}")
+    return obj
+
+
 def _default(od: canopen.ObjectDictionary, index: int, sub: int = 0) -> int:
-    obj = od[index] if _is_var(od[index]) else od[index][sub]
+    obj = od_var(od, index, sub)
     value = obj.value if obj.value is not None else obj.default
     return int(value) if value is not None else 0
 
@@ -348,8 +364,11 @@ class PdoLayout:
     ) -> None:
         fmt = "<"
         for index, sub, bits in mapping:
-            obj = od[index] if _is_var(od[index]) else od[index][sub]
-            code = _TYPE_CODES.get(obj.data_type)
+            try:
+                obj = od_var(od, index, sub)
+            except KeyError:
+                raise EdsError(f"object 0x{index:04X}:{sub:02X} is not in the EDS") from None
+            code = _TYPE_CODES.get(obj.data_type or 0)
             if code is None or struct.calcsize("<" + code) * 8 != bits:
                 raise EdsError(f"object 0x{index:04X}:{sub:02X} cannot be mapped with {bits} bits")
             fmt += code

@@ -67,11 +67,24 @@ def channel() -> str:
 
 
 @pytest.fixture
+def loop_bus(channel: str) -> Iterator[can.BusABC]:
+    bus = can.Bus(interface="virtual", channel=channel)
+    yield bus
+    bus.shutdown()
+
+
+@pytest.fixture
 def network(channel: str) -> Iterator[canopen.Network]:
     net = canopen.Network()
     net.connect(interface="virtual", channel=channel)
     yield net
     net.disconnect()
+
+
+def _drain(bus: can.BusABC) -> None:
+    """Drop what the loop's bus heard during start-up (the start-up's own business)."""
+    while bus.recv(0) is not None:
+        pass
 
 
 def _loop(master: Cia402Master, bus: can.BusABC, u: np.ndarray, enable: bool, periods: int) -> None:
@@ -90,13 +103,14 @@ def _loop(master: Cia402Master, bus: can.BusABC, u: np.ndarray, enable: bool, pe
 
 
 def test_master_and_emulated_drives_reach_operation_enabled_and_exchange_si(
-    channel: str, network: canopen.Network
+    channel: str, network: canopen.Network, loop_bus: can.BusABC
 ) -> None:
     drives = Cia402Drives(IDS)
     pump = SlavePump(channel, drives)
     try:
         master = Cia402Master([DriveConfig(n, i) for n, i in IDS.items()], heartbeat_ms=50)
         master.start(network, timeout=0.5)
+        _drain(loop_bus)
         for d in drives.drives:
             assert d.state == Cia402State.SWITCHED_ON and d.operational
             assert d._raw(p.MODES_OF_OPERATION) == p.MODE_CST
@@ -106,13 +120,14 @@ def test_master_and_emulated_drives_reach_operation_enabled_and_exchange_si(
         assert master.scaling("mass_x").rated_torque == pytest.approx(10.0)
         assert drives.brakes()[1:].all()  # switched on: every brake holds
         u = np.array([0.123, 12.34, -56.78, 1.0, -2.0, 3.0, -4.0, 5.0, -6.0, 7.01])
-        bus = network.bus
-        assert bus is not None
+        bus = loop_bus  # the daemon's loop reads its own bus, not the start-up's
         _loop(master, bus, u, True, 5)
         assert all(d.state == Cia402State.OPERATION_ENABLED for d in drives.drives)
         assert not drives.brakes().any()
         # the command arrives at 0.01 N / N m (0.002 N m yaw) resolution, quantised once
-        np.testing.assert_allclose(pump.applied[-1], [0.124, 12.34, -56.78, 1, -2, 3, -4, 5, -6, 7.01], atol=1e-9)
+        np.testing.assert_allclose(
+            pump.applied[-1], [0.124, 12.34, -56.78, 1, -2, 3, -4, 5, -6, 7.01], atol=1e-9
+        )
         q, qd, e = master.vectors()
         np.testing.assert_allclose(q, 0.1 * (np.arange(10) + 1), atol=1e-6)
         np.testing.assert_allclose(qd, -0.1 * (np.arange(10) + 1), atol=1e-6)
@@ -144,15 +159,17 @@ def test_master_and_emulated_drives_reach_operation_enabled_and_exchange_si(
         pump.close()
 
 
-def test_master_names_a_lost_heartbeat_and_missing_tpdos(channel: str, network: canopen.Network) -> None:
+def test_master_names_a_lost_heartbeat_and_missing_tpdos(
+    channel: str, network: canopen.Network, loop_bus: can.BusABC
+) -> None:
     ids = {"mass_x": 0x31, "mass_y": 0x32}
     drives = Cia402Drives(ids)
     pump = SlavePump(channel, drives)
     master = Cia402Master([DriveConfig(n, i) for n, i in ids.items()], heartbeat_ms=50)
     try:
         master.start(network, timeout=0.5)
-        bus = network.bus
-        assert bus is not None
+        _drain(loop_bus)
+        bus = loop_bus  # the daemon's loop reads its own bus, not the start-up's
         _loop(master, bus, np.zeros(10), True, 3)
         assert master.faults(time.monotonic()) == {}
     finally:
@@ -161,18 +178,20 @@ def test_master_names_a_lost_heartbeat_and_missing_tpdos(channel: str, network: 
     time.sleep(0.35)
     faults = master.faults(time.monotonic())
     assert {"node_lost:mass_x", "pdo_missing:mass_x", "node_lost:mass_y"} <= set(faults)
-    assert "no TPDO for 4 SYNCs" == faults["pdo_missing:mass_x"]
+    assert faults["pdo_missing:mass_x"] == "no TPDO for 3 SYNCs"  # the 4th is in flight
 
 
-def test_emulated_drive_faults_when_the_master_heartbeat_stops(channel: str, network: canopen.Network) -> None:
+def test_emulated_drive_faults_when_the_master_heartbeat_stops(
+    channel: str, network: canopen.Network, loop_bus: can.BusABC
+) -> None:
     ids = {"yaw": 0x41}
     drives = Cia402Drives(ids)
     pump = SlavePump(channel, drives)
     try:
         master = Cia402Master([DriveConfig("yaw", 0x41)], consumer_ms=100)
         master.start(network, timeout=0.5)
-        bus = network.bus
-        assert bus is not None
+        _drain(loop_bus)
+        bus = loop_bus  # the daemon's loop reads its own bus, not the start-up's
         _loop(master, bus, np.ones(10), True, 3)
         assert drives.drive("yaw").state == Cia402State.OPERATION_ENABLED
         t0 = time.monotonic()
@@ -244,7 +263,9 @@ def test_master_configures_canopen_localnode_slaves(channel: str, network: canop
         slave_net.disconnect()
 
 
-def test_emulated_drives_against_canopen_basenode402(channel: str, network: canopen.Network) -> None:
+def test_emulated_drives_against_canopen_basenode402(
+    channel: str, network: canopen.Network
+) -> None:
     drives = Cia402Drives({"mass_y": 0x61})
     pump = SlavePump(channel, drives, heartbeat=0.02)
     try:
@@ -292,15 +313,17 @@ def test_a_wrong_node_id_fails_start_up_in_one_line(channel: str, network: canop
         pump.close()
 
 
-def test_a_drive_that_never_enables_is_a_named_fault(channel: str, network: canopen.Network) -> None:
+def test_a_drive_that_never_enables_is_a_named_fault(
+    channel: str, network: canopen.Network, loop_bus: can.BusABC
+) -> None:
     drives = Cia402Drives({"arm_j1": 0x71})
     pump = SlavePump(channel, drives)
     try:
         master = Cia402Master([DriveConfig("arm_j1", 0x71)])
         master.start(network, timeout=0.5)
+        _drain(loop_bus)
         drives.drive("arm_j1").apply_controlword = lambda cw: None  # type: ignore[method-assign]
-        bus = network.bus
-        assert bus is not None
+        bus = loop_bus  # the daemon's loop reads its own bus, not the start-up's
         t0 = time.monotonic()
         while time.monotonic() - t0 < 0.7:
             _loop(master, bus, np.ones(10), True, 1)
@@ -327,7 +350,10 @@ def test_start_up_refuses_a_drive_stuck_in_fault(channel: str, network: canopen.
     [
         (lambda t: t.replace("[6071]", "[6999]"), "object 0x6071:00 is missing"),
         (
-            lambda t: t.replace("ParameterName=Target torque\nObjectType=0x7\nDataType=0x0003", "ParameterName=Target torque\nObjectType=0x7\nDataType=0x0004"),
+            lambda t: t.replace(
+                "ParameterName=Target torque\nObjectType=0x7\nDataType=0x0003",
+                "ParameterName=Target torque\nObjectType=0x7\nDataType=0x0004",
+            ),
             "object 0x6071:00 has data type 0x4, the loop needs 0x0003",
         ),
         (lambda t: "garbage\n[1000\n" + t, "not a readable EDS file"),
@@ -352,7 +378,9 @@ def test_config_errors_of_the_drive_set() -> None:
         Cia402Master([DriveConfig("mass_x", 3, Path("/nonexistent.eds"))])
 
 
-def test_a_candump_log_decodes_with_canopen(channel: str, network: canopen.Network, tmp_path: Path) -> None:
+def test_a_candump_log_decodes_with_canopen(
+    channel: str, network: canopen.Network, loop_bus: can.BusABC, tmp_path: Path
+) -> None:
     """A bus log in candump's format (python-can's CanutilsLogWriter) read back, its PDOs
     decoded by canopen's own PDO maps of the EDS."""
     drives = Cia402Drives({"mass_x": 0x21})
@@ -363,8 +391,8 @@ def test_a_candump_log_decodes_with_canopen(channel: str, network: canopen.Netwo
     try:
         master = Cia402Master([DriveConfig("mass_x", 0x21)])
         master.start(network, timeout=0.5)
-        bus = network.bus
-        assert bus is not None
+        _drain(loop_bus)
+        bus = loop_bus  # the daemon's loop reads its own bus, not the start-up's
         _loop(master, bus, np.array([0, 4.56, 0, 0, 0, 0, 0, 0, 0, 0]), True, 4)
         time.sleep(0.05)
         while (msg := tap.recv(0)) is not None:
@@ -374,9 +402,10 @@ def test_a_candump_log_decodes_with_canopen(channel: str, network: canopen.Netwo
         tap.shutdown()
         pump.close()
     lines = log.read_text().splitlines()
-    assert any(" vcan0 080#" in ln for ln in lines)  # SYNC as candump -L writes it
+    assert any(ln.split()[2] == "080#" for ln in lines)  # SYNC, as candump -L writes it
     node = canopen.RemoteNode(0x21, str(p.EDS_PATH))
     od_node = canopen.LocalNode(0x21, str(p.EDS_PATH))
+    canopen.Network().add_node(od_node)  # a PDO map needs a network, never connected
     od_node.tpdo.read(from_od=True)
     od_node.rpdo.read(from_od=True)
     tpdo, rpdo = od_node.tpdo[1], od_node.rpdo[1]
