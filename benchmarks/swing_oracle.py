@@ -248,21 +248,45 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         description=__doc__.splitlines()[0], formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    ap.add_argument("--amplitudes", type=float, nargs="+", default=[0.05, 0.1],
-                    help="initial roll = pitch of each case [rad]")
+    ap.add_argument(
+        "--amplitudes",
+        type=float,
+        nargs="+",
+        default=[0.05, 0.1],
+        help="initial roll = pitch of each case [rad]",
+    )
     ap.add_argument("--duration", type=float, default=90.0, help="simulated time per run [s]")
-    ap.add_argument("--from", dest="start", type=float, default=5.0,
-                    help="the decay is fitted from this time on [s]")
-    ap.add_argument("--floor", type=float, default=0.08,
-                    help="... while the envelope is above this [m]")
-    ap.add_argument("--lead", type=float, default=0.25,
-                    help="the oracle switches on the swing's velocity this far ahead [s]")
+    ap.add_argument(
+        "--from",
+        dest="start",
+        type=float,
+        default=5.0,
+        help="the decay is fitted from this time on [s]",
+    )
+    ap.add_argument(
+        "--floor", type=float, default=0.08, help="... while the envelope is above this [m]"
+    )
+    ap.add_argument(
+        "--lead",
+        type=float,
+        default=0.25,
+        help="the oracle switches on the swing's velocity this far ahead [s]",
+    )
     ap.add_argument("--no-arm", action="store_true", help="skip the masses + arm oracle")
     ap.add_argument("--no-law", action="store_true", help="skip the default law's runs")
-    ap.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
-                    help="a config override for the law, e.g. gains.robust.swing_omega=10")
-    ap.add_argument("--png", type=Path, default=Path("out/swing-oracle.png"),
-                    help="the amplitude envelopes' figure")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="TABLE.KEY=VALUE",
+        help="a config override for the law, e.g. gains.robust.swing_omega=10",
+    )
+    ap.add_argument(
+        "--png",
+        type=Path,
+        default=Path("out/swing-oracle.png"),
+        help="the amplitude envelopes' figure",
+    )
     ap.add_argument("--json", type=Path, help="also write the rows here")
     args = ap.parse_args(argv)
     overrides: dict[str, Any] = {}
@@ -298,7 +322,7 @@ def main(argv: list[str] | None = None) -> int:
         ref = decay_rate(runs[0].t, runs[0].xc, omega, args.start, args.floor)
         for tr in runs:
             rate = decay_rate(tr.t, tr.xc, omega, args.start, args.floor)
-            tm, am = envelope(tr.t, tr.xc, omega)
+            _, am = envelope(tr.t, tr.xc, omega)
             results.append(
                 {
                     "amplitude": a,
