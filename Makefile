@@ -45,6 +45,11 @@ campaign: $(STAMP)
 robust-targets: $(STAMP)
 	$(BIN)/python benchmarks/robust_targets.py --out $(OUT)/robust-targets.md
 
+# the swing yardstick (about 1 minute): the bang-bang oracle and the default law's share of it
+.PHONY: swing-oracle
+swing-oracle: $(STAMP)
+	$(BIN)/python benchmarks/swing_oracle.py --png $(OUT)/swing-oracle.png --json $(OUT)/swing-oracle.json
+
 lint: $(STAMP)
 	$(BIN)/ruff check description controller drivers sim_bridge hil tests benchmarks
 	$(BIN)/lint-imports
