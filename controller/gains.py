@@ -49,6 +49,7 @@ SCALAR_GAINS: dict[str, tuple[str, float, float]] = {
     "swing_exit": ("m", 0.0, 10.0),
     "swing_speed": ("m/s", 0.0, 10.0),
     "swing_omega": ("rad/s", 0.0, 100.0),
+    "swing_ratio": ("m/m", 0.0, 1e3),
 }
 
 #: What each scalar gain of the robust law does (docs/control.md, "Flying a real platform").
@@ -70,6 +71,7 @@ SCALAR_GAIN_DOCS: dict[str, str] = {
     "swing_exit": "... and below which the linear law takes over again (< swing_enter)",
     "swing_speed": "x_c speed over which the swing mode's push saturates",
     "swing_omega": "how hard the masses track the swing mode's target",
+    "swing_ratio": "the swing mode's stroke per metre of CoM swing (up to the whole stroke)",
 }
 
 #: The gains each law takes, by law name.
@@ -110,10 +112,11 @@ DEFAULT_LAW_GAINS: dict[str, dict[str, float | list[float]]] = {
         "deadband_exit": 1.5e-3,
         "swing_filter": 0.3,
         "shaping": 1.0,
-        "swing_enter": 0.05,
-        "swing_exit": 0.02,
+        "swing_enter": 0.006,
+        "swing_exit": 0.003,
         "swing_speed": 0.01,
         "swing_omega": 3.0,
+        "swing_ratio": 15.0,
     },
 }
 

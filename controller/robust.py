@@ -427,9 +427,13 @@ class RobustDampingController(DampingController):
         qm_star = self._qm_star_now
         lo, hi = -self._soft - qm_star, self._soft - qm_star
         if self._swing_now:
-            mid, half = 0.5 * (hi + lo), 0.5 * (hi - lo)
+            # a stroke in proportion to the swing (the whole stroke for a large one), about the
+            # balancing point as far as the rails allow: the masses' own motion then corrupts
+            # the model's CoM estimate by a share of the swing that does not grow as it decays
+            half = np.minimum(0.5 * (hi - lo), law.swing_ratio * self._amp_now)
+            centre = np.clip(0.0, lo + half, hi - half)
             v_yaw = self.swing_estimate.h[1]
-            e_d = mid - half * np.tanh(np.sign(np.diag(M_cm)) * v_yaw / law.swing_speed)
+            e_d = centre - half * np.tanh(np.sign(np.diag(M_cm)) * v_yaw / law.swing_speed)
             w = law.swing_omega
             a = w * w * (e_d - e) - 2.0 * w * e_dot
             return np.clip(a, -law.accel_limit, law.accel_limit), False
@@ -466,7 +470,7 @@ class RobustDampingController(DampingController):
         e, e_dot = qe[QM] - qm_star, ve[QM]
         M_cm = np.array(com_coupling(terms)).reshape(2, 2)
         # the switches read the narrow-band swing estimate: the swing mode, with hysteresis
-        amp = float(np.hypot(*self.swing_gate.amplitude()))
+        amp = self._amp_now = float(np.hypot(*self.swing_gate.amplitude()))
         law = self.robust
         self._swing_now = amp > (law.swing_exit if self._swing else law.swing_enter)
         qm_ref, cut = self._mass_reference(e, e_dot, M_cm, xc, xc_dot)

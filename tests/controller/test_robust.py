@@ -211,7 +211,7 @@ def recorded_run() -> dict[str, NDArray[np.float64]]:
     z[8:18] = rng.normal(scale=10.0, size=10)
     z[18:22] = [0.025, 0.0, 0.0, 0.0]  # in the swing mode's hysteresis: on, then its exit
     ctrl.set_state_vector(z)
-    ctrl.swing_gate.h[0] = [0.025, 0.0]  # what the switches read: in the hysteresis
+    ctrl.swing_gate.h[0] = [0.0032, 0.0]  # what the switches read: in the hysteresis
     ctrl._swing = True
     period, t = cfg.period, 0.0
     updated = []
@@ -219,7 +219,7 @@ def recorded_run() -> dict[str, NDArray[np.float64]]:
         if k == 100:
             ctrl.set_targets(ctrl.targets_for(tg.qr_des + 0.1, tg.gamma_des + 0.2))
         t += 0.5 if k == 200 else period
-        amp = 0.005 * math.exp(-t / 0.4)
+        amp = 0.0005 * math.exp(-t / 0.4)
         q, qdot = q_eq.copy(), rng.normal(scale=1e-4, size=12)
         q[PHI] += amp * np.array([math.sin(3.0 * t), math.cos(2.5 * t)])
         qdot[PHI] += amp * np.array([3.0 * math.cos(3.0 * t), -2.5 * math.sin(2.5 * t)])
