@@ -1,10 +1,9 @@
 """The robust law flies plants that are not its model, with a real IMU (offline, MuJoCo truth).
 
-Each test runs `hil.simulate.run_closed_loop` on a plant or IMU of issue 7's list and asserts
-what a user of the platform would check, with bounds a regression breaks (the measured values
-at the time of writing are in the comments). Each run is as long as the asserted behaviour needs
-with a margin (every bound held already 10 s earlier when this was measured), not longer: the
-default test run flies all of them.
+Each test runs `hil.simulate.run_closed_loop` on a plant or an IMU a platform owner meets and
+asserts what they would check, with bounds about twice the measured values (in the comments),
+so that a regression breaks them. Each run is as long as the asserted behaviour needs with a
+margin, not longer: the default test run flies all of them.
 """
 
 from __future__ import annotations
@@ -16,6 +15,7 @@ import pytest
 
 from controller.dynamics import PlatformDynamics
 from controller.equilibrium import balancing_mass_position
+from hil.analysis import SettleLimits, judge, level_tilt
 from hil.config import config_from_mapping
 from hil.simulate import ClosedLoopRun, Scenario, run_closed_loop
 
@@ -29,12 +29,14 @@ def fly(
     plant: dict[str, Any] | None = None,
     imu: dict[str, Any] | None = None,
     tilt: float = 0.0,
+    pitch: float | None = None,
 ) -> tuple[ClosedLoopRun, np.ndarray]:
     data: dict[str, Any] = {"controller": {"law": law}, "plant": dict(imu or {})}
     if plant:
         data["model"] = {"plant": plant}
     cfg = config_from_mapping(data)
-    run = run_closed_loop(cfg, law, Scenario(duration, 0.0, PAPER_QR, tilt, tilt))
+    scenario = Scenario(duration, 0.0, PAPER_QR, tilt, tilt if pitch is None else pitch)
+    run = run_closed_loop(cfg, law, scenario)
     true_qm = balancing_mass_position(PlatformDynamics(cfg.plant_model), run.targets.qr_des)
     return run, true_qm
 
@@ -47,12 +49,12 @@ def last(run: ClosedLoopRun, names: list[str], seconds: float) -> np.ndarray:
 def test_a_10_percent_heavier_arm_is_held_on_target_and_balanced() -> None:
     run, true_qm = fly("robust", 60.0, plant={"arm_link_masses": [m * 1.1 for m in ARM]})
     qr = last(run, [f"q{i}" for i in range(1, 8)], 10.0)
-    assert np.abs(qr - run.targets.qr_des).max() < 5e-3  # 0.3 mrad (proposed: 1.5 rad sag)
+    assert np.abs(qr - run.targets.qr_des).max() < 0.5e-3  # 0.22 mrad (proposed: 1.5 rad sag)
     tilt = last(run, ["alpha", "beta"], 10.0)
-    assert np.abs(tilt).max() < 1e-3  # level: 0.14 mrad
+    assert np.abs(tilt).max() < 1e-3  # level: 0.48 mrad
     qm = last(run, ["qm_x", "qm_y"], 10.0).mean(axis=0)
-    # the model's balancing point is 31 mm off; the law finds the true one (within 2 mm)
-    assert np.abs(qm - true_qm).max() < 0.012
+    # the model's balancing point is 31 mm off; the law finds the true one (within 0.9 mm)
+    assert np.abs(qm - true_qm).max() < 2e-3
     assert np.abs(true_qm - run.targets.qm_star).max() > 0.02
 
 
@@ -66,9 +68,9 @@ def test_imu_noise_does_not_become_mass_motion() -> None:
     noisy, _ = fly("robust", 50.0, imu={"imu_noise_rad": 1e-3, "imu_seed": 3})
     clean, _ = fly("robust", 50.0)
     tilt = last(noisy, ["alpha", "beta"], 30.0) - last(clean, ["alpha", "beta"], 30.0)
-    assert float(np.sqrt(np.mean(tilt**2))) < 1e-3  # tilt RMS the noise causes: 0.06 mrad
+    assert float(np.sqrt(np.mean(tilt**2))) < 0.05e-3  # tilt RMS the noise causes: 0.018 mrad
     qm = last(noisy, ["qm_x", "qm_y"], 30.0) - last(clean, ["qm_x", "qm_y"], 30.0)
-    assert float(np.sqrt(np.mean(qm**2, axis=0)).max()) < 0.01  # mass motion RMS: 2.6 mm
+    assert float(np.sqrt(np.mean(qm**2, axis=0)).max()) < 2e-3  # mass motion RMS: 0.86 mm
     assert noisy.measured[:, :2].std() > 5e-4  # the controller really saw the noise (1.5 mrad)
 
 
@@ -76,8 +78,8 @@ def test_imu_noise_does_not_become_mass_motion() -> None:
 def test_an_imu_bias_levels_the_platform_per_the_imu(bias: float) -> None:
     run, _ = fly("robust", 60.0, imu={"imu_bias_rad": [bias, bias, 0.0]})
     tilt = last(run, ["alpha", "beta"], 10.0).mean(axis=0)
-    # the IMU reads tilt + bias; levelled per the IMU means a true tilt of -bias (within 0.05 mrad)
-    np.testing.assert_allclose(tilt, [-bias, -bias], atol=0.35e-3)
+    # the IMU reads tilt + bias; levelled per the IMU means a true tilt of -bias (within 0.03 mrad)
+    np.testing.assert_allclose(tilt, [-bias, -bias], atol=0.06e-3)
 
 
 def test_a_large_swing_stays_off_the_end_stops_and_within_the_force_limits() -> None:
@@ -89,4 +91,53 @@ def test_a_large_swing_stays_off_the_end_stops_and_within_the_force_limits() -> 
     assert run.plant_saturations == 0
     xc = np.hypot(run.log["xc"], run.log["yc"])
     early, late = xc[run.log.t <= 10.0].max(), xc[run.log.t >= run.log.t[-1] - 10.0].max()
-    assert early - late > 0.06  # the CoM swing shrinks, by 0.09 m (0.7 m of amplitude to start)
+    assert early - late > 0.07  # the CoM swing shrinks, by 0.092 m (0.7 m of amplitude to start)
+
+
+def _settled(run: ClosedLoopRun, cfg_imu: dict[str, Any], true_qm: np.ndarray) -> Any:
+    lim = SettleLimits(
+        true_qm,
+        run.rail_travel,
+        run.actuator_limits,
+        level_tilt(cfg_imu.get("imu_bias_rad", [0.0] * 3)),
+    )
+    return judge(run.log, run.targets, lim, run.divergence_warnings)
+
+
+def test_the_nominal_plant_settles_as_fast_as_the_paper_law_on_its_exact_model() -> None:
+    run, true_qm = fly("robust", 40.0)
+    j = _settled(run, {}, true_qm)
+    assert j.settled and j.settling_time is not None
+    assert j.settling_time < 25.0  # 19.5 s (the paper's law on its exact model: 20 s)
+
+
+def test_a_pixhawk_class_imu_settles_and_leaves_the_masses_still() -> None:
+    imu = {"imu_noise_rad": 1.5e-3, "imu_rate_noise_rad_s": 3e-3, "imu_latency_s": 0.025}
+    run, true_qm = fly("robust", 90.0, imu=imu)
+    j = _settled(run, imu, true_qm)
+    assert j.settled and j.settling_time is not None
+    assert j.settling_time < 75.0  # 56 s (the gyro's 3 mrad/s stopped the swing-based law)
+    qm = last(run, ["qm_x", "qm_y"], 10.0)
+    assert float(np.ptp(qm, axis=0).max()) < 0.01  # still (the settled band): 6.7 mm peak to peak
+
+
+def test_the_worst_combined_case_keeps_the_masses_inside_the_stroke() -> None:
+    """Model errors, a noisy, biased, late IMU and a swing at once: never beyond 0.78 m."""
+    plant = {
+        "arm_link_masses": [m * 1.07 for m in ARM],
+        "mass_y": 9.4,
+        "wire_length": 9.6,
+        "platform_mass": 10.8,
+    }
+    imu = {
+        "imu_noise_rad": 0.8e-3,
+        "imu_rate_noise_rad_s": 2e-3,
+        "imu_bias_rad": [2e-3, -1e-3, 0.0],
+        "imu_latency_s": 0.015,
+    }
+    run, _ = fly("robust", 300.0, plant=plant, imu=imu, tilt=0.03, pitch=-0.02)
+    qm = np.abs(run.log.stack(["qm_x", "qm_y"]))
+    assert qm.max() < 0.78  # 0.751 m (the end stops are at 0.8 m; the old law hit them)
+    xc = np.hypot(run.log["xc"], run.log["yc"])
+    assert xc[run.log.t >= 290.0].max() < 0.02  # from 0.3 m of CoM swing: 5 mm at 300 s
+    assert run.plant_saturations == 0
