@@ -43,6 +43,32 @@ def synthetic(t: float) -> dict[str, np.ndarray]:
     return {"q": q, "qdot": qdot, "xc": xc, "xc_dot": xc_dot, "u": u, "y_ddot_ref": y_ddot_ref}
 
 
+def fake_snapshot(t: float, k: int, **changes: Any) -> CycleSnapshot:
+    """Cycle `k` at time `t` [s] of a running loop on the fake plant; `changes` replace fields."""
+    s = synthetic(t)
+    fields: dict[str, Any] = {
+        "t": t,
+        "cycle": k,
+        "state": "running",
+        "law": "proposed",
+        "q": s["q"],
+        "qdot": s["qdot"],
+        "xc": s["xc"],
+        "xc_dot": s["xc_dot"],
+        "y_ddot_ref": s["y_ddot_ref"],
+        "u": s["u"],
+        "gamma_des": 0.0,
+        "qr_des": np.zeros(7),
+        "qm_star": np.zeros(2),
+        "period": 0.005,
+        "compute_time": 1e-4,
+        "overruns": 0,
+        "deadline_misses": 0,
+    }
+    fields.update(changes)
+    return CycleSnapshot(**fields)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--port", type=int, required=True)
@@ -153,19 +179,11 @@ def main(argv: list[str] | None = None) -> int:
             live["state"], live["faults"] = state, faults
             if svc is not None:
                 svc.on_event(LifecycleEvent(t, state, old, faults, "fake fault toggle"))
-        s = synthetic(t)
         qm_star = np.array([0.01 * float(qr_des.sum()), -0.02 * gamma_des])
-        snap = CycleSnapshot(
-            t=t,
-            cycle=k,
+        snap = fake_snapshot(
+            t,
+            k,
             state=state,
-            law="proposed",
-            q=s["q"],
-            qdot=s["qdot"],
-            xc=s["xc"],
-            xc_dot=s["xc_dot"],
-            y_ddot_ref=s["y_ddot_ref"],
-            u=s["u"],
             gamma_des=gamma_des,
             qr_des=qr_des.copy(),
             qm_star=qm_star,

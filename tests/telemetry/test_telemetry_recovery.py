@@ -6,10 +6,9 @@ import random
 import struct
 from pathlib import Path
 
-import numpy as np
 import pytest
 from mcap.reader import make_reader
-from telemetry_fake_loop import synthetic
+from telemetry_fake_loop import fake_snapshot
 from telemetry_helpers import Procs, finish
 
 from hil.telemetry.recording import McapRecorder, read_recording, recover
@@ -23,29 +22,7 @@ DT_NS = 50_000_000  # 20 Hz
 
 
 def _snapshot(k: int) -> CycleSnapshot:
-    t = 0.05 * k
-    s = synthetic(t)
-    return CycleSnapshot(
-        t=t,
-        cycle=k,
-        state="running",
-        law="proposed",
-        q=s["q"],
-        qdot=s["qdot"],
-        xc=s["xc"],
-        xc_dot=s["xc_dot"],
-        y_ddot_ref=s["y_ddot_ref"],
-        u=s["u"],
-        gamma_des=0.0,
-        qr_des=np.zeros(7),
-        qm_star=np.zeros(2),
-        period=0.005,
-        compute_time=1e-4,
-        overruns=0,
-        deadline_misses=0,
-        faults=(),
-        counters={"cycles": k},
-    )
+    return fake_snapshot(0.05 * k, k, faults=(), counters={"cycles": k})
 
 
 def _live_file(path: Path, n: int) -> bytes:

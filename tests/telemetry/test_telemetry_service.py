@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import zenoh
 from msgspec.structs import replace
-from telemetry_fake_loop import synthetic
+from telemetry_fake_loop import fake_snapshot, synthetic
 
 from hil.config import Config, ZenohConfig, as_dict
 from hil.telemetry.auth import REDACTED
@@ -37,27 +37,7 @@ M = TypeVar("M", bound=Message)
 
 def snapshot(k: int, t: float | None = None) -> CycleSnapshot:
     """Cycle `k` of a 200 Hz loop, with the fake plant's state."""
-    t = k * PERIOD if t is None else t
-    s = synthetic(t)
-    return CycleSnapshot(
-        t=t,
-        cycle=k,
-        state="running",
-        law="proposed",
-        q=s["q"],
-        qdot=s["qdot"],
-        xc=s["xc"],
-        xc_dot=s["xc_dot"],
-        y_ddot_ref=s["y_ddot_ref"],
-        u=s["u"],
-        gamma_des=0.0,
-        qr_des=np.zeros(7),
-        qm_star=np.zeros(2),
-        period=PERIOD,
-        compute_time=1e-4,
-        overruns=0,
-        deadline_misses=0,
-    )
+    return fake_snapshot(k * PERIOD if t is None else t, k, period=PERIOD)
 
 
 class Listener:
