@@ -141,21 +141,24 @@ def _read_csv(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(fh))
 
 
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(240)
 def test_campaign_writes_its_report(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    args = ["campaign", "--runs", "3", "--duration", "1", "--workers", "1", "--seed", "4"]
+    # three perturbed plants with noisy, biased IMUs, 60 s each: every one settles (at 43.7 s,
+    # 48.5 s and below, by the settled definition), none unstable, no end stop
+    args = ["campaign", "--runs", "3", "--duration", "60", "--workers", "1", "--seed", "4"]
     status, out, err = _hil([*args, "--out", str(tmp_path)], capsys)
     assert status == 0, err
     assert "campaign " in err and "3.0/3.0 runs" in err  # the progress bar is on stderr
-    assert "settled within 1 s: 0/3 (0.0 %); unstable 0; failed 0" in out
+    assert "settled within 60 s: 3/3 (100.0 %); unstable 0; failed 0; end-stop contacts 0" in out
     rows = _read_csv(tmp_path / "campaign.csv")
     assert [r["index"] for r in rows] == ["0", "1", "2"]
-    direct = run_one(CFG, LAW, SHORT, CampaignBounds(), 4, 1)
+    assert max(float(r["settling_time"]) for r in rows) < 55.0
+    direct = run_one(CFG, LAW, replace(SHORT, duration=60.0), CampaignBounds(), 4, 1)
     assert float(rows[1]["mass_x"]) == direct["mass_x"]
     assert float(rows[1]["final_tilt"]) == direct["final_tilt"]
     md = (tmp_path / "campaign.md").read_text()
     assert "| runs | 3 |" in md and "| unstable | 0 |" in md
-    assert "hil campaign --runs 3 --duration 1 --seed 4" in md
+    assert "hil campaign --runs 3 --duration 60 --seed 4" in md
     assert (tmp_path / "campaign.png").stat().st_size > 10_000
     assert sorted(p.name for p in tmp_path.iterdir()) == [
         "campaign.csv",
