@@ -31,7 +31,7 @@ from drivers.mavlink.attitude import attitude_from_rotation
 from drivers.mavlink.fastcodec import FastEncoder
 from drivers.mavlink.link import ImuReceiver, ImuSender, ReceiverConfig
 
-#: Per-sample target on each end [us] (issue 10: the IMU path's share of the lockstep period).
+#: Per-sample target on each end [us] (the IMU path's share of the lockstep period).
 TARGET_US = 15.0
 KEY = bytes(range(32))
 

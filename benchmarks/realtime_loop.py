@@ -171,7 +171,7 @@ def main() -> None:
                 if k == 0 and fifo:
                     print(f"    daemon: {r.settings}")
             fmt = "{:.2f}"
-            # issue 10: 1 kHz misses <= 0.1 %; under two hogs at 200 Hz <= 0.1 % of periods lost
+            # the targets: 1 kHz misses <= 0.1 %; under two hogs at 200 Hz <= 0.1 % of periods lost
             if rate == 1000:
                 target, met = "<= 0.1 % each", max(max(late), max(lost)) <= 0.1
             elif n_hogs:

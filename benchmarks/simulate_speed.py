@@ -50,7 +50,7 @@ from hil.simulate import Scenario, run_closed_loop
 from sim_bridge.plant import MujocoPlant, steps_per_period
 from sim_bridge.truth_log import U_COLUMNS
 
-#: The paper's law (the one issue 10 measured) and the default one.
+#: The paper's law (the speed targets' reference) and the default one.
 LAWS = ("proposed", "robust")
 #: One run of ``hil campaign``: seed and index of its draw within the default bounds.
 CAMPAIGN_SEED, CAMPAIGN_INDEX = 0, 0

@@ -98,7 +98,7 @@ def test_realtime_chain_converges_beside_two_cpu_hogs(
         f"\n  final 10 s " + ", ".join(f"{k} {v:.2e}" for k, v in fig.items())
     )
     assert "SCHED_FIFO 50" in daemon_log and "SCHED_FIFO 49" in plant_log
-    # the latencies and the cycle's work are reported (issue 10 item 3), whatever their values
+    # the latencies and the cycle's work are reported, whatever their values
     for name in ("imu_to_command", "set_to_command", "cycle_work"):
         assert 0 < c[f"{name}_p50_us"] <= c[f"{name}_p99_us"] <= c[f"{name}_max_us"]
     # running from the first fresh inputs to the plant's end: no fault, no hold, no bridge storm

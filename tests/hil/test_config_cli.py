@@ -1,4 +1,4 @@
-"""Every bad-input case of issue 8's "config and CLI" row: one line ``hil: error: ...``, exit 2.
+"""Every bad-input case of the config and the CLI: one line ``hil: error: ...``, exit 2.
 
 The cases run in-process (``hil.cli.main``), none of them starts a daemon or a plant.
 """
@@ -76,7 +76,7 @@ def test_an_out_that_cannot_be_a_folder(
 
 
 ISSUE_8 = {
-    # the values of issue 8's list: TOML line -> the whole message after the file name
+    # each bad value: TOML line -> the whole message after the file name
     "[safety]\nimu_timeout_s = 1e300": "safety.imu_timeout_s must be in [0.005, 1] s, got 1e+300",
     "[safety]\nfeedback_timeout_s = 1e300": (
         "safety.feedback_timeout_s must be in [0.005, 1] s, got 1e+300"

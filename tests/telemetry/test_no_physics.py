@@ -1,4 +1,4 @@
-"""The telemetry package and the operator tools load none of the physics (issue 9).
+"""The telemetry package and the operator tools load none of the physics.
 
 An operator's laptop that only watches, records, plots or commands must not need MuJoCo or
 pinocchio. The import-linter contract in pyproject.toml keeps the static graph clean; these
