@@ -596,3 +596,18 @@ class RobustDampingController(DampingController):
             integral_clamped=self.integral_clamped,
             restarts=self.restarts,
         )
+
+    def move_progress(self) -> tuple[float, float]:
+        """How far the shaped yaw and arm move has come: its share done (0..1) and the time
+        left until the shaped reference reaches the targets [s] ((1, 0) before the first
+        update and after the move)."""
+        if self._shape_from is None or self._shape_t is None:
+            return 1.0, 0.0
+        tau = self._shape_t - self._shape_t0
+        Ts = self._step_time
+        share = 0.0
+        for a, delay in self._shaper:
+            u = min(max((tau - delay) / Ts, 0.0), 1.0)
+            share += a * (10 * u**3 - 15 * u**4 + 6 * u**5)
+        end = max(delay for _, delay in self._shaper) + Ts
+        return min(max(share, 0.0), 1.0), max(end - tau, 0.0)

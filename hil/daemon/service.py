@@ -46,6 +46,7 @@ from controller.damping import ControlOutput, DampingController
 from controller.errors import ControllerError
 from controller.hold import GravityHold
 from controller.robust import RobustDampingController
+from description.names import QR, YAW
 from drivers.can.frames import Node, NodeState
 from drivers.can.protocol import CanProtocol
 from drivers.can.sequence import next_seq
@@ -56,6 +57,7 @@ from hil.daemon.decision import LockstepImuWait, classify, inputs_view, reaction
 from hil.daemon.latency import LatencyStats
 from hil.daemon.lifecycle import Lifecycle, State
 from hil.daemon.notify import Notifier
+from hil.daemon.opstate import arm_error, safe_to_manipulate, target_phase, yaw_error
 from hil.daemon.policy import PLANT_LOST, FaultEpisode, PolicyLimits, Reaction
 from hil.daemon.safety import SafetyLimits, SafetyMonitor
 from hil.daemon.sensors import SensorView, sensor_hub
@@ -579,8 +581,42 @@ class ControllerService:
                 overruns=self.timing.overruns,
                 deadline_misses=self.timing.deadline_misses,
                 faults=self.lifecycle.faults,
+                **self._operator_state(q, tg.gamma_des, tg.qr_des),
             )
         )
+
+    def _operator_state(self, q: Vector, gamma_des: float, qr_des: Vector) -> dict[str, Any]:
+        """The motion phases, "safe to manipulate" and the law's estimates, as the
+        `CycleSnapshot` fields of those names (`hil.daemon.opstate`)."""
+        out: dict[str, Any] = {}
+        move: tuple[float, float] | None = None
+        settled = False
+        ctl = self.controller
+        if isinstance(ctl, RobustDampingController):
+            d = ctl.diagnostics()
+            move = ctl.move_progress()
+            settled = not d.damping and not d.swing_mode
+            out.update(
+                law_balance_offset=d.balance_offset,
+                law_balancing_point=d.qm_star,
+                law_swing_amplitude=float(np.hypot(*d.swing_amplitude)),
+                law_swing_floor=float(np.hypot(*d.swing_floor)),
+                law_damping=d.damping,
+                law_swing_mode=d.swing_mode,
+            )
+        yaw = target_phase(yaw_error(float(q[YAW]), gamma_des), move, settled)
+        arm = target_phase(arm_error(q[QR], qr_des), move, settled)
+        state, faults = self.lifecycle.state.value, self.lifecycle.faults
+        out.update(
+            yaw_phase=yaw.phase,
+            yaw_progress=yaw.progress,
+            yaw_time_left=yaw.time_left,
+            arm_phase=arm.phase,
+            arm_progress=arm.progress,
+            arm_time_left=arm.time_left,
+            safe_to_manipulate=safe_to_manipulate(state, faults, yaw, arm),
+        )
+        return out
 
     def _service_commands(self) -> None:
         """Apply the operator requests that telemetry validated (never blocks)."""

@@ -20,6 +20,7 @@ A decoder refuses a payload whose version differs from its own.
 
 from __future__ import annotations
 
+import math
 from typing import Annotated, Any, ClassVar
 
 import msgspec
@@ -40,6 +41,18 @@ COMMAND_REPLY = "hil.command_reply"
 
 _Q_ORDER = "[alpha, beta, gamma, qm_x, qm_y, q1..q7]"
 _Y_ORDER = "[gamma, qm_x, qm_y, q1..q7]"
+_PHASE = (
+    "Motion phase of the {what} target: moving, arrived (within 5 mrad), settled (arrived "
+    "and the platform settled); empty when unknown."
+)
+_PROGRESS = (
+    "Share of the {what} move's shaped reference done, 0..1 (1 once arrived; NaN when the "
+    "law shapes no move)."
+)
+_TIME_LEFT = (
+    "Time until the {what} move's shaped reference reaches the target (0 once arrived; NaN "
+    "when the law shapes no move). [s]"
+)
 
 
 #: Arrays of a fixed length; a field adds its description with a second ``Meta``.
@@ -124,9 +137,10 @@ class Published(Message, kw_only=True, frozen=True):
     wall_time: WallTime
 
 
-class State(Published, tag=STATE, kw_only=True, frozen=True):
+class State(Published, tag=STATE, kw_only=True, frozen=True, omit_defaults=True):
     """The measured state, the targets, the reference accelerations and the commands of one
-    control cycle."""
+    control cycle, with the motion phases and the law's estimates. Optional fields holding
+    their defaults are left out of the payload."""
 
     KEY = "state"
     WHEN = "every control cycle, decimated to `state_rate_hz` (controller time)"
@@ -171,8 +185,8 @@ class State(Published, tag=STATE, kw_only=True, frozen=True):
     qm_star: Annotated[
         Vec2,
         Meta(
-            description="Balancing mass position q_m* [qm_x, qm_y] the law drives the masses "
-            "to. [m]"
+            description="The model's balancing mass position q_m* [qm_x, qm_y] for the "
+            "targets (the law's own estimate is `law_balancing_point`). [m]"
         ),
     ]
     y_ddot_ref: Annotated[
@@ -190,6 +204,53 @@ class State(Published, tag=STATE, kw_only=True, frozen=True):
         ),
     ]
     faults: Faults
+    # What an operator decides on (docs/telemetry.md, "Motion phases and safe to manipulate").
+    # Optional: recordings made before they existed decode with these defaults.
+    yaw_phase: Annotated[str, Meta(description=_PHASE.format(what="yaw"))] = ""
+    yaw_progress: Annotated[float, Meta(description=_PROGRESS.format(what="yaw"))] = math.nan
+    yaw_time_left: Annotated[float, Meta(description=_TIME_LEFT.format(what="yaw"))] = math.nan
+    arm_phase: Annotated[str, Meta(description=_PHASE.format(what="arm (every joint)"))] = ""
+    arm_progress: Annotated[float, Meta(description=_PROGRESS.format(what="arm"))] = math.nan
+    arm_time_left: Annotated[float, Meta(description=_TIME_LEFT.format(what="arm"))] = math.nan
+    safe_to_manipulate: Annotated[
+        bool,
+        Meta(
+            description="Running, no fault, yaw and arm settled (docs/telemetry.md, "
+            '"Motion phases and safe to manipulate"); false when unknown.'
+        ),
+    ] = False
+    # The law's own estimates, beside the model's figures above (absent for a law that has
+    # none: only the robust law estimates).
+    law_balance_offset: Annotated[
+        Vec2 | UnsetType,
+        Meta(
+            description="Law's estimate: the balance offset b, the model's CoM error in the "
+            "yaw frame. [m]"
+        ),
+    ] = UNSET
+    law_balancing_point: Annotated[
+        Vec2 | UnsetType,
+        Meta(
+            description="Law's estimate: the true balancing point q_m* + G b [qm_x, qm_y] the "
+            "masses are driven to (the model's is `qm_star`). [m]"
+        ),
+    ] = UNSET
+    law_swing_amplitude: Annotated[
+        float | UnsetType,
+        Meta(description="Law's estimate: the CoM swing amplitude in the plane. [m]"),
+    ] = UNSET
+    law_swing_floor: Annotated[
+        float | UnsetType,
+        Meta(description="Law's estimate: that amplitude's own noise, 1 sigma. [m]"),
+    ] = UNSET
+    law_damping: Annotated[
+        bool | UnsetType,
+        Meta(description="Law's switch: the coupling term acts (the swing is above the deadband)."),
+    ] = UNSET
+    law_swing_mode: Annotated[
+        bool | UnsetType,
+        Meta(description="Law's switch: the masses run the swing mode (large swings)."),
+    ] = UNSET
 
 
 class Timing(Published, tag=TIMING, kw_only=True, frozen=True):
@@ -239,17 +300,35 @@ class Timing(Published, tag=TIMING, kw_only=True, frozen=True):
     event_drops: EventDrops
 
 
-class Lifecycle(Published, tag=LIFECYCLE, kw_only=True, frozen=True):
-    """A change of lifecycle state or of the active faults."""
+class Lifecycle(Published, tag=LIFECYCLE, kw_only=True, frozen=True, omit_defaults=True):
+    """An event: a change of lifecycle state or of the active faults, an operator command, or
+    a change of the targets (`kind`). Optional fields holding their defaults are left out of
+    the payload."""
 
     KEY = "lifecycle"
-    WHEN = "on every change of lifecycle state or faults, never decimated"
+    WHEN = (
+        "on every change of lifecycle state or faults, every operator command and every "
+        "target change, never decimated"
+    )
 
     t: Annotated[float, Meta(description="Controller time of the change. [s]")]
     state: Annotated[str, Meta(description="New lifecycle state.")]
     previous: Annotated[str, Meta(description="Previous lifecycle state.")]
     faults: Annotated[list[str], Meta(description="Active faults after the change.")]
     reason: Annotated[str, Meta(description="One line saying why.")]
+    kind: Annotated[
+        str,
+        Meta(
+            description="transition (state or faults changed), command (an operator command "
+            "was answered) or targets (a command changed the targets; `reason` gives them)."
+        ),
+    ] = "transition"
+    op: Annotated[
+        str, Meta(description="command, targets: the command's op (empty for a transition).")
+    ] = ""
+    accepted: Annotated[
+        bool, Meta(description="command: whether the loop applied it (true otherwise).")
+    ] = True
 
 
 class Status(Published, tag=STATUS, kw_only=True, frozen=True):

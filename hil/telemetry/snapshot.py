@@ -10,11 +10,13 @@ field added to `State` only needs the loop to hand it over under the same name.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import Any
 
 import msgspec
 import numpy as np
+from msgspec import UNSET, UnsetType
 from numpy.typing import NDArray
 
 from hil.telemetry.messages import SCHEMA_VERSION, Lifecycle, Published, State
@@ -61,6 +63,14 @@ class CycleSnapshot(msgspec.Struct, frozen=True):
         Active fault names (empty when healthy).
     counters
         Cumulative counters (bus statistics, saturations, rail guard steps, ...).
+    yaw_phase, yaw_progress, yaw_time_left, arm_phase, arm_progress, arm_time_left
+        Motion phase per target, share done, time left [s] (`hil.daemon.opstate`).
+    safe_to_manipulate
+        The rule of docs/telemetry.md holds.
+    law_balance_offset, law_balancing_point (2,), law_swing_amplitude, law_swing_floor
+        The law's estimates [m] (UNSET for a law without them).
+    law_damping, law_swing_mode
+        The law's switches (UNSET for a law without them).
     """
 
     t: float
@@ -82,6 +92,19 @@ class CycleSnapshot(msgspec.Struct, frozen=True):
     deadline_misses: int
     faults: tuple[str, ...] = ()
     counters: Mapping[str, int] = msgspec.field(default_factory=dict)
+    yaw_phase: str = ""
+    yaw_progress: float = math.nan
+    yaw_time_left: float = math.nan
+    arm_phase: str = ""
+    arm_progress: float = math.nan
+    arm_time_left: float = math.nan
+    safe_to_manipulate: bool = False
+    law_balance_offset: Vector | UnsetType = UNSET
+    law_balancing_point: Vector | UnsetType = UNSET
+    law_swing_amplitude: float | UnsetType = UNSET
+    law_swing_floor: float | UnsetType = UNSET
+    law_damping: bool | UnsetType = UNSET
+    law_swing_mode: bool | UnsetType = UNSET
 
 
 class LifecycleEvent(msgspec.Struct, frozen=True):
@@ -99,6 +122,12 @@ class LifecycleEvent(msgspec.Struct, frozen=True):
         Active faults after the change.
     reason
         One line saying why.
+    kind
+        ``transition``, ``command`` or ``targets`` (`hil.telemetry.messages.Lifecycle`).
+    op
+        The command's op (empty for a transition).
+    accepted
+        Whether the command was applied.
     """
 
     t: float
@@ -106,6 +135,9 @@ class LifecycleEvent(msgspec.Struct, frozen=True):
     previous: str
     faults: tuple[str, ...]
     reason: str
+    kind: str = "transition"
+    op: str = ""
+    accepted: bool = True
 
 
 _HEADER = frozenset(Published.__struct_fields__)
