@@ -4,12 +4,14 @@ Telemetry authenticates and validates each request (docs/telemetry.md) and queue
 hands them to `CommandHandler` once per cycle, which applies them and replies. A ``stop``
 sends an operator ESTOP frame and latches ``operator_stop`` (zero commands until a
 ``resume``); a ``resume`` clears it, releases the daemon's e-stop latch and sends the ESTOP
-clear; ``set_targets`` asks the law for the targets (its own check of reachability).
+clear; ``set_targets`` asks the law for the targets (its own check of reachability). Every
+answered request is told to `CommandHandler.on_answer` (the daemon makes it an event).
 """
 
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from typing import Any, Protocol
 
 import numpy as np
@@ -55,20 +57,34 @@ class CommandHandler:
         Encodes the ESTOP frames.
     bus
         Sends them, and holds the daemon's e-stop latch.
+    on_answer
+        Called with (op, accepted, message) once each request is answered; ``set_targets``
+        accepted means the targets changed (message: the new targets).
 
     Attributes
     ----------
     stop_requested
         An operator ``stop`` is in force (the daemon adds the fault ``operator_stop``).
+    estop_before_stop
+        The daemon's e-stop latch was already set when the operator stopped (a hardware
+        e-stop, which keeps its own fault ``estop``).
     estop_counter
         Rolling counter of the last ESTOP frame sent (0..255).
     """
 
-    def __init__(self, controller: DampingController, protocol: CanProtocol, bus: CommandBus):
+    def __init__(
+        self,
+        controller: DampingController,
+        protocol: CanProtocol,
+        bus: CommandBus,
+        on_answer: Callable[[str, bool, str], None] | None = None,
+    ):
         self.controller = controller
         self.protocol = protocol
         self.bus = bus
+        self.on_answer = on_answer
         self.stop_requested = False
+        self.estop_before_stop = False
         self.estop_counter = 0
 
     def apply_all(self, pending: list[Any]) -> None:
@@ -78,35 +94,41 @@ class CommandHandler:
 
     def apply(self, pending: PendingCommand) -> None:
         """One request; it is answered through ``pending.reply(ok, message)``."""
+        ok, message = self._apply(pending)
+        pending.reply(ok, message)
+        if self.on_answer is not None:
+            self.on_answer(pending.op, ok, message)
+
+    def _apply(self, pending: PendingCommand) -> tuple[bool, str]:
         op = pending.op
         if op == "stop":
+            if not self.stop_requested:
+                self.estop_before_stop = self.bus.estop_latched
             self.stop_requested = True
             self.send_estop(EstopAction.STOP)
             log.warning("operator stop: ESTOP sent, zero commands until resume")
-            pending.reply(True, "stopped: zero commands until resume")
-        elif op == "resume":
+            return True, "stopped: zero commands until resume"
+        if op == "resume":
             if not self.stop_requested and not self.bus.estop_latched:
-                pending.reply(False, "not stopped")
-                return
+                return False, "not stopped"
             self.stop_requested = False
+            self.estop_before_stop = False
             self.bus.operator_resume()
             self.send_estop(EstopAction.CLEAR)
             log.warning("operator resume: ESTOP cleared")
-            pending.reply(True, "resumed: actuating once the inputs are fresh")
-        elif op == "set_targets":
-            self._set_targets(pending)
-        else:
-            pending.reply(False, f"unknown command {op!r}")
+            return True, "resumed: actuating once the inputs are fresh"
+        if op == "set_targets":
+            return self._set_targets(pending)
+        return False, f"unknown command {op!r}"
 
-    def _set_targets(self, pending: PendingCommand) -> None:
+    def _set_targets(self, pending: PendingCommand) -> tuple[bool, str]:
         tg = self.controller.targets
         qr = tg.qr_des if pending.qr_des is None else np.asarray(pending.qr_des, dtype=float)
         gamma = tg.gamma_des if pending.gamma_des is None else float(pending.gamma_des)
         try:
             new = self.controller.targets_for(qr, gamma)
         except ControllerError as exc:
-            pending.reply(False, str(exc))
-            return
+            return False, str(exc)
         self.controller.set_targets(new)
         log.info(
             "operator targets: gamma_des %.4f rad, qr_des %s, q_m* [%.4f, %.4f] m",
@@ -114,7 +136,11 @@ class CommandHandler:
             np.array2string(new.qr_des, precision=4),
             *new.qm_star,
         )
-        pending.reply(True, f"targets set; q_m* = [{new.qm_star[0]:.4f}, {new.qm_star[1]:.4f}] m")
+        qr_text = ", ".join(f"{v:.4f}" for v in new.qr_des)
+        return True, (
+            f"targets set: gamma_des {new.gamma_des:.4f} rad, qr_des [{qr_text}] rad; "
+            f"q_m* = [{new.qm_star[0]:.4f}, {new.qm_star[1]:.4f}] m"
+        )
 
     def send_estop(self, action: EstopAction) -> None:
         """An operator ESTOP frame (stop or clear) with the next rolling counter."""

@@ -232,7 +232,9 @@ class ControllerService:
         self._controller_error_hold_s = s.fault_hold_s
         self._plant_lost = False  # lockstep: no new sample for LOCKSTEP_STALL_S
         self._plant_lost_episodes = 0
-        self.commands = CommandHandler(self.controller, self.protocol, self.hub)
+        self.commands = CommandHandler(
+            self.controller, self.protocol, self.hub, on_answer=self._on_command
+        )
         self.realtime = RealtimeSettings.of(cfg.controller)
         self.latency = LatencyStats()  # IMU sample's arrival -> command sent
         self.set_latency = LatencyStats()  # the sample set complete (its last part) -> sent
@@ -274,6 +276,25 @@ class ControllerService:
                 )
             )
         self.notifier.status(self._status_line())
+
+    def _on_command(self, op: str, accepted: bool, message: str) -> None:
+        """An operator command was answered: one event (``targets`` when it changed them)."""
+        if self.telemetry is None:
+            return
+        st = self.lifecycle
+        changed = op == "set_targets" and accepted
+        self.telemetry.on_event(
+            LifecycleEvent(
+                t=self._now_t(),
+                state=st.state.value,
+                previous=st.state.value,
+                faults=st.faults,
+                reason=message,
+                kind="targets" if changed else "command",
+                op=op,
+                accepted=accepted,
+            )
+        )
 
     def _status_line(self) -> str:
         st = self.lifecycle
@@ -370,7 +391,8 @@ class ControllerService:
         Runs the (stateful) safety rules on `view` at monotonic time `now` [s]
         (`hil.daemon.decision.inputs_view`, where `sample_fresh` and `imu_age` are explained)
         and adds the daemon's own faults (``controller_error``, ``operator_stop``,
-        ``plant_lost``).
+        ``plant_lost``). Under an operator stop the e-stop latch it caused is not also
+        ``estop``.
         """
         links_open = view.can_open and view.imu_open
         faults: list[str] = []
@@ -379,6 +401,11 @@ class ControllerService:
             if self._controller_error is not None:
                 faults.append("controller_error")
             if self.commands.stop_requested:
+                # one name per cause: the operator's own ESTOP frame (and the drives' estop
+                # state it causes) latch the bus's e-stop; that is the operator stop, not a
+                # hardware e-stop, unless the latch was set before the stop
+                if not self.commands.estop_before_stop:
+                    faults = [f for f in faults if f != "estop"]
                 faults.append("operator_stop")
             if self._plant_lost:
                 faults.append(PLANT_LOST)

@@ -37,7 +37,10 @@ def _ms(v: Any) -> str:
 
 
 def event_line(ev: Lifecycle) -> str:
-    """One line for a ``hil.lifecycle`` payload."""
+    """One line for a ``hil.lifecycle`` payload (a transition, a command or new targets)."""
+    if ev.kind in ("command", "targets"):
+        outcome = "accepted" if ev.accepted else "refused"
+        return f"t={ev.t:.3f} s  {ev.kind} {ev.op or '-'}: {outcome}  ({ev.reason})"
     faults = ", ".join(ev.faults) or "none"
     return f"t={ev.t:.3f} s  {ev.previous} -> {ev.state}  faults: {faults}  ({ev.reason})"
 

@@ -101,3 +101,43 @@ def test_resume_releases_an_estop_latched_by_the_bus_and_unknown_ops_are_refused
     assert p.answer is not None and p.answer[0] and not bus.estop_latched
     h.apply(p := Pending("reboot"))
     assert p.answer == (False, "unknown command 'reboot'")
+
+
+def test_every_answered_command_is_told_once_with_its_outcome() -> None:
+    told: list[tuple[str, bool, str]] = []
+    bus = FakeBus()
+    h = CommandHandler(
+        build_controller(Config()),
+        CanProtocol(),
+        bus,
+        on_answer=lambda op, ok, msg: told.append((op, ok, msg)),
+    )
+    h.apply(Pending("set_targets", gamma_des=0.3))
+    h.apply(Pending("resume"))  # not stopped: refused, still told
+    h.apply(Pending("stop"))
+    h.apply(Pending("resume"))
+    h.apply(Pending("jump"))
+    assert [(op, ok) for op, ok, _ in told] == [
+        ("set_targets", True),
+        ("resume", False),
+        ("stop", True),
+        ("resume", True),
+        ("jump", False),
+    ]
+    assert "gamma_des 0.3000 rad" in told[0][2] and "q_m* = [-0.4269, 0.4269] m" in told[0][2]
+    assert told[1][2] == "not stopped"
+
+
+def test_a_stop_notes_whether_the_estop_latch_was_set_before_it() -> None:
+    h, bus = handler()
+    h.apply(Pending("stop"))
+    assert h.stop_requested and not h.estop_before_stop  # the latch comes from our own frame
+    bus.estop_latched = True
+    h.apply(Pending("stop"))  # a second stop: still the operator's
+    assert not h.estop_before_stop
+    h.apply(Pending("resume"))
+    bus.estop_latched = True  # a hardware e-stop, then an operator stop on top
+    h.apply(Pending("stop"))
+    assert h.estop_before_stop
+    h.apply(Pending("resume"))
+    assert not h.stop_requested and not h.estop_before_stop

@@ -90,6 +90,27 @@ def test_the_service_adds_its_own_faults_to_the_rules(service: ControllerService
     assert service.assess(view(now), now) == (State.RUNNING, ())
 
 
+def test_an_operator_stop_is_one_fault_and_a_hardware_estop_stays_estop(
+    service: ControllerService,
+) -> None:
+    now = 200.0
+    service.safety._recoveries.clear()
+    # the operator's ESTOP frame latches the bus's e-stop: one cause, one name
+    service.commands.stop_requested, service.commands.estop_before_stop = True, False
+    assert service.assess(view(now, estop=True), now) == (State.FAULT, ("operator_stop",))
+    # a hardware e-stop latched before the stop keeps its own name beside the stop
+    service.commands.estop_before_stop = True
+    assert service.assess(view(now, estop=True), now) == (
+        State.FAULT,
+        ("estop", "operator_stop"),
+    )
+    service.commands.stop_requested, service.commands.estop_before_stop = False, False
+    assert service.assess(view(now, estop=True), now) == (State.FAULT, ("estop",))
+    service.safety._recoveries.clear()
+    service.safety._held = ()
+    assert service.assess(view(now), now) == (State.RUNNING, ())
+
+
 def test_notifier_speaks_the_sd_notify_protocol(tmp_path: Path) -> None:
     path = tmp_path / "n.sock"
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)

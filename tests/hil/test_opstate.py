@@ -137,3 +137,27 @@ def test_the_daemon_hands_over_phases_and_the_laws_estimates(
     # an incomplete measurement: no phase
     svc._publish(0.0, None, None, np.zeros(10))
     assert tel.snaps[-1].arm_phase == "" and not tel.snaps[-1].safe_to_manipulate
+
+
+class _Pending:
+    def __init__(self, op: str, gamma_des: float | None = None) -> None:
+        self.op, self.qr_des, self.gamma_des = op, None, gamma_des
+        self.answer: tuple[bool, str] | None = None
+
+    def reply(self, ok: bool, message: str) -> None:
+        self.answer = (ok, message)
+
+
+def test_every_operator_command_and_target_change_is_an_event(
+    service: tuple[ControllerService, _Telemetry],
+) -> None:
+    svc, tel = service
+    for p in (_Pending("set_targets", gamma_des=0.25), _Pending("stop"), _Pending("resume")):
+        svc.commands.apply(p)
+    svc.commands.apply(_Pending("resume"))  # not stopped: refused
+    kinds = [(e.kind, e.op, e.accepted) for e in tel.events]
+    assert kinds[0] == ("targets", "set_targets", True)
+    assert kinds[1:3] == [("command", "stop", True), ("command", "resume", True)]
+    assert kinds[3] == ("command", "resume", False) and len(kinds) == 4
+    first = tel.events[0]
+    assert "gamma_des 0.2500 rad" in first.reason and first.state == first.previous
