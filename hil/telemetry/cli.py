@@ -46,6 +46,11 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         help="give up when nothing arrives within this many seconds (5)",
     )
     p.add_argument("--duration", type=float, help="stop after this many seconds")
+    p.add_argument(
+        "--counters",
+        action="store_true",
+        help="show every counter of the daemon's status (default: a few key ones)",
+    )
     p.set_defaults(func=_cmd_telemetry)
 
     p = sub.add_parser("record", help="record the telemetry stream to MCAP (and CSV)")
@@ -220,7 +225,7 @@ def _cmd_telemetry(args: argparse.Namespace) -> int:
     _positive(args.duration, "--duration")
     session, source = _open(args)
     keys = Keys(args.id)
-    view = LiveView(args.id, source)
+    view = LiveView(args.id, source, all_counters=args.counters)
     inbox: queue.SimpleQueue[bytes] = queue.SimpleQueue()
     tty = sys.stdout.isatty() and not args.once
     invalid = 0
@@ -272,7 +277,7 @@ def _cmd_telemetry(args: argparse.Namespace) -> int:
                         sys.stdout.flush()
                         next_draw = now + 0.25
                     else:
-                        print(view.summary(), flush=True)
+                        print(view.summary(now), flush=True)
                         next_draw = now + 1.0
             _zcall(sub.undeclare)
     finally:

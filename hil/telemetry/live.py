@@ -21,6 +21,20 @@ from hil.telemetry.messages import (
 
 M = TypeVar("M", bound=Message)
 
+#: A stream whose newest state is older than this is stale (the daemon stopped or the link
+#: broke) [s].
+STALE_AFTER_S = 2.0
+#: The status counters shown by default (when the daemon has them); all on request.
+KEY_COUNTERS = (
+    "fault_episodes",
+    "hold_episodes",
+    "saturations",
+    "rail_guard_steps",
+    "deadline_misses",
+    "commands_sent",
+    "robust_swing_steps",
+)
+
 
 def _num(v: Any, fmt: str = "+.5f") -> str:
     if isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v):
@@ -34,6 +48,32 @@ def _vec(values: Sequence[Any], fmt: str = "+.4f") -> str:
 
 def _ms(v: Any) -> str:
     return _num(v * 1e3 if isinstance(v, int | float) else v, ".3f")
+
+
+def _phase(phase: str, progress: float, time_left: float) -> str:
+    """``moving 42% 7.1 s left``, ``arrived``, ``settled``, or ``-`` when unknown."""
+    if not phase:
+        return "-"
+    if phase != "moving" or not math.isfinite(progress):
+        return phase
+    return f"moving {100 * progress:.0f}% {_num(time_left, '.1f')} s left"
+
+
+def _estimates(st: State) -> list[str]:
+    """The law's estimates beside the model's figures (none for a law without them)."""
+    if not isinstance(st.law_balancing_point, list):
+        return []
+    b = st.law_balance_offset if isinstance(st.law_balance_offset, list) else [math.nan] * 2
+    amp = st.law_swing_amplitude if isinstance(st.law_swing_amplitude, float) else math.nan
+    on = {True: "on", False: "off"}
+    damping = on.get(st.law_damping, "-") if isinstance(st.law_damping, bool) else "-"
+    swing = on.get(st.law_swing_mode, "-") if isinstance(st.law_swing_mode, bool) else "-"
+    return [
+        f"law     balancing point {_vec(st.law_balancing_point)} m (model q_m* "
+        f"{_vec(st.qm_star)} m)   balance offset b {_vec(b)} m",
+        f"        CoM swing {_num(amp * 1e3, '.2f')} mm   coupling term {damping}   "
+        f"swing mode {swing}",
+    ]
 
 
 def event_line(ev: Lifecycle) -> str:
@@ -54,11 +94,15 @@ class LiveView:
         The platform watched.
     source
         Where from (the endpoints), for the title.
+    all_counters
+        Show every status counter (else `KEY_COUNTERS`).
     """
 
-    def __init__(self, platform_id: str, source: str) -> None:
+    def __init__(self, platform_id: str, source: str, all_counters: bool = False) -> None:
         self.platform_id = platform_id
         self.source = source
+        self.all_counters = all_counters
+        self.last_state = math.nan  # monotonic time of the newest state [s]
         self.latest: dict[str, Message] = {}
         self.received: dict[str, int] = {STATE: 0, TIMING: 0, LIFECYCLE: 0, STATUS: 0}
         self.events: deque[Lifecycle] = deque(maxlen=5)
@@ -80,6 +124,18 @@ class LiveView:
         self.last_receive = now
         if isinstance(msg, Lifecycle):
             self.events.append(msg)
+        if isinstance(msg, State):
+            self.last_state = now
+
+    def stale(self, now: float, after_s: float = STALE_AFTER_S) -> str:
+        """``"STALE: no state for 3.2 s"`` when the newest state is older than `after_s`
+        [s] at monotonic time `now` [s] (or none came for that long), else empty."""
+        since = self.last_state if not math.isnan(self.last_state) else self.last_receive
+        age = now - since
+        if math.isnan(age) or age <= after_s:
+            return ""
+        what = "state" if not math.isnan(self.last_state) else "state yet; last message"
+        return f"STALE: no {what} for {age:.1f} s"
 
     def _get(self, cls: type[M]) -> M | None:
         """The latest message of type `cls`, if any."""
@@ -91,9 +147,13 @@ class LiveView:
         """Whether anything was received."""
         return any(self.received.values())
 
-    def summary(self) -> str:
-        """One line: state, faults, time, tilt, x_c, timing."""
+    def summary(self, now: float | None = None) -> str:
+        """One line: state, faults, time, tilt, x_c, the motion phases, timing; it begins with
+        the stale mark (`stale`) when `now` (monotonic [s]) is given and the stream stopped."""
         parts = [f"{self.platform_id}:"]
+        mark = self.stale(now) if now is not None else ""
+        if mark:
+            parts.append(f"{mark};")
         st = self._get(State)
         status = self._get(Status)
         head = st or status
@@ -103,6 +163,11 @@ class LiveView:
         if st is not None:
             parts.append(
                 f"t={st.t:.3f}s cycle={st.cycle} phi=[{_vec(st.phi)}] rad xc=[{_vec(st.xc)}] m"
+            )
+            parts.append(
+                f"yaw={_phase(st.yaw_phase, st.yaw_progress, st.yaw_time_left)} "
+                f"arm={_phase(st.arm_phase, st.arm_progress, st.arm_time_left)} "
+                f"safe={'yes' if st.safe_to_manipulate else 'no'}"
             )
         tm = self._get(Timing)
         if tm is not None:
@@ -115,10 +180,11 @@ class LiveView:
     def render(self, now: float, stale_after_s: float = 2.0) -> list[str]:
         """The full view, one string per line, at monotonic time `now` [s]."""
         age = now - self.last_receive
+        mark = self.stale(now, stale_after_s)
         fresh = (
             "no data yet"
             if math.isnan(age)
-            else (f"last message {age:.1f} s ago" + ("  (STALE)" if age > stale_after_s else ""))
+            else (f"last message {age:.1f} s ago" + (f"  ({mark})" if mark else ""))
         )
         lines = [f"hil telemetry: {self.platform_id} via {self.source}   {fresh}", ""]
         st = self._get(State)
@@ -140,7 +206,11 @@ class LiveView:
                 f"x_c     {_vec(st.xc, '+.2e')} m   x_c dot {_vec(st.xc_dot, '+.2e')} m/s",
                 f"u       yaw {_num(u[0], '+.2f')} N m   masses "
                 f"{_vec(u[1:3], '+.2f')} N   arm {_vec(u[3:10], '+.2f')} N m",
+                f"moves   yaw {_phase(st.yaw_phase, st.yaw_progress, st.yaw_time_left)}   arm "
+                f"{_phase(st.arm_phase, st.arm_progress, st.arm_time_left)}   safe to "
+                f"manipulate: {'yes' if st.safe_to_manipulate else 'no'}",
             ]
+            lines += _estimates(st)
         tm = self._get(Timing)
         if tm is not None:
             lines += [
@@ -151,11 +221,17 @@ class LiveView:
                 f"telemetry drops {tm.drops} (events {tm.event_drops})",
             ]
         if status is not None:
-            counters = ", ".join(f"{k}={v}" for k, v in sorted(status.counters.items()))
+            shown = (
+                sorted(status.counters.items())
+                if self.all_counters
+                else [(k, status.counters[k]) for k in KEY_COUNTERS if k in status.counters]
+            )
+            counters = ", ".join(f"{k}={v}" for k, v in shown)
+            more = len(status.counters) - len(shown)
             lines.append(
                 f"status  uptime {status.uptime:.0f} s  commands "
                 f"{'on' if status.commands_enabled else 'off'}  "
-                f"counters: {counters or '-'}"
+                f"counters: {counters or '-'}" + (f"  (+{more}: --counters)" if more else "")
             )
         lines.append(
             f"stream  {self.received[STATE]} state, {self.received[TIMING]} timing, "

@@ -5,13 +5,17 @@ from __future__ import annotations
 import itertools
 import os
 import pty
+import re
+import select
 import subprocess
+import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 from telemetry_fake_loop import synthetic
-from telemetry_helpers import Procs, finish, free_port, read_json
+from telemetry_helpers import Procs, finish, free_port, read_json, stop
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(120)]
 
@@ -164,3 +168,37 @@ def test_sockets_stay_on_loopback(procs: Procs, port: int, tmp_path: Path) -> No
         assert s[0] == "tcp", s  # no UDP at all: no multicast scouting
         assert s[4].startswith("127.0.0.1:"), s
         assert s[5].startswith("127.0.0.1:") or s[5] in ("0.0.0.0:*", "*:*"), s
+
+
+def _line_where(p: subprocess.Popen[str], pred: Any, timeout: float) -> str:
+    """Read `p`'s stdout until a line satisfies `pred`; that line."""
+    assert p.stdout is not None
+    deadline = time.monotonic() + timeout
+    seen: list[str] = []
+    while time.monotonic() < deadline:
+        ready, _, _ = select.select([p.stdout], [], [], 0.1)
+        if ready:
+            line = p.stdout.readline()
+            if pred(line):
+                return line
+            seen.append(line)
+            if line == "" and p.poll() is not None:
+                break
+    pytest.fail(f"no such line within {timeout} s: {seen[-5:]}")
+
+
+def test_hil_telemetry_says_stale_with_the_age_when_the_stream_stops(
+    procs: Procs, port: int
+) -> None:
+    loop = procs.fake_loop(port)
+    viewer = procs.hil("telemetry", "--connect", f"tcp/127.0.0.1:{port}", "--duration", "60")
+    first = _line_where(viewer, lambda ln: ln.startswith("platform1: "), 20.0)
+    assert "STALE" not in first and "t=" in first
+    stop(loop)
+    line = _line_where(viewer, lambda ln: "STALE" in ln, 20.0)
+    m = re.match(r"platform1: STALE: no state for (\d+\.\d) s;", line)
+    assert m is not None, line
+    assert 2.0 <= float(m.group(1)) < 4.0  # said within a line or two of the 2 s limit
+    later = _line_where(viewer, lambda ln: ln.startswith("platform1: "), 5.0)
+    assert "STALE: no state for" in later  # and it keeps saying so, the age growing
+    stop(viewer)
