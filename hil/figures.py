@@ -7,26 +7,133 @@ global backend switch, one figure drawn once (fixed margins instead of a tight-l
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
 
 from hil.analysis import RunTargets
 from sim_bridge.truth_log import StateLog
+
+if TYPE_CHECKING:
+    from hil.telemetry.messages import Lifecycle, State
 
 #: Figure size [in] and resolution [dots per inch] of the PNG.
 FIGSIZE = (8.0, 9.0)
 DPI = 110
 
+#: How each kind of mark is drawn: colour, line style.
+MARK_STYLE = {"command": ("C0", ":"), "fault": ("C3", "-"), "stop": ("k", "-.")}
+
+
+@dataclass(frozen=True)
+class TargetHistory:
+    """The targets as they were at each recorded state.
+
+    Attributes
+    ----------
+    t : (n,)
+        Controller time of each state [s].
+    gamma_des : (n,)
+        Yaw target [rad].
+    qr_des : (n, 7)
+        Arm joint targets [rad].
+    qm_star : (n, 2)
+        The model's balancing mass position [m].
+    """
+
+    t: NDArray[np.float64]
+    gamma_des: NDArray[np.float64]
+    qr_des: NDArray[np.float64]
+    qm_star: NDArray[np.float64]
+
+    @classmethod
+    def of(cls, states: Sequence[State]) -> TargetHistory:
+        """From recorded ``hil.state`` messages (in time order)."""
+        n = len(states)
+        return cls(
+            t=np.array([s.t for s in states], dtype=float),
+            gamma_des=np.array([s.gamma_des for s in states], dtype=float),
+            qr_des=np.array([s.qr_des for s in states], dtype=float).reshape(n, 7),
+            qm_star=np.array([s.qm_star for s in states], dtype=float).reshape(n, 2),
+        )
+
+
+@dataclass(frozen=True)
+class EventMark:
+    """A vertical mark on every row: an operator command, a fault, or a stop.
+
+    Attributes
+    ----------
+    t
+        Controller time [s].
+    kind
+        ``command``, ``fault`` or ``stop`` (`MARK_STYLE`).
+    label
+        What it was (the command's op, the fault names).
+    """
+
+    t: float
+    kind: str
+    label: str
+
+
+def event_marks(events: Sequence[Lifecycle]) -> list[EventMark]:
+    """The marks of recorded ``hil.lifecycle`` events: every operator command (and target
+    change), every entry into a fault or a hold (labelled with its faults; an operator stop
+    and the daemon stopping are stops)."""
+    out: list[EventMark] = []
+    for ev in events:
+        if ev.kind in ("command", "targets"):
+            label = ev.op + ("" if ev.accepted else " (refused)")
+            out.append(EventMark(ev.t, "command", label))
+        elif ev.state == "stopping" and ev.previous != "stopping":
+            out.append(EventMark(ev.t, "stop", "daemon stopping"))
+        elif ev.state in ("fault", "holding") and ev.previous not in ("fault", "holding"):
+            faults = ", ".join(ev.faults) or ev.state
+            kind = "stop" if "operator_stop" in ev.faults else "fault"
+            out.append(EventMark(ev.t, kind, faults))
+    return out
+
 
 def plot_run(
-    log: StateLog, path: str | Path, title: str, targets: RunTargets | None = None
+    log: StateLog,
+    path: str | Path,
+    title: str,
+    targets: RunTargets | None = None,
+    history: TargetHistory | None = None,
+    marks: Sequence[EventMark] = (),
 ) -> Path:
-    """Write the four-row figure of `log` to `path` and return the path."""
+    """Write the four-row figure of `log` to `path` and return the path (`draw_run`)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    t = log.t
     fig = Figure(figsize=FIGSIZE)
     FigureCanvasAgg(fig)
+    draw_run(fig, log, title, targets, history, marks)
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=DPI)
+    return out
+
+
+def draw_run(
+    fig: Any,
+    log: StateLog,
+    title: str,
+    targets: RunTargets | None = None,
+    history: TargetHistory | None = None,
+    marks: Sequence[EventMark] = (),
+) -> list[Any]:
+    """Draw the four rows into matplotlib figure `fig`; returns the axes.
+
+    The dashed targets are `history` as it changed over time (steps) when given, else the
+    constant `targets`; `marks` are vertical lines on every row, labelled on the top one.
+    """
+    t = log.t
     axes = fig.subplots(4, 1, sharex=True)
     fig.subplots_adjust(left=0.1, right=0.97, bottom=0.06, top=0.96, hspace=0.12)
     ax = axes[0]
@@ -37,27 +144,47 @@ def plot_run(
     ax = axes[1]
     for name, label, color in (("qm_x", "$m_x$", "C0"), ("qm_y", "$m_y$", "C1")):
         ax.plot(t, log[name], label=label, color=color)
-    if targets is not None:
+    h = history if history is not None and history.t.size else None
+    if h is not None:
+        for k, color in enumerate(("C0", "C1")):
+            ax.step(h.t, h.qm_star[:, k], where="post", color=color, lw=0.8, ls="--")
+    elif targets is not None:
         for value, color in zip(targets.qm_star, ("C0", "C1"), strict=True):
             ax.axhline(value, color=color, lw=0.8, ls="--")
     ax.set_ylabel("$q_m$ [m]")
     ax = axes[2]
     for name, label in (("alpha", r"$\alpha$"), ("beta", r"$\beta$"), ("gamma", r"$\gamma$")):
         ax.plot(t, log[name], label=label)
-    ax.axhline(0.0 if targets is None else targets.gamma_des, color="k", lw=0.6, ls="--")
+    if h is not None:
+        ax.step(h.t, h.gamma_des, where="post", color="k", lw=0.6, ls="--")
+    else:
+        ax.axhline(0.0 if targets is None else targets.gamma_des, color="k", lw=0.6, ls="--")
     ax.set_ylabel("$q_p$ [rad]")
     ax = axes[3]
     for i in range(1, 8):
         ax.plot(t, log[f"q{i}"], label=f"$q_{i}$", color=f"C{i - 1}")
-        if targets is not None:
+        if h is not None:
+            ax.step(h.t, h.qr_des[:, i - 1], where="post", color=f"C{i - 1}", lw=0.6, ls="--")
+        elif targets is not None:
             ax.axhline(targets.qr_des[i - 1], color=f"C{i - 1}", lw=0.6, ls="--")
     ax.set_ylabel("$q_r$ [rad]")
     ax.set_xlabel("time [s]")
     for ax in axes:
         ax.grid(True, lw=0.3)
         ax.legend(loc="upper right", fontsize=7, ncol=7 if ax is axes[3] else 3)
+    for m in marks:
+        color, style = MARK_STYLE[m.kind]
+        for ax in axes:
+            ax.axvline(m.t, color=color, ls=style, lw=0.9, gid=f"mark:{m.kind}")
+        axes[0].annotate(
+            m.label,
+            (m.t, 1.0),
+            xycoords=("data", "axes fraction"),
+            rotation=90,
+            va="top",
+            ha="right",
+            fontsize=6,
+            color=color,
+        )
     axes[0].set_title(title)
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=DPI)
-    return out
+    return list(axes)

@@ -610,7 +610,8 @@ def _record(args: argparse.Namespace, out: Path) -> int:
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
-    from hil.figures import plot_run
+    from hil.figures import EventMark, TargetHistory, event_marks, plot_run
+    from hil.telemetry.messages import LIFECYCLE, Lifecycle
     from hil.telemetry.recording import is_mcap
     from sim_bridge.truth_log import read_state_log
 
@@ -620,10 +621,15 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     if args.scene:
         return _plot_scene(args, path)
     targets = None
+    history: TargetHistory | None = None
+    marks: list[EventMark] = []
     if is_mcap(path):
         rec = _read(path)
         log = rec.state_log()
         targets = rec.targets()
+        history = TargetHistory.of(rec.states)
+        events = [m for m in rec.messages.get(LIFECYCLE, []) if isinstance(m, Lifecycle)]
+        marks = event_marks(sorted(events, key=lambda e: e.t))
         title = args.title or f"{rec.platform or path.stem}: law {rec.law or '?'} (recorded)"
     else:
         try:
@@ -634,8 +640,8 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     if len(log) == 0:
         raise UsageError(f"{path}: no state samples to plot")
     out = Path(args.out) if args.out else path.with_suffix(".png")
-    plot_run(log, out, title, targets)
-    print(f"wrote {out} ({len(log)} samples)")
+    plot_run(log, out, title, targets, history, marks)
+    print(f"wrote {out} ({len(log)} samples)" + (f", {len(marks)} marks" if marks else ""))
     return 0
 
 
