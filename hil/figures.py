@@ -10,7 +10,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -18,15 +18,44 @@ from numpy.typing import NDArray
 from hil.analysis import RunTargets
 from sim_bridge.truth_log import StateLog
 
-if TYPE_CHECKING:
-    from hil.telemetry.messages import Lifecycle, State
-
 #: Figure size [in] and resolution [dots per inch] of the PNG.
 FIGSIZE = (8.0, 9.0)
 DPI = 110
 
 #: How each kind of mark is drawn: colour, line style.
 MARK_STYLE = {"command": ("C0", ":"), "fault": ("C3", "-"), "stop": ("k", "-.")}
+
+
+class TargetsAt(Protocol):
+    """What the figure reads of a recorded state (`hil.telemetry.messages.State`)."""
+
+    @property
+    def t(self) -> float: ...
+    @property
+    def gamma_des(self) -> float: ...
+    @property
+    def qr_des(self) -> Sequence[float]: ...
+    @property
+    def qm_star(self) -> Sequence[float]: ...
+
+
+class Event(Protocol):
+    """What the figure reads of a recorded event (`hil.telemetry.messages.Lifecycle`)."""
+
+    @property
+    def t(self) -> float: ...
+    @property
+    def state(self) -> str: ...
+    @property
+    def previous(self) -> str: ...
+    @property
+    def faults(self) -> Sequence[str]: ...
+    @property
+    def kind(self) -> str: ...
+    @property
+    def op(self) -> str: ...
+    @property
+    def accepted(self) -> bool: ...
 
 
 @dataclass(frozen=True)
@@ -51,7 +80,7 @@ class TargetHistory:
     qm_star: NDArray[np.float64]
 
     @classmethod
-    def of(cls, states: Sequence[State]) -> TargetHistory:
+    def of(cls, states: Sequence[TargetsAt]) -> TargetHistory:
         """From recorded ``hil.state`` messages (in time order)."""
         n = len(states)
         return cls(
@@ -81,7 +110,7 @@ class EventMark:
     label: str
 
 
-def event_marks(events: Sequence[Lifecycle]) -> list[EventMark]:
+def event_marks(events: Sequence[Event]) -> list[EventMark]:
     """The marks of recorded ``hil.lifecycle`` events: every operator command (and target
     change), every entry into a fault or a hold (labelled with its faults; an operator stop
     and the daemon stopping are stops)."""
