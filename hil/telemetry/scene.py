@@ -351,7 +351,10 @@ class SceneBuilder:
             self.reset()
         if not self.trace or msg.t - self.trace[-1][0] >= self.trace_step_s - 1e-9:
             self.trace.append((float(msg.t), com))
-        qm_star = [float(v) for v in msg.qm_star]
+        # the balancing point the masses are driven to: the law's estimate when it has one
+        # (the true point), else the model's
+        point = msg.law_balancing_point
+        qm_star = [float(v) for v in (point if isinstance(point, list) else msg.qm_star)]
         s = p.mass_size
         plat = kin.platform
         entities: dict[str, list[Box | Sphere | Line | Text]] = {

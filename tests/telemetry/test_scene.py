@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -151,6 +152,11 @@ def test_the_scene_follows_the_config_model_and_the_state() -> None:
     assert np.allclose(scene.com[:2], [0.003, -0.002])
     held = builder.build(state_at(1.1, q), "fault")
     assert held.entities["platform"][0].colour == STATE_COLOURS["fault"]
+    # the law's own balancing point, when published, is the one drawn (the model's is off)
+    est = msgspec.structs.replace(state_at(1.2, q), law_balancing_point=[-0.458, 0.444])
+    bx, by = builder.build(est).entities["balance"][0:2]
+    assert isinstance(bx, Box) and np.allclose(bx.centre[0], -0.458)
+    assert isinstance(by, Box) and np.allclose(by.centre[1], 0.444)
 
 
 def test_the_com_trace_is_decimated_bounded_and_restarts_when_time_goes_back() -> None:
