@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from hil.chain import Bench, hil_command
+from hil.telemetry.messages import Lifecycle
 from hil.telemetry.recording import read_recording
 from sim_bridge.truth_log import read_state_log
 
@@ -132,6 +133,16 @@ def test_a_subscriber_records_the_daemons_stream_and_commands_are_checked(
         np.testing.assert_allclose(recorded[col][ok], truth[col][i], atol=tol, err_msg=col)
     recording = read_recording(rec)
     assert recording.state_log().t.size == len(recorded)
+    # The command the loop applied is an event of its own (the refused ones never reached
+    # it: the channel answered them), and the yaw's phase went from moving to arrived.
+    events = [e for e in recording.messages.get("hil.lifecycle", []) if isinstance(e, Lifecycle)]
+    commands = [e for e in events if e.kind != "transition"]
+    assert [(e.kind, e.op, e.accepted) for e in commands] == [("targets", "set_targets", True)]
+    assert "gamma_des 0.2000 rad" in commands[0].reason
+    after = [s for s in recording.states if s.t > commands[0].t]  # the cycles after it
+    phases = [s.yaw_phase for s in after]
+    assert phases[0] == "moving" and "arrived" in phases[phases.index("moving") :]
+    assert not any(s.safe_to_manipulate for s in recording.states)  # this law knows no swing
     # And the paper-style figure from the recording.
     rc_plot = Bench(tmp_path / "plot", private_netns=False)
     with rc_plot as plot_bench:
