@@ -13,6 +13,7 @@ import pytest
 from controller.equilibrium import equilibrium_state
 from controller.robust import RobustDampingController
 from hil.config import CanConfig, Config
+from hil.daemon.lifecycle import State as LoopState
 from hil.daemon.opstate import (
     ARRIVED_TOL,
     TargetPhase,
@@ -128,12 +129,21 @@ def test_the_daemon_hands_over_phases_and_the_laws_estimates(
     assert np.allclose(snap.law_balance_offset, ctl.balance.b)
     assert snap.law_damping is False and snap.law_swing_mode is False
     assert 0.0 <= snap.law_swing_amplitude < 1e-3  # type: ignore[operator]
+    # running with no fault: safe; a fault takes it away (the phases stay)
+    svc.lifecycle.set(LoopState.RUNNING, "inputs fresh")
+    svc._publish(0.0, (q, np.zeros(12)), out, out.u)
+    assert tel.snaps[-1].state == "running" and tel.snaps[-1].safe_to_manipulate
+    svc.lifecycle.set(LoopState.FAULT, "imu_stale", ("imu_stale",))
+    svc._publish(0.0, (q, np.zeros(12)), out, out.u)
+    assert tel.snaps[-1].arm_phase == "settled" and not tel.snaps[-1].safe_to_manipulate
+    svc.lifecycle.set(LoopState.RUNNING, "inputs fresh")
     # a new arm target 0.1 rad away: moving, with the shaper's progress and time left
     ctl.set_targets(ctl.targets_for(tg.qr_des + np.array([0.1, 0, 0, 0, 0, 0, 0]), 0.0))
     svc._publish(0.0, (q, np.zeros(12)), out, out.u)
     snap = tel.snaps[-1]
     assert snap.arm_phase == "moving" and snap.yaw_phase == "settled"
     assert snap.arm_progress == 0.0 and snap.arm_time_left > 5.0
+    assert snap.state == "running" and not snap.safe_to_manipulate
     # an incomplete measurement: no phase
     svc._publish(0.0, None, None, np.zeros(10))
     assert tel.snaps[-1].arm_phase == "" and not tel.snaps[-1].safe_to_manipulate
