@@ -148,8 +148,9 @@ class LiveView:
         return any(self.received.values())
 
     def summary(self, now: float | None = None) -> str:
-        """One line: state, faults, time, tilt, x_c, the motion phases, timing; it begins with
-        the stale mark (`stale`) when `now` (monotonic [s]) is given and the stream stopped."""
+        """One line: state, faults, time, tilt, x_c, the targets and their motion phases,
+        timing; it begins with the stale mark (`stale`) when `now` (monotonic [s]) is given
+        and the stream stopped."""
         parts = [f"{self.platform_id}:"]
         mark = self.stale(now) if now is not None else ""
         if mark:
@@ -165,6 +166,7 @@ class LiveView:
                 f"t={st.t:.3f}s cycle={st.cycle} phi=[{_vec(st.phi)}] rad xc=[{_vec(st.xc)}] m"
             )
             parts.append(
+                f"gamma_des={_num(st.gamma_des, '+.4f')} qr_des=[{_vec(st.qr_des, '+.3f')}] rad "
                 f"yaw={_phase(st.yaw_phase, st.yaw_progress, st.yaw_time_left)} "
                 f"arm={_phase(st.arm_phase, st.arm_progress, st.arm_time_left)} "
                 f"safe={'yes' if st.safe_to_manipulate else 'no'}"

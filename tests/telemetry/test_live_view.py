@@ -81,7 +81,9 @@ def test_the_view_shows_phases_the_laws_estimates_and_command_events() -> None:
     assert "balancing point -0.4580 +0.4440 m (model q_m* +0.0000 +0.0000 m)" in text
     assert "balance offset b -0.0070 +0.0040 m" in text
     assert "CoM swing 1.20 mm   coupling term off   swing mode off" in text
-    assert "yaw=moving 42% 7.1 s left arm=settled safe=no" in view.summary(1.0)
+    line = view.summary(1.0)
+    assert "gamma_des=+0.0000 qr_des=[+0.000 +0.000 +0.000 +0.000 +0.000 +0.000 +0.000] rad" in line
+    assert "yaw=moving 42% 7.1 s left arm=settled safe=no" in line
     ev = LifecycleEvent(
         3.0,
         "running",
