@@ -402,6 +402,7 @@ class SensorHub:
             "imu_reopen": 0,
             "foreign_commands": 0,
             "estop_clears_ignored": 0,
+            "estop_latches": 0,
         }
         self.can_waiting_reason: str | None = None
         self.imu_waiting_reason: str | None = None
@@ -665,10 +666,12 @@ class SensorHub:
                     self._node_states[frame.node] = frame.state
                     self._nodes_changed = True
                     self.estop.node_state(frame.node, frame.state)
+                    self.counters["estop_latches"] = self.estop.stops
         elif isinstance(frame, EstopFrame):
             with self._lock:
                 self.estop.feed(frame)
                 self.counters["estop_clears_ignored"] = self.estop.clears_ignored
+                self.counters["estop_latches"] = self.estop.stops
             self._notify()
 
     def _foreign_command(self, node: Node, sample: FeedbackSample, now: float) -> bool:

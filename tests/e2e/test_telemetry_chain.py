@@ -149,3 +149,59 @@ def test_a_subscriber_records_the_daemons_stream_and_commands_are_checked(
         plot_bench.start("plot", hil_command("plot", str(rec), "--out", str(tmp_path / "rec.png")))
         assert plot_bench.wait("plot", timeout=120) == 0
     assert (tmp_path / "rec.png").stat().st_size > 20_000
+
+
+def test_an_operator_stop_is_one_fault_and_its_commands_are_events(
+    tmp_path: Path, write_config: Callable[..., Path]
+) -> None:
+    cfg = write_config(mode="lockstep", telemetry=True)
+    text = cfg.read_text().replace(
+        "[telemetry]\nenabled = true\n",
+        f'[telemetry]\nenabled = true\ncommands_enabled = true\ncommand_secret = "{SECRET}"\n'
+        "state_rate_hz = 50.0\ncommand_rate_limit_hz = 100.0\n",
+    )
+    cfg.write_text(text.replace("[plant]\n", "[plant]\nlockstep_resend_s = 0.2\n"))
+    (tmp_path / "secret").write_text(SECRET + "\n")
+    secret = ("--secret-file", str(tmp_path / "secret"))
+    rec = tmp_path / "rec.mcap"
+    with Bench(tmp_path, private_netns=True) as bench:
+        bench.start(
+            "recorder",
+            hil_command("record", "--connect", ENDPOINT, "--out", str(rec), "--timeout", "60"),
+        )
+        bench.start(
+            "plant",
+            hil_command("plant", "--config", str(cfg), "--duration", "30", "--out", str(tmp_path)),
+        )
+        bench.start("daemon", hil_command("run", "--config", str(cfg)))
+        rc, out = run_tool(bench, "viewer", "telemetry", "--once", "--timeout", "60")
+        assert rc == 0 and "running" in out, out
+        rc, out = run_tool(bench, "cmd_stop", "command", "stop", *secret)
+        assert rc == 0 and "accepted" in out, out
+        # the drives answer the operator's ESTOP frame with heartbeats in state estop, which
+        # latch the daemon's e-stop: wait until it has (its status counts the latches)
+        for k in range(60):
+            rc, out = run_tool(bench, f"view{k}", "telemetry", "--once", "--counters")
+            if "estop_latches=1" in out:
+                break
+        else:
+            pytest.fail(f"the daemon never latched the drives' estop: {out}")
+        assert "faults: operator_stop" in out, out
+        rc, out = run_tool(bench, "cmd_resume", "command", "resume", *secret)
+        assert rc == 0 and "accepted" in out, out
+        assert bench.wait("plant", timeout=240) == 0
+        assert bench.terminate("daemon") == 0
+        assert bench.terminate("recorder") == 0
+    events = [e for e in read_recording(rec).messages["hil.lifecycle"] if isinstance(e, Lifecycle)]
+    assert [(e.kind, e.op, e.accepted) for e in events if e.kind != "transition"] == [
+        ("command", "stop", True),
+        ("command", "resume", True),
+    ]
+    stop_t = next(e.t for e in events if e.op == "stop")
+    resume_t = next(e.t for e in events if e.op == "resume")
+    during = [e for e in events if e.kind == "transition" and stop_t <= e.t < resume_t]
+    # one fault, one event: running -> fault (operator_stop), no fault -> fault for the latch
+    assert [(e.previous, e.state, e.faults) for e in during] == [
+        ("running", "fault", ["operator_stop"])
+    ]
+    assert not any("estop" in e.faults for e in events)
