@@ -50,13 +50,18 @@ def _ms(v: Any) -> str:
     return _num(v * 1e3 if isinstance(v, int | float) else v, ".3f")
 
 
-def _phase(phase: str, progress: float, time_left: float) -> str:
+def _phase(phase: object, progress: object, time_left: object) -> str:
     """``moving 42% 7.1 s left``, ``arrived``, ``settled``, or ``-`` when unknown."""
-    if not phase:
+    if not isinstance(phase, str) or not phase:
         return "-"
-    if phase != "moving" or not math.isfinite(progress):
+    if phase != "moving" or not isinstance(progress, float) or not math.isfinite(progress):
         return phase
     return f"moving {100 * progress:.0f}% {_num(time_left, '.1f')} s left"
+
+
+def _safe(flag: object) -> str:
+    """yes, no, or ``-`` when unknown."""
+    return {True: "yes", False: "no"}[flag] if isinstance(flag, bool) else "-"
 
 
 def _estimates(st: State) -> list[str]:
@@ -169,7 +174,7 @@ class LiveView:
                 f"gamma_des={_num(st.gamma_des, '+.4f')} qr_des=[{_vec(st.qr_des, '+.3f')}] rad "
                 f"yaw={_phase(st.yaw_phase, st.yaw_progress, st.yaw_time_left)} "
                 f"arm={_phase(st.arm_phase, st.arm_progress, st.arm_time_left)} "
-                f"safe={'yes' if st.safe_to_manipulate else 'no'}"
+                f"safe={_safe(st.safe_to_manipulate)}"
             )
         tm = self._get(Timing)
         if tm is not None:
@@ -210,7 +215,7 @@ class LiveView:
                 f"{_vec(u[1:3], '+.2f')} N   arm {_vec(u[3:10], '+.2f')} N m",
                 f"moves   yaw {_phase(st.yaw_phase, st.yaw_progress, st.yaw_time_left)}   arm "
                 f"{_phase(st.arm_phase, st.arm_progress, st.arm_time_left)}   safe to "
-                f"manipulate: {'yes' if st.safe_to_manipulate else 'no'}",
+                f"manipulate: {_safe(st.safe_to_manipulate)}",
             ]
             lines += _estimates(st)
         tm = self._get(Timing)

@@ -20,7 +20,6 @@ A decoder refuses a payload whose version differs from its own.
 
 from __future__ import annotations
 
-import math
 from typing import Annotated, Any, ClassVar
 
 import msgspec
@@ -205,20 +204,31 @@ class State(Published, tag=STATE, kw_only=True, frozen=True, omit_defaults=True)
     ]
     faults: Faults
     # What an operator decides on (docs/telemetry.md, "Motion phases and safe to manipulate").
-    # Optional: recordings made before they existed decode with these defaults.
-    yaw_phase: Annotated[str, Meta(description=_PHASE.format(what="yaw"))] = ""
-    yaw_progress: Annotated[float, Meta(description=_PROGRESS.format(what="yaw"))] = math.nan
-    yaw_time_left: Annotated[float, Meta(description=_TIME_LEFT.format(what="yaw"))] = math.nan
-    arm_phase: Annotated[str, Meta(description=_PHASE.format(what="arm (every joint)"))] = ""
-    arm_progress: Annotated[float, Meta(description=_PROGRESS.format(what="arm"))] = math.nan
-    arm_time_left: Annotated[float, Meta(description=_TIME_LEFT.format(what="arm"))] = math.nan
+    # Optional: absent from recordings made before they existed and from a loop that does not
+    # work them out; a daemon that does always sends them.
+    yaw_phase: Annotated[str | UnsetType, Meta(description=_PHASE.format(what="yaw"))] = UNSET
+    yaw_progress: Annotated[float | UnsetType, Meta(description=_PROGRESS.format(what="yaw"))] = (
+        UNSET
+    )
+    yaw_time_left: Annotated[float | UnsetType, Meta(description=_TIME_LEFT.format(what="yaw"))] = (
+        UNSET
+    )
+    arm_phase: Annotated[
+        str | UnsetType, Meta(description=_PHASE.format(what="arm (every joint)"))
+    ] = UNSET
+    arm_progress: Annotated[float | UnsetType, Meta(description=_PROGRESS.format(what="arm"))] = (
+        UNSET
+    )
+    arm_time_left: Annotated[float | UnsetType, Meta(description=_TIME_LEFT.format(what="arm"))] = (
+        UNSET
+    )
     safe_to_manipulate: Annotated[
-        bool,
+        bool | UnsetType,
         Meta(
             description="Running, no fault, yaw and arm settled (docs/telemetry.md, "
-            '"Motion phases and safe to manipulate"); false when unknown.'
+            '"Motion phases and safe to manipulate").'
         ),
-    ] = False
+    ] = UNSET
     # The law's own estimates, beside the model's figures above (absent for a law that has
     # none: only the robust law estimates).
     law_balance_offset: Annotated[

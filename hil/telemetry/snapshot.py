@@ -10,7 +10,6 @@ field added to `State` only needs the loop to hand it over under the same name.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -64,9 +63,10 @@ class CycleSnapshot(msgspec.Struct, frozen=True):
     counters
         Cumulative counters (bus statistics, saturations, rail guard steps, ...).
     yaw_phase, yaw_progress, yaw_time_left, arm_phase, arm_progress, arm_time_left
-        Motion phase per target, share done, time left [s] (`hil.daemon.opstate`).
+        Motion phase per target, share done, time left [s] (`hil.daemon.opstate`; UNSET
+        from a loop that does not work them out).
     safe_to_manipulate
-        The rule of docs/telemetry.md holds.
+        The rule of docs/telemetry.md holds (UNSET as the phases).
     law_balance_offset, law_balancing_point (2,), law_swing_amplitude, law_swing_floor
         The law's estimates [m] (UNSET for a law without them).
     law_damping, law_swing_mode
@@ -92,13 +92,13 @@ class CycleSnapshot(msgspec.Struct, frozen=True):
     deadline_misses: int
     faults: tuple[str, ...] = ()
     counters: Mapping[str, int] = msgspec.field(default_factory=dict)
-    yaw_phase: str = ""
-    yaw_progress: float = math.nan
-    yaw_time_left: float = math.nan
-    arm_phase: str = ""
-    arm_progress: float = math.nan
-    arm_time_left: float = math.nan
-    safe_to_manipulate: bool = False
+    yaw_phase: str | UnsetType = UNSET
+    yaw_progress: float | UnsetType = UNSET
+    yaw_time_left: float | UnsetType = UNSET
+    arm_phase: str | UnsetType = UNSET
+    arm_progress: float | UnsetType = UNSET
+    arm_time_left: float | UnsetType = UNSET
+    safe_to_manipulate: bool | UnsetType = UNSET
     law_balance_offset: Vector | UnsetType = UNSET
     law_balancing_point: Vector | UnsetType = UNSET
     law_swing_amplitude: float | UnsetType = UNSET

@@ -67,6 +67,7 @@ def test_the_view_shows_phases_the_laws_estimates_and_command_events() -> None:
         arm_phase="settled",
         arm_progress=1.0,
         arm_time_left=0.0,
+        safe_to_manipulate=False,
         law_balance_offset=np.array([-0.007, 0.004]),
         law_balancing_point=np.array([-0.458, 0.444]),
         law_swing_amplitude=0.0012,
@@ -81,6 +82,10 @@ def test_the_view_shows_phases_the_laws_estimates_and_command_events() -> None:
     assert "balancing point -0.4580 +0.4440 m (model q_m* +0.0000 +0.0000 m)" in text
     assert "balance offset b -0.0070 +0.0040 m" in text
     assert "CoM swing 1.20 mm   coupling term off   swing mode off" in text
+    old = LiveView("p1", "x")  # a state without them (an older daemon): unknown, not "no"
+    old.update(state_message(fake_snapshot(2.0, 400), "p1", 0, 2.0), now=1.0)
+    assert "yaw=- arm=- safe=-" in old.summary(1.0)
+    assert not any(s.startswith("law ") for s in old.render(1.0))
     line = view.summary(1.0)
     assert "gamma_des=+0.0000 qr_des=[+0.000 +0.000 +0.000 +0.000 +0.000 +0.000 +0.000] rad" in line
     assert "yaw=moving 42% 7.1 s left arm=settled safe=no" in line
