@@ -171,3 +171,20 @@ def test_every_operator_command_and_target_change_is_an_event(
     assert kinds[3] == ("command", "resume", False) and len(kinds) == 4
     first = tel.events[0]
     assert "gamma_des 0.2500 rad" in first.reason and first.state == first.previous
+
+
+def test_a_daemons_false_is_on_the_wire(service: tuple[ControllerService, _Telemetry]) -> None:
+    import json
+
+    from hil.telemetry.schema import to_json
+    from hil.telemetry.snapshot import state_message
+
+    svc, tel = service
+    ctl = svc.controller
+    tg = ctl.targets
+    q = equilibrium_state(tg.qm_star, tg.qr_des, tg.gamma_des)
+    out = ctl.update(0.0, svc.period, q, np.zeros(12))
+    svc._publish(0.0, (q, np.zeros(12)), out, out.u)
+    js = json.loads(to_json(state_message(tel.snaps[-1], "p1", 0, 1.0)))
+    assert js["safe_to_manipulate"] is False and js["yaw_phase"] == "settled"
+    assert js["law_damping"] is False and len(js["law_balancing_point"]) == 2
