@@ -46,6 +46,7 @@ from controller.damping import ControlOutput, DampingController
 from controller.errors import ControllerError
 from controller.hold import GravityHold
 from controller.robust import RobustDampingController
+from description.names import QR, YAW
 from drivers.can.frames import Node, NodeState
 from drivers.can.protocol import CanProtocol
 from drivers.can.sequence import next_seq
@@ -56,6 +57,7 @@ from hil.daemon.decision import LockstepImuWait, classify, inputs_view, reaction
 from hil.daemon.latency import LatencyStats
 from hil.daemon.lifecycle import Lifecycle, State
 from hil.daemon.notify import Notifier
+from hil.daemon.opstate import arm_error, safe_to_manipulate, target_phase, yaw_error
 from hil.daemon.policy import PLANT_LOST, FaultEpisode, PolicyLimits, Reaction
 from hil.daemon.safety import SafetyLimits, SafetyMonitor
 from hil.daemon.sensors import SensorView, sensor_hub
@@ -230,7 +232,9 @@ class ControllerService:
         self._controller_error_hold_s = s.fault_hold_s
         self._plant_lost = False  # lockstep: no new sample for LOCKSTEP_STALL_S
         self._plant_lost_episodes = 0
-        self.commands = CommandHandler(self.controller, self.protocol, self.hub)
+        self.commands = CommandHandler(
+            self.controller, self.protocol, self.hub, on_answer=self._on_command
+        )
         self.realtime = RealtimeSettings.of(cfg.controller)
         self.latency = LatencyStats()  # IMU sample's arrival -> command sent
         self.set_latency = LatencyStats()  # the sample set complete (its last part) -> sent
@@ -272,6 +276,25 @@ class ControllerService:
                 )
             )
         self.notifier.status(self._status_line())
+
+    def _on_command(self, op: str, accepted: bool, message: str) -> None:
+        """An operator command was answered: one event (``targets`` when it changed them)."""
+        if self.telemetry is None:
+            return
+        st = self.lifecycle
+        changed = op == "set_targets" and accepted
+        self.telemetry.on_event(
+            LifecycleEvent(
+                t=self._now_t(),
+                state=st.state.value,
+                previous=st.state.value,
+                faults=st.faults,
+                reason=message,
+                kind="targets" if changed else "command",
+                op=op,
+                accepted=accepted,
+            )
+        )
 
     def _status_line(self) -> str:
         st = self.lifecycle
@@ -368,7 +391,8 @@ class ControllerService:
         Runs the (stateful) safety rules on `view` at monotonic time `now` [s]
         (`hil.daemon.decision.inputs_view`, where `sample_fresh` and `imu_age` are explained)
         and adds the daemon's own faults (``controller_error``, ``operator_stop``,
-        ``plant_lost``).
+        ``plant_lost``). Under an operator stop the e-stop latch it caused is not also
+        ``estop``.
         """
         links_open = view.can_open and view.imu_open
         faults: list[str] = []
@@ -377,6 +401,11 @@ class ControllerService:
             if self._controller_error is not None:
                 faults.append("controller_error")
             if self.commands.stop_requested:
+                # one name per cause: the operator's own ESTOP frame (and the drives' estop
+                # state it causes) latch the bus's e-stop; that is the operator stop, not a
+                # hardware e-stop, unless the latch was set before the stop
+                if not self.commands.estop_before_stop:
+                    faults = [f for f in faults if f != "estop"]
                 faults.append("operator_stop")
             if self._plant_lost:
                 faults.append(PLANT_LOST)
@@ -579,8 +608,42 @@ class ControllerService:
                 overruns=self.timing.overruns,
                 deadline_misses=self.timing.deadline_misses,
                 faults=self.lifecycle.faults,
+                **self._operator_state(q, tg.gamma_des, tg.qr_des),
             )
         )
+
+    def _operator_state(self, q: Vector, gamma_des: float, qr_des: Vector) -> dict[str, Any]:
+        """The motion phases, "safe to manipulate" and the law's estimates, as the
+        `CycleSnapshot` fields of those names (`hil.daemon.opstate`)."""
+        out: dict[str, Any] = {}
+        move: tuple[float, float] | None = None
+        settled = False
+        ctl = self.controller
+        if isinstance(ctl, RobustDampingController):
+            d = ctl.diagnostics()
+            move = ctl.move_progress()
+            settled = not d.damping and not d.swing_mode
+            out.update(
+                law_balance_offset=d.balance_offset,
+                law_balancing_point=d.qm_star,
+                law_swing_amplitude=float(np.hypot(*d.swing_amplitude)),
+                law_swing_floor=float(np.hypot(*d.swing_floor)),
+                law_damping=d.damping,
+                law_swing_mode=d.swing_mode,
+            )
+        yaw = target_phase(yaw_error(float(q[YAW]), gamma_des), move, settled)
+        arm = target_phase(arm_error(q[QR], qr_des), move, settled)
+        state, faults = self.lifecycle.state.value, self.lifecycle.faults
+        out.update(
+            yaw_phase=yaw.phase,
+            yaw_progress=yaw.progress,
+            yaw_time_left=yaw.time_left,
+            arm_phase=arm.phase,
+            arm_progress=arm.progress,
+            arm_time_left=arm.time_left,
+            safe_to_manipulate=safe_to_manipulate(state, faults, yaw, arm),
+        )
+        return out
 
     def _service_commands(self) -> None:
         """Apply the operator requests that telemetry validated (never blocks)."""

@@ -46,6 +46,11 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         help="give up when nothing arrives within this many seconds (5)",
     )
     p.add_argument("--duration", type=float, help="stop after this many seconds")
+    p.add_argument(
+        "--counters",
+        action="store_true",
+        help="show every counter of the daemon's status (default: a few key ones)",
+    )
     p.set_defaults(func=_cmd_telemetry)
 
     p = sub.add_parser("record", help="record the telemetry stream to MCAP (and CSV)")
@@ -220,7 +225,7 @@ def _cmd_telemetry(args: argparse.Namespace) -> int:
     _positive(args.duration, "--duration")
     session, source = _open(args)
     keys = Keys(args.id)
-    view = LiveView(args.id, source)
+    view = LiveView(args.id, source, all_counters=args.counters)
     inbox: queue.SimpleQueue[bytes] = queue.SimpleQueue()
     tty = sys.stdout.isatty() and not args.once
     invalid = 0
@@ -272,7 +277,7 @@ def _cmd_telemetry(args: argparse.Namespace) -> int:
                         sys.stdout.flush()
                         next_draw = now + 0.25
                     else:
-                        print(view.summary(), flush=True)
+                        print(view.summary(now), flush=True)
                         next_draw = now + 1.0
             _zcall(sub.undeclare)
     finally:
@@ -605,7 +610,8 @@ def _record(args: argparse.Namespace, out: Path) -> int:
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
-    from hil.figures import plot_run
+    from hil.figures import EventMark, TargetHistory, event_marks, plot_run
+    from hil.telemetry.messages import LIFECYCLE, Lifecycle
     from hil.telemetry.recording import is_mcap
     from sim_bridge.truth_log import read_state_log
 
@@ -615,10 +621,15 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     if args.scene:
         return _plot_scene(args, path)
     targets = None
+    history: TargetHistory | None = None
+    marks: list[EventMark] = []
     if is_mcap(path):
         rec = _read(path)
         log = rec.state_log()
         targets = rec.targets()
+        history = TargetHistory.of(rec.states)
+        events = [m for m in rec.messages.get(LIFECYCLE, []) if isinstance(m, Lifecycle)]
+        marks = event_marks(sorted(events, key=lambda e: e.t))
         title = args.title or f"{rec.platform or path.stem}: law {rec.law or '?'} (recorded)"
     else:
         try:
@@ -629,8 +640,8 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     if len(log) == 0:
         raise UsageError(f"{path}: no state samples to plot")
     out = Path(args.out) if args.out else path.with_suffix(".png")
-    plot_run(log, out, title, targets)
-    print(f"wrote {out} ({len(log)} samples)")
+    plot_run(log, out, title, targets, history, marks)
+    print(f"wrote {out} ({len(log)} samples)" + (f", {len(marks)} marks" if marks else ""))
     return 0
 
 
