@@ -129,8 +129,57 @@ class OutputGainsConfig(msgspec.Struct, **_STRUCT):
     ] = DEFAULT_K_R  # type: ignore[assignment]
 
 
+_NodeId = Annotated[int, _rng(1, 127, "CANopen node id")]
+
+#: The CiA 402 drives, in the order of u (drivers.canopen.master.DRIVE_NAMES; no import here:
+#: the config loads without the canopen package).
+CIA402_DRIVES = ("yaw", "mass_x", "mass_y", *(f"arm_j{j}" for j in range(1, 8)))
+
+
+class Cia402NodeIds(msgspec.Struct, **_STRUCT):
+    """[can.cia402.node_ids]: the node id of each drive (distinct, not the master's)."""
+
+    yaw: _NodeId = 2
+    mass_x: _NodeId = 3
+    mass_y: _NodeId = 4
+    arm_j1: _NodeId = 5
+    arm_j2: _NodeId = 6
+    arm_j3: _NodeId = 7
+    arm_j4: _NodeId = 8
+    arm_j5: _NodeId = 9
+    arm_j6: _NodeId = 10
+    arm_j7: _NodeId = 11
+
+
+class Cia402Config(msgspec.Struct, **_STRUCT):
+    """[can.cia402]: the CANopen CiA 402 profile (used with ``can.profile = "cia402"``)."""
+
+    eds: Annotated[
+        str, _text(4096, "the drives' EDS/DCF file (empty: config/cia402/pendulum-drive.eds)")
+    ] = ""
+    master_id: Annotated[int, _rng(1, 127, "the master's node id (its heartbeat's)")] = 1
+    node_ids: Cia402NodeIds = msgspec.field(default_factory=Cia402NodeIds)
+    heartbeat_ms: Annotated[int, _rng(1, 65535, "the drives' heartbeat, 0x1017 [ms]")] = 100
+    consumer_ms: Annotated[
+        int, _rng(1, 65535, "the drives' timeout on the master's heartbeat, 0x1016 [ms]")
+    ] = 300
+    node_timeout_s: Annotated[
+        float, _rng(0.005, 10.0, "a drive's heartbeat older: node_lost [s]")
+    ] = 0.3
+    startup_timeout_s: Annotated[
+        float, _rng(0.01, 30.0, "each start-up step's limit (boot-up, SDO answer) [s]")
+    ] = 1.0
+
+
 class CanConfig(msgspec.Struct, **_STRUCT):
     """[can]: the python-can bus. Any python-can interface; [can.options] go to `can.Bus`."""
+
+    profile: Annotated[
+        Literal["pendulum-hil", "cia402"],
+        msgspec.Meta(
+            description="the drives' protocol: the project's DBC, or CANopen CiA 402 ([can.cia402])"
+        ),
+    ] = "pendulum-hil"
 
     interface: Annotated[str, _text(64, "any python-can interface name")] = "socketcan"
     channel: Annotated[str, _text(256, "e.g. can0, vcan0, or a multicast group")] = "vcan0"
@@ -140,6 +189,7 @@ class CanConfig(msgspec.Struct, **_STRUCT):
         dict[str, str | int | float | bool],
         msgspec.Meta(description="further keyword arguments of can.Bus(), as they are"),
     ] = {}
+    cia402: Cia402Config = msgspec.field(default_factory=Cia402Config)
 
 
 class MavlinkConfig(msgspec.Struct, **_STRUCT):
@@ -434,6 +484,28 @@ def _check_cross_fields(cfg: Config) -> None:
             f"({3 * cfg.period:g} s)"
         )
     _check_links(cfg)
+    _check_cia402(cfg)
+
+
+def _check_cia402(cfg: Config) -> None:
+    """Node ids distinct and not the master's; the drives' timeout on the master's heartbeat
+    longer than two of its periods (one lost heartbeat is no fault)."""
+    c = cfg.can.cia402
+    beat_ms = 1000.0 / cfg.safety.heartbeat_rate_hz
+    if c.consumer_ms < 2 * beat_ms:
+        raise ConfigError(
+            f"can.cia402.consumer_ms = {c.consumer_ms} ms is under two periods of the master's "
+            f"heartbeat (safety.heartbeat_rate_hz = {cfg.safety.heartbeat_rate_hz:g} Hz: "
+            f"{2 * beat_ms:g} ms)"
+        )
+    ids = {name: getattr(c.node_ids, name) for name in CIA402_DRIVES}
+    seen: dict[int, str] = {c.master_id: "master_id"}
+    for name, nid in ids.items():
+        if nid in seen:
+            raise ConfigError(
+                f"can.cia402.node_ids.{name} = {nid} is already the node id of {seen[nid]}"
+            )
+        seen[nid] = name
 
 
 def _check_laws(cfg: Config) -> None:

@@ -5,7 +5,8 @@ about it, as a pure function of the active faults and of how long the episode ha
 
 ========= ===================================================================================
 act       no fault: the damping law
-bridge    only late inputs (``imu_stale``, ``feedback_stale:*``, ``node_lost:*``) for at most
+bridge    only late inputs (``imu_stale``, ``feedback_stale:*``, ``node_lost:*``,
+          ``pdo_missing:*``) for at most
           `PolicyLimits.bridge_s`: the law keeps running on the newest samples (held), counted
 hold      every fault leaves the arm and mass positions trustworthy (IMU faults, ``tilt_limit``,
           ``node_lost:*``), for at most `PolicyLimits.hold_timeout_s` after the bridge: a
@@ -27,11 +28,13 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 #: Faults that only say an input is late (base names).
-LATE_INPUT_FAULTS = frozenset({"imu_stale", "feedback_stale", "node_lost"})
+LATE_INPUT_FAULTS = frozenset({"imu_stale", "feedback_stale", "node_lost", "pdo_missing"})
 
 #: Every fault the daemon raises, by base name: the safety rules' (`hil.daemon.safety`), the
 #: daemon's own (``controller_error``, ``operator_stop``, ``plant_lost``: no new sample from a
-#: lockstep plant) and the rate limit's (``fault_flapping``). docs/operations.md lists them
+#: lockstep plant), the rate limit's (``fault_flapping``) and the CiA 402 master's
+#: (``drive_emcy``, ``drive_fault``, ``pdo_missing``, ``drive_not_enabled``; its lost heartbeat
+#: is ``node_lost``: `drivers.canopen.master.Cia402Master.faults`). docs/operations.md lists them
 #: with their reactions (tests/hil/test_daemon_policy.py compares the two).
 FAULT_NAMES = frozenset(
     {
@@ -49,6 +52,10 @@ FAULT_NAMES = frozenset(
         "controller_error",
         "operator_stop",
         "plant_lost",
+        "drive_emcy",
+        "drive_fault",
+        "pdo_missing",
+        "drive_not_enabled",
     }
 )
 

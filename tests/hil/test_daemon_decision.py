@@ -212,4 +212,6 @@ def test_every_name_the_rules_give_is_one_of_the_policys() -> None:
     found = SafetyMonitor(RULES).evaluate(replace(inputs_view(everything, now), checks=checks))
     # the rules' names and the daemon's own make up the policy's list, no more, no less
     daemon_own = {"fault_flapping", "controller_error", "operator_stop", "plant_lost"}
+    # ... and the CiA 402 master's (drivers.canopen.master.Cia402Master.faults)
+    daemon_own |= {"drive_emcy", "drive_fault", "pdo_missing", "drive_not_enabled"}
     assert {base_name(f) for f in found} | daemon_own == FAULT_NAMES
