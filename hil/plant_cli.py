@@ -18,7 +18,7 @@ from hil.errors import ConfigError, HilError, UsageError
 if TYPE_CHECKING:
     from hil.config import Config
     from sim_bridge.faults import FaultEvent
-    from sim_bridge.process import PlantSettings
+    from sim_bridge.process import PlantProcess, PlantSettings
 
 
 def plant_settings(
@@ -71,6 +71,29 @@ def plant_settings(
     )
 
 
+def plant_process(cfg: Config, settings: PlantSettings) -> PlantProcess:
+    """The plant process of the configured drive profile: the DBC's drive nodes, or emulated
+    CiA 402 drives (``can.profile = "cia402"``) on the EDS of ``[can.cia402]``.
+
+    Raises
+    ------
+    sim_bridge.errors.PlantError
+        The EDS cannot serve the drives (one line).
+    """
+    from sim_bridge.process import PlantProcess
+
+    if cfg.can.profile != "cia402":
+        return PlantProcess(settings)
+    from hil.config import CIA402_DRIVES
+    from sim_bridge.cia402_process import Cia402PlantProcess
+
+    c = cfg.can.cia402
+    ids = {name: getattr(c.node_ids, name) for name in CIA402_DRIVES}
+    if c.eds:
+        return Cia402PlantProcess(settings, ids, c.eds)
+    return Cia402PlantProcess(settings, ids)
+
+
 def _signing_key(cfg: Config) -> bytes | None:
     """The IMU's MAVLink signing key: the daemon's key file (`mavlink.signing_key_file`)."""
     from drivers.mavlink.errors import MavlinkError
@@ -90,7 +113,6 @@ def _cmd_plant(args: argparse.Namespace) -> int:
     from hil.daemon.logs import setup_logging
     from sim_bridge.errors import PlantError
     from sim_bridge.faults import load_fault_script
-    from sim_bridge.process import PlantProcess
 
     cfg = load_config(args.config)
     setup_logging(cfg.logging.level)
@@ -105,7 +127,7 @@ def _cmd_plant(args: argparse.Namespace) -> int:
         cfg, args.duration, out / "plant_log.csv" if out else None, args.mode, faults
     )
     try:
-        proc = PlantProcess(settings)
+        proc = plant_process(cfg, settings)
     except PlantError as exc:
         raise HilError(str(exc)) from None
 

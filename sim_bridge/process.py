@@ -220,7 +220,7 @@ class PlantProcess:
             self._endpoint = CanEndpoint.open(
                 s.can_interface,
                 s.can_channel,
-                own_ids=self.nodes.own_ids,
+                own_ids=self._own_ids(),
                 bitrate=s.can_bitrate,
                 fd=s.can_fd,
                 **s.can_options,
@@ -241,6 +241,14 @@ class PlantProcess:
                 extra_columns=("brakes",),
                 block_rows=LOCKSTEP_LOG_BLOCK if s.mode == "lockstep" else 1,
             )
+
+    def _own_ids(self) -> frozenset[int]:
+        """The ids the plant's drives send (its endpoint drops them when they come back)."""
+        return self.nodes.own_ids
+
+    def _drive_brakes(self) -> NDArray[np.bool_]:
+        """Which entries of u the drives brake now (10,)."""
+        return self.nodes.brakes()
 
     def close(self) -> None:
         """Close buses and flush the log."""
@@ -351,7 +359,7 @@ class PlantProcess:
         payload = faults.payload_change()
         if payload:
             p.add_arm_payload(payload)
-        brakes = self.nodes.brakes()
+        brakes = self._drive_brakes()
         if brakes is not self._brakes_asked:  # the same object while the brakes stay as asked
             if not np.array_equal(brakes, self._brakes_asked):
                 held = [n.name.lower() for n, idx in DRIVE_NODES.items() if brakes[idx[0]]]
