@@ -69,6 +69,8 @@ class Cia402PlantProcess(PlantProcess):
         self, settings: PlantSettings, node_ids: dict[str, int], eds: str | Path = cp.EDS_PATH
     ) -> None:
         super().__init__(settings)
+        # one line per SDO transfer at INFO (the master's start-up): not the plant's business
+        logging.getLogger("canopen").setLevel(logging.WARNING)
         try:
             self.drives = Cia402Drives(node_ids, eds)
         except EdsError as exc:

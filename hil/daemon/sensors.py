@@ -346,6 +346,15 @@ def feedback_plausibility(cfg: Config, protocol: CanProtocol) -> FeedbackPlausib
 def sensor_hub(cfg: Config, protocol: CanProtocol) -> SensorHub:
     """The daemon's `SensorHub` for `cfg` (fails fast on a permanent configuration error)."""
     c = cfg.can
+    if c.profile == "cia402":
+        from hil.daemon.cia402 import cia402_hub
+
+        return cia402_hub(
+            cfg,
+            protocol,
+            CanSettings(c.interface, c.channel, c.bitrate, c.fd, dict(c.options)),
+            receiver_config(cfg),
+        )
     return SensorHub(
         protocol,
         CanSettings(c.interface, c.channel, c.bitrate, c.fd, dict(c.options)),
@@ -589,12 +598,39 @@ class SensorHub:
             return now
         return last
 
+    def _own_can_ids(self) -> frozenset[int]:
+        """The ids the daemon sends, which its endpoint drops when they come back."""
+        return frozenset(self.protocol.transmit_ids(Node.CONTROLLER) - {0})
+
+    # ---- what the loop sends (the drive profile's frames) -----------------------------
+    #: Whether a lockstep loop may resend its last commands (a DBC command set is idempotent;
+    #: a CiA 402 SYNC is a step of the plant).
+    resends_commands = True
+
+    def command_frames(
+        self, u: NDArray[np.float64], seq: int, enable: bool
+    ) -> list[tuple[int, bytes]]:
+        """The frames of one period's command `u` (10,) [N m, N] with counter `seq`."""
+        return self.protocol.encode_commands_data(u, seq, enable=enable)
+
+    def stop_frames(self, seq: int) -> list[tuple[int, bytes]]:
+        """The frames of the controlled stop's last commands (the drives brake)."""
+        return self.protocol.encode_commands_data(np.zeros(10), seq, enable=False)
+
+    def heartbeat_message(self, state: NodeState, counter: int) -> can.Message:
+        """The controller's heartbeat frame in `state`."""
+        return self.protocol.encode_heartbeat(Node.CONTROLLER, state, counter)
+
+    def drive_faults(self, now: float) -> list[str]:
+        """Faults the drive profile names itself, beside the safety rules' (none here)."""
+        return []
+
     def _open_can(self) -> CanEndpoint | None:
         """One attempt to open the CAN bus (says so while it fails); None when it fails."""
         st = self.can_settings
         # ESTOP id 0 is ours, but it is read anyway: a clear on it from someone else (or our
         # own echo on udp_multicast) is counted by DaemonEstop and releases nothing.
-        own = self.protocol.transmit_ids(Node.CONTROLLER) - {0}
+        own = self._own_can_ids()
         try:
             endpoint = CanEndpoint.open(
                 st.interface,
@@ -788,12 +824,16 @@ class SensorHub:
                 self._lost_imu(receiver, exc)
         if endpoint is not None and (not readable or can_fd is None or can_fd in readable):
             try:
-                frames, rejected = endpoint.poll_frames(self.protocol, 0.0)
-                if rejected:
-                    self.counters["can_bad_frames"] += len(rejected)
-                if frames:
-                    at = self.clock()  # read together: one arrival time
-                    for frame in frames:
-                        self._take_frame(frame, at)
+                self._read_can(endpoint)
             except Exception as exc:  # the bus went away
                 self._lost_can(endpoint, exc)
+
+    def _read_can(self, endpoint: CanEndpoint) -> None:
+        """Take every frame waiting on the CAN endpoint (the DBC's frames)."""
+        frames, rejected = endpoint.poll_frames(self.protocol, 0.0)
+        if rejected:
+            self.counters["can_bad_frames"] += len(rejected)
+        if frames:
+            at = self.clock()  # read together: one arrival time
+            for frame in frames:
+                self._take_frame(frame, at)

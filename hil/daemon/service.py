@@ -46,7 +46,7 @@ from controller.damping import ControlOutput, DampingController
 from controller.errors import ControllerError
 from controller.hold import GravityHold
 from controller.robust import RobustDampingController
-from drivers.can.frames import Node, NodeState
+from drivers.can.frames import NodeState
 from drivers.can.protocol import CanProtocol
 from drivers.can.sequence import next_seq
 from drivers.realtime import PeriodGrid, RealtimeSettings, apply_realtime
@@ -380,6 +380,7 @@ class ControllerService:
                 faults.append("operator_stop")
             if self._plant_lost:
                 faults.append(PLANT_LOST)
+            faults += self.hub.drive_faults(now)
         state, found = classify(links_open, faults, self._had_data)
         if state == State.RUNNING:
             self._had_data = True
@@ -519,10 +520,10 @@ class ControllerService:
         # The heartbeat goes first, so a drive that sees our first command has seen us alive.
         self._heartbeat(now, force=enable and not self._actuated_before)
         self._actuated_before = self._actuated_before or enable
-        frames = self.protocol.encode_commands_data(u, self._seq, enable=enable)
+        frames = self.hub.command_frames(u, self._seq, enable)
         if self.hub.send_data(frames):
             self.commands_sent += 1
-        self._last_frames = frames
+        self._last_frames = frames if self.hub.resends_commands else []
         self._seq = next_seq(self._seq)
         self.notifier.pet_watchdog(now)
         self._notify_status()
@@ -546,7 +547,7 @@ class ControllerService:
         else:
             self._next_hb += self._hb_period
         state = _HB_STATE[self.lifecycle.state]
-        frame = self.protocol.encode_heartbeat(Node.CONTROLLER, state, self._hb_counter)
+        frame = self.hub.heartbeat_message(state, self._hb_counter)
         self._hb_counter = next_seq(self._hb_counter)
         self.hub.send([frame])
 
@@ -819,7 +820,7 @@ class ControllerService:
         now = time.monotonic()
         self._heartbeat(now, force=True)
         for _ in range(3):
-            frames = self.protocol.encode_commands_data(np.zeros(10), self._seq, enable=False)
+            frames = self.hub.stop_frames(self._seq)
             self.hub.send_data(frames)
             self._seq = next_seq(self._seq)
             time.sleep(min(self.period, 0.01))
