@@ -65,3 +65,22 @@ def test_lockstep_chain_on_cia402_drives_converges(
     assert m.xc_max < 1e-4 and m.phi_max < 2e-4
     assert m.qm_err_max < 2e-3
     assert m.gamma_err_max < 5e-3 and m.qr_err_max < 5e-3
+
+
+def test_realtime_chain_on_cia402_drives_converges(
+    tmp_path: Path, write_config: Callable[..., Path]
+) -> None:
+    cfg = cia402(write_config(mode="realtime"))
+    duration = 40.0
+    out = tmp_path / "chain"
+    daemon_log = run_cia402_chain(cfg, out, duration, wall_limit=duration + 60)
+    assert "state waiting_for_sensors -> running" in daemon_log
+    log = read_state_log(out / "plant_log.csv")
+    assert log.t[-1] == pytest.approx(duration - 0.005, abs=0.01)
+    m = analyse(log, targets(cfg), window=10.0)
+    print(f"\ncia402 real-time chain: {m}")
+    # the bounds of the DBC's real-time chain test (tests/e2e/test_chain.py)
+    assert m.xc_max < 2e-3
+    assert m.phi_max < 3e-3
+    assert m.qm_err_max < 3e-2
+    assert m.gamma_err_max < 2e-2 and m.qr_err_max < 3e-2
