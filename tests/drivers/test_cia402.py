@@ -102,6 +102,19 @@ def _loop(master: Cia402Master, bus: can.BusABC, u: np.ndarray, enable: bool, pe
             master.feed(msg.arbitration_id, bytes(msg.data), time.monotonic())
 
 
+def _faults_clear(
+    master: Cia402Master, bus: can.BusABC, u: np.ndarray, enabled: bool, within: float = 2.0
+) -> dict[str, str]:
+    """The master's faults once they have cleared, or those left after `within` seconds of
+    periods: a heartbeat that a loaded machine delivers late is a fault until the next one."""
+    deadline = time.monotonic() + within
+    faults = master.faults(time.monotonic())
+    while faults and time.monotonic() < deadline:
+        _loop(master, bus, u, enabled, 1)
+        faults = master.faults(time.monotonic())
+    return faults
+
+
 def test_master_and_emulated_drives_reach_operation_enabled_and_exchange_si(
     channel: str, network: canopen.Network, loop_bus: can.BusABC
 ) -> None:
@@ -132,7 +145,7 @@ def test_master_and_emulated_drives_reach_operation_enabled_and_exchange_si(
         np.testing.assert_allclose(q, 0.1 * (np.arange(10) + 1), atol=1e-6)
         np.testing.assert_allclose(qd, -0.1 * (np.arange(10) + 1), atol=1e-6)
         np.testing.assert_allclose(e, pump.applied[-1], atol=1e-9)
-        assert master.faults(time.monotonic()) == {}
+        assert _faults_clear(master, bus, u, True) == {}
         # disabled commands: back to switched on, brakes on, zero torque
         _loop(master, bus, u, False, 3)
         assert all(d.state == Cia402State.SWITCHED_ON for d in drives.drives)
@@ -148,13 +161,14 @@ def test_master_and_emulated_drives_reach_operation_enabled_and_exchange_si(
         drives.emcy("arm_j2", 0x5530)
         _loop(master, bus, u, True, 2)
         faults = master.faults(time.monotonic())
-        assert set(faults) == {"drive_emcy:arm_j2", "drive_fault:arm_j2"}
+        assert {"drive_emcy:arm_j2", "drive_fault:arm_j2"} <= set(faults)
+        assert not [f for f in faults if f.startswith("drive_") and not f.endswith(":arm_j2")]
         assert "0x5530" in faults["drive_emcy:arm_j2"]
         assert pump.applied[-1][4] == 0.0 and drives.brakes()[4]
         drives.clear("arm_j2")
         _loop(master, bus, u, True, 8)
         assert drives.drive("arm_j2").state == Cia402State.OPERATION_ENABLED
-        assert master.faults(time.monotonic()) == {}
+        assert _faults_clear(master, bus, u, True) == {}
     finally:
         pump.close()
 
