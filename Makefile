@@ -67,6 +67,11 @@ soak: $(STAMP)
 rt-load: $(STAMP)
 	HIL_RT_LOAD_RUNS=5 $(BIN)/python -m pytest -s tests/e2e/test_realtime_load.py
 
+# the CiA 402 profile's real-time chain (40 s of wall clock; the lockstep one is in make test)
+.PHONY: cia402-realtime
+cia402-realtime: $(STAMP)
+	HIL_CIA402_REALTIME=1 $(BIN)/python -m pytest -m slow tests/e2e/test_chain_cia402.py
+
 vcan-test: $(STAMP)
 	bash tools/run-vcan-lane
 

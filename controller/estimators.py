@@ -287,7 +287,7 @@ class SwingEstimator:
 
     def derivative(self, x_m: Vector, v_m: Vector) -> Matrix:
         """dh/dt (2, 2) for the measured CoM position `x_m` and velocity `v_m` (2,) each."""
-        return np.asarray(self._A @ self.h + self.k * np.stack([x_m, v_m]))
+        return np.asarray(self._A @ self.h + self.k * np.array((x_m, v_m)))
 
     def step(self, dt: float, x_m: Vector, v_m: Vector) -> None:
         """Advance the state and the innovations' variance by `dt` [s] (explicit Euler)."""

@@ -131,7 +131,8 @@ class RobustLaw:
         [kg], the CoM `xc` [m] and its velocity `xc_dot` [m/s] (2,) each: the quasi-static mass
         offset of Theorem 2's law, before the caller keeps it within the stroke.
         """
-        return np.asarray(np.linalg.solve(self.K_m, M_cm.T @ (self.D_c @ xc_dot + self.K_c @ xc)))
+        # K_m is diagonal (`controller.gains.diag_gain`): its inverse is a division per axis
+        return np.asarray(M_cm.T @ (self.D_c @ xc_dot + self.K_c @ xc) / self._K_m_diag)
 
     def reference(self, e_target: Vector, e: Vector, e_dot: Vector) -> Vector:
         """``qm_ddot_ref = D (K_m (e_d - e) - D_m e_dot)`` (2,) [m/s^2], within accel_limit.
@@ -141,6 +142,10 @@ class RobustLaw:
         """
         a = self.D @ (self.K_m @ (e_target - e) - self.D_m @ e_dot)
         return np.clip(a, -self.accel_limit, self.accel_limit)
+
+    @cached_property
+    def _K_m_diag(self) -> Vector:
+        return np.asarray(np.diag(self.K_m), dtype=float)
 
     def qm_ddot_ref(self, x: LawInputs) -> Vector:
         """The law without the stroke: exactly ``eq:qm_ref_final`` on the inputs of `x`."""

@@ -7,6 +7,7 @@ with the `proposed` law, as in tests/e2e/test_chain.py.
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -67,6 +68,11 @@ def test_lockstep_chain_on_cia402_drives_converges(
     assert m.gamma_err_max < 5e-3 and m.qr_err_max < 5e-3
 
 
+@pytest.mark.slow
+@pytest.mark.skipif(
+    os.environ.get("HIL_CIA402_REALTIME") != "1",
+    reason="40 s of wall clock: `make cia402-realtime` runs it (HIL_CIA402_REALTIME=1)",
+)
 def test_realtime_chain_on_cia402_drives_converges(
     tmp_path: Path, write_config: Callable[..., Path]
 ) -> None:

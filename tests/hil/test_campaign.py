@@ -145,7 +145,7 @@ def _read_csv(path: Path) -> list[dict[str, str]]:
 def test_campaign_writes_its_report(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     # three perturbed plants with noisy, biased IMUs, 60 s each: every one settles (at 43.7 s,
     # 48.5 s and below, by the settled definition), none unstable, no end stop
-    args = ["campaign", "--runs", "3", "--duration", "60", "--workers", "1", "--seed", "4"]
+    args = ["campaign", "--runs", "3", "--duration", "60", "--workers", "2", "--seed", "4"]
     status, out, err = _hil([*args, "--out", str(tmp_path)], capsys)
     assert status == 0, err
     assert "campaign " in err and "3.0/3.0 runs" in err  # the progress bar is on stderr

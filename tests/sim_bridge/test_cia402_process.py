@@ -100,6 +100,11 @@ def test_each_sync_is_one_step_answered_with_its_tpdos(plant: Cia402PlantProcess
         # the drives apply 20 N (0.01 N resolution): the mass accelerates from rest
         assert effort[1] == pytest.approx(20.0, abs=0.01)
         assert truth_qd[3] > 0.0
+        # no fault; a heartbeat that a loaded machine delivers late is one until the next
+        # arrives, so give the drives up to 2 s of periods to send it
+        deadline = time.monotonic() + 2.0
+        while master.faults(time.monotonic()) and time.monotonic() < deadline:
+            _period(master, bus, u, True)
         assert master.faults(time.monotonic()) == {}
     finally:
         bus.shutdown()

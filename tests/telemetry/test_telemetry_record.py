@@ -196,9 +196,10 @@ def test_a_recorder_killed_mid_run_loses_at_most_about_a_second(
 ) -> None:
     procs.fake_loop(port, "--state-rate", "20", "--fault-every", "1.0")
     path = tmp_path / "killed.mcap"
-    p = procs.hil("record", "--connect", f"tcp/127.0.0.1:{port}", "--out", str(path))
+    p = procs.hil("record", "--connect", f"tcp/127.0.0.1:{port}", "--out", str(path), "--no-scene")
     wait_stderr(p, "record: recording hil/platform1/* to ", 30.0)
-    # a few seconds on disk (about 1.4 kB a state at 20 Hz, plus timing, status, events)
+    # a few seconds on disk (about 1.4 kB a state at 20 Hz, plus timing, status, events; the
+    # scene channels, which would multiply that, are left out)
     wait_until(lambda: path.stat().st_size > 120_000, 60.0, "4 s of recording on disk")
     killed_at = time.time()
     p.kill()  # SIGKILL: no handler runs, nothing is finished
