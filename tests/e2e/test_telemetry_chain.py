@@ -32,19 +32,29 @@ def run_tool(
     return rc, proc.log_text()
 
 
-def test_a_subscriber_records_the_daemons_stream_and_commands_are_checked(
-    tmp_path: Path, write_config: Callable[..., Path]
-) -> None:
+def command_chain_config(
+    write_config: Callable[..., Path], tmp_path: Path, state_rate_hz: float
+) -> Path:
+    """A lockstep chain with telemetry and the signed command channel; the secret in a file.
+
+    The rate limit has its own tests (tests/telemetry); here the tools, which start in
+    0.06 s, send their requests back to back.
+    """
     cfg = write_config(mode="lockstep", telemetry=True)
     text = cfg.read_text().replace(
         "[telemetry]\nenabled = true\n",
         f'[telemetry]\nenabled = true\ncommands_enabled = true\ncommand_secret = "{SECRET}"\n'
-        # the rate limit has its own tests (tests/telemetry); here the tools, which now start in
-        # 0.06 s, send their requests back to back
-        "state_rate_hz = 200.0\ncommand_rate_limit_hz = 100.0\n",
+        f"state_rate_hz = {state_rate_hz}\ncommand_rate_limit_hz = 100.0\n",
     )
     cfg.write_text(text.replace("[plant]\n", "[plant]\nlockstep_resend_s = 0.2\n"))
     (tmp_path / "secret").write_text(SECRET + "\n")
+    return cfg
+
+
+def test_a_subscriber_records_the_daemons_stream_and_commands_are_checked(
+    tmp_path: Path, write_config: Callable[..., Path]
+) -> None:
+    cfg = command_chain_config(write_config, tmp_path, state_rate_hz=200.0)
     (tmp_path / "wrong").write_text("not the secret at all\n")
     rec = tmp_path / "rec.mcap"
     with Bench(tmp_path, private_netns=True) as bench:
@@ -154,14 +164,7 @@ def test_a_subscriber_records_the_daemons_stream_and_commands_are_checked(
 def test_an_operator_stop_is_one_fault_and_its_commands_are_events(
     tmp_path: Path, write_config: Callable[..., Path]
 ) -> None:
-    cfg = write_config(mode="lockstep", telemetry=True)
-    text = cfg.read_text().replace(
-        "[telemetry]\nenabled = true\n",
-        f'[telemetry]\nenabled = true\ncommands_enabled = true\ncommand_secret = "{SECRET}"\n'
-        "state_rate_hz = 50.0\ncommand_rate_limit_hz = 100.0\n",
-    )
-    cfg.write_text(text.replace("[plant]\n", "[plant]\nlockstep_resend_s = 0.2\n"))
-    (tmp_path / "secret").write_text(SECRET + "\n")
+    cfg = command_chain_config(write_config, tmp_path, state_rate_hz=50.0)
     secret = ("--secret-file", str(tmp_path / "secret"))
     rec = tmp_path / "rec.mcap"
     with Bench(tmp_path, private_netns=True) as bench:
