@@ -62,6 +62,20 @@ class OutputGains:
             K_r=np.diag(diag_gain(K_r, f"{where}.K_r", size=N_ARM)).copy(),
         )
 
+    def with_arm_omega_at_least(self, omega: float) -> OutputGains:
+        """These gains with every arm joint's PD at least critically damped at `omega` [rad/s].
+
+        A joint whose stiffness K_r is below ``omega**2`` gets ``D = 2 omega``, ``K = omega**2``;
+        the others keep theirs. Yaw is unchanged.
+        """
+        slow = self.K_r < omega**2
+        return OutputGains(
+            D_gamma=self.D_gamma,
+            K_gamma=self.K_gamma,
+            D_r=np.where(slow, 2.0 * omega, self.D_r),
+            K_r=np.where(slow, omega**2, self.K_r),
+        )
+
 
 @dataclass(frozen=True)
 class Targets:

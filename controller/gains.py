@@ -50,6 +50,7 @@ SCALAR_GAINS: dict[str, tuple[str, float, float]] = {
     "swing_speed": ("m/s", 0.0, 10.0),
     "swing_omega": ("rad/s", 0.0, 100.0),
     "swing_ratio": ("m/m", 0.0, 1e3),
+    "arm_omega": ("rad/s", 0.0, 100.0),
 }
 
 #: What each scalar gain of the robust law does (docs/control.md, "Flying a real platform").
@@ -72,6 +73,7 @@ SCALAR_GAIN_DOCS: dict[str, str] = {
     "swing_speed": "x_c speed over which the swing mode's push saturates",
     "swing_omega": "how hard the masses track the swing mode's target",
     "swing_ratio": "the swing mode's stroke per metre of CoM swing (up to the whole stroke)",
+    "arm_omega": "every arm joint's PD at least this natural frequency (critically damped)",
 }
 
 #: The gains each law takes, by law name.
@@ -108,15 +110,16 @@ DEFAULT_LAW_GAINS: dict[str, dict[str, float | list[float]]] = {
         "est_accel_noise": 0.01,
         "est_disturbance_rate": 0.01,
         "accel_limit": 10.0,
-        "deadband": 2.5e-3,
-        "deadband_exit": 1.5e-3,
+        "deadband": 3e-3,
+        "deadband_exit": 2.5e-3,
         "swing_filter": 0.3,
         "shaping": 1.0,
         "swing_enter": 0.006,
-        "swing_exit": 0.003,
-        "swing_speed": 0.01,
+        "swing_exit": 0.0025,
+        "swing_speed": 0.004,
         "swing_omega": 3.0,
-        "swing_ratio": 15.0,
+        "swing_ratio": 30.0,
+        "arm_omega": 2.0,
     },
 }
 

@@ -235,6 +235,9 @@ class RobustDampingController(DampingController):
         rail_guard: RailGuard | None = None,
         sample_period: float = _NOMINAL_SAMPLE,
     ) -> None:
+        # The shaper's reference leaves little swing to excite, so the arm can follow it
+        # stiffly: a wrong gravity model then sags the arm (and swings the platform) less.
+        output_gains = output_gains.with_arm_omega_at_least(law.arm_omega)
         super().__init__(dynamics, law, output_gains, targets, limits, False, rail_guard)
         self.robust = law
         self.sample_period = sample_period

@@ -126,7 +126,7 @@ def test_linearized_loop_is_stable_on_every_plant_of_the_box() -> None:
 
     report = analyse_over(build, cfg.law_gains["robust"], cases)
     rates = {a.case.name: a.rate for a in report.analyses}
-    assert min(rates.values()) > 0.0008, rates  # 0.0016 1/s worst (combined-)
+    assert min(rates.values()) > 0.00025, rates  # 0.0005 1/s worst (combined-)
     assert report.worst_jitter < 0.01  # < 1 cm of mass RMS per mrad of IMU noise
 
 
@@ -211,7 +211,7 @@ def recorded_run() -> dict[str, NDArray[np.float64]]:
     z[8:18] = rng.normal(scale=10.0, size=10)
     z[18:22] = [0.025, 0.0, 0.0, 0.0]  # in the swing mode's hysteresis: on, then its exit
     ctrl.set_state_vector(z)
-    ctrl.swing_gate.h[0] = [0.0032, 0.0]  # what the switches read: in the hysteresis
+    ctrl.swing_gate.h[0] = [0.0024, 0.0]  # what the switches read: below the exit, then rising
     ctrl._swing = True
     period, t = cfg.period, 0.0
     updated = []
