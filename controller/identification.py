@@ -376,6 +376,31 @@ class OnlineIdentifier:
         self._nis = 1.0  # running mean of the normalized innovation squared, per measurement
         self._inputs: deque[tuple[Vector, ...]] = deque()
 
+    def restart_swing(self) -> None:
+        """After a gap in the samples: the next update starts the swing states from its
+        measurement again; the parameters ``L_c``, ``S``, ``c`` and their covariance are kept
+        (their correlation with the old swing states is dropped)."""
+        self.P[:, :_L, :] = 0.0
+        self.P[:, :, :_L] = 0.0
+        self.started = False
+        self._inputs.clear()
+
+    def use_compiled(self) -> bool:
+        """Switch to the filter step compiled by numba, where numba is importable; returns
+        `compiled`.
+
+        The first call in a process compiles the step (or loads it from numba's cache):
+        seconds, so a caller that must not wait calls it where it may (`hil.daemon.identifier`
+        does it in a thread of its own). The estimates are the same either way.
+        """
+        step = _step_function()
+        if step is not _filter_step and not self.compiled:
+            z = np.zeros(2)
+            step(self.s.copy(), self.P.copy(), z, z, z, z, z, z, z, 0.0, self._figures)
+            self._step = step
+            self.compiled = True
+        return self.compiled
+
     def update(
         self,
         phi: Vector,

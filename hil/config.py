@@ -303,6 +303,35 @@ class PlantConfig(msgspec.Struct, **_STRUCT):
     lock_memory: _LockMemory = False
 
 
+class IdentificationConfig(msgspec.Struct, **_STRUCT):
+    """[identification]: the online identifier in the daemon (wire length, mass shares, CoM
+    offset, each with its 1-sigma, in the telemetry): a worker thread, off the control loop."""
+
+    enabled: Annotated[
+        bool, msgspec.Meta(description="run the identifier beside the loop (off: no estimates)")
+    ] = True
+    decimation: Annotated[int, _rng(1, 1000, "the identifier takes every n-th control cycle")] = 1
+    compiled: Annotated[
+        bool,
+        msgspec.Meta(
+            description="compile its filter step with numba in a thread of its own (plain "
+            "numpy until then; NUMBA_CACHE_DIR keeps it for the next start)"
+        ),
+    ] = True
+    queue_size: Annotated[
+        int, _rng(1, 100_000, "samples held for the worker; beyond, the oldest are dropped")
+    ] = 256
+    attitude_noise_rad: Annotated[
+        float, msgspec.Meta(gt=0.0, le=0.1, description="the IMU's attitude noise, 1 sigma [rad]")
+    ] = 1e-3
+    rate_noise_rad_s: Annotated[
+        float, msgspec.Meta(gt=0.0, le=1.0, description="the IMU's rate noise, 1 sigma [rad/s]")
+    ] = 2e-3
+    imu_latency_s: Annotated[
+        float, _rng(0.0, 1.0, "the IMU's latency, matched by delaying the encoders [s]")
+    ] = 0.0
+
+
 class LoggingConfig(msgspec.Struct, **_STRUCT):
     """[logging]: what the daemon writes to stderr (journald)."""
 
@@ -402,6 +431,7 @@ _SECTIONS: dict[str, type[Any]] = {
     "safety": SafetyConfig,
     "plant": PlantConfig,
     "telemetry": ZenohConfig,
+    "identification": IdentificationConfig,
     "logging": LoggingConfig,
 }
 
@@ -434,6 +464,7 @@ class Config(msgspec.Struct, frozen=True, kw_only=True):
     safety: SafetyConfig = msgspec.field(default_factory=SafetyConfig)
     plant: PlantConfig = msgspec.field(default_factory=PlantConfig)
     telemetry: ZenohConfig = msgspec.field(default_factory=ZenohConfig)
+    identification: IdentificationConfig = msgspec.field(default_factory=IdentificationConfig)
     logging: LoggingConfig = msgspec.field(default_factory=LoggingConfig)
 
     @property
@@ -572,6 +603,7 @@ def _resolve(doc: Any) -> Config:
         safety=doc.safety,
         plant=doc.plant,
         telemetry=doc.telemetry,
+        identification=doc.identification,
         logging=doc.logging,
     )
 

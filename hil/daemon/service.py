@@ -54,6 +54,7 @@ from drivers.realtime import PeriodGrid, RealtimeSettings, apply_realtime
 from hil.config import Config, as_dict
 from hil.daemon.commands import CommandHandler
 from hil.daemon.decision import LockstepImuWait, classify, inputs_view, reaction_for
+from hil.daemon.identifier import IdentifierWorker
 from hil.daemon.latency import LatencyStats
 from hil.daemon.lifecycle import Lifecycle, State
 from hil.daemon.notify import Notifier
@@ -245,6 +246,14 @@ class ControllerService:
         self._period_measured = self.period
         self._compute_time = 0.0
         self.commands_sent = 0
+        #: the online identifier beside the loop (None when [identification] is off)
+        self.identifier: IdentifierWorker | None = (
+            IdentifierWorker(
+                cfg.identification, self.controller.dynamics, self.period, self.controller.targets
+            )
+            if cfg.identification.enabled
+            else None
+        )
 
     # ---- signals ------------------------------------------------------------------
     def install_signal_handlers(self) -> None:
@@ -362,6 +371,8 @@ class ControllerService:
         out["lost_periods"] = self.timing.skipped_periods
         out["early_cycles"] = self.timing.early_cycles
         out["notify_errors"] = self.notifier.errors
+        if self.identifier is not None:
+            out.update(self.identifier.counters())
         out.update({f"imu_to_command_{k}_us": v for k, v in self.latency.percentiles_us().items()})
         out.update(
             {f"set_to_command_{k}_us": v for k, v in self.set_latency.percentiles_us().items()}
@@ -458,6 +469,8 @@ class ControllerService:
                 if reaction == Reaction.BRIDGE:
                     self.timing.bridged_cycles += 1
                     faults = ()  # bridged: the episode is counted, not a state change
+                elif self.identifier is not None:  # fresh inputs only: an append, no work
+                    self.identifier.offer(self.timing.cycles, t, *qs, self.controller.targets)
         elif reaction == Reaction.HOLD:
             assert qs is not None
             try:
@@ -610,6 +623,7 @@ class ControllerService:
                 deadline_misses=self.timing.deadline_misses,
                 faults=self.lifecycle.faults,
                 **self._operator_state(q, tg.gamma_des, tg.qr_des),
+                **(self.identifier.fields if self.identifier is not None else {}),
             )
         )
 
@@ -664,6 +678,9 @@ class ControllerService:
             self.cfg.mavlink.url,
         )
         self.notifier.status("starting")
+        if self.identifier is not None:
+            # before the loop's own policy: its threads start under the normal one
+            self.identifier.start()
         apply_realtime(self.realtime, log, freeze=False)
         # No reader threads: the loop reads its sockets itself (opening the links first), in
         # lockstep while it waits for the plant's next sample, in real time while it waits
@@ -892,6 +909,8 @@ class ControllerService:
                 self.telemetry.close()
             except Exception as exc:
                 log.error("telemetry close failed: %s", str(exc).splitlines()[0])
+        if self.identifier is not None:
+            self.identifier.close()
         counters = {k: v for k, v in self.counters().items() if v}
         self.hub.stop()
         log.info(

@@ -53,6 +53,10 @@ _TIME_LEFT = (
     "when the law shapes no move). [s]"
 )
 
+_IDENT = "Identifier's estimate: {what}."
+_SIGMA = "Identifier: the 1-sigma of `{what}`."
+_MODEL = "The model's {what}, beside the identifier's estimate."
+
 
 #: Arrays of a fixed length; a field adds its description with a second ``Meta``.
 Vec2 = Annotated[list[float], Meta(min_length=2, max_length=2)]
@@ -260,6 +264,92 @@ class State(Published, tag=STATE, kw_only=True, frozen=True, omit_defaults=True)
     law_swing_mode: Annotated[
         bool | UnsetType,
         Meta(description="Law's switch: the masses run the swing mode (large swings)."),
+    ] = UNSET
+    # The online identifier's estimates (docs/telemetry.md, "Identified parameters"), each
+    # with its 1-sigma and the model's figure; absent while it has none or when it is off.
+    ident_wire_length: Annotated[
+        float | UnsetType, Meta(description=_IDENT.format(what="the wire length") + " [m]")
+    ] = UNSET
+    ident_wire_length_sigma: Annotated[
+        float | UnsetType, Meta(description=_SIGMA.format(what="ident_wire_length") + " [m]")
+    ] = UNSET
+    model_wire_length: Annotated[
+        float | UnsetType, Meta(description=_MODEL.format(what="wire length") + " [m]")
+    ] = UNSET
+    ident_com_depth: Annotated[
+        Vec2 | UnsetType,
+        Meta(
+            description=_IDENT.format(
+                what="the CoM depth below the pivot L_c seen by each world axis [x, y]"
+            )
+            + " [m]"
+        ),
+    ] = UNSET
+    ident_com_depth_sigma: Annotated[
+        Vec2 | UnsetType, Meta(description=_SIGMA.format(what="ident_com_depth") + " [m]")
+    ] = UNSET
+    model_com_depth: Annotated[
+        Vec2 | UnsetType,
+        Meta(description=_MODEL.format(what="CoM depth L_c at the targets' pose") + " [m]"),
+    ] = UNSET
+    ident_mass_share: Annotated[
+        Vec2 | UnsetType,
+        Meta(
+            description=_IDENT.format(what="the masses' share of the CoM S = dx_c/dq_m [x, y]")
+            + " [m/m]"
+        ),
+    ] = UNSET
+    ident_mass_share_sigma: Annotated[
+        Vec2 | UnsetType, Meta(description=_SIGMA.format(what="ident_mass_share") + " [m/m]")
+    ] = UNSET
+    model_mass_share: Annotated[
+        Vec2 | UnsetType, Meta(description=_MODEL.format(what="mass share S") + " [m/m]")
+    ] = UNSET
+    ident_masses: Annotated[
+        Vec2 | UnsetType,
+        Meta(
+            description=_IDENT.format(
+                what="the masses [mass_x, mass_y] that give that share, "
+                "the rest of the mass as modelled"
+            )
+            + " [kg]"
+        ),
+    ] = UNSET
+    ident_masses_sigma: Annotated[
+        Vec2 | UnsetType, Meta(description=_SIGMA.format(what="ident_masses") + " [kg]")
+    ] = UNSET
+    model_masses: Annotated[
+        Vec2 | UnsetType, Meta(description=_MODEL.format(what="masses") + " [kg]")
+    ] = UNSET
+    ident_offset: Annotated[
+        Vec2 | UnsetType,
+        Meta(
+            description=_IDENT.format(
+                what="the CoM offset c to add to the model's CoM [x, y] (the model's figure is 0)"
+            )
+            + " [m]"
+        ),
+    ] = UNSET
+    ident_offset_sigma: Annotated[
+        Vec2 | UnsetType, Meta(description=_SIGMA.format(what="ident_offset") + " [m]")
+    ] = UNSET
+    ident_samples: Annotated[
+        Count | UnsetType, Meta(description="Identifier: samples taken since the start.")
+    ] = UNSET
+    ident_excited: Annotated[
+        Count | UnsetType,
+        Meta(description="Identifier: samples during which the motion excited (L_c, S learnt)."),
+    ] = UNSET
+    ident_residual_ratio: Annotated[
+        float | UnsetType,
+        Meta(
+            description="Identifier: normalized innovation variance (about 1 when the noise "
+            "figures are right; the sigmas are scaled by its root when above)."
+        ),
+    ] = UNSET
+    ident_compiled: Annotated[
+        bool | UnsetType,
+        Meta(description="Identifier: its filter step runs compiled (numba), else plain numpy."),
     ] = UNSET
 
 

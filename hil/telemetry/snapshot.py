@@ -71,6 +71,10 @@ class CycleSnapshot(msgspec.Struct, frozen=True):
         The law's estimates [m] (UNSET for a law without them).
     law_damping, law_swing_mode
         The law's switches (UNSET for a law without them).
+    ident_*, model_*
+        The online identifier's estimates with their 1-sigma and the model's figures
+        (`hil.daemon.identifier`; UNSET while it has none or is off): the worker's own lists,
+        never modified once handed over.
     """
 
     t: float
@@ -105,6 +109,24 @@ class CycleSnapshot(msgspec.Struct, frozen=True):
     law_swing_floor: float | UnsetType = UNSET
     law_damping: bool | UnsetType = UNSET
     law_swing_mode: bool | UnsetType = UNSET
+    ident_wire_length: float | UnsetType = UNSET
+    ident_wire_length_sigma: float | UnsetType = UNSET
+    model_wire_length: float | UnsetType = UNSET
+    ident_com_depth: list[float] | UnsetType = UNSET
+    ident_com_depth_sigma: list[float] | UnsetType = UNSET
+    model_com_depth: list[float] | UnsetType = UNSET
+    ident_mass_share: list[float] | UnsetType = UNSET
+    ident_mass_share_sigma: list[float] | UnsetType = UNSET
+    model_mass_share: list[float] | UnsetType = UNSET
+    ident_masses: list[float] | UnsetType = UNSET
+    ident_masses_sigma: list[float] | UnsetType = UNSET
+    model_masses: list[float] | UnsetType = UNSET
+    ident_offset: list[float] | UnsetType = UNSET
+    ident_offset_sigma: list[float] | UnsetType = UNSET
+    ident_samples: int | UnsetType = UNSET
+    ident_excited: int | UnsetType = UNSET
+    ident_residual_ratio: float | UnsetType = UNSET
+    ident_compiled: bool | UnsetType = UNSET
 
 
 class LifecycleEvent(msgspec.Struct, frozen=True):

@@ -1,0 +1,302 @@
+"""The online identifier in the daemon: a worker thread beside the loop, fed by a bounded queue.
+
+`controller.identification.OnlineIdentifier` (an EKF per tilt axis on the CoM swing, the CoM
+depth ``L_c``, the masses' share ``S`` and the CoM offset ``c``) estimates what makes the
+model's CoM wrong. Here it runs on the cycles the loop acted on, without the loop paying for it:
+
+- **the loop's side** (`IdentifierWorker.offer`, every acting cycle): an append of references
+  to the cycle's own arrays to a bounded `collections.deque` (atomic under the GIL, no lock),
+  every `IdentificationConfig.decimation`-th cycle; when the worker falls behind, the oldest
+  samples are dropped and counted (``identify_drops``). The latest estimate comes back as a
+  dict of `CycleSnapshot` fields that the worker replaces whole (`fields`); the loop reads the
+  reference, nothing is computed on its side.
+- **the worker thread** (``hil-identify``): per sample the model's arm and yaw CoM
+  (`controller.identification.other_com`, pinocchio) and the filter step, then every
+  `ESTIMATE_EVERY_S` of controller time the estimate with its 1-sigma. A sample that does not
+  follow the previous one (a drop, a hold, a fault, lost periods) restarts the swing states
+  (the parameters are kept: ``identify_gaps``). A change of the targets moves the operating
+  point: the model's pendulum is linearized again there and the parameters' deviations from
+  the model are carried over (the CoM offset starts again from its prior).
+- **start-up**: the worker starts at once on the plain numpy filter step (no numba imported on
+  the loop's path); with `IdentificationConfig.compiled` a second thread
+  (``hil-identify-compile``) compiles the numba step (13-21 s the first time, or loads it from
+  numba's on-disk cache in under a second: ``NUMBA_CACHE_DIR``, the unit's
+  ``CacheDirectory=``), and the worker switches to it between two samples. The estimates are
+  the same either way.
+- **scheduling**: both threads are started before the loop sets its own real-time policy, so
+  they stay under the normal one; a thread that finds itself under a real-time policy anyway
+  (inherited from a process started under one, without systemd's
+  ``CPUSchedulingResetOnFork=``) lowers itself to ``SCHED_OTHER``, and when it may not, the
+  step is never compiled in-process (a compile at the loop's priority would take its CPU for
+  seconds) and the worker runs plain numpy (one log line says so).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import threading
+from collections import deque
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from controller.damping import Targets
+from controller.dynamics import PlatformDynamics
+from controller.equilibrium import equilibrium_state
+from controller.identification import (
+    Identified,
+    OnlineIdentifier,
+    PendulumModel,
+    other_com,
+)
+from description.names import QM
+from hil.config import IdentificationConfig
+
+Vector = NDArray[np.float64]
+
+log = logging.getLogger("hil.daemon.identify")
+
+#: The estimate (with its 1-sigma) is worked out this often, in controller time [s].
+ESTIMATE_EVERY_S = 0.1
+#: How long the worker waits for a sample before it looks again [s].
+_POLL_S = 0.05
+#: Parameter states of the filter (``L_c``, ``S``) carried over to a new operating point.
+_CARRIED = slice(2, 4)
+
+
+def _lower_scheduling() -> bool:
+    """Leave a real-time policy for ``SCHED_OTHER`` (this thread only); whether it is not
+    real-time now."""
+    rt = (os.SCHED_FIFO, os.SCHED_RR)
+    if os.sched_getscheduler(0) not in rt:
+        return True
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except OSError:
+        return False
+    return os.sched_getscheduler(0) not in rt
+
+
+def estimate_fields(est: Identified, model: PendulumModel, compiled: bool) -> dict[str, Any]:
+    """The `CycleSnapshot` fields of one estimate: each identified figure, its 1-sigma and the
+    model's (`hil.telemetry.messages.State`, ``ident_*`` and ``model_*``)."""
+    return {
+        "ident_wire_length": float(est.wire_length),
+        "ident_wire_length_sigma": float(est.wire_length_sigma),
+        "model_wire_length": float(model.wire_length),
+        "ident_com_depth": est.com_depth.tolist(),
+        "ident_com_depth_sigma": est.com_depth_sigma.tolist(),
+        "model_com_depth": model.com_depth.tolist(),
+        "ident_mass_share": est.mass_share.tolist(),
+        "ident_mass_share_sigma": est.mass_share_sigma.tolist(),
+        "model_mass_share": model.mass_share.tolist(),
+        "ident_masses": est.masses.tolist(),
+        "ident_masses_sigma": est.masses_sigma.tolist(),
+        "model_masses": model.masses.tolist(),
+        "ident_offset": est.offset.tolist(),
+        "ident_offset_sigma": est.offset_sigma.tolist(),
+        "ident_samples": int(est.samples),
+        "ident_excited": int(est.excited),
+        "ident_residual_ratio": float(est.residual_ratio),
+        "ident_compiled": compiled,
+    }
+
+
+class IdentifierWorker:
+    """The identifier's thread and its queue (module docstring).
+
+    Parameters
+    ----------
+    cfg
+        ``[identification]``.
+    dynamics
+        The controller's model.
+    period
+        The control period [s]; the identifier's sample period is `decimation` of them.
+    targets
+        The targets at start: the first operating point.
+    """
+
+    def __init__(
+        self,
+        cfg: IdentificationConfig,
+        dynamics: PlatformDynamics,
+        period: float,
+        targets: Targets,
+    ) -> None:
+        self.cfg = cfg
+        self.dynamics = dynamics
+        self.period = period
+        self.sample_period = period * cfg.decimation
+        # ---- shared with the loop (appends only on its side) ----
+        self._queue: deque[tuple[int, float, Vector, Vector, Targets]] = deque(
+            maxlen=cfg.queue_size
+        )
+        self._offered = 0
+        #: the latest estimate as `CycleSnapshot` fields ({} before the first); replaced whole
+        self.fields: dict[str, Any] = {}
+        # ---- the worker's own ----
+        self._taken_seq = 0
+        self.samples = 0
+        self.drops = 0
+        self.gaps = 0
+        self.operating_points = 0
+        self._ident = self._identifier(targets, None)
+        self._targets = targets
+        self._last_t = -math.inf
+        self._last_qm_dot: Vector | None = None
+        self._next_estimate = -math.inf
+        self._compiled_ready = threading.Event()
+        self._compile_refused = False
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+
+    # ---- the loop's side ---------------------------------------------------------------
+
+    def offer(self, cycle: int, t: float, q: Vector, qdot: Vector, targets: Targets) -> None:
+        """Hand over one acting cycle's measurement (cycle counter, controller time [s], q and
+        qdot (12,), the targets); never blocks, never computes. The arrays must not be
+        modified afterwards (the loop makes new ones every cycle)."""
+        if cycle % self.cfg.decimation:
+            return
+        self._offered += 1
+        self._queue.append((self._offered, t, q, qdot, targets))
+
+    def counters(self) -> dict[str, int]:
+        """``identify_*`` counters for the daemon's status."""
+        return {
+            "identify_samples": self.samples,
+            "identify_drops": self.drops,
+            "identify_gaps": self.gaps,
+            "identify_operating_points": self.operating_points,
+            "identify_compiled": int(self._ident.compiled),
+        }
+
+    # ---- lifecycle -----------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Start the worker (and, with `IdentificationConfig.compiled`, the compile) thread."""
+        if self._threads:
+            return
+        self._stop.clear()
+        threads = [threading.Thread(target=self._run, name="hil-identify", daemon=True)]
+        if self.cfg.compiled:
+            threads.append(
+                threading.Thread(target=self._compile, name="hil-identify-compile", daemon=True)
+            )
+        self._threads = threads
+        for th in threads:
+            th.start()
+
+    def close(self, timeout_s: float = 1.0) -> None:
+        """Stop the worker (a compile under way is left to finish in its daemon thread)."""
+        self._stop.set()
+        for th in self._threads:
+            if th.name == "hil-identify":
+                th.join(timeout_s)
+        self._threads = []
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the filter step runs compiled now."""
+        return self._ident.compiled
+
+    # ---- the worker thread ---------------------------------------------------------------
+
+    def _compile(self) -> None:
+        """Compile (or load from numba's cache) the filter step, off the worker's samples."""
+        if not _lower_scheduling():
+            self._compile_refused = True
+            log.warning(
+                "identifier: under a real-time policy it may not leave, the filter step is not "
+                "compiled (that would take the loop's CPU for seconds): plain numpy"
+            )
+            return
+        try:
+            probe = OnlineIdentifier(self._ident.model, self.sample_period, compiled=True)
+        except Exception as exc:  # numba missing or failing: the plain step goes on
+            log.warning("identifier: no compiled filter step (%s): plain numpy", exc)
+            return
+        if probe.compiled:
+            self._compiled_ready.set()
+
+    def _run(self) -> None:
+        if not _lower_scheduling():
+            log.warning("identifier: its thread runs under the loop's real-time policy")
+        while not self._stop.is_set():
+            try:
+                item = self._queue.popleft()
+            except IndexError:
+                self._stop.wait(_POLL_S if not self._queue else 0.0)
+                continue
+            try:
+                self._take(*item)
+            except Exception:  # never worth the daemon: the estimates stop, the loop goes on
+                log.exception("identifier failed; it stops (the loop goes on)")
+                self.fields = {}
+                return
+
+    def _take(self, seq: int, t: float, q: Vector, qdot: Vector, targets: Targets) -> None:
+        """One sample: the operating point, the gap check, the filter step, the estimate."""
+        dropped = seq - self._taken_seq - 1
+        self._taken_seq = seq
+        self.drops += max(0, dropped)
+        if self._compiled_ready.is_set() and not self._ident.compiled:
+            self._ident.use_compiled()
+            log.info("identifier: the filter step runs compiled now")
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qdot))):
+            self._last_t = -math.inf
+            return
+        if targets is not self._targets:
+            self._ident = self._identifier(targets, self._ident)
+            self._targets = targets
+            self._last_t = -math.inf
+        follows = abs(t - self._last_t - self.sample_period) < 0.5 * self.period
+        if not follows and self._last_t > -math.inf:
+            self.gaps += 1
+            self._ident.restart_swing()
+        qm_dot = qdot[QM]
+        e_ddot = (
+            (qm_dot - self._last_qm_dot) / self.sample_period
+            if follows and self._last_qm_dot is not None
+            else np.zeros(2)
+        )
+        self._last_t, self._last_qm_dot = t, qm_dot
+        qm_ref = targets.qm_star
+        w, w_dot = other_com(self.dynamics, q, qdot, qm_ref)
+        self._ident.update(q[:2], qdot[:2], q[QM] - qm_ref, qm_dot, e_ddot, w, w_dot)
+        self.samples += 1
+        if t >= self._next_estimate or t < self._next_estimate - 2 * ESTIMATE_EVERY_S:
+            self._next_estimate = t + ESTIMATE_EVERY_S
+            ident = self._ident
+            self.fields = estimate_fields(ident.estimate(), ident.model, ident.compiled)
+
+    def _identifier(self, targets: Targets, before: OnlineIdentifier | None) -> OnlineIdentifier:
+        """A filter at the operating point of `targets` (the model's balancing point there),
+        with `before`'s parameter deviations from its model carried over."""
+        dyn = self.dynamics
+        q0 = equilibrium_state(targets.qm_star, targets.qr_des, targets.gamma_des)
+        model = PendulumModel.from_dynamics(dyn, q0)
+        cfg = self.cfg
+        ident = OnlineIdentifier(
+            model,
+            self.sample_period,
+            attitude_noise=cfg.attitude_noise_rad,
+            rate_noise=cfg.rate_noise_rad_s,
+            delay_samples=max(0, round(cfg.imu_latency_s / self.sample_period)),
+            compiled=False,
+        )
+        if before is None:
+            return ident
+        self.operating_points += 1
+        if before.compiled:
+            ident.use_compiled()  # loaded in this process already: no compile
+        old = before.model
+        ident.s[:, 2] = model.com_depth + (before.s[:, 2] - old.com_depth)
+        ident.s[:, 3] = model.mass_share + (before.s[:, 3] - old.mass_share)
+        ident.P[:, _CARRIED, _CARRIED] = before.P[:, _CARRIED, _CARRIED]
+        ident.samples, ident.excited = before.samples, before.excited
+        return ident  # the offset keeps its prior: it is not carried over
