@@ -311,6 +311,13 @@ class IdentificationConfig(msgspec.Struct, **_STRUCT):
         bool, msgspec.Meta(description="run the identifier beside the loop (off: no estimates)")
     ] = True
     decimation: Annotated[int, _rng(1, 1000, "the identifier takes every n-th control cycle")] = 1
+    realtime: Annotated[
+        bool,
+        msgspec.Meta(
+            description="run it also when the loop runs under SCHED_FIFO/RR (its thread then "
+            "shares the GIL with a real-time loop: docs/telemetry.md)"
+        ),
+    ] = False
     compiled: Annotated[
         bool,
         msgspec.Meta(

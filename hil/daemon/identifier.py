@@ -18,17 +18,18 @@ model's CoM wrong. Here it runs on the cycles the loop acted on, without the loo
   point: the model's pendulum is linearized again there and the parameters' deviations from
   the model are carried over (the CoM offset starts again from its prior).
 - **start-up**: the worker starts at once on the plain numpy filter step (no numba imported on
-  the loop's path); with `IdentificationConfig.compiled` a second thread
+  the loop's path). With `IdentificationConfig.compiled`, a second thread
   (``hil-identify-compile``) compiles the numba step (13-21 s the first time, or loads it from
-  numba's on-disk cache in under a second: ``NUMBA_CACHE_DIR``, the unit's
-  ``CacheDirectory=``), and the worker switches to it between two samples. The estimates are
-  the same either way.
-- **scheduling**: both threads are started before the loop sets its own real-time policy, so
-  they stay under the normal one; a thread that finds itself under a real-time policy anyway
-  (inherited from a process started under one, without systemd's
-  ``CPUSchedulingResetOnFork=``) lowers itself to ``SCHED_OTHER``, and when it may not, the
-  step is never compiled in-process (a compile at the loop's priority would take its CPU for
-  seconds) and the worker runs plain numpy (one log line says so).
+  numba's on-disk cache in under a second; ``NUMBA_CACHE_DIR`` says where), and the worker
+  switches to it between two samples; the estimates are the same either way.
+- **scheduling**: the worker is started from the loop's thread once its scheduling is set, so
+  it runs at the loop's priority, as the telemetry publisher does: below it, a thread that holds
+  the GIL can be preempted by any other load of the machine and the loop then waits for the
+  GIL until that thread runs again (docs/telemetry.md, "Identified parameters"). It takes one
+  sample at a time and yields the CPU and the GIL after each (`os.sched_yield`). Even so it
+  costs a real-time loop lost periods under load, so the daemon runs it beside a SCHED_FIFO/RR
+  loop (the deployed unit) only with `IdentificationConfig.realtime`; and then it never
+  compiles in-process (a compile holds the GIL for seconds): plain numpy, said in a log line.
 """
 
 from __future__ import annotations
@@ -67,17 +68,9 @@ _POLL_S = 0.05
 _CARRIED = slice(2, 4)
 
 
-def _lower_scheduling() -> bool:
-    """Leave a real-time policy for ``SCHED_OTHER`` (this thread only); whether it is not
-    real-time now."""
-    rt = (os.SCHED_FIFO, os.SCHED_RR)
-    if os.sched_getscheduler(0) not in rt:
-        return True
-    try:
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-    except OSError:
-        return False
-    return os.sched_getscheduler(0) not in rt
+def realtime_policy() -> bool:
+    """Whether the calling thread runs under a real-time policy (SCHED_FIFO, SCHED_RR)."""
+    return os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR)
 
 
 def estimate_fields(est: Identified, model: PendulumModel, compiled: bool) -> dict[str, Any]:
@@ -150,7 +143,6 @@ class IdentifierWorker:
         self._last_qm_dot: Vector | None = None
         self._next_estimate = -math.inf
         self._compiled_ready = threading.Event()
-        self._compile_refused = False
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
 
@@ -178,12 +170,19 @@ class IdentifierWorker:
     # ---- lifecycle -----------------------------------------------------------------------
 
     def start(self) -> None:
-        """Start the worker (and, with `IdentificationConfig.compiled`, the compile) thread."""
+        """Start the worker thread, from the loop's thread once its scheduling is set (the
+        worker inherits it); with `IdentificationConfig.compiled`, and only where that thread
+        is not under a real-time policy, the compile thread too."""
         if self._threads:
             return
         self._stop.clear()
         threads = [threading.Thread(target=self._run, name="hil-identify", daemon=True)]
-        if self.cfg.compiled:
+        if self.cfg.compiled and realtime_policy():
+            log.info(
+                "identifier: the loop runs under a real-time policy: the filter step runs as "
+                "plain numpy (compiling it in this process would hold the GIL for seconds)"
+            )
+        elif self.cfg.compiled:
             threads.append(
                 threading.Thread(target=self._compile, name="hil-identify-compile", daemon=True)
             )
@@ -208,13 +207,6 @@ class IdentifierWorker:
 
     def _compile(self) -> None:
         """Compile (or load from numba's cache) the filter step, off the worker's samples."""
-        if not _lower_scheduling():
-            self._compile_refused = True
-            log.warning(
-                "identifier: under a real-time policy it may not leave, the filter step is not "
-                "compiled (that would take the loop's CPU for seconds): plain numpy"
-            )
-            return
         try:
             probe = OnlineIdentifier(self._ident.model, self.sample_period, compiled=True)
         except Exception as exc:  # numba missing or failing: the plain step goes on
@@ -224,8 +216,6 @@ class IdentifierWorker:
             self._compiled_ready.set()
 
     def _run(self) -> None:
-        if not _lower_scheduling():
-            log.warning("identifier: its thread runs under the loop's real-time policy")
         while not self._stop.is_set():
             try:
                 item = self._queue.popleft()
@@ -238,6 +228,9 @@ class IdentifierWorker:
                 log.exception("identifier failed; it stops (the loop goes on)")
                 self.fields = {}
                 return
+            # one sample at a time: the GIL and, at the loop's own priority on its CPU, the
+            # CPU go back to the loop between two (sched_yield releases both)
+            os.sched_yield()
 
     def _take(self, seq: int, t: float, q: Vector, qdot: Vector, targets: Targets) -> None:
         """One sample: the operating point, the gap check, the filter step, the estimate."""

@@ -54,7 +54,7 @@ from drivers.realtime import PeriodGrid, RealtimeSettings, apply_realtime
 from hil.config import Config, as_dict
 from hil.daemon.commands import CommandHandler
 from hil.daemon.decision import LockstepImuWait, classify, inputs_view, reaction_for
-from hil.daemon.identifier import IdentifierWorker
+from hil.daemon.identifier import IdentifierWorker, realtime_policy
 from hil.daemon.latency import LatencyStats
 from hil.daemon.lifecycle import Lifecycle, State
 from hil.daemon.notify import Notifier
@@ -678,10 +678,18 @@ class ControllerService:
             self.cfg.mavlink.url,
         )
         self.notifier.status("starting")
-        if self.identifier is not None:
-            # before the loop's own policy: its threads start under the normal one
-            self.identifier.start()
         apply_realtime(self.realtime, log, freeze=False)
+        if (
+            self.identifier is not None
+            and not self.cfg.identification.realtime
+            and realtime_policy()
+        ):
+            # a Python thread beside a real-time loop shares its GIL (docs/telemetry.md)
+            log.info("identifier off: the loop runs under a real-time policy")
+            self.identifier = None
+        if self.identifier is not None:
+            # after the loop's own scheduling: the worker runs at its priority (see there)
+            self.identifier.start()
         # No reader threads: the loop reads its sockets itself (opening the links first), in
         # lockstep while it waits for the plant's next sample, in real time while it waits
         # for the period's sample set (so it computes the moment the set is complete).

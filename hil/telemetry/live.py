@@ -81,6 +81,28 @@ def _estimates(st: State) -> list[str]:
     ]
 
 
+def _identified(st: State) -> list[str]:
+    """The identifier's estimates with their 1-sigma beside the model's (none without them)."""
+    if not isinstance(st.ident_wire_length, float):
+        return []
+    sig = st.ident_wire_length_sigma
+    share = st.ident_mass_share if isinstance(st.ident_mass_share, list) else [math.nan] * 2
+    s_sig = st.ident_mass_share_sigma
+    s_sig = s_sig if isinstance(s_sig, list) else [math.nan] * 2
+    model_share = st.model_mass_share if isinstance(st.model_mass_share, list) else [math.nan] * 2
+    c = st.ident_offset if isinstance(st.ident_offset, list) else [math.nan] * 2
+    return [
+        f"ident   wire {_num(st.ident_wire_length, '.3f')} +- {_num(sig, '.3f')} m (model "
+        f"{_num(st.model_wire_length, '.3f')} m)   mass share "
+        + " ".join(
+            f"{_num(v, '.4f')} +- {_num(e, '.4f')}" for v, e in zip(share, s_sig, strict=True)
+        )
+        + f" (model {_vec(model_share, '.4f')})",
+        f"        CoM offset {_vec([v * 1e3 for v in c], '+.2f')} mm   samples "
+        f"{_num(st.ident_samples, 'd')}",
+    ]
+
+
 def event_line(ev: Lifecycle) -> str:
     """One line for a ``hil.lifecycle`` payload (a transition, a command or new targets)."""
     if ev.kind in ("command", "targets"):
@@ -217,7 +239,7 @@ class LiveView:
                 f"{_phase(st.arm_phase, st.arm_progress, st.arm_time_left)}   safe to "
                 f"manipulate: {_safe(st.safe_to_manipulate)}",
             ]
-            lines += _estimates(st)
+            lines += _estimates(st) + _identified(st)
         tm = self._get(Timing)
         if tm is not None:
             lines += [

@@ -105,3 +105,27 @@ def test_the_view_shows_phases_the_laws_estimates_and_command_events() -> None:
     assert "running -> fault  faults: operator_stop" in event_line(
         lifecycle_message(stop, "p1", 1, 4.0)
     )
+
+
+def test_the_view_shows_the_identified_parameters_beside_the_models() -> None:
+    snap = fake_snapshot(
+        2.0,
+        400,
+        ident_wire_length=10.452,
+        ident_wire_length_sigma=0.119,
+        model_wire_length=10.0,
+        ident_mass_share=[0.2236, 0.2221],
+        ident_mass_share_sigma=[0.0033, 0.0033],
+        model_mass_share=[0.2222, 0.2222],
+        ident_offset=[0.0004, -0.0002],
+        ident_samples=5976,
+    )
+    view = LiveView("p1", "x")
+    view.update(state_message(snap, "p1", 0, 2.0), now=1.0)
+    text = "\n".join(view.render(1.0))
+    assert "ident   wire 10.452 +- 0.119 m (model 10.000 m)" in text
+    assert "mass share 0.2236 +- 0.0033 0.2221 +- 0.0033 (model 0.2222 0.2222)" in text
+    assert "CoM offset +0.40 -0.20 mm   samples 5976" in text
+    plain = LiveView("p1", "x")  # without the identifier: no such line
+    plain.update(state_message(fake_snapshot(2.0, 400), "p1", 0, 2.0), now=1.0)
+    assert not any(s.startswith("ident ") for s in plain.render(1.0))
