@@ -17,21 +17,16 @@ Gains are diagonal (2, 2) matrices, given as a number (the same on both axes) or
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Any, ClassVar, Protocol
+from typing import ClassVar, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
 from controller.com_coordinates import ComCoordinates
 from controller.dynamics import DynamicsTerms
-from controller.errors import UnknownLawError
-from controller.gains import ALL_LAW_NAMES as ALL_LAW_NAMES
-from controller.gains import LAW_GAIN_NAMES, check_gains
 from controller.gains import LAW_NAMES as LAW_NAMES
-from controller.gains import ROBUST_LAW as ROBUST_LAW
 from controller.gains import diag_gain as diag_gain
 from description.names import PHI, QM
 
@@ -202,33 +197,3 @@ class ProposedLaw:
             "D_m": _diag_list(self.D_m),
             "K_m": _diag_list(self.K_m),
         }
-
-
-_LAWS: dict[str, Callable[..., MassLaw]] = {
-    PflLaw.name: PflLaw,
-    ComOnlyLaw.name: ComOnlyLaw,
-    PflPdLaw.name: PflPdLaw,
-    ProposedLaw.name: ProposedLaw,
-}
-
-
-def gain_names(law: str) -> tuple[str, ...]:
-    """The gains that law `law` takes."""
-    check_law_name(law)
-    return LAW_GAIN_NAMES[law]
-
-
-def check_law_name(law: str) -> None:
-    """Raise `UnknownLawError` unless `law` is one of `ALL_LAW_NAMES`."""
-    if law not in ALL_LAW_NAMES:
-        raise UnknownLawError(f"unknown law {law!r}; choose one of {', '.join(ALL_LAW_NAMES)}")
-
-
-def make_law(law: str, gains: Mapping[str, Any], where: str = "gains") -> MassLaw:
-    """Build the law named `law` from `gains` (numbers or pairs), naming a bad key on error."""
-    check_law_name(law)
-    if law == ROBUST_LAW:
-        from controller.robust import RobustLaw
-
-        return RobustLaw.from_gains(gains, where)
-    return _LAWS[law](**check_gains(law, gains, where))

@@ -36,8 +36,9 @@ from controller.dynamics import PlatformDynamics
 from controller.equilibrium import equilibrium_state
 from controller.errors import ControllerError
 from controller.gains import ARM_OMEGA, YAW_OMEGA, pd_for
-from controller.laws import MassLaw, make_law
+from controller.laws import MassLaw
 from controller.pfl import B
+from controller.registry import make_law
 from description.names import NQ, PHI
 
 Vector = NDArray[np.float64]

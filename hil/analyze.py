@@ -113,7 +113,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     law = args.law or cfg.controller.law
     from controller.errors import UnknownLawError
-    from controller.laws import check_law_name
+    from controller.registry import check_law_name
 
     try:
         check_law_name(law)

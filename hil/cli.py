@@ -33,7 +33,7 @@ DURATION_RANGE = range_text(0.0, MAX_DURATION_S, lo_open=True)
 def checked_law(name: str) -> str:
     """`name` if a law has it; otherwise a `UsageError` that lists the laws."""
     from controller.errors import UnknownLawError
-    from controller.laws import check_law_name
+    from controller.registry import check_law_name
 
     try:
         check_law_name(name)
@@ -182,7 +182,7 @@ def _cmd_equilibrium(args: argparse.Namespace) -> int:
 
 
 def _cmd_tune(args: argparse.Namespace) -> int:
-    from controller.laws import make_law
+    from controller.registry import make_law
     from controller.tuning import (
         closed_loop_matrix,
         decay_rate,

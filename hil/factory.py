@@ -7,8 +7,8 @@ import numpy as np
 from controller.damping import DampingController, OutputGains, Targets
 from controller.dynamics import PlatformDynamics
 from controller.errors import ControllerError
-from controller.laws import make_law
 from controller.rail_guard import RailGuard
+from controller.registry import make_law
 from controller.robust import RobustDampingController, RobustLaw
 from hil.config import Config
 from hil.errors import ConfigError

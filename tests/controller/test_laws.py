@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from controller.errors import GainError, UnknownLawError
-from controller.laws import LAW_NAMES, ProposedLaw, gain_names, make_law
+from controller.laws import LAW_NAMES, ProposedLaw
+from controller.registry import gain_names, make_law
 
 
 def test_four_laws_by_name() -> None:

@@ -12,7 +12,8 @@ from numpy.typing import NDArray
 from controller.equilibrium import equilibrium_state
 from controller.errors import GainError
 from controller.estimators import AttitudeObserver, BalanceObserver, kalman_gain
-from controller.laws import ALL_LAW_NAMES, LAW_NAMES, gain_names, make_law
+from controller.gains import ALL_LAW_NAMES, LAW_NAMES
+from controller.registry import gain_names, make_law
 from controller.robust import ROBUST_GAIN_NAMES, RobustDampingController, RobustLaw
 from controller.robust_tuning import PlantCase, UncertaintySet, analyse_loop, analyse_over
 from description.names import PHI, QM

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controller.laws import make_law
+from controller.registry import make_law
 from controller.tuning import (
     closed_loop_matrix,
     default_output_gains,
