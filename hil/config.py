@@ -39,8 +39,8 @@ from controller.gains import DEFAULT_LAW_GAINS as DEFAULT_LAW_GAINS  # re-export
 from description.errors import DescriptionError
 from description.mjcf import PHYSICS_TIMESTEP, steps_per_period
 from description.params import SystemParams
-from hil.config_schema import error_message, show
 from hil.errors import ConfigError
+from hil.msgspec_text import error_message, show
 from hil.telemetry.settings import ZenohConfig as ZenohConfig  # [telemetry], physics-free
 
 PAPER_QR_DES = (math.pi / 4, math.pi / 2, 0.0, 0.0, 0.0, 0.0, 0.0)

@@ -11,8 +11,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from hil.config import Config, ConfigFile, config_from_mapping, load_config
-from hil.config_schema import MAX_SHOWN, numeric_ranges
 from hil.errors import ConfigError
+from hil.msgspec_text import MAX_SHOWN, numeric_ranges
 
 #: section.key -> (low, high, low exclusive) of every number the schema bounds.
 RANGES = numeric_ranges(ConfigFile)

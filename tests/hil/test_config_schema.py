@@ -10,13 +10,8 @@ import msgspec
 import pytest
 
 from hil.config import ConfigFile, as_dict, load_config
-from hil.config_schema import (
-    json_schema,
-    main,
-    markdown_reference,
-    numeric_ranges,
-    with_reference,
-)
+from hil.config_schema import json_schema, main, markdown_reference, with_reference
+from hil.msgspec_text import numeric_ranges
 
 ROOT = Path(__file__).resolve().parents[2]
 DOC = ROOT / "docs" / "config.md"
