@@ -62,7 +62,8 @@ pytest: $(STAMP)
 soak: $(STAMP)
 	HIL_SOAK=1 $(BIN)/python -m pytest -m slow -s tests/e2e/test_faults_soak.py -k soak_random
 
-# issue 8 item 2: the real-time chain beside two CPU hogs, 5 runs in a row (one is in make test)
+# a loaded machine is not a fault storm: the real-time chain beside two CPU hogs, 5 runs in a
+# row (one is in make test)
 .PHONY: rt-load
 rt-load: $(STAMP)
 	HIL_RT_LOAD_RUNS=5 $(BIN)/python -m pytest -s tests/e2e/test_realtime_load.py
@@ -75,7 +76,7 @@ cia402-realtime: $(STAMP)
 vcan-test: $(STAMP)
 	bash tools/run-vcan-lane
 
-# issue 10's figures: every benchmark in turn (a few minutes), the table on stdout and in
+# the speed figures: every benchmark in turn (a few minutes), the table on stdout and in
 # $(OUT)/bench/results.md (README, "Measured here"); targets not met are printed as not met
 .PHONY: bench
 bench: $(STAMP)

@@ -49,7 +49,7 @@ BENCHMARKS: tuple[tuple[str, tuple[str, ...], tuple[str, ...]], ...] = (
     ),
 )
 
-#: Issue 10's targets this table cannot measure, and why (none left: kept for the next ones).
+#: The targets this table names but cannot measure, each with the reason (empty: all measured).
 NOT_MEASURED: tuple[tuple[str, str, str], ...] = ()
 
 

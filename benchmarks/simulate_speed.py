@@ -5,10 +5,10 @@ Run: ``.venv/bin/python benchmarks/simulate_speed.py [--duration 20] [--repeats 
 
 Each repeat runs, one after the other on the same machine: ``mujoco.mj_step`` on a fresh plant
 of the model and integrator the loop uses, for the same number of periods and physics steps, no
-controller, from the scenario's initial state with zero commands (raw, the baseline of issue
-10); then `hil.simulate.run_closed_loop` (the loop of ``hil simulate`` and ``hil
-campaign``: controller, IMU model, logging into its preallocated array) on the paper's scenario
-with the ``proposed`` law and with ``robust`` (the default); one campaign run ("campaign":
+controller, from the scenario's initial state with zero commands (raw, the baseline the speed
+targets are ratios to); then `hil.simulate.run_closed_loop` (the loop of ``hil simulate`` and
+``hil campaign``: controller, IMU model, logging into its preallocated array) on the paper's
+scenario with the ``proposed`` law and with ``robust`` (the default); one campaign run ("campaign":
 `hil.campaign_run.run_one`'s loop, run 0 of seed 0 within the default bounds, so with a noisy,
 biased, delayed IMU model, the default law; its ratio is to raw stepping of its own drawn plant,
 "raw campaign", in the same repeat); with ``--cli`` also ``hil simulate`` end to end (a
@@ -150,7 +150,7 @@ def main() -> None:
         f"(real-time factors on {args.clock} time)"
     )
     warm_up = scenario_of(cfg, 0.1)
-    raw_speed(cfg, scenario)  # the first raw run of a process is slow (measured: 23x vs 38x)
+    raw_speed(cfg, scenario)  # the first raw run of a process pays its warm-up: not counted
     raw_speed(campaign_cfg, warm_up)
     for law in LAWS:
         run_closed_loop(cfg, law, warm_up)

@@ -4,11 +4,11 @@ Both control-rate processes (the daemon `hil run` and the plant `hil plant`) use
 which is why it lives in the I/O layer that both may import (the plant may import neither
 ``hil`` nor ``controller``). It has two parts:
 
-- `apply_realtime`: the process settings for a Python loop at the control rate: the GIL
-  switch interval (0.5 ms: a loop waking from its sleep must not wait a whole 5 ms interval for
-  a reader thread that holds the GIL), `gc.freeze()` of the start-up heap (full collections
-  paused a loop for ~50 ms here), and, when configured, SCHED_FIFO (or SCHED_RR) at a priority,
-  CPU affinity and ``mlockall``. Each falls back cleanly when the process may not (no
+- `apply_realtime`: the process settings for a Python loop at the control rate: the GIL switch
+  interval (0.5 ms: a loop waking from its sleep must not wait a whole 5 ms interval for a reader
+  thread that holds the GIL), `gc.freeze()` of the start-up heap (a full collection walks the whole
+  heap and pauses the loop for many periods), and, when configured, SCHED_FIFO (or SCHED_RR) at a
+  priority, CPU affinity and ``mlockall``. Each falls back cleanly when the process may not (no
   CAP_SYS_NICE, no CAP_IPC_LOCK or memlock limit, a CPU that is not there, a seccomp filter):
   one log line says what was set and what was refused. What is already in effect (set by
   systemd before the start: the shipped unit does so) is not asked for again.

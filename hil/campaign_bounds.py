@@ -15,7 +15,7 @@ The controller keeps ``[model]``. Three kinds of bound, each a range ``[lo, hi]`
 
 The defaults are the project's campaign: +-10 % on the masses and the wire, +-1 cm on the rail
 heights and the arm mount, IMU noise in [0, 1] mrad, bias in [-2, 2] mrad per axis, latency in
-[0, 20] ms, plus gyro noise in [0, 1] mrad/s (a real IMU has both; the issue names none).
+[0, 20] ms, plus gyro noise in [0, 1] mrad/s (a real IMU has both, so the campaign draws both).
 
 Run ``index`` of a campaign with ``seed`` draws from ``numpy.random.SeedSequence([seed,
 index])``, always the same number of uniforms in the same order, so a run is reproducible from

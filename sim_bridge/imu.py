@@ -198,7 +198,7 @@ class ImuEmulator:
             self._cvel_rot = data.cvel[self._body, :3]
         R: Rotation9 = tuple(self._xmat.tolist())  # type: ignore[assignment]
         # the body rates: mj_objectVelocity(..., flg_local=1)'s rotation part, xmat^T cvel[:3],
-        # in its order of operations (the same numbers, without the call's 3 us)
+        # in its order of operations (the same numbers, without a call into MuJoCo per sample)
         r0, r1, r2, r3, r4, r5, r6, r7, r8 = R
         c0, c1, c2 = self._cvel_rot.tolist()
         wx = r0 * c0 + r3 * c1 + r6 * c2

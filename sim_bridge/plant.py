@@ -160,7 +160,7 @@ class MujocoPlant:
 
     def read_state(self, q_out: Vector, qdot_out: Vector) -> None:
         """`q` and `qdot` (12,) each into the given arrays (a loop's preallocated rows)."""
-        if self._identity:  # the MJCF's order is the paper's: a plain copy, 3x as fast
+        if self._identity:  # the MJCF's order is the paper's: a plain copy, no gather
             q_out[:] = self.data.qpos
             qdot_out[:] = self.data.qvel
         else:

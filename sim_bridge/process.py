@@ -411,7 +411,7 @@ class PlantProcess:
         self.open()
         # The plant's loop has the process to itself (no reader threads): the scheduler's
         # settings, the start-up heap frozen out of later collections (a full collection of a
-        # big heap paused a 1 kHz loop for ~50 ms).
+        # big heap pauses a 1 kHz loop for many periods).
         apply_realtime(self.s.realtime, log)
         try:
             log.info(

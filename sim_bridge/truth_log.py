@@ -1,7 +1,8 @@
 """The state log format (``log.csv``, ``plant_log.csv``): columns, writer and reader.
 
 One header row, then one row per logged control step, SI units (rad, m, s, N, N m). The first
-15 columns are fixed by the issue; rates and the applied commands follow:
+15 columns are the fixed interface of the log (readers rely on them); rates and the applied
+commands follow:
 
     t, alpha, beta, gamma, qm_x, qm_y, q1..q7, xc, yc,
     alpha_dot, beta_dot, gamma_dot, qm_x_dot, qm_y_dot, q1_dot..q7_dot,

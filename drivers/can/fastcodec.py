@@ -1,14 +1,14 @@
 """Precompiled per-frame codecs: Python code generated from the DBC layout at start-up.
 
-cantools interprets a frame's layout on every call (dicts, bitstruct formats, choice checks):
-about 8 us per frame here. For a frame whose signals are all little-endian (Intel) integers,
-as in ``pendulum_hil.dbc``, `compile_frame` writes the frame's decode and encode functions with
-the bit positions, widths, scalings and range limits as constants: the payload is one
-little-endian integer, each signal a shift and a mask (and a sign fix). The results equal
-cantools' ``decode(data, decode_choices=False, scaling=...)`` and ``encode(values,
-scaling=True, strict=False)`` bit for bit, because the scaling is written with the same
-arithmetic as the conversion class cantools picks for the signal
-(tests/drivers/test_can_fastcodec.py checks every frame of the DBC against cantools).
+cantools interprets a frame's layout on every call (dicts, bitstruct formats, choice checks), which
+is most of the cost of a frame on the control path. For a frame whose signals are all little-endian
+(Intel) integers, as in ``pendulum_hil.dbc``, `compile_frame` writes the frame's decode and encode
+functions with the bit positions, widths, scalings and range limits as constants: the payload is one
+little-endian integer, each signal a shift and a mask (and a sign fix). The results equal cantools'
+``decode(data, decode_choices=False, scaling=...)`` and ``encode(values, scaling=True,
+strict=False)`` bit for bit, because the scaling is written with the same arithmetic as the
+conversion class cantools picks for the signal (tests/drivers/test_can_fastcodec.py checks every
+frame of the DBC against cantools).
 """
 
 from __future__ import annotations

@@ -15,7 +15,7 @@ parsed either way interleave.
 The decoder handles only the plain case: one UDP datagram holding exactly one well-formed
 MAVLink 2 frame of a known id, CRC good and, with signing on, a good signature with a fresh
 timestamp. It returns None for anything else, *without changing any state*, and the caller
-hands the datagram to pymavlink's parser, which rejects and counts it as before. The signing
+hands the datagram to pymavlink's parser, which rejects and counts it. The signing
 timestamp rule is the codec's own (`drivers.mavlink.signing.SigningState.admit`), asked by
 both parsers.
 """
@@ -150,7 +150,7 @@ _ZEROS = bytes(max(layout.payload.size for layout in LAYOUTS.values()))
 
 #: One decoded frame: (msg_id, system, component, values), with `values` the payload's fields
 #: in wire order (`MessageLayout.fields`, an array field spread over its elements). A plain
-#: tuple: a NamedTuple costs 1 us more per frame here.
+#: tuple, because a NamedTuple's construction is a Python call per frame.
 Frame = tuple[int, int, int, tuple[Any, ...]]
 
 

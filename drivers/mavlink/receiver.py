@@ -111,8 +111,8 @@ def _new_sample(
 ) -> AttitudeSample:
     """``AttitudeSample(...)`` at a fifth of the cost: the fields go straight into its dict.
 
-    A frozen dataclass sets each field through ``object.__setattr__`` (~2.8 us for eight
-    fields here, per sample); the object made here is the same (same fields, equal, frozen).
+    A frozen dataclass sets each field through ``object.__setattr__``, one call per field and
+    sample; the object made here is the same (same fields, equal, frozen).
     """
     sample = object.__new__(AttitudeSample)
     sample.__dict__.update(

@@ -57,7 +57,7 @@ def test_com_jacobian_and_its_drift_match_finite_differences(dynamics: PlatformD
     np.testing.assert_allclose(terms.Jc_dot_qdot, (Jp - Jm) / (2 * h) @ qdot, atol=1e-7)
 
 
-def test_model_is_the_issue_system(params: SystemParams, dynamics: PlatformDynamics) -> None:
+def test_model_is_the_described_system(params: SystemParams, dynamics: PlatformDynamics) -> None:
     # 10 kg platform, two 10 kg masses, 15 kg arm, 10 m wire; 12 DoF in the paper's order.
     assert dynamics.model.nv == 12
     assert sum(params.arm_link_masses) == pytest.approx(15.0)

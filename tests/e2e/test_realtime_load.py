@@ -1,4 +1,4 @@
-"""Issue 8 item 2: a loaded machine is not a fault storm.
+"""A loaded machine is not a fault storm.
 
 The real-time chain (plant and daemon as processes, udp_multicast in a private namespace, the
 IMU on 127.0.0.1) runs beside two CPU hogs, busy loops as many as this machine's 2 cores, with

@@ -22,7 +22,7 @@ LAW = CFG.controller.law
 SHORT = Scenario(duration=1.0, gamma_des=0.0, qr_des=CFG.controller.qr_des)
 
 
-def test_default_bounds_are_the_issue_campaign() -> None:
+def test_default_bounds_are_the_project_campaign() -> None:
     b = CampaignBounds()
     for key in ("arm_link_masses", "mass_x", "mass_y", "platform_mass", "wire_length"):
         assert getattr(b, key) == (0.9, 1.1)

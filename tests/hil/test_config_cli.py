@@ -75,7 +75,7 @@ def test_an_out_that_cannot_be_a_folder(
     assert err.startswith("hil: error: --out ") and err.count("\n") == 1
 
 
-ISSUE_8 = {
+BAD_VALUES = {
     # each bad value: TOML line -> the whole message after the file name
     "[safety]\nimu_timeout_s = 1e300": "safety.imu_timeout_s must be in [0.005, 1] s, got 1e+300",
     "[safety]\nfeedback_timeout_s = 1e300": (
@@ -103,13 +103,13 @@ ISSUE_8 = {
 }
 
 
-@pytest.mark.parametrize("line", sorted(ISSUE_8))
+@pytest.mark.parametrize("line", sorted(BAD_VALUES))
 def test_each_insane_value_is_one_line_naming_the_key(
     line: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     cfg = _file(tmp_path, "c.toml", line + "\n")
     assert main(["equilibrium", "--config", cfg]) == 2
-    assert capsys.readouterr().err == f"hil: error: {cfg}: {ISSUE_8[line]}\n"
+    assert capsys.readouterr().err == f"hil: error: {cfg}: {BAD_VALUES[line]}\n"
 
 
 def test_a_long_bad_value_is_cut_to_80_characters(
