@@ -15,8 +15,9 @@ import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from types import TracebackType
+from typing import Self
 
+from drivers.closing import Closing
 from hil.netns import PrivateNetns
 
 
@@ -45,7 +46,7 @@ def hil_command(*args: str) -> list[str]:
     return [sys.executable, "-m", "hil.cli", *args]
 
 
-class Bench:
+class Bench(Closing):
     """Starts and ends the processes of one bench run; a context manager.
 
     Parameters
@@ -63,18 +64,10 @@ class Bench:
         self.processes: dict[str, BenchProcess] = {}
         self._handles: list[object] = []
 
-    def __enter__(self) -> Bench:
+    def __enter__(self) -> Self:
         if self.netns is not None:
             self.netns.open()
         return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     def wrap(self, argv: Sequence[str]) -> list[str]:
         """`argv` as it must be started to be inside the bench's network."""

@@ -13,8 +13,9 @@ from __future__ import annotations
 import shutil
 import subprocess
 from collections.abc import Sequence
-from types import TracebackType
+from typing import Self
 
+from drivers.closing import Closing
 from hil.errors import HilError
 
 _SETUP = "ip link set lo up && ip route add 224.0.0.0/4 dev lo && echo ready && exec sleep infinity"
@@ -39,23 +40,15 @@ def netns_available() -> bool:
     return proc.returncode == 0
 
 
-class PrivateNetns:
+class PrivateNetns(Closing):
     """A fresh network namespace held open by a sleeping process; a context manager."""
 
     def __init__(self) -> None:
         self._holder: subprocess.Popen[str] | None = None
 
-    def __enter__(self) -> PrivateNetns:
+    def __enter__(self) -> Self:
         self.open()
         return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     @property
     def pid(self) -> int:

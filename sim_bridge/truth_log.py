@@ -17,13 +17,13 @@ import csv
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from types import TracebackType
 from typing import IO
 
 import numpy as np
 from numpy.typing import NDArray
 
 from description.names import NQ, NU
+from drivers.closing import Closing
 
 Vector = NDArray[np.float64]
 
@@ -50,7 +50,7 @@ LOG_U = slice(LOG_QDOT.stop, LOG_QDOT.stop + NU)
 LOG_EXTRA = slice(LOG_U.stop, None)
 
 
-class StateLogWriter:
+class StateLogWriter(Closing):
     """Writes state rows to a CSV file; a context manager that flushes on exit.
 
     Parameters
@@ -141,17 +141,6 @@ class StateLogWriter:
         if not self._fh.closed:
             self._write_block()
             self._fh.close()
-
-    def __enter__(self) -> StateLogWriter:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
 
 def row_format(n_extra: int = 0) -> str:

@@ -13,8 +13,7 @@ import errno
 import time
 import weakref
 from collections.abc import Callable, Iterable, Sequence
-from types import TracebackType
-from typing import Any, Generic, NamedTuple, Protocol, Self, TypeVar
+from typing import Any, Generic, NamedTuple, Protocol, TypeVar
 
 import can
 
@@ -22,6 +21,7 @@ from drivers.can import benchbus
 from drivers.can.benchbus import BenchBus
 from drivers.can.errors import BusError, FrameError
 from drivers.can.stats import LinkStats
+from drivers.closing import Closing
 
 #: The IPv4 group python-can's udp_multicast uses by default; works inside a private namespace.
 UDP_MULTICAST_GROUP = "239.74.163.2"
@@ -224,7 +224,7 @@ def wait_for_bus(
             sleep(interval)
 
 
-class CanEndpoint:
+class CanEndpoint(Closing):
     """One node's access to a bus: sends bursts, receives with a timeout, drops its own frames.
 
     Like python-can's buses it has a single owner and is a context manager; closing it shuts
@@ -284,17 +284,6 @@ class CanEndpoint:
     ) -> CanEndpoint:
         """Open a bus with :func:`open_bus` and wrap it; raises :class:`BusError`."""
         return cls(open_bus(interface, channel, bitrate=bitrate, **options), own_ids, stats=stats)
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     @property
     def closed(self) -> bool:

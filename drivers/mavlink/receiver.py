@@ -21,11 +21,11 @@ import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
-from types import TracebackType
-from typing import Any, Literal
+from typing import Any, Literal, Self
 
 import numpy as np
 
+from drivers.closing import Closing
 from drivers.mavlink import dialect
 from drivers.mavlink.attitude import (
     MIN_COS_BETA,
@@ -392,7 +392,7 @@ class _Link:
     fast: FastDecoder | None
 
 
-class ImuReceiver:
+class ImuReceiver(Closing):
     """Receives the IMU's attitude over MAVLink and hands it over in the model's coordinates.
 
     Parameters
@@ -505,17 +505,9 @@ class ImuReceiver:
             self._link.connection.close()
         self._link = None
 
-    def __enter__(self) -> ImuReceiver:
+    def __enter__(self) -> Self:
         self.open()
         return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     # ---- sending -----------------------------------------------------------------------------
     def send_heartbeat(self) -> bool:

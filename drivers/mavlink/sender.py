@@ -11,11 +11,11 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from types import TracebackType
 
 import numpy as np
 from numpy.typing import ArrayLike
 
+from drivers.closing import Closing
 from drivers.mavlink import dialect
 from drivers.mavlink.attitude import (
     NedRotation,
@@ -66,7 +66,7 @@ def _ned_frd(
     return ned_frd_from_floats(a.ravel().tolist(), w.tolist())
 
 
-class ImuSender:
+class ImuSender(Closing):
     """Sends HEARTBEAT, ATTITUDE and ATTITUDE_QUATERNION as an IMU would.
 
     Opens the endpoint on construction; use as a context manager or call `close`.
@@ -281,14 +281,3 @@ class ImuSender:
     def close(self) -> None:
         """Close the link (idempotent)."""
         self._connection.close()
-
-    def __enter__(self) -> ImuSender:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()

@@ -33,13 +33,13 @@ import time
 from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from types import TracebackType
-from typing import Any
+from typing import Any, Self
 
 import zenoh
 import zenoh.ext
 from msgspec import UNSET
 
+from drivers.closing import Closing
 from hil.telemetry.auth import redact, seal
 from hil.telemetry.commands import CommandGate, CommandRequest, PendingCommand, Rejection
 from hil.telemetry.keys import Keys
@@ -143,7 +143,7 @@ class _Outstanding:
     deadline: float
 
 
-class TelemetryService:
+class TelemetryService(Closing):
     """Publishes the loop's telemetry over zenoh and serves status, config and commands.
 
     Parameters
@@ -343,17 +343,9 @@ class TelemetryService:
             self._publishers.clear()
             zcall(session.close)
 
-    def __enter__(self) -> TelemetryService:
+    def __enter__(self) -> Self:
         self.start()
         return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     def _declare(self, session: zenoh.Session) -> None:
         cc, prio = zenoh.CongestionControl, zenoh.Priority

@@ -34,7 +34,6 @@ import time
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import TracebackType
 from typing import Any
 
 import msgspec
@@ -46,6 +45,7 @@ from mcap.records import Message as McapMessage
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from drivers.closing import Closing
 from hil.analysis import RunTargets
 from hil.telemetry.errors import SchemaError, TelemetryError
 from hil.telemetry.messages import (
@@ -166,7 +166,7 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-class McapRecorder:
+class McapRecorder(Closing):
     """Writes decoded telemetry messages to an MCAP file; a context manager.
 
     Every record goes to the file as it is written (no chunking), and the file is flushed and
@@ -359,17 +359,6 @@ class McapRecorder:
             tmp.unlink(missing_ok=True)
             return None
         return report
-
-    def __enter__(self) -> McapRecorder:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
 
 @dataclass
