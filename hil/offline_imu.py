@@ -13,14 +13,14 @@ emulator's queue releases a sample taken at ``t_s`` once ``t_s + latency <= t``)
 controller reads the first sample (the platform is taken to have rested in its initial state).
 
 It runs every control period, so it stays on plain floats: the emulator's `FloatSample` and
-`drivers.mavlink.attitude.model_state_from_floats` (the same formulas as the array functions).
+`drivers.mavlink.attitude.model_angles` and `model_rates` (the receiver's formulas).
 """
 
 from __future__ import annotations
 
 from typing import NamedTuple
 
-from drivers.mavlink.attitude import model_state_from_floats
+from drivers.mavlink.attitude import model_angles, model_rates
 from hil.config import PlantConfig
 from sim_bridge.imu import FloatSample, ImuEmulator, ImuErrorModel, Vector3
 from sim_bridge.plant import MujocoPlant
@@ -95,5 +95,5 @@ class OfflineImu:
 
     @staticmethod
     def _reading(sample: FloatSample) -> ImuReading:
-        a, b, g, a_dot, b_dot, g_dot = model_state_from_floats(sample.rotation, sample.omega_body)
-        return ImuReading(sample, (a, b, g), (a_dot, b_dot, g_dot))
+        a, b, g = model_angles(sample.rotation)
+        return ImuReading(sample, (a, b, g), model_rates(sample.omega_body, b, g))

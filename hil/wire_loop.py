@@ -53,17 +53,17 @@ class WireModel:
             sample = self.feedback.feed(frame, 0.0)  # type: ignore[arg-type]
         assert sample is not None
         if imu is None:
-            att = attitude.attitude_from_rotation(
-                plant.platform_rotation(), plant.platform_angular_velocity_body()
-            )
+            R, omega = plant.platform_rotation(), plant.platform_angular_velocity_body()
         else:
             sample_arrays = imu.as_sample()
-            att = attitude.attitude_from_rotation(sample_arrays.rotation, sample_arrays.omega_body)
+            R, omega = sample_arrays.rotation, sample_arrays.omega_body
+        att = attitude.ned_attitude(attitude.as_rot9(R), attitude.as_vec3(omega))
         q32 = np.asarray(att.quaternion, dtype=np.float32).astype(np.float64)
-        rates32 = [float(np.float32(v)) for v in (att.p, att.q, att.r)]
-        angles, rates = attitude.model_from_attitude_quaternion(q32, *rates32)
-        q = np.concatenate([angles, sample.qm, sample.qr])
-        qdot = np.concatenate([rates, sample.qm_dot, sample.qr_dot])
+        rates32 = attitude.as_vec3(np.array([att.p, att.q, att.r], dtype=np.float32))
+        w, x, y, z = q32.tolist()
+        state = attitude.model_state(attitude.quaternion_rotation(w, x, y, z), rates32)
+        q = np.concatenate([state[:3], sample.qm, sample.qr])
+        qdot = np.concatenate([state[3:], sample.qm_dot, sample.qr_dot])
         return q, qdot
 
     def actuate(self, u: Vector) -> Vector:

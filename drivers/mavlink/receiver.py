@@ -24,15 +24,16 @@ from dataclasses import dataclass, field, fields
 from typing import Any, Literal, Self
 
 import numpy as np
+from numpy.typing import NDArray
 
 from drivers.closing import Closing
 from drivers.mavlink import dialect
 from drivers.mavlink.attitude import (
     MIN_COS_BETA,
     QUATERNION_NORM_TOLERANCE,
-    Vector,
-    model_state_from_euler,
-    model_state_from_quaternion,
+    model_state,
+    ned_rotation,
+    quaternion_rotation,
 )
 from drivers.mavlink.connection import (
     DEFAULT_BAUD,
@@ -64,6 +65,8 @@ DEFAULT_MAX_RATE = math.radians(2000.0)
 DEFAULT_SIGNING_LOG_INTERVAL_S = 10.0
 
 _SIX_DOUBLES = struct.Struct("6d")  # angles and rates, native float64 (numpy's default dtype)
+
+Vector = NDArray[np.float64]
 
 
 @dataclass(frozen=True)
@@ -798,16 +801,15 @@ class ImuReceiver(Closing):
             ):
                 return None
             try:
-                return model_state_from_euler(roll, pitch, yaw, p, q, r, cfg.min_cos_beta)
+                return model_state(ned_rotation(roll, pitch, yaw), (p, q, r), cfg.min_cos_beta)
             except FrameError:
                 return None
         _, w, x, y, z, p, q, r = values[:8]
         if not (abs(p) <= limit and abs(q) <= limit and abs(r) <= limit):
             return None  # the quaternion's finiteness is checked by the conversion
         try:
-            return model_state_from_quaternion(
-                w, x, y, z, p, q, r, cfg.quaternion_tolerance, cfg.min_cos_beta
-            )
+            R = quaternion_rotation(w, x, y, z, cfg.quaternion_tolerance)
+            return model_state(R, (p, q, r), cfg.min_cos_beta)
         except FrameError:
             return None
 

@@ -18,11 +18,16 @@ from numpy.typing import ArrayLike
 from drivers.closing import Closing
 from drivers.mavlink import dialect
 from drivers.mavlink.attitude import (
-    NedRotation,
-    model_angles_to_rotation,
-    ned_euler_from_floats,
-    ned_frd_from_floats,
-    quaternion_from_floats,
+    Rot9,
+    Vec3,
+    as_rot9,
+    as_vec3,
+    check_rotation,
+    model_rotation,
+    ned_euler,
+    quaternion,
+    swap_frames,
+    swap_rates,
 )
 from drivers.mavlink.connection import (
     DEFAULT_BAUD,
@@ -31,7 +36,7 @@ from drivers.mavlink.connection import (
     Connection,
     WriteStats,
 )
-from drivers.mavlink.errors import FrameError, MavlinkConfigError
+from drivers.mavlink.errors import MavlinkConfigError
 from drivers.mavlink.fastcodec import FastEncoder
 
 #: time_boot_ms is a uint32 on the wire: it wraps after about 49.7 days.
@@ -49,21 +54,18 @@ def _time_boot_ms(time_boot_ms: int) -> int:
     return t % TIME_BOOT_MS_MODULUS
 
 
-def _ned_frd(
-    attitude: ArrayLike, omega_flu: ArrayLike
-) -> tuple[NedRotation, tuple[float, float, float]]:
+def _ned_frd(attitude: ArrayLike, omega_flu: ArrayLike) -> tuple[Rot9, Vec3]:
     """R_ned_frd (9,) row by row and (p, q, r) of an attitude in the model's frames."""
     a = np.asarray(attitude, dtype=np.float64)
     if a.shape == (3,):  # the platform angles: their rotation
-        a = model_angles_to_rotation(float(a[0]), float(a[1]), float(a[2]))
-    elif a.shape != (3, 3):
+        R: Rot9 = model_rotation(*a.tolist())
+    elif a.shape == (3, 3):
+        R = check_rotation(as_rot9(a, "R_enu_flu"), "R_enu_flu")
+    else:
         raise MavlinkConfigError(
             f"attitude must be R_enu_flu (3, 3) or (alpha, beta, gamma) (3,), got shape {a.shape}"
         )
-    w = np.asarray(omega_flu, dtype=np.float64)
-    if w.shape != (3,):
-        raise FrameError(f"omega_flu must have shape (3,), got {w.shape}")
-    return ned_frd_from_floats(a.ravel().tolist(), w.tolist())
+    return swap_frames(R), swap_rates(as_vec3(omega_flu, "omega_flu"))
 
 
 class ImuSender(Closing):
@@ -205,14 +207,14 @@ class ImuSender(Closing):
             The link is closed or lost (TCP peer gone).
         """
         rotation, (p, q, r) = _ned_frd(attitude, omega_flu)
-        self.send_raw_attitude(time_boot_ms, *ned_euler_from_floats(rotation), p, q, r)
+        self.send_raw_attitude(time_boot_ms, *ned_euler(rotation), p, q, r)
 
     def send_attitude_quaternion(
         self, time_boot_ms: int, attitude: ArrayLike, omega_flu: ArrayLike
     ) -> None:
         """Send ATTITUDE_QUATERNION; arguments as in `send_attitude`."""
         rotation, (p, q, r) = _ned_frd(attitude, omega_flu)
-        w, x, y, z = quaternion_from_floats(rotation)
+        w, x, y, z = quaternion(rotation)
         t = _time_boot_ms(time_boot_ms)
         self.service()
         if self._encoder is None:

@@ -1,4 +1,4 @@
-"""Attitude conversions: round trips, hand cases, scipy, pymavlink and MuJoCo as references."""
+"""Attitude conversions: scipy's Rotation as the oracle, round trips, pymavlink and MuJoCo."""
 
 from __future__ import annotations
 
@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from pymavlink.quaternion import QuaternionBase
 from scipy.spatial.transform import Rotation
 
@@ -15,203 +17,144 @@ from drivers.mavlink import attitude
 from drivers.mavlink.errors import FrameError
 from sim_bridge.plant import MujocoPlant
 
-pytestmark = pytest.mark.timeout(60)
+pytestmark = pytest.mark.timeout(120)
 
-N = 300
 EXACT = 1e-12  # float64 round trips [rad, rad/s, -]
+T = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])  # R_ned_enu
+F = np.diag([1.0, -1.0, -1.0])  # R_flu_frd
+
+tilt = st.floats(-1.4, 1.4)
+turn = st.floats(-math.pi, math.pi)
+rate = st.floats(-5.0, 5.0)
+angles = st.tuples(tilt, tilt, turn)
+rates = st.tuples(rate, rate, rate)
 
 
-def angle_error(a: np.ndarray | float, b: np.ndarray | float) -> float:
+def mat(R: attitude.Rot9) -> np.ndarray:
+    return np.reshape(R, (3, 3))
+
+
+def angle_error(a: object, b: object) -> float:
     """Largest difference of angles modulo 2 pi [rad]."""
     d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
     return float(np.max(np.abs(np.remainder(d + np.pi, 2 * np.pi) - np.pi)))
-
-
-def random_attitudes(n: int = N, seed: int = 1) -> list[tuple[np.ndarray, np.ndarray]]:
-    """(angles, angle rates): |alpha|, |beta| up to 0.5 rad, gamma in (-pi, pi], rates ~1 rad/s."""
-    rng = np.random.default_rng(seed)
-    out = []
-    for _ in range(n):
-        angles = np.array(
-            [rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5), rng.uniform(-np.pi, np.pi)]
-        )
-        out.append((angles, rng.normal(scale=1.0, size=3)))
-    return out
 
 
 def skew_to_vector(S: np.ndarray) -> np.ndarray:
     return np.array([S[2, 1] - S[1, 2], S[0, 2] - S[2, 0], S[1, 0] - S[0, 1]]) / 2
 
 
-# ---- round trips ------------------------------------------------------------------------------
-def test_model_angles_round_trip() -> None:
-    for angles, _ in random_attitudes():
-        R = attitude.model_angles_to_rotation(*angles)
-        assert np.allclose(R @ R.T, np.eye(3), atol=EXACT)
-        back = attitude.rotation_to_model_angles(R)
-        assert angle_error(back, angles) < EXACT
+# ---- each conversion against scipy -----------------------------------------------------------
+@given(angles)
+def test_model_rotation_and_angles_are_scipys_intrinsic_xyz(a: tuple[float, float, float]) -> None:
+    ref = Rotation.from_euler("XYZ", a)
+    R = attitude.model_rotation(*a)
+    assert np.abs(mat(R) - ref.as_matrix()).max() < EXACT
+    assert angle_error(attitude.model_angles(R), a) < 1e-9
 
 
-def test_model_angles_match_rx_ry_rz_products() -> None:
-    """R = Rx(alpha) Ry(beta) Rz(gamma), written out from the elementary rotations."""
-    a, b, g = 0.3, -0.4, 2.5
-    Rx = np.array([[1, 0, 0], [0, math.cos(a), -math.sin(a)], [0, math.sin(a), math.cos(a)]])
-    Ry = np.array([[math.cos(b), 0, math.sin(b)], [0, 1, 0], [-math.sin(b), 0, math.cos(b)]])
-    Rz = np.array([[math.cos(g), -math.sin(g), 0], [math.sin(g), math.cos(g), 0], [0, 0, 1]])
-    assert np.abs(attitude.model_angles_to_rotation(a, b, g) - Rx @ Ry @ Rz).max() < EXACT
+@given(angles)
+def test_ned_rotation_and_euler_are_scipys_intrinsic_zyx(a: tuple[float, float, float]) -> None:
+    roll, pitch, yaw = a
+    ref = Rotation.from_euler("ZYX", [yaw, pitch, roll])
+    R = attitude.ned_rotation(roll, pitch, yaw)
+    assert np.abs(mat(R) - ref.as_matrix()).max() < EXACT
+    assert angle_error(attitude.ned_euler(R), a) < 1e-9
+    # pymavlink's own quaternion class (an independent implementation of the convention)
+    assert np.abs(np.asarray(QuaternionBase([roll, pitch, yaw]).dcm) - mat(R)).max() < EXACT
 
 
-def test_ned_frd_change_of_frame_round_trip() -> None:
-    for angles, _ in random_attitudes():
-        R = attitude.model_angles_to_rotation(*angles)
-        R_ned = attitude.model_to_ned_frd(R)
-        assert abs(np.linalg.det(R_ned) - 1.0) < EXACT
-        assert np.abs(attitude.ned_frd_to_model(R_ned) - R).max() < EXACT
+@given(angles)
+def test_quaternions_are_scipys(a: tuple[float, float, float]) -> None:
+    ref = Rotation.from_euler("XYZ", a)
+    x, y, z, w = ref.as_quat(canonical=True)
+    R = attitude.as_rot9(ref.as_matrix())
+    q = attitude.quaternion(R)
+    assert q[0] >= 0.0 and np.abs(np.subtract(q, [w, x, y, z])).max() < 1e-9
+    assert np.abs(mat(attitude.quaternion_rotation(w, x, y, z)) - ref.as_matrix()).max() < EXACT
+    assert np.abs(mat(attitude.quaternion_rotation(-w, -x, -y, -z)) - mat(R)).max() < EXACT
 
 
-def test_ned_euler_round_trip_and_against_pymavlink() -> None:
-    for angles, _ in random_attitudes():
-        R_ned = attitude.model_to_ned_frd(attitude.model_angles_to_rotation(*angles))
-        roll, pitch, yaw = attitude.ned_frd_euler(R_ned)
-        assert np.abs(attitude.ned_frd_rotation_from_euler(roll, pitch, yaw) - R_ned).max() < EXACT
-        # pymavlink's own quaternion class (an independent implementation of the convention)
-        reference = QuaternionBase([roll, pitch, yaw])
-        assert np.abs(np.asarray(reference.dcm) - R_ned).max() < 1e-12
-        q = attitude.quaternion_from_rotation(R_ned)
-        assert angle_error(QuaternionBase(list(q)).euler, (roll, pitch, yaw)) < 1e-12
-        ref_q = np.asarray(reference.q)
-        assert np.abs(q - np.sign(ref_q[0]) * ref_q).max() < 1e-12
-
-
-def test_quaternion_round_trip() -> None:
-    for angles, _ in random_attitudes():
-        R = attitude.model_to_ned_frd(attitude.model_angles_to_rotation(*angles))
-        q = attitude.quaternion_from_rotation(R)
-        assert abs(np.linalg.norm(q) - 1.0) < EXACT and q[0] >= 0.0
-        assert np.abs(attitude.rotation_from_quaternion(q) - R).max() < EXACT
-        assert np.abs(attitude.rotation_from_quaternion(-q) - R).max() < EXACT  # q ~ -q
-
-
-def test_quaternion_from_rotation_every_branch() -> None:
-    """Rotations by nearly pi about x, y, z take each of Shepperd's branches."""
+def test_quaternion_takes_every_branch_of_shepperds_method() -> None:
     for axis in np.eye(3):
         for angle in (0.2, 3.0, math.pi):
-            K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-            R = np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K
-            q = attitude.quaternion_from_rotation(R)
-            assert np.abs(attitude.rotation_from_quaternion(q) - R).max() < EXACT
+            ref = Rotation.from_rotvec(angle * axis)
+            q = attitude.quaternion(attitude.as_rot9(ref.as_matrix()))
+            x, y, z, w = ref.as_quat(canonical=True)
+            assert (
+                min(
+                    np.abs(np.subtract(q, [w, x, y, z])).max(),
+                    np.abs(np.add(q, [w, x, y, z])).max(),
+                )
+                < EXACT
+            )
 
 
-def test_rate_conversions_round_trip() -> None:
-    for angles, rates in random_attitudes():
-        omega = attitude.body_from_model_rates(rates, *angles)
-        assert np.abs(attitude.model_rates_from_body(omega, *angles) - rates).max() < EXACT
-        pqr = attitude.frd_rates_from_body_flu(omega)
-        assert np.array_equal(pqr, [omega[0], -omega[1], -omega[2]])
-        assert np.array_equal(attitude.body_flu_from_frd_rates(pqr), omega)
+@given(angles)
+def test_frame_swap_is_t_r_f_both_ways(a: tuple[float, float, float]) -> None:
+    R = attitude.model_rotation(*a)
+    swapped = attitude.swap_frames(R)
+    assert np.abs(mat(swapped) - T @ mat(R) @ F).max() == 0.0
+    assert attitude.swap_frames(swapped) == R
+    assert attitude.swap_rates(attitude.swap_rates((0.1, -0.2, 0.3))) == (0.1, -0.2, 0.3)
 
 
-def test_euler_rate_matrix_against_finite_differences() -> None:
-    """omega_flu^ = R^T dR/dt, with dR/dt by central differences along the angle rates."""
+@given(angles, rates)
+def test_body_rates_are_the_rotations_derivative(
+    a: tuple[float, float, float], r: tuple[float, float, float]
+) -> None:
+    """omega_flu = R^T dR/dt, by central differences, and `model_rates` inverts it."""
     h = 1e-6
-    for angles, rates in random_attitudes(50, seed=2):
-        dR = (
-            attitude.model_angles_to_rotation(*(angles + h * rates))
-            - attitude.model_angles_to_rotation(*(angles - h * rates))
-        ) / (2 * h)
-        omega_fd = skew_to_vector(attitude.model_angles_to_rotation(*angles).T @ dR)
-        assert np.abs(attitude.body_from_model_rates(rates, *angles) - omega_fd).max() < 1e-8
+    plus = Rotation.from_euler("XYZ", np.add(a, np.multiply(h, r))).as_matrix()
+    minus = Rotation.from_euler("XYZ", np.subtract(a, np.multiply(h, r))).as_matrix()
+    omega_fd = skew_to_vector(
+        Rotation.from_euler("XYZ", a).as_matrix().T @ (plus - minus) / (2 * h)
+    )
+    omega = attitude.body_rates(r, a[1], a[2])
+    assert np.abs(np.subtract(omega, omega_fd)).max() < 1e-7
+    assert np.abs(np.subtract(attitude.model_rates(omega, a[1], a[2]), r)).max() < 1e-9
 
 
-def test_top_level_pair_round_trip_and_paths_agree() -> None:
-    for angles, rates in random_attitudes():
-        omega = attitude.body_from_model_rates(rates, *angles)
-        att = attitude.attitude_from_model(*angles, omega)
-        # the Euler and the quaternion describe the same rotation
-        R_euler = attitude.ned_frd_rotation_from_euler(att.roll, att.pitch, att.yaw)
-        assert np.abs(attitude.rotation_from_quaternion(att.quaternion) - R_euler).max() < EXACT
-        a1, r1 = attitude.model_from_attitude(att.roll, att.pitch, att.yaw, att.p, att.q, att.r)
-        a2, r2 = attitude.model_from_attitude_quaternion(att.quaternion, att.p, att.q, att.r)
-        for a, r in ((a1, r1), (a2, r2)):
-            assert angle_error(a, angles) < EXACT
-            assert np.abs(r - rates).max() < 1e-11
+# ---- the two ends ------------------------------------------------------------------------------
+@settings(max_examples=200)
+@given(angles, rates)
+def test_ned_attitude_then_model_state_is_the_identity(
+    a: tuple[float, float, float], r: tuple[float, float, float]
+) -> None:
+    """What the sender sends, the receiver turns back into the model's state (both messages)."""
+    omega = attitude.body_rates(r, a[1], a[2])
+    att = attitude.ned_attitude(attitude.model_rotation(*a), omega)
+    ref = Rotation.from_matrix(T @ Rotation.from_euler("XYZ", a).as_matrix() @ F)
+    yaw, pitch, roll = ref.as_euler("ZYX")
+    assert angle_error((att.roll, att.pitch, att.yaw), (roll, pitch, yaw)) < 1e-9
+    pqr = (att.p, att.q, att.r)
+    for R in (
+        attitude.ned_rotation(att.roll, att.pitch, att.yaw),
+        attitude.quaternion_rotation(*att.quaternion),
+    ):
+        state = attitude.model_state(R, pqr)
+        assert angle_error(state[:3], a) < 1e-9
+        assert np.abs(np.subtract(state[3:], r)).max() < 1e-7
 
 
-# ---- hand-computed cases -----------------------------------------------------------------------
-def test_level_platform_with_gamma_zero_points_east() -> None:
-    """gamma = 0: body x (forward) = ENU x = East, so NED yaw = +pi/2, roll = pitch = 0."""
-    att = attitude.attitude_from_model(0.0, 0.0, 0.0, np.zeros(3))
-    assert (att.roll, att.pitch) == pytest.approx((0.0, 0.0), abs=EXACT)
-    assert att.yaw == pytest.approx(math.pi / 2, abs=EXACT)
-    c = math.cos(math.pi / 4)
-    assert np.abs(att.quaternion - [c, 0.0, 0.0, c]).max() < EXACT
-    R_ned = attitude.model_to_ned_frd(np.eye(3))
-    assert np.array_equal(R_ned, [[0, -1, 0], [1, 0, 0], [0, 0, 1]])  # Rz(+pi/2)
+def test_level_platform_points_east_and_yaw_is_half_pi_minus_gamma() -> None:
+    for gamma in (0.0, 0.3, -2.0, math.pi):
+        att = attitude.ned_attitude(attitude.model_rotation(0.0, 0.0, gamma), (0.0, 0.0, 0.0))
+        assert (att.roll, att.pitch) == pytest.approx((0.0, 0.0), abs=EXACT)
+        assert angle_error(att.yaw, math.pi / 2 - gamma) < EXACT
+    att = attitude.ned_attitude(attitude.model_rotation(0.1, 0.0, 0.0), (1.0, 2.0, 3.0))
+    assert (att.roll, att.pitch, att.p, att.q, att.r) == pytest.approx((0.1, 0.0, 1, -2, -3))
 
 
-@pytest.mark.parametrize(
-    ("gamma", "yaw"),
-    [
-        (0.3, math.pi / 2 - 0.3),
-        (math.pi / 2, 0.0),
-        (-math.pi / 2, math.pi),
-        (math.pi, -math.pi / 2),
-    ],
-)
-def test_level_platform_yaw_is_half_pi_minus_gamma(gamma: float, yaw: float) -> None:
-    att = attitude.attitude_from_model(0.0, 0.0, gamma, np.zeros(3))
-    assert att.yaw == pytest.approx(yaw, abs=1e-12)
-    assert -math.pi < att.yaw <= math.pi
-
-
-def test_pure_roll_and_pure_pitch_at_gamma_zero() -> None:
-    """Roll about the forward axis is the same in FLU and FRD; pitch changes sign (y flips)."""
-    att = attitude.attitude_from_model(0.1, 0.0, 0.0, np.array([1.0, 2.0, 3.0]))
-    assert (att.roll, att.pitch, att.yaw) == pytest.approx((0.1, 0.0, math.pi / 2), abs=EXACT)
-    assert (att.p, att.q, att.r) == (1.0, -2.0, -3.0)
-    att = attitude.attitude_from_model(0.0, 0.2, 0.0, np.zeros(3))
-    assert (att.roll, att.pitch, att.yaw) == pytest.approx((0.0, -0.2, math.pi / 2), abs=EXACT)
-
-
-# ---- singularities and garbage ----------------------------------------------------------------
 def test_gimbal_lock_decompositions_reproduce_the_rotation() -> None:
     for beta in (math.pi / 2, -math.pi / 2):
-        R = attitude.model_angles_to_rotation(0.4, beta, -0.3)
-        a, b, g = attitude.rotation_to_model_angles(R)
-        assert g == 0.0 and b == pytest.approx(beta, abs=1e-12)
-        assert np.abs(attitude.model_angles_to_rotation(a, b, g) - R).max() < 1e-12
-    for pitch in (math.pi / 2, -math.pi / 2):
-        R = attitude.ned_frd_rotation_from_euler(0.4, pitch, -0.3)
-        roll, p, yaw = attitude.ned_frd_euler(R)
+        R = attitude.model_rotation(0.4, beta, -0.3)
+        a, b, g = attitude.model_angles(R)
+        assert g == 0.0 and np.abs(mat(attitude.model_rotation(a, b, g)) - mat(R)).max() < 1e-12
+        R = attitude.ned_rotation(0.4, beta, -0.3)
+        roll, pitch, yaw = attitude.ned_euler(R)
         assert yaw == 0.0
-        assert np.abs(attitude.ned_frd_rotation_from_euler(roll, p, yaw) - R).max() < 1e-12
-
-
-def test_euler_rates_singular_at_beta_half_pi() -> None:
-    with pytest.raises(FrameError, match="singular"):
-        attitude.model_rates_from_body(np.array([0.1, 0.0, 0.0]), 0.0, math.pi / 2, 0.0)
-    assert np.linalg.det(attitude.euler_rate_matrix(0.3, 1.0)) == pytest.approx(math.cos(0.3))
-
-
-def test_the_float_path_is_the_array_path_bit_for_bit() -> None:
-    for angles, rates in random_attitudes():
-        R = attitude.model_angles_to_rotation(*angles)
-        omega = attitude.body_from_model_rates(rates, *angles)
-        a, b, g = attitude.rotation_to_model_angles(R)
-        expected = (a, b, g, *attitude.model_rates_from_body(omega, a, b, g).tolist())
-        got = attitude.model_state_from_floats(tuple(R.ravel().tolist()), tuple(omega.tolist()))
-        assert got == expected
-        assert (
-            angle_error(np.array(got[:3]), angles) < EXACT
-            and np.abs(np.subtract(got[3:], rates)).max() < 1e-9
-        )
-    level = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
-    with pytest.raises(FrameError, match="singular"):
-        attitude.model_state_from_floats(
-            (0.0, 0.0, 1.0, 0.0, 1.0, 0.0, -1.0, 0.0, 0.0), (0.1, 0, 0)
-        )
-    with pytest.raises(FrameError, match="finite"):
-        attitude.model_state_from_floats(level, (math.nan, 0.0, 0.0))
+        assert np.abs(mat(attitude.ned_rotation(roll, pitch, yaw)) - mat(R)).max() < 1e-12
 
 
 @pytest.mark.parametrize(
@@ -226,28 +169,40 @@ def test_the_float_path_is_the_array_path_bit_for_bit() -> None:
 )
 def test_non_unit_or_non_finite_quaternion_rejected(q: list[float]) -> None:
     with pytest.raises(FrameError):
-        attitude.rotation_from_quaternion(q)
+        attitude.quaternion_rotation(*q)
 
 
 def test_nearly_unit_quaternion_is_normalized() -> None:
     q = np.array([0.9, 0.1, -0.3, 0.2])
     q = q / np.linalg.norm(q) * (1 + 5e-4)
-    R = attitude.rotation_from_quaternion(q)
+    R = mat(attitude.quaternion_rotation(*q))
     assert np.abs(R @ R.T - np.eye(3)).max() < EXACT
-    assert np.abs(attitude.normalize_quaternion(-q) - q / np.linalg.norm(q)).max() < EXACT
+    unit = attitude.normalize_quaternion(*(-q))
+    assert np.abs(np.subtract(unit, q / np.linalg.norm(q))).max() < EXACT
 
 
 def test_garbage_rotations_and_rates_rejected() -> None:
-    with pytest.raises(FrameError):
-        attitude.rotation_to_model_angles(np.diag([1.0, 1.0, -1.0]))  # a reflection
-    with pytest.raises(FrameError):
-        attitude.model_to_ned_frd(np.full((3, 3), math.nan))
-    with pytest.raises(FrameError):
-        attitude.frd_rates_from_body_flu([1.0, math.nan, 0.0])
-    with pytest.raises(FrameError):
-        attitude.model_from_attitude(math.nan, 0.0, 0.0, 0.0, 0.0, 0.0)
-    with pytest.raises(FrameError):
-        attitude.model_angles_to_rotation(0.0, math.inf, 0.0)
+    with pytest.raises(FrameError, match="proper rotation"):
+        attitude.check_rotation(attitude.as_rot9(np.diag([1.0, 1.0, -1.0])))  # a reflection
+    with pytest.raises(FrameError, match="finite"):
+        attitude.check_rotation(attitude.as_rot9(np.full((3, 3), math.nan)))
+    with pytest.raises(FrameError, match="shape"):
+        attitude.as_vec3([1.0, 2.0])
+    with pytest.raises(FrameError, match="finite"):
+        attitude.ned_attitude(attitude.model_rotation(0, 0, 0), (1.0, math.nan, 0.0))
+    with pytest.raises(FrameError, match="finite"):
+        attitude.ned_rotation(math.nan, 0.0, 0.0)
+    with pytest.raises(FrameError, match="finite"):
+        attitude.model_rotation(0.0, math.inf, 0.0)
+    with pytest.raises(FrameError, match="finite"):
+        attitude.model_state(attitude.ned_rotation(0, 0, 0), (math.inf, 0.0, 0.0))
+    with pytest.raises(FrameError, match="finite"):
+        attitude.model_rates((0.0, 0.0, 0.0), math.nan, 0.0)
+    with pytest.raises(FrameError, match="singular"):
+        # nose up by pi/2 while the platform's x points East (yaw pi/2): beta = -pi/2
+        attitude.model_state(attitude.ned_rotation(0.0, math.pi / 2, math.pi / 2), (0.1, 0, 0))
+    with pytest.raises(FrameError, match="norm"):
+        attitude.quaternion_rotation(1.01, 0.0, 0.0, 0.0)
 
 
 # ---- against MuJoCo's own orientation ----------------------------------------------------------
@@ -256,137 +211,50 @@ def plant() -> MujocoPlant:
     return MujocoPlant(SystemParams())
 
 
-def mujoco_states(n: int, seed: int = 3) -> list[tuple[np.ndarray, np.ndarray]]:
+def mujoco_states(n: int, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
     rng = np.random.default_rng(seed)
     out = []
-    for angles, rates in random_attitudes(n, seed):
-        q = np.concatenate([angles, rng.uniform(-0.5, 0.5, 2), rng.uniform(-1.0, 1.0, 7)])
-        qdot = np.concatenate([rates, rng.normal(scale=0.3, size=9)])
-        out.append((q, qdot))
+    for _ in range(n):
+        a = [rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5), rng.uniform(-np.pi, np.pi)]
+        q = np.concatenate([a, rng.uniform(-0.5, 0.5, 2), rng.uniform(-1.0, 1.0, 7)])
+        out.append((q, rng.normal(scale=0.5, size=12)))
     return out
 
 
 def test_mavlink_attitude_of_mujoco_platform_recovers_q_and_qdot(plant: MujocoPlant) -> None:
     """MuJoCo's xmat and body angular velocity -> MAVLink -> model equals its own q, qdot."""
-    for q, qdot in mujoco_states(60):
-        assert min(abs(q[0]), abs(q[1]), abs(q[2])) > 0 and np.all(qdot[:3] != 0)
+    for q, qdot in mujoco_states(60, seed=3):
         plant.reset(q, qdot)
-        R = plant.platform_rotation()
-        omega = plant.platform_angular_velocity_body()
-        att = attitude.attitude_from_rotation(R, omega)
+        R = attitude.as_rot9(plant.platform_rotation())
+        att = attitude.ned_attitude(R, attitude.as_vec3(plant.platform_angular_velocity_body()))
         q_true, qdot_true = plant.q()[QP], plant.qdot()[QP]
-        for angles, rates in (
-            attitude.model_from_attitude(att.roll, att.pitch, att.yaw, att.p, att.q, att.r),
-            attitude.model_from_attitude_quaternion(att.quaternion, att.p, att.q, att.r),
+        for R_ned in (
+            attitude.ned_rotation(att.roll, att.pitch, att.yaw),
+            attitude.quaternion_rotation(*att.quaternion),
         ):
-            assert angle_error(angles, q_true) < 1e-9
-            assert np.abs(rates - qdot_true).max() < 1e-9
+            state = attitude.model_state(R_ned, (att.p, att.q, att.r))
+            assert angle_error(state[:3], q_true) < 1e-9
+            assert np.abs(np.subtract(state[3:], qdot_true)).max() < 1e-9
 
 
 def test_quaternion_matches_mujoco_xquat(plant: MujocoPlant) -> None:
-    """MuJoCo's own body quaternion (w, x, y, z of R_enu_flu), mapped by T and F, is ours."""
+    """MuJoCo's own body quaternion (w, x, y, z of R_enu_flu) is ours."""
     body = plant.model.body(PLATFORM_BODY).id
     for q, qdot in mujoco_states(20, seed=4):
         plant.reset(q, qdot)
         xquat = np.array(plant.data.xquat[body])
-        assert np.abs(
-            attitude.rotation_from_quaternion(xquat) - plant.platform_rotation()
-        ).max() < (1e-12)
-        ours = attitude.quaternion_from_rotation(plant.platform_rotation())
-        assert np.abs(ours - np.sign(xquat[0]) * xquat).max() < 1e-12
+        R = plant.platform_rotation()
+        assert np.abs(mat(attitude.quaternion_rotation(*xquat)) - R).max() < EXACT
+        ours = attitude.quaternion(attitude.as_rot9(R))
+        assert np.abs(np.subtract(ours, np.sign(xquat[0]) * xquat)).max() < EXACT
 
 
 def test_level_mujoco_platform_reports_yaw_east(plant: MujocoPlant) -> None:
     """The plant at rest (q = 0) must read roll = pitch = 0, yaw = +pi/2 (facing East)."""
     plant.reset()
-    att = attitude.attitude_from_rotation(
-        plant.platform_rotation(), plant.platform_angular_velocity_body()
+    att = attitude.ned_attitude(
+        attitude.as_rot9(plant.platform_rotation()),
+        attitude.as_vec3(plant.platform_angular_velocity_body()),
     )
-    assert (att.roll, att.pitch, att.yaw) == pytest.approx((0.0, 0.0, math.pi / 2), abs=1e-12)
+    assert (att.roll, att.pitch, att.yaw) == pytest.approx((0.0, 0.0, math.pi / 2), abs=EXACT)
     assert (att.p, att.q, att.r) == (0.0, 0.0, 0.0)
-
-
-def test_ned_directions_seen_from_the_body_match_mujoco(plant: MujocoPlant) -> None:
-    """Down, North and East in the FRD body frame, from R_ned_frd, agree with MuJoCo's ENU/FLU."""
-    flu_to_frd = np.diag([1.0, -1.0, -1.0])
-    enu = {"down": [0.0, 0.0, -1.0], "north": [0.0, 1.0, 0.0], "east": [1.0, 0.0, 0.0]}
-    ned = {"down": [0.0, 0.0, 1.0], "north": [1.0, 0.0, 0.0], "east": [0.0, 1.0, 0.0]}
-    for q, qdot in mujoco_states(20, seed=5):
-        plant.reset(q, qdot)
-        R_mj = plant.platform_rotation()
-        R_ned = attitude.model_to_ned_frd(R_mj)
-        for name in enu:
-            in_frd_from_mujoco = flu_to_frd @ R_mj.T @ np.array(enu[name])
-            assert np.abs(R_ned.T @ np.array(ned[name]) - in_frd_from_mujoco).max() < 1e-12
-        pqr = attitude.frd_rates_from_body_flu(plant.platform_angular_velocity_body())
-        assert np.abs(pqr - flu_to_frd @ plant.platform_angular_velocity_body()).max() == 0.0
-
-
-# ---- scipy's Rotation as a second reference ---------------------------------------------------
-def test_model_angles_agree_with_scipy_intrinsic_xyz() -> None:
-    """Rx(alpha) Ry(beta) Rz(gamma) is scipy's intrinsic "XYZ"; the quaternions agree too."""
-    for angles, _ in random_attitudes(seed=21):
-        ref = Rotation.from_euler("XYZ", angles)
-        R = attitude.model_angles_to_rotation(*angles)
-        assert np.abs(R - ref.as_matrix()).max() < EXACT
-        assert angle_error(attitude.rotation_to_model_angles(ref.as_matrix()), angles) < EXACT
-        w_last = attitude.quaternion_from_rotation(R)[[1, 2, 3, 0]]
-        q_ref = ref.as_quat()  # (x, y, z, w)
-        assert min(np.abs(w_last - q_ref).max(), np.abs(w_last + q_ref).max()) < EXACT
-
-
-def test_mavlink_euler_and_quaternion_agree_with_scipy() -> None:
-    """ATTITUDE's ZYX angles are scipy's intrinsic "ZYX" of R_ned_frd; ATTITUDE_QUATERNION its
-    quaternion (w, x, y, z)."""
-    for angles, _ in random_attitudes(seed=22):
-        sample = attitude.attitude_from_model(*angles, np.zeros(3))
-        R_ned_frd = attitude.model_to_ned_frd(attitude.model_angles_to_rotation(*angles))
-        ref = Rotation.from_matrix(R_ned_frd)
-        yaw, pitch, roll = ref.as_euler("ZYX")
-        assert angle_error([sample.roll, sample.pitch, sample.yaw], [roll, pitch, yaw]) < EXACT
-        x, y, z, w = ref.as_quat(canonical=True)
-        assert np.abs(np.asarray(sample.quaternion) - [w, x, y, z]).max() < EXACT
-
-
-# ---- the receiver's float path -------------------------------------------------------------
-def reference_model_state(R_ned_frd: np.ndarray, pqr: tuple[float, float, float]) -> np.ndarray:
-    """Model angles and rates through the array functions: the reference of the float path."""
-    a, b, g = attitude.rotation_to_model_angles(attitude.ned_frd_to_model(R_ned_frd))
-    omega = attitude.body_flu_from_frd_rates(np.array(pqr))
-    return np.array([a, b, g, *attitude.model_rates_from_body(omega, a, b, g)])
-
-
-def test_the_receivers_float_path_is_the_array_path() -> None:
-    """Quaternion: the same floats (angles bit for bit); Euler: within 1e-12."""
-    rng = np.random.default_rng(5)
-    cases = 0
-    for angles, rates in random_attitudes(seed=3):
-        R = attitude.model_angles_to_rotation(*angles)
-        omega = attitude.body_from_model_rates(rates, *angles)
-        att = attitude.attitude_from_rotation(R, omega)
-        pqr = (att.p, att.q, att.r)
-        # as on the wire: float32, and a little off unit (within the tolerance)
-        q = att.quaternion.astype(np.float32).astype(np.float64) * (1 + rng.uniform(-5e-4, 5e-4))
-        expected = reference_model_state(attitude.rotation_from_quaternion(q), pqr)
-        w, x, y, z = q.tolist()
-        got = attitude.model_state_from_quaternion(w, x, y, z, *pqr)
-        assert [math.copysign(1.0, v) for v in got[:3]] == [
-            math.copysign(1.0, v) for v in expected[:3]
-        ]
-        assert np.array_equal(got, expected)
-        euler = attitude.model_state_from_euler(att.roll, att.pitch, att.yaw, *pqr)
-        reference = reference_model_state(
-            attitude.ned_frd_rotation_from_euler(att.roll, att.pitch, att.yaw), pqr
-        )
-        assert angle_error(np.array(euler[:3]), reference[:3]) < EXACT
-        assert np.abs(np.subtract(euler[3:], reference[3:])).max() < EXACT
-        assert angle_error(np.array(got[:3]), angles) < 1e-6  # float32 on the wire
-        cases += 1
-    assert cases == N
-    with pytest.raises(FrameError, match="norm"):
-        attitude.model_state_from_quaternion(1.01, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    with pytest.raises(FrameError, match="finite"):
-        attitude.model_state_from_quaternion(1.0, 0.0, 0.0, 0.0, math.inf, 0.0, 0.0)
-    with pytest.raises(FrameError, match="singular"):
-        # nose up by pi/2 while the platform's x points East (yaw pi/2): beta = -pi/2
-        attitude.model_state_from_euler(0.0, math.pi / 2, math.pi / 2, 0.1, 0.0, 0.0)

@@ -18,10 +18,9 @@ from typing import Any
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
 
-from drivers.mavlink import attitude, dialect
-from drivers.mavlink.attitude import attitude_from_rotation, model_angles_to_rotation
+from drivers.mavlink import dialect
+from drivers.mavlink.attitude import model_rotation, ned_attitude
 from drivers.mavlink.fastcodec import (
     LAYOUTS,
     MSG_ID_ATTITUDE,
@@ -172,7 +171,7 @@ def test_the_sender_puts_the_same_bytes_on_the_wire_either_way() -> None:
             for i in range(200):
                 angles = rng.uniform(-1.2, 1.2, 3)
                 omega = rng.normal(size=3)
-                R = model_angles_to_rotation(*angles)
+                R = np.reshape(model_rotation(*angles), (3, 3))
                 tx.send_attitude_quaternion(i, R, omega)
                 tx.send_attitude(i, R, omega)
                 tx.send_attitude(i, angles, omega)
@@ -188,28 +187,8 @@ def test_the_sender_puts_the_same_bytes_on_the_wire_either_way() -> None:
     assert received[0] == received[1]
 
 
-def test_the_senders_attitude_is_the_matrix_paths_bit_for_bit() -> None:
-    """`ned_state_from_floats` (what the sender runs) equals the array functions, zeros too."""
-    rotations = [Rotation.random(random_state=k).as_matrix() for k in range(500)]
-    rotations += [np.round(r.as_matrix()) for r in Rotation.create_group("O")]  # many zeros
-    for axis in "xyz":
-        for degrees in (0.0, 30.0, 90.0, 180.0, -90.0):
-            rotations.append(Rotation.from_euler(axis, degrees, degrees=True).as_matrix())
-    omegas = [np.array([0.0, -0.0, 0.0]), np.array([-0.0, 0.0, -0.0]), np.array([0.1, -2, 3])]
-    for k, R in enumerate(rotations):
-        omega = omegas[k % 3]
-        got = attitude_from_rotation(R, omega)
-        ref_R = attitude.model_to_ned_frd(R)
-        expected = (
-            *attitude.ned_frd_euler(ref_R),
-            *attitude.frd_rates_from_body_flu(omega).tolist(),
-            *attitude.quaternion_from_rotation(ref_R).tolist(),
-        )
-        assert same_values((*got[:6], *got.quaternion.tolist()), expected), k
-
-
 # ---- the two receivers ---------------------------------------------------------------------
-ATT = attitude_from_rotation(model_angles_to_rotation(0.2, -0.1, 0.4), [0.1, 0.2, -0.3])
+ATT = ned_attitude(model_rotation(0.2, -0.1, 0.4), (0.1, 0.2, -0.3))
 
 
 class Imu:
@@ -226,7 +205,7 @@ class Imu:
         return frame
 
     def quaternion(self, t_ms: int, w: float = ATT.quaternion[0]) -> bytes:
-        _, x, y, z = ATT.quaternion.tolist()
+        _, x, y, z = ATT.quaternion
         return self.pack(
             self.codec.attitude_quaternion_encode(t_ms, w, x, y, z, ATT.p, ATT.q, ATT.r)
         )

@@ -117,7 +117,7 @@ def test_udp_round_trip_at_non_trivial_attitudes(rx: ImuReceiver, kind: str) -> 
     states = random_states(50, seed=11 if kind == "attitude" else 12)
     with ImuSender(f"udpout:{LOCAL}:{port_of(rx)}") as tx:
         for i, (angles, rates) in enumerate(states):
-            omega = attitude.body_from_model_rates(rates, *angles)
+            omega = attitude.body_rates(attitude.as_vec3(rates), angles[1], angles[2])
             if kind == "attitude":
                 tx.send_attitude(1000 + i, angles, omega)
             else:
@@ -309,7 +309,9 @@ def test_configurable_clock_jump() -> None:
 
 def test_out_of_range_values_counted(rx: ImuReceiver) -> None:
     nan, inf = math.nan, math.inf
-    unit_q = attitude.attitude_from_model(0.1, 0.2, 0.3, np.zeros(3)).quaternion
+    unit_q = np.array(
+        attitude.quaternion(attitude.swap_frames(attitude.model_rotation(0.1, 0.2, 0.3)))
+    )
     with ImuSender(f"udpout:{LOCAL}:{port_of(rx)}") as tx:
         tx.send_raw_attitude(1, nan, 0.0, 0.0, 0.0, 0.0, 0.0)
         tx.send_raw_attitude(2, 0.0, 0.0, 0.0, 0.0, inf, 0.0)
@@ -638,5 +640,5 @@ def test_sender_in_another_process(rx: ImuReceiver) -> None:
         i = round(sample.time_boot_s * 1000) - 1
         angles = np.array([0.4 * np.sin(0.05 * i), -0.3 * np.cos(0.07 * i), 3.0 * np.sin(0.01 * i)])
         assert angle_error(sample.angles, angles) < WIRE_TOL
-        expected_rates = attitude.model_rates_from_body(np.array([0.5, -0.25, 0.125]), *angles)
-        assert np.abs(sample.rates - expected_rates).max() < WIRE_TOL
+        expected_rates = attitude.model_rates((0.5, -0.25, 0.125), angles[1], angles[2])
+        assert np.abs(sample.rates - np.array(expected_rates)).max() < WIRE_TOL
