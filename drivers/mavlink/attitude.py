@@ -88,8 +88,9 @@ def wrap_angle(angle: float) -> float:
 
 
 def _finite(what: str, *values: float) -> None:
-    if not all(map(math.isfinite, values)):
-        raise FrameError(f"{what} must be finite, got {list(values)}")
+    for value in values:
+        if not math.isfinite(value):
+            raise FrameError(f"{what} must be finite, got {list(values)}")
 
 
 def _floats(value: ArrayLike, shapes: tuple[tuple[int, ...], ...], what: str) -> list[float]:
@@ -291,15 +292,15 @@ def quaternion_rotation(
     normalized first (`normalize_quaternion`, which raises for a bad one)."""
     w, x, y, z = normalize_quaternion(w, x, y, z, tolerance)
     return (
-        1 - 2 * (y * y + z * z),
-        2 * (x * y - w * z),
-        2 * (x * z + w * y),
-        2 * (x * y + w * z),
-        1 - 2 * (x * x + z * z),
-        2 * (y * z - w * x),
-        2 * (x * z - w * y),
-        2 * (y * z + w * x),
-        1 - 2 * (x * x + y * y),
+        1.0 - 2.0 * (y * y + z * z),
+        2.0 * (x * y - w * z),
+        2.0 * (x * z + w * y),
+        2.0 * (x * y + w * z),
+        1.0 - 2.0 * (x * x + z * z),
+        2.0 * (y * z - w * x),
+        2.0 * (x * z - w * y),
+        2.0 * (y * z + w * x),
+        1.0 - 2.0 * (x * x + y * y),
     )
 
 
@@ -338,7 +339,8 @@ def model_rates(
         ``beta = +-pi/2``).
     """
     wx, wy, wz = omega_flu
-    if not all(map(math.isfinite, (wx, wy, wz, beta, gamma))):
+    isfinite = math.isfinite
+    if not (isfinite(wx) and isfinite(wy) and isfinite(wz) and isfinite(beta) and isfinite(gamma)):
         raise FrameError(f"model angles and rates must be finite, got {[beta, gamma, wx, wy, wz]}")
     cb = math.cos(beta)
     if abs(cb) < min_cos_beta:
@@ -374,4 +376,5 @@ def model_state(R_ned_frd: Rot9, pqr: Vec3, min_cos_beta: float = MIN_COS_BETA) 
         Non-finite rates, or the Euler-rate singularity (see `model_rates`).
     """
     alpha, beta, gamma = model_angles(swap_frames(R_ned_frd))
-    return (alpha, beta, gamma, *model_rates(swap_rates(pqr), beta, gamma, min_cos_beta))
+    alpha_dot, beta_dot, gamma_dot = model_rates(swap_rates(pqr), beta, gamma, min_cos_beta)
+    return alpha, beta, gamma, alpha_dot, beta_dot, gamma_dot
