@@ -8,10 +8,10 @@ rate); plant side: decode and assemble the six command frames, encode the nine f
 frames. Both sides twice: through ``can.Message`` (`encode_commands`, `decode`: what
 socketcan and udp_multicast need), and through the bench bus's (id, payload) path
 (`encode_commands_data`, `decode_data`: what `CanEndpoint.send_data` and `poll_frames` use,
-with no ``can.Message`` per frame). `CanProtocol` packs and unpacks through the precompiled
-`FrameSpec.codec` (`drivers.can.fastcodec`). Then the codec layer alone, side by side in one
+with no ``can.Message`` per frame). `CanProtocol` packs and unpacks through the codec
+generated from the DBC (`drivers.can.codec`). Then the codec layer alone, side by side in one
 loop: the controller's payload work (encode 6 command payloads, decode 9 feedback payloads) through
-cantools and through the precompiled codec. Prints figures only (per period, and as a share of
+cantools and through the generated codec. Prints figures only (per period, and as a share of
 the 5 ms period at 200 Hz); asserts nothing.
 """
 
@@ -26,7 +26,9 @@ from typing import Any
 import numpy as np
 from bench_report import row, spread, write_rows
 
+from drivers.can import codec
 from drivers.can.assembly import CommandAssembler, FeedbackAssembler
+from drivers.can.codec_types import FrameCodec
 from drivers.can.frames import CommandFrame, FeedbackFrame, HeartbeatFrame, Node, NodeState
 from drivers.can.plausibility import AxisLimits, FeedbackPlausibility
 from drivers.can.protocol import CanProtocol
@@ -171,27 +173,28 @@ def codec_layer(proto: CanProtocol, periods: int) -> tuple[float, float]:
     spec = proto.spec
     u = np.linspace(-50.0, 50.0, 10)
     qm, qr = np.array([0.1, -0.2]), np.linspace(-1.0, 1.0, 7)
-    cmd_values: list[tuple[Any, dict[str, float]]] = []
+    cmd_values: list[tuple[Any, FrameCodec, dict[str, float]]] = []
     for m in proto.encode_commands(u, 7):
         fs = spec.by_id[m.arbitration_id]
-        cmd_values.append((fs, fs.message.decode(bytes(m.data), decode_choices=False)))
+        values = fs.message.decode(bytes(m.data), decode_choices=False)
+        cmd_values.append((fs, codec.CODECS[fs.frame_id], values))
     fb = [
-        (spec.by_id[m.arbitration_id], bytes(m.data))
+        (spec.by_id[m.arbitration_id], codec.CODECS[m.arbitration_id], bytes(m.data))
         for m in proto.encode_feedback(qm, qm, qm, qr, qr, qr, 7)
     ]
     slow, fast = np.empty(periods), np.empty(periods)
     clock = time.perf_counter_ns
     for k in range(periods):
         t0 = clock()
-        for fs, values in cmd_values:
+        for fs, _, values in cmd_values:
             fs.message.encode(values, scaling=True, strict=False)
-        for fs, data in fb:
+        for fs, _, data in fb:
             fs.message.decode(data, decode_choices=False, scaling=False)
         t1 = clock()
-        for fs, values in cmd_values:
-            fs.codec.encode(values)
-        for fs, data in fb:
-            fs.codec.decode_raw(data)
+        for _, frame, values in cmd_values:
+            frame.encode(values)
+        for _, frame, data in fb:
+            frame.decode_raw(data)
         t2 = clock()
         slow[k], fast[k] = (t1 - t0) / 1e3, (t2 - t1) / 1e3
     return float(np.median(slow)), float(np.median(fast))

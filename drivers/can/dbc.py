@@ -10,6 +10,7 @@ signal carries which entry of the model's vectors, by the names of :mod:`descrip
 from __future__ import annotations
 
 import functools
+import hashlib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from enum import Enum
@@ -20,8 +21,14 @@ import cantools
 
 from description.names import ACTUATORS, ARM_JOINTS, JOINTS, QM
 from drivers.can.errors import ProtocolDefinitionError, UnknownFrameError
-from drivers.can.fastcodec import FrameCodec, compile_frame
-from drivers.can.frames import FLAG_ENABLE, EstopAction, EstopReason, Node, NodeError, NodeState
+from drivers.can.frames import (
+    ERROR_BITS,
+    FLAG_ENABLE,
+    EstopAction,
+    EstopReason,
+    Node,
+    NodeState,
+)
 
 #: The protocol's DBC file, shipped inside the package.
 DBC_PATH = Path(__file__).with_name("pendulum_hil.dbc")
@@ -116,10 +123,6 @@ class FrameSpec:
         GenMsgCycleTime [s], or None for event frames.
     control_periodic
         True for frames sent once per control period (HilSchedule = ControlPeriod).
-    codec
-        The same layout precompiled (`drivers.can.fastcodec`), with the DBC's ranges and VAL_
-        tables as its decode limits: what `CanProtocol` encodes and decodes with, equal to
-        `message` (the reference) at a fraction of its cost.
     """
 
     name: str
@@ -131,7 +134,6 @@ class FrameSpec:
     signals: Mapping[str, SignalSpec]
     cycle_time: float | None
     control_periodic: bool
-    codec: FrameCodec
 
     @property
     def label(self) -> str:
@@ -155,6 +157,12 @@ def load_database(path: str | Path = DBC_PATH) -> Any:
         return cantools.database.load_file(str(path), database_format="dbc", strict=True)
     except Exception as exc:  # cantools raises many kinds; all mean "not a usable DBC"
         raise ProtocolDefinitionError(f"cannot load DBC {path}: {exc}") from None
+
+
+@functools.lru_cache(maxsize=4)
+def dbc_sha256(path: str | Path = DBC_PATH) -> str:
+    """SHA-256 (hex) of the DBC file's bytes (read once per process and path)."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 @functools.lru_cache(maxsize=4)
@@ -256,7 +264,6 @@ class ProtocolSpec:
         attrs = msg.dbc.attributes if msg.dbc is not None else {}
         schedule = attrs.get("HilSchedule")
         signals = {s.name: _signal_spec(msg.name, s) for s in msg.signals}
-        limits = {n: (s.raw_min, s.raw_max, s.choices) for n, s in signals.items()}
         return FrameSpec(
             name=msg.name,
             frame_id=int(msg.frame_id),
@@ -267,7 +274,6 @@ class ProtocolSpec:
             signals=signals,
             cycle_time=msg.cycle_time / 1000.0 if msg.cycle_time else None,
             control_periodic=schedule is not None and _enum_value(schedule) == "ControlPeriod",
-            codec=compile_frame(msg, limits),
         )
 
     def _check_binding(self) -> None:
@@ -309,11 +315,10 @@ class ProtocolSpec:
                 (estop, "action", _lower_names(EstopAction)),
                 (estop, "reason", _lower_names(EstopReason)),
             ]
-        all_errors = sum(int(bit) for bit in NodeError)
         for spec in self.by_id.values():
             if spec.kind == "heartbeat":
                 tables.append((spec, "state", _lower_names(NodeState)))
-                if spec.signals["error_code"].raw_max != all_errors:
+                if spec.signals["error_code"].raw_max != ERROR_BITS:
                     raise ProtocolDefinitionError(f"{spec.name}.error_code range != NodeError bits")
             if spec.kind == "command" and spec.signals["flags"].raw_max != FLAG_ENABLE:
                 raise ProtocolDefinitionError(f"{spec.name}.flags range != the defined flag bits")

@@ -68,6 +68,9 @@ class EstopReason(IntEnum):
 #: Bit 0 of a command frame's ``flags``: the command is enabled (0 = zero force/torque).
 FLAG_ENABLE = 0x01
 
+#: Every defined bit of a heartbeat's error_code.
+ERROR_BITS = sum(int(bit) for bit in NodeError)
+
 
 @dataclass(slots=True, unsafe_hash=True)
 class EstopFrame:

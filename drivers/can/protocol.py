@@ -3,17 +3,15 @@
 Encoders clamp physical values to the DBC's ranges and count it; the decoder rejects any frame
 that is not exactly as the DBC says, with one :class:`~drivers.can.errors.FrameError` subclass
 per kind of problem. The layout itself is read from the DBC by :mod:`drivers.can.dbc` (with
-cantools) and compiled at start-up by :mod:`drivers.can.fastcodec`: every payload is packed
-and unpacked by that generated code, equal to cantools bit for bit
-(tests/drivers/test_can_codec_reference.py), at a fraction of its cost (benchmarks/can_codec.py).
+cantools); every payload is packed and unpacked by :mod:`drivers.can.codec`, generated from the
+same DBC by ``python -m drivers.can.codegen`` and equal to cantools bit for bit
+(tests/drivers/test_can_codec_reference.py, tests/drivers/test_can_fastcodec.py).
 """
 
 from __future__ import annotations
 
-import math
 import operator
-from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -21,44 +19,29 @@ import can
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from description.names import ACTUATORS
-from drivers.can.dbc import (
-    COMMAND_BINDING,
-    DBC_PATH,
-    EFFORT_SIGNAL,
-    ESTOP_FRAMES,
-    FrameSpec,
-    feedback_slot,
-    load_spec,
-)
+from drivers.can import codec
+from drivers.can.dbc import DBC_PATH, ESTOP_FRAMES, FrameSpec, dbc_sha256, load_spec
 from drivers.can.errors import (
     EncodeError,
     FrameError,
     FrameLengthError,
     FrameTypeError,
+    ProtocolDefinitionError,
     SignalRangeError,
     UnknownFrameError,
 )
-from drivers.can.fastcodec import compile_decoder
 from drivers.can.frames import (
+    ERROR_BITS,
     FLAG_ENABLE,
-    CommandFrame,
     EstopAction,
-    EstopFrame,
     EstopReason,
-    FeedbackFrame,
     Frame,
-    HeartbeatFrame,
     Node,
-    NodeError,
     NodeState,
 )
 from drivers.can.stats import LinkStats
 
 FloatArray = NDArray[np.float64]
-
-#: Every defined bit of a heartbeat's error_code.
-_ERROR_BITS = sum(int(bit) for bit in NodeError)
 
 
 class CanProtocol:
@@ -74,7 +57,8 @@ class CanProtocol:
     Raises
     ------
     ProtocolDefinitionError
-        When the DBC and the binding to the model's vectors disagree.
+        When the DBC and the binding to the model's vectors disagree, or :mod:`drivers.can.codec`
+        was generated from another DBC.
 
     Notes
     -----
@@ -88,42 +72,19 @@ class CanProtocol:
     def __init__(self, dbc_path: str | Path = DBC_PATH, stats: LinkStats | None = None) -> None:
         #: The DBC, loaded and checked (shared by every instance in the process).
         self.spec = load_spec(dbc_path)
+        if dbc_sha256(dbc_path) != codec.DBC_SHA256:
+            raise ProtocolDefinitionError(
+                f"drivers/can/codec.py was generated from another DBC than {dbc_path}: "
+                "run python -m drivers.can.codegen"
+            )
         self.stats = stats if stats is not None else LinkStats()
         #: Names (``FRAME.signal``) of the values clamped by the latest encode call.
         self.last_clamped: tuple[str, ...] = ()
         #: u (10,) as put on the wire by the newest `encode_commands` call (clamped; zeros
         #: when disabled), or None before the first: what the drives were told to apply.
         self.last_command: FloatArray | None = None
-        spec = self.spec
-        self._nu = sum(len(i) for i in spec.command_index.values())
-        # Precomputed once: the hot paths below only index tuples and call compiled codecs.
-        u_limits = []
-        for fs in spec.commands:
-            for (signal, _), i in zip(
-                COMMAND_BINDING[fs.name], spec.command_index[fs.name], strict=True
-            ):
-                sig = fs.signals[signal]
-                u_limits.append((i, sig.minimum, sig.maximum, f"{fs.name}.{signal}"))
-        #: (u index, lowest, highest, FRAME.signal) of every command, in frame order.
-        self._u_limits = tuple(u_limits)
-        self._cmd = tuple(_command_plan(fs, spec.command_index[fs.name]) for fs in spec.commands)
-        self._encode_enabled = _commands_encoder(self._u_limits, self._cmd)
-        self._state = {fs.frame_id: _StatePlan(fs) for fs in spec.feedback}
-        self._mass_plans = tuple(
-            self._state[spec.feedback_frame("mass", i).frame_id]
-            for i in range(spec.part_size("mass"))
-        )
-        self._arm_plans = tuple(
-            self._state[spec.feedback_frame("arm", j).frame_id]
-            for j in range(spec.part_size("arm"))
-        )
-        self._mass_encoder = _states_encoder(self._mass_plans)
-        self._arm_encoder = _states_encoder(self._arm_plans)
-        #: id -> (DLC, decoder of a payload straight into its frame): `decode`'s one lookup.
-        self._decoders = {
-            fs.frame_id: (fs.length, _frame_decoder(fs, spec.command_index.get(fs.name)))
-            for fs in spec.by_id.values()
-        }
+        self._nu = sum(len(i) for i in self.spec.command_index.values())
+        self._n_mass, self._n_arm = self.spec.part_size("mass"), self.spec.part_size("arm")
 
     # ----- the protocol's shape, from the DBC -------------------------------------------------
 
@@ -211,18 +172,11 @@ class CanProtocol:
         vec = _vector(u, self.nu, "u")
         seq = _counter(seq, "seq")
         clamped: list[str] = []
-        if enable:
-            x = vec.tolist()
-            x += (seq, FLAG_ENABLE)  # the slots of _CommandPlan.order
-            out = self._encode_enabled(x, clamped)  # clamps x[:nu] in place, in frame order
-            sent = np.array(x[: self.nu])
-        else:
-            x = [0.0] * self.nu
-            sent = np.zeros(self.nu)
-            x += (seq, 0)
-            out = [(p.frame_id, p.pack(*p.order(x))) for p in self._cmd]
+        x: list[float] = vec.tolist() if enable else [0.0] * self.nu
+        x += (seq, FLAG_ENABLE if enable else 0)
+        out = codec.commands(x, clamped)  # clamps x[:nu] in place, in frame order
         self._record_clamped(clamped)
-        self.last_command = sent
+        self.last_command = np.array(x[: self.nu])
         return out
 
     def encode_mass_state(
@@ -245,9 +199,9 @@ class CanProtocol:
         """
         if axis not in (0, 1):
             raise EncodeError(f"mass axis must be 0 (x) or 1 (y), got {axis!r}")
-        plan = self._state[self.spec.feedback_frame("mass", axis).frame_id]
+        encode = codec.STATES[self.spec.feedback_frame("mass", axis).frame_id]
         clamped: list[str] = []
-        frame_id, data = plan.encode(
+        frame_id, data = encode(
             float(position), float(velocity), float(force), _counter(seq, "seq"), clamped
         )
         self._record_clamped(clamped)
@@ -324,7 +278,8 @@ class CanProtocol:
         """
         seq = _counter(seq, "seq")
         clamped: list[str] = []
-        out = self._part_frames(self._mass_plans, qm, qm_dot, qm_force, "qm", seq, clamped)
+        n = self._n_mass
+        out = self._part_frames(codec.mass_states, n, qm, qm_dot, qm_force, "qm", seq, clamped)
         out += self._arm_frames(qr, qr_dot, qr_tau, seq, clamped)
         self._record_clamped(clamped)
         return out
@@ -349,7 +304,7 @@ class CanProtocol:
         node, state = _enum(Node, node, "node"), _enum(NodeState, state, "state")
         spec = self.spec.by_id[self.heartbeat_id(node)]  # every node has one (checked at load)
         code = operator.index(error_code)
-        if code & ~_ERROR_BITS or code < 0:
+        if code & ~ERROR_BITS or code < 0:
             raise EncodeError(f"{spec.label}: error_code 0x{code:X} has undefined bits")
         values = {"state": int(state), "counter": _counter(counter, "counter"), "error_code": code}
         return self._encode(spec, values)
@@ -387,7 +342,7 @@ class CanProtocol:
     def decode(self, msg: can.Message) -> Frame:
         """Decode a received frame into its typed value.
 
-        The payload goes through the frame's precompiled codec (`FrameSpec.codec`); only a
+        The payload goes through the frame's generated decoder (`drivers.can.codec`); only a
         frame that fails a check takes the slower path that words the error.
 
         Raises
@@ -402,7 +357,7 @@ class CanProtocol:
             A value outside its DBC range or VAL_ table, or an ESTOP whose ``source_node`` is
             not the node its id belongs to (``stats.out_of_range``).
         """
-        plan = self._decoders.get(msg.arbitration_id)
+        plan = codec.FRAMES.get(msg.arbitration_id)
         if plan is not None:
             data = msg.data
             length = plan[0]
@@ -440,7 +395,7 @@ class CanProtocol:
         FrameError
             As :meth:`decode`.
         """
-        plan = self._decoders.get(arbitration_id)
+        plan = codec.FRAMES.get(arbitration_id)
         if plan is not None and len(data) == plan[0]:
             frame = plan[1](data)
             if frame is not None:
@@ -484,8 +439,9 @@ class CanProtocol:
             raise FrameLengthError(
                 label, f"DLC {msg.dlc} with {len(msg.data)} data bytes, expected {spec.length}"
             )
-        raw = spec.codec.decode_raw(msg.data)
-        for name, value in zip(spec.codec.signals, raw, strict=True):
+        frame_codec = codec.CODECS[frame_id]
+        raw = frame_codec.decode_raw(msg.data)
+        for name, value in zip(frame_codec.signals, raw, strict=True):
             sig = spec.signals[name]
             if sig.choices is not None and value not in sig.choices:
                 raise SignalRangeError(label, f"{name} = {value} is not in its VAL_ table")
@@ -496,7 +452,7 @@ class CanProtocol:
                     f"{name} = {shown:g} {sig.unit} outside [{sig.minimum:g}, {sig.maximum:g}]",
                 )
         if spec.kind == "estop":
-            source = Node(raw[spec.codec.signals.index("source_node")])
+            source = Node(raw[frame_codec.signals.index("source_node")])
             raise SignalRangeError(
                 spec.label, f"source_node = {source.name} on the ESTOP id of {spec.senders[0]}"
             )
@@ -506,11 +462,13 @@ class CanProtocol:
     def _arm_frames(
         self, qr: ArrayLike, qr_dot: ArrayLike, qr_tau: ArrayLike, seq: int, clamped: list[str]
     ) -> list[tuple[int, bytes]]:
-        return self._part_frames(self._arm_plans, qr, qr_dot, qr_tau, "qr", seq, clamped)
+        n = self._n_arm
+        return self._part_frames(codec.arm_states, n, qr, qr_dot, qr_tau, "qr", seq, clamped)
 
+    @staticmethod
     def _part_frames(
-        self,
-        plans: Sequence[_StatePlan],
+        encode: _PartEncoder,
+        n: int,
         q: ArrayLike,
         q_dot: ArrayLike,
         effort: ArrayLike,
@@ -518,12 +476,10 @@ class CanProtocol:
         seq: int,
         clamped: list[str],
     ) -> list[tuple[int, bytes]]:
-        n = len(plans)
         tau_name = f"{name}_force" if name == "qm" else f"{name}_tau"
         p = _vector(q, n, name).tolist()
         v = _vector(q_dot, n, f"{name}_dot").tolist()
         e = _vector(effort, n, tau_name).tolist()
-        encode = self._mass_encoder if plans is self._mass_plans else self._arm_encoder
         return encode(p, v, e, seq, clamped)
 
     def _record_clamped(self, clamped: Sequence[str]) -> None:
@@ -534,180 +490,16 @@ class CanProtocol:
         # every signal is supplied (the signal sets are checked at load) and every value is
         # already clamped or validated
         try:
-            data = spec.codec.encode(values)
+            data = codec.CODECS[spec.frame_id].encode(values)
         except KeyError as exc:
             raise EncodeError(f"{spec.label}: no value for signal {exc}") from None
         return _message(spec.frame_id, spec.length, data)
 
 
-@dataclass(frozen=True, slots=True)
-class _CommandPlan:
-    """How one command frame is packed from the extended command vector.
-
-    ``order(x)`` picks the codec's signals, in its order, from ``[u_0..u_9, seq, flags]``.
-    """
-
-    frame_id: int
-    length: int
-    pack: Callable[..., bytes]
-    order: Callable[[Sequence[float]], tuple[float, ...]]
-    order_index: tuple[int, ...]
-
-
-def _command_plan(spec: FrameSpec, u_index: tuple[int, ...]) -> _CommandPlan:
-    nu = len(ACTUATORS)
-    slot = {signal: i for (signal, _), i in zip(COMMAND_BINDING[spec.name], u_index, strict=True)}
-    slot |= {"seq": nu, "flags": nu + 1}
-    at = tuple(slot[s] for s in spec.codec.signals)
-    return _CommandPlan(spec.frame_id, spec.length, spec.codec.pack, _picker(at), at)
-
-
-#: ``encode(x, clamped) -> [(id, payload), ...]`` of the command frames, ``x`` being
-#: ``[u_0..u_9, seq, flags]``; clamps ``x[:10]`` in place.
-_CommandsEncoder = Callable[[list[float], list[str]], list[tuple[int, bytes]]]
-
-
-def _commands_encoder(
-    limits: Sequence[tuple[int, float, float, str]], plans: Sequence[_CommandPlan]
-) -> _CommandsEncoder:
-    """The enabled command frames in one generated function: each u clamped in frame order
-    (as `CanProtocol.encode_commands` does), then every frame packed, limits as constants."""
-    scope: dict[str, Any] = {"_clamp": _clamp_slow}
-    lines = ["def encode(x, clamped):"]
-    for i, low, high, label in limits:
-        lo, hi = float(low), float(high)
-        lines.append(f"    if not {lo!r} <= x[{i}] <= {hi!r}:  # also NaN")
-        lines.append(f"        x[{i}] = _clamp(x[{i}], {lo!r}, {hi!r}, {label!r}, clamped)")
-    out = []
-    for k, plan in enumerate(plans):
-        scope[f"pack{k}"] = plan.pack
-        args = ", ".join(f"x[{i}]" for i in plan.order_index)
-        out.append(f"({plan.frame_id}, pack{k}({args}))")
-    lines.append(f"    return [{', '.join(out)}]")
-    exec(compile("\n".join(lines), "<command frames>", "exec"), scope)  # constants and names only
-    encode: _CommandsEncoder = scope["encode"]
-    return encode
-
-
-def _picker(indices: Iterable[int]) -> Callable[[Sequence[float]], tuple[float, ...]]:
-    """``pick(x) -> (x[i0], x[i1], ...)`` (a tuple also for one index), in C."""
-    at = tuple(indices)
-    if len(at) == 1:
-        (i,) = at
-        return lambda x: (x[i],)
-    pick: Callable[[Sequence[float]], tuple[float, ...]] = operator.itemgetter(*at)
-    return pick
-
-
-class _StatePlan:
-    """How one feedback frame is packed: clamp limits, and the codec's signal order."""
-
-    __slots__ = ("frame_id", "length", "limits", "order", "order_index", "pack")
-
-    def __init__(self, spec: FrameSpec) -> None:
-        part, _ = feedback_slot(spec.name)
-        physical = ("position", "velocity", EFFORT_SIGNAL[part])
-        self.frame_id, self.length, self.pack = spec.frame_id, spec.length, spec.codec.pack
-        #: (lowest, highest, FRAME.signal) of position, velocity, effort [SI units].
-        self.limits = tuple(
-            (spec.signals[s].minimum, spec.signals[s].maximum, f"{spec.name}.{s}") for s in physical
-        )
-        slots = (*physical, "seq")
-        #: Where the codec's signals, in its order, are in (position, velocity, effort, seq).
-        self.order_index = tuple(slots.index(s) for s in spec.codec.signals)
-        #: Picks them.
-        self.order = _picker(self.order_index)
-
-    def encode(
-        self, position: float, velocity: float, effort: float, seq: int, clamped: list[str]
-    ) -> tuple[int, bytes]:
-        """(id, payload) of the frame; clamped values named in ``clamped``."""
-        (p_lo, p_hi, p_name), (v_lo, v_hi, v_name), (e_lo, e_hi, e_name) = self.limits
-        # unrolled: the hot path is three comparisons; NaN fails them too (slow path raises)
-        if not p_lo <= position <= p_hi:
-            position = _clamp_slow(position, p_lo, p_hi, p_name, clamped)
-        if not v_lo <= velocity <= v_hi:
-            velocity = _clamp_slow(velocity, v_lo, v_hi, v_name, clamped)
-        if not e_lo <= effort <= e_hi:
-            effort = _clamp_slow(effort, e_lo, e_hi, e_name, clamped)
-        return self.frame_id, self.pack(*self.order((position, velocity, effort, seq)))
-
-
 #: ``encode(p, v, e, seq, clamped) -> [(id, payload), ...]``: one node part's state frames.
-_StatesEncoder = Callable[
+_PartEncoder = Callable[
     [Sequence[float], Sequence[float], Sequence[float], int, list[str]], list[tuple[int, bytes]]
 ]
-
-
-def _states_encoder(plans: Sequence[_StatePlan]) -> _StatesEncoder:
-    """The state frames of ``plans`` in one generated function: `_StatePlan.encode` of each
-    in turn (same clamps, in the same order, same payloads), with the limits as constants."""
-    scope: dict[str, Any] = {"_clamp": _clamp_slow}
-    lines = ["def encode(p, v, e, seq, clamped):"]
-    out = []
-    for i, plan in enumerate(plans):
-        scope[f"pack{i}"] = plan.pack
-        values = []
-        for (low, high, label), var in zip(plan.limits, ("p", "v", "e"), strict=True):
-            lo, hi, x = float(low), float(high), f"{var}{i}"
-            lines.append(f"    {x} = {var}[{i}]")
-            lines.append(f"    if not {lo!r} <= {x} <= {hi!r}:")
-            lines.append(f"        {x} = _clamp({x}, {lo!r}, {hi!r}, {label!r}, clamped)")
-            values.append(x)
-        values.append("seq")
-        args = ", ".join(values[k] for k in plan.order_index)
-        out.append(f"({plan.frame_id}, pack{i}({args}))")
-    lines.append(f"    return [{', '.join(out)}]")
-    exec(compile("\n".join(lines), "<state frames>", "exec"), scope)  # constants and names only
-    encode: _StatesEncoder = scope["encode"]
-    return encode
-
-
-def _frame_decoder(
-    spec: FrameSpec, command_index: tuple[int, ...] | None
-) -> Callable[[bytes | bytearray], Frame | None]:
-    """One frame's fast decode: payload -> typed frame in one generated function.
-
-    It returns None for a frame the slow path must reject (a value outside its limits, or an
-    ESTOP whose source is not the owner of its id).
-    """
-    names: dict[str, Any] = {"_STATES": _STATES, "_ERRORS": _ERRORS, "_ACTIONS": _ACTIONS}
-    names["_REASONS"] = _REASONS
-    if spec.kind == "command":
-        assert command_index is not None
-        names.update(_F=CommandFrame, NAME=spec.name, U_INDEX=command_index, ENABLE=FLAG_ENABLE)
-        values = "".join(f"{{f_{signal}}}, " for signal, _ in COMMAND_BINDING[spec.name])
-        build = f"_F(NAME, {{i_seq}}, bool({{i_flags}} & ENABLE), U_INDEX, ({values}))"
-    elif spec.kind == "feedback":
-        part, index = feedback_slot(spec.name)
-        names.update(
-            _F=FeedbackFrame, NAME=spec.name, SENDER=Node[spec.senders[0]], PART=part, INDEX=index
-        )
-        effort = EFFORT_SIGNAL[part]
-        build = (
-            "_F(NAME, SENDER, PART, INDEX, {f_position}, {f_velocity}, "
-            f"{{f_{effort}}}, {{i_seq}})"
-        )
-    elif spec.kind == "heartbeat":
-        names.update(_F=HeartbeatFrame, NODE=Node[spec.senders[0]])
-        build = "_F(NODE, _STATES[{i_state}], {i_counter}, _ERRORS[{i_error_code}])"
-    else:
-        owner = Node[ESTOP_FRAMES[spec.name]]
-        names.update(_F=EstopFrame, OWNER=owner, OWNER_ID=int(owner))
-        build = (
-            "(_F(OWNER, _ACTIONS[{i_action}], _REASONS[{i_reason}], {i_counter}) "
-            "if {i_source_node} == OWNER_ID else None)"
-        )
-    decoder: Callable[[bytes | bytearray], Frame | None] = compile_decoder(spec.codec, build, names)
-    return decoder
-
-
-#: Members of the protocol's enumerations by raw value (a dict lookup is cheaper than a call).
-_NODES = {int(m): m for m in Node}
-_STATES = {int(m): m for m in NodeState}
-_ACTIONS = {int(m): m for m in EstopAction}
-_REASONS = {int(m): m for m in EstopReason}
-_ERRORS = {bits: NodeError(bits) for bits in range(_ERROR_BITS + 1)}
 
 
 _new_message = object.__new__
@@ -733,15 +525,6 @@ def _message(frame_id: int, length: int, data: bytes) -> can.Message:
     msg.data = bytearray(data)
     msg.dlc = length
     return msg
-
-
-def _clamp_slow(value: float, lo: float, hi: float, label: str, clamped: list[str]) -> float:
-    """``value`` clamped to [lo, hi], named in ``clamped``; EncodeError when not finite."""
-    x = float(value)
-    if not math.isfinite(x):
-        raise EncodeError(f"{label}: {x!r} is not a finite number")
-    clamped.append(label)
-    return min(max(x, lo), hi)
 
 
 def _vector(x: ArrayLike, n: int, name: str) -> FloatArray:

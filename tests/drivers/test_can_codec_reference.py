@@ -1,6 +1,6 @@
 """CanProtocol's encoders and decoder against cantools, the reference, on every frame of the DBC.
 
-`CanProtocol` packs and unpacks through the precompiled codec (drivers.can.fastcodec); cantools
+`CanProtocol` packs and unpacks through the generated codec (drivers.can.codec); cantools
 reads the same DBC and must agree with it on every frame: random in-range values through each
 encoder give cantools' payload, and every in-range payload decodes to cantools' values. The
 property tests feed the decoder random bytes: it never raises anything but a `FrameError`,

@@ -20,7 +20,7 @@ import can
 import numpy as np
 import pytest
 
-from drivers.can import benchbus
+from drivers.can import benchbus, codec
 from drivers.can.bus import CanEndpoint
 from drivers.can.errors import (
     FrameError,
@@ -51,7 +51,7 @@ def _out_of_range_state(proto: CanProtocol) -> can.Message:
     sig = fs.signals["position"]
     values = {"position": 0.0, "velocity": 0.0, "force": 0.0, "seq": 1}
     values["position"] = sig.conversion.raw_to_scaled(sig.raw_max + 1, False)
-    data = fs.codec.encode(values)
+    data = codec.CODECS[fs.frame_id].encode(values)
     return can.Message(arbitration_id=fs.frame_id, is_extended_id=False, data=data)
 
 
@@ -154,7 +154,7 @@ with CanEndpoint.open("bench", None, own, stats=fast_p.stats) as fast, \\
 SENDER = """
 import json, socket, sys
 import can
-from drivers.can import benchbus
+from drivers.can import benchbus, codec
 from drivers.can.bus import CanEndpoint
 spec = json.loads(sys.argv[1])
 msgs = [can.Message(arbitration_id=i, is_extended_id=x, is_remote_frame=r, dlc=d,
