@@ -342,8 +342,9 @@ class CanProtocol:
     def decode(self, msg: can.Message) -> Frame:
         """Decode a received frame into its typed value.
 
-        The payload goes through the frame's generated decoder (`drivers.can.codec`); only a
-        frame that fails a check takes the slower path that words the error.
+        The bus edge of :meth:`decode_data`: a frame the protocol never uses (extended id,
+        error, remote, CAN FD, or a DLC that is not its payload's length) is refused here, any
+        other is :meth:`decode_data` of its id and payload.
 
         Raises
         ------
@@ -357,22 +358,15 @@ class CanProtocol:
             A value outside its DBC range or VAL_ table, or an ESTOP whose ``source_node`` is
             not the node its id belongs to (``stats.out_of_range``).
         """
-        plan = codec.FRAMES.get(msg.arbitration_id)
-        if plan is not None:
-            data = msg.data
-            length = plan[0]
-            if (
-                msg.dlc == length
-                and len(data) == length
-                and not (
-                    msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame or msg.is_fd
-                )
-            ):
-                frame = plan[1](data)
-                if frame is not None:
-                    self.stats.frames_ok += 1
-                    return frame
-        return self._decode_slow(msg)
+        if (
+            msg.is_extended_id
+            or msg.is_error_frame
+            or msg.is_remote_frame
+            or msg.is_fd
+            or msg.dlc != len(msg.data)
+        ):
+            return self._decode_slow(msg)
+        return self.decode_data(msg.arbitration_id, msg.data)
 
     def decode_data(self, arbitration_id: int, data: bytes | bytearray) -> Frame:
         """Decode a classic data frame with a standard (11-bit) id, given by id and payload.
