@@ -11,7 +11,7 @@ positions, widths, scalings and ranges as constants: the payload is one little-e
 each signal a shift and a mask (and a sign fix). The scaling is written with the arithmetic of
 the conversion cantools picks for the signal, so the results equal cantools'
 ``decode(data, decode_choices=False, scaling=...)`` and ``encode(values, scaling=True,
-strict=False)`` bit for bit (tests/drivers/test_can_fastcodec.py checks every frame).
+strict=False)`` bit for bit (tests/drivers/test_can_codec.py checks every frame).
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ that is not exactly as the DBC says, with one :class:`~drivers.can.errors.FrameE
 per kind of problem. The layout itself is read from the DBC by :mod:`drivers.can.dbc` (with
 cantools); every payload is packed and unpacked by :mod:`drivers.can.codec`, generated from the
 same DBC by ``python -m drivers.can.codegen`` and equal to cantools bit for bit
-(tests/drivers/test_can_codec_reference.py, tests/drivers/test_can_fastcodec.py).
+(tests/drivers/test_can_codec_reference.py, tests/drivers/test_can_codec.py).
 """
 
 from __future__ import annotations
