@@ -1,7 +1,8 @@
 """The state log format (``log.csv``, ``plant_log.csv``): columns, writer and reader.
 
 One header row, then one row per logged control step, SI units (rad, m, s, N, N m). The first
-15 columns are fixed by the issue; rates and the applied commands follow:
+15 columns are the fixed interface of the log (readers rely on them); rates and the applied
+commands follow:
 
     t, alpha, beta, gamma, qm_x, qm_y, q1..q7, xc, yc,
     alpha_dot, beta_dot, gamma_dot, qm_x_dot, qm_y_dot, q1_dot..q7_dot,
@@ -16,13 +17,13 @@ import csv
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from types import TracebackType
 from typing import IO
 
 import numpy as np
 from numpy.typing import NDArray
 
 from description.names import NQ, NU
+from drivers.closing import Closing
 
 Vector = NDArray[np.float64]
 
@@ -49,7 +50,7 @@ LOG_U = slice(LOG_QDOT.stop, LOG_QDOT.stop + NU)
 LOG_EXTRA = slice(LOG_U.stop, None)
 
 
-class StateLogWriter:
+class StateLogWriter(Closing):
     """Writes state rows to a CSV file; a context manager that flushes on exit.
 
     Parameters
@@ -140,17 +141,6 @@ class StateLogWriter:
         if not self._fh.closed:
             self._write_block()
             self._fh.close()
-
-    def __enter__(self) -> StateLogWriter:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
 
 def row_format(n_extra: int = 0) -> str:

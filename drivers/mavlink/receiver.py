@@ -21,18 +21,19 @@ import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
-from types import TracebackType
-from typing import Any, Literal
+from typing import Any, Literal, Self
 
 import numpy as np
+from numpy.typing import NDArray
 
+from drivers.closing import Closing
 from drivers.mavlink import dialect
 from drivers.mavlink.attitude import (
     MIN_COS_BETA,
     QUATERNION_NORM_TOLERANCE,
-    Vector,
-    model_state_from_euler,
-    model_state_from_quaternion,
+    model_state,
+    ned_rotation,
+    quaternion_rotation,
 )
 from drivers.mavlink.connection import (
     DEFAULT_BAUD,
@@ -64,6 +65,8 @@ DEFAULT_MAX_RATE = math.radians(2000.0)
 DEFAULT_SIGNING_LOG_INTERVAL_S = 10.0
 
 _SIX_DOUBLES = struct.Struct("6d")  # angles and rates, native float64 (numpy's default dtype)
+
+Vector = NDArray[np.float64]
 
 
 @dataclass(frozen=True)
@@ -111,8 +114,8 @@ def _new_sample(
 ) -> AttitudeSample:
     """``AttitudeSample(...)`` at a fifth of the cost: the fields go straight into its dict.
 
-    A frozen dataclass sets each field through ``object.__setattr__`` (~2.8 us for eight
-    fields here, per sample); the object made here is the same (same fields, equal, frozen).
+    A frozen dataclass sets each field through ``object.__setattr__``, one call per field and
+    sample; the object made here is the same (same fields, equal, frozen).
     """
     sample = object.__new__(AttitudeSample)
     sample.__dict__.update(
@@ -392,7 +395,7 @@ class _Link:
     fast: FastDecoder | None
 
 
-class ImuReceiver:
+class ImuReceiver(Closing):
     """Receives the IMU's attitude over MAVLink and hands it over in the model's coordinates.
 
     Parameters
@@ -505,17 +508,9 @@ class ImuReceiver:
             self._link.connection.close()
         self._link = None
 
-    def __enter__(self) -> ImuReceiver:
+    def __enter__(self) -> Self:
         self.open()
         return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     # ---- sending -----------------------------------------------------------------------------
     def send_heartbeat(self) -> bool:
@@ -806,16 +801,15 @@ class ImuReceiver:
             ):
                 return None
             try:
-                return model_state_from_euler(roll, pitch, yaw, p, q, r, cfg.min_cos_beta)
+                return model_state(ned_rotation(roll, pitch, yaw), (p, q, r), cfg.min_cos_beta)
             except FrameError:
                 return None
         _, w, x, y, z, p, q, r = values[:8]
         if not (abs(p) <= limit and abs(q) <= limit and abs(r) <= limit):
             return None  # the quaternion's finiteness is checked by the conversion
         try:
-            return model_state_from_quaternion(
-                w, x, y, z, p, q, r, cfg.quaternion_tolerance, cfg.min_cos_beta
-            )
+            R = quaternion_rotation(w, x, y, z, cfg.quaternion_tolerance)
+            return model_state(R, (p, q, r), cfg.min_cos_beta)
         except FrameError:
             return None
 
