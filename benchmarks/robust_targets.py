@@ -2,8 +2,10 @@
 
 Runs `hil.simulate.run_closed_loop` (the plant's MuJoCo truth, the IMU's error model) for the
 nominal plant, each parameter at +-10 % (rails and arm mount +-1 cm), a Pixhawk-class IMU
-(1.5 mrad, 3 mrad/s, 25 ms), the worst combined case (model errors, a noisy, biased, late IMU
-and a swing: the rail guard must keep the masses inside 0.78 m) and two large swings, judges
+(1.5 mrad, 3 mrad/s, 25 ms), an IMU biased by 2 mrad on each axis and sign, a 1 kg payload
+picked up at the flange at 60 s (the demo's plant and IMU), the worst combined case (model
+errors, a noisy, biased, late IMU and a swing: the rail guard must keep the masses inside
+0.78 m) and two large swings, judges
 every run with `hil.analysis.judge` (the settled definition) against the plant's true
 balancing point, and prints a Markdown table (case, what was measured, target, met or not).
 The campaign row comes from `make campaign` (`hil campaign`), not from here.
@@ -31,9 +33,12 @@ from controller.dynamics import PlatformDynamics
 from controller.equilibrium import balancing_mass_position
 from hil.analysis import SettleLimits, judge, level_tilt
 from hil.config import config_from_mapping
+from hil.demo import DEMO_IMU, DEMO_PLANT
 from hil.simulate import Scenario, run_closed_loop
 
 ARM = (2.5, 2.5, 2.5, 2.5, 2.0, 2.0, 1.0)
+#: The payload the fault script picks up at the flange [kg].
+PAYLOAD_KG = 1.0
 PAPER_QR = (np.pi / 4, np.pi / 2, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
@@ -48,6 +53,7 @@ class Case:
     duration: float
     roll: float = 0.0
     pitch: float = 0.0
+    payload_at: float | None = None
 
 
 def cases() -> list[Case]:
@@ -82,6 +88,14 @@ def cases() -> list[Case]:
         "imu_latency_s": 0.015,
     }
     out.append(Case("worst combined", "worst", worst_plant, worst_imu, 300.0, 0.03, -0.02))
+    for axis, name in ((0, "roll"), (1, "pitch")):
+        for sign in (1.0, -1.0):
+            bias = [0.0, 0.0, 0.0]
+            bias[axis] = sign * 2e-3
+            label = f"IMU bias {name} {sign * 2:+.0f} mrad"
+            out.append(Case(label, "bias", {}, {"imu_bias_rad": bias}, 120.0))
+    payload = Case("payload +1 kg at 60 s", "payload", DEMO_PLANT, DEMO_IMU, 140.0, payload_at=60.0)
+    out.append(payload)
     out.append(Case("swing 0.05 rad", "swing5", {}, {}, 150.0, 0.05, 0.05))
     out.append(Case("swing 0.1 rad", "swing10", {}, {}, 150.0, 0.1, 0.1))
     return out
@@ -92,7 +106,15 @@ def run_case(case: Case, law: str) -> dict[str, Any]:
     if case.plant:
         data["model"] = {"plant": dict(case.plant)}
     cfg = config_from_mapping(data)
-    scen = Scenario(case.duration, 0.0, PAPER_QR, case.roll, case.pitch)
+    scen = Scenario(
+        case.duration,
+        0.0,
+        PAPER_QR,
+        case.roll,
+        case.pitch,
+        payload_at=case.payload_at,
+        payload_mass=PAYLOAD_KG if case.payload_at is not None else 0.0,
+    )
     run = run_closed_loop(cfg, law, scen)
     true_qm = balancing_mass_position(PlatformDynamics(cfg.plant_model), run.targets.qr_des)
     lim = SettleLimits(
@@ -164,6 +186,22 @@ def table(rows: list[dict[str, Any]]) -> list[str]:
         f"mean {noise['jitter'] * 1e3:.1f} mm (last 30 s) | < 1 mrad, < 1 cm | "
         f"{'yes' if noise['tilt_rms'] < 1e-3 and noise['jitter'] < 0.01 else 'no'} |",
     ]
+    bias = [r for r in rows if r["group"] == "bias"]
+    slow = max(bias, key=lambda r: np.inf if r["settle"] is None else r["settle"])
+    out.append(
+        f"| IMU bias +-2 mrad on roll or pitch (4 plants) | "
+        f"{sum(r['settle'] is not None and r['settle'] <= 60 for r in bias)} of {len(bias)} "
+        f"settled by 60 s; slowest: {slow['case']} ({_t(slow['settle'])}) | settled <= 60 s | "
+        f"{'yes' if all(r['settle'] is not None and r['settle'] <= 60 for r in bias) else 'no'} |"
+    )
+    pay = by["payload +1 kg at 60 s"]
+    again = None if pay["settle"] is None else max(0.0, pay["settle"] - 60.0)
+    out.append(
+        f"| payload +1 kg at the flange at 60 s (demo plant and IMU) | settled again "
+        f"{'never' if again is None else f'{again:.1f} s'} later; peak q_m "
+        f"{pay['qm_peak']:.3f} m | settled again <= 40 s later | "
+        f"{'yes' if again is not None and again <= 40 else 'no'} |"
+    )
     for r, lim in ((s5, 150.0), (s10, 150.0)):
         ok = r["settle"] is not None and r["settle"] <= lim and r["qm_peak"] <= 0.78
         out.append(

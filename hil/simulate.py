@@ -56,6 +56,9 @@ class Scenario:
         Arm targets [rad].
     initial_roll, initial_pitch
         Initial platform tilt [rad]; everything else starts at zero and at rest.
+    payload_at, payload_mass
+        A payload of `payload_mass` [kg] picked up at the arm's flange at `payload_at` [s]
+        (`sim_bridge.plant.MujocoPlant.add_arm_payload`; the controller is not told); None: none.
     """
 
     duration: float
@@ -63,6 +66,8 @@ class Scenario:
     qr_des: tuple[float, ...]
     initial_roll: float = 0.0
     initial_pitch: float = 0.0
+    payload_at: float | None = None
+    payload_mass: float = 0.0
 
     def initial_state(self) -> Vector:
         q0 = np.zeros(12)
@@ -193,8 +198,12 @@ def run_closed_loop(
     sensed = imu is not None or wire_model is not None  # the controller reads other than the truth
     readings: list[tuple[float, ...]] = []  # the IMU's, without the wire (rows of `measured`)
     com_xy = plant.data.subtree_com[0, :2]
+    pick_up = scenario.payload_at
     for k in range(n_steps + 1):
         t = k * period
+        if pick_up is not None and t >= pick_up:
+            plant.add_arm_payload(scenario.payload_mass)
+            pick_up = None
         row = rows[k]
         q, v = row[_Q], row[_QDOT]  # the truth, read straight into the log row
         plant.read_state(q, v)

@@ -17,6 +17,7 @@ from controller.dynamics import PlatformDynamics
 from controller.equilibrium import balancing_mass_position
 from hil.analysis import SettleLimits, judge, level_tilt
 from hil.config import config_from_mapping
+from hil.demo import DEMO_IMU, DEMO_PLANT
 from hil.simulate import ClosedLoopRun, Scenario, run_closed_loop
 
 PAPER_QR = (np.pi / 4, np.pi / 2, 0.0, 0.0, 0.0, 0.0, 0.0)
@@ -113,12 +114,52 @@ def test_the_nominal_plant_settles_as_fast_as_the_paper_law_on_its_exact_model()
 
 def test_a_pixhawk_class_imu_settles_and_leaves_the_masses_still() -> None:
     imu = {"imu_noise_rad": 1.5e-3, "imu_rate_noise_rad_s": 3e-3, "imu_latency_s": 0.025}
-    run, true_qm = fly("robust", 90.0, imu=imu)
+    run, true_qm = fly("robust", 50.0, imu=imu)
     j = _settled(run, imu, true_qm)
     assert j.settled and j.settling_time is not None
-    assert j.settling_time < 75.0  # 56 s (the gyro's 3 mrad/s stopped the swing-based law)
+    assert j.settling_time < 40.0  # 20.0 s (the gyro's 3 mrad/s stopped the swing-based law)
     qm = last(run, ["qm_x", "qm_y"], 10.0)
-    assert float(np.ptp(qm, axis=0).max()) < 0.01  # still (the settled band): 6.7 mm peak to peak
+    assert float(np.ptp(qm, axis=0).max()) < 0.01  # still (the settled band): 3.9 mm peak to peak
+
+
+def test_a_10_percent_lighter_arm_settles() -> None:
+    """A gravity model 10 % too heavy: the stiffer arm PD keeps the sag and its swing small."""
+    plant = {"arm_link_masses": [m * 0.9 for m in ARM]}
+    run, true_qm = fly("robust", 65.0, plant=plant)
+    j = _settled(run, {}, true_qm)
+    assert j.settled and j.settling_time is not None
+    assert j.settling_time < 50.0  # 26.0 s (with the arm at 1 rad/s: not settled by 120 s)
+
+
+def test_a_pitch_bias_does_not_keep_the_masses_chasing_a_settled_swing() -> None:
+    """A +2 mrad pitch bias leaves a 2.8 mm CoM swing: within the bound, so left alone."""
+    imu = {"imu_bias_rad": [0.0, 2e-3, 0.0]}
+    run, true_qm = fly("robust", 50.0, imu=imu)
+    j = _settled(run, imu, true_qm)
+    assert j.settled and j.settling_time is not None
+    assert j.settling_time < 37.0  # 18.6 s (with the deadband at 2.5 mm: 95.5 s)
+
+
+def test_a_payload_picked_up_is_held_and_its_swing_damped() -> None:
+    """+1 kg at the flange at 25 s, unannounced, on the demo's plant and IMU."""
+    cfg = config_from_mapping(
+        {
+            "controller": {"law": "robust"},
+            "plant": dict(DEMO_IMU),
+            "model": {"plant": dict(DEMO_PLANT)},
+        }
+    )
+    scenario = Scenario(90.0, 0.0, PAPER_QR, payload_at=25.0, payload_mass=1.0)
+    run = run_closed_loop(cfg, "robust", scenario)
+    t = run.log.t
+    sag = np.abs(run.log["q2"] - run.targets.qr_des[1])[t >= 25.0].max()
+    assert sag < 0.7  # 0.35 rad (joint 2 at 1 rad/s: 1.1 rad)
+    assert sag > 0.1  # the payload really pulled
+    xc = np.hypot(run.log["xc"], run.log["yc"])
+    assert xc[(t >= 25.0) & (t < 35.0)].max() > 0.015  # it swings the platform: 23.5 mm
+    assert xc[t >= 65.0].max() < 3e-3  # 40 s later within the settled bound: 1.6 mm
+    qm = last(run, ["qm_x", "qm_y"], 5.0)
+    assert float(np.ptp(qm, axis=0).max()) < 5e-3  # and the masses still: 2.6 mm
 
 
 def test_the_worst_combined_case_keeps_the_masses_inside_the_stroke() -> None:
