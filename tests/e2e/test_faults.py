@@ -41,10 +41,10 @@ B = {
     "imu_loss_arm": 4e-3,  # measured 1.6 mrad over the loss, 1.3 during the hold
     "imu_loss_qm": 5e-3,  # 2.5 mm, 0.4 mm
     "gust_tilt": 2e-3,  # 0.98 mrad
-    "payload_sag": 2.0,  # 1.10 rad (joint 2, before the integral takes the weight over)
-    "payload_arm_end": 0.3,  # 144 mrad 25 s after the pick-up
-    "payload_tilt": 0.016,  # 8.0 mrad
-    "payload_qm_peak": 0.78,  # 0.720 m, the end stops at 0.8 m
+    "payload_sag": 0.7,  # 0.351 rad (joint 2, before the integral takes the weight over)
+    "payload_arm_end": 0.012,  # 5.9 mrad 20 s after the pick-up
+    "payload_tilt": 0.027,  # 13.6 mrad (the swing mode's stroke tilts the platform)
+    "payload_qm_peak": 0.78,  # 0.739 m, the end stops at 0.8 m
     "heartbeat_arm": 5e-3,  # 2.5 mrad
     "heartbeat_qm": 2e-3,  # 0.8 mm
     "frozen_arm": 4e-3,  # 1.6 mrad over the freeze (0.5 s of it on the frozen attitude)
