@@ -40,6 +40,9 @@ log = logging.getLogger("hil.demo")
 ZENOH_PORT = 7447
 MAVLINK_PORT = 14550
 DEMO_LAW = "robust"
+#: The drive profiles (``[can] profile``): the project's DBC, the default, and CANopen CiA 402.
+DBC_PROFILE = "pendulum-hil"
+PROFILES = (DBC_PROFILE, "cia402")
 
 #: How the demo's plant differs from the controller's model ([model.plant]).
 DEMO_PLANT = {
@@ -108,8 +111,12 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def demo_config(bus: BusChoice, mode: str, zenoh_port: int, mavlink_port: int) -> str:
-    """The TOML of the demo: the example defaults, with the demo's bus, ports and timing."""
+def demo_config(
+    bus: BusChoice, mode: str, zenoh_port: int, mavlink_port: int, profile: str = DBC_PROFILE
+) -> str:
+    """The TOML of the demo: the example defaults, with the demo's bus, ports, timing and drive
+    profile (`profile`: the DBC's, or ``cia402``: emulated CiA 402 drives, the defaults of
+    ``[can.cia402]``)."""
     return "\n".join(
         [
             "# written by `hil demo`; every other key has its default (config/example.toml)",
@@ -119,6 +126,7 @@ def demo_config(bus: BusChoice, mode: str, zenoh_port: int, mavlink_port: int) -
             "[model.plant]",
             *(f"{k} = {v!r}" for k, v in DEMO_PLANT.items()),
             "[can]",
+            *([f'profile = "{profile}"'] if profile != DBC_PROFILE else []),
             f'interface = "{bus.interface}"',
             f'channel = "{bus.channel}"',
             "[mavlink]",
@@ -298,35 +306,92 @@ def _run_in_process(
         daemon.join(timeout=10)
 
 
-def run_demo(out_dir: str | Path, duration: float, mode: str, bus_request: str) -> int:
-    """Run the demo into `out_dir`; returns 0 when the plant's truth shows convergence."""
+#: The plant's readiness line (`hil plant`): its drives answer the master from here on.
+PLANT_READY = "plant running"
+#: Longest wait for the plant's readiness line [s].
+PLANT_READY_S = 60.0
+
+
+def _wait_plant_ready(bench: Bench, timeout: float = PLANT_READY_S) -> None:
+    """Wait until the plant runs (CiA 402: its drives then answer the master's start-up).
+
+    Raises
+    ------
+    HilError
+        The plant exited, or said nothing within `timeout` seconds.
+    """
+    proc = bench.processes["plant"]
+    deadline = time.monotonic() + timeout
+    while PLANT_READY not in proc.log_text():
+        if proc.popen.poll() is not None:
+            raise HilError(
+                f"the plant exited with status {proc.popen.returncode}; see {proc.log_path}"
+            )
+        if time.monotonic() > deadline:
+            raise HilError(f"the plant was not running within {timeout:g} s; see {proc.log_path}")
+        time.sleep(0.05)  # polling the plant's log for its readiness line
+
+
+def run_demo(
+    out_dir: str | Path,
+    duration: float,
+    mode: str,
+    bus_request: str,
+    profile: str = DBC_PROFILE,
+) -> int:
+    """Run the demo into `out_dir`; returns 0 when the plant's truth shows convergence.
+
+    `profile` is the drives' protocol (`PROFILES`): the DBC's, or ``cia402``, emulated CANopen
+    CiA 402 drives with the daemon as their master. On ``cia402`` the plant starts first (the
+    daemon's start-up configures its drives before the loop), then the daemon, the recorder
+    and the viewer; python-can's in-process ``virtual`` bus is not offered there.
+    """
     from hil.config import load_config
 
+    if profile not in PROFILES:
+        raise UsageError(f"--profile must be one of {', '.join(PROFILES)}, got {profile!r}")
+    cia402 = profile == "cia402"
     out = Path(out_dir)
     if out.exists():
         for name in ("plant_log.csv", "summary.md", f"{DEMO_LAW}.png", "telemetry.mcap"):
             (out / name).unlink(missing_ok=True)
-    out.mkdir(parents=True, exist_ok=True)
     bus = choose_bus(bus_request)
+    if cia402 and bus.in_process:
+        raise UsageError(
+            "--profile cia402 needs a bus between processes: a vcan0, or a private network "
+            f"namespace for the bench bus (here: {bus.why})"
+        )
+    out.mkdir(parents=True, exist_ok=True)
     in_ns = bus.private_netns
     zenoh_port = ZENOH_PORT if in_ns else free_port()
     mavlink_port = MAVLINK_PORT if in_ns else free_port()
     cfg_path = out / "demo.toml"
-    cfg_path.write_text(demo_config(bus, mode, zenoh_port, mavlink_port), encoding="utf-8")
+    cfg_path.write_text(demo_config(bus, mode, zenoh_port, mavlink_port, profile), encoding="utf-8")
     load_config(cfg_path)  # validate before starting anything
     _write_targets(cfg_path, out)
     endpoint = f"tcp/127.0.0.1:{zenoh_port}"
     print(f"demo: bus {bus.interface}:{bus.channel} ({bus.why})")
+    drives = (
+        "emulated CANopen CiA 402 drives, the daemon their master"
+        if cia402
+        else "the project's DBC drive nodes"
+    )
     print(
         f"demo: {mode}, {duration:g} s of the paper's scenario (law {DEMO_LAW}, on a plant that "
-        f"is not the model, noisy IMU), output in {out}"
+        f"is not the model, noisy IMU, {drives}), output in {out}"
     )
     started = time.monotonic()
     wall_limit = duration * (3.0 if mode == "lockstep" else 1.5) + 60.0
+    plant_cmd = hil_command(
+        "plant", "--config", str(cfg_path), "--duration", str(duration), "--out", str(out)
+    )
     with Bench(out, private_netns=in_ns) as bench:
         # The recorder is subscribed and routed before the plant takes its first step: in
         # lockstep the plant drives time, so the recording then holds the whole run (its
-        # first state and every lifecycle event).
+        # first state and every lifecycle event). On CiA 402 the plant comes first (the
+        # daemon's start-up needs its drives on the bus) and steps at the daemon's first
+        # SYNC: the recording starts when the recorder is routed, a moment into the run; the
+        # lifecycle events come with their history, and the verdict is the plant's truth.
         hil_exe = Path(sys.executable).with_name("hil")
         tool = str(hil_exe) if hil_exe.exists() else (shutil.which("hil") or "hil")
         attach = f"{tool} telemetry --connect {endpoint}"
@@ -351,6 +416,9 @@ def run_demo(out_dir: str | Path, duration: float, mode: str, bus_request: str) 
             )
             worker.start()
         else:
+            if cia402:
+                bench.start("plant", plant_cmd)
+                _wait_plant_ready(bench)
             bench.start("daemon", hil_command("run", "--config", str(cfg_path)))
             bench.start("recorder", recorder)
             _wait_recorder_ready(bench)
@@ -363,19 +431,8 @@ def run_demo(out_dir: str | Path, duration: float, mode: str, bus_request: str) 
             + (" (the port is the namespace's own loopback)" if bench.netns is not None else "")
         )
         bench.start("viewer", viewer, echo=True)
-        if not bus.in_process:
-            bench.start(
-                "plant",
-                hil_command(
-                    "plant",
-                    "--config",
-                    str(cfg_path),
-                    "--duration",
-                    str(duration),
-                    "--out",
-                    str(out),
-                ),
-            )
+        if not bus.in_process and not cia402:
+            bench.start("plant", plant_cmd)
         if bus.in_process:
             worker.join(timeout=wall_limit)
             if worker.is_alive():
@@ -397,11 +454,14 @@ def run_demo(out_dir: str | Path, duration: float, mode: str, bus_request: str) 
         for name in ("recorder", "viewer"):
             bench.terminate(name)
     wall = time.monotonic() - started
-    title = "HIL demo: the paper's scenario through the whole chain"
+    title = "HIL demo: the paper's scenario through the whole chain" + (
+        " on CiA 402 drives" if cia402 else ""
+    )
     source = (
         f"Plant's ground truth (plant_log.csv), {duration:g} s simulated in {wall:.0f} s of wall "
-        f"time, {mode}, bus {bus.interface}:{bus.channel} ({bus.why}); telemetry recorded by a "
-        f"separate subscriber in telemetry.mcap / telemetry.csv."
+        f"time, {mode}, bus {bus.interface}:{bus.channel} ({bus.why}), drive profile "
+        f"{profile} ({drives}); telemetry recorded by a separate subscriber in telemetry.mcap "
+        "/ telemetry.csv."
     )
     matches, observed = _summarize(out, cfg_path, title, source)
     print(f"demo: law {DEMO_LAW} {'settled' if matches else 'DID NOT settle'}: {observed}")
@@ -417,7 +477,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     setup_logging("warning")
     if not (args.duration > 0 and math.isfinite(args.duration)):
         raise UsageError(f"--duration must be positive, got {args.duration}")
-    return run_demo(args.out, args.duration, args.mode, args.bus)
+    return run_demo(args.out, args.duration, args.mode, args.bus, args.profile)
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -441,5 +501,12 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         choices=("auto", "socketcan", "bench", "udp_multicast", "virtual"),
         default="auto",
         help="CAN bus (auto: vcan0, else the bench bus in a netns, else virtual)",
+    )
+    p.add_argument(
+        "--profile",
+        choices=PROFILES,
+        default=DBC_PROFILE,
+        help="the drives' protocol ([can] profile): the project's DBC (the default) or "
+        "cia402, emulated CANopen CiA 402 drives with the daemon as their master",
     )
     p.set_defaults(func=_cmd_demo)

@@ -185,9 +185,9 @@ def run_closed_loop(
     started = time.monotonic()
     wire_model = None
     if wire:  # the codecs are imported only for the wire mode
-        from hil.wire_loop import WireModel
+        from hil.wire_loop import wire_model as profile_wire
 
-        wire_model = WireModel()
+        wire_model = profile_wire(cfg)
     applied = np.zeros(NU)
     q_in, v_in = np.empty(NQ), np.empty(NQ)
     sensed = imu is not None or wire_model is not None  # the controller reads other than the truth

@@ -16,6 +16,7 @@ own grid, so that lockstep runs do not depend on a timer thread.
 
 from __future__ import annotations
 
+import logging
 import math
 import struct
 from collections.abc import Sequence
@@ -30,6 +31,8 @@ from numpy.typing import NDArray
 from drivers.canopen import profile as p
 from drivers.canopen.master import DRIVE_NAMES
 from drivers.canopen.profile import Cia402State, DriveScaling, PdoLayout
+
+log = logging.getLogger("hil.plant")
 
 Vector = NDArray[np.float64]
 
@@ -262,8 +265,13 @@ class EmulatedDrive(canopen.LocalNode):
         to its max torque 0x6072), else 0."""
         if self.state != Cia402State.OPERATION_ENABLED or not self.operational:
             return 0.0
+        return self.torque_of(self.target_raw)
+
+    def torque_of(self, target_raw: int) -> float:
+        """The torque [N m] or force [N] of a target torque 0x6071 [per mille], clamped to
+        its max torque 0x6072 (what it applies in Operation Enabled)."""
         limit = self._raw(p.MAX_TORQUE)
-        raw = max(-limit, min(limit, self.target_raw))
+        raw = max(-limit, min(limit, target_raw))
         return raw * self.rated_milli * 1e-6
 
     @property
@@ -332,10 +340,12 @@ class Cia402Drives:
     def feed(self, can_id: int, data: bytes, now: float) -> bool:
         """Take one received frame at `now` [s]; True if it was a SYNC (a step's start)."""
         if can_id == p.SYNC_ID:
+            before = [d.state for d in self.drives]
             for d in self.drives:
                 if d.operational:
                     d.on_sync()
             self.syncs += 1
+            self._log_changes(before)
             return True
         drive = self._by_rpdo.get(can_id)
         if drive is None:
@@ -353,6 +363,16 @@ class Cia402Drives:
         if can_id == p.NMT_ID:
             self._by_rpdo = {}
         return False
+
+    def _log_changes(self, before: list[Cia402State]) -> None:
+        """One line per new power state the RPDOs of this SYNC brought, with its command."""
+        moved: dict[tuple[str, str], list[str]] = {}
+        for d, was in zip(self.drives, before, strict=True):
+            if d.state != was:
+                key = (d.state.value, p.command_of(d.controlword))
+                moved.setdefault(key, []).append(d.name)
+        for (state, command), names in moved.items():
+            log.info("drives %s: %s (%s) at SYNC %d", ", ".join(names), state, command, self.syncs)
 
     def check(self, now: float) -> None:
         """The drives' own supervision at `now` [s]: the master's heartbeat (0x1016)."""

@@ -6,11 +6,14 @@ the fault script's physics and IMU events and the ground-truth log are the same.
 serves every frame the drives get (NMT, SDO, RPDOs, SYNC, the master's heartbeat) and sends
 what they produce (SDO answers, boot-ups, EMCY, heartbeats).
 
-- ``lockstep``: SYNC is the plant's step. At SYNC k the drives apply the RPDOs received
-  before it, the plant advances one control period and sends the step's IMU message (stamped
-  with its simulated time) and then every drive's TPDOs: the master answers the TPDOs of SYNC
-  k with the RPDOs of SYNC k + 1. Without a SYNC for ``lockstep_resend_s`` the plant resends
-  the last sample (a lost frame).
+- ``lockstep``: SYNC is the plant's step. The first SYNC samples the state the run starts
+  from: the plant sends its IMU message and every drive's TPDOs, without a step. At each SYNC
+  after it the drives apply the RPDOs received before it, the plant advances one control
+  period and sends the step's IMU message (stamped with its simulated time) and then every
+  drive's TPDOs: the master answers the TPDOs of SYNC k with the RPDOs of SYNC k + 1, and the
+  plant's step k is the command that answered sample k, as in the offline loop (``hil
+  simulate --wire``). Without a SYNC for ``lockstep_resend_s`` the plant resends the last
+  sample (a lost frame).
 - ``realtime``: paced by the wall clock; each drive holds its newest target, and a SYNC is
   answered at once with the TPDOs of the state at that moment.
 """
@@ -62,8 +65,11 @@ class Cia402PlantProcess(PlantProcess):
     Raises
     ------
     PlantError
-        The EDS cannot serve the drives (one line).
+        The EDS cannot serve the drives, or the fault script names a fault or node of the DBC
+        profile (one line).
     """
+
+    DRIVE_PROFILE = "cia402"
 
     def __init__(
         self, settings: PlantSettings, node_ids: dict[str, int], eds: str | Path = cp.EDS_PATH
@@ -74,7 +80,12 @@ class Cia402PlantProcess(PlantProcess):
         try:
             self.drives = Cia402Drives(node_ids, eds)
         except EdsError as exc:
-            raise PlantError(str(exc)) from None
+            raise PlantError(f"emulated CiA 402 drives: {exc}") from None
+        self.faults.check_profile(
+            self.DRIVE_PROFILE,
+            {d.name: cp.HEARTBEAT_BASE + d.node_id for d in self.drives.drives},
+        )
+        self._faulted: dict[str, int] = {}  # drives the script holds in Fault, their EMCY code
         self._syncs_seen = 0
         self._last_sample: list[tuple[int, bytes]] = []
 
@@ -102,6 +113,26 @@ class Cia402PlantProcess(PlantProcess):
                 self._syncs_seen += 1
                 if self.s.mode == "realtime":
                     self._send_tpdos()
+        self._flush_outbox()
+
+    def _drive_fault_script(self) -> None:
+        """The script's drive faults at the plant's time: a drive whose fault starts goes to
+        Fault (its EMCY frame, unless the code is 0), one whose fault ended has its cause
+        cleared (EMCY 'no error'); called before the drives' output is applied."""
+        if not self.faults.events:
+            return
+        self.faults.advance(self.plant.time)
+        now = {ev.node: ev.code for ev in self.faults.of("drive_fault")}
+        for name, code in now.items():
+            if name not in self._faulted:
+                self._faulted[name] = code
+                if code:
+                    self.drives.emcy(name, code)
+                else:
+                    self.drives.drive(name).fault(0)  # the statusword alone shows it
+        for name in [n for n in self._faulted if n not in now]:
+            del self._faulted[name]
+            self.drives.clear(name)
         self._flush_outbox()
 
     def _flush_outbox(self) -> None:
@@ -140,8 +171,9 @@ class Cia402PlantProcess(PlantProcess):
     # ---- loops ----------------------------------------------------------------------
     def _run_lockstep(self) -> None:
         s, p = self.s, self.plant
-        self._publish_sample()  # the state before the first SYNC (sent once operational)
+        self._publish_sample()  # the IMU of the state before the first SYNC
         last = time.monotonic()
+        sampled = False  # the first SYNC came (and was answered with the initial state)
         while not self._done():
             seen = self._syncs_seen
             self._receive(min(0.01, self._until_due()))
@@ -153,22 +185,33 @@ class Cia402PlantProcess(PlantProcess):
                     self._publish_sample(resend=True)
                     last = now
                 continue
+            if not sampled:
+                # The first SYNC samples the state the run starts from (as the DBC's sample 0):
+                # the daemon's first command answers it, the plant's first step is that
+                # command's, as offline (`hil simulate`).
+                sampled = True
+                self._publish_sample(resend=True, fresh_tpdos=True)
+                last = time.monotonic()
+                continue
             # one step per SYNC, however many came in this read
+            self._drive_fault_script()
             self._apply(self.drives.output())
             p.step(self.n_sub)
             self.stats.steps += 1
             self._publish_sample()
             last = time.monotonic()
 
-    def _publish_sample(self, resend: bool = False) -> None:
-        """The step's IMU message, then the drives' TPDOs (the master waits on those)."""
+    def _publish_sample(self, resend: bool = False, fresh_tpdos: bool = False) -> None:
+        """The step's IMU message, then the drives' TPDOs (the master waits on those); a
+        `resend` sends the same IMU message and TPDOs again (`fresh_tpdos`: TPDOs sampled
+        now, for a SYNC)."""
         if not resend:
             self.faults.advance(self.plant.time)
             self.imu.sample(self.plant)
             self._pending_imu = self.imu.due(self.plant.time)[-1]
         if self._pending_imu is not None and self._sender is not None:
             self._send_imu(self._pending_imu)
-        if resend and self._last_sample:
+        if resend and self._last_sample and not fresh_tpdos:
             self._send(_messages(self._last_sample))
         elif self._endpoint is not None:
             self._send_tpdos()
@@ -185,6 +228,7 @@ class Cia402PlantProcess(PlantProcess):
             self.stats.lost_periods = grid.counters.lost_periods
             self._receive(0.0)
             self._housekeeping(now)
+            self._drive_fault_script()
             self._apply(self.drives.output())
             for _ in range(self.n_sub):
                 p.step(1)

@@ -18,7 +18,13 @@ can_loss       each frame the plant sends (``direction = "tx"``), receives (``"r
                both (``"both"``, default) is lost with probability ``rate`` (default 1)
 can_delay      every frame the plant sends goes out ``delay`` [s] (wall clock) late
 can_corrupt    one random data bit of a sent feedback frame flips, with probability ``rate``
-heartbeat_loss the heartbeat of ``node`` (MASS_DRIVE_X, MASS_DRIVE_Y, YAW_ESC, ARM) is lost
+heartbeat_loss the heartbeat of ``node`` is lost (MASS_DRIVE_X, MASS_DRIVE_Y, YAW_ESC, ARM on
+               the DBC profile; a CiA 402 drive, ``yaw``, ``mass_x`` .. ``arm_j7``, on
+               ``can.profile = "cia402"``)
+drive_fault    CiA 402 only: drive ``node`` goes to Fault (torque off, its brake on) and sends
+               EMCY ``code`` (default 0x1000, generic; 0: no EMCY frame, only its statusword
+               shows Fault); after ``duration`` the cause is gone (EMCY 0x0000), and a fault
+               reset of the master's brings it back
 second_sender  another sender transmits ``node``'s feedback with the same seq, its positions
                ``offset`` [m or rad] off
 gust           an external ``force = [x, y, z]`` [N] and ``torque = [x, y, z]`` [N m] on the
@@ -67,10 +73,19 @@ FAULT_KINDS: dict[str, tuple[str, ...]] = {
     "second_sender": ("node", "offset"),
     "gust": ("force", "torque"),
     "payload": ("mass",),
+    "drive_fault": ("node", "code"),
 }
 
-#: The drive nodes a fault may name.
-FAULT_NODES = ("MASS_DRIVE_X", "MASS_DRIVE_Y", "YAW_ESC", "ARM")
+#: The DBC profile's drive nodes a fault may name.
+DBC_FAULT_NODES = ("MASS_DRIVE_X", "MASS_DRIVE_Y", "YAW_ESC", "ARM")
+#: The CiA 402 profile's drives (drivers.canopen.master.DRIVE_NAMES).
+CIA402_FAULT_NODES = ("yaw", "mass_x", "mass_y", *(f"arm_j{j}" for j in range(1, 8)))
+#: Every node a fault may name (the plant checks it is one of its profile's).
+FAULT_NODES = DBC_FAULT_NODES + CIA402_FAULT_NODES
+#: The kinds that name a node, and the kinds of the CiA 402 profile alone.
+NODE_KINDS = ("heartbeat_loss", "second_sender", "drive_fault")
+CIA402_ONLY_KINDS = ("drive_fault",)
+DBC_ONLY_KINDS = ("second_sender",)
 
 #: Largest script file read [bytes].
 MAX_SCRIPT_BYTES = 1 << 20
@@ -104,6 +119,8 @@ class FaultEvent:
         gust: on the platform, world frame [N], [N m].
     mass
         payload: the mass picked up at the flange [kg].
+    code
+        drive_fault: the EMCY error code the drive sends (0: none).
     """
 
     kind: str
@@ -118,6 +135,7 @@ class FaultEvent:
     force: tuple[float, float, float] = (0.0, 0.0, 0.0)
     torque: tuple[float, float, float] = (0.0, 0.0, 0.0)
     mass: float = 0.0
+    code: int = 0x1000
 
     @property
     def end(self) -> float:
@@ -183,6 +201,11 @@ def parse_event(data: Any, where: str) -> FaultEvent:
         if data["direction"] not in ("tx", "rx", "both"):
             raise PlantError(f"{where}.direction must be tx, rx or both")
         kw["direction"] = data["direction"]
+    if "code" in data:
+        code = data["code"]
+        if isinstance(code, bool) or not isinstance(code, int) or not 0 <= code <= 0xFFFF:
+            raise PlantError(f"{where}.code must be an EMCY error code, 0 .. 0xFFFF")
+        kw["code"] = code
     if "node" in data:
         if data["node"] not in FAULT_NODES:
             raise PlantError(f"{where}.node must be one of {', '.join(FAULT_NODES)}")
@@ -261,6 +284,8 @@ def script_toml(events: Iterable[FaultEvent]) -> str:
                 continue
             if isinstance(value, str):
                 lines.append(f'{key} = "{value}"')
+            elif isinstance(value, int):
+                lines.append(f"{key} = {value}")
             elif isinstance(value, tuple):
                 lines.append(f"{key} = [{', '.join(repr(float(v)) for v in value)}]")
             else:
@@ -304,6 +329,36 @@ class FaultInjector:
     events: tuple[FaultEvent, ...] = ()
     seed: int = 1
     counters: FaultCounters = field(default_factory=FaultCounters)
+    #: The heartbeat COB-ID of each node a script may name (`check_profile` sets it; the
+    #: DBC's 0x700 + node by default).
+    heartbeat_ids: dict[str, int] = field(
+        default_factory=lambda: {n: 0x700 + int(Node[n]) for n in DBC_FAULT_NODES}
+    )
+
+    def check_profile(self, profile: str, heartbeat_ids: dict[str, int]) -> None:
+        """Check that the script's events fit the drive `profile` (``pendulum-hil`` or
+        ``cia402``) and use `heartbeat_ids` for its nodes' heartbeats.
+
+        Raises
+        ------
+        PlantError
+            An event of the other profile, or a node this profile does not have (one line).
+        """
+        for i, ev in enumerate(self.events):
+            where = f"fault[{i}] ({ev.kind})"
+            other = CIA402_ONLY_KINDS if profile != "cia402" else DBC_ONLY_KINDS
+            if ev.kind in other:
+                raise PlantError(f"{where}: not a fault of the {profile} drive profile")
+            if ev.kind in NODE_KINDS and ev.node not in heartbeat_ids:
+                raise PlantError(
+                    f"{where}: node {ev.node} is not a drive of the {profile} profile "
+                    f"({', '.join(heartbeat_ids)})"
+                )
+        self.heartbeat_ids = dict(heartbeat_ids)
+
+    def of(self, kind: str) -> list[FaultEvent]:
+        """The events of `kind` that act now."""
+        return self._of(kind)
 
     def __post_init__(self) -> None:
         self._rng = np.random.default_rng(self.seed)
@@ -385,7 +440,7 @@ class FaultInjector:
         if not self._active:
             return list(frames)
         out: list[can.Message] = []
-        lost_hb = {0x700 + int(Node[ev.node]) for ev in self._of("heartbeat_loss")}
+        lost_hb = {self.heartbeat_ids[ev.node] for ev in self._of("heartbeat_loss")}
         losses = [ev for ev in self._of("can_loss") if ev.direction in ("tx", "both")]
         corrupt = self._of("can_corrupt")
         delays = [ev.delay for ev in self._of("can_delay")]

@@ -162,7 +162,16 @@ class PlantStats:
 
 
 class PlantProcess:
-    """The plant loop; `run()` blocks until the duration is reached or `stop()` is called."""
+    """The plant loop; `run()` blocks until the duration is reached or `stop()` is called.
+
+    Raises
+    ------
+    PlantError
+        The fault script names a fault or node of another drive profile (one line).
+    """
+
+    #: The drives' protocol this plant speaks (``can.profile``).
+    DRIVE_PROFILE = "pendulum-hil"
 
     def __init__(self, settings: PlantSettings) -> None:
         self.s = settings
@@ -173,6 +182,10 @@ class PlantProcess:
             brake_engage_s=settings.brake_engage_s,
         )
         self.faults = FaultInjector(settings.faults, seed=settings.fault_seed)
+        if self.DRIVE_PROFILE == "pendulum-hil":
+            self.faults.check_profile(
+                self.DRIVE_PROFILE, {n.name: 0x700 + int(n) for n in DRIVE_NODES}
+            )
         self.plant.reset(np.asarray(settings.initial_q, dtype=float))
         self.protocol = CanProtocol()
         # In lockstep the drives judge the controller by its commands: one arrives for every

@@ -17,14 +17,14 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
-from typing import Any
 
 import can
 import numpy as np
 from numpy.typing import NDArray
 
 from drivers.can.assembly import FeedbackSample
-from drivers.can.bus import CanEndpoint
+from drivers.can.bus import CanEndpoint, open_bus
+from drivers.can.errors import BusError
 from drivers.can.frames import NodeState
 from drivers.can.protocol import CanProtocol
 from drivers.canopen import profile as cp
@@ -67,17 +67,20 @@ def start_drives(master: Cia402Master, can_settings: CanSettings, timeout: float
 
     # one line per SDO transfer at INFO: the start-up's own lines say what matters
     logging.getLogger("canopen").setLevel(max(logging.WARNING, log.getEffectiveLevel()))
-    net = canopen.Network()
-    options: dict[str, Any] = dict(can_settings.options)
-    if can_settings.bitrate is not None and can_settings.interface != "udp_multicast":
-        options.setdefault("bitrate", can_settings.bitrate)
+    # the bus opened as the loop opens its own (drivers.can.bus.open_bus: the desk's bench bus
+    # too, which python-can does not know by name), handed to canopen with its notifier
     try:
-        net.connect(interface=can_settings.interface, channel=can_settings.channel, **options)
-    except Exception as exc:  # python-can raises anything from OSError to CanError here
-        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise HilError(
-            f"CiA 402 start-up: cannot open CAN bus {can_settings.label}: {first}"
-        ) from None
+        bus = open_bus(
+            can_settings.interface,
+            can_settings.channel,
+            can_settings.bitrate,
+            can_settings.fd,
+            **dict(can_settings.options),
+        )
+    except BusError as exc:
+        raise HilError(f"CiA 402 start-up: cannot open {exc}") from None
+    net = canopen.Network(bus)
+    net.connect()
     try:
         master.start(net, timeout=timeout)
     except (StartupError, EdsError) as exc:

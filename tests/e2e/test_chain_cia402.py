@@ -8,16 +8,19 @@ with the `proposed` law, as in tests/e2e/test_chain.py.
 from __future__ import annotations
 
 import os
+import subprocess
 import time
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from hil.analysis import analyse
-from hil.chain import Bench, hil_command
+from hil.chain import Bench, BenchProcess, hil_command
+from sim_bridge.faults import FaultEvent, script_toml
 from sim_bridge.truth_log import read_state_log
-from tests.e2e.test_chain import targets
+from tests.e2e.test_chain import COMPARED, offline, targets
 
 pytestmark = [pytest.mark.e2e, pytest.mark.usefixtures("netns_ok")]
 
@@ -28,20 +31,22 @@ def cia402(cfg: Path) -> Path:
     return cfg
 
 
-def run_cia402_chain(cfg: Path, out: Path, duration: float, wall_limit: float) -> str:
-    """Plant, then (once its drives are on the bus) the daemon; both end with 0. The daemon's
-    log."""
+def run_cia402_chain(
+    cfg: Path,
+    out: Path,
+    duration: float,
+    wall_limit: float,
+    faults: tuple[FaultEvent, ...] = (),
+) -> str:
+    """Plant (with the fault script `faults`), then (once its drives are on the bus) the
+    daemon; both end with 0. The daemon's log."""
+    plant_args = ["--config", str(cfg), "--duration", str(duration), "--out", str(out)]
+    if faults:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "faults.toml").write_text(script_toml(faults))
+        plant_args += ["--faults", str(out / "faults.toml")]
     with Bench(out, private_netns=True) as bench:
-        plant = bench.start(
-            "plant",
-            hil_command(
-                "plant", "--config", str(cfg), "--duration", str(duration), "--out", str(out)
-            ),
-        )
-        deadline = time.monotonic() + 60
-        while "plant running" not in plant.log_text():  # the drives answer NMT from here on
-            assert time.monotonic() < deadline, plant.log_text()[-2000:]
-            assert bench.wait("plant", timeout=0.05) is None, plant.log_text()[-2000:]
+        plant = start_plant(bench, plant_args)
         daemon = bench.start("daemon", hil_command("run", "--config", str(cfg)))
         rc = bench.wait("plant", timeout=wall_limit)
         assert rc == 0, plant.log_text()[-2000:] + daemon.log_text()[-2000:]
@@ -49,7 +54,17 @@ def run_cia402_chain(cfg: Path, out: Path, duration: float, wall_limit: float) -
         return daemon.log_text()
 
 
-def test_lockstep_chain_on_cia402_drives_converges(
+def start_plant(bench: Bench, plant_args: list[str]) -> BenchProcess:
+    """`hil plant ARGS` on the bench, returned once its drives answer NMT."""
+    plant = bench.start("plant", hil_command("plant", *plant_args))
+    deadline = time.monotonic() + 60
+    while "plant running" not in plant.log_text():  # the drives answer NMT from here on
+        assert time.monotonic() < deadline, plant.log_text()[-2000:]
+        assert bench.wait("plant", timeout=0.05) is None, plant.log_text()[-2000:]
+    return plant
+
+
+def test_lockstep_chain_on_cia402_drives_converges_and_matches_the_offline_loop(
     tmp_path: Path, write_config: Callable[..., Path]
 ) -> None:
     cfg = cia402(write_config(mode="lockstep"))
@@ -61,6 +76,13 @@ def test_lockstep_chain_on_cia402_drives_converges(
     # one step per SYNC: the first SYNC (brakes on) asks for the first sample, the daemon's
     # commands drive every one after it
     assert len(chain) == int(duration / 0.005)
+    # Lockstep is deterministic: sample for sample the offline loop whose inputs and outputs
+    # pass through the same encodings, this profile's PDOs (hil simulate --wire on this
+    # config: hil.wire_loop.Cia402WireModel), within the DBC chain test's tolerance.
+    wire = read_state_log(offline(cfg, tmp_path / "wire", duration, wire=True))
+    n = len(chain)
+    for col in COMPARED:
+        np.testing.assert_allclose(chain[col], wire[col][:n], rtol=0, atol=1e-8, err_msg=col)
     m = analyse(chain, targets(cfg), window=10.0)
     print(f"\ncia402 lockstep chain: {m}")
     assert m.xc_max < 1e-4 and m.phi_max < 2e-4
@@ -90,3 +112,62 @@ def test_realtime_chain_on_cia402_drives_converges(
     assert m.phi_max < 3e-3
     assert m.qm_err_max < 3e-2
     assert m.gamma_err_max < 2e-2 and m.qr_err_max < 3e-2
+
+
+def test_hil_run_names_a_drive_with_a_wrong_node_id_in_one_line(
+    tmp_path: Path, write_config: Callable[..., Path]
+) -> None:
+    """The plant's drives at the default ids, the daemon told arm_j7 is node 40: its start-up
+    stops at that drive with one line and exit status 2 (the others were configured)."""
+    plant_cfg = cia402(write_config(mode="lockstep"))
+    cfg = tmp_path / "daemon.toml"
+    cfg.write_text(
+        plant_cfg.read_text() + "\n[can.cia402]\nstartup_timeout_s = 0.3\n"
+        "[can.cia402.node_ids]\narm_j7 = 40\n"
+    )
+    out = tmp_path / "wrong-id"
+    with Bench(out, private_netns=True) as bench:
+        start_plant(bench, ["--config", str(plant_cfg), "--duration", "5", "--out", str(out)])
+        daemon = bench.start("daemon", hil_command("run", "--config", str(cfg)))
+        assert bench.wait("daemon", timeout=60) == 2, daemon.log_text()[-2000:]
+    last = daemon.log_text().strip().splitlines()[-1]
+    assert last == (
+        "hil: error: CiA 402 start-up: drive arm_j7 (node 40): no boot-up within 0.3 s after "
+        "NMT reset (a wrong node id, or the drive is not on the bus)"
+    )
+
+
+def test_hil_plant_refuses_a_bad_eds_and_a_dbc_fault_in_one_line(
+    tmp_path: Path, write_config: Callable[..., Path]
+) -> None:
+    """The plant's side of a bad EDS, and a fault script naming a DBC node on this profile:
+    one line, exit status 2, before anything is on the bus."""
+    bad = tmp_path / "bad.eds"
+    bad.write_text("[FileInfo]\nFileName=bad.eds\n")
+    cfg = cia402(write_config(mode="lockstep"))
+    good = cfg.read_text()
+    cfg.write_text(good + f'\n[can.cia402]\neds = "{bad}"\n')
+    proc = subprocess.run(
+        hil_command("plant", "--config", str(cfg), "--duration", "1"),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2, proc.stderr
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith("hil: error: emulated CiA 402 drives: "), last
+    assert last.endswith("bad.eds: object 0x1000:00 is missing"), last
+    cfg.write_text(good)
+    script = tmp_path / "faults.toml"
+    script.write_text('[[fault]]\nkind = "heartbeat_loss"\nstart = 1.0\nnode = "ARM"\n')
+    proc = subprocess.run(
+        hil_command("plant", "--config", str(cfg), "--duration", "1", "--faults", str(script)),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.strip().splitlines()[-1] == (
+        "hil: error: fault[0] (heartbeat_loss): node ARM is not a drive of the cia402 profile "
+        "(yaw, mass_x, mass_y, arm_j1, arm_j2, arm_j3, arm_j4, arm_j5, arm_j6, arm_j7)"
+    )

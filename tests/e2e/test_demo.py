@@ -2,9 +2,10 @@
 the summary it writes.
 
 A short lockstep run (45 s simulated, the robust law on the demo's imperfect plant and noisy IMU,
-the bus the demo picks itself): plant, daemon, viewer and recorder start as the demo starts them,
-and the test waits for the demo's own exit. The bounds are about twice the figures measured
-(printed with ``pytest -s``).
+the bus the demo picks itself), on the DBC profile and on emulated CiA 402 drives (``--profile
+cia402``): plant, daemon, viewer and recorder start as the demo starts them, and the test waits
+for the demo's own exit. The bounds, the same for both profiles, are about twice the figures
+measured (printed with ``pytest -s``).
 """
 
 from __future__ import annotations
@@ -39,10 +40,10 @@ def _numbers(cell: str) -> list[float]:
     return [float(x) for x in re.findall(r"-?\d+\.\d+", cell)]
 
 
-def test_the_demo_converges_on_its_imperfect_plant_and_says_so(tmp_path: Path) -> None:
-    out = tmp_path / "demo"
+def _run_demo(out: Path, *extra: str) -> str:
+    """`hil demo` for DURATION_S into `out`, its output (it must exit 0 and say it settled)."""
     done = subprocess.run(
-        hil_command("demo", "--out", str(out), "--duration", f"{DURATION_S:g}"),
+        hil_command("demo", "--out", str(out), "--duration", f"{DURATION_S:g}", *extra),
         capture_output=True,
         text=True,
         timeout=300,
@@ -53,6 +54,11 @@ def test_the_demo_converges_on_its_imperfect_plant_and_says_so(tmp_path: Path) -
     assert done.returncode == 0, said[-3000:]
     assert "demo: law robust settled" in said
     assert re.search(r"demo: bus (bench|socketcan):", said), said[:500]  # a bus of its own
+    return said
+
+
+def _check_summary(out: Path, label: str) -> dict[str, float]:
+    """The summary's verdict and figures, checked against the bounds; the figures."""
     summary = (out / "summary.md").read_text()
     assert "Verdict: OK" in summary
     for name in ("robust.png", "telemetry.mcap", "plant_log.csv", "demo.toml"):
@@ -72,12 +78,31 @@ def test_the_demo_converges_on_its_imperfect_plant_and_says_so(tmp_path: Path) -
     peak = _numbers(_row(summary, "peak \\|q_m\\|"))[0]
     settled = _numbers(_row(summary, "settled"))[0]
     print(
-        f"demo {DURATION_S:g} s: tilt {tilt} mrad, |x_c| {xc} mm, masses {qm_err} mm from the "
-        f"true balancing point, arm {arm} / yaw {yaw} mrad, peak |q_m| {peak} m, settled from "
-        f"{settled} s"
+        f"demo {label} {DURATION_S:g} s: tilt {tilt} mrad, |x_c| {xc} mm, masses {qm_err} mm "
+        f"from the true balancing point, arm {arm} / yaw {yaw} mrad, peak |q_m| {peak} m, "
+        f"settled from {settled} s"
     )
-    # measured: tilt 0.47 mrad, |x_c| 1.13 mm, masses 19.8 mm, arm 2.14 and yaw 1.43 mrad,
-    # peak |q_m| 0.533 m
+    # measured (DBC): tilt 0.47 mrad, |x_c| 1.13 mm, masses 19.8 mm, arm 2.14 and yaw 1.43
+    # mrad, peak |q_m| 0.533 m
     assert tilt < 1.0 and xc < 3.0 and qm_err < 40.0
     assert settled <= 30.0  # the settled definition's time: 20.4 s offline on this plant
     assert arm < 4.5 and yaw < 3.0 and peak < 0.7
+    return {"settled": settled, "tilt": tilt, "xc": xc, "qm_err": qm_err}
+
+
+def test_the_demo_converges_on_its_imperfect_plant_and_says_so(tmp_path: Path) -> None:
+    out = tmp_path / "demo"
+    _run_demo(out)
+    _check_summary(out, "dbc")
+
+
+def test_the_demo_on_cia402_drives_settles_like_the_dbc_profile(tmp_path: Path) -> None:
+    """`hil demo --profile cia402`: the same run on emulated CANopen CiA 402 drives, the daemon
+    their master, judged with the same bounds as the DBC profile's demo."""
+    out = tmp_path / "demo"
+    said = _run_demo(out, "--profile", "cia402")
+    assert "emulated CANopen CiA 402 drives" in said
+    assert load_config(out / "demo.toml").can.profile == "cia402"
+    assert "CiA 402 drives started: yaw, mass_x, mass_y" in (out / "daemon.log").read_text()
+    assert "drive profile cia402" in (out / "summary.md").read_text()
+    _check_summary(out, "cia402")

@@ -1,5 +1,6 @@
 """The plant process on the CiA 402 profile: the project's master starts its emulated drives,
-and in lockstep every SYNC is one step of the plant, answered with the step's TPDOs."""
+and in lockstep every SYNC after the first (which samples the initial state) is one step of the
+plant, answered with the step's TPDOs."""
 
 from __future__ import annotations
 
@@ -77,7 +78,8 @@ def test_each_sync_is_one_step_answered_with_its_tpdos(plant: Cia402PlantProcess
         assert plant.stats.steps == 0  # start-up (NMT, SDO) moves no physics
         u = np.zeros(10)
         u[1] = 20.0  # the x mass pushed with 20 N
-        for _ in range(5):
+        # the first SYNC samples the initial state (no step), each one after it is a step
+        for _ in range(6):
             _period(master, bus, u, False)  # disabled: the brakes hold
         assert plant.stats.steps == 5
         assert plant.plant.time == pytest.approx(5 * PERIOD)
