@@ -25,9 +25,15 @@ from tests.e2e.test_chain import COMPARED, offline, targets
 pytestmark = [pytest.mark.e2e, pytest.mark.usefixtures("netns_ok")]
 
 
+def cia402_config(text: str) -> str:
+    """A bench config's text switched to the CiA 402 profile (the default node ids, the
+    project's EDS)."""
+    return text.replace("[can]\n", '[can]\nprofile = "cia402"\n', 1)
+
+
 def cia402(cfg: Path) -> Path:
-    """`cfg` switched to the CiA 402 profile (the default node ids, the project's EDS)."""
-    cfg.write_text(cfg.read_text().replace("[can]\n", '[can]\nprofile = "cia402"\n', 1))
+    """`cfg` switched to the CiA 402 profile (`cia402_config`)."""
+    cfg.write_text(cia402_config(cfg.read_text()))
     return cfg
 
 
@@ -37,16 +43,19 @@ def run_cia402_chain(
     duration: float,
     wall_limit: float,
     faults: tuple[FaultEvent, ...] = (),
+    private_netns: bool = True,
+    ready_s: float = 60.0,
 ) -> str:
     """Plant (with the fault script `faults`), then (once its drives are on the bus) the
-    daemon; both end with 0. The daemon's log."""
+    daemon; both end with 0. The daemon's log. `private_netns` False: on the host's buses
+    (a vcan0). `ready_s`: the longest wait for the plant's readiness [s]."""
     plant_args = ["--config", str(cfg), "--duration", str(duration), "--out", str(out)]
     if faults:
         out.mkdir(parents=True, exist_ok=True)
         (out / "faults.toml").write_text(script_toml(faults))
         plant_args += ["--faults", str(out / "faults.toml")]
-    with Bench(out, private_netns=True) as bench:
-        plant = start_plant(bench, plant_args)
+    with Bench(out, private_netns=private_netns) as bench:
+        plant = start_plant(bench, plant_args, ready_s)
         daemon = bench.start("daemon", hil_command("run", "--config", str(cfg)))
         rc = bench.wait("plant", timeout=wall_limit)
         assert rc == 0, plant.log_text()[-2000:] + daemon.log_text()[-2000:]
@@ -54,10 +63,11 @@ def run_cia402_chain(
         return daemon.log_text()
 
 
-def start_plant(bench: Bench, plant_args: list[str]) -> BenchProcess:
-    """`hil plant ARGS` on the bench, returned once its drives answer NMT."""
+def start_plant(bench: Bench, plant_args: list[str], ready_s: float = 60.0) -> BenchProcess:
+    """`hil plant ARGS` on the bench, returned once its drives answer NMT (within `ready_s`
+    seconds)."""
     plant = bench.start("plant", hil_command("plant", *plant_args))
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + ready_s
     while "plant running" not in plant.log_text():  # the drives answer NMT from here on
         assert time.monotonic() < deadline, plant.log_text()[-2000:]
         assert bench.wait("plant", timeout=0.05) is None, plant.log_text()[-2000:]
