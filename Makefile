@@ -31,6 +31,11 @@ lock: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/hil demo --out $(OUT)/demo
 
+# the same demo on emulated CANopen CiA 402 drives, the daemon their master (docs/can-protocol.md)
+.PHONY: demo-cia402
+demo-cia402: $(STAMP)
+	$(BIN)/hil demo --profile cia402 --out $(OUT)/demo-cia402
+
 reproduce: $(STAMP)
 	$(BIN)/hil reproduce --out $(OUT)/reproduce
 

@@ -12,6 +12,10 @@ demo says which: ``socketcan`` on vcan0 when this machine has one, otherwise the
 python-can's in-process ``virtual`` bus (plant and daemon then share one process). The verdict
 is made from the plant's own ground truth (``plant_log.csv``); the viewer's lines are what a
 subscriber sees over zenoh.
+
+``--profile cia402`` runs the same chain on emulated CANopen CiA 402 drives, the daemon their
+master (``[can] profile = "cia402"``, the defaults of ``[can.cia402]``); the DBC profile stays the
+default.
 """
 
 from __future__ import annotations
