@@ -29,7 +29,7 @@ pytestmark = [pytest.mark.e2e, pytest.mark.usefixtures("netns_ok")]
 
 #: The heartbeat loss and the drive fault [s, simulated]: the swing has mostly settled by the
 #: first (as tests/e2e/test_faults.py's T_FAULT).
-T_HEARTBEAT, T_DRIVE_FAULT = 20.0, 26.0
+T_HEARTBEAT, T_DRIVE_FAULT = 20.0, 23.0
 
 
 def test_a_lost_drive_heartbeat_holds_and_an_emcy_brakes_then_both_resume(
@@ -41,7 +41,7 @@ def test_a_lost_drive_heartbeat_holds_and_an_emcy_brakes_then_both_resume(
         FaultEvent("heartbeat_loss", T_HEARTBEAT, 2.0, node="arm_j3"),
         FaultEvent("drive_fault", T_DRIVE_FAULT, 0.5, node="mass_x", code=0x2310),
     )
-    daemon_log = run_cia402_chain(cfg, out, 32.0, wall_limit=240, faults=faults)
+    daemon_log = run_cia402_chain(cfg, out, 25.0, wall_limit=240, faults=faults)
     moves = transitions(daemon_log)
     print(f"\ncia402 faults: state changes {moves}")
     log = read_state_log(out / "plant_log.csv")
@@ -65,7 +65,7 @@ def test_a_lost_drive_heartbeat_holds_and_an_emcy_brakes_then_both_resume(
     assert T_DRIVE_FAULT <= braked[0][3] < T_DRIVE_FAULT + 0.05, moves
     resumed = [tr for tr in moves if tr[0] == "fault" and tr[1] == "running"]
     assert resumed and resumed[-1][3] > T_DRIVE_FAULT + 0.5, moves
-    assert "fault drive_fault starts at t = 26.000 s" in plant_log
+    assert "fault drive_fault starts at t = 23.000 s" in plant_log
     brakes = re.findall(r"brakes at t = ([0-9.]+) s \(monotonic [0-9.]+ s\): (.*)", plant_log)
     assert any(
         T_DRIVE_FAULT <= float(t) < resumed[-1][3] and "arm" in what for t, what in brakes
