@@ -54,6 +54,8 @@ def test_a_script_round_trips_and_random_scripts_are_seeded(tmp_path: Path) -> N
         ('[[fault]]\nkind = "can_loss"\nstart = 1\nrate = 2', "rate must be within [0, 1]"),
         ('[[fault]]\nkind = "imu_dropout"\nstart = 1\nmass = 2', "takes no key 'mass'"),
         ('[[fault]]\nkind = "heartbeat_loss"\nstart = 1\nnode = "X"', "node must be one of"),
+        ('[[fault]]\nkind = "drive_fault"\nstart = 1\nnode = "mass_x"\ncode = -1', "EMCY error"),
+        ('[[fault]]\nkind = "drive_fault"\nstart = 1\nnode = "yaw"\ncode = 1.5', "EMCY error"),
         ("[[fault]\n", "fault script"),
         ("other = 1", "unknown key 'other'"),
     ],
@@ -178,3 +180,31 @@ def test_any_text_is_a_script_or_one_line_error(
         load_fault_script(path)
     except PlantError as exc:
         assert "\n" not in str(exc)
+
+
+def test_a_drive_fault_round_trips_and_each_profile_refuses_the_others_faults(
+    tmp_path: Path,
+) -> None:
+    events = (
+        FaultEvent("drive_fault", 2.0, 0.5, node="mass_x", code=0x2310),
+        FaultEvent("drive_fault", 3.0, node="arm_j7", code=0),
+        FaultEvent("heartbeat_loss", 4.0, 1.0, node="arm_j3"),
+    )
+    assert load_fault_script(_write(tmp_path, script_toml(events))) == events
+    cia402_ids = {"mass_x": 0x703, "arm_j3": 0x707, "arm_j7": 0x70B}
+    inj = FaultInjector(events)
+    inj.check_profile("cia402", cia402_ids)
+    inj.advance(4.5)
+    beat, other = (
+        can.Message(arbitration_id=i, data=b"\x05", is_extended_id=False) for i in (0x707, 0x703)
+    )
+    assert inj.tx([beat, other], 0.0) == [other]  # arm_j3's heartbeat is lost, mass_x's is not
+    with pytest.raises(PlantError) as err:
+        FaultInjector(events).check_profile("pendulum-hil", {"ARM": 0x704})
+    assert str(err.value) == "fault[0] (drive_fault): not a fault of the pendulum-hil drive profile"
+    dbc = (FaultEvent("heartbeat_loss", 1.0, node="ARM"),)
+    with pytest.raises(PlantError, match=r"node ARM is not a drive of the cia402 profile"):
+        FaultInjector(dbc).check_profile("cia402", cia402_ids)
+    second = (FaultEvent("second_sender", 1.0, node="ARM", offset=0.1),)
+    with pytest.raises(PlantError, match="not a fault of the cia402 drive profile"):
+        FaultInjector(second).check_profile("cia402", cia402_ids)
