@@ -127,13 +127,13 @@ def test_realtime_chain_on_cia402_drives_converges(
 def test_hil_run_names_a_drive_with_a_wrong_node_id_in_one_line(
     tmp_path: Path, write_config: Callable[..., Path]
 ) -> None:
-    """The plant's drives at the default ids, the daemon told arm_j7 is node 40: its start-up
-    stops at that drive with one line and exit status 2 (the others were configured)."""
+    """The plant's drives at the default ids, the daemon told yaw is node 40: its start-up
+    stops at that drive, the first, with one line and exit status 2."""
     plant_cfg = cia402(write_config(mode="lockstep"))
     cfg = tmp_path / "daemon.toml"
     cfg.write_text(
         plant_cfg.read_text() + "\n[can.cia402]\nstartup_timeout_s = 0.3\n"
-        "[can.cia402.node_ids]\narm_j7 = 40\n"
+        "[can.cia402.node_ids]\nyaw = 40\n"
     )
     out = tmp_path / "wrong-id"
     with Bench(out, private_netns=True) as bench:
@@ -142,7 +142,7 @@ def test_hil_run_names_a_drive_with_a_wrong_node_id_in_one_line(
         assert bench.wait("daemon", timeout=60) == 2, daemon.log_text()[-2000:]
     last = daemon.log_text().strip().splitlines()[-1]
     assert last == (
-        "hil: error: CiA 402 start-up: drive arm_j7 (node 40): no boot-up within 0.3 s after "
+        "hil: error: CiA 402 start-up: drive yaw (node 40): no boot-up within 0.3 s after "
         "NMT reset (a wrong node id, or the drive is not on the bus)"
     )
 
