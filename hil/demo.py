@@ -257,30 +257,33 @@ def _write_targets(cfg_path: Path, out: Path) -> None:
 
 #: The recorder's readiness line (`hil record`: a sample came through its subscription).
 RECORDER_READY = "record: recording "
-#: Longest wait for the recorder's readiness line [s].
-RECORDER_READY_S = 60.0
+#: Longest wait for a process's readiness line [s].
+READY_S = 60.0
 
 
-def _wait_recorder_ready(bench: Bench, timeout: float = RECORDER_READY_S) -> None:
-    """Wait until the recorder says it records (so it has the run from its first sample).
+def _wait_ready(bench: Bench, name: str, line: str, state: str, timeout: float = READY_S) -> None:
+    """Wait until process `name` of `bench` has printed `line` (`state` says what that means).
 
     Raises
     ------
     HilError
-        The recorder exited, or said nothing within `timeout` seconds.
+        The process exited, or did not print `line` within `timeout` seconds.
     """
-    proc = bench.processes["recorder"]
+    proc = bench.processes[name]
     deadline = time.monotonic() + timeout
-    while RECORDER_READY not in proc.log_text():
+    while line not in proc.log_text():
         if proc.popen.poll() is not None:
             raise HilError(
-                f"the recorder exited with status {proc.popen.returncode}; see {proc.log_path}"
+                f"the {name} exited with status {proc.popen.returncode}; see {proc.log_path}"
             )
         if time.monotonic() > deadline:
-            raise HilError(
-                f"the recorder was not recording within {timeout:g} s; see {proc.log_path}"
-            )
-        time.sleep(0.05)  # polling the recorder's log for its readiness line
+            raise HilError(f"the {name} was not {state} within {timeout:g} s; see {proc.log_path}")
+        time.sleep(0.05)  # polling the process's log for its readiness line
+
+
+def _wait_recorder_ready(bench: Bench, timeout: float = READY_S) -> None:
+    """Wait until the recorder says it records (so it has the run from its first sample)."""
+    _wait_ready(bench, "recorder", RECORDER_READY, "recording", timeout)
 
 
 def _run_in_process(
@@ -312,28 +315,11 @@ def _run_in_process(
 
 #: The plant's readiness line (`hil plant`): its drives answer the master from here on.
 PLANT_READY = "plant running"
-#: Longest wait for the plant's readiness line [s].
-PLANT_READY_S = 60.0
 
 
-def _wait_plant_ready(bench: Bench, timeout: float = PLANT_READY_S) -> None:
-    """Wait until the plant runs (CiA 402: its drives then answer the master's start-up).
-
-    Raises
-    ------
-    HilError
-        The plant exited, or said nothing within `timeout` seconds.
-    """
-    proc = bench.processes["plant"]
-    deadline = time.monotonic() + timeout
-    while PLANT_READY not in proc.log_text():
-        if proc.popen.poll() is not None:
-            raise HilError(
-                f"the plant exited with status {proc.popen.returncode}; see {proc.log_path}"
-            )
-        if time.monotonic() > deadline:
-            raise HilError(f"the plant was not running within {timeout:g} s; see {proc.log_path}")
-        time.sleep(0.05)  # polling the plant's log for its readiness line
+def _wait_plant_ready(bench: Bench, timeout: float = READY_S) -> None:
+    """Wait until the plant runs (CiA 402: its drives then answer the master's start-up)."""
+    _wait_ready(bench, "plant", PLANT_READY, "running", timeout)
 
 
 def run_demo(
