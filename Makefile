@@ -61,7 +61,13 @@ lint: $(STAMP)
 	$(BIN)/mypy
 
 pytest: $(STAMP)
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -m "not long"
+
+# the chains past the default run's budget (the CiA 402 demo and lockstep equality, its faults,
+# the daemon's identification, the 300 s worst case); CI runs them after `make test`
+.PHONY: test-long
+test-long: $(STAMP)
+	$(BIN)/python -m pytest -m long
 
 # minutes of lockstep with seeded random faults and gusts (HIL_SOAK_S, HIL_SOAK_SEED)
 soak: $(STAMP)

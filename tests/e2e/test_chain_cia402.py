@@ -74,6 +74,7 @@ def start_plant(bench: Bench, plant_args: list[str], ready_s: float = 60.0) -> B
     return plant
 
 
+@pytest.mark.long
 def test_lockstep_chain_on_cia402_drives_converges_and_matches_the_offline_loop(
     tmp_path: Path, write_config: Callable[..., Path]
 ) -> None:

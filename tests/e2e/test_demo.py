@@ -26,7 +26,7 @@ from hil.factory import build_controller
 pytestmark = [pytest.mark.e2e, pytest.mark.usefixtures("netns_ok")]
 
 #: Simulated seconds of the run: the demo's plant has settled by then (its verdict is OK).
-DURATION_S = 45.0
+DURATION_S = 30.0
 
 
 def _row(summary: str, name: str) -> str:
@@ -96,6 +96,7 @@ def test_the_demo_converges_on_its_imperfect_plant_and_says_so(tmp_path: Path) -
     _check_summary(out, "dbc")
 
 
+@pytest.mark.long
 def test_the_demo_on_cia402_drives_settles_like_the_dbc_profile(tmp_path: Path) -> None:
     """`hil demo --profile cia402`: the same run on emulated CANopen CiA 402 drives, the daemon
     their master, judged with the same bounds as the DBC profile's demo."""

@@ -40,7 +40,7 @@ T_FAULT = 20.0
 B = {
     "imu_loss_arm": 4e-3,  # measured 1.6 mrad over the loss, 1.3 during the hold
     "imu_loss_qm": 5e-3,  # 2.5 mm, 0.4 mm
-    "gust_tilt": 2e-3,  # 0.98 mrad
+    "gust_tilt": 1e-3,  # 0.43 mrad
     "payload_sag": 0.7,  # 0.351 rad (joint 2, before the integral takes the weight over)
     "payload_arm_end": 0.012,  # 5.9 mrad 20 s after the pick-up
     "payload_tilt": 0.027,  # 13.6 mrad (the swing mode's stroke tilts the platform)

@@ -32,6 +32,7 @@ pytestmark = [pytest.mark.e2e, pytest.mark.usefixtures("netns_ok")]
 T_HEARTBEAT, T_DRIVE_FAULT = 20.0, 23.0
 
 
+@pytest.mark.long
 def test_a_lost_drive_heartbeat_holds_and_an_emcy_brakes_then_both_resume(
     tmp_path: Path, write_config: Callable[..., Path]
 ) -> None:
@@ -80,6 +81,7 @@ def test_a_lost_drive_heartbeat_holds_and_an_emcy_brakes_then_both_resume(
     assert arm_end < 0.05
 
 
+@pytest.mark.long
 def test_sigterm_ends_with_quick_stop_and_the_brakes(
     tmp_path: Path, write_config: Callable[..., Path]
 ) -> None:

@@ -25,6 +25,7 @@ TRUE_WIRE = 10.5  # +5 %
 DURATION = 30.0
 
 
+@pytest.mark.long
 def test_the_identified_wire_length_reaches_the_plants_within_its_sigma(
     tmp_path: Path, write_config: Callable[..., Path]
 ) -> None:

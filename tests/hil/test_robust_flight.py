@@ -162,6 +162,7 @@ def test_a_payload_picked_up_is_held_and_its_swing_damped() -> None:
     assert float(np.ptp(qm, axis=0).max()) < 5e-3  # and the masses still: 2.6 mm
 
 
+@pytest.mark.long
 def test_the_worst_combined_case_keeps_the_masses_inside_the_stroke() -> None:
     """Model errors, a noisy, biased, late IMU and a swing at once: never beyond 0.78 m."""
     plant = {
