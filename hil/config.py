@@ -309,7 +309,7 @@ class IdentificationConfig(msgspec.Struct, **_STRUCT):
 
     enabled: Annotated[
         bool, msgspec.Meta(description="run the identifier beside the loop (off: no estimates)")
-    ] = True
+    ] = False
     decimation: Annotated[int, _rng(1, 1000, "the identifier takes every n-th control cycle")] = 1
     realtime: Annotated[
         bool,

@@ -143,6 +143,8 @@ def demo_config(
             *(f"{k} = {v!r}" for k, v in DEMO_IMU.items()),
             "[telemetry]",
             f'listen = ["tcp/127.0.0.1:{zenoh_port}"]',
+            "[identification]",
+            "enabled = true  # the identified parameters in the telemetry",
             "",
         ]
     )

@@ -11,6 +11,7 @@ answered request is told to `CommandHandler.on_answer` (the daemon makes it an e
 from __future__ import annotations
 
 import logging
+import time
 from collections.abc import Callable
 from typing import Any, Protocol
 
@@ -23,6 +24,10 @@ from drivers.can.protocol import CanProtocol
 from drivers.can.sequence import next_seq
 
 log = logging.getLogger("hil.daemon")
+
+#: After a resume, how long the drives' estop heartbeats still count as the operator stop's [s]
+#: (they answer the CLEAR within a heartbeat period or two).
+RESUME_GRACE_S = 0.5
 
 
 class CommandBus(Protocol):
@@ -70,6 +75,10 @@ class CommandHandler:
         e-stop, which keeps its own fault ``estop``).
     estop_counter
         Rolling counter of the last ESTOP frame sent (0..255).
+    resumed_at
+        Monotonic time [s] of the last accepted ``resume`` of an operator stop, None before:
+        for `RESUME_GRACE_S` after it the drives may still answer with heartbeats in state
+        estop, the operator stop's own echo, not a hardware e-stop.
     """
 
     def __init__(
@@ -86,6 +95,11 @@ class CommandHandler:
         self.stop_requested = False
         self.estop_before_stop = False
         self.estop_counter = 0
+        self.resumed_at: float | None = None
+
+    def stop_echo(self, now: float) -> bool:
+        """The drives' estop state at monotonic `now` [s] may still be the operator stop's."""
+        return self.resumed_at is not None and now - self.resumed_at < RESUME_GRACE_S
 
     def apply_all(self, pending: list[Any]) -> None:
         """Apply each request in turn (never blocks)."""
@@ -111,6 +125,8 @@ class CommandHandler:
         if op == "resume":
             if not self.stop_requested and not self.bus.estop_latched:
                 return False, "not stopped"
+            if self.stop_requested and not self.estop_before_stop:
+                self.resumed_at = time.monotonic()
             self.stop_requested = False
             self.estop_before_stop = False
             self.bus.operator_resume()

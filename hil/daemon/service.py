@@ -418,6 +418,9 @@ class ControllerService:
                 if not self.commands.estop_before_stop:
                     faults = [f for f in faults if f != "estop"]
                 faults.append("operator_stop")
+            elif "estop" in faults and self.commands.stop_echo(now):
+                # the drives have not yet answered the resume's CLEAR: still the operator stop
+                faults = [("operator_stop" if f == "estop" else f) for f in faults]
             if self._plant_lost:
                 faults.append(PLANT_LOST)
             faults += self.hub.drive_faults(now)

@@ -32,7 +32,7 @@ def test_the_identified_wire_length_reaches_the_plants_within_its_sigma(
     # the queue holds the whole run: a worker slower than the lockstep plant falls behind and
     # catches up, it loses nothing (drops and gaps are asserted to be 0 below)
     extra = (
-        "[identification]\nqueue_size = 10000\n"
+        "[identification]\nenabled = true\nqueue_size = 10000\n"
         f"[model]\nwire_length = {MODEL_WIRE}\n[model.plant]\nwire_length = {TRUE_WIRE}\n"
     )
     cfg = write_config(mode="lockstep", telemetry=True, law="robust", extra=extra)

@@ -39,7 +39,7 @@ def _service(**ident: Any) -> tuple[ControllerService, _Telemetry]:
     cfg = msgspec.structs.replace(
         Config(),
         can=CanConfig(interface="virtual", channel="ident"),
-        identification=IdentificationConfig(**ident),
+        identification=IdentificationConfig(**{"enabled": True, **ident}),
     )
     tel = _Telemetry()
     return ControllerService(cfg, telemetry=tel), tel
