@@ -11,17 +11,19 @@ Jacobian). With ``--arm`` arm joints 2 and 4 do the same between their limits (l
 at up to ``--arm-accel`` rad/s^2, the other joints and yaw held at their targets.
 
 The default law (``controller.law = robust`` with the config's defaults) runs the same start
-through `hil.simulate.run_closed_loop`. Every run is measured the same way on the plant's truth:
+through `hil.simulate.run_closed_loop`, twice: with its arm-assisted mode off
+(``arm_swing.enabled = false``, the masses alone) and on (the default). Every run is measured
+the same way on the plant's truth:
 the CoM swing amplitude per world axis ``A = hypot(x_c, x_c_dot / omega)`` (``x_c_dot`` the
 log's derivative, ``omega = sqrt(g / L_c)``, L_c the CoM's depth under the pivot), averaged
 over each swing period, and its decay [mm/s] is the least-squares slope of that envelope over
 the periods from ``--from`` s on while it is above ``--floor`` m. The table gives each run's
-decay per axis and the law's as a share of the masses-only oracle's.
+decay per axis, as a share of the masses-only oracle's and of the masses + arm oracle's.
 
     .venv/bin/python benchmarks/swing_oracle.py [--amplitudes 0.05 0.1] [--duration 90]
         [--png out/swing-oracle.png] [--json FILE]
 
-About 1.5 minutes on the project's 2-core machine for both amplitudes (six runs of 90 s).
+About 2 minutes on the project's 2-core machine for both amplitudes (eight runs of 90 s).
 """
 
 from __future__ import annotations
@@ -200,15 +202,21 @@ def _merge(into: dict[str, Any], extra: dict[str, Any]) -> None:
             into[key] = value
 
 
-def run_law(roll: float, pitch: float, duration: float, overrides: dict[str, Any]) -> Trace:
-    """The default law through `run_closed_loop`, config `overrides` merged in."""
+def run_law(
+    roll: float, pitch: float, duration: float, overrides: dict[str, Any], arm: bool = True
+) -> Trace:
+    """The default law through `run_closed_loop`, config `overrides` merged in; without `arm`
+    its arm-assisted mode is off (``arm_swing.enabled = false``): the masses alone."""
     data: dict[str, Any] = {"controller": {"law": "robust"}}
+    if not arm:
+        data["arm_swing"] = {"enabled": False}
     _merge(data, overrides)
     cfg = config_from_mapping(data)
     started = time.monotonic()
     run = run_closed_loop(cfg, "robust", Scenario(duration, 0.0, PAPER_QR, roll, pitch))
     log = run.log
-    trace = Trace("robust law", log.t, log.stack(["xc", "yc"]))
+    name = "default law (masses + arm)" if arm else "default law, masses alone"
+    trace = Trace(name, log.t, log.stack(["xc", "yc"]))
     qm = log.stack(["qm_x", "qm_y"])
     trace.qm_peak = float(np.max(np.abs(qm)))
     trace.force_peak = float(np.max(np.abs(log.stack(["u_mx", "u_my"]))))
@@ -316,10 +324,17 @@ def main(argv: list[str] | None = None) -> int:
             say(f"{a:g} rad: oracle, masses + joints 2, 4")
             runs.append(run_oracle(a, a, args.duration, arm=True, lead=args.lead))
         if not args.no_law:
-            say(f"{a:g} rad: the default law")
+            say(f"{a:g} rad: the default law, masses alone")
+            runs.append(run_law(a, a, args.duration, overrides, arm=False))
+            say(f"{a:g} rad: the default law (masses + arm)")
             runs.append(run_law(a, a, args.duration, overrides))
         traces[a] = runs
         ref = decay_rate(runs[0].t, runs[0].xc, omega, args.start, args.floor)
+        ref_arm = (
+            decay_rate(runs[1].t, runs[1].xc, omega, args.start, args.floor)
+            if not args.no_arm
+            else np.full(2, np.nan)
+        )
         for tr in runs:
             rate = decay_rate(tr.t, tr.xc, omega, args.start, args.floor)
             _, am = envelope(tr.t, tr.xc, omega)
@@ -329,6 +344,7 @@ def main(argv: list[str] | None = None) -> int:
                     "run": tr.name,
                     "decay_mm_s": (rate * 1e3).tolist(),
                     "ratio": (rate / ref).tolist(),
+                    "ratio_arm": (rate / ref_arm).tolist(),
                     "final_mm": (am[-1] * 1e3).tolist(),
                     "qm_peak": tr.qm_peak,
                     "force_peak": tr.force_peak,
@@ -347,17 +363,19 @@ def main(argv: list[str] | None = None) -> int:
         f"above {args.floor * 1e3:.0f} mm; {args.duration:g} s runs",
         "",
         "| swing (roll = pitch) | run | decay x, y [mm/s] | share of the masses' oracle | "
-        "amplitude at the end x, y [mm] | peak q_m [m] | peak mass force [N] | "
-        "peak q2, q4 [rad] | peak tau2, tau4 [N m] |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "share of the masses + arm oracle | amplitude at the end x, y [mm] | peak q_m [m] | "
+        "peak mass force [N] | peak q2, q4 [rad] | peak tau2, tau4 [N m] |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in results:
         dx, dy = r["decay_mm_s"]
         rx, ry = r["ratio"]
+        ax, ay = r["ratio_arm"]
         fx, fy = r["final_mm"]
         lines.append(
             f"| {r['amplitude']:g} rad | {r['run']} | {dx:.2f}, {dy:.2f} | "
-            f"{rx * 100:.0f} %, {ry * 100:.0f} % | {fx:.0f}, {fy:.0f} | {r['qm_peak']:.3f} | "
+            f"{rx * 100:.0f} %, {ry * 100:.0f} % | {ax * 100:.0f} %, {ay * 100:.0f} % | "
+            f"{fx:.0f}, {fy:.0f} | {r['qm_peak']:.3f} | "
             f"{r['force_peak']:.0f} | {r['q_peak'][2]:.2f}, {r['q_peak'][4]:.2f} | "
             f"{r['torque_peak'][2]:.0f}, {r['torque_peak'][4]:.0f} |"
         )

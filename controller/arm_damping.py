@@ -60,94 +60,18 @@ the law's PD. The torque stays within the drive's limit through A: the PFL's tor
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 from controller.dynamics import DynamicsTerms
-from controller.errors import GainError
 from controller.estimators import yaw_rotation
+from controller.gains import ArmSwingConfig as ArmSwingConfig  # the mode's settings
 from description.names import PHI, QR
-from description.params import N_ARM, SystemParams
+from description.params import SystemParams
 
 Vector = NDArray[np.float64]
 Matrix = NDArray[np.float64]
-
-
-@dataclass(frozen=True)
-class ArmSwingConfig:
-    """The mode's settings (the default law's config maps onto these).
-
-    Attributes
-    ----------
-    enabled
-        The mode may run (the operator's switch in the config).
-    joints
-        The arm joints it moves, 0-based indices into q_r (joints 2 and 4: (1, 3)).
-    enter, exit
-        CoM swing amplitude above which the mode runs, and below which it stops [m].
-    stroke : one per joint
-        How far each joint may move either side of its target [rad], within its limits less
-        `limit_margin`.
-    limit_margin
-        The stroke and the guard stay this far inside each joint's limit [rad].
-    accel_limit : one per joint
-        Largest reference acceleration A of each joint [rad/s^2] (eq. 4).
-    omega
-        Bandwidth w of the approach to the stroke's end [rad/s] (eq. 4).
-    speed
-        CoM speed v_s over which the push saturates [m/s] (eq. 3).
-    lead
-        The drive is read this far ahead on the harmonic swing [s] (eq. 2): about half the
-        joint's transfer time ``2 sqrt(2 half / A)``.
-    brake
-        Deceleration b the joint-limit guard plans with [rad/s^2] (eq. 5).
-    guard_tau
-        Time constant tau_g of the guard's velocity correction [s] (eq. 5).
-    fade
-        Time constant of the share's blend in and out [s].
-    """
-
-    enabled: bool = True
-    joints: tuple[int, ...] = (1, 3)
-    enter: float = 0.05
-    exit: float = 0.02
-    stroke: tuple[float, ...] = (1.6, 1.6)
-    limit_margin: float = 0.05
-    accel_limit: tuple[float, ...] = (12.0, 12.0)
-    omega: float = 8.0
-    speed: float = 0.01
-    lead: float = 0.45
-    brake: float = 10.0
-    guard_tau: float = 0.1
-    fade: float = 1.0
-
-    def __post_init__(self) -> None:
-        n = len(self.joints)
-        if n == 0 or len(set(self.joints)) != n or not all(0 <= j < N_ARM for j in self.joints):
-            raise GainError(f"arm swing joints must be distinct indices 0..6, got {self.joints}")
-        if len(self.stroke) != n or len(self.accel_limit) != n:
-            raise GainError("arm swing stroke and accel_limit need one entry per joint")
-        positive = {
-            "enter": self.enter,
-            "exit": self.exit,
-            "omega": self.omega,
-            "speed": self.speed,
-            "brake": self.brake,
-            "guard_tau": self.guard_tau,
-            "fade": self.fade,
-        }
-        for name, v in [*positive.items(), *(("stroke", s) for s in self.stroke)]:
-            if not math.isfinite(v) or v <= 0:
-                raise GainError(f"arm swing {name} must be positive, got {v!r}")
-        for a in self.accel_limit:
-            if not math.isfinite(a) or a <= 0:
-                raise GainError(f"arm swing accel_limit must be positive, got {a!r}")
-        if not 0 <= self.lead < 10 or not 0 <= self.limit_margin < 1:
-            raise GainError("arm swing lead must be in [0, 10) s, limit_margin in [0, 1) rad")
-        if self.exit >= self.enter:
-            raise GainError(f"arm swing exit ({self.exit:g} m) must be below enter")
 
 
 def arm_coupling(terms: DynamicsTerms) -> Matrix:

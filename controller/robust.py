@@ -33,6 +33,9 @@ built on Theorem 2's law, ``eq:qm_ref_final``, and adds what a real platform nee
 6. **Input shaping and deadband**: new yaw and arm targets are reached through a ZVD shaper on
    the model's pendulum period (the move leaves little swing); CoM swings below ``deadband`` are
    not chased (the masses would move 40 times as far).
+7. **Arm-assisted swing damping** (`controller.arm_damping`), for swings of centimetres and
+   more: the arm's coupling joints run their stroke in the phase that drains the swing while no
+   move is under way, and return to the target through the PD when it is small again.
 
 The observers' and integrators' state is explicit (`state_vector`) and its time derivative is
 returned beside the command by `RobustDampingController.evaluate`, so the loop with them can be
@@ -50,6 +53,7 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
+from controller.arm_damping import ArmSwingConfig, ArmSwingDamper, arm_coupling
 from controller.com_coordinates import com_coupling
 from controller.damping import ControlOutput, DampingController, OutputGains, Targets
 from controller.dynamics import PlatformDynamics
@@ -88,6 +92,8 @@ _FADE = 0.5
 _UNSHAPED_STEP = 2.0
 #: The masses' entries of y = [gamma, q_m, q_r].
 _QM_Y = slice(1, 3)
+#: The arm's entries of y.
+_ARM_Y = slice(3, NU)
 
 
 @dataclass(frozen=True)
@@ -185,6 +191,11 @@ class RobustDiagnostics:
     stroke_limited, swing_steps, integral_clamped, restarts
         Counters: steps where the mass target was cut to the stroke, steps in swing mode,
         steps where the integral torque was limited, attitude observer restarts after a gap.
+    arm_swing, arm_swing_share, arm_swing_allowed
+        The arm-assisted mode is on, its blend with the law's arm references (0..1), and
+        whether the config and the operator allow it (`controller.arm_damping`).
+    arm_swing_steps, arm_swing_guarded
+        Counters: steps with the arm's share above zero; steps its joint-limit guard acted.
     """
 
     balance_offset: Vector
@@ -199,6 +210,11 @@ class RobustDiagnostics:
     swing_steps: int
     integral_clamped: int
     restarts: int
+    arm_swing: bool = False
+    arm_swing_share: float = 0.0
+    arm_swing_allowed: bool = False
+    arm_swing_steps: int = 0
+    arm_swing_guarded: int = 0
 
 
 @dataclass
@@ -222,7 +238,8 @@ class RobustDampingController(DampingController):
 
     Same interface as `DampingController`; `update` additionally advances the internal state by
     `period`. Parameters as `DampingController`, with `law` a `RobustLaw` and `sample_period`
-    the IMU's sample period the estimator's noise figures refer to [s].
+    the IMU's sample period the estimator's noise figures refer to [s], and `arm_swing` the
+    arm-assisted mode's settings (None: the mode is not built).
     """
 
     def __init__(
@@ -234,6 +251,7 @@ class RobustDampingController(DampingController):
         limits: Vector | None = None,
         rail_guard: RailGuard | None = None,
         sample_period: float = _NOMINAL_SAMPLE,
+        arm_swing: ArmSwingConfig | None = None,
     ) -> None:
         # The shaper's reference leaves little swing to excite, so the arm can follow it
         # stiffly: a wrong gravity model then sags the arm (and swings the platform) less.
@@ -256,6 +274,8 @@ class RobustDampingController(DampingController):
         #: The same estimate in a narrower band, for the switches alone (it is not in the loop
         #: the coupling term closes, so its lag costs no stability margin)
         self.swing_gate = SwingEstimator(omega=self._omega_p, k=law.swing_filter * _GATE_BAND)
+        #: The arm-assisted swing mode (None: not built, the arm follows its PD alone)
+        self.arm_swing = ArmSwingDamper(p, arm_swing) if arm_swing is not None else None
         g = output_gains
         # PID on every output y = [gamma, q_m, q_r]: D, K of its PD, K_i = ratio D K (Routh)
         self._D_out = np.concatenate([[g.D_gamma], np.diag(law.D @ law.D_m), g.D_r])
@@ -502,6 +522,17 @@ class RobustDampingController(DampingController):
         y, y_dot = qe[ACTUATED], ve[ACTUATED]
         ref = ff - self._pd_D_full * (y_dot - target_rate) - self._pd_K_full * (y - target)
         ref[_QM_Y] = qm_ref
+        arm = self.arm_swing
+        if arm is not None and arm.share > 0.0:
+            ref[_ARM_Y] = arm.reference(
+                ref[_ARM_Y],
+                qe[QR],
+                ve[QR],
+                self._final_out[1:],
+                self.swing_estimate.h,
+                self._gamma_now,
+                arm_coupling(terms),
+            )
         # the collocated PFL on the corrected model, plus the yaw and arm integral
         u_raw = pfl_input(terms, ref, self._pfl_work, nle) + u_int
         out = self.output(u_raw, ref, terms)
@@ -523,6 +554,8 @@ class RobustDampingController(DampingController):
         d_int = np.where((np.abs(err) > band) | winding, 0.0, err)
         if self._swing_now:
             d_int[_QM_Y] = 0.0
+        if arm is not None and arm.share > 0.0:
+            d_int[_ARM_Y] = 0.0  # the arm is moved off its target on purpose
         step = _Step(
             ds=ds,
             db=db,
@@ -587,6 +620,10 @@ class RobustDampingController(DampingController):
         self._damping = amp > (leave if self._damping else enter)
         self._fade += period * (float(self._damping) - self._fade) / _FADE
         self._fade = min(max(self._fade, 0.0), 1.0)
+        if self.arm_swing is not None:
+            # a yaw or arm move under way is manipulation: the arm is not taken from it
+            moving = self.move_progress()[1] > 0.0
+            self.arm_swing.advance(period, self.swing_estimate.h, moving)
 
     def diagnostics(self) -> RobustDiagnostics:
         """The estimates and counters now."""
@@ -603,7 +640,20 @@ class RobustDampingController(DampingController):
             swing_steps=self.swing_steps,
             integral_clamped=self.integral_clamped,
             restarts=self.restarts,
+            **self._arm_swing_diagnostics(),
         )
+
+    def _arm_swing_diagnostics(self) -> dict[str, Any]:
+        arm = self.arm_swing
+        if arm is None:
+            return {}
+        return {
+            "arm_swing": arm.on,
+            "arm_swing_share": arm.share,
+            "arm_swing_allowed": arm.config.enabled and arm.allowed,
+            "arm_swing_steps": arm.steps,
+            "arm_swing_guarded": arm.guarded,
+        }
 
     def move_progress(self) -> tuple[float, float]:
         """How far the shaped yaw and arm move has come: its share done (0..1) and the time

@@ -33,6 +33,7 @@ from controller.gains import (
     MAX_GAIN,
     SCALAR_GAIN_DOCS,
     SCALAR_GAINS,
+    ArmSwingConfig,
     check_gains,
 )
 from controller.gains import DEFAULT_LAW_GAINS as DEFAULT_LAW_GAINS  # re-exported
@@ -103,7 +104,7 @@ class ControllerConfig(msgspec.Struct, **_STRUCT):
     ] = 0.05
     rail_brake_m_s2: Annotated[
         float, msgspec.Meta(gt=0.0, le=100.0, description="braking the guard plans [m/s^2]")
-    ] = 1.0
+    ] = 5.0
     realtime_policy: _Policy = "other"
     realtime_priority: _Priority = 50
     realtime_cpus: _Cpus = ()
@@ -339,6 +340,79 @@ class IdentificationConfig(msgspec.Struct, **_STRUCT):
     ] = 0.0
 
 
+_ARM_SWING = ArmSwingConfig()  # the mode's defaults (one place: controller.gains)
+_JointNumber = Annotated[int, msgspec.Meta(ge=1, le=7)]
+_PerJoint = Annotated[tuple[float, ...], msgspec.Meta(min_length=1, max_length=7)]
+
+
+class ArmSwingSection(msgspec.Struct, **_STRUCT):
+    """[arm_swing]: arm-assisted swing damping under the robust law (docs/control.md, "Large
+    swings"): while the CoM swing is large and no yaw or arm move is under way, the arm's
+    coupling joints run their stroke in the phase that drains the swing."""
+
+    enabled: Annotated[
+        bool,
+        msgspec.Meta(description="the mode may run (`hil command forbid-arm-swing` at run time)"),
+    ] = _ARM_SWING.enabled
+    joints: Annotated[
+        tuple[_JointNumber, ...],
+        msgspec.Meta(min_length=1, max_length=7, description="the joints it moves, 1..7"),
+    ] = tuple(j + 1 for j in _ARM_SWING.joints)
+    enter_m: Annotated[
+        float, msgspec.Meta(gt=0.0, le=10.0, description="CoM swing above which it runs [m]")
+    ] = _ARM_SWING.enter
+    exit_m: Annotated[
+        float, msgspec.Meta(gt=0.0, le=10.0, description="... and below which it stops [m]")
+    ] = _ARM_SWING.exit
+    stroke_rad: Annotated[
+        _PerJoint, msgspec.Meta(description="each joint's stroke either side of its target [rad]")
+    ] = _ARM_SWING.stroke
+    limit_margin_rad: Annotated[
+        float, _rng(0.0, 0.99, "the stroke and the guard stay this far inside the limits [rad]")
+    ] = _ARM_SWING.limit_margin
+    accel_limit_rad_s2: Annotated[
+        _PerJoint, msgspec.Meta(description="each joint's largest reference acceleration [rad/s^2]")
+    ] = _ARM_SWING.accel_limit
+    omega_rad_s: Annotated[
+        float, msgspec.Meta(gt=0.0, le=100.0, description="the approach to the stroke [rad/s]")
+    ] = _ARM_SWING.omega
+    speed_m_s: Annotated[
+        float, msgspec.Meta(gt=0.0, le=10.0, description="CoM speed the push saturates at [m/s]")
+    ] = _ARM_SWING.speed
+    lead_s: Annotated[
+        float, _rng(0.0, 9.99, "the drive is read this far ahead on the swing [s]")
+    ] = _ARM_SWING.lead
+    brake_rad_s2: Annotated[
+        float,
+        msgspec.Meta(gt=0.0, le=1e3, description="braking the joint-limit guard plans [rad/s^2]"),
+    ] = _ARM_SWING.brake
+    guard_tau_s: Annotated[
+        float, msgspec.Meta(gt=0.0, le=10.0, description="the guard's time constant [s]")
+    ] = _ARM_SWING.guard_tau
+    fade_s: Annotated[
+        float, msgspec.Meta(gt=0.0, le=100.0, description="the blend in and out [s]")
+    ] = _ARM_SWING.fade
+
+    def settings(self) -> ArmSwingConfig:
+        """The controller's `ArmSwingConfig` (0-based joints); raises `GainError` for a rule
+        between the fields (one entry per joint, exit below enter)."""
+        return ArmSwingConfig(
+            enabled=self.enabled,
+            joints=tuple(j - 1 for j in self.joints),
+            enter=self.enter_m,
+            exit=self.exit_m,
+            stroke=self.stroke_rad,
+            limit_margin=self.limit_margin_rad,
+            accel_limit=self.accel_limit_rad_s2,
+            omega=self.omega_rad_s,
+            speed=self.speed_m_s,
+            lead=self.lead_s,
+            brake=self.brake_rad_s2,
+            guard_tau=self.guard_tau_s,
+            fade=self.fade_s,
+        )
+
+
 class LoggingConfig(msgspec.Struct, **_STRUCT):
     """[logging]: what the daemon writes to stderr (journald)."""
 
@@ -439,6 +513,7 @@ _SECTIONS: dict[str, type[Any]] = {
     "plant": PlantConfig,
     "telemetry": ZenohConfig,
     "identification": IdentificationConfig,
+    "arm_swing": ArmSwingSection,
     "logging": LoggingConfig,
 }
 
@@ -472,6 +547,7 @@ class Config(msgspec.Struct, frozen=True, kw_only=True):
     plant: PlantConfig = msgspec.field(default_factory=PlantConfig)
     telemetry: ZenohConfig = msgspec.field(default_factory=ZenohConfig)
     identification: IdentificationConfig = msgspec.field(default_factory=IdentificationConfig)
+    arm_swing: ArmSwingSection = msgspec.field(default_factory=ArmSwingSection)
     logging: LoggingConfig = msgspec.field(default_factory=LoggingConfig)
 
     @property
@@ -508,6 +584,21 @@ def _check_cross_fields(cfg: Config) -> None:
             f"{PHYSICS_TIMESTEP * 1e3:g} ms physics steps"
         ) from None
     _check_laws(cfg)
+    a = cfg.arm_swing
+    if len(set(a.joints)) != len(a.joints):
+        raise ConfigError(f"arm_swing.joints: each joint at most once, got {list(a.joints)}")
+    for key in ("stroke_rad", "accel_limit_rad_s2"):
+        if len(getattr(a, key)) != len(a.joints):
+            raise ConfigError(
+                f"arm_swing.{key}: {len(getattr(a, key))} entries for {len(a.joints)} joints "
+                f"(one per entry of arm_swing.joints)"
+            )
+    if not a.exit_m < a.enter_m:
+        raise ConfigError(f"arm_swing.exit_m ({a.exit_m:g} m) must be below enter_m")
+    try:
+        a.settings()
+    except GainError as exc:
+        raise ConfigError(f"arm_swing: {exc}") from None
     t = cfg.telemetry
     if t.commands_enabled and len(t.command_secret) < 16:
         raise ConfigError(
@@ -611,6 +702,7 @@ def _resolve(doc: Any) -> Config:
         plant=doc.plant,
         telemetry=doc.telemetry,
         identification=doc.identification,
+        arm_swing=doc.arm_swing,
         logging=doc.logging,
     )
 

@@ -31,6 +31,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 # light at import (`hil demo --help`): the plant, the controller, the figures and numpy are
 # imported by the functions that use them
@@ -38,6 +39,9 @@ from hil.chain import Bench, hil_command
 from hil.cli_args import MAX_DURATION_S, bounded, range_text
 from hil.errors import HilError, UsageError
 from hil.netns import netns_available
+
+if TYPE_CHECKING:
+    from hil.figures import EventMark
 
 log = logging.getLogger("hil.demo")
 
@@ -116,11 +120,16 @@ def free_port() -> int:
 
 
 def demo_config(
-    bus: BusChoice, mode: str, zenoh_port: int, mavlink_port: int, profile: str = DBC_PROFILE
+    bus: BusChoice,
+    mode: str,
+    zenoh_port: int,
+    mavlink_port: int,
+    profile: str = DBC_PROFILE,
+    initial: tuple[float, float] = (0.0, 0.0),
 ) -> str:
     """The TOML of the demo: the example defaults, with the demo's bus, ports, timing and drive
     profile (`profile`: the DBC's, or ``cia402``: emulated CiA 402 drives, the defaults of
-    ``[can.cia402]``)."""
+    ``[can.cia402]``), and the platform's initial roll and pitch `initial` [rad]."""
     return "\n".join(
         [
             "# written by `hil demo`; every other key has its default (config/example.toml)",
@@ -140,6 +149,11 @@ def demo_config(
             f'mavlink_url = "udpout:127.0.0.1:{mavlink_port}"',
             # one IMU message kind per period: lockstep runs are then bit-for-bit repeatable
             'imu_message = "quaternion"',
+            *(
+                [f"initial_roll = {initial[0]!r}", f"initial_pitch = {initial[1]!r}"]
+                if any(initial)
+                else []
+            ),
             *(f"{k} = {v!r}" for k, v in DEMO_IMU.items()),
             "[telemetry]",
             f'listen = ["tcp/127.0.0.1:{zenoh_port}"]',
@@ -148,6 +162,19 @@ def demo_config(
             "",
         ]
     )
+
+
+def _mode_marks(path: Path) -> list[EventMark]:
+    """Where the law's arm-assisted swing damping began and ended, from the recording (none
+    when it cannot be read: the figure is drawn without them)."""
+    from hil.figures import mode_marks
+    from hil.telemetry.errors import TelemetryError
+    from hil.telemetry.recording import read_recording
+
+    try:
+        return mode_marks(read_recording(path).states)
+    except (OSError, TelemetryError):
+        return []
 
 
 def _summarize(out: Path, cfg_path: Path, title: str, source: str) -> tuple[bool, str]:
@@ -187,7 +214,11 @@ def _summarize(out: Path, cfg_path: Path, title: str, source: str) -> tuple[bool
     j = judge(state_log, targets, limits)
     shown = type(targets)(targets.gamma_des, targets.qr_des, true_qm)
     figure = plot_run(
-        state_log, out / f"{DEMO_LAW}.png", f"HIL chain, law {DEMO_LAW} (plant's truth)", shown
+        state_log,
+        out / f"{DEMO_LAW}.png",
+        f"HIL chain, law {DEMO_LAW} (plant's truth)",
+        shown,
+        marks=_mode_marks(out / "telemetry.mcap"),
     )
     last = state_log.t >= state_log.t[-1] - STILL_WINDOW
     qm_mean = np.array([state_log["qm_x"][last].mean(), state_log["qm_y"][last].mean()])
@@ -330,8 +361,12 @@ def run_demo(
     mode: str,
     bus_request: str,
     profile: str = DBC_PROFILE,
+    initial: tuple[float, float] = (0.0, 0.0),
 ) -> int:
     """Run the demo into `out_dir`; returns 0 when the plant's truth shows convergence.
+
+    `initial` is the platform's initial roll and pitch [rad] (a swing to damp; the figure
+    marks where the law's arm-assisted swing damping began and ended).
 
     `profile` is the drives' protocol (`PROFILES`): the DBC's, or ``cia402``, emulated CANopen
     CiA 402 drives with the daemon as their master. On ``cia402`` the plant starts first (the
@@ -358,7 +393,9 @@ def run_demo(
     zenoh_port = ZENOH_PORT if in_ns else free_port()
     mavlink_port = MAVLINK_PORT if in_ns else free_port()
     cfg_path = out / "demo.toml"
-    cfg_path.write_text(demo_config(bus, mode, zenoh_port, mavlink_port, profile), encoding="utf-8")
+    cfg_path.write_text(
+        demo_config(bus, mode, zenoh_port, mavlink_port, profile, initial), encoding="utf-8"
+    )
     load_config(cfg_path)  # validate before starting anything
     _write_targets(cfg_path, out)
     endpoint = f"tcp/127.0.0.1:{zenoh_port}"
@@ -469,7 +506,10 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     setup_logging("warning")
     if not (args.duration > 0 and math.isfinite(args.duration)):
         raise UsageError(f"--duration must be positive, got {args.duration}")
-    return run_demo(args.out, args.duration, args.mode, args.bus, args.profile)
+    from hil.cli import initial_tilt
+
+    initial = initial_tilt(args)
+    return run_demo(args.out, args.duration, args.mode, args.bus, args.profile, initial)
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -501,4 +541,6 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         help="the drives' protocol ([can] profile): the project's DBC (the default) or "
         "cia402, emulated CANopen CiA 402 drives with the daemon as their master",
     )
+    p.add_argument("--initial-roll", default="0", help="initial roll, e.g. 0.05 or pi/60 [rad]")
+    p.add_argument("--initial-pitch", default="0", help="initial pitch [rad]")
     p.set_defaults(func=_cmd_demo)

@@ -59,6 +59,7 @@ def build_controller(
                 placeholder,
                 rail_guard=guard,
                 sample_period=cfg.period,
+                arm_swing=cfg.arm_swing.settings(),
             )
         else:
             ctrl = DampingController(

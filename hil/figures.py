@@ -23,7 +23,12 @@ FIGSIZE = (8.0, 9.0)
 DPI = 110
 
 #: How each kind of mark is drawn: colour, line style.
-MARK_STYLE = {"command": ("C0", ":"), "fault": ("C3", "-"), "stop": ("k", "-.")}
+MARK_STYLE = {
+    "command": ("C0", ":"),
+    "fault": ("C3", "-"),
+    "stop": ("k", "-."),
+    "mode": ("C2", "--"),
+}
 
 
 class TargetsAt(Protocol):
@@ -93,21 +98,43 @@ class TargetHistory:
 
 @dataclass(frozen=True)
 class EventMark:
-    """A vertical mark on every row: an operator command, a fault, or a stop.
+    """A vertical mark on every row: an operator command, a fault, a stop, or a law's mode.
 
     Attributes
     ----------
     t
         Controller time [s].
     kind
-        ``command``, ``fault`` or ``stop`` (`MARK_STYLE`).
+        ``command``, ``fault``, ``stop`` or ``mode`` (`MARK_STYLE`).
     label
-        What it was (the command's op, the fault names).
+        What it was (the command's op, the fault names, the mode that began or ended).
     """
 
     t: float
     kind: str
     label: str
+
+
+class ModeAt(Protocol):
+    """What `mode_marks` reads of a recorded state (`hil.telemetry.messages.State`)."""
+
+    @property
+    def t(self) -> float: ...
+    @property
+    def law_arm_swing(self) -> object: ...
+
+
+def mode_marks(states: Sequence[ModeAt]) -> list[EventMark]:
+    """A mark where the robust law's arm-assisted swing damping began and where it ended, from
+    recorded ``hil.state`` messages in time order (none under a law without it)."""
+    out: list[EventMark] = []
+    on = False
+    for st in states:
+        now = st.law_arm_swing is True
+        if now != on:
+            out.append(EventMark(st.t, "mode", "arm swing on" if now else "arm swing off"))
+            on = now
+    return out
 
 
 def event_marks(events: Sequence[Event]) -> list[EventMark]:

@@ -22,6 +22,7 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
+from controller.robust import RobustDampingController, RobustDiagnostics
 from description.names import NQ, NU, QP
 from hil.analysis import RunMetrics, RunTargets, analyse
 from hil.config import Config
@@ -106,6 +107,8 @@ class ClosedLoopRun:
         Times MuJoCo found the state diverged and reset it (0 on a sane run).
     wall_time
         Wall-clock time of the loop [s].
+    diagnostics
+        The robust law's estimates and counters at the end (None under the paper's laws).
     """
 
     law: str
@@ -120,6 +123,7 @@ class ClosedLoopRun:
     rail_guard_steps: list[int]
     divergence_warnings: int
     wall_time: float
+    diagnostics: RobustDiagnostics | None = None
 
 
 @dataclass(frozen=True)
@@ -252,6 +256,7 @@ def run_closed_loop(
         rail_guard_steps=[int(n) for n in ctrl.rail_guard_counts],
         divergence_warnings=_divergence_warnings(plant),
         wall_time=time.monotonic() - started,
+        diagnostics=ctrl.diagnostics() if isinstance(ctrl, RobustDampingController) else None,
     )
 
 

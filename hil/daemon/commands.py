@@ -1,10 +1,13 @@
-"""The operator's commands to the daemon: ``set_targets``, ``stop`` and ``resume``.
+"""The operator's commands to the daemon: ``set_targets``, ``stop``, ``resume`` and the arm
+swing switch.
 
 Telemetry authenticates and validates each request (docs/telemetry.md) and queues it; the loop
 hands them to `CommandHandler` once per cycle, which applies them and replies. A ``stop``
 sends an operator ESTOP frame and latches ``operator_stop`` (zero commands until a
 ``resume``); a ``resume`` clears it, releases the daemon's e-stop latch and sends the ESTOP
-clear; ``set_targets`` asks the law for the targets (its own check of reachability). Every
+clear; ``set_targets`` asks the law for the targets (its own check of reachability);
+``forbid_arm_swing`` / ``allow_arm_swing`` switch the robust law's arm-assisted swing damping
+(a forbidden mode fades out and the arm returns to its target through its PD). Every
 answered request is told to `CommandHandler.on_answer` (the daemon makes it an event).
 """
 
@@ -135,7 +138,19 @@ class CommandHandler:
             return True, "resumed: actuating once the inputs are fresh"
         if op == "set_targets":
             return self._set_targets(pending)
+        if op in ("forbid_arm_swing", "allow_arm_swing"):
+            return self._arm_swing(op == "allow_arm_swing")
         return False, f"unknown command {op!r}"
+
+    def _arm_swing(self, allow: bool) -> tuple[bool, str]:
+        arm = getattr(self.controller, "arm_swing", None)
+        if arm is None:
+            return False, "this law has no arm-assisted swing damping"
+        arm.allowed = allow
+        log.info("operator: arm-assisted swing damping %s", "allowed" if allow else "forbidden")
+        if allow and not arm.config.enabled:
+            return True, "allowed, but arm_swing.enabled is false in the config: it stays off"
+        return True, "arm swing damping " + ("allowed" if allow else "forbidden: arm on targets")
 
     def _set_targets(self, pending: PendingCommand) -> tuple[bool, str]:
         tg = self.controller.targets

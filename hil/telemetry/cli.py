@@ -103,7 +103,11 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     st.add_argument("--gamma-des", help="yaw target [rad]")
     stop = ops.add_parser("stop", help="stop actuating (ESTOP on the bus) until resume")
     resume = ops.add_parser("resume", help="clear an operator stop")
-    for q in (st, stop, resume):
+    forbid = ops.add_parser(
+        "forbid-arm-swing", help="keep the arm on its targets (no arm-assisted swing damping)"
+    )
+    allow = ops.add_parser("allow-arm-swing", help="allow arm-assisted swing damping again")
+    for q in (st, stop, resume, forbid, allow):
         _add_zenoh(q)
         q.add_argument(
             "--secret-file",
@@ -685,7 +689,7 @@ def _cmd_command(args: argparse.Namespace) -> int:
     _positive(args.timeout, "--timeout")
     secret = _secret(args)
     qr_des = gamma_des = None
-    op = args.op
+    op = args.op.replace("-", "_")
     if args.op == "set-targets":
         op = "set_targets"
         if args.qr_des is None and args.gamma_des is None:

@@ -34,7 +34,7 @@ from hil.telemetry.errors import SchemaError
 from hil.telemetry.messages import Command
 from hil.telemetry.schema import decode
 
-OPS: tuple[str, ...] = ("set_targets", "stop", "resume")
+OPS: tuple[str, ...] = ("set_targets", "stop", "resume", "forbid_arm_swing", "allow_arm_swing")
 N_ARM = 7
 T = TypeVar("T")
 
@@ -259,7 +259,7 @@ class CommandGate:
         qr, gamma = _given(body.qr_des), _given(body.gamma_des)
         if op not in OPS:
             return f"unknown op {op!r}; choose one of {', '.join(OPS)}"
-        if op in ("stop", "resume"):
+        if op != "set_targets":
             if qr is not None or gamma is not None:
                 return f"{op} takes no targets"
             return None

@@ -73,11 +73,14 @@ def _estimates(st: State) -> list[str]:
     on = {True: "on", False: "off"}
     damping = on.get(st.law_damping, "-") if isinstance(st.law_damping, bool) else "-"
     swing = on.get(st.law_swing_mode, "-") if isinstance(st.law_swing_mode, bool) else "-"
+    arm = on.get(st.law_arm_swing, "-") if isinstance(st.law_arm_swing, bool) else "-"
+    if st.law_arm_swing_allowed is False:
+        arm = "forbidden"
     return [
         f"law     balancing point {_vec(st.law_balancing_point)} m (model q_m* "
         f"{_vec(st.qm_star)} m)   balance offset b {_vec(b)} m",
         f"        CoM swing {_num(amp * 1e3, '.2f')} mm   coupling term {damping}   "
-        f"swing mode {swing}",
+        f"swing mode {swing}   arm swing {arm}",
     ]
 
 

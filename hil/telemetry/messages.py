@@ -265,6 +265,21 @@ class State(Published, tag=STATE, kw_only=True, frozen=True, omit_defaults=True)
         bool | UnsetType,
         Meta(description="Law's switch: the masses run the swing mode (large swings)."),
     ] = UNSET
+    law_arm_swing: Annotated[
+        bool | UnsetType,
+        Meta(description="Law's switch: the arm-assisted swing damping runs (large swings)."),
+    ] = UNSET
+    law_arm_swing_share: Annotated[
+        float | UnsetType,
+        Meta(
+            description="Its blend with the arm's own references, 0..1: 0 the arm on its "
+            "targets, 1 the mode alone."
+        ),
+    ] = UNSET
+    law_arm_swing_allowed: Annotated[
+        bool | UnsetType,
+        Meta(description="The config and the operator allow the arm-assisted swing damping."),
+    ] = UNSET
     # The online identifier's estimates (docs/telemetry.md, "Identified parameters"), each
     # with its 1-sigma and the model's figure; absent while it has none or when it is off.
     ident_wire_length: Annotated[
@@ -507,7 +522,13 @@ class Command(Message, tag=COMMAND, kw_only=True, frozen=True):
     WHEN = "inside a `hil.signed` envelope, as the query payload"
 
     platform: Annotated[str, Meta(description="Platform id the request is meant for (must match).")]
-    op: Annotated[str, Meta(description="`set_targets`, `stop` or `resume`.")]
+    op: Annotated[
+        str,
+        Meta(
+            description="`set_targets`, `stop`, `resume`, or `forbid_arm_swing` / "
+            "`allow_arm_swing` (the robust law's arm-assisted swing damping)."
+        ),
+    ]
     timestamp: Annotated[
         float,
         Meta(

@@ -69,8 +69,9 @@ class CycleSnapshot(msgspec.Struct, frozen=True):
         The rule of docs/telemetry.md holds (UNSET as the phases).
     law_balance_offset, law_balancing_point (2,), law_swing_amplitude, law_swing_floor
         The law's estimates [m] (UNSET for a law without them).
-    law_damping, law_swing_mode
-        The law's switches (UNSET for a law without them).
+    law_damping, law_swing_mode, law_arm_swing, law_arm_swing_share, law_arm_swing_allowed
+        The law's switches, the arm-assisted mode's blend and its permission (UNSET for a law
+        without them).
     ident_*, model_*
         The online identifier's estimates with their 1-sigma and the model's figures
         (`hil.daemon.identifier`; UNSET while it has none or is off): the worker's own lists,
@@ -109,6 +110,9 @@ class CycleSnapshot(msgspec.Struct, frozen=True):
     law_swing_floor: float | UnsetType = UNSET
     law_damping: bool | UnsetType = UNSET
     law_swing_mode: bool | UnsetType = UNSET
+    law_arm_swing: bool | UnsetType = UNSET
+    law_arm_swing_share: float | UnsetType = UNSET
+    law_arm_swing_allowed: bool | UnsetType = UNSET
     ident_wire_length: float | UnsetType = UNSET
     ident_wire_length_sigma: float | UnsetType = UNSET
     model_wire_length: float | UnsetType = UNSET

@@ -121,41 +121,49 @@ def test_bad_config(kw: dict[str, Any]) -> None:
         ArmSwingConfig(**kw)
 
 
-def _run(monkeypatch: Any, config: ArmSwingConfig | None, duration: float) -> Any:
-    import arm_swing_wiring
-
+def _run(arm_swing: dict[str, Any], duration: float, roll: float = 0.05) -> Any:
     from hil.config import config_from_mapping
     from hil.simulate import Scenario, run_closed_loop
 
-    made: list[Any] = []
-    if config is not None:
-        arm_swing_wiring.install(monkeypatch, config, made)
-    cfg = config_from_mapping({"controller": {"law": "robust"}})
-    scen = Scenario(duration, 0.0, tuple(PAPER_QR), 0.05, 0.05)
-    return run_closed_loop(cfg, "robust", scen), made
+    cfg = config_from_mapping({"controller": {"law": "robust"}, "arm_swing": arm_swing})
+    scen = Scenario(duration, 0.0, tuple(PAPER_QR), roll, roll)
+    return run_closed_loop(cfg, "robust", scen)
 
 
-def test_off_the_arm_stays_on_the_law(monkeypatch: pytest.MonkeyPatch) -> None:
-    plain, _ = _run(monkeypatch, None, 15.0)
-    off, made = _run(monkeypatch, ArmSwingConfig(enabled=False), 15.0)
-    assert made[0].arm_damper.steps == 0
-    for name in ("q1", "q2", "q4", "qm_x", "qm_y", "u2", "u4"):
-        assert np.array_equal(off.log[name], plain.log[name])
+def _amplitude(log: Any, since: float) -> np.ndarray:
+    """The CoM swing amplitude per axis over the log's rows from `since` on [m]."""
+    last = log.t >= since
+    t, xy = log.t[last], log.stack(["xc", "yc"])[last]
+    v = np.gradient(xy, t, axis=0)
+    return np.asarray(np.max(np.hypot(xy, v / OMEGA), axis=0))
 
 
-def test_a_swing_is_drained_within_the_limits(monkeypatch: pytest.MonkeyPatch) -> None:
-    run, made = _run(monkeypatch, ArmSwingConfig(), 90.0)
+def test_off_the_arm_stays_on_the_law() -> None:
+    off = _run({"enabled": False}, 20.0)
+    assert off.diagnostics is not None and off.diagnostics.arm_swing_steps == 0
+    # a swing of 0.5 m and the arm on its PD alone: it is at its target once the move is done
+    log = off.log
+    late = log.t >= 15.0
+    assert np.max(np.abs(log.stack(["q2", "q4"])[late] - PAPER_QR[[1, 3]])) < 0.02
+
+
+def test_a_swing_is_drained_within_the_limits_and_the_arm_returns() -> None:
+    run = _run({}, 120.0)
     log, lim = run.log, SystemParams()
-    damper = made[0].arm_damper
-    assert damper.steps > 0.9 * 90 / 0.005  # engaged nearly all the run
+    d = run.diagnostics
+    assert d is not None and d.arm_swing_allowed
+    # the start's arm move is manipulation: the mode waits for it, then runs until the swing
+    # is under exit_m (measured: engaged from 9.5 s to about 96 s)
+    assert 60 / 0.005 < d.arm_swing_steps < 110 / 0.005
+    assert np.max(np.abs(log.stack(["q2", "q4"])[log.t < 9.0] - PAPER_QR[[1, 3]])) < 1.6
     for i in range(7):
         assert np.max(np.abs(log[f"q{i + 1}"])) < lim.arm_joint_limits[i]
         assert np.max(np.abs(log[f"u{i + 1}"])) < lim.arm_torque_limits[i]
     assert run.plant_saturations == 0
     assert np.max(np.abs(log.stack(["qm_x", "qm_y"]))) <= 0.78
-    # measured: 0.096 / 0.103 m per axis at 85-90 s; the masses alone leave 0.40 / 0.31 m
-    last = log.t >= 85.0
-    t, xy = log.t[last], log.stack(["xc", "yc"])[last]
-    v = np.gradient(xy, t, axis=0)
-    amp = np.max(np.hypot(xy, v / OMEGA), axis=0)
-    assert np.all(amp < 0.2)
+    # measured: under 5 cm from 80.6 s; the masses alone leave 0.40 m at 90 s
+    assert np.all(_amplitude(log, 90.0) < 0.05)
+    # the mode has ended and the arm is back on its target
+    assert not d.arm_swing and d.arm_swing_share == 0.0
+    last = log.t >= 110.0
+    assert np.max(np.abs(log.stack([f"q{i + 1}" for i in range(7)])[last] - PAPER_QR)) < 5e-3

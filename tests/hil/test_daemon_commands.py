@@ -141,3 +141,33 @@ def test_a_stop_notes_whether_the_estop_latch_was_set_before_it() -> None:
     assert h.estop_before_stop
     h.apply(Pending("resume"))
     assert not h.stop_requested and not h.estop_before_stop
+
+
+def test_the_operator_forbids_and_allows_the_arm_swing_mode() -> None:
+    h, bus = handler()
+    arm = h.controller.arm_swing  # type: ignore[attr-defined]
+    assert arm is not None and arm.allowed
+    p = Pending("forbid_arm_swing")
+    h.apply(p)
+    assert p.answer == (True, "arm swing damping forbidden: arm on targets")
+    assert not arm.allowed and bus.sent == []
+    p = Pending("allow_arm_swing")
+    h.apply(p)
+    assert p.answer is not None and p.answer[0] and arm.allowed
+
+
+def test_allowing_the_arm_swing_mode_says_when_the_config_keeps_it_off() -> None:
+    cfg = replace(Config(), arm_swing=replace(Config().arm_swing, enabled=False))
+    h, _ = handler(cfg)
+    p = Pending("allow_arm_swing")
+    h.apply(p)
+    assert p.answer is not None and p.answer[0]
+    assert "arm_swing.enabled is false" in p.answer[1]
+
+
+def test_a_law_without_the_arm_swing_mode_refuses_the_switch() -> None:
+    cfg = replace(Config(), controller=replace(Config().controller, law="proposed"))
+    h, _ = handler(cfg)
+    p = Pending("forbid_arm_swing")
+    h.apply(p)
+    assert p.answer == (False, "this law has no arm-assisted swing damping")
