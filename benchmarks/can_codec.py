@@ -4,13 +4,13 @@ Run: ``.venv/bin/python benchmarks/can_codec.py [--periods 2000]``.
 
 Controller side: encode the six command frames, decode the nine feedback frames and assemble
 them, and decode the four drives' heartbeats (an upper bound: they come at their own, slower
-rate); plant side: decode and assemble the six command frames, encode the nine feedback
-frames. Both sides twice: through ``can.Message`` (`encode_commands`, `decode`: what
-socketcan and udp_multicast need), and through the bench bus's (id, payload) path
-(`encode_commands_data`, `decode_data`: what `CanEndpoint.send_data` and `poll_frames` use,
-with no ``can.Message`` per frame). `CanProtocol` packs and unpacks through the codec
-generated from the DBC (`drivers.can.codec`). Then the codec layer alone, side by side in one
-loop: the controller's payload work (encode 6 command payloads, decode 9 feedback payloads) through
+rate); plant side: decode and assemble the six command frames, encode the nine feedback frames.
+Both sides twice: through ``can.Message`` (`to_messages` of `encode_commands`,
+`decode_message`: what socketcan and udp_multicast need), and through the bench bus's (id,
+payload) path (`encode_commands`, `decode`: what `CanEndpoint.send_data` and `poll_frames` use,
+with no ``can.Message`` per frame). `CanProtocol` packs and unpacks through the codec generated
+from the DBC (`drivers.can.codec`). Then the codec layer alone, side by side in one loop: the
+controller's payload work (encode 6 command payloads, decode 9 feedback payloads) through
 cantools and through the generated codec. Prints figures only (per period, and as a share of
 the 5 ms period at 200 Hz); asserts nothing.
 """
@@ -30,6 +30,7 @@ from drivers.can import codec
 from drivers.can.assembly import CommandAssembler, FeedbackAssembler
 from drivers.can.codec_types import FrameCodec
 from drivers.can.frames import CommandFrame, FeedbackFrame, HeartbeatFrame, Node, NodeState
+from drivers.can.message import decode_message, to_messages
 from drivers.can.plausibility import AxisLimits, FeedbackPlausibility
 from drivers.can.protocol import CanProtocol
 from drivers.can.sequence import wrap_seq
@@ -96,7 +97,7 @@ def main() -> None:
 def period_costs(periods: int, raw: bool, plausible: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Per-period cost [us] of the controller's and the plant's side, ``periods`` each.
 
-    ``raw`` encodes (id, payload) pairs and decodes them with `CanProtocol.decode_data`
+    ``raw`` encodes (id, payload) pairs and decodes them with `CanProtocol.decode`
     instead of building and reading ``can.Message`` objects; ``plausible`` checks every
     feedback set as the daemon does (`FeedbackPlausibility`, limits wide enough for the
     random values here to pass, so that every rule is evaluated).
@@ -119,12 +120,12 @@ def period_costs(periods: int, raw: bool, plausible: bool = False) -> tuple[np.n
         seq = wrap_seq(k)
         u = rng.uniform(-100.0, 100.0, 10)
         qm, qr = rng.uniform(-0.7, 0.7, 2), rng.uniform(-3.0, 3.0, 7)
-        hb_msgs = [proto.encode_heartbeat(n, NodeState.OPERATIONAL, seq) for n in drives]
-        hb_pairs = [(m.arbitration_id, bytes(m.data)) for m in hb_msgs]
+        hb_pairs = [proto.encode_heartbeat(n, NodeState.OPERATIONAL, seq) for n in drives]
+        hb_msgs = to_messages(hb_pairs)
         if raw:
-            decode_data = proto.decode_data
+            decode_data = proto.decode
             t0 = clock()
-            cmd = proto.encode_commands_data(u, seq)
+            cmd = proto.encode_commands(u, seq)
             t1 = clock()
             done = None
             for ident, data in cmd:
@@ -132,7 +133,7 @@ def period_costs(periods: int, raw: bool, plausible: bool = False) -> tuple[np.n
                 assert isinstance(frame, CommandFrame)
                 done = commands.feed(frame)
             assert done is not None
-            fb = proto.encode_feedback_data(qm, qm, qm, qr, qr, qr, seq)
+            fb = proto.encode_feedback(qm, qm, qm, qr, qr, qr, seq)
             t2 = clock()
             for ident, data in fb:
                 frame = decode_data(ident, data)
@@ -144,23 +145,23 @@ def period_costs(periods: int, raw: bool, plausible: bool = False) -> tuple[np.n
             t3 = clock()
         else:
             t0 = clock()
-            cmd_msgs = proto.encode_commands(u, seq)
+            cmd_msgs = to_messages(proto.encode_commands(u, seq))
             t1 = clock()
             done = None
             for m in cmd_msgs:
-                frame = proto.decode(m)
+                frame = decode_message(proto, m)
                 assert isinstance(frame, CommandFrame)
                 done = commands.feed(frame)
             assert done is not None
-            fb_msgs = proto.encode_feedback(qm, qm, qm, qr, qr, qr, seq)
+            fb_msgs = to_messages(proto.encode_feedback(qm, qm, qm, qr, qr, qr, seq))
             t2 = clock()
             for m in fb_msgs:
-                frame = proto.decode(m)
+                frame = decode_message(proto, m)
                 assert isinstance(frame, FeedbackFrame)
                 feedback.feed(frame, 0.0)
             assert feedback.has(seq)
             for m in hb_msgs:
-                assert isinstance(proto.decode(m), HeartbeatFrame)
+                assert isinstance(decode_message(proto, m), HeartbeatFrame)
             t3 = clock()
         ctrl[k] = ((t1 - t0) + (t3 - t2)) / 1e3
         plant[k] = (t2 - t1) / 1e3
@@ -174,13 +175,13 @@ def codec_layer(proto: CanProtocol, periods: int) -> tuple[float, float]:
     u = np.linspace(-50.0, 50.0, 10)
     qm, qr = np.array([0.1, -0.2]), np.linspace(-1.0, 1.0, 7)
     cmd_values: list[tuple[Any, FrameCodec, dict[str, float]]] = []
-    for m in proto.encode_commands(u, 7):
-        fs = spec.by_id[m.arbitration_id]
-        values = fs.message.decode(bytes(m.data), decode_choices=False)
+    for frame_id, data in proto.encode_commands(u, 7):
+        fs = spec.by_id[frame_id]
+        values = fs.message.decode(data, decode_choices=False)
         cmd_values.append((fs, codec.CODECS[fs.frame_id], values))
     fb = [
-        (spec.by_id[m.arbitration_id], codec.CODECS[m.arbitration_id], bytes(m.data))
-        for m in proto.encode_feedback(qm, qm, qm, qr, qr, qr, 7)
+        (spec.by_id[frame_id], codec.CODECS[frame_id], data)
+        for frame_id, data in proto.encode_feedback(qm, qm, qm, qr, qr, qr, 7)
     ]
     slow, fast = np.empty(periods), np.empty(periods)
     clock = time.perf_counter_ns

@@ -34,6 +34,7 @@ from drivers.can.assembly import CommandAssembler, FeedbackAssembler
 from drivers.can.bus import CanEndpoint
 from drivers.can.errors import FrameError
 from drivers.can.frames import CommandFrame, FeedbackFrame, Frame, Node
+from drivers.can.message import decode_message, to_messages
 from drivers.can.protocol import CanProtocol
 from drivers.can.reader import FrameReader
 from drivers.can.sequence import wrap_seq
@@ -59,16 +60,16 @@ def plant(interface: str, channel: str | None, pairs: bool) -> None:
                 frames = []
                 for msg in ep.poll(1.0):
                     try:
-                        frames.append(proto.decode(msg))
+                        frames.append(decode_message(proto, msg))
                     except FrameError:
                         continue
             for frame in frames:
                 if isinstance(frame, CommandFrame) and (cmd := asm.feed(frame)) is not None:
                     args = (qm, qm, cmd.u[1:3], qr, qr, cmd.u[3:], cmd.seq)
                     if pairs:
-                        ep.send_data(proto.encode_feedback_data(*args))
+                        ep.send_data(proto.encode_feedback(*args))
                     else:
-                        ep.send(proto.encode_feedback(*args))
+                        ep.send(to_messages(proto.encode_feedback(*args)))
 
 
 def controller(args: argparse.Namespace) -> None:
@@ -103,9 +104,9 @@ def controller(args: argparse.Namespace) -> None:
                 seq = wrap_seq(k)
                 t0 = time.monotonic_ns()
                 if args.path == "pairs":
-                    ep.send_data(proto.encode_commands_data(u, seq))
+                    ep.send_data(proto.encode_commands(u, seq))
                 else:
-                    ep.send(proto.encode_commands(u, seq))
+                    ep.send(to_messages(proto.encode_commands(u, seq)))
                 deadline = time.monotonic() + min(period, 0.05)
                 while not fb.has(seq) and (left := deadline - time.monotonic()) > 0:
                     if fd is None:  # --receive recv: one frame per call
@@ -113,7 +114,7 @@ def controller(args: argparse.Namespace) -> None:
                         if msg is None:
                             break
                         try:
-                            frames: list[Frame] = [proto.decode(msg)]
+                            frames: list[Frame] = [decode_message(proto, msg)]
                         except FrameError:
                             continue
                     else:  # --receive select: wait on the descriptor, take all pending
@@ -125,7 +126,7 @@ def controller(args: argparse.Namespace) -> None:
                             frames = []
                             for msg in ep.poll(0.0):
                                 try:
-                                    frames.append(proto.decode(msg))
+                                    frames.append(decode_message(proto, msg))
                                 except FrameError:
                                     continue
                     now = time.monotonic()

@@ -61,7 +61,7 @@ class WireModel:
         `imu` is the emulated IMU's sample to send (`hil.offline_imu`); None sends the plant's
         exact orientation and body rates (a perfect IMU).
         """
-        frames = self.protocol.encode_feedback_data(
+        frames = self.protocol.encode_feedback(
             plant.mass_positions(),
             plant.mass_velocities(),
             applied[1:3],
@@ -72,7 +72,7 @@ class WireModel:
         )
         sample = None
         for frame_id, data in frames:
-            frame = self.protocol.decode_data(frame_id, data)
+            frame = self.protocol.decode(frame_id, data)
             sample = self.feedback.feed(frame, 0.0)  # type: ignore[arg-type]
         assert sample is not None
         angles, rates = imu_through_mavlink(plant, imu)
@@ -83,8 +83,8 @@ class WireModel:
     def actuate(self, u: Vector) -> Vector:
         """The command (10,) as the drives receive it from the six command frames."""
         done = None
-        for frame_id, data in self.protocol.encode_commands_data(u, self.seq):
-            done = self.commands.feed(self.protocol.decode_data(frame_id, data))  # type: ignore[arg-type]
+        for frame_id, data in self.protocol.encode_commands(u, self.seq):
+            done = self.commands.feed(self.protocol.decode(frame_id, data))  # type: ignore[arg-type]
         assert done is not None
         self.seq = next_seq(self.seq)
         return np.asarray(done.u)

@@ -36,6 +36,7 @@ from drivers.can.frames import (
     NodeError,
     NodeState,
 )
+from drivers.can.message import decode_message, to_messages
 from drivers.can.protocol import CanProtocol
 from drivers.can.sequence import next_seq
 
@@ -138,7 +139,7 @@ class DriveNodes:
         unknown frames are counted and ignored.
         """
         try:
-            frame = self.protocol.decode(msg)
+            frame = decode_message(self.protocol, msg)
         except FrameError:
             self.counters.bad_frames += 1
             return None
@@ -298,10 +299,10 @@ class DriveNodes:
             self._next_hb += self.heartbeat_period
         counter = self._hb_counter
         self._hb_counter = next_seq(counter)
-        return [
+        return to_messages(
             self.protocol.encode_heartbeat(node, self._states[node], counter, self._errors[node])
             for node in DRIVE_NODES
-        ]
+        )
 
     @property
     def command(self) -> AssembledCommand | None:

@@ -47,6 +47,7 @@ from description.params import SystemParams
 from drivers.can.bus import CanEndpoint
 from drivers.can.errors import BusError
 from drivers.can.frames import Node
+from drivers.can.message import to_messages
 from drivers.can.protocol import CanProtocol
 from drivers.can.sequence import wrap_seq
 from drivers.mavlink.errors import MavlinkError
@@ -311,10 +312,10 @@ class PlantProcess:
             frames = self.protocol.encode_feedback(
                 q[QM], qd[QM], u[1:3], q[QR], qd[QR], u[3:10], wrap_seq(seq)
             )
-            self._send(frames)
+            self._send(to_messages(frames))
         else:
             self._endpoint.send_data(
-                self.protocol.encode_feedback_data(
+                self.protocol.encode_feedback(
                     q[QM], qd[QM], u[1:3], q[QR], qd[QR], u[3:10], wrap_seq(seq)
                 )
             )
@@ -331,8 +332,8 @@ class PlantProcess:
                 qm, p.mass_velocities(), u[1:3], qr, p.arm_velocities(), u[3:10], wrap_seq(seq)
             )
             ids = set(self.protocol.transmit_ids(Node[node])) - {0x700 + int(Node[node])}
-            mine = [f for f in forged if f.arbitration_id in ids]
-            self._endpoint.send(mine)  # another sender: not through this node's faults
+            mine = [f for f in forged if f[0] in ids]
+            self._endpoint.send_data(mine)  # another sender: not through this node's faults
             self.faults.count_forged(len(mine))
 
     def _send_imu(self, measured: ImuSample) -> None:

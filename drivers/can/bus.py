@@ -13,13 +13,14 @@ import errno
 import time
 import weakref
 from collections.abc import Callable, Iterable, Sequence
-from typing import Any, Generic, NamedTuple, Protocol, TypeVar
+from typing import Any, Generic, NamedTuple, TypeVar
 
 import can
 
 from drivers.can import benchbus
 from drivers.can.benchbus import BenchBus
 from drivers.can.errors import BusError, FrameError
+from drivers.can.message import FrameDecoder, decode_message, to_messages
 from drivers.can.stats import LinkStats
 from drivers.closing import Closing
 
@@ -59,24 +60,6 @@ _WAITABLE_ERRNOS = frozenset(
 
 T = TypeVar("T")
 F = TypeVar("F")
-F_co = TypeVar("F_co", covariant=True)
-
-
-class FrameDecoder(Protocol[F_co]):
-    """What :meth:`CanEndpoint.poll_frames` decodes with (a
-    :class:`~drivers.can.protocol.CanProtocol` is one).
-
-    Both methods raise a :class:`~drivers.can.errors.FrameError` for a frame that does not
-    decode, and give the same frame for the same bytes.
-    """
-
-    def decode(self, msg: can.Message) -> F_co:
-        """Decode a received message."""
-        ...
-
-    def decode_data(self, arbitration_id: int, data: bytes) -> F_co:
-        """Decode a standard (11-bit) data frame given by id and payload (its length the DLC)."""
-        ...
 
 
 class PolledFrames(NamedTuple, Generic[F]):
@@ -331,8 +314,8 @@ class CanEndpoint(Closing):
         went out.
 
         :meth:`send` of the same frames (same retries, drops and counters, same bytes on the
-        wire), for encoders that give pairs (`CanProtocol.encode_commands_data
-        <drivers.can.protocol.CanProtocol.encode_commands_data>`, ...). On the bench bus the
+        wire), for the encoders' pairs (`CanProtocol.encode_commands
+        <drivers.can.protocol.CanProtocol.encode_commands>`, ...). On the bench bus the
         pairs go into the datagram directly, with no ``can.Message`` each; other interfaces
         get a message per frame.
 
@@ -345,10 +328,7 @@ class CanEndpoint(Closing):
         bus = self._open_bus()
         if isinstance(bus, BenchBus):
             return self._send_batches(bus.send_data, list(frames))
-        return self.send(
-            can.Message(arbitration_id=i, is_extended_id=False, dlc=len(d), data=d)
-            for i, d in frames
-        )
+        return self.send(to_messages(frames))
 
     def _send_batches(self, send: Callable[[Sequence[T]], None], frames: list[T]) -> int:
         """The bench bus: ``frames`` in order, :data:`~drivers.can.benchbus.MAX_BATCH` frames
@@ -473,12 +453,13 @@ class CanEndpoint(Closing):
 
         The batch receive path. On the bench bus (:mod:`drivers.can.benchbus`, no
         ``can_filters`` set) each datagram's records go straight to
-        ``decoder.decode_data(arbitration_id, data)``, with no :class:`can.Message` per frame;
+        ``decoder.decode(arbitration_id, data)``, with no :class:`can.Message` per frame;
         own echoes are dropped by the datagram's header first, then frames with one of
         :attr:`own_ids` (another sender using our ids) as in :meth:`recv`. A record that is
-        not a standard data frame (extended, remote, error) is decoded from its message by
-        ``decoder.decode``, which rejects it. Any other interface takes the per-message path:
-        :meth:`poll`, then ``decoder.decode`` of each. Both paths give the same frames, the
+        not a standard data frame (extended, remote, error) is refused from its message by
+        :func:`~drivers.can.message.decode_message`. Any other interface takes the
+        per-message path: :meth:`poll`, then ``decode_message`` of each. Both paths give the
+        same frames, the
         same counters and the same errors.
 
         Parameters
@@ -507,14 +488,13 @@ class CanEndpoint(Closing):
         frames: list[F] = []
         rejected: list[FrameError] = []
         if not isinstance(bus, BenchBus) or bus.filters:
-            decode = decoder.decode
             for msg in self.poll(timeout, max_frames):
                 try:
-                    frames.append(decode(msg))
+                    frames.append(decode_message(decoder, msg))
                 except FrameError as exc:
                     rejected.append(exc)
             return PolledFrames(frames, rejected)
-        decode_data = decoder.decode_data
+        decode = decoder.decode
         own = self.own_ids
         stats = self.stats
         deadline = time.monotonic() + timeout
@@ -535,7 +515,7 @@ class CanEndpoint(Closing):
                         continue
                     left -= 1
                     try:
-                        frames.append(decode_data(ident, record[4]))
+                        frames.append(decode(ident, record[4]))
                     except FrameError as exc:
                         rejected.append(exc)
                     continue
@@ -545,7 +525,7 @@ class CanEndpoint(Closing):
                     continue
                 left -= 1
                 try:
-                    frames.append(decoder.decode(msg))
+                    frames.append(decode_message(decoder, msg))
                 except FrameError as exc:
                     rejected.append(exc)
             # as poll: wait until the timeout for a first frame that is not our own, then

@@ -21,7 +21,7 @@ import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
-from typing import Any, Literal, Self
+from typing import Any, Literal, NamedTuple, Self
 
 import numpy as np
 from numpy.typing import NDArray
@@ -69,9 +69,8 @@ _SIX_DOUBLES = struct.Struct("6d")  # angles and rates, native float64 (numpy's 
 Vector = NDArray[np.float64]
 
 
-@dataclass(frozen=True)
-class AttitudeSample:
-    """One accepted attitude, in the model's coordinates.
+class AttitudeSample(NamedTuple):
+    """One accepted attitude, in the model's coordinates (immutable).
 
     Attributes
     ----------
@@ -100,35 +99,6 @@ class AttitudeSample:
     system: int
     component: int
     repeats: int = 0
-
-
-def _new_sample(
-    time_boot_s: float,
-    received_monotonic: float,
-    angles: Vector,
-    rates: Vector,
-    kind: SampleKind,
-    system: int,
-    component: int,
-    repeats: int,
-) -> AttitudeSample:
-    """``AttitudeSample(...)`` at a fifth of the cost: the fields go straight into its dict.
-
-    A frozen dataclass sets each field through ``object.__setattr__``, one call per field and
-    sample; the object made here is the same (same fields, equal, frozen).
-    """
-    sample = object.__new__(AttitudeSample)
-    sample.__dict__.update(
-        time_boot_s=time_boot_s,
-        received_monotonic=received_monotonic,
-        angles=angles,
-        rates=rates,
-        kind=kind,
-        system=system,
-        component=component,
-        repeats=repeats,
-    )
-    return sample
 
 
 @dataclass(frozen=True)
@@ -771,7 +741,7 @@ class ImuReceiver(Closing):
         else:
             stats.quaternions += 1
         both = np.frombuffer(_SIX_DOUBLES.pack(*state))  # read-only: its buffer is bytes
-        return _new_sample(
+        return AttitudeSample(
             time_boot_ms / 1000.0,
             received,
             both[:3],

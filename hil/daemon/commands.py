@@ -20,6 +20,7 @@ import numpy as np
 from controller.damping import DampingController
 from controller.errors import ControllerError
 from drivers.can.frames import EstopAction, EstopReason, Node
+from drivers.can.message import to_message
 from drivers.can.protocol import CanProtocol
 from drivers.can.sequence import next_seq
 
@@ -164,4 +165,4 @@ class CommandHandler:
         frame = self.protocol.encode_estop(
             Node.CONTROLLER, action, EstopReason.OPERATOR, self.estop_counter
         )
-        self.bus.send([frame])
+        self.bus.send([to_message(frame)])

@@ -38,6 +38,7 @@ from drivers.can.frames import (
     Node,
     NodeState,
 )
+from drivers.can.message import decode_message, to_message
 from drivers.can.plausibility import AxisLimits, FeedbackPlausibility
 from drivers.can.protocol import CanProtocol
 from drivers.mavlink.errors import MavlinkError
@@ -441,7 +442,7 @@ class SensorHub:
         return self._send(frames, None)
 
     def send_data(self, frames: list[tuple[int, bytes]]) -> bool:
-        """`send` of frames given as (id, payload) pairs (`CanProtocol.encode_commands_data`):
+        """`send` of frames given as (id, payload) pairs (`CanProtocol.encode_commands`):
         no ``can.Message`` each on the bench bus."""
         return self._send(None, frames)
 
@@ -612,15 +613,15 @@ class SensorHub:
         self, u: NDArray[np.float64], seq: int, enable: bool
     ) -> list[tuple[int, bytes]]:
         """The frames of one period's command `u` (10,) [N m, N] with counter `seq`."""
-        return self.protocol.encode_commands_data(u, seq, enable=enable)
+        return self.protocol.encode_commands(u, seq, enable=enable)
 
     def stop_frames(self, seq: int) -> list[tuple[int, bytes]]:
         """The frames of the controlled stop's last commands (the drives brake)."""
-        return self.protocol.encode_commands_data(np.zeros(10), seq, enable=False)
+        return self.protocol.encode_commands(np.zeros(10), seq, enable=False)
 
     def heartbeat_message(self, state: NodeState, counter: int) -> can.Message:
         """The controller's heartbeat frame in `state`."""
-        return self.protocol.encode_heartbeat(Node.CONTROLLER, state, counter)
+        return to_message(self.protocol.encode_heartbeat(Node.CONTROLLER, state, counter))
 
     def drive_faults(self, now: float) -> list[str]:
         """Faults the drive profile names itself, beside the safety rules' (none here)."""
@@ -667,7 +668,7 @@ class SensorHub:
     def _can_frame(self, msg: Any, now: float) -> None:
         """Decode one received message and take what it says."""
         try:
-            frame = self.protocol.decode(msg)
+            frame = decode_message(self.protocol, msg)
         except FrameError:
             self.counters["can_bad_frames"] += 1
             return

@@ -33,6 +33,7 @@ from drivers.can.frames import (
     Node,
     NodeState,
 )
+from drivers.can.message import decode_message
 from drivers.can.protocol import CanProtocol
 from drivers.can.sequence import wrap_seq
 
@@ -91,10 +92,6 @@ def expected_frame(spec: FrameSpec, v: dict[str, Any]) -> Frame:
     )
 
 
-def message(frame_id: int, data: bytes) -> can.Message:
-    return can.Message(arbitration_id=frame_id, data=data, is_extended_id=False, dlc=len(data))
-
-
 # ----- decode ---------------------------------------------------------------------------------
 
 
@@ -105,7 +102,7 @@ def test_every_in_range_payload_decodes_to_cantools_values(spec: FrameSpec) -> N
     for trial in range(200):
         data = reference_payload(spec, in_range(spec, rng, trial))
         want = spec.message.decode(data, decode_choices=False, scaling=True)
-        got = proto.decode(message(spec.frame_id, data))
+        got = proto.decode(spec.frame_id, data)
         assert got == expected_frame(spec, want), (trial, data.hex())
     assert proto.stats.frames_ok == 200 and proto.stats.rejected == 0
 
@@ -133,10 +130,10 @@ def test_encode_commands_equals_cantools_for_random_in_range_commands() -> None:
         seq = int(rng.integers(0, 256))
         msgs = PROTO.encode_commands(u, seq)
         assert PROTO.last_clamped == ()
-        for spec, msg in zip(SPEC.commands, msgs, strict=True):
+        for spec, (frame_id, data) in zip(SPEC.commands, msgs, strict=True):
             ref = values[spec.name] | {"seq": seq, "flags": FLAG_ENABLE}
-            assert msg.arbitration_id == spec.frame_id and msg.dlc == spec.length
-            assert bytes(msg.data) == reference_payload(spec, ref), (spec.name, ref)
+            assert frame_id == spec.frame_id and len(data) == spec.length
+            assert data == reference_payload(spec, ref), (spec.name, ref)
 
 
 def test_encode_feedback_equals_cantools_for_random_in_range_states() -> None:
@@ -154,9 +151,9 @@ def test_encode_feedback_equals_cantools_for_random_in_range_states() -> None:
             refs.append((spec, v))
         msgs = PROTO.encode_feedback(*cols, seq=seq)
         assert PROTO.last_clamped == ()
-        for (spec, ref), msg in zip(refs, msgs, strict=True):
-            assert msg.arbitration_id == spec.frame_id
-            assert bytes(msg.data) == reference_payload(spec, ref), (spec.name, ref)
+        for (spec, ref), (frame_id, data) in zip(refs, msgs, strict=True):
+            assert frame_id == spec.frame_id
+            assert data == reference_payload(spec, ref), (spec.name, ref)
 
 
 @pytest.mark.parametrize("node", list(Node), ids=lambda n: n.name)
@@ -165,24 +162,24 @@ def test_heartbeat_and_estop_encoders_equal_cantools(node: Node) -> None:
     estop = SPEC.frame(next(n for n, s in ESTOP_FRAMES.items() if s == node.name))
     for state in NodeState:
         for code in range(16):
-            msg = PROTO.encode_heartbeat(node, state, wrap_seq(7 * code + int(state)), code)
+            _, data = PROTO.encode_heartbeat(node, state, wrap_seq(7 * code + int(state)), code)
             ref = {
                 "state": int(state),
                 "counter": wrap_seq(7 * code + int(state)),
                 "error_code": code,
             }
-            assert bytes(msg.data) == reference_payload(hb, ref)
+            assert data == reference_payload(hb, ref)
     for action in EstopAction:
         for reason in EstopReason:
-            msg = PROTO.encode_estop(node, action, reason, 200 + int(reason))
+            frame_id, data = PROTO.encode_estop(node, action, reason, 200 + int(reason))
             ref = {
                 "source_node": int(node),
                 "action": int(action),
                 "reason": int(reason),
                 "counter": 200 + int(reason),
             }
-            assert msg.arbitration_id == estop.frame_id
-            assert bytes(msg.data) == reference_payload(estop, ref)
+            assert frame_id == estop.frame_id
+            assert data == reference_payload(estop, ref)
 
 
 def test_clamping_is_counted_and_names_the_signal() -> None:
@@ -193,7 +190,7 @@ def test_clamping_is_counted_and_names_the_signal() -> None:
     msgs = proto.encode_commands(u, 3)
     assert proto.last_clamped == ("YAW_CMD.torque", "ARM_CMD_C.tau7")
     assert proto.stats.clamped == 2
-    decoded = [proto.decode(m) for m in msgs]
+    decoded = [proto.decode(*m) for m in msgs]
     yaw = next(f for f in decoded if isinstance(f, CommandFrame) and f.name == "YAW_CMD")
     assert yaw.values == (SPEC.frame("YAW_CMD").signals["torque"].maximum,)
     assert proto.last_command is not None and proto.last_command[0] == yaw.values[0]
@@ -210,7 +207,7 @@ def test_property_random_bytes_decode_or_are_counted_once(frame_id: int, data: b
     proto = CanProtocol()
     spec = SPEC.by_id[frame_id]
     try:
-        frame = proto.decode(message(frame_id, data))
+        frame = proto.decode(frame_id, data)
     except FrameError:
         frame = None
     s = proto.stats
@@ -253,7 +250,7 @@ def test_property_random_frames_never_raise_anything_but_frame_error(
         is_error_frame=error,
     )
     with pytest.raises(FrameError) if extended or remote or error else _maybe_raises():
-        proto.decode(msg)
+        decode_message(proto, msg)
     assert proto.stats.frames_ok + proto.stats.rejected == 1
 
 
@@ -277,5 +274,5 @@ def test_an_out_of_range_value_is_rejected_and_counted_not_clamped() -> None:
         strict=False,
     )
     with pytest.raises(SignalRangeError, match="position"):
-        proto.decode(message(spec.frame_id, bytes(data)))
+        proto.decode(spec.frame_id, bytes(data))
     assert proto.stats.out_of_range == 1 and proto.stats.frames_ok == 0

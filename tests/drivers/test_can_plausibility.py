@@ -14,6 +14,7 @@ from drivers.can.assembly import FeedbackAssembler, SeqSetTracker
 from drivers.can.bus import CanEndpoint
 from drivers.can.errors import FrameError
 from drivers.can.frames import FeedbackFrame, Node
+from drivers.can.message import decode_message
 from drivers.can.plausibility import AxisLimits, FeedbackPlausibility
 from drivers.can.protocol import CanProtocol
 from drivers.can.sequence import wrap_seq
@@ -109,13 +110,13 @@ def test_forged_feedback_one_seq_ahead_is_rejected_and_the_real_frame_is_a_confl
     def sample(seq: int, x: float, t: float) -> None:
         for msg in proto.encode_feedback([x, 0.0], [0, 0], [0, 0], np.zeros(7), np.zeros(7),
                                          np.zeros(7), seq):  # fmt: skip
-            frame = proto.decode(msg)
+            frame = proto.decode(*msg)
             assert isinstance(frame, FeedbackFrame)
             fb.feed(frame, t)
 
     sample(7, 0.1, 1.0)
     assert fb.latest() is not None
-    forged = proto.decode(proto.encode_mass_state(0, 0.3, 0.0, 0.0, 8))  # +0.2 m, seq ahead
+    forged = proto.decode(*proto.encode_mass_state(0, 0.3, 0.0, 0.0, 8))  # +0.2 m, seq ahead
     assert isinstance(forged, FeedbackFrame)
     assert fb.feed(forged, 1.004) is None
     assert fb.implausible == {Node.MASS_DRIVE_X: 1.004}
@@ -171,7 +172,7 @@ def test_property_the_decoder_returns_a_frame_or_raises_frame_error(
         dlc=len(data),
     )
     try:
-        frame = proto.decode(msg)
+        frame = decode_message(proto, msg)
     except FrameError:
         return
     assert not extended and not remote
@@ -187,6 +188,6 @@ def test_property_the_assembler_never_raises_on_any_feedback_order(
     proto = CanProtocol()
     fb = FeedbackAssembler(proto, plausibility=FeedbackPlausibility({"MASS_X_STATE": MASS}, T))
     for i, (seq, x) in enumerate(frames):
-        frame = proto.decode(proto.encode_mass_state(0, x, 0.0, 0.0, seq))
+        frame = proto.decode(*proto.encode_mass_state(0, x, 0.0, 0.0, seq))
         assert isinstance(frame, FeedbackFrame)
         fb.feed(frame, float(i))

@@ -1,8 +1,8 @@
-"""The batch receive path: `CanEndpoint.poll_frames` and `CanProtocol.decode_data`.
+"""The batch receive path: `CanEndpoint.poll_frames` and the bus edge of `CanProtocol.decode`.
 
 On the bench bus a datagram's records are decoded straight into frames (no ``can.Message``
-each); these tests hold that path to the per-message one (``poll`` + ``CanProtocol.decode``,
-what every caller did before): the same frames, the same errors, the same counters. The bench
+each); these tests hold that path to the per-message one (``poll`` + `decode_message`): the
+same frames, the same errors, the same counters. The bench
 bus's sockets live in a private network namespace (`hil.netns`), as in test_can_benchbus.py.
 """
 
@@ -38,6 +38,7 @@ from drivers.can.frames import (
     NodeError,
     NodeState,
 )
+from drivers.can.message import decode_message, to_message, to_messages
 from drivers.can.protocol import CanProtocol
 from drivers.can.reader import FrameReader
 from hil.netns import PrivateNetns, netns_available
@@ -57,17 +58,21 @@ def _out_of_range_state(proto: CanProtocol) -> can.Message:
 
 def _burst(proto: CanProtocol) -> list[can.Message]:
     """What a drive (plus a faulty or foreign node) puts on the bus: good and bad frames."""
-    good = [
-        proto.encode_mass_state(0, 0.25, -0.5, 12.0, 9),
-        proto.encode_heartbeat(Node.ARM, NodeState.OPERATIONAL, 3, NodeError.AT_END_STOP),
-        *proto.encode_arm_state(np.linspace(-1, 1, 7), np.zeros(7), np.ones(7), 200),
-        proto.encode_estop(Node.YAW_ESC, EstopAction.STOP, EstopReason.SENSOR_STALE, 4),
-    ]
+    good = to_messages(
+        [
+            proto.encode_mass_state(0, 0.25, -0.5, 12.0, 9),
+            proto.encode_heartbeat(Node.ARM, NodeState.OPERATIONAL, 3, NodeError.AT_END_STOP),
+            *proto.encode_arm_state(np.linspace(-1, 1, 7), np.zeros(7), np.ones(7), 200),
+            proto.encode_estop(Node.YAW_ESC, EstopAction.STOP, EstopReason.SENSOR_STALE, 4),
+        ]
+    )
     estop_id = proto.frame_id("ESTOP_ARM")
     hb_id = proto.heartbeat_id(Node.MASS_DRIVE_Y)
     return [
         *good[:2],
-        proto.encode_commands(np.zeros(proto.nu), 5)[0],  # a CONTROLLER id: the receiver's own
+        to_message(
+            proto.encode_commands(np.zeros(proto.nu), 5)[0]
+        ),  # a CONTROLLER id: the receiver's own
         can.Message(arbitration_id=0x555, is_extended_id=False, data=b"\x01\x02"),  # unknown
         can.Message(arbitration_id=hb_id, is_extended_id=True, data=b"\x02\x00\x00"),  # ext.
         can.Message(arbitration_id=hb_id, is_extended_id=False, data=b"\x02\x00"),  # short
@@ -79,18 +84,18 @@ def _burst(proto: CanProtocol) -> list[can.Message]:
     ]
 
 
-def test_decode_data_is_decode_of_the_same_frame_with_the_same_counters() -> None:
+def test_decode_of_id_and_payload_is_decode_message_with_the_same_counters() -> None:
     fast, slow = CanProtocol(), CanProtocol()
     msgs = [m for m in _burst(fast) if not (m.is_extended_id or m.is_remote_frame)]
     got: list[object] = []
     want: list[object] = []
     for msg in msgs:
         try:
-            got.append(fast.decode_data(msg.arbitration_id, bytes(msg.data)))
+            got.append(fast.decode(msg.arbitration_id, bytes(msg.data)))
         except FrameError as exc:
             got.append((type(exc), str(exc)))
         try:
-            want.append(slow.decode(msg))
+            want.append(decode_message(slow, msg))
         except FrameError as exc:
             want.append((type(exc), str(exc)))
     assert got == want
@@ -100,9 +105,9 @@ def test_decode_data_is_decode_of_the_same_frame_with_the_same_counters() -> Non
     assert fast.stats.out_of_range == 2
 
 
-def test_encoded_messages_equal_python_cans_own_in_every_slot() -> None:
+def test_bus_edge_messages_equal_python_cans_own_in_every_slot() -> None:
     proto = CanProtocol()
-    for msg in proto.encode_commands(np.linspace(-5, 5, proto.nu), 17):
+    for msg in to_messages(proto.encode_commands(np.linspace(-5, 5, proto.nu), 17)):
         ref = can.Message(
             arbitration_id=msg.arbitration_id, is_extended_id=False, dlc=msg.dlc, data=msg.data
         )
@@ -120,6 +125,7 @@ import json, os, sys, time
 from drivers.can.bus import CanEndpoint
 from drivers.can.errors import FrameError
 from drivers.can.frames import Node
+from drivers.can.message import decode_message
 from drivers.can.protocol import CanProtocol
 expected = int(sys.argv[1])
 fast_p, slow_p = CanProtocol(), CanProtocol()
@@ -138,7 +144,7 @@ with CanEndpoint.open("bench", None, own, stats=fast_p.stats) as fast, \\
     while len(ref_frames) + len(ref_errors) < expected and time.monotonic() < end:
         for msg in slow.poll(0.5):
             try:
-                ref_frames.append(slow_p.decode(msg))
+                ref_frames.append(decode_message(slow_p, msg))
             except FrameError as exc:
                 ref_errors.append(str(exc))
     print(json.dumps({
@@ -241,7 +247,7 @@ def test_poll_frames_on_the_bench_bus_equals_the_per_message_path(netns: Private
     expected_errors = []
     for msg in burst[3:9]:
         with pytest.raises(FrameError) as info:
-            reference.decode(msg)
+            decode_message(reference, msg)
         expected_errors.append(str(info.value))
         assert type(info.value) is kinds[len(expected_errors) - 1]
     assert rx["errors"] == expected_errors
@@ -253,7 +259,9 @@ def test_poll_frames_elsewhere_takes_the_per_message_path() -> None:
         CanEndpoint.open("virtual", "poll-frames") as ep,
         CanEndpoint.open("virtual", "poll-frames") as other,
     ):
-        other.send([peer.encode_heartbeat(Node.ARM, NodeState.IDLE, 1), *_burst(peer)[3:5]])
+        other.send(
+            [to_message(peer.encode_heartbeat(Node.ARM, NodeState.IDLE, 1)), *_burst(peer)[3:5]]
+        )
         got = ep.poll_frames(proto, 1.0)
         while len(got.frames) + len(got.rejected) < 3:
             more = ep.poll_frames(proto, 1.0)
@@ -263,7 +271,9 @@ def test_poll_frames_elsewhere_takes_the_per_message_path() -> None:
         assert [type(e) for e in got.rejected] == [UnknownFrameError, FrameTypeError]
         assert (proto.stats.frames_ok, proto.stats.unknown_id, proto.stats.malformed) == (1, 1, 1)
         reader = FrameReader(ep, proto)
-        other.send([peer.encode_heartbeat(Node.ARM, NodeState.IDLE, 2), *_burst(peer)[3:4]])
+        other.send(
+            [to_message(peer.encode_heartbeat(Node.ARM, NodeState.IDLE, 2)), *_burst(peer)[3:4]]
+        )
         frames = reader.poll(1.0)
         while reader.rejected < 1:
             frames += reader.poll(1.0)
@@ -271,21 +281,13 @@ def test_poll_frames_elsewhere_takes_the_per_message_path() -> None:
         assert reader.last_error is not None and "unknown arbitration id" in reader.last_error
 
 
-def test_the_pair_encoders_give_the_bytes_and_counters_of_the_message_encoders() -> None:
-    pairs, msgs = CanProtocol(), CanProtocol()
+def test_a_bench_datagram_of_pairs_is_the_one_of_their_messages() -> None:
+    proto = CanProtocol()
     u = np.array([5.0, 400.0, -1e4, 1.0, -2.0, 3.0, 0.0, 0.5, -0.5, 99.0])  # two clamped
     qm, qr = np.array([0.1, -9.0]), np.linspace(-1.0, 1.0, 7)  # qm[1] beyond its range
-    for seq in (0, 17, 255):
-        got = pairs.encode_commands_data(u, seq) + pairs.encode_feedback_data(
-            qm, qm, qm, qr, qr, qr, seq
-        )
-        want = msgs.encode_commands(u, seq) + msgs.encode_feedback(qm, qm, qm, qr, qr, qr, seq)
-        assert got == [(m.arbitration_id, bytes(m.data)) for m in want]
-        assert pairs.last_clamped == msgs.last_clamped and len(pairs.last_clamped) == 1
-        assert pairs.last_command is not None and msgs.last_command is not None
-        assert np.array_equal(pairs.last_command, msgs.last_command)
-    assert pairs.stats.as_dict() == msgs.stats.as_dict()
-    assert pairs.stats.clamped == 3 * (2 + 1)
+    got = proto.encode_commands(u, 17) + proto.encode_feedback(qm, qm, qm, qr, qr, qr, 17)
+    want = to_messages(got)
+    assert proto.stats.clamped == 2 + 1
     # one bench datagram of them, byte for byte the one of the messages
     stamp, sender = 1_700_000_000.25, 0x1234_5678
     assert benchbus.encode_data_batch(got, sender, stamp) == benchbus.encode_batch(
@@ -302,7 +304,7 @@ def test_send_data_elsewhere_sends_the_same_frames_as_send() -> None:
         CanEndpoint.open("virtual", "send-data") as ep,
         CanEndpoint.open("virtual", "send-data") as other,
     ):
-        pairs = proto.encode_commands_data(np.linspace(-1.0, 1.0, proto.nu), 3)
+        pairs = proto.encode_commands(np.linspace(-1.0, 1.0, proto.nu), 3)
         assert ep.send_data(pairs) == 6
         got = other.poll(1.0)
         while len(got) < 6:
@@ -327,13 +329,13 @@ proto = CanProtocol()
 own = proto.transmit_ids(Node.CONTROLLER)
 with CanEndpoint.open("bench", None, own, stats=proto.stats) as fast, \\
         CanEndpoint.open("bench") as forger:
-    forged = proto.encode_commands_data(np.zeros(proto.nu), 1)
+    forged = proto.encode_commands(np.zeros(proto.nu), 1)
     def play():
         forger.send_data(forged)
         end = time.monotonic() + 10.0
         while fast.stats.own_dropped < len(forged) and time.monotonic() < end:
             time.sleep(0.001)
-        forger.send([proto.encode_heartbeat(Node.ARM, NodeState.IDLE, 7)])
+        forger.send_data([proto.encode_heartbeat(Node.ARM, NodeState.IDLE, 7)])
     thread = threading.Thread(target=play)
     t0 = time.monotonic()
     thread.start()

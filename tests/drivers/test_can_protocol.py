@@ -31,6 +31,7 @@ from drivers.can.frames import (
     NodeError,
     NodeState,
 )
+from drivers.can.message import decode_message
 from drivers.can.protocol import CanProtocol
 from drivers.can.sequence import next_seq, seq_delta, wrap_seq
 from drivers.can.stats import LinkStats
@@ -66,8 +67,8 @@ def proto() -> CanProtocol:
     return CanProtocol()
 
 
-def decode_all(proto: CanProtocol, msgs: list[can.Message]) -> list:
-    return [proto.decode(m) for m in msgs]
+def decode_all(proto: CanProtocol, frames: list[tuple[int, bytes]]) -> list:
+    return [proto.decode(*f) for f in frames]
 
 
 # ----- the DBC ------------------------------------------------------------------------------
@@ -104,7 +105,7 @@ def test_node_ids_heartbeat_ids_and_estop_priority(proto: CanProtocol) -> None:
     # one ESTOP id per node, 0x000 + node id (CONTROLLER's is 0), all before every other frame
     for node in Node:
         frame = proto.encode_estop(node, EstopAction.STOP, EstopReason.UNSPECIFIED, 0)
-        assert frame.arbitration_id == (0 if node == Node.CONTROLLER else int(node)) < 0x101
+        assert frame[0] == (0 if node == Node.CONTROLLER else int(node)) < 0x101
 
 
 def test_physics_fits_the_ranges(proto: CanProtocol) -> None:
@@ -135,9 +136,8 @@ def test_transmit_ids_are_each_nodes_exclusive_frames(proto: CanProtocol) -> Non
 
 def test_commands_round_trip_within_half_a_resolution_step(proto: CanProtocol) -> None:
     msgs = proto.encode_commands(U, seq=42)
-    assert [m.arbitration_id for m in msgs] == [0x101, 0x102, 0x103, 0x104, 0x105, 0x106]
-    assert [m.dlc for m in msgs] == [4, 4, 4, 8, 8, 4]
-    assert all(not m.is_extended_id for m in msgs)
+    assert [i for i, _ in msgs] == [0x101, 0x102, 0x103, 0x104, 0x105, 0x106]
+    assert [len(d) for _, d in msgs] == [4, 4, 4, 8, 8, 4]
     frames = decode_all(proto, msgs)
     assert all(isinstance(f, CommandFrame) and f.seq == 42 and f.enable for f in frames)
     u = np.full(10, np.nan)
@@ -212,8 +212,8 @@ def test_feedback_round_trip_with_resolutions(proto: CanProtocol) -> None:
     qr_dot = np.array([2.5, -2.5, 0.001, -0.0016, 0.0, 1.0, -1.0])
     qr_tau = np.array([176.0, -176.0, 100.0, -100.0, 50.5, 38.0, -38.0])
     msgs = proto.encode_feedback(qm, qm_dot, qm_force, qr, qr_dot, qr_tau, seq=255)
-    assert [m.arbitration_id for m in msgs] == [0x181, 0x182, *range(0x191, 0x198)]
-    assert all(m.dlc == 8 for m in msgs)
+    assert [i for i, _ in msgs] == [0x181, 0x182, *range(0x191, 0x198)]
+    assert all(len(d) == 8 for _, d in msgs)
     frames = decode_all(proto, msgs)
     assert all(isinstance(f, FeedbackFrame) and f.seq == 255 for f in frames)
     mass = sorted((f for f in frames if f.part == "mass"), key=lambda f: f.index)
@@ -231,7 +231,7 @@ def test_feedback_round_trip_with_resolutions(proto: CanProtocol) -> None:
 
 def test_feedback_out_of_range_is_clamped_and_counted(proto: CanProtocol) -> None:
     msg = proto.encode_mass_state(1, position=1.5, velocity=-50.0, force=0.0, seq=3)
-    f = proto.decode(msg)
+    f = proto.decode(*msg)
     assert isinstance(f, FeedbackFrame) and f.name == "MASS_Y_STATE"
     assert f.position == pytest.approx(1.0) and f.velocity == pytest.approx(-32.768)
     assert proto.stats.clamped == 2
@@ -246,17 +246,15 @@ def test_per_node_feedback_encoders_match_the_whole_sample(proto: CanProtocol) -
         proto.encode_mass_state(1, 0.2, 0.0, 2.0, 9),
         *proto.encode_arm_state(qr, qr, qr, 9),
     ]
-    assert [(m.arbitration_id, bytes(m.data)) for m in whole] == [
-        (m.arbitration_id, bytes(m.data)) for m in parts
-    ]
+    assert whole == parts
 
 
 @pytest.mark.parametrize("node", list(Node))
 def test_heartbeat_round_trip(proto: CanProtocol, node: Node) -> None:
     code = NodeError.COMMAND_TIMEOUT | NodeError.SENSOR_FAULT
     msg = proto.encode_heartbeat(node, NodeState.STOPPING, counter=200, error_code=code)
-    assert msg.arbitration_id == 0x700 + int(node) and msg.dlc == 4
-    assert proto.decode(msg) == HeartbeatFrame(node, NodeState.STOPPING, 200, code)
+    assert msg[0] == 0x700 + int(node) and len(msg[1]) == 4
+    assert proto.decode(*msg) == HeartbeatFrame(node, NodeState.STOPPING, 200, code)
 
 
 def test_heartbeat_rejects_undefined_error_bits(proto: CanProtocol) -> None:
@@ -266,8 +264,8 @@ def test_heartbeat_rejects_undefined_error_bits(proto: CanProtocol) -> None:
 
 def test_estop_round_trip(proto: CanProtocol) -> None:
     msg = proto.encode_estop(Node.YAW_ESC, EstopAction.STOP, EstopReason.TILT_LIMIT, counter=17)
-    assert msg.arbitration_id == 0x013 and msg.dlc == 4
-    frame = proto.decode(msg)
+    assert msg[0] == 0x013 and len(msg[1]) == 4
+    frame = proto.decode(*msg)
     assert frame == EstopFrame(Node.YAW_ESC, EstopAction.STOP, EstopReason.TILT_LIMIT, 17)
 
 
@@ -366,7 +364,7 @@ def test_malformed_frames_raise_one_line_naming_frame_and_problem(
     proto: CanProtocol, msg: can.Message, error: type[FrameError], words: list[str], counter: str
 ) -> None:
     with pytest.raises(error) as info:
-        proto.decode(msg)
+        decode_message(proto, msg)
     text = str(info.value)
     assert "\n" not in text
     for word in words:
@@ -482,7 +480,7 @@ def test_command_assembler_zeroes_disabled_frames(proto: CanProtocol) -> None:
     frames = command_frames(proto, U, 1)
     arm_b = proto.spec.frame("ARM_CMD_B").message  # tau4..6 = 5 N m each, but not enabled
     data = arm_b.encode({"tau4": 5.0, "tau5": 5.0, "tau6": 5.0, "seq": 1, "flags": 0})
-    disabled = proto.decode(can.Message(arbitration_id=0x105, data=data, is_extended_id=False))
+    disabled = proto.decode(0x105, data)
     assert isinstance(disabled, CommandFrame) and disabled.values == (5.0, 5.0, 5.0)
     frames = [disabled if f.name == "ARM_CMD_B" else f for f in frames]
     cmd = [asm.feed(f) for f in frames][-1]
@@ -544,12 +542,12 @@ def test_feedback_assembler_with_free_running_nodes(proto: CanProtocol) -> None:
     """Each node numbers its own samples: the latest sample mixes seqs and says so."""
     asm = FeedbackAssembler(proto)
     qr = np.zeros(7)
-    asm.feed(proto.decode(proto.encode_mass_state(0, 0.1, 0.0, 0.0, 3)), 0.0)
-    asm.feed(proto.decode(proto.encode_mass_state(1, 0.2, 0.0, 0.0, 200)), 0.0)
+    asm.feed(proto.decode(*proto.encode_mass_state(0, 0.1, 0.0, 0.0, 3)), 0.0)
+    asm.feed(proto.decode(*proto.encode_mass_state(1, 0.2, 0.0, 0.0, 200)), 0.0)
     assert asm.latest() is None  # no arm sample yet
     last = None
     for m in proto.encode_arm_state(qr, qr, qr, 77):
-        last = asm.feed(proto.decode(m), 0.0)
+        last = asm.feed(proto.decode(*m), 0.0)
     assert last is not None and last.seq is None
     assert last.node_seq == {Node.MASS_DRIVE_X: 3, Node.MASS_DRIVE_Y: 200, Node.ARM: 77}
     assert not asm.has(77)
@@ -610,7 +608,7 @@ def test_estop_latches_until_the_controller_clears_it(proto: CanProtocol) -> Non
     latch = EstopLatch()
 
     def feed(node: Node, action: EstopAction, reason: EstopReason, counter: int) -> bool:
-        frame = proto.decode(proto.encode_estop(node, action, reason, counter))
+        frame = proto.decode(*proto.encode_estop(node, action, reason, counter))
         assert isinstance(frame, EstopFrame)
         return latch.feed(frame)
 

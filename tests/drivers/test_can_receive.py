@@ -100,8 +100,8 @@ def test_reader_decodes_what_is_pending_and_drops_own_echoes_before_decoding(
         reader = FrameReader(ep, proto)
         settle(ep)
         proto.stats.unknown_id = 0
-        ep.send(proto.encode_commands(np.zeros(proto.nu), 9))
-        drive.send(
+        ep.send_data(proto.encode_commands(np.zeros(proto.nu), 9))
+        drive.send_data(
             [
                 drive_proto.encode_mass_state(0, 0.25, -0.5, 12.0, 9),
                 drive_proto.encode_heartbeat(Node.MASS_DRIVE_X, NodeState.OPERATIONAL, 3),
@@ -133,7 +133,7 @@ def test_reader_of_a_virtual_bus_has_no_fileno_but_polls() -> None:
         with pytest.raises(BusError, match="no file descriptor"):
             reader.fileno()
         assert reader.poll(0.0) == []
-        other.send([proto.encode_heartbeat(Node.ARM, NodeState.IDLE, 1)])
+        other.send_data([proto.encode_heartbeat(Node.ARM, NodeState.IDLE, 1)])
         assert reader.poll(1.0) == [HeartbeatFrame(Node.ARM, NodeState.IDLE, 1, NodeError.NONE)]
 
 

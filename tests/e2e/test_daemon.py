@@ -21,7 +21,6 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-import can
 import pytest
 
 from drivers.can.frames import CommandFrame
@@ -100,8 +99,7 @@ def commands(frames: list[Frame]) -> list[tuple[float, CommandFrame]]:
     out = []
     for f in frames:
         if f.id in COMMAND_IDS:
-            msg = can.Message(arbitration_id=f.id, data=f.data, is_extended_id=False)
-            decoded = proto.decode(msg)
+            decoded = proto.decode(f.id, f.data)
             assert isinstance(decoded, CommandFrame)
             out.append((f.t, decoded))
     return out

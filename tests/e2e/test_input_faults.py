@@ -38,6 +38,7 @@ from pathlib import Path
 import can
 from drivers.can.bus import open_bus
 from drivers.can.frames import EstopAction, EstopReason, Node
+from drivers.can.message import to_message
 from drivers.can.protocol import CanProtocol
 from drivers.can.sequence import next_seq
 from drivers.mavlink.dialect import enable_signing, new_codec
@@ -80,18 +81,19 @@ else:
             msg = bus.recv(0.05)
             if msg is None or msg.arbitration_id != x_cmd:
                 continue
-            bus.send(proto.encode_commands(u, next_seq(msg.data[2]))[0])
+            bus.send(to_message(proto.encode_commands(u, next_seq(msg.data[2]))[0]))
     else:
         # the ARM stops the bus; once the daemon has logged the stop, a clear that names
         # CONTROLLER, sent by another node
         log_path = Path(daemon_log)
         offset = len(log_path.read_text(errors="replace"))
-        bus.send(proto.encode_estop(Node.ARM, EstopAction.STOP, EstopReason.SENSOR_STALE, 1))
+        stop = proto.encode_estop(Node.ARM, EstopAction.STOP, EstopReason.SENSOR_STALE, 1)
+        bus.send(to_message(stop))
         wait_for_text(log_path, "estop", timeout=30, after=offset)
         end = time.monotonic() + seconds
         while time.monotonic() < end:
-            bus.send(proto.encode_estop(Node.CONTROLLER, EstopAction.CLEAR,
-                                        EstopReason.OPERATOR, 2))
+            bus.send(to_message(proto.encode_estop(Node.CONTROLLER, EstopAction.CLEAR,
+                                                   EstopReason.OPERATOR, 2)))
             time.sleep(0.1)  # paces the clears at 10 Hz
     bus.shutdown()
 """

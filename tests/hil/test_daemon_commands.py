@@ -11,6 +11,7 @@ from msgspec.structs import replace
 
 from description.params import SystemParams
 from drivers.can.frames import EstopAction, EstopFrame, EstopReason, Node
+from drivers.can.message import decode_message
 from drivers.can.protocol import CanProtocol
 from hil.config import Config
 from hil.daemon.commands import CommandHandler
@@ -53,7 +54,7 @@ def handler(cfg: Config | None = None) -> tuple[CommandHandler, FakeBus]:
 
 def estops(bus: FakeBus) -> list[EstopFrame]:
     proto = CanProtocol()
-    out = [proto.decode(m) for m in bus.sent]
+    out = [decode_message(proto, m) for m in bus.sent]
     assert all(isinstance(f, EstopFrame) for f in out)
     return out  # type: ignore[return-value]
 

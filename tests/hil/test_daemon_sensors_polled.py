@@ -8,6 +8,7 @@ import time
 import can
 import numpy as np
 
+from drivers.can.message import to_messages
 from drivers.can.protocol import CanProtocol
 from drivers.mavlink.link import ImuSender, ReceiverConfig
 from hil.daemon.sensors import CanSettings, SensorHub
@@ -37,7 +38,7 @@ def test_the_loop_reads_can_and_the_imu_itself_with_no_reader_thread() -> None:
             qm, np.zeros(2), np.zeros(2), qr, np.zeros(7), np.zeros(7), 7
         )
         with can.Bus(interface="virtual", channel="polled-hub") as bus:
-            for f in frames:
+            for f in to_messages(frames):
                 bus.send(f)
             wait(hub, lambda: hub.view().feedback is not None)
         fb = hub.view().feedback
@@ -74,7 +75,7 @@ def test_the_real_time_wait_ends_when_the_sample_set_is_complete() -> None:
             can.Bus(interface="virtual", channel="polled-set") as bus,
             ImuSender(f"udpout:127.0.0.1:{port}") as tx,
         ):
-            for f in proto.encode_feedback(z2, z2, z2, z7, z7, z7, 1):
+            for f in to_messages(proto.encode_feedback(z2, z2, z2, z7, z7, z7, 1)):
                 bus.send(f)
             assert not hub.wait_for_sample_set(0.05)  # the feedback alone is not a set
             tx.send_attitude(1000, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
@@ -83,7 +84,7 @@ def test_the_real_time_wait_ends_when_the_sample_set_is_complete() -> None:
             assert not hub.wait_for_sample_set(0.02)  # used: a newer one is waited for
             tx.send_attitude(1005, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
             assert not hub.wait_for_sample_set(0.05)  # a new IMU sample, the old feedback
-            for f in proto.encode_feedback(z2, z2, z2, z7, z7, z7, 2):
+            for f in to_messages(proto.encode_feedback(z2, z2, z2, z7, z7, z7, 2)):
                 bus.send(f)
             assert hub.wait_for_sample_set(5.0)
     finally:

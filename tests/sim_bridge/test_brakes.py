@@ -9,6 +9,7 @@ from controller.dynamics import PlatformDynamics
 from controller.hold import GravityHold
 from description.params import SystemParams
 from drivers.can.frames import EstopAction, EstopReason, Node, NodeState
+from drivers.can.message import to_messages
 from drivers.can.protocol import CanProtocol
 from sim_bridge.drive_nodes import DriveNodes
 from sim_bridge.plant import MujocoPlant
@@ -60,8 +61,8 @@ def _nodes() -> tuple[DriveNodes, CanProtocol]:
     ), proto
 
 
-def _feed(nodes: DriveNodes, frames: list, now: float) -> None:  # type: ignore[type-arg]
-    for f in frames:
+def _feed(nodes: DriveNodes, frames: list[tuple[int, bytes]], now: float) -> None:
+    for f in to_messages(frames):
         nodes.feed(f, now)
 
 

@@ -12,6 +12,7 @@ import pytest
 
 from description.params import SystemParams
 from drivers.can.frames import Node, NodeState
+from drivers.can.message import to_messages
 from drivers.can.protocol import CanProtocol
 from sim_bridge.drive_nodes import DriveNodes
 from sim_bridge.process import PlantProcess, PlantSettings
@@ -79,7 +80,7 @@ def test_the_brake_mask_is_one_read_only_object_until_the_brakes_change() -> Non
     idle = nodes.brakes()
     assert idle.tolist() == [False] + [True] * 9 and not idle.flags.writeable
     hb = proto.encode_heartbeat(Node.CONTROLLER, NodeState.OPERATIONAL, 0)
-    done = nodes.feed_all([hb, *proto.encode_commands(np.ones(10), 0)], 0.0)
+    done = nodes.feed_all(to_messages([hb, *proto.encode_commands(np.ones(10), 0)]), 0.0)
     assert done is not None and done.seq == 0 and nodes.counters.controller_heartbeats == 1
     nodes.output(0.0)
     released = nodes.brakes()
@@ -92,9 +93,9 @@ def test_the_brake_mask_is_one_read_only_object_until_the_brakes_change() -> Non
     u = np.ones(10)
     frames = proto.encode_commands(u, 1)
     yaw = proto.frame_id("YAW_CMD")
-    disabled_yaw = [m for m in proto.encode_commands(u, 1, enable=False) if m.arbitration_id == yaw]
-    others = [m for m in frames if m.arbitration_id != yaw]
-    assert nodes.feed_all([*others, *disabled_yaw], 0.3) is not None
+    disabled_yaw = [f for f in proto.encode_commands(u, 1, enable=False) if f[0] == yaw]
+    others = [f for f in frames if f[0] != yaw]
+    assert nodes.feed_all(to_messages([*others, *disabled_yaw]), 0.3) is not None
     out = nodes.output(0.3)
     assert out[0] == 0.0 and out[1:].tolist() == [1.0] * 9 and not nodes.brakes().any()
 
