@@ -21,83 +21,28 @@ a TPDO missing for a SYNC, a drive that does not reach Operation Enabled.
 from __future__ import annotations
 
 import math
-import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any
 
 import canopen
 import numpy as np
 from numpy.typing import NDArray
 
 from drivers.canopen import profile as p
+from drivers.canopen.drives import DRIVE_NAMES as DRIVE_NAMES
+from drivers.canopen.drives import Drive
+from drivers.canopen.drives import DriveConfig as DriveConfig
+from drivers.canopen.drives import DriveStatus as DriveStatus
 from drivers.canopen.profile import Cia402State, DriveScaling, EdsError, PdoLayout
+from drivers.canopen.startup import DriveStartup
+from drivers.canopen.startup import StartupError as StartupError
 
 Vector = NDArray[np.float64]
-
-#: The platform's drives in the order of u = [yaw, mass x, mass y, tau1..7].
-DRIVE_NAMES = ("yaw", "mass_x", "mass_y", *(f"arm_j{j}" for j in range(1, 8)))
 
 #: Enabled commands for this long without the drive in Operation Enabled: a fault [s].
 ENABLE_TIMEOUT_S = 0.5
 #: SYNCs in a row without a drive's TPDOs before that is a fault.
 TPDO_MISSED_LIMIT = 3
-
-
-class StartupError(RuntimeError):
-    """A drive that does not start (one line: which drive, which step, what it answered)."""
-
-
-@dataclass(frozen=True)
-class DriveConfig:
-    """One drive on the bus.
-
-    Attributes
-    ----------
-    name
-        One of `DRIVE_NAMES`; its position there is its entry of u.
-    node_id
-        CANopen node id, 1..127.
-    eds
-        Its EDS (or DCF) file.
-    """
-
-    name: str
-    node_id: int
-    eds: Path = p.EDS_PATH
-
-
-@dataclass
-class DriveStatus:
-    """What the master knows of one drive (monotonic times [s], values in SI units)."""
-
-    statusword: int = 0
-    state: Cia402State | None = None
-    position: float = math.nan
-    velocity: float = math.nan
-    effort: float = math.nan
-    nmt_state: int | None = None
-    heartbeat_at: float = -math.inf
-    tpdo_sync: tuple[int, int] = (-1, -1)  # the SYNC count each TPDO last answered
-    emcy: tuple[int, float] | None = None  # (error code, when) of the newest EMCY
-    emcy_faulted: bool = False  # the drive went to Fault since (a reset and enable clear it)
-    enable_since: float | None = None  # enabled commands since, without Operation Enabled
-    tpdo_missed: int = 0  # SYNCs in a row without both TPDOs
-
-
-@dataclass
-class _Drive:
-    cfg: DriveConfig
-    index: int  # entry of u
-    od: canopen.ObjectDictionary
-    scaling: DriveScaling
-    rpdo: PdoLayout
-    tpdo1: PdoLayout
-    tpdo2: PdoLayout
-    status: DriveStatus = field(default_factory=DriveStatus)
-    reset_toggle: bool = False
 
 
 class Cia402Master:
@@ -147,11 +92,11 @@ class Cia402Master:
         self.consumer_ms = consumer_ms
         self.node_timeout_s = node_timeout_s
         self.clock = clock
-        self._drives: list[_Drive] = []
+        self._drives: list[Drive] = []
         for d in drives:
             od = p.load_eds(d.eds, d.node_id)
             self._drives.append(
-                _Drive(
+                Drive(
                     d,
                     DRIVE_NAMES.index(d.name),
                     od,
@@ -161,7 +106,7 @@ class Cia402Master:
                     PdoLayout(p.TPDO2_MAPPING, od),
                 )
             )
-        self._by_cob: dict[int, tuple[int, _Drive]] = {}
+        self._by_cob: dict[int, tuple[int, Drive]] = {}
         for drv in self._drives:
             n = drv.cfg.node_id
             for kind, base in ((1, p.TPDO1_BASE), (2, p.TPDO2_BASE), (3, p.HEARTBEAT_BASE)):
@@ -185,7 +130,7 @@ class Cia402Master:
         """What is known of drive `name`."""
         return self._drive(name).status
 
-    def _drive(self, name: str) -> _Drive:
+    def _drive(self, name: str) -> Drive:
         for d in self._drives:
             if d.cfg.name == name:
                 return d
@@ -206,95 +151,8 @@ class Cia402Master:
         StartupError
             One line naming the drive, its node id, the step and what the drive answered.
         """
-        for drv in self._drives:
-            try:
-                self._start_drive(network, drv, timeout)
-            except StartupError:
-                raise
-            except (canopen.SdoCommunicationError, canopen.SdoAbortedError) as exc:
-                raise StartupError(f"{_label(drv)}: SDO failed: {exc}") from None
-            except canopen.nmt.NmtError as exc:
-                raise StartupError(f"{_label(drv)}: {exc}") from None
-
-    def _start_drive(self, network: canopen.Network, drv: _Drive, timeout: float) -> None:
-        n = drv.cfg.node_id
-        node = canopen.RemoteNode(n, drv.od)
-        network.add_node(node)
-        try:
-            node.sdo.RESPONSE_TIMEOUT = timeout
-            node.sdo.MAX_RETRIES = 0
-            booted = threading.Event()  # set before the reset: the answer may come at once
-            node.nmt.add_heartbeat_callback(lambda state: booted.set() if state == 0 else None)
-            node.nmt.send_command(p.NMT_RESET_COMM)
-            if not booted.wait(timeout):
-                raise StartupError(
-                    f"{_label(drv)}: no boot-up within {timeout:g} s after NMT reset "
-                    "(a wrong node id, or the drive is not on the bus)"
-                ) from None
-            sdo = node.sdo
-            device_type = sdo[p.DEVICE_TYPE].raw
-            if device_type & 0xFFFF != p.PROFILE_402:
-                raise StartupError(
-                    f"{_label(drv)}: device type 0x{device_type:08X} is not a CiA 402 drive"
-                )
-            if p.SUPPORTED_MODES in drv.od and not sdo[p.SUPPORTED_MODES].raw & p.SUPPORTS_CST:
-                raise StartupError(f"{_label(drv)}: no cyclic synchronous torque (0x6502)")
-            try:
-                drv.scaling = DriveScaling.from_values(
-                    sdo[p.ENCODER_RESOLUTION][1].raw,
-                    sdo[p.ENCODER_RESOLUTION][2].raw,
-                    sdo[p.FEED_CONSTANT][1].raw,
-                    sdo[p.FEED_CONSTANT][2].raw,
-                    sdo[p.RATED_TORQUE].raw,
-                )
-            except EdsError as exc:
-                raise StartupError(f"{_label(drv)}: {exc}") from None
-            self._map(sdo, p.RPDO1_COMM, p.RPDO1_MAP, p.RPDO1_BASE + n, drv.rpdo)
-            self._map(sdo, p.TPDO1_COMM, p.TPDO1_MAP, p.TPDO1_BASE + n, drv.tpdo1)
-            self._map(sdo, p.TPDO2_COMM, p.TPDO2_MAP, p.TPDO2_BASE + n, drv.tpdo2)
-            sdo[p.PRODUCER_HEARTBEAT].raw = self.heartbeat_ms
-            sdo[p.CONSUMER_HEARTBEAT][1].raw = (self.master_id << 16) | self.consumer_ms
-            sdo[p.QUICK_STOP_OPTION].raw = p.QUICK_STOP_THEN_DISABLED
-            sdo[p.MODES_OF_OPERATION].raw = p.MODE_CST
-            node.nmt.send_command(p.NMT_START)
-            self._switch_on(sdo, drv, timeout)
-            # alive and operational as of now (its heartbeats were the notifier's till now)
-            drv.status.heartbeat_at, drv.status.nmt_state = self.clock(), p.NMT_OPERATIONAL
-        finally:
-            network.pop(n, None)
-
-    @staticmethod
-    def _map(sdo: Any, comm: int, mapidx: int, cob: int, lay: PdoLayout) -> None:
-        """Write one PDO's mapping: disable it, map, enable it synchronous (type 1)."""
-        sdo[comm][1].raw = cob | 0x8000_0000
-        sdo[mapidx][0].raw = 0
-        for k, entry in enumerate(lay.map_entries(), start=1):
-            sdo[mapidx][k].raw = entry
-        sdo[mapidx][0].raw = len(lay.mapping)
-        sdo[comm][2].raw = 1  # synchronous, every SYNC
-        sdo[comm][1].raw = cob
-
-    def _switch_on(self, sdo: Any, drv: _Drive, timeout: float) -> None:
-        """Power state machine to Switched On by SDO (fault reset on the way)."""
-        deadline = self.clock() + 4 * timeout
-        toggle = False
-        while True:
-            sw = sdo[p.STATUSWORD].raw
-            state = p.state_of(sw)
-            drv.status.statusword, drv.status.state = sw, state
-            if state == Cia402State.SWITCHED_ON:
-                return
-            if self.clock() > deadline:
-                raise StartupError(
-                    f"{_label(drv)}: stays in {state.value if state else 'no state'} "
-                    f"(statusword 0x{sw:04X}); it does not reach switched on"
-                )
-            cw = p.next_controlword(state, enable=False)
-            if cw == p.CW_FAULT_RESET:
-                toggle = not toggle
-                cw = p.CW_FAULT_RESET if toggle else p.CW_DISABLE_VOLTAGE
-            sdo[p.CONTROLWORD].raw = cw
-            time.sleep(0.002)
+        startup = DriveStartup(self.master_id, self.heartbeat_ms, self.consumer_ms, self.clock)
+        startup.start(network, self._drives, timeout)
 
     # ---- each period ----------------------------------------------------------------
     def quick_stop(self, on: bool) -> None:
@@ -425,7 +283,3 @@ class Cia402Master:
         ids = {p.NMT_ID, p.SYNC_ID, p.HEARTBEAT_BASE + self.master_id, *self._rpdo_ids}
         ids |= {p.SDO_RX_BASE + d.cfg.node_id for d in self._drives}
         return frozenset(ids)
-
-
-def _label(drv: _Drive) -> str:
-    return f"drive {drv.cfg.name} (node {drv.cfg.node_id})"
