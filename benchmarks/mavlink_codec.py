@@ -27,7 +27,7 @@ import numpy as np
 from bench_report import row, spread, write_rows
 
 from drivers.mavlink import dialect
-from drivers.mavlink.attitude import as_rot9, as_vec3, ned_attitude
+from drivers.mavlink.attitude import QuaternionAttitude, as_rot9, as_vec3, ned_attitude
 from drivers.mavlink.fastcodec import FastEncoder
 from drivers.mavlink.link import ImuReceiver, ImuSender, ReceiverConfig
 
@@ -57,7 +57,9 @@ def frames(n: int, key: bytes | None) -> list[bytes]:
         R, omega = rotation(i)
         att = ned_attitude(as_rot9(R), as_vec3(omega))
         w, x, y, z = att.quaternion
-        out.append(encoder.attitude_quaternion(i + 1, w, x, y, z, att.p, att.q, att.r))
+        out.append(
+            encoder.attitude_quaternion(i + 1, QuaternionAttitude(w, x, y, z, att.p, att.q, att.r))
+        )
         encoder.sent(out[-1])
     return out
 

@@ -81,6 +81,46 @@ class NedAttitude(NamedTuple):
     quaternion: tuple[float, float, float, float]
 
 
+class EulerAttitude(NamedTuple):
+    """ATTITUDE's values: an attitude in MAVLink's frames as Euler angles, and its rates.
+
+    Attributes
+    ----------
+    roll, pitch, yaw
+        ZYX Euler angles of R_ned_frd [rad].
+    p, q, r
+        Body angular velocity in FRD [rad/s].
+    """
+
+    roll: float
+    pitch: float
+    yaw: float
+    p: float
+    q: float
+    r: float
+
+
+class QuaternionAttitude(NamedTuple):
+    """ATTITUDE_QUATERNION's values: an attitude in MAVLink's frames as a quaternion, and its
+    rates.
+
+    Attributes
+    ----------
+    w, x, y, z
+        R_ned_frd as a Hamilton quaternion, order (w, x, y, z).
+    p, q, r
+        Body angular velocity in FRD [rad/s].
+    """
+
+    w: float
+    x: float
+    y: float
+    z: float
+    p: float
+    q: float
+    r: float
+
+
 def wrap_angle(angle: float) -> float:
     """Wrap an angle to (-pi, pi] [rad]."""
     wrapped = math.remainder(angle, 2.0 * math.pi)

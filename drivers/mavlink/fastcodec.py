@@ -29,6 +29,7 @@ from collections.abc import Callable
 from typing import Any, NamedTuple
 
 from drivers.mavlink import dialect
+from drivers.mavlink.attitude import EulerAttitude, QuaternionAttitude
 
 _common = dialect.mavlink
 
@@ -254,36 +255,17 @@ class FastEncoder:
         )
         return self.pack(self._hb, payload)
 
-    def attitude(
-        self,
-        time_boot_ms: int,
-        roll: float,
-        pitch: float,
-        yaw: float,
-        p: float,
-        q: float,
-        r: float,
-    ) -> bytes:
-        """ATTITUDE frame: time [ms], ZYX Euler angles [rad], FRD body rates [rad/s]."""
-        payload = self._att.payload.pack(time_boot_ms, roll, pitch, yaw, p, q, r)
+    def attitude(self, time_boot_ms: int, att: EulerAttitude) -> bytes:
+        """ATTITUDE frame: time [ms], ZYX Euler angles [rad] and FRD body rates [rad/s]."""
+        payload = self._att.payload.pack(time_boot_ms, *att)
         return self.pack(self._att, payload)
 
-    def attitude_quaternion(
-        self,
-        time_boot_ms: int,
-        w: float,
-        x: float,
-        y: float,
-        z: float,
-        p: float,
-        q: float,
-        r: float,
-    ) -> bytes:
-        """ATTITUDE_QUATERNION frame: time [ms], (w, x, y, z), FRD rates [rad/s].
+    def attitude_quaternion(self, time_boot_ms: int, att: QuaternionAttitude) -> bytes:
+        """ATTITUDE_QUATERNION frame: time [ms], (w, x, y, z) and FRD body rates [rad/s].
 
         ``repr_offset_q`` is (0, 0, 0, 0), as pymavlink's default.
         """
-        payload = self._attq.payload.pack(time_boot_ms, w, x, y, z, p, q, r, 0, 0, 0, 0)
+        payload = self._attq.payload.pack(time_boot_ms, *att, 0, 0, 0, 0)
         return self.pack(self._attq, payload)
 
 

@@ -18,6 +18,8 @@ from numpy.typing import ArrayLike
 from drivers.closing import Closing
 from drivers.mavlink import dialect
 from drivers.mavlink.attitude import (
+    EulerAttitude,
+    QuaternionAttitude,
     Rot9,
     Vec3,
     as_rot9,
@@ -207,49 +209,38 @@ class ImuSender(Closing):
             The link is closed or lost (TCP peer gone).
         """
         rotation, (p, q, r) = _ned_frd(attitude, omega_flu)
-        self.send_raw_attitude(time_boot_ms, *ned_euler(rotation), p, q, r)
+        self.send_raw_attitude(time_boot_ms, EulerAttitude(*ned_euler(rotation), p, q, r))
 
     def send_attitude_quaternion(
         self, time_boot_ms: int, attitude: ArrayLike, omega_flu: ArrayLike
     ) -> None:
         """Send ATTITUDE_QUATERNION; arguments as in `send_attitude`."""
         rotation, (p, q, r) = _ned_frd(attitude, omega_flu)
-        w, x, y, z = quaternion(rotation)
+        att = QuaternionAttitude(*quaternion(rotation), p, q, r)
         t = _time_boot_ms(time_boot_ms)
         self.service()
         if self._encoder is None:
-            self._codec.attitude_quaternion_send(t, w, x, y, z, p, q, r)
+            self._codec.attitude_quaternion_send(t, *att)
         else:
-            self._write(self._encoder.attitude_quaternion(t, w, x, y, z, p, q, r))
+            self._write(self._encoder.attitude_quaternion(t, att))
 
-    def send_raw_attitude(
-        self,
-        time_boot_ms: int,
-        roll: float,
-        pitch: float,
-        yaw: float,
-        p: float,
-        q: float,
-        r: float,
-    ) -> None:
+    def send_raw_attitude(self, time_boot_ms: int, att: EulerAttitude) -> None:
         """Send ATTITUDE with NED/FRD values exactly as given (no checks; fault injection).
 
         Parameters
         ----------
         time_boot_ms
             [ms], >= 0.
-        roll, pitch, yaw
-            ZYX Euler angles of R_ned_frd [rad].
-        p, q, r
-            FRD body rates [rad/s].
+        att
+            ZYX Euler angles of R_ned_frd [rad] and FRD body rates [rad/s].
         """
         t = _time_boot_ms(time_boot_ms)
-        values = (float(roll), float(pitch), float(yaw), float(p), float(q), float(r))
+        values = EulerAttitude(*map(float, att))
         self.service()
         if self._encoder is None:
             self._codec.attitude_send(t, *values)
         else:
-            self._write(self._encoder.attitude(t, *values))
+            self._write(self._encoder.attitude(t, values))
 
     def send_raw_attitude_quaternion(
         self, time_boot_ms: int, q_wxyz: ArrayLike, p: float, q: float, r: float
@@ -272,12 +263,12 @@ class ImuSender(Closing):
         """
         t = _time_boot_ms(time_boot_ms)
         w, x, y, z = np.asarray(q_wxyz, dtype=np.float64).reshape(4).tolist()
-        rates = (float(p), float(q), float(r))
+        att = QuaternionAttitude(w, x, y, z, float(p), float(q), float(r))
         self.service()
         if self._encoder is None:
-            self._codec.attitude_quaternion_send(t, w, x, y, z, *rates)
+            self._codec.attitude_quaternion_send(t, *att)
         else:
-            self._write(self._encoder.attitude_quaternion(t, w, x, y, z, *rates))
+            self._write(self._encoder.attitude_quaternion(t, att))
 
     # ---- lifecycle ---------------------------------------------------------------------------
     def close(self) -> None:

@@ -20,7 +20,12 @@ import numpy as np
 import pytest
 
 from drivers.mavlink import dialect
-from drivers.mavlink.attitude import model_rotation, ned_attitude
+from drivers.mavlink.attitude import (
+    EulerAttitude,
+    QuaternionAttitude,
+    model_rotation,
+    ned_attitude,
+)
 from drivers.mavlink.fastcodec import (
     LAYOUTS,
     MSG_ID_ATTITUDE,
@@ -109,10 +114,10 @@ def test_encoder_frames_are_pymavlinks_and_decode_to_the_same_values(key: bytes 
         kind = i % 3
         if kind == 0:
             ref.attitude_quaternion_send(t, *v)
-            frame = encoder.attitude_quaternion(t, *v)
+            frame = encoder.attitude_quaternion(t, QuaternionAttitude(*v))
         elif kind == 1:
             ref.attitude_send(t, *v[:6])
-            frame = encoder.attitude(t, *v[:6])
+            frame = encoder.attitude(t, EulerAttitude(*v[:6]))
         else:
             hb = [rnd.randrange(256) for _ in range(6)]
             custom = rnd.choice([0, rnd.randrange(2**32)])
@@ -176,7 +181,7 @@ def test_the_sender_puts_the_same_bytes_on_the_wire_either_way() -> None:
                 tx.send_attitude(i, R, omega)
                 tx.send_attitude(i, angles, omega)
                 tx.send_raw_attitude_quaternion(i, (1.0, 0.0, 0.0, 0.0), 0.0, -0.0, math.nan)
-                tx.send_raw_attitude(i, math.inf, 0.0, 0.0, 0.0, 0.0, 0.0)
+                tx.send_raw_attitude(i, EulerAttitude(math.inf, 0.0, 0.0, 0.0, 0.0, 0.0))
                 if i % 50 == 0:
                     tx.send_heartbeat()
                 got.extend(sink.recv(1024) for _ in range(6 if i % 50 == 0 else 5))

@@ -19,6 +19,7 @@ import pytest
 from description.names import QP
 from description.params import SystemParams
 from drivers.mavlink import attitude, dialect
+from drivers.mavlink.attitude import EulerAttitude
 from drivers.mavlink.errors import MavlinkConfigError, MavlinkLinkError
 from drivers.mavlink.link import (
     AttitudeSample,
@@ -313,17 +314,17 @@ def test_out_of_range_values_counted(rx: ImuReceiver) -> None:
         attitude.quaternion(attitude.swap_frames(attitude.model_rotation(0.1, 0.2, 0.3)))
     )
     with ImuSender(f"udpout:{LOCAL}:{port_of(rx)}") as tx:
-        tx.send_raw_attitude(1, nan, 0.0, 0.0, 0.0, 0.0, 0.0)
-        tx.send_raw_attitude(2, 0.0, 0.0, 0.0, 0.0, inf, 0.0)
-        tx.send_raw_attitude(3, 0.0, 0.0, 4.0, 0.0, 0.0, 0.0)  # |yaw| > pi
-        tx.send_raw_attitude(4, 0.0, 1.7, 0.0, 0.0, 0.0, 0.0)  # |pitch| > pi/2
-        tx.send_raw_attitude(5, 0.0, 0.0, 0.0, 100.0, 0.0, 0.0)  # above max_rate
+        tx.send_raw_attitude(1, EulerAttitude(nan, 0.0, 0.0, 0.0, 0.0, 0.0))
+        tx.send_raw_attitude(2, EulerAttitude(0.0, 0.0, 0.0, 0.0, inf, 0.0))
+        tx.send_raw_attitude(3, EulerAttitude(0.0, 0.0, 4.0, 0.0, 0.0, 0.0))  # |yaw| > pi
+        tx.send_raw_attitude(4, EulerAttitude(0.0, 1.7, 0.0, 0.0, 0.0, 0.0))  # |pitch| > pi/2
+        tx.send_raw_attitude(5, EulerAttitude(0.0, 0.0, 0.0, 100.0, 0.0, 0.0))  # above max_rate
         # level, yaw East, NED pitch +pi/2 = model beta -pi/2: the Euler-rate singularity
-        tx.send_raw_attitude(6, 0.0, math.pi / 2, math.pi / 2, 0.1, 0.0, 0.0)
+        tx.send_raw_attitude(6, EulerAttitude(0.0, math.pi / 2, math.pi / 2, 0.1, 0.0, 0.0))
         tx.send_raw_attitude_quaternion(7, [nan, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)
         tx.send_raw_attitude_quaternion(8, 1.2 * unit_q, 0.0, 0.0, 0.0)  # non-unit
         tx.send_raw_attitude_quaternion(9, np.zeros(4), 0.0, 0.0, 0.0)
-        tx.send_raw_attitude(10, 0.1, -0.2, 1.0, 0.0, 0.0, 0.0)  # good
+        tx.send_raw_attitude(10, EulerAttitude(0.1, -0.2, 1.0, 0.0, 0.0, 0.0))  # good
     got = collect(rx, 1)
     assert [round(s.time_boot_s * 1000) for s in got] == [10]
     assert drain(rx) == []
@@ -333,7 +334,7 @@ def test_out_of_range_values_counted(rx: ImuReceiver) -> None:
 def test_bad_values_do_not_advance_the_clock(rx: ImuReceiver) -> None:
     """A rejected sample with a late time_boot_ms must not make the good ones look stale."""
     with ImuSender(f"udpout:{LOCAL}:{port_of(rx)}") as tx:
-        tx.send_raw_attitude(900, math.nan, 0.0, 0.0, 0.0, 0.0, 0.0)
+        tx.send_raw_attitude(900, EulerAttitude(math.nan, 0.0, 0.0, 0.0, 0.0, 0.0))
         tx.send_attitude(100, (0.1, 0.2, 0.3), np.zeros(3))
     got = collect(rx, 1)
     assert len(got) == 1 and rx.stats.stale == 0 and rx.stats.out_of_range == 1
