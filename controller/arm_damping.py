@@ -42,8 +42,10 @@ Over one swing period the energy taken out is largest when each joint's accelera
 with (x, v) the narrow-band swing estimate (`controller.estimators.SwingEstimator`) turned into
 the world, ``tau`` the lead that centres the joint's transfer on the drive's zero crossing,
 ``[mid - half, mid + half]`` the stroke ``target +- stroke`` within the joint's limits less a
-margin, ``v_s`` the CoM speed over which the push saturates, and (4) a near time-optimal approach
-at up to A rad/s^2 (braking planned at 80 % of it). A joint-limit guard, the rail guard's rule
+margin, its half-width ``stroke_ratio`` per metre of swing amplitude up to the whole (the
+midpoint as near the target as that leaves room for), ``v_s`` the CoM speed over which the
+push saturates, and (4) a near time-optimal approach at up to A rad/s^2 (braking planned at
+80 % of it). A joint-limit guard, the rail guard's rule
 (`controller.rail_guard`) on the joint's range, keeps each reference from running the joint
 into its limit:
 
@@ -52,9 +54,10 @@ into its limit:
 The joints' references blend with the law's own (its PD to the arm target) by a share s that
 follows the mode over ``fade`` seconds: ``ref = (1 - s) ref_law + s a``. The mode is on while
 the swing amplitude ``max hypot(x, v / omega)`` is above ``enter`` (off below ``exit``), the
-operator allows it and no manipulation is under way; off, the arm returns to its target through
-the law's PD. The torque stays within the drive's limit through A: the PFL's torque is
-``Lambda a + g_r``, and joint 2 carries 59 N m of the arm's weight of its 176 N m.
+operator allows it and no manipulation is under way (the robust law: no shaped yaw or arm move
+in progress); off, the arm returns to its target through the law's PD. The torque stays
+within the drive's limit through A: the PFL's torque is ``Lambda a + g_r``, and joint 2
+carries 59 N m of the arm's weight of its 176 N m.
 """
 
 from __future__ import annotations
@@ -131,14 +134,21 @@ class ArmSwingDamper:
         """
         return float(np.max(np.hypot(h[0], h[1] / self.omega_p)))
 
-    def stroke(self, target: Vector) -> tuple[Vector, Vector]:
+    def stroke(self, target: Vector, amplitude: float = math.inf) -> tuple[Vector, Vector]:
         """Midpoint and half-width (k,) each [rad] of the coupling joints' stroke around
-        `target` (7,), within their limits less the margin."""
+        `target` (7,), within their limits less the margin, for a swing of `amplitude` [m].
+
+        The half-width is ``stroke_ratio`` per metre of swing up to the whole stroke, and the
+        midpoint as near the target as that leaves room for: a large swing takes the whole
+        range, a small one swings the joints about their targets, so that the mode ends with
+        the arm where the law's PD holds it (its return then excites no new swing).
+        """
         t = np.asarray(target, dtype=float)[self._idx]
         lo = np.maximum(t - self._stroke, -self._lim)
         hi = np.minimum(t + self._stroke, self._lim)
         hi = np.maximum(hi, lo)  # a target outside the margin: no stroke
-        return 0.5 * (lo + hi), 0.5 * (hi - lo)
+        half = np.minimum(0.5 * (hi - lo), self.config.stroke_ratio * amplitude)
+        return np.clip(t, lo + half, hi - half), half
 
     def reference(
         self,
@@ -183,7 +193,7 @@ class ArmSwingDamper:
         C = np.asarray(coupling)[:, self._idx]
         drive = C.T @ v_lead
         scale = np.maximum(np.hypot(C[0], C[1]), 1e-9) * cfg.speed
-        mid, half = self.stroke(target)
+        mid, half = self.stroke(target, self.amplitude(h))
         q_d = mid - half * np.tanh(drive / scale)  # eq. (3)
         q = np.asarray(q_r, dtype=float)[self._idx]
         qd = np.asarray(q_r_dot, dtype=float)[self._idx]

@@ -241,6 +241,8 @@ class ArmSwingConfig:
     stroke : one per joint
         How far each joint may move either side of its target [rad], within its limits less
         `limit_margin`.
+    stroke_ratio
+        The stroke's half-width per metre of CoM swing amplitude [rad/m], up to the whole.
     limit_margin
         The stroke and the guard stay this far inside each joint's limit [rad].
     accel_limit : one per joint
@@ -263,8 +265,9 @@ class ArmSwingConfig:
     enabled: bool = True
     joints: tuple[int, ...] = (1, 3)
     enter: float = 0.05
-    exit: float = 0.02
+    exit: float = 0.005
     stroke: tuple[float, ...] = (1.6, 1.6)
+    stroke_ratio: float = 30.0
     limit_margin: float = 0.05
     accel_limit: tuple[float, ...] = (12.0, 12.0)
     omega: float = 8.0
@@ -288,6 +291,7 @@ class ArmSwingConfig:
             "brake": self.brake,
             "guard_tau": self.guard_tau,
             "fade": self.fade,
+            "stroke_ratio": self.stroke_ratio,
         }
         for name, v in [*positive.items(), *(("stroke", s) for s in self.stroke)]:
             if not math.isfinite(v) or v <= 0:

@@ -367,6 +367,10 @@ class ArmSwingSection(msgspec.Struct, **_STRUCT):
     stroke_rad: Annotated[
         _PerJoint, msgspec.Meta(description="each joint's stroke either side of its target [rad]")
     ] = _ARM_SWING.stroke
+    stroke_ratio_rad_m: Annotated[
+        float,
+        msgspec.Meta(gt=0.0, le=1e4, description="the stroke per metre of CoM swing [rad/m]"),
+    ] = _ARM_SWING.stroke_ratio
     limit_margin_rad: Annotated[
         float, _rng(0.0, 0.99, "the stroke and the guard stay this far inside the limits [rad]")
     ] = _ARM_SWING.limit_margin
@@ -402,6 +406,7 @@ class ArmSwingSection(msgspec.Struct, **_STRUCT):
             enter=self.enter_m,
             exit=self.exit_m,
             stroke=self.stroke_rad,
+            stroke_ratio=self.stroke_ratio_rad_m,
             limit_margin=self.limit_margin_rad,
             accel_limit=self.accel_limit_rad_s2,
             omega=self.omega_rad_s,

@@ -355,6 +355,8 @@ class ControllerService:
             out["robust_integral_clamped"] = d.integral_clamped
             out["robust_swing_steps"] = d.swing_steps
             out["robust_observer_restarts"] = d.restarts
+            out["robust_arm_swing_steps"] = d.arm_swing_steps
+            out["robust_arm_swing_guarded"] = d.arm_swing_guarded
         out["fault_flapping_cycles"] = self.safety.flapping_cycles
         out["commands_sent"] = self.commands_sent
         out["lockstep_resends"] = self.timing.resends
@@ -640,7 +642,7 @@ class ControllerService:
         if isinstance(ctl, RobustDampingController):
             d = ctl.diagnostics()
             move = ctl.move_progress()
-            settled = not d.damping and not d.swing_mode
+            settled = not d.damping and not d.swing_mode and not d.arm_swing
             out.update(
                 law_balance_offset=d.balance_offset,
                 law_balancing_point=d.qm_star,
@@ -649,6 +651,12 @@ class ControllerService:
                 law_damping=d.damping,
                 law_swing_mode=d.swing_mode,
             )
+            if ctl.arm_swing is not None:
+                out.update(
+                    law_arm_swing=d.arm_swing,
+                    law_arm_swing_share=d.arm_swing_share,
+                    law_arm_swing_allowed=d.arm_swing_allowed,
+                )
         yaw = target_phase(yaw_error(float(q[YAW]), gamma_des), move, settled)
         arm = target_phase(arm_error(q[QR], qr_des), move, settled)
         state, faults = self.lifecycle.state.value, self.lifecycle.faults

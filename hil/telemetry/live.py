@@ -33,6 +33,7 @@ KEY_COUNTERS = (
     "deadline_misses",
     "commands_sent",
     "robust_swing_steps",
+    "robust_arm_swing_steps",
 )
 
 

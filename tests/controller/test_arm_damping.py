@@ -73,7 +73,7 @@ def test_share_fades_in_and_ends_exactly(coupling: np.ndarray) -> None:
     assert np.array_equal(ref[[0, 2, 4, 5, 6]], law_ref[[0, 2, 4, 5, 6]])
     assert not np.allclose(ref[[1, 3]], law_ref[[1, 3]])
     for _ in range(2000):  # 10 s with a small swing
-        d.advance(0.005, _swing(0.01))
+        d.advance(0.005, _swing(0.004))
     assert d.share == 0.0
     ref = d.reference(law_ref, PAPER_QR, np.zeros(7), PAPER_QR, _swing(0.3), 0.0, coupling)
     assert np.array_equal(ref, law_ref)
@@ -152,18 +152,19 @@ def test_a_swing_is_drained_within_the_limits_and_the_arm_returns() -> None:
     log, lim = run.log, SystemParams()
     d = run.diagnostics
     assert d is not None and d.arm_swing_allowed
-    # the start's arm move is manipulation: the mode waits for it, then runs until the swing
-    # is under exit_m (measured: engaged from 9.5 s to about 96 s)
-    assert 60 / 0.005 < d.arm_swing_steps < 110 / 0.005
-    assert np.max(np.abs(log.stack(["q2", "q4"])[log.t < 9.0] - PAPER_QR[[1, 3]])) < 1.6
+    # the start's arm move is manipulation: the mode waits for it (joint 4, whose target is
+    # where it starts, stays there), then runs until the swing is under exit_m (measured:
+    # 103 s of steps with a share above zero, from 9.5 s)
+    assert np.max(np.abs(log["q4"][log.t < 9.0])) < 0.05
+    assert 80 / 0.005 < d.arm_swing_steps < 110 / 0.005
     for i in range(7):
         assert np.max(np.abs(log[f"q{i + 1}"])) < lim.arm_joint_limits[i]
         assert np.max(np.abs(log[f"u{i + 1}"])) < lim.arm_torque_limits[i]
     assert run.plant_saturations == 0
     assert np.max(np.abs(log.stack(["qm_x", "qm_y"]))) <= 0.78
-    # measured: under 5 cm from 80.6 s; the masses alone leave 0.40 m at 90 s
+    # measured: 22 / 25 mm per axis from 90 s on; the masses alone leave 0.40 m at 90 s
     assert np.all(_amplitude(log, 90.0) < 0.05)
-    # the mode has ended and the arm is back on its target
+    # the mode has ended and the arm is back on its target (measured: 2 mrad from 112 s)
     assert not d.arm_swing and d.arm_swing_share == 0.0
-    last = log.t >= 110.0
+    last = log.t >= 112.0
     assert np.max(np.abs(log.stack([f"q{i + 1}" for i in range(7)])[last] - PAPER_QR)) < 5e-3

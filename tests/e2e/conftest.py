@@ -34,11 +34,13 @@ def bench_config(
     telemetry: bool = False,
     extra: str = "",
     law: str = "proposed",
+    plant_extra: str = "",
 ) -> str:
     """A chain configuration: both ends on the same bus, IMU on 127.0.0.1.
 
     The chain tests run the paper's `proposed` law unless told otherwise: their bounds are the
     reproduction's (the robust law, the default of `hil run`, has its own chain test).
+    `extra` is appended after the last table, `plant_extra` goes into [plant].
     """
     return f"""
 [controller]
@@ -53,6 +55,7 @@ url = "udpin:127.0.0.1:{mavlink_port}"
 mode = "{mode}"
 mavlink_url = "udpout:127.0.0.1:{mavlink_port}"
 imu_message = "quaternion"
+{plant_extra}
 [telemetry]
 enabled = {"true" if telemetry else "false"}
 listen = ["tcp/127.0.0.1:{zenoh_port}"]

@@ -28,9 +28,20 @@ pytestmark = [pytest.mark.e2e, pytest.mark.usefixtures("netns_ok")]
 COMPARED = ("alpha", "beta", "gamma", "qm_x", "qm_y", *(f"q{i}" for i in range(1, 8)), "xc", "yc")
 
 
-def offline(cfg: Path, out: Path, duration: float, wire: bool, law: str = "proposed") -> Path:
+def offline(
+    cfg: Path,
+    out: Path,
+    duration: float,
+    wire: bool,
+    law: str = "proposed",
+    initial: tuple[float, float] = (0.0, 0.0),
+) -> Path:
     args = [
         "simulate",
+        "--initial-roll",
+        repr(initial[0]),
+        "--initial-pitch",
+        repr(initial[1]),
         "--law",
         law,
         "--duration",
@@ -106,6 +117,32 @@ def test_lockstep_chain_runs_the_robust_law_as_the_offline_loop_does(
         np.testing.assert_allclose(chain[col], wire[col][:n], rtol=0, atol=1e-8, err_msg=col)
     daemon_log = (tmp_path / "chain" / "daemon.log").read_text()
     assert "law robust" in daemon_log or "law=robust" in daemon_log
+
+
+@pytest.mark.long
+def test_a_large_swing_through_the_chain_runs_the_arm_mode_as_offline(
+    tmp_path: Path, write_config: Callable[..., Path]
+) -> None:
+    """From a 0.05 rad swing the default law's arm-assisted mode runs in the daemon as it does
+    offline: the chain equals `hil simulate --wire` sample for sample, and the arm moves."""
+    cfg = write_config(
+        mode="lockstep",
+        law="robust",
+        plant_extra="initial_roll = 0.05\ninitial_pitch = 0.05",
+    )
+    duration = 18.0  # the start's arm move ends at 9.5 s; the mode then blends in
+    run_chain(cfg, tmp_path / "chain", duration, wall_limit=300)
+    chain = read_state_log(tmp_path / "chain" / "plant_log.csv")
+    path = offline(cfg, tmp_path / "wire", duration, wire=True, law="robust", initial=(0.05, 0.05))
+    wire = read_state_log(path)
+    n = len(chain)
+    assert n == int(duration / 0.005)
+    for col in COMPARED:
+        np.testing.assert_allclose(chain[col], wire[col][:n], rtol=0, atol=1e-8, err_msg=col)
+    # the mode moved joint 2 down its stroke, away from its target pi/2 (the PD alone holds it
+    # within 0.02 rad there: tests/controller/test_arm_damping.py)
+    late = chain.t >= 12.0
+    assert np.max(np.abs(chain["q2"][late] - np.pi / 2)) > 0.3
 
 
 def test_realtime_chain_converges_at_the_default_rate(

@@ -75,6 +75,9 @@ def test_good_requests_pass(gate: CommandGate, clocks: tuple[Clock, Clock]) -> N
     assert isinstance(out, CommandRequest) and out.qr_des is None and out.gamma_des == math.pi
     out = _check(gate, mono, command_payload(SECRET, _req(wall, op="stop")))
     assert isinstance(out, CommandRequest) and out.op == "stop"
+    for op in ("forbid_arm_swing", "allow_arm_swing"):
+        out = _check(gate, mono, command_payload(SECRET, _req(wall, op=op)))
+        assert isinstance(out, CommandRequest) and out.op == op
     edge = [lim for lim in LIMITS]
     out = _check(gate, mono, command_payload(SECRET, _req(wall, qr_des=edge)))
     assert isinstance(out, CommandRequest), out
@@ -141,6 +144,7 @@ def test_invalid_values(gate: CommandGate, clocks: tuple[Clock, Clock]) -> None:
         (_req(wall, qr_des=[-LIMITS[0] - 0.1, 0, 0, 0, 0, 0, 0]), "qr_des[0]"),
         (_req(wall), "set_targets needs qr_des and/or gamma_des"),
         (_req(wall, op="stop", gamma_des=0.0), "stop takes no targets"),
+        (_req(wall, op="forbid_arm_swing", gamma_des=0.0), "forbid_arm_swing takes no targets"),
         (_req(wall, op="reboot"), "unknown op 'reboot'"),
         (_req(wall, platform="p2", gamma_des=0.0), "request is for platform 'p2'"),
     ]
