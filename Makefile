@@ -50,7 +50,12 @@ campaign: $(STAMP)
 robust-targets: $(STAMP)
 	$(BIN)/python benchmarks/robust_targets.py --out $(OUT)/robust-targets.md
 
-# the swing yardstick (about 1 minute): the bang-bang oracle and the default law's share of it
+# large swings under the default law (about 12 minutes): nominal and 10 plants of the box
+.PHONY: large-swings
+large-swings: $(STAMP)
+	$(BIN)/python benchmarks/large_swings.py --png $(OUT)/large-swings.png --out $(OUT)/large-swings.md
+
+# the swing yardstick (about 2 minutes): the bang-bang oracle and the default law's share of it
 .PHONY: swing-oracle
 swing-oracle: $(STAMP)
 	$(BIN)/python benchmarks/swing_oracle.py --png $(OUT)/swing-oracle.png --json $(OUT)/swing-oracle.json

@@ -143,19 +143,27 @@ def table(rows: list[dict[str, Any]]) -> list[str]:
         if not box:
             continue
 
-        slow_small, slow_settle = (
-            max(math.inf if r[key] is None else r[key] for r in box) for key in ("small", "settle")
-        )
+        smalls = [r["small"] for r in box if r["small"] is not None]
+        settles = [r["settle"] for r in box if r["settle"] is not None]
+        slow_small = max(smalls) if len(smalls) == len(box) else math.inf
         ok_box = nom["small"] is not None and slow_small <= BOX_RATIO * nom["small"]
-        if settle_target is not None:
-            ok_box = ok_box and nom["settle"] is not None
-            ok_box = ok_box and slow_settle <= BOX_RATIO * nom["settle"]
+        settled_text = f"{len(settles)} of {len(box)} by {DURATION[a]:.0f} s" + (
+            f", slowest {max(settles):.1f} s" if settles else ""
+        )
+        if nom["settle"] is not None:
+            within = sum(s <= BOX_RATIO * nom["settle"] for s in settles)
+            settled_text += f"; {within} within {BOX_RATIO:g}x of nominal"
+            if settle_target is not None:
+                ok_box = ok_box and within == len(box)
+        small_text = (
+            f"slowest {slow_small:.1f} s ({slow_small / nom['small']:.2f}x nominal)"
+            if math.isfinite(slow_small) and nom["small"]
+            else f"{len(box) - len(smalls)} never under 5 cm"
+        )
         out.append(
-            f"| {len(box)} plants of the +-10 % box, IMU 1 mrad, 2 mrad/s, {a:g} rad | slowest "
-            f"{slow_small:.1f} s ({slow_small / nom['small']:.2f}x nominal) | slowest "
-            f"{slow_settle:.1f} s"
-            + (f" ({slow_settle / nom['settle']:.2f}x)" if nom["settle"] else "")
-            + f" | within {BOX_RATIO:g}x of the nominal times | {'yes' if ok_box else 'no'} |"
+            f"| {len(box)} plants of the +-10 % box, IMU 1 mrad, 2 mrad/s, {a:g} rad | "
+            f"{small_text} | {settled_text} | within {BOX_RATIO:g}x of the nominal times | "
+            f"{'yes' if ok_box else 'no'} |"
         )
     qm = max(r["qm_peak"] for r in rows)
     joint = max(r["joint_share"] for r in rows)

@@ -39,3 +39,48 @@ def test_the_cia402_demo_refuses_the_in_process_bus_in_one_line(tmp_path: Path) 
         "python-can's in-process virtual bus)"
     ]
     assert not out.exists() or not any(out.iterdir())  # refused before anything was written
+
+
+def test_the_demo_can_start_from_a_swing(tmp_path: Path) -> None:
+    cfg = tmp_path / "demo.toml"
+    cfg.write_text(demo_config(BUS, "lockstep", 7447, 14550, initial=(0.05, -0.03)))
+    plant = load_config(cfg).plant
+    assert (plant.initial_roll, plant.initial_pitch) == (0.05, -0.03)
+    cfg.write_text(demo_config(BUS, "lockstep", 7447, 14550))
+    assert "initial_roll" not in cfg.read_text()
+
+
+def test_a_swing_beyond_the_model_is_refused_in_one_line(tmp_path: Path) -> None:
+    out = tmp_path / "demo"
+    proc = subprocess.run(
+        hil_command("demo", "--initial-roll", "0.6", "--bus", "virtual", "--out", str(out)),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.strip().splitlines() == [
+        "hil: error: --initial-roll = 0.6 rad: more than 0.5 rad is outside the model's range"
+    ]
+    assert not out.exists() or not any(out.iterdir())
+
+
+def test_the_figure_marks_where_the_arm_swing_mode_ran() -> None:
+    from dataclasses import dataclass
+
+    from msgspec import UNSET
+
+    from hil.figures import mode_marks
+
+    @dataclass
+    class St:
+        t: float
+        law_arm_swing: object
+
+    states = [St(0.0, UNSET), St(1.0, False), St(9.5, True), St(10.0, True), St(96.0, False)]
+    marks = mode_marks(states)
+    assert [(m.t, m.kind, m.label) for m in marks] == [
+        (9.5, "mode", "arm swing on"),
+        (96.0, "mode", "arm swing off"),
+    ]
+    assert mode_marks([St(0.0, UNSET), St(1.0, UNSET)]) == []
