@@ -18,7 +18,6 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
-import can
 import numpy as np
 from numpy.typing import NDArray
 
@@ -32,7 +31,8 @@ from drivers.canopen.master import Cia402Master, DriveConfig, StartupError
 from drivers.canopen.profile import EdsError
 from drivers.mavlink.receiver import ReceiverConfig
 from hil.config import CIA402_DRIVES, Config
-from hil.daemon.sensors import CanSettings, SensorHub
+from hil.daemon.can_link import CanSettings, FrameData
+from hil.daemon.sensors import SensorHub
 from hil.errors import HilError
 
 log = logging.getLogger("hil.daemon")
@@ -111,27 +111,20 @@ class Cia402Hub(SensorHub):
         imu: ReceiverConfig,
         master: Cia402Master,
     ) -> None:
-        super().__init__(protocol, can_settings, imu)
-        self.master = master
-        self._answered = 0  # the SYNC count of the newest feedback sample
+        self.master = master  # (before the hub: its own ids are the master's)
         # the master names its drives' lost heartbeats itself (node_lost:<drive>): the view
         # shows none of the DBC's drive nodes
-        self._nodes_changed = False
-
-    def operator_resume(self) -> None:
-        super().operator_resume()
-        self._nodes_changed = False
+        super().__init__(protocol, can_settings, imu, drive_nodes=())
+        self._answered = 0  # the SYNC count of the newest feedback sample
 
     def _own_can_ids(self) -> frozenset[int]:
         return self.master.transmit_ids
 
-    def _open_can(self) -> CanEndpoint | None:
-        endpoint = super()._open_can()
-        if endpoint is not None and self.master.sync_count == 0:
+    def _can_opened(self, endpoint: CanEndpoint) -> None:
+        if self.master.sync_count == 0:
             # The drives sample on SYNC: the first (disabled, brakes on) asks for the first
             # sample, which a lockstep loop waits for before its first command.
             endpoint.send_data(self.master.period([0.0] * 10, False))
-        return endpoint
 
     def _read_can(self, endpoint: CanEndpoint) -> None:
         msgs = endpoint.poll(0.0)
@@ -141,7 +134,7 @@ class Cia402Hub(SensorHub):
         m = self.master
         for msg in msgs:
             if not m.feed(msg.arbitration_id, bytes(msg.data), at):
-                self.counters["can_bad_frames"] += 1
+                self.can_bad_frames += 1
         if m.sync_count > self._answered and m.complete():
             self._answered = m.sync_count
             q, qd, e = m.vectors()
@@ -157,23 +150,17 @@ class Cia402Hub(SensorHub):
                 t_oldest=at,
                 t_newest=at,
             )
-            with self._lock:
-                self._feedback_sample = sample
-                self._feedback_completed = at
-            self._notify()
+            self.drive.completed_sample(sample, at)
 
-    def command_frames(
-        self, u: NDArray[np.float64], seq: int, enable: bool
-    ) -> list[tuple[int, bytes]]:
+    def command_frames(self, u: NDArray[np.float64], seq: int, enable: bool) -> list[FrameData]:
         return self.master.period(u.tolist(), enable)
 
-    def stop_frames(self, seq: int) -> list[tuple[int, bytes]]:
+    def stop_frames(self, seq: int) -> list[FrameData]:
         self.master.quick_stop(True)
         return self.master.period([0.0] * 10, False)
 
-    def heartbeat_message(self, state: NodeState, counter: int) -> can.Message:
-        cob, data = self.master.heartbeat()
-        return can.Message(arbitration_id=cob, is_extended_id=False, dlc=len(data), data=data)
+    def heartbeat_frame(self, state: NodeState, counter: int) -> FrameData:
+        return self.master.heartbeat()
 
     def drive_faults(self, now: float) -> list[str]:
         return sorted(self.master.faults(now))

@@ -22,6 +22,7 @@ from controller.errors import ControllerError
 from drivers.can.frames import EstopAction, EstopReason, Node
 from drivers.can.protocol import CanProtocol
 from drivers.can.sequence import next_seq
+from hil.daemon.can_link import frame_data
 
 log = logging.getLogger("hil.daemon")
 
@@ -164,4 +165,4 @@ class CommandHandler:
         frame = self.protocol.encode_estop(
             Node.CONTROLLER, action, EstopReason.OPERATOR, self.estop_counter
         )
-        self.bus.send([frame])
+        self.bus.send([frame_data(frame)])

@@ -345,7 +345,7 @@ class ControllerService:
 
     def counters(self) -> dict[str, int]:
         """Every cumulative counter of the daemon, flat."""
-        out = self.hub.link_counters()
+        out = self.hub.counters()
         out["saturations"] = int(self.controller.saturation_counts.sum())
         out["rail_guard_steps"] = int(self.controller.rail_guard_counts.sum())
         if isinstance(self.controller, RobustDampingController):
@@ -566,7 +566,7 @@ class ControllerService:
         self._heartbeat(now, force=enable and not self._actuated_before)
         self._actuated_before = self._actuated_before or enable
         frames = self.hub.command_frames(u, self._seq, enable)
-        if self.hub.send_data(frames):
+        if self.hub.send(frames):
             self.commands_sent += 1
         self._last_frames = frames if self.hub.resends_commands else []
         self._seq = next_seq(self._seq)
@@ -592,7 +592,7 @@ class ControllerService:
         else:
             self._next_hb += self._hb_period
         state = _HB_STATE[self.lifecycle.state]
-        frame = self.hub.heartbeat_message(state, self._hb_counter)
+        frame = self.hub.heartbeat_frame(state, self._hb_counter)
         self._hb_counter = next_seq(self._hb_counter)
         self.hub.send([frame])
 
@@ -857,7 +857,7 @@ class ControllerService:
                 self._cycle(now, self._t_sim, view)
                 last_send = now
             elif answered is not None and now - last_send > resend_after and self._last_frames:
-                self.hub.send_data(self._last_frames)  # the plant may have lost a command frame
+                self.hub.send(self._last_frames)  # the plant may have lost a command frame
                 self.timing.resends += 1
                 last_send = now
             # Keep the lifecycle, heartbeat and watchdog alive while the plant has not sent
@@ -912,7 +912,7 @@ class ControllerService:
         self._heartbeat(now, force=True)
         for _ in range(3):
             frames = self.hub.stop_frames(self._seq)
-            self.hub.send_data(frames)
+            self.hub.send(frames)
             self._seq = next_seq(self._seq)
             time.sleep(min(self.period, 0.01))
         if self.telemetry is not None:

@@ -2,7 +2,7 @@
 
 `CommandHistory.bounds` gives what the plain rule gives: min(0, smallest) and max(0, largest)
 of each entry over the commands with ``now - t <= window``, or when there are none, over the
-newest ``last`` ones. The foreign-command check (`SensorHub._foreign_command`) first compares
+newest ``last`` ones. The foreign-command check (`ForeignCommandCheck.check`) first compares
 an effort with the newest command alone (no scan); its verdict must still be the rule's.
 """
 
@@ -18,15 +18,15 @@ from drivers.can.assembly import FeedbackSample
 from drivers.can.frames import Node
 from drivers.can.protocol import CanProtocol
 from hil.config import CanConfig, Config
-from hil.daemon.sensors import (
+from hil.daemon.foreign import (
     EFFORT_INDEX,
     EFFORT_LAST_COMMANDS,
     EFFORT_TOLERANCE,
     EFFORT_TOLERANCE_REL,
     EFFORT_WINDOW_S,
     CommandHistory,
-    sensor_hub,
 )
+from hil.daemon.sensors import sensor_hub
 
 KEYS = tuple(EFFORT_INDEX.values())
 
@@ -143,7 +143,7 @@ def test_the_foreign_command_verdict_is_the_rules(
         for k in range(added):
             t += dt
             row = [x * (1.0 + 0.3 * k) for x in u]
-            hub._commands.append(t, np.array(row))
+            hub.drive.foreign.commands.append(t, np.array(row))
             sent.append((t, row))
         now = t + ahead
         key = EFFORT_INDEX[node]
@@ -161,4 +161,4 @@ def test_the_foreign_command_verdict_is_the_rules(
             for tol in [EFFORT_TOLERANCE + EFFORT_TOLERANCE_REL * max(abs(low), abs(high))]
         )
         sample = _sample(applied[:2], applied[2:])
-        assert hub._foreign_command(node, sample, now) == foreign
+        assert hub.drive.foreign.check(node, sample, now) == foreign

@@ -107,7 +107,7 @@ def test_the_hub_starts_the_drives_and_reads_their_tpdos_as_feedback(drives: Dri
         for k in range(2, 6):
             frames = hub.command_frames(u, 0, True)
             assert len(frames) == 11 and frames[-1] == (cp.SYNC_ID, b"")
-            assert hub.send_data(frames)
+            assert hub.send(frames)
             _until(hub, lambda k=k: (f := hub.view().feedback) is not None and f.seq == k)
         assert all(d.state == Cia402State.OPERATION_ENABLED for d in drives.drives.drives)
         np.testing.assert_allclose(drives.drives.output(), u, atol=1e-9)
@@ -120,7 +120,7 @@ def test_the_hub_starts_the_drives_and_reads_their_tpdos_as_feedback(drives: Dri
         drives.drives.emcy("mass_y", 0x3210)
         _until(hub, lambda: "drive_emcy:mass_y" in hub.drive_faults(time.monotonic()))
         # the controlled stop: quick stop, the drives switch on disabled (brakes hold)
-        assert hub.send_data(hub.stop_frames(0))
+        assert hub.send(hub.stop_frames(0))
         _until(
             hub,
             lambda: all(
@@ -130,8 +130,8 @@ def test_the_hub_starts_the_drives_and_reads_their_tpdos_as_feedback(drives: Dri
             ),
         )
         assert drives.drives.brakes()[1:].all()
-        hb = hub.heartbeat_message(next(iter(NodeState)), 0)
-        assert (hb.arbitration_id, bytes(hb.data)) == (0x701, bytes([cp.NMT_OPERATIONAL]))
+        hb = hub.heartbeat_frame(next(iter(NodeState)), 0)
+        assert hb == (0x701, bytes([cp.NMT_OPERATIONAL]))
     finally:
         hub.stop()
 

@@ -53,7 +53,7 @@ def handler(cfg: Config | None = None) -> tuple[CommandHandler, FakeBus]:
 
 def estops(bus: FakeBus) -> list[EstopFrame]:
     proto = CanProtocol()
-    out = [proto.decode(m) for m in bus.sent]
+    out = [proto.decode_data(*m) for m in bus.sent]
     assert all(isinstance(f, EstopFrame) for f in out)
     return out  # type: ignore[return-value]
 

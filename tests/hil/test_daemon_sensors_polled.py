@@ -10,7 +10,8 @@ import numpy as np
 
 from drivers.can.protocol import CanProtocol
 from drivers.mavlink.link import ImuSender, ReceiverConfig
-from hil.daemon.sensors import CanSettings, SensorHub
+from hil.daemon.can_link import CanSettings
+from hil.daemon.sensors import SensorHub
 
 
 def wait(hub: SensorHub, done: object, timeout: float = 5.0) -> None:
@@ -31,7 +32,7 @@ def test_the_loop_reads_can_and_the_imu_itself_with_no_reader_thread() -> None:
     try:
         wait(hub, lambda: hub.view().can_open and hub.view().imu_open)  # poll opened both
         assert threading.active_count() == threads  # and started no thread
-        port = hub._receiver.local_address[1]  # type: ignore[union-attr,index]
+        port = hub.imu.receiver.local_address[1]  # type: ignore[union-attr,index]
         qm, qr = np.array([0.1, -0.2]), np.linspace(-0.3, 0.3, 7)
         frames = proto.encode_feedback(
             qm, np.zeros(2), np.zeros(2), qr, np.zeros(7), np.zeros(7), 7
@@ -68,7 +69,7 @@ def test_the_real_time_wait_ends_when_the_sample_set_is_complete() -> None:
     try:
         wait(hub, lambda: hub.view().can_open and hub.view().imu_open)
         assert not hub.wait_for_sample_set(0.02)  # nothing yet: False at the timeout
-        port = hub._receiver.local_address[1]  # type: ignore[union-attr,index]
+        port = hub.imu.receiver.local_address[1]  # type: ignore[union-attr,index]
         z2, z7 = np.zeros(2), np.zeros(7)
         with (
             can.Bus(interface="virtual", channel="polled-set") as bus,

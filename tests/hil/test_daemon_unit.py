@@ -16,11 +16,13 @@ from drivers.can.assembly import FeedbackSample
 from drivers.can.frames import EstopAction, EstopFrame, EstopReason, Node, NodeState
 from drivers.mavlink.receiver import AttitudeSample
 from hil.config import CanConfig, Config
+from hil.daemon.estop import DaemonEstop
 from hil.daemon.lifecycle import State
 from hil.daemon.logs import JournalFormatter
 from hil.daemon.notify import Notifier
 from hil.daemon.safety import InputChecks, InputsView, SafetyLimits, SafetyMonitor
-from hil.daemon.sensors import DaemonEstop, SensorView, receiver_config
+from hil.daemon.sensor_config import receiver_config
+from hil.daemon.sensors import SensorView
 from hil.daemon.service import ControllerService, assemble_state
 from hil.errors import ConfigError
 
@@ -223,26 +225,26 @@ def test_applied_effort_must_match_a_recent_command(service: ControllerService) 
     now = hub.clock()
     u = np.zeros(10)
     u[1] = 5.0  # our few newtons on the x mass
-    hub._commands.append(now, u)
+    hub.drive.foreign.commands.append(now, u)
 
     def fb(force_x: float, tau1: float = 0.0) -> FeedbackSample:
         sample = view(now).feedback
         assert sample is not None
         return replace(sample, qm_force=np.array([force_x, 0.0]), qr_tau=np.array([tau1, *[0] * 6]))
 
-    assert not hub._foreign_command(Node.MASS_DRIVE_X, fb(5.0), now)
-    assert not hub._foreign_command(Node.MASS_DRIVE_X, fb(0.0), now)  # stopped or braking
-    assert not hub._foreign_command(Node.MASS_DRIVE_X, fb(6.2), now)  # 1 N + 5 %
-    assert hub._foreign_command(Node.MASS_DRIVE_X, fb(100.0), now)  # a foreign 100 N
-    assert hub._foreign_command(Node.MASS_DRIVE_X, fb(-2.0), now)  # the other way
-    assert hub._foreign_command(Node.ARM, fb(5.0, tau1=20.0), now)
+    assert not hub.drive.foreign.check(Node.MASS_DRIVE_X, fb(5.0), now)
+    assert not hub.drive.foreign.check(Node.MASS_DRIVE_X, fb(0.0), now)  # stopped or braking
+    assert not hub.drive.foreign.check(Node.MASS_DRIVE_X, fb(6.2), now)  # 1 N + 5 %
+    assert hub.drive.foreign.check(Node.MASS_DRIVE_X, fb(100.0), now)  # a foreign 100 N
+    assert hub.drive.foreign.check(Node.MASS_DRIVE_X, fb(-2.0), now)  # the other way
+    assert hub.drive.foreign.check(Node.ARM, fb(5.0, tau1=20.0), now)
     # no command in the last 0.25 s (a lockstep plant holding its step, a stalled loop): the
     # last 8 commands count
-    assert not hub._foreign_command(Node.MASS_DRIVE_X, fb(5.0), now + 0.3)
-    assert hub._foreign_command(Node.MASS_DRIVE_X, fb(100.0), now + 0.3)
+    assert not hub.drive.foreign.check(Node.MASS_DRIVE_X, fb(5.0), now + 0.3)
+    assert hub.drive.foreign.check(Node.MASS_DRIVE_X, fb(100.0), now + 0.3)
     for k in range(10):  # newer commands in the window: the 5 N one no longer counts
-        hub._commands.append(now + 0.3 + 0.005 * k, np.zeros(10))
-    assert hub._foreign_command(Node.MASS_DRIVE_X, fb(5.0), now + 0.36)
+        hub.drive.foreign.commands.append(now + 0.3 + 0.005 * k, np.zeros(10))
+    assert hub.drive.foreign.check(Node.MASS_DRIVE_X, fb(5.0), now + 0.36)
 
 
 def test_after_a_feedback_gap_the_effort_of_the_command_held_through_it_is_ours(
@@ -254,20 +256,20 @@ def test_after_a_feedback_gap_the_effort_of_the_command_held_through_it_is_ours(
     t0 = hub.clock() + 1000.0
     hold = np.zeros(10)
     hold[4] = 59.2  # tau2 holding the arm up
-    hub._commands.append(t0, hold)
+    hub.drive.foreign.commands.append(t0, hold)
 
     def fb(tau2: float) -> FeedbackSample:
         sample = view(t0).feedback
         assert sample is not None
         return replace(sample, qr_tau=np.array([0.0, tau2, *[0.0] * 5]))
 
-    assert not hub._foreign_command(Node.ARM, fb(59.2), t0 + 0.005)
+    assert not hub.drive.foreign.check(Node.ARM, fb(59.2), t0 + 0.005)
     for k in range(80):  # the stall: the daemon bridges, then brakes (zeros) for 0.4 s
-        hub._commands.append(t0 + 0.01 + 0.005 * k, np.zeros(10))
-    assert not hub._foreign_command(Node.ARM, fb(59.2), t0 + 0.41)  # the held command
-    assert hub._foreign_command(Node.ARM, fb(150.0), t0 + 0.415)  # never ours
+        hub.drive.foreign.commands.append(t0 + 0.01 + 0.005 * k, np.zeros(10))
+    assert not hub.drive.foreign.check(Node.ARM, fb(59.2), t0 + 0.41)  # the held command
+    assert hub.drive.foreign.check(Node.ARM, fb(150.0), t0 + 0.415)  # never ours
     # the next set, 5 ms later: only the last 0.255 s count, all zeros: 59 N m is foreign now
-    assert hub._foreign_command(Node.ARM, fb(59.2), t0 + 0.42)
+    assert hub.drive.foreign.check(Node.ARM, fb(59.2), t0 + 0.42)
 
 
 def test_one_nodes_old_feedback_is_stale_even_when_the_others_are_new(
