@@ -59,8 +59,13 @@ FAULT_NAMES = frozenset(
     }
 )
 
-#: The lockstep plant sent no new sample for the lockstep timeout (hil.daemon.service).
+#: The lockstep plant sent no new sample for `LOCKSTEP_STALL_S` (hil.daemon.scheduler_lockstep).
 PLANT_LOST = "plant_lost"
+
+#: Lockstep: no new sample from the plant for this long is a lost plant (``plant_lost``,
+#: braked) [s]. A live lockstep plant resends its sample every ``plant.lockstep_resend_s``
+#: and pauses only briefly (its log, this machine's stalls), so a second is no pause.
+LOCKSTEP_STALL_S = 1.0
 
 
 class Reaction(enum.Enum):

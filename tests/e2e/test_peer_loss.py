@@ -23,7 +23,7 @@ from tests.waiting import CsvTail, wait_until
 
 pytestmark = [pytest.mark.e2e, pytest.mark.usefixtures("netns_ok")]
 
-#: The daemon's lockstep timeout (hil.daemon.service.LOCKSTEP_STALL_S) [s].
+#: The daemon's lockstep timeout (hil.daemon.policy.LOCKSTEP_STALL_S) [s].
 LOCKSTEP_TIMEOUT_S = 1.0
 
 

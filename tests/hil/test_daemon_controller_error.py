@@ -49,7 +49,7 @@ def test_controller_error_brakes_then_clears_when_the_law_evaluates_again(
         if k == 60:
             updates_while_broken = calls["update"]
         before = calls["evaluate"]
-        svc._cycle(100.0 + t, t, view(100.0 + t))
+        svc.cycle(100.0 + t, t, view(100.0 + t))
         evaluated.append(calls["evaluate"] - before)
         states.append(svc.lifecycle.state)
         faults.append(svc.lifecycle.faults)
@@ -65,4 +65,4 @@ def test_controller_error_brakes_then_clears_when_the_law_evaluates_again(
     # every braked cycle after the failing one evaluates the law once (whether `update`
     # itself goes through `evaluate` is the law's business)
     assert evaluated[21:cleared] == [1] * (cleared - 21)
-    assert svc._controller_error is None
+    assert svc.commander.controller_error is None

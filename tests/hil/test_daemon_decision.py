@@ -158,7 +158,7 @@ def test_the_daemon_logs_the_stale_node(caplog: pytest.LogCaptureFixture) -> Non
         for k in range(120):  # 0.6 s at 200 Hz; mass y's feedback stops at 0.1 s
             t = k * 0.005
             ages = {Node.MASS_DRIVE_Y: max(0.0, t - 0.1)}
-            svc._cycle(100.0 + t, t, node_view(100.0 + t, ages))
+            svc.cycle(100.0 + t, t, node_view(100.0 + t, ages))
     assert svc.lifecycle.state == State.FAULT
     assert svc.lifecycle.faults == ("feedback_stale:mass_drive_y",)
     lines = [r.getMessage() for r in caplog.records]
@@ -188,13 +188,13 @@ def test_a_lost_lockstep_plant_is_a_fault_that_brakes() -> None:
     )
     now = 100.0
     assert svc.assess(view(now), now) == (State.RUNNING, ())
-    svc._plant_lost = True
+    svc.commander.plant_gone()
     state, faults = svc.assess(view(now, imu_age=1.0, fb_age=1.0, hb_age=1.0), now)
     assert state == State.FAULT and "plant_lost" in faults and "imu_stale" in faults
     reason = svc._reason(state, faults, 20.0)
     assert reason.startswith("plant_lost (no sample from the lockstep plant for 1 s), ")
     assert reason.endswith(" at t = 20.000 s")
-    svc._plant_back()
+    svc.commander.plant_back()
     assert svc.assess(view(now), now) == (State.RUNNING, ())
 
 

@@ -83,7 +83,7 @@ def test_the_loop_bridges_then_holds_then_resumes_on_a_lost_imu() -> None:
     for k in range(200):  # 1 s at 200 Hz; the IMU silent from 0.25 s to 0.75 s
         t = k * 0.005
         age = 0.0 if t < 0.25 or t >= 0.75 else t - 0.25
-        svc._cycle(100.0 + t, t, view(100.0 + t, imu_age=age))
+        svc.cycle(100.0 + t, t, view(100.0 + t, imu_age=age))
         states.append(svc.lifecycle.state)
     first_hold = states.index(State.HOLDING)
     assert states[:first_hold] == [State.RUNNING] * first_hold

@@ -20,11 +20,11 @@ def test_the_heartbeat_keeps_its_grid_when_cycles_are_late() -> None:
     rng = np.random.default_rng(3)
     now = 0.0
     while now < 10.0:  # 200 Hz cycles, each 0 to 2 ms late
-        svc._heartbeat(now)
+        svc.writer.heartbeat(now)
         now = round(now / 0.005 + 1) * 0.005 + rng.uniform(0.0, 0.002)
     assert len(sent) == 100  # 10 Hz, not 9.6 Hz as with next = now + period
     # After a stall longer than a period the grid moves on instead of bursting.
     sent.clear()
-    svc._heartbeat(12.0)
-    svc._heartbeat(12.001)
-    assert len(sent) == 1 and svc._next_hb == 12.1
+    svc.writer.heartbeat(12.0)
+    svc.writer.heartbeat(12.001)
+    assert len(sent) == 1 and svc.writer.next_heartbeat == 12.1

@@ -96,7 +96,7 @@ def test_an_operator_stop_is_one_fault_and_a_hardware_estop_stays_estop(
     service: ControllerService,
 ) -> None:
     now = 200.0
-    service.safety._recoveries.clear()
+    service.commander.safety._recoveries.clear()
     # the operator's ESTOP frame latches the bus's e-stop: one cause, one name
     service.commands.stop_requested, service.commands.estop_before_stop = True, False
     assert service.assess(view(now, estop=True), now) == (State.FAULT, ("operator_stop",))
@@ -108,8 +108,8 @@ def test_an_operator_stop_is_one_fault_and_a_hardware_estop_stays_estop(
     )
     service.commands.stop_requested, service.commands.estop_before_stop = False, False
     assert service.assess(view(now, estop=True), now) == (State.FAULT, ("estop",))
-    service.safety._recoveries.clear()
-    service.safety._held = ()
+    service.commander.safety._recoveries.clear()
+    service.commander.safety._held = ()
     assert service.assess(view(now), now) == (State.RUNNING, ())
 
 
