@@ -11,7 +11,10 @@ Modules, one concept each:
 - `snapshot`: what the control loop hands over (`CycleSnapshot`, `LifecycleEvent`), and the
   messages built from them by field name;
 - `timing`: loop period statistics of one interval;
-- `publisher`: `TelemetryService`, the never-blocking bridge from the loop to zenoh;
+- `publisher`: `TelemetryService`, the never-blocking bridge from the loop to zenoh, with its
+  `endpoints` (the session's publishers and queryables), `decimation` (of the state topic),
+  `timing_report` and `status_report` (the ``hil.timing`` and ``hil.status`` messages) and
+  `command_channel` (requests queued for the loop, each answered once);
 - `auth`, `commands`: the signed command channel (HMAC envelopes, replay guard, checks,
   `PendingCommand`);
 - `client`: subscribe, query, send commands;

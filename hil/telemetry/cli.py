@@ -163,7 +163,7 @@ def _open(args: argparse.Namespace) -> tuple[zenoh.Session, str]:
 
 
 def _zcall(fn: Any) -> None:
-    from hil.telemetry.publisher import zcall
+    from hil.telemetry.session import zcall
 
     zcall(fn)
 

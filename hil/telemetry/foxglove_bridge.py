@@ -485,7 +485,7 @@ class FoxgloveBridge:
         if self._thread.is_alive():
             self._thread.join(timeout=5.0)
         if self._sub is not None:
-            from hil.telemetry.publisher import zcall
+            from hil.telemetry.session import zcall
 
             zcall(self._sub.undeclare)
             self._sub = None

@@ -31,6 +31,11 @@ _RETRY = {"period_init_ms": 250, "period_max_ms": 2000, "period_increase_factor"
 _ENDPOINT = re.compile(r"^[a-z][a-z0-9-]*/\S+$")
 
 
+def zcall(fn: Any) -> None:
+    """Call a zenoh method the stubs leave untyped (``close``, ``undeclare``, ``drop``)."""
+    fn()
+
+
 def check_endpoint(endpoint: str, what: str = "endpoint") -> str:
     """Return `endpoint` if it looks like a zenoh locator (``proto/address``), else raise."""
     if not _ENDPOINT.match(endpoint):

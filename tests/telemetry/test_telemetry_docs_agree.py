@@ -63,7 +63,7 @@ def test_the_sync_interval_the_doc_gives_is_the_recorders(statement: str) -> Non
 
 
 def test_the_event_history_the_doc_gives_is_the_publishers() -> None:
-    from hil.telemetry.publisher import EVENT_HISTORY
+    from hil.telemetry.endpoints import EVENT_HISTORY
 
     assert f"the last {EVENT_HISTORY} kept for later subscribers" in _flat(DOC)
     assert f"a publication cache of the last {EVENT_HISTORY} events" in _flat(DOC)
