@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import logging
-import math
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -15,7 +14,7 @@ import can
 from drivers.can.bus import CanEndpoint
 from drivers.can.errors import BusError
 from drivers.can.stats import LinkStats
-from hil.daemon.link_wait import RETRY_INTERVAL, WaitLog
+from hil.daemon.link_wait import LinkWait
 
 log = logging.getLogger("hil.sensors")
 
@@ -72,25 +71,18 @@ class CanLink:
         self.settings = settings
         self.stats = stats
         self.own_ids = own_ids
-        self.wait_log = WaitLog(f"CAN bus {settings.label}", clock)
+        self.wait = LinkWait(f"CAN bus {settings.label}", clock)
         self.reopens = 0
         self.endpoint: CanEndpoint | None = None
         self._lock = lock
         self._clock = clock
-        self._retry = -math.inf  # next attempt to open [s]
-
-    @property
-    def retry_at(self) -> float:
-        """Monotonic time [s] of the next attempt to open while the link is down."""
-        return self._retry
 
     def open_if_due(self, now: float) -> CanEndpoint | None:
         """The endpoint: the open one, else one attempt to open it if one is due (once per
         `RETRY_INTERVAL`, saying so while it fails); None while it is down."""
         endpoint = self.endpoint
-        if endpoint is not None or now < self._retry:
+        if endpoint is not None or not self.wait.due(now):
             return endpoint
-        self._retry = now + RETRY_INTERVAL
         st = self.settings
         try:
             endpoint = CanEndpoint.open(
@@ -103,9 +95,9 @@ class CanLink:
                 **st.options,
             )
         except BusError as exc:
-            self.wait_log.failed(str(exc))
+            self.wait.failed(str(exc))
             return None
-        self.wait_log.opened()
+        self.wait.opened()
         log.info("CAN bus %s open", endpoint.label)
         with self._lock:
             self.endpoint = endpoint

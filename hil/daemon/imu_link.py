@@ -10,7 +10,7 @@ from collections.abc import Callable
 
 from drivers.mavlink.errors import MavlinkError
 from drivers.mavlink.receiver import AttitudeSample, ImuReceiver, ReceiverConfig
-from hil.daemon.link_wait import RETRY_INTERVAL, WaitLog
+from hil.daemon.link_wait import LinkWait
 
 log = logging.getLogger("hil.sensors")
 
@@ -49,7 +49,7 @@ class ImuLink:
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.config = config
-        self.wait_log = WaitLog(f"IMU link {config.endpoint}", clock)
+        self.wait = LinkWait(f"IMU link {config.endpoint}", clock)
         self.receiver: ImuReceiver | None = None
         self.sample: AttitudeSample | None = None
         self.count = 0
@@ -57,28 +57,21 @@ class ImuLink:
         self.reopens = 0
         self._lock = lock
         self._clock = clock
-        self._retry = -math.inf  # next attempt to open [s]
         self._polled = -math.inf  # when the link was last read [s]
         self._jumps = 0  # the receiver's clock-jump count when last read
-
-    @property
-    def retry_at(self) -> float:
-        """Monotonic time [s] of the next attempt to open while the link is down."""
-        return self._retry
 
     def open_if_due(self, now: float) -> ImuReceiver | None:
         """The receiver: the open one, else one attempt to open it if one is due (once per
         `RETRY_INTERVAL`, saying so while it fails); None while it is down."""
         receiver = self.receiver
-        if receiver is not None or now < self._retry:
+        if receiver is not None or not self.wait.due(now):
             return receiver
-        self._retry = now + RETRY_INTERVAL
         receiver = ImuReceiver(self.config)
         if not receiver.try_open():
-            self.wait_log.failed(receiver.last_error or "cannot open")
+            self.wait.failed(receiver.last_error or "cannot open")
             receiver.close()
             return None
-        self.wait_log.opened()
+        self.wait.opened()
         log.info("IMU link %s open", self.config.endpoint)
         self._jumps = receiver.stats.clock_jumps
         with self._lock:

@@ -134,12 +134,12 @@ class SensorHub:
     @property
     def can_waiting_reason(self) -> str | None:
         """Why the CAN bus is not open (None while it is)."""
-        return self.can.wait_log.reason
+        return self.can.wait.reason
 
     @property
     def imu_waiting_reason(self) -> str | None:
         """Why the IMU link is not open (None while it is)."""
-        return self.imu.wait_log.reason
+        return self.imu.wait.reason
 
     def stop(self) -> None:
         """Close the links (a wait in progress in another thread returns)."""
@@ -318,7 +318,7 @@ class SensorHub:
         if fds:
             readable = select.select(fds, [], [], max(0.0, timeout))[0]
         else:
-            retry = min(self.can.retry_at, self.imu.retry_at)
+            retry = min(self.can.wait.retry_at, self.imu.wait.retry_at)
             self._stop.wait(max(0.0, min(timeout, retry - now)))
         # Read what is readable (all of it after a timeout); the IMU first: its samples are
         # stamped on arrival, before the CAN frames' decoding. The IMU link is read at least
