@@ -510,6 +510,33 @@ def _seen_before(msg: Any, seen: set[tuple[int, float]]) -> bool:
     return False
 
 
+def _give_up_config(since_data: float, timeout: float, key: str, asked: threading.Event) -> None:
+    """Stop asking for the configuration once `since_data` [s] since the first data passed
+    `timeout` [s] (bounded: the daemon is there and does not answer), and say so."""
+    if since_data > timeout:
+        asked.set()
+        print(
+            f"hil record: no configuration answer from {key} within "
+            f"{timeout:g} s of the first data: recording without hil.config",
+            file=sys.stderr,
+        )
+
+
+def _drain_inbox(
+    inbox: queue.SimpleQueue[tuple[str, bytes, int]],
+    rec: McapRecorder,
+    seen_events: set[tuple[int, float]],
+) -> int:
+    """Write what is still in `inbox` to `rec`; the number of invalid payloads skipped."""
+    invalid = 0
+    while True:
+        try:
+            key, data, t_ns = inbox.get_nowait()
+        except queue.Empty:
+            return invalid
+        invalid += _write_sample(rec, key, data, t_ns, seen_events) is not None
+
+
 def _record(args: argparse.Namespace, out: Path) -> int:
     from hil.telemetry.client import subscribe
     from hil.telemetry.keys import Keys
@@ -557,18 +584,8 @@ def _record(args: argparse.Namespace, out: Path) -> int:
                     # status and the configuration are written (or given up)
                     ready = True
                     print(f"record: recording {keys.streams} to {out}", file=sys.stderr, flush=True)
-                if (
-                    not have_config
-                    and first_data is not None
-                    and now - first_data > args.timeout
-                    and not asked.is_set()
-                ):
-                    asked.set()  # bounded: the daemon is there and does not answer
-                    print(
-                        f"hil record: no configuration answer from {keys.config} within "
-                        f"{args.timeout:g} s of the first data: recording without hil.config",
-                        file=sys.stderr,
-                    )
+                if not have_config and first_data is not None and not asked.is_set():
+                    _give_up_config(now - first_data, args.timeout, keys.config, asked)
                 try:
                     key, data, t_ns = inbox.get(timeout=0.05)
                 except queue.Empty:
@@ -586,13 +603,7 @@ def _record(args: argparse.Namespace, out: Path) -> int:
             asked.set()
             _zcall(sub.undeclare)
             _zcall(events.undeclare)
-            # what arrived before the stop still goes in
-            while True:
-                try:
-                    key, data, t_ns = inbox.get_nowait()
-                except queue.Empty:
-                    break
-                invalid += _write_sample(rec, key, data, t_ns, seen_events) is not None
+            invalid += _drain_inbox(inbox, rec, seen_events)  # what came before the stop
             _write_answers(answers, rec)
             progress(time.monotonic() - start, rec.counts, final=True)
             asker.join(timeout=_ASK_TIMEOUT_S + 1.0)

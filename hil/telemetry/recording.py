@@ -501,72 +501,93 @@ def rewrite(src: str | Path, dst: str | Path) -> RewriteReport:
         with fout:
             writer = Writer(fout, compression=CompressionType.ZSTD)
             writer.start(profile=header.profile, library=header.library)
-            schemas: dict[int, int] = {0: 0}
-            channels: dict[int, tuple[int, str]] = {}
-            per_topic: dict[str, int] = {}
-            json_channels: set[int] = set()
-            first = last = 0
-            n = n_meta = dropped = 0
+            copy = _RecordCopy(writer)
             for record in records:
-                if isinstance(record, Schema):
-                    schemas[record.id] = writer.register_schema(
-                        name=record.name, encoding=record.encoding, data=record.data
-                    )
-                elif isinstance(record, Channel) and record.schema_id in schemas:
-                    if record.message_encoding == "json":
-                        json_channels.add(record.id)
-                    channels[record.id] = (
-                        writer.register_channel(
-                            topic=record.topic,
-                            message_encoding=record.message_encoding,
-                            schema_id=schemas[record.schema_id],
-                            metadata=dict(record.metadata),
-                        ),
-                        record.topic,
-                    )
-                elif isinstance(record, McapMessage) and record.channel_id in channels:
-                    cid, topic = channels[record.channel_id]
-                    if record.channel_id in json_channels and not _is_json(record.data):
-                        dropped += 1  # a torn write: the record's frame is whole, its data not
-                        continue
-                    writer.add_message(
-                        channel_id=cid,
-                        log_time=record.log_time,
-                        data=record.data,
-                        publish_time=record.publish_time,
-                        sequence=record.sequence,
-                    )
-                    first = record.log_time if n == 0 else min(first, record.log_time)
-                    last = max(last, record.log_time)
-                    n += 1
-                    per_topic[topic] = per_topic.get(topic, 0) + 1
-                elif isinstance(record, Metadata):
-                    writer.add_metadata(record.name, dict(record.metadata))
-                    n_meta += 1
-                elif isinstance(record, Attachment):
-                    writer.add_attachment(
-                        create_time=record.create_time,
-                        log_time=record.log_time,
-                        name=record.name,
-                        media_type=record.media_type,
-                        data=record.data,
-                    )
+                copy.add(record)
             finish: Any = writer.finish  # untyped in mcap
             finish()
             fout.flush()
             os.fsync(fout.fileno())
     return RewriteReport(
-        messages=n,
-        per_topic=per_topic,
-        first_ns=first,
-        last_ns=last,
-        metadata=n_meta,
-        dropped=dropped,
+        messages=copy.messages,
+        per_topic=copy.per_topic,
+        first_ns=copy.first_ns,
+        last_ns=copy.last_ns,
+        metadata=copy.metadata,
+        dropped=copy.dropped,
         complete=state.complete,
         good_bytes=state.good_bytes,
         size=state.size,
         reason=state.error,
     )
+
+
+class _RecordCopy:
+    """Writes the records read from one MCAP file to a `Writer`, its ids mapped, and counts.
+
+    A message of a ``json`` channel whose data does not parse (a torn write) is left out and
+    counted in `dropped`; records of unknown schemas or channels are left out.
+    """
+
+    def __init__(self, writer: Writer) -> None:
+        self.writer = writer
+        self.messages = self.metadata = self.dropped = 0
+        self.first_ns = self.last_ns = 0  # log times of the first and last message [ns]
+        self.per_topic: dict[str, int] = {}
+        self._schemas: dict[int, int] = {0: 0}
+        self._channels: dict[int, tuple[int, str]] = {}
+        self._json_channels: set[int] = set()
+
+    def add(self, record: Any) -> None:
+        """Copy one record (header and footer records are not copied)."""
+        writer = self.writer
+        if isinstance(record, Schema):
+            self._schemas[record.id] = writer.register_schema(
+                name=record.name, encoding=record.encoding, data=record.data
+            )
+        elif isinstance(record, Channel) and record.schema_id in self._schemas:
+            if record.message_encoding == "json":
+                self._json_channels.add(record.id)
+            self._channels[record.id] = (
+                writer.register_channel(
+                    topic=record.topic,
+                    message_encoding=record.message_encoding,
+                    schema_id=self._schemas[record.schema_id],
+                    metadata=dict(record.metadata),
+                ),
+                record.topic,
+            )
+        elif isinstance(record, McapMessage) and record.channel_id in self._channels:
+            self._message(record)
+        elif isinstance(record, Metadata):
+            writer.add_metadata(record.name, dict(record.metadata))
+            self.metadata += 1
+        elif isinstance(record, Attachment):
+            writer.add_attachment(
+                create_time=record.create_time,
+                log_time=record.log_time,
+                name=record.name,
+                media_type=record.media_type,
+                data=record.data,
+            )
+
+    def _message(self, record: McapMessage) -> None:
+        cid, topic = self._channels[record.channel_id]
+        if record.channel_id in self._json_channels and not _is_json(record.data):
+            self.dropped += 1  # a torn write: the record's frame is whole, its data not
+            return
+        self.writer.add_message(
+            channel_id=cid,
+            log_time=record.log_time,
+            data=record.data,
+            publish_time=record.publish_time,
+            sequence=record.sequence,
+        )
+        n = self.messages
+        self.first_ns = record.log_time if n == 0 else min(self.first_ns, record.log_time)
+        self.last_ns = max(self.last_ns, record.log_time)
+        self.messages = n + 1
+        self.per_topic[topic] = self.per_topic.get(topic, 0) + 1
 
 
 def recover(src: str | Path, dst: str | Path) -> RewriteReport:

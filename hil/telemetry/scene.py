@@ -341,23 +341,45 @@ class SceneBuilder:
         kin = self.geometry.kinematics(np.asarray(msg.q, dtype=float))
         state = lifecycle_state or msg.state
         colour = state_colour(state)
-        rot = kin.platform.rotation
-        length = p.wire_length
-        px, py, pz = p.platform_size
-        travel = p.rail_travel
-        rail = 0.02
         com = np.array([float(msg.xc[0]), float(msg.xc[1]), float(kin.com[2])])
         if self.trace and msg.t < self.trace[-1][0]:
             self.reset()
         if not self.trace or msg.t - self.trace[-1][0] >= self.trace_step_s - 1e-9:
             self.trace.append((float(msg.t), com))
-        # the balancing point the masses are driven to: the law's estimate when it has one
-        # (the true point), else the model's
-        point = msg.law_balancing_point
-        qm_star = [float(v) for v in (point if isinstance(point, list) else msg.qm_star)]
-        s = p.mass_size
-        plat = kin.platform
+        label = f"{state} t={msg.t:.2f} s" + (
+            f" faults: {', '.join(msg.faults)}" if msg.faults else ""
+        )
         entities: dict[str, list[Box | Sphere | Line | Text]] = {
+            **self._structure(kin, colour),
+            "balance": self._balance(kin, msg),
+            "arm": [
+                Line("arm", kin.joints, 2 * p.arm_link_radius, ARM_COLOUR),
+                *(
+                    Sphere(f"joint{i + 1}", kin.joints[i], 2.4 * p.arm_link_radius, ARM_COLOUR)
+                    for i in range(N_ARM)
+                ),
+            ],
+            "com": [Sphere("com", com, 0.08, COM_COLOUR)],
+            "com_trace": [
+                Line("com_trace", np.array([c for _, c in self.trace]), 0.01, COM_COLOUR)
+            ],
+            "label": [Text("label", np.array([0.0, 0.0, 0.6]), label, colour)],
+        }
+        transforms = self._transforms(kin, msg)
+        return Scene(float(msg.t), float(msg.wall_time), state, entities, transforms, com)
+
+    def _structure(
+        self, kin: Kinematics, colour: tuple[float, float, float, float]
+    ) -> dict[str, list[Box | Sphere | Line | Text]]:
+        """The wire, the platform (in `colour`), its rails and the masses."""
+        p = self.geometry.params
+        rot, plat = kin.platform.rotation, kin.platform
+        length = p.wire_length
+        px, py, pz = p.platform_size
+        travel = p.rail_travel
+        rail = 0.02
+        s = p.mass_size
+        return {
             "wire": [
                 Line(
                     "wire",
@@ -387,52 +409,47 @@ class SceneBuilder:
                 Box("mass_x", kin.mass_x, rot, (s, s, s), MASS_COLOUR),
                 Box("mass_y", kin.mass_y, rot, (s, s, s), MASS_COLOUR),
             ],
-            "balance": [
-                Box(
-                    "balance_x",
-                    plat.apply([qm_star[0], 0, -length + p.rail_height_x]),
-                    rot,
-                    (s * 1.1, s * 1.1, s * 1.1),
-                    BALANCE_COLOUR,
-                ),
-                Box(
-                    "balance_y",
-                    plat.apply([0, qm_star[1], -length + p.rail_height_y]),
-                    rot,
-                    (s * 1.1, s * 1.1, s * 1.1),
-                    BALANCE_COLOUR,
-                ),
-                # the plumb line: where the CoM lies when the platform is balanced
-                Line(
-                    "plumb",
-                    np.array([[0.0, 0.0, 0.0], [0.0, 0.0, -length - 1.5]]),
-                    0.005,
-                    PLUMB_COLOUR,
-                ),
-            ],
-            "arm": [
-                Line("arm", kin.joints, 2 * p.arm_link_radius, ARM_COLOUR),
-                *(
-                    Sphere(f"joint{i + 1}", kin.joints[i], 2.4 * p.arm_link_radius, ARM_COLOUR)
-                    for i in range(N_ARM)
-                ),
-            ],
-            "com": [Sphere("com", com, 0.08, COM_COLOUR)],
-            "com_trace": [
-                Line("com_trace", np.array([c for _, c in self.trace]), 0.01, COM_COLOUR)
-            ],
-            "label": [
-                Text(
-                    "label",
-                    np.array([0.0, 0.0, 0.6]),
-                    f"{state} t={msg.t:.2f} s"
-                    + (f" faults: {', '.join(msg.faults)}" if msg.faults else ""),
-                    colour,
-                )
-            ],
         }
+
+    def _balance(self, kin: Kinematics, msg: State) -> list[Box | Sphere | Line | Text]:
+        """The balancing point the masses are driven to, and the plumb line."""
+        p = self.geometry.params
+        rot, plat = kin.platform.rotation, kin.platform
+        length = p.wire_length
+        s = p.mass_size
+        # the law's estimate when it has one (the true point), else the model's
+        point = msg.law_balancing_point
+        qm_star = [float(v) for v in (point if isinstance(point, list) else msg.qm_star)]
+        return [
+            Box(
+                "balance_x",
+                plat.apply([qm_star[0], 0, -length + p.rail_height_x]),
+                rot,
+                (s * 1.1, s * 1.1, s * 1.1),
+                BALANCE_COLOUR,
+            ),
+            Box(
+                "balance_y",
+                plat.apply([0, qm_star[1], -length + p.rail_height_y]),
+                rot,
+                (s * 1.1, s * 1.1, s * 1.1),
+                BALANCE_COLOUR,
+            ),
+            # the plumb line: where the CoM lies when the platform is balanced
+            Line(
+                "plumb",
+                np.array([[0.0, 0.0, 0.0], [0.0, 0.0, -length - 1.5]]),
+                0.005,
+                PLUMB_COLOUR,
+            ),
+        ]
+
+    def _transforms(self, kin: Kinematics, msg: State) -> list[Transform]:
+        """The frames of the platform, the masses and the arm links, each in its parent's."""
+        p = self.geometry.params
+        length = p.wire_length
         transforms = [
-            Transform(WORLD, "platform", np.zeros(3), rot),
+            Transform(WORLD, "platform", np.zeros(3), kin.platform.rotation),
             Transform(
                 "platform",
                 "mass_x",
@@ -453,4 +470,4 @@ class SceneBuilder:
             local_pos = parent.rotation.T @ (frame.position - parent.position)
             transforms.append(Transform(parent_id, f"arm_link{i + 1}", local_pos, local_rot))
             parent, parent_id = frame, f"arm_link{i + 1}"
-        return Scene(float(msg.t), float(msg.wall_time), state, entities, transforms, com)
+        return transforms

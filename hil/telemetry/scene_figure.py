@@ -51,6 +51,23 @@ def _draw(ax: Any, scene: Any, alpha: float = 1.0) -> None:
                 )
 
 
+def _legend() -> list[Any]:
+    """The figure's legend: the platform's colours, then the other parts'."""
+    from matplotlib.lines import Line2D
+
+    legend = [
+        Line2D([], [], color=STATE_COLOURS.get(key, (0.55, 0.55, 0.6, 1.0))[:3], label=text)
+        for key, text in COLOUR_MEANING.items()
+    ]
+    legend += [
+        Line2D([], [], color=(0.8, 0.3, 0.2), label="masses on their rails"),
+        Line2D([], [], color=(0.2, 0.45, 0.95), label="balancing point q_m*, plumb line"),
+        Line2D([], [], color=(1.0, 0.55, 0.0), label="arm (links, joints)"),
+        Line2D([], [], color=(0.6, 0.1, 0.75), label="CoM and its trace"),
+    ]
+    return legend
+
+
 def render(path: str | Path, out: str | Path, at: float | None = None) -> float:
     """Draw the scene of a recording's state to a PNG.
 
@@ -78,7 +95,6 @@ def render(path: str | Path, out: str | Path, at: float | None = None) -> float:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.lines import Line2D
 
     rec = read_recording(path)
     states = rec.states
@@ -112,17 +128,7 @@ def render(path: str | Path, out: str | Path, at: float | None = None) -> float:
             ax.set_yticks([])
             ax.set_ylabel("")
         ax.set_title(f"{label}; the wire runs up {p.wire_length:g} m to the pivot", fontsize=9)
-    legend = [
-        Line2D([], [], color=STATE_COLOURS.get(key, (0.55, 0.55, 0.6, 1.0))[:3], label=text)
-        for key, text in COLOUR_MEANING.items()
-    ]
-    legend += [
-        Line2D([], [], color=(0.8, 0.3, 0.2), label="masses on their rails"),
-        Line2D([], [], color=(0.2, 0.45, 0.95), label="balancing point q_m*, plumb line"),
-        Line2D([], [], color=(1.0, 0.55, 0.0), label="arm (links, joints)"),
-        Line2D([], [], color=(0.6, 0.1, 0.75), label="CoM and its trace"),
-    ]
-    fig.legend(handles=legend, loc="lower center", ncol=4, fontsize=8, frameon=False)
+    fig.legend(handles=_legend(), loc="lower center", ncol=4, fontsize=8, frameon=False)
     fig.suptitle(
         f"{rec.platform}: the 3D scene of the recording at t = {scene.t:.2f} s "
         f"(state {scene.state})\ndrawn with matplotlib from the scene's own geometry "
