@@ -107,12 +107,20 @@ class CommandHistory:
 
 
 def effort_fits(effort: list[float], lo: list[float], hi: list[float]) -> bool:
-    """Whether each effort lies within [lo - tol, hi + tol], tol = `EFFORT_TOLERANCE` +
-    `EFFORT_TOLERANCE_REL` max(|lo|, |hi|) (a NaN bound compares nothing)."""
+    """Whether each effort lies within the range of its bounds widened to 0, [min(0, lo) -
+    tol, max(0, hi) + tol], tol = `EFFORT_TOLERANCE` + `EFFORT_TOLERANCE_REL` times the
+    larger magnitude of the two (a NaN bound compares nothing).
+
+    With lo = hi = one command it is the range of that command alone (the fast path of
+    `ForeignCommandCheck.check`).
+    """
+    # (comparisons only, no calls: this runs for every node's feedback set)
     for e, low, high in zip(effort, lo, hi, strict=True):
-        if math.isnan(low) or math.isnan(high):
+        if low != low or high != high:
             continue  # a NaN command: nothing compares outside it
-        tol = EFFORT_TOLERANCE + EFFORT_TOLERANCE_REL * max(abs(low), abs(high))
+        low = low if low < 0.0 else 0.0
+        high = high if high > 0.0 else 0.0
+        tol = EFFORT_TOLERANCE + EFFORT_TOLERANCE_REL * (high if high > -low else -low)
         if e < low - tol or e > high + tol:
             return False
     return True
@@ -177,7 +185,7 @@ class ForeignCommandCheck:
             # The newest command is among those the window covers, so their bounds are at
             # least as wide as its own: an effort that fits it fits them (no scan needed).
             own = newest[index[0] : index[-1] + 1]
-            if effort_fits(effort, [min(0.0, c) for c in own], [max(0.0, c) for c in own]):
+            if effort_fits(effort, own, own):
                 return False
         lo, hi, count = self.commands.bounds(index, now, window, EFFORT_LAST_COMMANDS)
         if effort_fits(effort, lo, hi):
