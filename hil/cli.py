@@ -311,7 +311,16 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     """
     parser = _Parser(prog="hil", description="pendulum-hil: oscillation damping controller service")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    _add_simulate(sub)
+    _add_reproduce(sub)
+    _add_equilibrium(sub)
+    _add_tune(sub)
+    _add_other_commands(sub, only)
+    return parser
 
+
+def _add_simulate(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Register ``hil simulate``: one law's offline closed loop."""
     p = sub.add_parser("simulate", help="offline closed loop of one law (MuJoCo plant)")
     p.add_argument(
         "--law",
@@ -346,6 +355,9 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.set_defaults(func=_cmd_simulate)
 
+
+def _add_reproduce(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Register ``hil reproduce``: the paper's scenario for every law."""
     p = sub.add_parser("reproduce", help="the paper's scenario for all four laws + summary.md")
     p.add_argument(
         "--duration",
@@ -357,12 +369,18 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.set_defaults(func=_cmd_reproduce)
 
+
+def _add_equilibrium(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Register ``hil equilibrium``: the balancing mass position of a posture."""
     p = sub.add_parser("equilibrium", help="print the balancing mass position q_m*")
     p.add_argument("--qr-des", help="arm posture q1,..,q7 [rad] (default: the config's)")
     p.add_argument("--gamma-des", help="yaw [rad] (does not change q_m*)")
     _add_config(p)
     p.set_defaults(func=_cmd_equilibrium)
 
+
+def _add_tune(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Register ``hil tune``: the default gains' design."""
     p = sub.add_parser("tune", help="design the default gains from the linearized closed loop")
     p.add_argument(
         "--separation",
@@ -408,9 +426,6 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     )
     _add_config(p)
     p.set_defaults(func=_cmd_tune)
-
-    _add_other_commands(sub, only)
-    return parser
 
 
 def _make_out_dir(text: str) -> None:
