@@ -22,6 +22,7 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
+from controller.damping import DampingController, Targets
 from controller.robust import RobustDampingController, RobustDiagnostics
 from description.names import NQ, NU, QP
 from hil.analysis import RunMetrics, RunTargets, analyse
@@ -238,10 +239,62 @@ def run_closed_loop(
             progress(t, scenario.duration)
     if progress is not None:
         progress(scenario.duration, scenario.duration)
+    _fill_measured(measured, rows, sensed, readings)
+    return _closed_loop_run(law, cfg, ctrl, tg, plant, rows, measured, started)
+
+
+def _fill_measured(
+    measured: Vector, rows: Vector, sensed: bool, readings: list[tuple[float, ...]]
+) -> None:
+    """Complete `measured` after the loop: the truth's rows, or the IMU's `readings`.
+
+    Parameters
+    ----------
+    measured : (N, 6)
+        What the controller read: roll, pitch, yaw [rad] and their rates [rad/s]; filled
+        here unless the loop wrote it through the wire.
+    rows : (N, len(LOG_COLUMNS))
+        The log rows of the run (the plant's ground truth).
+    sensed
+        Whether the controller read other than the truth (an IMU error model or the wire).
+    readings
+        The IMU's readings without the wire, one per row (empty when the wire wrote them).
+    """
     if not sensed:
         measured[:, :3], measured[:, 3:] = rows[:, _Q][:, QP], rows[:, _QDOT][:, QP]
     elif readings:
         measured[:] = readings
+
+
+def _closed_loop_run(
+    law: str,
+    cfg: Config,
+    ctrl: DampingController,
+    tg: Targets,
+    plant: MujocoPlant,
+    rows: Vector,
+    measured: Vector,
+    started: float,
+) -> ClosedLoopRun:
+    """The `ClosedLoopRun` of a finished loop: its log, targets, gains and counters.
+
+    Parameters
+    ----------
+    law
+        The law's name.
+    cfg
+        The run's configuration (the plant's rail travel [m]).
+    ctrl, plant
+        The controller and the plant, as the loop left them.
+    tg
+        The controller's targets when the loop began.
+    rows : (N, len(LOG_COLUMNS))
+        The log rows of the run (the plant's ground truth).
+    measured : (N, 6)
+        What the controller read: roll, pitch, yaw [rad] and their rates [rad/s].
+    started
+        `time.monotonic` when the loop began [s].
+    """
     log = StateLog({name: rows[:, i].copy() for i, name in enumerate(LOG_COLUMNS)})
     return ClosedLoopRun(
         law=law,
