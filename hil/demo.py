@@ -41,7 +41,14 @@ from hil.errors import HilError, UsageError
 from hil.netns import netns_available
 
 if TYPE_CHECKING:
+    import numpy as np
+    from numpy.typing import NDArray
+
+    from hil.analysis import Judgement, RunTargets, SettleLimits
+    from hil.config import Config
     from hil.figures import EventMark
+
+    Vector = NDArray[np.float64]
 
 log = logging.getLogger("hil.demo")
 
@@ -177,31 +184,13 @@ def _mode_marks(path: Path) -> list[EventMark]:
         return []
 
 
-def _summarize(out: Path, cfg_path: Path, title: str, source: str) -> tuple[bool, str]:
-    """Figure and summary.md from the plant's ground truth; returns (level, observed)."""
-    import numpy as np
-
+def _true_limits(cfg: Config, targets: RunTargets) -> tuple[Vector, SettleLimits]:
+    """The plant's true balancing point (2,) [m] and the limits the run is judged against."""
     from controller.dynamics import PlatformDynamics
     from controller.equilibrium import balancing_mass_position
-    from hil.analysis import (
-        SETTLED_TILT,
-        SETTLED_XC,
-        STILL_WINDOW,
-        SettleLimits,
-        judge,
-        level_tilt,
-    )
-    from hil.config import load_config
-    from hil.figures import plot_run
-    from hil.simulate import read_run_targets
+    from hil.analysis import SettleLimits, level_tilt
     from sim_bridge.plant import MujocoPlant
-    from sim_bridge.truth_log import read_state_log
 
-    cfg = load_config(cfg_path)
-    log_path = out / "plant_log.csv"
-    state_log = read_state_log(log_path)
-    targets = read_run_targets(out / "run.json")
-    assert targets is not None, "run.json is written before the chain starts"
     true_qm = balancing_mass_position(
         PlatformDynamics(cfg.plant_model), targets.qr_des, targets.gamma_des
     )
@@ -211,6 +200,100 @@ def _summarize(out: Path, cfg_path: Path, title: str, source: str) -> tuple[bool
         actuator_limits=MujocoPlant(cfg.plant_model).actuator_limits(),
         level_tilt=level_tilt(cfg.plant.imu_bias_rad, targets.gamma_des),
     )
+    return true_qm, limits
+
+
+def _observed(j: Judgement, from_level: float, level: bool) -> str:
+    """The verdict's one-line reading of the run's end.
+
+    Parameters
+    ----------
+    j
+        The settled judgement of the plant's truth.
+    from_level
+        The mean tilt's largest distance from level per the IMU [rad].
+    level
+        Whether `from_level` is within the settled tilt.
+    """
+    import numpy as np
+
+    from hil.analysis import SETTLED_TILT, SETTLED_XC
+
+    return (
+        f"{'level' if level else 'NOT level'} (mean tilt {from_level * 1e3:.2f} mrad from "
+        f"level per the IMU, allowed {SETTLED_TILT * 1e3:.2f}), |x_c| "
+        f"{j.final_xc * 1e3:.2f} mm (allowed {SETTLED_XC * 1e3:.0f}), masses within "
+        f"{np.max(j.final_qm_err) * 1e3:.0f} mm of the true balancing point, arm "
+        f"{j.final_qr_err * 1e3:.2f} mrad and yaw {j.final_gamma_err * 1e3:.2f} mrad off target"
+    )
+
+
+def _plant_sentence() -> str:
+    """summary.md's line on how the plant and its IMU differ from the controller's model."""
+    return (
+        "The plant is not the controller's model (`[model.plant]`): "
+        + ", ".join(f"{k} = {v}" for k, v in DEMO_PLANT.items())
+        + "; the IMU has "
+        + ", ".join(f"{k} = {v}" for k, v in DEMO_IMU.items())
+        + "."
+    )
+
+
+def _quantity_rows(
+    targets: RunTargets, true_qm: Vector, qm_mean: Vector, j: Judgement, limits: SettleLimits
+) -> list[str]:
+    """summary.md's table of the run's end, its header included.
+
+    Parameters
+    ----------
+    targets
+        The controller's targets (q_m* [m] on its own model).
+    true_qm : (2,)
+        The plant's true balancing point [m].
+    qm_mean : (2,)
+        The masses' mean position over the last ``STILL_WINDOW`` [m].
+    j
+        The settled judgement of the plant's truth.
+    limits
+        What `j` was judged against (the rail travel [m]).
+    """
+    import numpy as np
+
+    settle = "never" if j.settling_time is None else f"{j.settling_time:.1f} s"
+    return [
+        "| quantity | value |",
+        "|---|---|",
+        f"| balancing point on the controller's model | [{targets.qm_star[0]:.4f}, "
+        f"{targets.qm_star[1]:.4f}] m |",
+        f"| the plant's true balancing point | [{true_qm[0]:.4f}, {true_qm[1]:.4f}] m |",
+        f"| masses, mean of the last 10 s | [{qm_mean[0]:.4f}, {qm_mean[1]:.4f}] m |",
+        f"| largest distance from the true (level) balancing point, last 10 s | "
+        f"{np.max(j.final_qm_err) * 1e3:.1f} mm (an IMU bias b moves the balance by about "
+        f"wire length x b / 0.22) |",
+        f"| final tilt (last 10 s, true) | {np.max(j.final_tilt) * 1e3:.3f} mrad |",
+        f"| final \\|x_c\\| | {j.final_xc * 1e3:.3f} mm |",
+        f"| arm / yaw error | {j.final_qr_err * 1e3:.2f} / {j.final_gamma_err * 1e3:.2f} mrad |",
+        f"| peak \\|q_m\\| | {np.max(j.qm_peak):.3f} m (end stop {limits.rail_travel:g} m) |",
+        f"| settled (docs/control.md, the settled definition) from | {settle} |",
+    ]
+
+
+def _summarize(out: Path, cfg_path: Path, title: str, source: str) -> tuple[bool, str]:
+    """Figure and summary.md from the plant's ground truth; returns (level, observed)."""
+    import numpy as np
+
+    from hil.analysis import SETTLED_TILT, STILL_WINDOW, judge
+    from hil.config import load_config
+    from hil.figures import plot_run
+    from hil.simulate import read_run_targets
+    from sim_bridge.truth_log import read_state_log
+
+    cfg = load_config(cfg_path)
+    log_path = out / "plant_log.csv"
+    state_log = read_state_log(log_path)
+    targets = read_run_targets(out / "run.json")
+    assert targets is not None, "run.json is written before the chain starts"
+    true_qm, limits = _true_limits(cfg, targets)
     j = judge(state_log, targets, limits)
     shown = type(targets)(targets.gamma_des, targets.qr_des, true_qm)
     figure = plot_run(
@@ -227,39 +310,15 @@ def _summarize(out: Path, cfg_path: Path, title: str, source: str) -> tuple[bool
     level = from_level < SETTLED_TILT
     # the verdict is the settled definition's (hil.analysis): the run ends settled
     ok = j.settled and not j.unstable and not j.end_stop
-    observed = (
-        f"{'level' if level else 'NOT level'} (mean tilt {from_level * 1e3:.2f} mrad from "
-        f"level per the IMU, allowed {SETTLED_TILT * 1e3:.2f}), |x_c| "
-        f"{j.final_xc * 1e3:.2f} mm (allowed {SETTLED_XC * 1e3:.0f}), masses within "
-        f"{np.max(j.final_qm_err) * 1e3:.0f} mm of the true balancing point, arm "
-        f"{j.final_qr_err * 1e3:.2f} mrad and yaw {j.final_gamma_err * 1e3:.2f} mrad off target"
-    )
-    settle = "never" if j.settling_time is None else f"{j.settling_time:.1f} s"
+    observed = _observed(j, from_level, level)
     lines = [
         f"# {title}",
         "",
         source,
         "",
-        "The plant is not the controller's model (`[model.plant]`): "
-        + ", ".join(f"{k} = {v}" for k, v in DEMO_PLANT.items())
-        + "; the IMU has "
-        + ", ".join(f"{k} = {v}" for k, v in DEMO_IMU.items())
-        + ".",
+        _plant_sentence(),
         "",
-        "| quantity | value |",
-        "|---|---|",
-        f"| balancing point on the controller's model | [{targets.qm_star[0]:.4f}, "
-        f"{targets.qm_star[1]:.4f}] m |",
-        f"| the plant's true balancing point | [{true_qm[0]:.4f}, {true_qm[1]:.4f}] m |",
-        f"| masses, mean of the last 10 s | [{qm_mean[0]:.4f}, {qm_mean[1]:.4f}] m |",
-        f"| largest distance from the true (level) balancing point, last 10 s | "
-        f"{np.max(j.final_qm_err) * 1e3:.1f} mm (an IMU bias b moves the balance by about "
-        f"wire length x b / 0.22) |",
-        f"| final tilt (last 10 s, true) | {np.max(j.final_tilt) * 1e3:.3f} mrad |",
-        f"| final \\|x_c\\| | {j.final_xc * 1e3:.3f} mm |",
-        f"| arm / yaw error | {j.final_qr_err * 1e3:.2f} / {j.final_gamma_err * 1e3:.2f} mrad |",
-        f"| peak \\|q_m\\| | {np.max(j.qm_peak):.3f} m (end stop {limits.rail_travel:g} m) |",
-        f"| settled (docs/control.md, the settled definition) from | {settle} |",
+        *_quantity_rows(targets, true_qm, qm_mean, j, limits),
         "",
         f"Verdict: {'OK' if ok else 'NOT OK'}: {observed}.",
         "",
