@@ -432,15 +432,11 @@ def run_demo(
     daemon's start-up configures its drives before the loop), then the daemon, the recorder
     and the viewer; python-can's in-process ``virtual`` bus is not offered there.
     """
-    from hil.config import load_config
-
     if profile not in PROFILES:
         raise UsageError(f"--profile must be one of {', '.join(PROFILES)}, got {profile!r}")
     cia402 = profile == "cia402"
     out = Path(out_dir)
-    if out.exists():
-        for name in ("plant_log.csv", "summary.md", f"{DEMO_LAW}.png", "telemetry.mcap"):
-            (out / name).unlink(missing_ok=True)
+    _clear_outputs(out)
     bus = choose_bus(bus_request)
     if cia402 and bus.in_process:
         raise UsageError(
@@ -448,16 +444,7 @@ def run_demo(
             f"namespace for the bench bus (here: {bus.why})"
         )
     out.mkdir(parents=True, exist_ok=True)
-    in_ns = bus.private_netns
-    zenoh_port = ZENOH_PORT if in_ns else free_port()
-    mavlink_port = MAVLINK_PORT if in_ns else free_port()
-    cfg_path = out / "demo.toml"
-    cfg_path.write_text(
-        demo_config(bus, mode, zenoh_port, mavlink_port, profile, initial), encoding="utf-8"
-    )
-    load_config(cfg_path)  # validate before starting anything
-    _write_targets(cfg_path, out)
-    endpoint = f"tcp/127.0.0.1:{zenoh_port}"
+    cfg_path, endpoint = _write_demo_config(out, bus, mode, profile, initial)
     print(f"demo: bus {bus.interface}:{bus.channel} ({bus.why})")
     drives = (
         "emulated CANopen CiA 402 drives, the daemon their master"
@@ -470,77 +457,7 @@ def run_demo(
     )
     started = time.monotonic()
     wall_limit = duration * (3.0 if mode == "lockstep" else 1.5) + 60.0
-    plant_cmd = hil_command(
-        "plant", "--config", str(cfg_path), "--duration", str(duration), "--out", str(out)
-    )
-    with Bench(out, private_netns=in_ns) as bench:
-        # The recorder is subscribed and routed before the plant takes its first step: in
-        # lockstep the plant drives time, so the recording then holds the whole run (its
-        # first state and every lifecycle event). On CiA 402 the plant comes first (the
-        # daemon's start-up needs its drives on the bus) and steps at the daemon's first
-        # SYNC: the recording starts when the recorder is routed, a moment into the run; the
-        # lifecycle events come with their history, and the verdict is the plant's truth.
-        hil_exe = Path(sys.executable).with_name("hil")
-        tool = str(hil_exe) if hil_exe.exists() else (shutil.which("hil") or "hil")
-        attach = f"{tool} telemetry --connect {endpoint}"
-        if bench.netns is not None:
-            attach = f"nsenter --net=/proc/{bench.netns.pid}/ns/net {attach}"
-        recorder = hil_command(
-            "record",
-            "--connect",
-            endpoint,
-            "--out",
-            str(out / "telemetry.mcap"),
-            "--csv",
-            str(out / "telemetry.csv"),
-        )
-        viewer = hil_command("telemetry", "--connect", endpoint, "--timeout", "30")
-        if bus.in_process:
-            bench.start("recorder", recorder)
-            worker = threading.Thread(
-                target=_run_in_process,
-                args=(cfg_path, out, duration, lambda: _wait_recorder_ready(bench)),
-                name="chain",
-            )
-            worker.start()
-        else:
-            if cia402:
-                bench.start("plant", plant_cmd)
-                _wait_plant_ready(bench)
-            bench.start("daemon", hil_command("run", "--config", str(cfg_path)))
-            bench.start("recorder", recorder)
-            _wait_recorder_ready(bench)
-        print(f"demo: telemetry on {endpoint}; to watch it from another terminal: {attach}")
-        print(
-            "demo: the live 3D view and plots: "
-            + attach.replace(" telemetry ", " foxglove ", 1)
-            + ", then Foxglove > Open connection > ws://127.0.0.1:8765 with the layout "
-            "docs/foxglove/layout.json"
-            + (" (the port is the namespace's own loopback)" if bench.netns is not None else "")
-        )
-        bench.start("viewer", viewer, echo=True)
-        if not bus.in_process and not cia402:
-            bench.start("plant", plant_cmd)
-        if bus.in_process:
-            worker.join(timeout=wall_limit)
-            if worker.is_alive():
-                raise HilError("the in-process chain did not finish in time")
-        else:
-            rc = bench.wait("plant", timeout=wall_limit)
-            if rc is None:
-                raise HilError(
-                    f"the plant did not finish within {wall_limit:.0f} s; see {out / 'plant.log'}"
-                )
-            if rc != 0:
-                raise HilError(f"the plant exited with status {rc}; see {out / 'plant.log'}")
-            daemon_rc = bench.terminate("daemon")
-            if daemon_rc != 0:
-                raise HilError(
-                    f"the daemon exited with status {daemon_rc}; see {out / 'daemon.log'}"
-                )
-        time.sleep(0.5)  # let the last telemetry reach the recorder
-        for name in ("recorder", "viewer"):
-            bench.terminate(name)
+    _run_chain(out, cfg_path, endpoint, bus, duration, wall_limit, cia402)
     wall = time.monotonic() - started
     title = "HIL demo: the paper's scenario through the whole chain" + (
         " on CiA 402 drives" if cia402 else ""
@@ -557,6 +474,187 @@ def run_demo(
         f"demo: wrote {out / (DEMO_LAW + '.png')}, {out / 'summary.md'}, {out / 'telemetry.mcap'}"
     )
     return 0 if matches else 1
+
+
+def _clear_outputs(out: Path) -> None:
+    """Remove a previous run's outputs from `out`, so none of them is taken for this run's."""
+    if out.exists():
+        for name in ("plant_log.csv", "summary.md", f"{DEMO_LAW}.png", "telemetry.mcap"):
+            (out / name).unlink(missing_ok=True)
+
+
+def _write_demo_config(
+    out: Path, bus: BusChoice, mode: str, profile: str, initial: tuple[float, float]
+) -> tuple[Path, str]:
+    """Write ``demo.toml`` (validated) and ``run.json``; returns the config and zenoh endpoint.
+
+    Parameters
+    ----------
+    out
+        The output folder (made).
+    bus
+        The chosen CAN bus; in a private network namespace the ports are the fixed ones.
+    mode
+        The plant's timing: ``lockstep`` or ``realtime``.
+    profile
+        The drives' protocol (`PROFILES`).
+    initial
+        The platform's initial roll and pitch [rad].
+    """
+    from hil.config import load_config
+
+    in_ns = bus.private_netns
+    zenoh_port = ZENOH_PORT if in_ns else free_port()
+    mavlink_port = MAVLINK_PORT if in_ns else free_port()
+    cfg_path = out / "demo.toml"
+    cfg_path.write_text(
+        demo_config(bus, mode, zenoh_port, mavlink_port, profile, initial), encoding="utf-8"
+    )
+    load_config(cfg_path)  # validate before starting anything
+    _write_targets(cfg_path, out)
+    return cfg_path, f"tcp/127.0.0.1:{zenoh_port}"
+
+
+def _attach_command(bench: Bench, endpoint: str) -> str:
+    """The shell line that watches the run's telemetry at `endpoint` from another terminal."""
+    hil_exe = Path(sys.executable).with_name("hil")
+    tool = str(hil_exe) if hil_exe.exists() else (shutil.which("hil") or "hil")
+    attach = f"{tool} telemetry --connect {endpoint}"
+    if bench.netns is not None:
+        attach = f"nsenter --net=/proc/{bench.netns.pid}/ns/net {attach}"
+    return attach
+
+
+def _run_chain(
+    out: Path,
+    cfg_path: Path,
+    endpoint: str,
+    bus: BusChoice,
+    duration: float,
+    wall_limit: float,
+    cia402: bool,
+) -> None:
+    """Run plant, daemon, recorder and viewer on `bus` until the plant's run ends.
+
+    Parameters
+    ----------
+    out
+        The output folder (logs, ``plant_log.csv``, the recording).
+    cfg_path
+        The demo's configuration.
+    endpoint
+        The daemon's zenoh endpoint.
+    bus
+        The chosen CAN bus.
+    duration
+        Simulated time of the run [s].
+    wall_limit
+        Longest wall-clock wait for the plant's run to end [s].
+    cia402
+        Whether the drives are CiA 402's (the plant then starts first).
+
+    Raises
+    ------
+    HilError
+        A process of the chain failed, or the run did not end within `wall_limit`.
+    """
+    plant_cmd = hil_command(
+        "plant", "--config", str(cfg_path), "--duration", str(duration), "--out", str(out)
+    )
+    with Bench(out, private_netns=bus.private_netns) as bench:
+        attach = _attach_command(bench, endpoint)
+        recorder = hil_command(
+            "record",
+            "--connect",
+            endpoint,
+            "--out",
+            str(out / "telemetry.mcap"),
+            "--csv",
+            str(out / "telemetry.csv"),
+        )
+        viewer = hil_command("telemetry", "--connect", endpoint, "--timeout", "30")
+        worker = _start_recorded(bench, bus, cia402, cfg_path, out, duration, plant_cmd, recorder)
+        print(f"demo: telemetry on {endpoint}; to watch it from another terminal: {attach}")
+        print(
+            "demo: the live 3D view and plots: "
+            + attach.replace(" telemetry ", " foxglove ", 1)
+            + ", then Foxglove > Open connection > ws://127.0.0.1:8765 with the layout "
+            "docs/foxglove/layout.json"
+            + (" (the port is the namespace's own loopback)" if bench.netns is not None else "")
+        )
+        bench.start("viewer", viewer, echo=True)
+        if not bus.in_process and not cia402:
+            bench.start("plant", plant_cmd)
+        _wait_chain(bench, worker, wall_limit, out)
+        time.sleep(0.5)  # let the last telemetry reach the recorder
+        for name in ("recorder", "viewer"):
+            bench.terminate(name)
+
+
+def _start_recorded(
+    bench: Bench,
+    bus: BusChoice,
+    cia402: bool,
+    cfg_path: Path,
+    out: Path,
+    duration: float,
+    plant_cmd: list[str],
+    recorder: list[str],
+) -> threading.Thread | None:
+    """Start the daemon and the recorder (and on CiA 402 the plant, first) of the chain.
+
+    On the in-process bus plant and daemon run in a thread of this process, returned (None
+    otherwise); `duration` is their simulated time [s].
+    """
+    # The recorder is subscribed and routed before the plant takes its first step: in
+    # lockstep the plant drives time, so the recording then holds the whole run (its
+    # first state and every lifecycle event). On CiA 402 the plant comes first (the
+    # daemon's start-up needs its drives on the bus) and steps at the daemon's first
+    # SYNC: the recording starts when the recorder is routed, a moment into the run; the
+    # lifecycle events come with their history, and the verdict is the plant's truth.
+    if bus.in_process:
+        bench.start("recorder", recorder)
+        worker = threading.Thread(
+            target=_run_in_process,
+            args=(cfg_path, out, duration, lambda: _wait_recorder_ready(bench)),
+            name="chain",
+        )
+        worker.start()
+        return worker
+    if cia402:
+        bench.start("plant", plant_cmd)
+        _wait_plant_ready(bench)
+    bench.start("daemon", hil_command("run", "--config", str(cfg_path)))
+    bench.start("recorder", recorder)
+    _wait_recorder_ready(bench)
+    return None
+
+
+def _wait_chain(
+    bench: Bench, worker: threading.Thread | None, wall_limit: float, out: Path
+) -> None:
+    """Wait for the chain's run to end: the in-process `worker`, else the plant, then the daemon.
+
+    Raises
+    ------
+    HilError
+        The run did not end within `wall_limit` [s], or the plant or the daemon failed.
+    """
+    if worker is not None:
+        worker.join(timeout=wall_limit)
+        if worker.is_alive():
+            raise HilError("the in-process chain did not finish in time")
+        return
+    rc = bench.wait("plant", timeout=wall_limit)
+    if rc is None:
+        raise HilError(
+            f"the plant did not finish within {wall_limit:.0f} s; see {out / 'plant.log'}"
+        )
+    if rc != 0:
+        raise HilError(f"the plant exited with status {rc}; see {out / 'plant.log'}")
+    daemon_rc = bench.terminate("daemon")
+    if daemon_rc != 0:
+        raise HilError(f"the daemon exited with status {daemon_rc}; see {out / 'daemon.log'}")
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
