@@ -29,6 +29,7 @@ if TYPE_CHECKING:
     import numpy as np
     from numpy.typing import NDArray
 
+    from controller.dynamics import PlatformDynamics
     from controller.identification import Identified, PendulumModel
     from description.params import SystemParams
     from sim_bridge.truth_log import StateLog
@@ -109,23 +110,12 @@ def identify_log(
     import numpy as np
 
     from controller.dynamics import PlatformDynamics
-    from controller.equilibrium import balancing_mass_position, equilibrium_state
-    from controller.errors import ControllerError
-    from controller.identification import OnlineIdentifier, PendulumModel, other_com
-    from description.names import QM, QR, YAW
+    from controller.identification import OnlineIdentifier, other_com
+    from description.names import QM
     from sim_bridge.truth_log import Q_COLUMNS, QDOT_COLUMNS
 
     t = np.asarray(log.t, dtype=float)
-    lo = float(t[0]) if t_from is None else t_from
-    hi = float(t[-1]) if t_to is None else t_to
-    inside = (t >= lo) & (t <= hi)
-    n = int(np.count_nonzero(inside))
-    if n < MIN_SAMPLES or (n and float(t[inside][-1] - t[inside][0]) < MIN_DURATION):
-        span = float(t[inside][-1] - t[inside][0]) if n else 0.0
-        raise UsageError(
-            f"too short to identify: {n} samples over {span:.1f} s in [{lo:g}, {hi:g}] s "
-            f"(at least {MIN_SAMPLES} samples over {MIN_DURATION:g} s)"
-        )
+    inside, lo, hi, n = _window(t, t_from, t_to)
     tt = t[inside]
     steps = np.diff(tt)
     if not np.all(steps > 0):
@@ -137,13 +127,7 @@ def identify_log(
         meas = np.asarray(measured, dtype=float)[inside]
         q[:, :3], qd[:, :3] = meas[:, :3], meas[:, 3:]
     dyn = PlatformDynamics(params)
-    qr_end = q[-1, QR]
-    gamma_end = float(q[-1, YAW])
-    try:
-        qm_ref = balancing_mass_position(dyn, qr_end, gamma_end)
-    except ControllerError as exc:
-        raise UsageError(f"no balancing point for the recording's arm pose: {exc}") from None
-    model = PendulumModel.from_dynamics(dyn, equilibrium_state(qm_ref, qr_end, gamma_end))
+    qm_ref, model = _operating_point(dyn, q[-1])
     ident = OnlineIdentifier(
         model,
         dt,
@@ -161,6 +145,70 @@ def identify_log(
         while marks and tt[k] + 0.5 * dt >= marks[0]:
             kept[marks.pop(0)] = ident.estimate()
     return IdentifyRun(ident.estimate(), kept, model, float(tt[0]), float(tt[-1]), n, dt)
+
+
+def _window(
+    t: NDArray[np.float64], t_from: float | None, t_to: float | None
+) -> tuple[NDArray[np.bool_], float, float, int]:
+    """The samples of ``[t_from, t_to]`` (default: all of `t`): (mask, lo, hi, count).
+
+    Parameters
+    ----------
+    t : (N,)
+        The log's sample times [s].
+    t_from, t_to
+        The window's ends [s]; None: the log's first and last sample.
+
+    Raises
+    ------
+    UsageError
+        Fewer than `MIN_SAMPLES` samples, or a span under `MIN_DURATION` [s], in the window.
+    """
+    import numpy as np
+
+    lo = float(t[0]) if t_from is None else t_from
+    hi = float(t[-1]) if t_to is None else t_to
+    inside = (t >= lo) & (t <= hi)
+    n = int(np.count_nonzero(inside))
+    if n < MIN_SAMPLES or (n and float(t[inside][-1] - t[inside][0]) < MIN_DURATION):
+        span = float(t[inside][-1] - t[inside][0]) if n else 0.0
+        raise UsageError(
+            f"too short to identify: {n} samples over {span:.1f} s in [{lo:g}, {hi:g}] s "
+            f"(at least {MIN_SAMPLES} samples over {MIN_DURATION:g} s)"
+        )
+    return inside, lo, hi, n
+
+
+def _operating_point(
+    dyn: PlatformDynamics, q_end: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], PendulumModel]:
+    """The masses' reference (2,) [m] and the linear model at the window's last pose.
+
+    Parameters
+    ----------
+    dyn
+        The controller's model.
+    q_end : (NQ,)
+        The joint positions of the window's last sample [rad, m].
+
+    Raises
+    ------
+    UsageError
+        The model has no balancing point for the arm pose.
+    """
+    from controller.equilibrium import balancing_mass_position, equilibrium_state
+    from controller.errors import ControllerError
+    from controller.identification import PendulumModel
+    from description.names import QR, YAW
+
+    qr_end = q_end[QR]
+    gamma_end = float(q_end[YAW])
+    try:
+        qm_ref = balancing_mass_position(dyn, qr_end, gamma_end)
+    except ControllerError as exc:
+        raise UsageError(f"no balancing point for the recording's arm pose: {exc}") from None
+    model = PendulumModel.from_dynamics(dyn, equilibrium_state(qm_ref, qr_end, gamma_end))
+    return qm_ref, model
 
 
 def _load(path: Path) -> tuple[StateLog, dict[str, Any] | None]:
