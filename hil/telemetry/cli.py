@@ -36,6 +36,14 @@ _ONCE_WAIT_S = 1.0
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     """Add the telemetry subcommands to the ``hil`` parser."""
+    _add_telemetry(sub)
+    _add_record(sub)
+    _add_plot(sub)
+    _add_command(sub)
+
+
+def _add_telemetry(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Add ``hil telemetry``: the live view of a daemon's telemetry."""
     p = sub.add_parser("telemetry", help="live view of a running daemon's telemetry (zenoh)")
     _add_zenoh(p)
     p.add_argument("--once", action="store_true", help="print one view and exit")
@@ -53,6 +61,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     )
     p.set_defaults(func=_cmd_telemetry)
 
+
+def _add_record(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Add ``hil record``: the telemetry stream to MCAP (and CSV)."""
     p = sub.add_parser("record", help="record the telemetry stream to MCAP (and CSV)")
     _add_zenoh(p)
     p.add_argument("--out", metavar="FILE", help="MCAP file to write")
@@ -82,6 +93,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     )
     p.set_defaults(func=_cmd_record, out_is_file=True)  # --out is the .mcap, not a folder
 
+
+def _add_plot(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Add ``hil plot``: a recording's paper-style figure or 3D scene."""
     p = sub.add_parser("plot", help="paper-style figure of a recording (MCAP or CSV)")
     p.add_argument("file", metavar="FILE", help="MCAP recording or log.csv")
     p.add_argument("--out", metavar="PNG", help="figure to write (default: FILE with .png)")
@@ -94,6 +108,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--at", type=float, help="with --scene: controller time drawn [s] (the last)")
     p.set_defaults(func=_cmd_plot, out_is_file=True)  # --out is the .png, not a folder
 
+
+def _add_command(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Add ``hil command`` and its operations: signed commands to a daemon."""
     p = sub.add_parser(
         "command", help="send a signed command to a daemon (needs telemetry.commands_enabled)"
     )
