@@ -147,6 +147,22 @@ def test_off_the_arm_stays_on_the_law() -> None:
     assert np.max(np.abs(log.stack(["q2", "q4"])[late] - PAPER_QR[[1, 3]])) < 0.02
 
 
+def test_the_mode_starts_after_the_start_s_move_within_the_limits() -> None:
+    run = _run({}, 25.0)
+    log, lim = run.log, SystemParams()
+    d = run.diagnostics
+    assert d is not None and d.arm_swing and d.arm_swing_share > 0.99
+    # the start's arm move is manipulation: joint 4, whose target is where it starts, stays
+    # there until the move ends (9.5 s); then the mode runs it over its stroke
+    assert np.max(np.abs(log["q4"][log.t < 9.0])) < 0.05
+    assert np.max(np.abs(log["q4"][log.t > 15.0])) > 1.0
+    assert 10 / 0.005 < d.arm_swing_steps < 16 / 0.005
+    for i in range(7):
+        assert np.max(np.abs(log[f"q{i + 1}"])) < lim.arm_joint_limits[i]
+        assert np.max(np.abs(log[f"u{i + 1}"])) < lim.arm_torque_limits[i]
+
+
+@pytest.mark.long
 def test_a_swing_is_drained_within_the_limits_and_the_arm_returns() -> None:
     run = _run({}, 120.0)
     log, lim = run.log, SystemParams()
