@@ -50,7 +50,7 @@ campaign: $(STAMP)
 robust-targets: $(STAMP)
 	$(BIN)/python benchmarks/robust_targets.py --out $(OUT)/robust-targets.md
 
-# large swings under the default law (about 12 minutes): nominal and 10 plants of the box
+# large swings under the default law (about 6 minutes): nominal and 10 plants of the box
 .PHONY: large-swings
 large-swings: $(STAMP)
 	$(BIN)/python benchmarks/large_swings.py --png $(OUT)/large-swings.png --out $(OUT)/large-swings.md

@@ -19,7 +19,7 @@ run's amplitude envelope with the 5 cm line.
     .venv/bin/python benchmarks/large_swings.py [--plants 10] [--workers 2] [--png FILE]
         [--out FILE]
 
-About 12 minutes on the project's 2-core machine (22 runs of 180-240 s).
+About 6 minutes on the project's 2-core machine (22 runs of 180-240 s).
 """
 
 from __future__ import annotations
