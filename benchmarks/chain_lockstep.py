@@ -2,7 +2,7 @@
 
 Run: ``.venv/bin/python benchmarks/chain_lockstep.py [--repeats 3] [--interface bench]``.
 
-Inside a private network namespace (`hil.netns`, CAN on python-can's udp_multicast or on the
+Inside a private network namespace (`hil.desk.netns`, CAN on python-can's udp_multicast or on the
 desk's bench bus (``--interface bench``, `drivers.can.benchbus`), MAVLink on its loopback; no
 packet leaves it), each repeat runs the chain twice, for a short and a long stretch of the
 paper's scenario (law ``proposed``, telemetry off). The differences between the two runs take
@@ -23,8 +23,8 @@ from pathlib import Path
 
 from bench_report import row, spread, write_rows
 
-from hil.chain import Bench, hil_command
-from hil.netns import netns_available
+from hil.desk.chain import Bench, hil_command
+from hil.desk.netns import netns_available
 
 CONFIG = """
 [controller]

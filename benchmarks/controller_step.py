@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 from controller.damping import DampingController
 from controller.laws import LAW_NAMES, ProposedLaw
 from hil.config import Config
-from hil.factory import build_controller
+from hil.daemon.factory import build_controller
 
 Vector = NDArray[np.float64]
 

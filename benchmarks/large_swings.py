@@ -1,14 +1,14 @@
 """Large swings under the default law: how soon the CoM swing is under 5 cm, and settled.
 
-Runs `hil.simulate.run_closed_loop` (the plant's MuJoCo truth) from a roll = pitch swing of
+Runs `hil.desk.simulate.run_closed_loop` (the plant's MuJoCo truth) from a roll = pitch swing of
 0.05 and 0.1 rad: on the nominal plant with a perfect IMU, and on ``--plants`` plants drawn
 from the +-10 % box (every mass and the wire length +-10 %, rails and arm mount +-1 cm;
-`hil.campaign_bounds.draw_plant`, seed ``--seed``) with a noisy IMU (1 mrad, 2 mrad/s). Each
+`hil.desk.campaign_bounds.draw_plant`, seed ``--seed``) with a noisy IMU (1 mrad, 2 mrad/s). Each
 run is measured on the plant's truth:
 
 - *under 5 cm*: from when on the CoM swing amplitude ``max hypot(x_c, x_c_dot / omega)`` over
   both axes stays under 5 cm (``omega = sqrt(g / L_c)`` of the run's plant, L_c its CoM depth);
-- *settled*: `hil.analysis.judge` (the settled definition) against the plant's true balancing
+- *settled*: `hil.desk.analysis.judge` (the settled definition) against the plant's true balancing
   point;
 - the limits: peak |q_m| (no mass beyond 0.78 m), each arm joint's peak as a share of its
   limit, each actuator's peak force or torque as a share of its limit.
@@ -39,11 +39,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from controller.dynamics import PlatformDynamics
 from controller.equilibrium import balancing_mass_position
-from hil.analysis import SETTLED_STROKE, SettleLimits, judge, level_tilt
-from hil.campaign_bounds import CampaignBounds, draw_plant, run_config
+from description.state_log import U_COLUMNS
 from hil.config import config_from_mapping
-from hil.simulate import Scenario, run_closed_loop
-from sim_bridge.truth_log import U_COLUMNS
+from hil.desk.analysis import SETTLED_STROKE, SettleLimits, judge, level_tilt
+from hil.desk.campaign_bounds import CampaignBounds, draw_plant, run_config
+from hil.desk.simulate import Scenario, run_closed_loop
 
 PAPER_QR = (math.pi / 4, math.pi / 2, 0.0, 0.0, 0.0, 0.0, 0.0)
 #: The CoM swing the first target counts down to [m].

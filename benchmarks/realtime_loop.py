@@ -3,7 +3,7 @@
 Run: ``.venv/bin/python benchmarks/realtime_loop.py [--repeats 3] [--seconds 8]
 [--interface bench]`` (CAN on python-can's udp_multicast, the default, or the desk's bench bus).
 
-Plant and daemon run in real time inside a private network namespace (`hil.netns`), law
+Plant and daemon run in real time inside a private network namespace (`hil.desk.netns`), law
 ``proposed``, telemetry off, for `--seconds` of the paper's scenario; then the daemon gets
 SIGTERM and its last log lines give its cycles over its whole run (its wait for the plant's
 start-up and the plant's tail included), deadline misses (cycles that started more than a
@@ -34,8 +34,8 @@ from pathlib import Path
 from bench_report import row, spread, write_rows
 from chain_lockstep import INTERFACES, chain_config
 
-from hil.chain import Bench, hil_command
-from hil.netns import netns_available
+from hil.desk.chain import Bench, hil_command
+from hil.desk.netns import netns_available
 
 STOPPED = re.compile(r"stopped after (\d+) cycles \((\d+) overruns, (\d+) deadline misses")
 SKIPPED = re.compile(r"skipped_periods=(\d+)")

@@ -1,12 +1,12 @@
 """The default law's settling targets: each case run offline and judged by the plant's truth.
 
-Runs `hil.simulate.run_closed_loop` (the plant's MuJoCo truth, the IMU's error model) for the
+Runs `hil.desk.simulate.run_closed_loop` (the plant's MuJoCo truth, the IMU's error model) for the
 nominal plant, each parameter at +-10 % (rails and arm mount +-1 cm), a Pixhawk-class IMU
 (1.5 mrad, 3 mrad/s, 25 ms), an IMU biased by 2 mrad on each axis and sign, a 1 kg payload
 picked up at the flange at 60 s (the demo's plant and IMU), the worst combined case (model
 errors, a noisy, biased, late IMU and a swing: the rail guard must keep the masses inside
 0.78 m) and two large swings, judges
-every run with `hil.analysis.judge` (the settled definition) against the plant's true
+every run with `hil.desk.analysis.judge` (the settled definition) against the plant's true
 balancing point, and prints a Markdown table (case, what was measured, target, met or not).
 The campaign row comes from `make campaign` (`hil campaign`), not from here.
 
@@ -31,10 +31,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from controller.dynamics import PlatformDynamics
 from controller.equilibrium import balancing_mass_position
-from hil.analysis import SettleLimits, judge, level_tilt
 from hil.config import config_from_mapping
-from hil.demo import DEMO_IMU, DEMO_PLANT
-from hil.simulate import Scenario, run_closed_loop
+from hil.desk.analysis import SettleLimits, judge, level_tilt
+from hil.desk.demo import DEMO_IMU, DEMO_PLANT
+from hil.desk.simulate import Scenario, run_closed_loop
 
 ARM = (2.5, 2.5, 2.5, 2.5, 2.0, 2.0, 1.0)
 #: The payload the fault script picks up at the flange [kg].

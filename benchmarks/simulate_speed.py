@@ -6,10 +6,10 @@ Run: ``.venv/bin/python benchmarks/simulate_speed.py [--duration 20] [--repeats 
 Each repeat runs, one after the other on the same machine: ``mujoco.mj_step`` on a fresh plant
 of the model and integrator the loop uses, for the same number of periods and physics steps, no
 controller, from the scenario's initial state with zero commands (raw, the baseline the speed
-targets are ratios to); then `hil.simulate.run_closed_loop` (the loop of ``hil simulate`` and
+targets are ratios to); then `hil.desk.simulate.run_closed_loop` (the loop of ``hil simulate`` and
 ``hil campaign``: controller, IMU model, logging into its preallocated array) on the paper's
 scenario with the ``proposed`` law and with ``robust`` (the default); one campaign run ("campaign":
-`hil.campaign_run.run_one`'s loop, run 0 of seed 0 within the default bounds, so with a noisy,
+`hil.desk.campaign_run.run_one`'s loop, run 0 of seed 0 within the default bounds, so with a noisy,
 biased, delayed IMU model, the default law; its ratio is to raw stepping of its own drawn plant,
 "raw campaign", in the same repeat); with ``--cli`` also ``hil simulate`` end to end (a
 process: start-up, the loop, log.csv, run.json and the figure; and the default law with
@@ -44,11 +44,11 @@ from pathlib import Path
 import mujoco
 from bench_report import row, spread, write_rows
 
-from hil.campaign_bounds import CampaignBounds, draw_plant, run_config
+from description.state_log import U_COLUMNS
 from hil.config import Config
-from hil.simulate import Scenario, run_closed_loop
+from hil.desk.campaign_bounds import CampaignBounds, draw_plant, run_config
+from hil.desk.simulate import Scenario, run_closed_loop
 from sim_bridge.plant import MujocoPlant, steps_per_period
-from sim_bridge.truth_log import U_COLUMNS
 
 #: The paper's law (the speed targets' reference) and the default one.
 LAWS = ("proposed", "robust")
@@ -88,7 +88,7 @@ def raw_speed(cfg: Config, scenario: Scenario) -> float:
 
 
 def campaign_config(cfg: Config) -> Config:
-    """The config of one campaign run: its drawn plant and IMU errors (`hil.campaign_run`)."""
+    """The config of one campaign run: its drawn plant and IMU errors (`hil.desk.campaign_run`)."""
     drawn = run_config(cfg, draw_plant(CampaignBounds(), CAMPAIGN_SEED, CAMPAIGN_INDEX))
     p = drawn.plant
     assert p.imu_noise_rad > 0 and p.imu_rate_noise_rad_s > 0, "the run should have IMU noise"

@@ -11,7 +11,7 @@ Jacobian). With ``--arm`` arm joints 2 and 4 do the same between their limits (l
 at up to ``--arm-accel`` rad/s^2, the other joints and yaw held at their targets.
 
 The default law (``controller.law = robust`` with the config's defaults) runs the same start
-through `hil.simulate.run_closed_loop`, twice: with its arm-assisted mode off
+through `hil.desk.simulate.run_closed_loop`, twice: with its arm-assisted mode off
 (``arm_swing.enabled = false``, the masses alone) and on (the default). Every run is measured
 the same way on the plant's truth:
 the CoM swing amplitude per world axis ``A = hypot(x_c, x_c_dot / omega)`` (``x_c_dot`` the
@@ -46,7 +46,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from description.names import ACTUATED, NQ, PHI, QM, QR, YAW
 from description.params import SystemParams
 from hil.config import config_from_mapping
-from hil.simulate import Scenario, run_closed_loop
+from hil.desk.simulate import Scenario, run_closed_loop
 from sim_bridge.plant import MujocoPlant, steps_per_period
 
 Vector = NDArray[np.float64]

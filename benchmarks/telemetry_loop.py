@@ -26,11 +26,11 @@ from pathlib import Path
 
 import numpy as np
 
+from hil.daemon.telemetry.publisher import TelemetryService
+from hil.daemon.telemetry.snapshot import CycleSnapshot, state_message
 from hil.telemetry.messages import State
-from hil.telemetry.publisher import TelemetryService
 from hil.telemetry.schema import decode, encode
 from hil.telemetry.settings import ZenohConfig
-from hil.telemetry.snapshot import CycleSnapshot, state_message
 
 ROOT = Path(__file__).resolve().parents[1]
 FAKE_LOOP = ROOT / "tests" / "telemetry" / "telemetry_fake_loop.py"

@@ -1,8 +1,9 @@
 """`Closing`: the ``with`` statement for anything that has a `close`.
 
-The drivers' endpoints, the telemetry service and recorder, the plant's state log and the
-desk's network namespace all hold an OS resource (a socket, a file, a process) that ``with``
-must release however the block ends; this is their one ``__enter__``/``__exit__``.
+The drivers' endpoints, the telemetry service and recorder and the desk's network namespace
+all hold an OS resource (a socket, a file, a process) that ``with`` must release however the
+block ends; this is their one ``__enter__``/``__exit__`` (the state log's writer, in
+`description`, which depends on nothing of ours, has its own).
 """
 
 from __future__ import annotations

@@ -1,1 +1,2 @@
-"""The service: daemon, command line, configuration and telemetry; wires the other packages."""
+"""The service, by role: `daemon`, `telemetry` (the wire contract), `operator`, `desk`, `config`
+and the command line (`cli`); wires the other packages."""

@@ -1,6 +1,6 @@
 """msgspec types in words: a field's type, range and unit, and a validation error as one line.
 
-Generic over any msgspec Struct; the config reference (`hil.config_schema`), the config's error
+Generic over any msgspec Struct; the config reference (`hil.config.reference`), the config's error
 messages (`hil.config`) and the telemetry tables (`hil.telemetry.schema_doc`) all word their
 schemas through it, each in its own vocabulary (`Words`).
 """

@@ -14,7 +14,7 @@ Two timing modes:
   with the step's simulated time (the daemon matches it to the feedback by that stamp), and
   the transport latency setting is ignored.
 
-The plant writes its own ground truth to ``plant_log.csv`` (sim_bridge.truth_log), with a last
+The plant writes its own ground truth to ``plant_log.csv`` (description.state_log), with a last
 column ``brakes``: the bit mask of the engaged brakes (bit i for u's entry i). A fault script
 (sim_bridge.faults) acts on what the plant sends and receives and on its physics.
 
@@ -44,6 +44,7 @@ from numpy.typing import NDArray
 
 from description.names import QM, QR
 from description.params import SystemParams
+from description.state_log import LOG_EXTRA, LOG_Q, LOG_QDOT, LOG_U, LOG_XC, StateLogWriter
 from drivers.can.bus import CanEndpoint
 from drivers.can.errors import BusError
 from drivers.can.frames import Node
@@ -58,7 +59,6 @@ from sim_bridge.errors import PlantError
 from sim_bridge.faults import FaultEvent, FaultInjector
 from sim_bridge.imu import ImuEmulator, ImuErrorModel, ImuSample
 from sim_bridge.plant import MujocoPlant, steps_per_period
-from sim_bridge.truth_log import LOG_EXTRA, LOG_Q, LOG_QDOT, LOG_U, LOG_XC, StateLogWriter
 
 log = logging.getLogger("hil.plant")
 

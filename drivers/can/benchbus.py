@@ -19,7 +19,7 @@ Datagram layout (little-endian, no padding)::
 
 Classic CAN only (no FD). The set-up is udp_multicast's: the channel is an IPv4 multicast
 group, and the bus belongs inside a private network namespace whose loopback carries the
-multicast range (``hil.netns``, TESTBENCH.md); the default port differs from udp_multicast's,
+multicast range (``hil.desk.netns``, TESTBENCH.md); the default port differs from udp_multicast's,
 so that the two never read each other's datagrams.
 """
 

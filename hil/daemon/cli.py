@@ -18,7 +18,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     setup_logging(args.log_level or cfg.logging.level)
     service = ControllerService(cfg, timing=cfg.controller.timing)
     if cfg.telemetry.enabled and not args.no_telemetry:
-        from hil.telemetry.publisher import TelemetryService
+        from hil.daemon.telemetry.publisher import TelemetryService
 
         service.telemetry = TelemetryService(cfg.telemetry, service.status, service.config_dict())
     service.install_signal_handlers()

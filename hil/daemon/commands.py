@@ -45,7 +45,7 @@ class CommandBus(Protocol):
 
 
 class PendingCommand(Protocol):
-    """One validated request (`hil.telemetry.commands`): its fields and its reply."""
+    """One validated request (`hil.daemon.telemetry.command_gate`): its fields and its reply."""
 
     op: str
     qr_des: Any

@@ -13,7 +13,7 @@ from description.names import QR, YAW
 from hil.daemon.lifecycle import Lifecycle
 from hil.daemon.loop_timing import LoopTiming
 from hil.daemon.opstate import arm_error, safe_to_manipulate, target_phase, yaw_error
-from hil.telemetry.snapshot import CycleSnapshot
+from hil.daemon.telemetry.snapshot import CycleSnapshot
 
 Vector = NDArray[np.float64]
 

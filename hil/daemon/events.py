@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from hil.daemon.lifecycle import Lifecycle, State
-from hil.telemetry.snapshot import LifecycleEvent
+from hil.daemon.telemetry.snapshot import LifecycleEvent
 
 
 def transition_event(

@@ -51,6 +51,7 @@ from hil.daemon.controlled_stop import ControlledStop
 from hil.daemon.counters import CounterRegistry
 from hil.daemon.cycle_snapshot import cycle_snapshot
 from hil.daemon.events import command_event, transition_event
+from hil.daemon.factory import build_controller
 from hil.daemon.identifier import IdentifierWorker, realtime_policy
 from hil.daemon.latency import LoopLatencies
 from hil.daemon.lifecycle import Lifecycle, State
@@ -60,10 +61,9 @@ from hil.daemon.scheduler_lockstep import LockstepScheduler
 from hil.daemon.scheduler_realtime import RealtimeScheduler
 from hil.daemon.sensors import SensorView, sensor_hub
 from hil.daemon.status_text import status_line, transition_reason
+from hil.daemon.telemetry.snapshot import CycleSnapshot, LifecycleEvent
 from hil.daemon.writer import CommandWriter
-from hil.factory import build_controller
 from hil.telemetry.auth import redact
-from hil.telemetry.snapshot import CycleSnapshot, LifecycleEvent
 
 log = logging.getLogger("hil.daemon")
 

@@ -1,4 +1,4 @@
-"""Telemetry and the operator interface over Eclipse Zenoh.
+"""The telemetry's wire contract over Eclipse Zenoh: what the daemon and the operator tools share.
 
 Modules, one concept each:
 
@@ -8,17 +8,9 @@ Modules, one concept each:
 - `keys`: the key expressions ``hil/<platform_id>/...``;
 - `settings`: `ZenohConfig`, the ``[telemetry]`` section (no physics: `hil.config` re-exports it);
 - `session`: the zenoh configuration built from `ZenohConfig` (loopback by default);
-- `snapshot`: what the control loop hands over (`CycleSnapshot`, `LifecycleEvent`), and the
-  messages built from them by field name;
-- `timing`: loop period statistics of one interval;
-- `publisher`: `TelemetryService`, the never-blocking bridge from the loop to zenoh, with its
-  `endpoints` (the session's publishers and queryables), `decimation` (of the state topic),
-  `timing_report` and `status_report` (the ``hil.timing`` and ``hil.status`` messages) and
-  `command_channel` (requests queued for the loop, each answered once);
-- `auth`, `commands`: the signed command channel (HMAC envelopes, replay guard, checks,
-  `PendingCommand`);
-- `client`: subscribe, query, send commands;
-- `recording`: MCAP recordings, CSV export;
-- `live`: the text of the live view;
-- `cli`: the ``hil telemetry``, ``record``, ``plot`` and ``command`` subcommands.
+- `auth`: the signed command channel's envelopes (HMAC, nonces, replay guard);
+- `errors`: `TelemetryError`, `SchemaError`.
+
+The daemon's side (the publisher, the command gate) is `hil.daemon.telemetry`; the operator's
+tools (record, plot, live view, commands, Foxglove) are `hil.operator`.
 """

@@ -123,7 +123,7 @@ def test_bad_config(kw: dict[str, Any]) -> None:
 
 def _run(arm_swing: dict[str, Any], duration: float, roll: float = 0.05) -> Any:
     from hil.config import config_from_mapping
-    from hil.simulate import Scenario, run_closed_loop
+    from hil.desk.simulate import Scenario, run_closed_loop
 
     cfg = config_from_mapping({"controller": {"law": "robust"}, "arm_swing": arm_swing})
     scen = Scenario(duration, 0.0, tuple(PAPER_QR), roll, roll)

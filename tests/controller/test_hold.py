@@ -12,7 +12,7 @@ from controller.hold import GravityHold
 from controller.robust import RobustDampingController
 from description.params import SystemParams
 from hil.config import Config
-from hil.factory import build_controller
+from hil.daemon.factory import build_controller
 from sim_bridge.plant import MujocoPlant
 
 Q0 = np.array([0.0, 0.0, 0.0, 0.3, -0.3, np.pi / 4, np.pi / 2, 0, 0, 0, 0, 0])

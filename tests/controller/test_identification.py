@@ -1,8 +1,8 @@
 """`controller.identification`: the online estimate of wire length, mass share and CoM offset.
 
 On the paper's scenario (the arm's move from rest excites the swing) run offline by
-`hil.simulate.run_closed_loop` with the robust law, the plant's wire 10 % longer or shorter than
-the model's and a noisy IMU (1 mrad, 2 mrad/s), the estimator fed what the controller read.
+`hil.desk.simulate.run_closed_loop` with the robust law, the plant's wire 10 % longer or shorter
+than the model's and a noisy IMU (1 mrad, 2 mrad/s), the estimator fed what the controller read.
 """
 
 from __future__ import annotations
@@ -24,10 +24,10 @@ from controller.equilibrium import balancing_mass_position, equilibrium_state
 from controller.errors import GainError
 from controller.identification import OnlineIdentifier, PendulumModel, other_com
 from description.params import SystemParams
+from description.state_log import Q_COLUMNS, QDOT_COLUMNS
 from hil.config import Config, config_from_mapping
-from hil.identify import IdentifyRun, identify_log
-from hil.simulate import ClosedLoopRun, Scenario, run_closed_loop
-from sim_bridge.truth_log import Q_COLUMNS, QDOT_COLUMNS
+from hil.desk.identify import IdentifyRun, identify_log
+from hil.desk.simulate import ClosedLoopRun, Scenario, run_closed_loop
 
 PAPER_QR = (math.pi / 4, math.pi / 2, 0.0, 0.0, 0.0, 0.0, 0.0)
 NOISY = {"imu_noise_rad": 1e-3, "imu_rate_noise_rad_s": 2e-3}

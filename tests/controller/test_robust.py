@@ -18,7 +18,7 @@ from controller.robust import ROBUST_GAIN_NAMES, RobustDampingController, Robust
 from controller.robust_tuning import PlantCase, UncertaintySet, analyse_loop, analyse_over
 from description.names import PHI, QM
 from hil.config import DEFAULT_LAW_GAINS, Config, config_from_mapping
-from hil.factory import build_controller
+from hil.daemon.factory import build_controller
 from tests.conftest import random_states
 
 

@@ -15,7 +15,7 @@ from controller.tuning import (
     tune_proposed,
 )
 from hil.config import Config
-from hil.factory import build_controller, output_gains
+from hil.daemon.factory import build_controller, output_gains
 
 
 @pytest.fixture(scope="module")

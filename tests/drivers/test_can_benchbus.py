@@ -1,6 +1,6 @@
 """The desk's bench bus: batches of frames per datagram, own echoes dropped by the header.
 
-Every socket of these tests lives in a private network namespace (`hil.netns`): the bus's
+Every socket of these tests lives in a private network namespace (`hil.desk.netns`): the bus's
 processes run there, and the test checks that their ``/proc/<pid>/ns/net`` is not its own.
 """
 
@@ -31,7 +31,7 @@ from drivers.can.benchbus import (
 )
 from drivers.can.bus import CanEndpoint
 from hil.config import load_config
-from hil.netns import PrivateNetns, netns_available
+from hil.desk.netns import PrivateNetns, netns_available
 
 ROOT = Path(__file__).resolve().parents[2]
 

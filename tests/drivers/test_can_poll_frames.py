@@ -3,7 +3,7 @@
 On the bench bus a datagram's records are decoded straight into frames (no ``can.Message``
 each); these tests hold that path to the per-message one (``poll`` + `decode_message`): the
 same frames, the same errors, the same counters. The bench
-bus's sockets live in a private network namespace (`hil.netns`), as in test_can_benchbus.py.
+bus's sockets live in a private network namespace (`hil.desk.netns`), as in test_can_benchbus.py.
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ from drivers.can.frames import (
 from drivers.can.message import decode_message, to_message, to_messages
 from drivers.can.protocol import CanProtocol
 from drivers.can.reader import FrameReader
-from hil.netns import PrivateNetns, netns_available
+from hil.desk.netns import PrivateNetns, netns_available
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from hil.chain import Bench, hil_command
-from hil.netns import netns_available
+from hil.desk.chain import Bench, hil_command
+from hil.desk.netns import netns_available
 
 
 @pytest.fixture(scope="session")

@@ -11,13 +11,13 @@ import numpy as np
 
 from controller.dynamics import PlatformDynamics
 from controller.equilibrium import balancing_mass_position
-from hil.analysis import RunTargets, analyse
-from hil.chain import Bench, hil_command
+from description.state_log import RunTargets, StateLog, read_state_log
 from hil.config import load_config
-from hil.demo import DEMO_IMU, DEMO_PLANT
-from hil.factory import build_controller
+from hil.daemon.factory import build_controller
+from hil.desk.analysis import analyse
+from hil.desk.chain import Bench, hil_command
+from hil.desk.demo import DEMO_IMU, DEMO_PLANT
 from sim_bridge.faults import FaultEvent, script_toml
-from sim_bridge.truth_log import StateLog, read_state_log
 
 QM_COLS = ("qm_x", "qm_y")
 ARM_COLS = tuple(f"q{i}" for i in range(1, 8))
@@ -36,7 +36,7 @@ class Chain:
 #: them with the paper's law).
 LAW = os.environ.get("HIL_FAULT_LAW", "robust")
 #: The plant they run against: the demo's, which is not the controller's model, with its noisy,
-#: biased IMU (`hil.demo.DEMO_PLANT`, `DEMO_IMU`); ``HIL_FAULT_PLANT=model`` runs the model.
+#: biased IMU (`hil.desk.demo.DEMO_PLANT`, `DEMO_IMU`); ``HIL_FAULT_PLANT=model`` runs the model.
 IMPERFECT = os.environ.get("HIL_FAULT_PLANT", "demo") != "model"
 
 
@@ -117,7 +117,7 @@ def true_targets(cfg: Path) -> RunTargets:
 
 
 def converged(cfg: Path, log: StateLog, window_s: float = 10.0) -> dict[str, float]:
-    """The convergence figures of the last `window_s` of the run (hil.analysis), against the
+    """The convergence figures of the last `window_s` of the run (hil.desk.analysis), against the
     plant's true balancing point (`true_targets`)."""
     m = analyse(log, true_targets(cfg), window=window_s)
     return {

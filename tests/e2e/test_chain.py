@@ -1,6 +1,6 @@
 """The HIL chain end to end: `hil plant` and `hil run` as separate processes over CAN and MAVLink.
 
-The CAN bus is python-can's udp_multicast inside a private network namespace (hil/netns.py;
+The CAN bus is python-can's udp_multicast inside a private network namespace (hil/desk/netns.py;
 docs/operations.md "On a desk"); MAVLink is UDP on the namespace's 127.0.0.1. The scenario is
 the paper's (gamma_des = 0, q_r^des = [pi/4, pi/2, 0, ...], from rest) with the default gains.
 """
@@ -14,12 +14,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil.analysis import RunTargets, analyse
-from hil.chain import hil_command
+from description.state_log import REQUIRED_COLUMNS, RunTargets, read_state_log
 from hil.config import load_config
-from hil.factory import build_controller
+from hil.daemon.factory import build_controller
+from hil.desk.analysis import analyse
+from hil.desk.chain import hil_command
 from sim_bridge.faults import FaultEvent
-from sim_bridge.truth_log import REQUIRED_COLUMNS, read_state_log
 from tests.e2e.conftest import run_chain
 from tests.e2e.faults_bench import pin_law, run_faulty_chain, transitions
 

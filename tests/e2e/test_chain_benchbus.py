@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sim_bridge.truth_log import read_state_log
+from description.state_log import read_state_log
 from tests.e2e.conftest import run_chain
 from tests.e2e.test_chain import COMPARED, offline
 

@@ -16,10 +16,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil.analysis import analyse
-from hil.chain import Bench, BenchProcess, hil_command
+from description.state_log import read_state_log
+from hil.desk.analysis import analyse
+from hil.desk.chain import Bench, BenchProcess, hil_command
 from sim_bridge.faults import FaultEvent, script_toml
-from sim_bridge.truth_log import read_state_log
 from tests.e2e.test_chain import COMPARED, offline, targets
 
 pytestmark = [pytest.mark.e2e, pytest.mark.usefixtures("netns_ok")]
@@ -89,7 +89,7 @@ def test_lockstep_chain_on_cia402_drives_converges_and_matches_the_offline_loop(
     assert len(chain) == int(duration / 0.005)
     # Lockstep is deterministic: sample for sample the offline loop whose inputs and outputs
     # pass through the same encodings, this profile's PDOs (hil simulate --wire on this
-    # config: hil.wire_loop.Cia402WireModel), within the DBC chain test's tolerance.
+    # config: hil.desk.wire_loop.Cia402WireModel), within the DBC chain test's tolerance.
     wire = read_state_log(offline(cfg, tmp_path / "wire", duration, wire=True))
     n = len(chain)
     for col in COMPARED:

@@ -25,7 +25,7 @@ import pytest
 
 from drivers.can.frames import CommandFrame
 from drivers.can.protocol import CanProtocol
-from hil.chain import Bench, BenchProcess, hil_command
+from hil.desk.chain import Bench, BenchProcess, hil_command
 from tests.e2e.conftest import bench_config, free_tcp_port
 from tests.waiting import wait_until
 
@@ -117,7 +117,7 @@ def start_probe(bench: Bench) -> Path:
 
 
 def wait_for_line(process: BenchProcess, text: str, timeout: float) -> None:
-    """Wait until the log of a bench `process` (`hil.chain`) has `text` (its READY line)."""
+    """Wait until the log of a bench `process` (`hil.desk.chain`) has `text` (its READY line)."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if text in process.log_text():

@@ -19,9 +19,9 @@ import pytest
 
 from controller.dynamics import PlatformDynamics
 from controller.equilibrium import balancing_mass_position
-from hil.chain import hil_command
 from hil.config import load_config
-from hil.factory import build_controller
+from hil.daemon.factory import build_controller
+from hil.desk.chain import hil_command
 
 pytestmark = [pytest.mark.e2e, pytest.mark.usefixtures("netns_ok")]
 

@@ -19,9 +19,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil.chain import Bench, hil_command
+from description.state_log import read_state_log
+from hil.desk.chain import Bench, hil_command
 from sim_bridge.faults import FaultEvent
-from sim_bridge.truth_log import read_state_log
 from tests.e2e.faults_bench import motion, pin_law, transitions, window
 from tests.e2e.test_chain_cia402 import cia402, run_cia402_chain, start_plant
 

@@ -21,9 +21,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil.chain import Bench, hil_command
+from description.state_log import read_state_log
+from hil.desk.chain import Bench, hil_command
 from sim_bridge.faults import random_script, script_toml
-from sim_bridge.truth_log import read_state_log
 from tests.e2e.faults_bench import converged, pin_law, transitions
 from tests.waiting import wait_for_text, wait_until
 

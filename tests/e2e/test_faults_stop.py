@@ -22,10 +22,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil.chain import Bench, hil_command
+from description.state_log import read_state_log
 from hil.config import load_config
-from hil.factory import build_controller
-from sim_bridge.truth_log import read_state_log
+from hil.daemon.factory import build_controller
+from hil.desk.chain import Bench, hil_command
 from tests.e2e.faults_bench import ARM_COLS, QM_COLS, motion, pin_law
 from tests.waiting import CsvTail, wait_for_text, wait_until
 

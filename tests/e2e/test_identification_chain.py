@@ -13,9 +13,9 @@ from pathlib import Path
 
 import pytest
 
-from hil.chain import Bench, hil_command
+from hil.desk.chain import Bench, hil_command
+from hil.operator.recording import read_recording
 from hil.telemetry.messages import State, Status
-from hil.telemetry.recording import read_recording
 
 pytestmark = [pytest.mark.e2e, pytest.mark.usefixtures("netns_ok")]
 

@@ -19,9 +19,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from description.state_log import read_state_log
 from drivers.mavlink.keys import write_signing_key
-from hil.chain import Bench, hil_command
-from sim_bridge.truth_log import read_state_log
+from hil.desk.chain import Bench, hil_command
 from tests.e2e.faults_bench import pin_law, true_targets
 from tests.waiting import wait_for_text
 

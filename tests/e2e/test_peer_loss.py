@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from hil.chain import Bench, hil_command
+from hil.desk.chain import Bench, hil_command
 from tests.e2e.test_daemon import FakeSystemd, commands, read_probe, start_probe
 from tests.waiting import CsvTail, wait_until
 

@@ -25,8 +25,8 @@ from pathlib import Path
 
 import pytest
 
-from hil.chain import Bench, hil_command
-from sim_bridge.truth_log import read_state_log
+from description.state_log import read_state_log
+from hil.desk.chain import Bench, hil_command
 from tests.e2e.faults_bench import converged, pin_law, transitions
 
 RUNS = int(os.environ.get("HIL_RT_LOAD_RUNS", "1"))

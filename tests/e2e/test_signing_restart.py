@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 
 from drivers.mavlink.keys import write_signing_key
-from hil.chain import Bench, BenchProcess, hil_command
+from hil.desk.chain import Bench, BenchProcess, hil_command
 from tests.e2e.conftest import bench_config
 from tests.e2e.test_daemon import commands, read_probe, start_probe
 from tests.waiting import wait_for_text, wait_until

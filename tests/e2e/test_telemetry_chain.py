@@ -12,10 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil.chain import Bench, hil_command
+from description.state_log import read_state_log
+from hil.desk.chain import Bench, hil_command
+from hil.operator.recording import read_recording
 from hil.telemetry.messages import Lifecycle
-from hil.telemetry.recording import read_recording
-from sim_bridge.truth_log import read_state_log
 
 pytestmark = [pytest.mark.e2e, pytest.mark.usefixtures("netns_ok")]
 

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sim_bridge.truth_log import read_state_log
+from description.state_log import read_state_log
 from tests.e2e.conftest import bench_config, run_chain
 from tests.e2e.test_chain_cia402 import cia402_config, run_cia402_chain
 

@@ -9,12 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil.campaign import run_campaign
-from hil.campaign_bounds import CampaignBounds, bounds_from_mapping, draw_plant, run_config
-from hil.campaign_run import COLUMNS, run_one
-from hil.cli import main
+from hil.cli.main import main
 from hil.config import load_config
-from hil.simulate import Scenario
+from hil.desk.campaign import run_campaign
+from hil.desk.campaign_bounds import CampaignBounds, bounds_from_mapping, draw_plant, run_config
+from hil.desk.campaign_run import COLUMNS, run_one
+from hil.desk.simulate import Scenario
 from sim_bridge.plant import MujocoPlant
 
 CFG = load_config(None)

@@ -19,12 +19,12 @@ from pathlib import Path
 
 import pytest
 
-from hil.cli import main
+from hil.cli.main import main
 from hil.config import load_config
 from tests.waiting import wait_until
 
 BOM = b"\xef\xbb\xbf"
-CAMPAIGN = (sys.executable, "-m", "hil.cli", "campaign")
+CAMPAIGN = (sys.executable, "-m", "hil.cli.main", "campaign")
 
 
 def test_a_config_saved_with_a_utf8_byte_order_mark_is_read(
@@ -161,7 +161,7 @@ def test_a_dask_scheduler_without_the_project_is_one_line(
 def test_a_campaign_keeps_a_bounded_number_of_runs_in_flight() -> None:
     from concurrent.futures import Future, ThreadPoolExecutor
 
-    from hil.campaign import _stream
+    from hil.desk.campaign import _stream
 
     in_flight = peak = 0
 

@@ -15,8 +15,8 @@ from controller.tuning import default_output_gains
 from description.errors import DescriptionError
 from description.params import SystemParams
 from hil.config import DEFAULT_LAW_GAINS, Config, as_dict, config_from_mapping, load_config
+from hil.daemon.factory import output_gains
 from hil.errors import ConfigError
-from hil.factory import output_gains
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "config" / "example.toml"
 

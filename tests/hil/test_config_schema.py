@@ -10,7 +10,7 @@ import msgspec
 import pytest
 
 from hil.config import ConfigFile, as_dict, load_config
-from hil.config_schema import json_schema, main, markdown_reference, with_reference
+from hil.config.reference import json_schema, main, markdown_reference, with_reference
 from hil.msgspec_text import numeric_ranges
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -21,7 +21,7 @@ EXAMPLE = ROOT / "config" / "example.toml"
 
 def test_docs_config_md_is_up_to_date() -> None:
     text = DOC.read_text(encoding="utf-8")
-    assert with_reference(text, ConfigFile) == text, "run: python -m hil.config_schema"
+    assert with_reference(text, ConfigFile) == text, "run: python -m hil.config.reference"
 
 
 def test_docs_config_schema_json_is_up_to_date() -> None:

@@ -18,10 +18,10 @@ from drivers.can.frames import NodeState
 from drivers.can.protocol import CanProtocol
 from drivers.canopen import profile as cp
 from drivers.canopen.profile import Cia402State
-from hil.chain import hil_command
 from hil.config import CIA402_DRIVES, config_from_mapping
 from hil.daemon.cia402 import Cia402Hub
 from hil.daemon.sensors import SensorHub, sensor_hub
+from hil.desk.chain import hil_command
 from hil.errors import HilError
 from sim_bridge.cia402_nodes import Cia402Drives
 

@@ -14,7 +14,7 @@ from drivers.can.frames import EstopAction, EstopFrame, EstopReason, Node
 from drivers.can.protocol import CanProtocol
 from hil.config import Config
 from hil.daemon.commands import CommandHandler
-from hil.factory import build_controller
+from hil.daemon.factory import build_controller
 
 
 @dataclass

@@ -6,9 +6,9 @@ from __future__ import annotations
 import subprocess
 from pathlib import Path
 
-from hil.chain import hil_command
 from hil.config import load_config
-from hil.demo import BusChoice, demo_config
+from hil.desk.chain import hil_command
+from hil.desk.demo import BusChoice, demo_config
 
 BUS = BusChoice("bench", "239.74.163.2", True, False, "a test")
 
@@ -70,7 +70,7 @@ def test_the_figure_marks_where_the_arm_swing_mode_ran() -> None:
 
     from msgspec import UNSET
 
-    from hil.figures import mode_marks
+    from hil.operator.figures import mode_marks
 
     @dataclass
     class St:

@@ -14,7 +14,7 @@ from controller.equilibrium import equilibrium_state
 from hil.config import CanConfig, Config, IdentificationConfig
 from hil.daemon.identifier import estimate_fields
 from hil.daemon.service import ControllerService
-from hil.telemetry.snapshot import CycleSnapshot, LifecycleEvent, state_message
+from hil.daemon.telemetry.snapshot import CycleSnapshot, LifecycleEvent, state_message
 from tests.waiting import wait_until
 
 

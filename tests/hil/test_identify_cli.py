@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from hil.cli import main
+from hil.cli.main import main
 from hil.config import config_from_mapping
-from hil.simulate import Scenario, run_closed_loop, write_state_log
+from hil.desk.simulate import Scenario, run_closed_loop, write_state_log
 
 PAPER_QR = (math.pi / 4, math.pi / 2, 0.0, 0.0, 0.0, 0.0, 0.0)
 

@@ -13,6 +13,7 @@ import pytest
 from controller.equilibrium import equilibrium_state
 from controller.robust import RobustDampingController
 from hil.config import CanConfig, Config
+from hil.daemon.factory import build_controller
 from hil.daemon.lifecycle import State as LoopState
 from hil.daemon.opstate import (
     ARRIVED_TOL,
@@ -23,8 +24,7 @@ from hil.daemon.opstate import (
     yaw_error,
 )
 from hil.daemon.service import ControllerService
-from hil.factory import build_controller
-from hil.telemetry.snapshot import CycleSnapshot, LifecycleEvent
+from hil.daemon.telemetry.snapshot import CycleSnapshot, LifecycleEvent
 
 
 def test_a_target_is_moving_then_arrived_within_5_mrad_then_settled() -> None:
@@ -176,8 +176,8 @@ def test_every_operator_command_and_target_change_is_an_event(
 def test_a_daemons_false_is_on_the_wire(service: tuple[ControllerService, _Telemetry]) -> None:
     import json
 
+    from hil.daemon.telemetry.snapshot import state_message
     from hil.telemetry.schema import to_json
-    from hil.telemetry.snapshot import state_message
 
     svc, tel = service
     ctl = svc.controller

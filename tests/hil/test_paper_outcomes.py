@@ -1,7 +1,7 @@
 """The paper's four outcomes on its scenario, through `hil reproduce` (offline MuJoCo plant).
 
 Scenario (paper, section 2.2): gamma_des = 0, q_r^des = [pi/4, pi/2, 0, 0, 0, 0, 0], zero initial
-state; 90 s per law. Numbers are read over the last 20 s of each run (hil.analysis).
+state; 90 s per law. Numbers are read over the last 20 s of each run (hil.desk.analysis).
 """
 
 from __future__ import annotations
@@ -13,16 +13,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil.analysis import RunMetrics, analyse, verdict
-from hil.simulate import read_run_targets
-from sim_bridge.truth_log import REQUIRED_COLUMNS, read_state_log
+from description.state_log import REQUIRED_COLUMNS, read_state_log
+from hil.desk.analysis import RunMetrics, analyse, verdict
+from hil.desk.simulate import read_run_targets
 
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("reproduce")
     proc = subprocess.run(
-        [sys.executable, "-m", "hil.cli", "reproduce", "--out", str(out)],
+        [sys.executable, "-m", "hil.cli.main", "reproduce", "--out", str(out)],
         capture_output=True,
         text=True,
         timeout=240,

@@ -9,9 +9,9 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from hil.figures import EventMark, TargetHistory, draw_run, event_marks, plot_run
+from description.state_log import LOG_COLUMNS, StateLog
+from hil.operator.figures import EventMark, TargetHistory, draw_run, event_marks, plot_run
 from hil.telemetry.messages import SCHEMA_VERSION, Lifecycle, State
-from sim_bridge.truth_log import LOG_COLUMNS, StateLog
 
 QR0 = [np.pi / 4, np.pi / 2, 0.0, 0.0, 0.0, 0.0, 0.0]
 QR1 = [0.3, 1.2, 0.0, 0.5, 0.0, 0.0, 0.0]

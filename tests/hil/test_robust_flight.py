@@ -1,6 +1,6 @@
 """The robust law flies plants that are not its model, with a real IMU (offline, MuJoCo truth).
 
-Each test runs `hil.simulate.run_closed_loop` on a plant or an IMU a platform owner meets and
+Each test runs `hil.desk.simulate.run_closed_loop` on a plant or an IMU a platform owner meets and
 asserts what they would check, with bounds about twice the measured values (in the comments),
 so that a regression breaks them. Each run is as long as the asserted behaviour needs with a
 margin, not longer: the default test run flies all of them.
@@ -15,10 +15,10 @@ import pytest
 
 from controller.dynamics import PlatformDynamics
 from controller.equilibrium import balancing_mass_position
-from hil.analysis import SettleLimits, judge, level_tilt
 from hil.config import config_from_mapping
-from hil.demo import DEMO_IMU, DEMO_PLANT
-from hil.simulate import ClosedLoopRun, Scenario, run_closed_loop
+from hil.desk.analysis import SettleLimits, judge, level_tilt
+from hil.desk.demo import DEMO_IMU, DEMO_PLANT
+from hil.desk.simulate import ClosedLoopRun, Scenario, run_closed_loop
 
 PAPER_QR = (np.pi / 4, np.pi / 2, 0.0, 0.0, 0.0, 0.0, 0.0)
 ARM = (2.5, 2.5, 2.5, 2.5, 2.0, 2.0, 1.0)

@@ -1,4 +1,4 @@
-"""The settled judgement (hil.analysis.judge) on synthetic logs."""
+"""The settled judgement (hil.desk.analysis.judge) on synthetic logs."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
-from hil.analysis import (
-    RunTargets,
+from description.state_log import LOG_COLUMNS, RunTargets, StateLog
+from hil.desk.analysis import (
     SettleLimits,
     judge,
     level_tilt,
@@ -17,7 +17,6 @@ from hil.analysis import (
     sliding_range,
     tilt_allowance,
 )
-from sim_bridge.truth_log import LOG_COLUMNS, StateLog
 
 QR_DES = np.array([math.pi / 4, math.pi / 2, 0.0, 0.0, 0.0, 0.0, 0.0])
 QM_STAR = np.array([-0.43, 0.43])

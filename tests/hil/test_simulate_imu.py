@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from hil.config import Config, load_config
-from hil.simulate import ClosedLoopRun, Scenario, run_closed_loop, simulate
+from hil.desk.simulate import ClosedLoopRun, Scenario, run_closed_loop, simulate
 
 SCENARIO = Scenario(duration=1.0, gamma_des=0.0, qr_des=load_config(None).controller.qr_des)
 SWING = replace(SCENARIO, initial_roll=0.02, initial_pitch=-0.01)

@@ -10,10 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil.cli import main
+from description.state_log import LOG_COLUMNS, StateLogWriter, read_state_log, write_state_rows
+from hil.cli.main import main
 from hil.config import Config
-from hil.simulate import Scenario, simulate
-from sim_bridge.truth_log import LOG_COLUMNS, StateLogWriter, read_state_log, write_state_rows
+from hil.desk.simulate import Scenario, simulate
 
 SHORT = Scenario(
     duration=0.5,

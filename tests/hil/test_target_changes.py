@@ -15,8 +15,8 @@ import pytest
 
 from controller.robust import RobustDampingController
 from hil.config import config_from_mapping
-from hil.demo import DEMO_IMU, DEMO_PLANT
-from hil.simulate import ClosedLoopRun, Scenario, run_closed_loop
+from hil.desk.demo import DEMO_IMU, DEMO_PLANT
+from hil.desk.simulate import ClosedLoopRun, Scenario, run_closed_loop
 
 PAPER_QR = np.array([np.pi / 4, np.pi / 2, 0.0, 0.0, 0.0, 0.0, 0.0])
 NEW_QR = np.array([0.3, 1.2, 0.0, 0.5, 0.0, 0.0, 0.0])

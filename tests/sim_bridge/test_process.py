@@ -11,12 +11,7 @@ import numpy as np
 import pytest
 
 from description.params import SystemParams
-from drivers.can.frames import Node, NodeState
-from drivers.can.message import to_messages
-from drivers.can.protocol import CanProtocol
-from sim_bridge.drive_nodes import DriveNodes
-from sim_bridge.process import PlantProcess, PlantSettings
-from sim_bridge.truth_log import (
+from description.state_log import (
     LOG_COLUMNS,
     LOG_EXTRA,
     LOG_Q,
@@ -27,6 +22,11 @@ from sim_bridge.truth_log import (
     read_state_log,
     write_state_rows,
 )
+from drivers.can.frames import Node, NodeState
+from drivers.can.message import to_messages
+from drivers.can.protocol import CanProtocol
+from sim_bridge.drive_nodes import DriveNodes
+from sim_bridge.process import PlantProcess, PlantSettings
 
 
 def _rows(n: int) -> np.ndarray:

@@ -20,8 +20,8 @@ from typing import Any
 import numpy as np
 
 from hil.config import Config, ZenohConfig, as_dict
-from hil.telemetry.publisher import TelemetryService
-from hil.telemetry.snapshot import CycleSnapshot, LifecycleEvent
+from hil.daemon.telemetry.publisher import TelemetryService
+from hil.daemon.telemetry.snapshot import CycleSnapshot, LifecycleEvent
 
 # q_k(t) = A_k sin(W_k t + P_k): platform angles [rad], masses [m], arm joints [rad].
 _A = np.array([0.05, 0.04, 0.1, 0.2, 0.1, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7])

@@ -1,4 +1,4 @@
-"""The demo moves the chain only once its recorder says it records (`hil.demo`)."""
+"""The demo moves the chain only once its recorder says it records (`hil.desk.demo`)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from hil.chain import Bench
-from hil.demo import RECORDER_READY, _wait_recorder_ready
+from hil.desk.chain import Bench
+from hil.desk.demo import RECORDER_READY, _wait_recorder_ready
 from hil.errors import HilError
 
 pytestmark = pytest.mark.timeout(60)

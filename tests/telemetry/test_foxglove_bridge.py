@@ -24,7 +24,7 @@ from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
 from description.params import SystemParams
-from hil.telemetry.scene import STATE_COLOURS, Geometry
+from hil.operator.scene import STATE_COLOURS, Geometry
 
 READY = "foxglove: serving "
 TOPICS = ("state", "timing", "lifecycle", "status", "scene", "tf")
@@ -300,7 +300,7 @@ def test_a_recording_carries_the_scene_of_every_state(
 ) -> None:
     from mcap.reader import make_reader
 
-    from hil.telemetry.recording import read_recording
+    from hil.operator.recording import read_recording
 
     go = tmp_path / "go"
     stats = tmp_path / "stats.json"
@@ -352,7 +352,7 @@ def test_a_recording_carries_the_scene_of_every_state(
 def test_the_layout_plots_only_fields_the_bridge_serves() -> None:
     import re
 
-    from hil.telemetry.foxglove_bridge import SCENE_TOPIC, SERVED, TF_TOPIC
+    from hil.operator.foxglove_bridge import SCENE_TOPIC, SERVED, TF_TOPIC
     from hil.telemetry.messages import MESSAGES
 
     layout = json.loads((Path(__file__).parents[2] / "docs/foxglove/layout.json").read_text())

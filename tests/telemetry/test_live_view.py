@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 from telemetry_fake_loop import fake_snapshot
 
-from hil.telemetry.live import KEY_COUNTERS, STALE_AFTER_S, LiveView, event_line
+from hil.daemon.telemetry.snapshot import LifecycleEvent, lifecycle_message, state_message
+from hil.operator.live import KEY_COUNTERS, STALE_AFTER_S, LiveView, event_line
 from hil.telemetry.messages import SCHEMA_VERSION, Status
-from hil.telemetry.snapshot import LifecycleEvent, lifecycle_message, state_message
 
 
 def _status(counters: dict[str, int]) -> Status:

@@ -1,4 +1,4 @@
-"""The telemetry package and the operator tools load none of the physics.
+"""The telemetry's wire contract and the operator tools load none of the physics.
 
 An operator's laptop that only watches, records, plots or commands must not need MuJoCo or
 pinocchio. The import-linter contract in pyproject.toml keeps the static graph clean; these
@@ -15,17 +15,19 @@ import sys
 import pytest
 
 #: Top-level packages (or modules) an operator tool must never load.
-PHYSICS = ("mujoco", "pinocchio", "controller", "hil.config", "hil.daemon")
+PHYSICS = ("mujoco", "pinocchio", "controller", "hil.config", "hil.daemon", "hil.desk")
 
-#: The only parts of sim_bridge allowed: the log.csv state-log format (numpy, no MuJoCo).
-SIM_BRIDGE_ALLOWED = {"sim_bridge", "sim_bridge.truth_log"}
+#: The log.csv state-log format the tools export and plot is `description.state_log` (numpy, no
+#: MuJoCo): no part of sim_bridge is allowed.
+SIM_BRIDGE_ALLOWED: set[str] = set()
 
 PROBE = """
 import importlib, json, pkgutil, sys
-import hil.telemetry
-from hil.cli import main
-for m in pkgutil.iter_modules(hil.telemetry.__path__, "hil.telemetry."):
-    importlib.import_module(m.name)
+import hil.operator, hil.telemetry
+from hil.cli.main import main
+for pkg in (hil.telemetry, hil.operator):
+    for m in pkgutil.iter_modules(pkg.__path__, pkg.__name__ + "."):
+        importlib.import_module(m.name)
 for m in {extra!r}:  # what the tools import inside their functions
     importlib.import_module(m)
 if sys.argv[1:]:
@@ -36,8 +38,8 @@ if sys.argv[1:]:
 print(json.dumps(sorted(sys.modules)))
 """
 
-#: Modules the operator tools import lazily (``hil plot`` draws with `hil.figures`).
-LAZY = ("hil.cli_args", "hil.figures", "hil.telemetry.recording", "sim_bridge.truth_log")
+#: Modules the operator tools import lazily (``hil plot`` draws with `hil.operator.figures`).
+LAZY = ("hil.cli_args", "hil.operator.figures", "hil.operator.recording", "description.state_log")
 
 
 def _loaded(*args: str) -> list[str]:
@@ -58,9 +60,9 @@ def _physics(loaded: list[str]) -> list[str]:
     return bad
 
 
-def test_every_telemetry_module_imports_none_of_the_physics() -> None:
+def test_every_telemetry_and_operator_module_imports_none_of_the_physics() -> None:
     loaded = _loaded()
-    assert "hil.telemetry.session" in loaded and "hil.telemetry.publisher" in loaded
+    assert "hil.telemetry.session" in loaded and "hil.operator.foxglove_bridge" in loaded
     assert _physics(loaded) == []
 
 
@@ -69,12 +71,12 @@ def test_operator_tool_help_imports_none_of_the_physics(tool: str) -> None:
     assert _physics(_loaded(tool, "--help")) == []
 
 
-#: What ``hil.telemetry.cli`` imports inside its commands, never at import (``--help`` is quick).
+#: What ``hil.operator.cli`` imports inside its commands, never at import (``--help`` is quick).
 HEAVY = ("zenoh", "mcap", "matplotlib", "numpy", "msgspec", "msgpack")
 
 ALONE = """
 import json, sys
-import hil.telemetry.cli
+import hil.operator.cli
 print(json.dumps(sorted(sys.modules)))
 """
 
@@ -84,12 +86,13 @@ def test_the_operator_cli_alone_is_light_and_does_not_import_the_main_cli() -> N
     assert proc.returncode == 0, proc.stderr
     loaded: list[str] = json.loads(proc.stdout.strip().splitlines()[-1])
     assert _physics(loaded) == []
-    assert "hil.cli" not in loaded  # no hil.cli <-> hil.telemetry.cli cycle
+    assert "hil.cli.main" not in loaded  # no hil.cli.main <-> hil.operator.cli cycle
     assert [m for m in loaded if m.split(".")[0] in HEAVY] == []
     assert [m for m in loaded if m.startswith("hil.")] == [
         "hil.errors",
+        "hil.operator",
+        "hil.operator.cli",
         "hil.telemetry",
-        "hil.telemetry.cli",
         "hil.telemetry.errors",
         "hil.telemetry.keys",
     ]

@@ -11,8 +11,7 @@ import pytest
 from description.mjcf import build_mjcf
 from description.params import SystemParams
 from hil.config import Config, as_dict
-from hil.telemetry.messages import SCHEMA_VERSION, State
-from hil.telemetry.scene import (
+from hil.operator.scene import (
     STATE_COLOURS,
     Box,
     Geometry,
@@ -21,6 +20,7 @@ from hil.telemetry.scene import (
     params_from_config,
     quaternion,
 )
+from hil.telemetry.messages import SCHEMA_VERSION, State
 
 
 def _random_q(rng: np.random.Generator, params: SystemParams) -> np.ndarray:

@@ -14,7 +14,7 @@ import zenoh
 from telemetry_helpers import SECRET, Procs, finish, read_json
 
 from description.params import SystemParams
-from hil.telemetry.client import (
+from hil.operator.client import (
     CommandClient,
     CommandOutcome,
     command_message,
@@ -187,7 +187,7 @@ def test_hil_command(procs: Procs, port: int, tmp_path: Path) -> None:
     p = procs.start(
         [
             "-m",
-            "hil.cli",
+            "hil.cli.main",
             "command",
             "set-targets",
             "--gamma-des",
@@ -216,7 +216,8 @@ def test_hil_command(procs: Procs, port: int, tmp_path: Path) -> None:
         (["command", "jump", *ep], "invalid choice: 'jump'"),
     ]:
         p = procs.start(
-            ["-m", "hil.cli", *args], env=env_none if "no command secret" in message else env_secret
+            ["-m", "hil.cli.main", *args],
+            env=env_none if "no command secret" in message else env_secret,
         )
         rc, out, err = finish(p)
         assert rc == 2 and err.count("\n") == 1 and message in err, (args, err)

@@ -10,9 +10,9 @@ import msgspec
 import pytest
 
 from description.params import SystemParams
+from hil.daemon.telemetry.command_gate import CommandGate, CommandRequest, PendingCommand, Rejection
+from hil.operator.client import command_message, command_payload
 from hil.telemetry.auth import ReplayGuard, mac, seal, unseal
-from hil.telemetry.client import command_message, command_payload
-from hil.telemetry.commands import CommandGate, CommandRequest, PendingCommand, Rejection
 from hil.telemetry.messages import COMMAND, SCHEMA_VERSION, Command, CommandReply, Signed
 from hil.telemetry.schema import encode
 

@@ -9,8 +9,8 @@ import pytest
 from telemetry_helpers import REPO
 
 from hil.config import Config, ZenohConfig, as_dict
+from hil.operator.recording import SYNC_INTERVAL_S
 from hil.telemetry.auth import REDACTED, ReplayGuard, redact
-from hil.telemetry.recording import SYNC_INTERVAL_S
 
 DOC = (REPO / "docs" / "telemetry.md").read_text(encoding="utf-8")
 SECRET = "a-secret-of-at-least-16-characters"
@@ -63,7 +63,7 @@ def test_the_sync_interval_the_doc_gives_is_the_recorders(statement: str) -> Non
 
 
 def test_the_event_history_the_doc_gives_is_the_publishers() -> None:
-    from hil.telemetry.endpoints import EVENT_HISTORY
+    from hil.daemon.telemetry.endpoints import EVENT_HISTORY
 
     assert f"the last {EVENT_HISTORY} kept for later subscribers" in _flat(DOC)
     assert f"a publication cache of the last {EVENT_HISTORY} events" in _flat(DOC)

@@ -13,9 +13,9 @@ from mcap.reader import make_reader
 from telemetry_fake_loop import synthetic
 from telemetry_helpers import Procs, finish, free_port, stop, wait_stderr
 
+from description.state_log import LOG_COLUMNS, Q_COLUMNS, QDOT_COLUMNS, U_COLUMNS, read_state_log
 from hil.config import Config, as_dict
-from hil.telemetry.recording import read_recording, unflatten_config
-from sim_bridge.truth_log import LOG_COLUMNS, Q_COLUMNS, QDOT_COLUMNS, U_COLUMNS, read_state_log
+from hil.operator.recording import read_recording, unflatten_config
 from tests.waiting import wait_until
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(120)]

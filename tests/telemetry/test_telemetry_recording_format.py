@@ -13,14 +13,14 @@ import pytest
 from mcap.writer import Writer
 
 from hil.config import Config, as_dict
-from hil.telemetry.messages import State
-from hil.telemetry.recording import (
+from hil.daemon.telemetry.snapshot import CycleSnapshot, state_message
+from hil.operator.recording import (
     McapRecorder,
     flatten_config,
     read_recording,
     unflatten_config,
 )
-from hil.telemetry.snapshot import CycleSnapshot, state_message
+from hil.telemetry.messages import State
 
 pytestmark = pytest.mark.timeout(30)
 

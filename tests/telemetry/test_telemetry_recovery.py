@@ -11,8 +11,8 @@ from mcap.reader import make_reader
 from telemetry_fake_loop import fake_snapshot
 from telemetry_helpers import Procs, finish
 
-from hil.telemetry.recording import McapRecorder, read_recording, recover
-from hil.telemetry.snapshot import CycleSnapshot, state_message
+from hil.daemon.telemetry.snapshot import CycleSnapshot, state_message
+from hil.operator.recording import McapRecorder, read_recording, recover
 
 pytestmark = pytest.mark.timeout(120)
 

@@ -12,6 +12,13 @@ import msgspec
 import numpy as np
 import pytest
 
+from hil.daemon.telemetry.snapshot import (
+    STATE_FROM_SNAPSHOT,
+    CycleSnapshot,
+    LifecycleEvent,
+    lifecycle_message,
+    state_message,
+)
 from hil.telemetry.errors import SchemaError
 from hil.telemetry.messages import (
     MESSAGES,
@@ -25,13 +32,6 @@ from hil.telemetry.messages import (
 )
 from hil.telemetry.schema import decode, decode_any, encode, from_json, to_json
 from hil.telemetry.schema_doc import DOC_BEGIN, DOC_END, json_schema, markdown, split_unit
-from hil.telemetry.snapshot import (
-    STATE_FROM_SNAPSHOT,
-    CycleSnapshot,
-    LifecycleEvent,
-    lifecycle_message,
-    state_message,
-)
 
 pytestmark = pytest.mark.timeout(30)
 DOC = Path(__file__).resolve().parents[2] / "docs" / "telemetry.md"

@@ -19,16 +19,16 @@ from msgspec.structs import replace
 from telemetry_fake_loop import fake_snapshot, synthetic
 
 from hil.config import Config, ZenohConfig, as_dict
+from hil.daemon.telemetry.publisher import TelemetryService
+from hil.daemon.telemetry.snapshot import CycleSnapshot, LifecycleEvent
+from hil.operator.client import query, subscribe
 from hil.telemetry.auth import REDACTED
-from hil.telemetry.client import query, subscribe
 from hil.telemetry.errors import TelemetryError
 from hil.telemetry.keys import Keys
 from hil.telemetry.messages import Config as ConfigMsg
 from hil.telemetry.messages import Lifecycle, Message, State, Status, Timing
-from hil.telemetry.publisher import TelemetryService
 from hil.telemetry.schema import decode, decode_any
 from hil.telemetry.session import open_session, tool_settings
-from hil.telemetry.snapshot import CycleSnapshot, LifecycleEvent
 
 pytestmark = pytest.mark.timeout(60)
 PERIOD = 0.005
@@ -318,7 +318,7 @@ def test_a_process_that_forgets_close_still_exits(port: int, tmp_path: Path) -> 
     script = (
         "import time\n"
         "from hil.config import ZenohConfig\n"
-        "from hil.telemetry.publisher import TelemetryService\n"
+        "from hil.daemon.telemetry.publisher import TelemetryService\n"
         f"svc = TelemetryService(ZenohConfig(listen=('tcp/127.0.0.1:{port}',),"
         " status_rate_hz=50.0), dict, {})\n"
         "svc.start()\n"

@@ -100,7 +100,15 @@ def test_hil_telemetry_refreshes_in_place_on_a_terminal(procs: Procs, port: int)
     procs.fake_loop(port)
     master, slave = pty.openpty()
     p = procs.start(
-        ["-m", "hil.cli", "telemetry", "--connect", f"tcp/127.0.0.1:{port}", "--duration", "2"],
+        [
+            "-m",
+            "hil.cli.main",
+            "telemetry",
+            "--connect",
+            f"tcp/127.0.0.1:{port}",
+            "--duration",
+            "2",
+        ],
         stdout=slave,
     )
     os.close(slave)

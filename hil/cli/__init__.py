@@ -1,0 +1,1 @@
+"""The ``hil`` command line (`main`: the entry point and its offline subcommands)."""

@@ -1,0 +1,62 @@
+"""The configuration: its typed sections and loader (`model`) and the generated reference
+(`reference`: ``docs/config.md``, ``docs/config.schema.json``).
+
+The package re-exports `model`'s public names, so that ``from hil.config import Config,
+load_config`` is the one way in; `reference` is imported only by the doc generator and its test.
+"""
+
+from hil.config.model import (
+    CIA402_DRIVES,
+    DEFAULT_LAW_GAINS,
+    LAW_GAIN_STRUCTS,
+    MAX_CONFIG_BYTES,
+    PAPER_QR_DES,
+    ArmSwingSection,
+    CanConfig,
+    Cia402Config,
+    Cia402NodeIds,
+    Config,
+    ConfigFile,
+    ControllerConfig,
+    GainsSection,
+    IdentificationConfig,
+    LoggingConfig,
+    MavlinkConfig,
+    ModelSection,
+    OutputGainsConfig,
+    PlantConfig,
+    PlantModelOverrides,
+    SafetyConfig,
+    ZenohConfig,
+    as_dict,
+    config_from_mapping,
+    load_config,
+)
+
+__all__ = [
+    "CIA402_DRIVES",
+    "DEFAULT_LAW_GAINS",
+    "LAW_GAIN_STRUCTS",
+    "MAX_CONFIG_BYTES",
+    "PAPER_QR_DES",
+    "ArmSwingSection",
+    "CanConfig",
+    "Cia402Config",
+    "Cia402NodeIds",
+    "Config",
+    "ConfigFile",
+    "ControllerConfig",
+    "GainsSection",
+    "IdentificationConfig",
+    "LoggingConfig",
+    "MavlinkConfig",
+    "ModelSection",
+    "OutputGainsConfig",
+    "PlantConfig",
+    "PlantModelOverrides",
+    "SafetyConfig",
+    "ZenohConfig",
+    "as_dict",
+    "config_from_mapping",
+    "load_config",
+]
