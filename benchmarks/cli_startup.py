@@ -33,7 +33,7 @@ def commands() -> list[str]:
 
 LIST_COMMANDS = """
 import argparse
-from hil.cli.main import build_parser
+from hil.cli.app import build_parser
 sub = next(a for a in build_parser("")._actions if isinstance(a, argparse._SubParsersAction))
 print(" ".join(sub.choices))
 """
@@ -49,7 +49,7 @@ def wall(argv: list[str]) -> float:
 def modules(args: list[str]) -> tuple[int, list[str]]:
     """How many modules ``hil ARGS`` imports, and which of `PHYSICS` among them."""
     proc = subprocess.run(
-        [sys.executable, "-X", "importtime", "-m", "hil.cli.main", *args],
+        [sys.executable, "-X", "importtime", "-m", "hil.cli", *args],
         capture_output=True,
         text=True,
         check=True,

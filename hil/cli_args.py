@@ -2,7 +2,7 @@
 within a documented range (`bounded`, an argparse ``type``).
 
 Light on purpose (no numpy at import, nothing of the physics): the operator tools
-(`hil.operator.cli`), the desk's commands and the main command line (`hil.cli.main`) share them,
+(`hil.operator.cli`), the desk's commands and the main command line (`hil.cli`) share them,
 so they sit below all three, beside `hil.errors`, and not in the `hil.cli` package (which
 imports the other two).
 """

@@ -43,7 +43,7 @@ class BenchProcess:
 
 def hil_command(*args: str) -> list[str]:
     """The argv that runs ``hil ARGS`` with this interpreter."""
-    return [sys.executable, "-m", "hil.cli.main", *args]
+    return [sys.executable, "-m", "hil.cli", *args]
 
 
 class Bench(Closing):

@@ -118,7 +118,7 @@ def _cmd_plant(args: argparse.Namespace) -> int:
     setup_logging(cfg.logging.level)
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be positive, got {args.duration}")
-    out = Path(args.out) if args.out else None  # made by hil.cli.main.main
+    out = Path(args.out) if args.out else None  # made by hil.cli.main
     try:
         faults = load_fault_script(args.faults) if args.faults else ()
     except PlantError as exc:

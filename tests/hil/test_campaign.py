@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil.cli.main import main
+from hil.cli import main
 from hil.config import load_config
 from hil.desk.campaign import run_campaign
 from hil.desk.campaign_bounds import CampaignBounds, bounds_from_mapping, draw_plant, run_config

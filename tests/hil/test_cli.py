@@ -1,6 +1,6 @@
 """The `hil` command line: what users type, and the one-line errors of bad input.
 
-The cases run in-process (``hil.cli.main.main`` returns the exit status); two start a process: the
+The cases run in-process (``hil.cli.main`` returns the exit status); two start a process: the
 console script itself, and an install without MuJoCo (`test_a_missing_extra_is_one_line`).
 """
 
@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil.cli.main import build_parser, main, parse_angle
+from hil.cli.app import build_parser, main, parse_angle
 from hil.config import load_config
 from hil.daemon.factory import build_controller
 from hil.extras import missing_extra
@@ -206,7 +206,7 @@ def test_a_module_no_extra_installs_keeps_its_traceback() -> None:
 BLOCKED = """
 import sys
 sys.modules["mujoco"] = None  # an install without the 'desk' extra
-from hil.cli.main import main
+from hil.cli import main
 sys.exit(main(sys.argv[1:]))
 """
 

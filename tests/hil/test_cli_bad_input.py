@@ -19,12 +19,12 @@ from pathlib import Path
 
 import pytest
 
-from hil.cli.main import main
+from hil.cli import main
 from hil.config import load_config
 from tests.waiting import wait_until
 
 BOM = b"\xef\xbb\xbf"
-CAMPAIGN = (sys.executable, "-m", "hil.cli.main", "campaign")
+CAMPAIGN = (sys.executable, "-m", "hil.cli", "campaign")
 
 
 def test_a_config_saved_with_a_utf8_byte_order_mark_is_read(

@@ -7,7 +7,7 @@ import json
 import subprocess
 import sys
 
-from hil.cli.main import OTHER_COMMANDS, build_parser
+from hil.cli.app import OTHER_COMMANDS, build_parser
 
 HEAVY = (
     "numpy",
@@ -26,7 +26,7 @@ HEAVY = (
 # each it notes the heavy modules loaded so far, so the first command to load one is named.
 PROBE = """
 import json, sys
-from hil.cli.main import main
+from hil.cli import main
 seen = []
 for argv in json.loads(sys.argv[1]):
     try:

@@ -1,6 +1,6 @@
 """Every bad-input case of the config and the CLI: one line ``hil: error: ...``, exit 2.
 
-The cases run in-process (``hil.cli.main.main``), none of them starts a daemon or a plant.
+The cases run in-process (``hil.cli.main``), none of them starts a daemon or a plant.
 """
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from hil.cli.main import main
+from hil.cli import main
 
 BIG = 5_000_000
 

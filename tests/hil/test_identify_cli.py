@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from hil.cli.main import main
+from hil.cli import main
 from hil.config import config_from_mapping
 from hil.desk.simulate import Scenario, run_closed_loop, write_state_log
 

@@ -22,7 +22,7 @@ from hil.desk.simulate import read_run_targets
 def runs(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("reproduce")
     proc = subprocess.run(
-        [sys.executable, "-m", "hil.cli.main", "reproduce", "--out", str(out)],
+        [sys.executable, "-m", "hil.cli", "reproduce", "--out", str(out)],
         capture_output=True,
         text=True,
         timeout=240,

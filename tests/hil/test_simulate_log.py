@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from description.state_log import LOG_COLUMNS, StateLogWriter, read_state_log, write_state_rows
-from hil.cli.main import main
+from hil.cli import main
 from hil.config import Config
 from hil.desk.simulate import Scenario, simulate
 

@@ -57,7 +57,7 @@ class Procs:
         return p
 
     def hil(self, *args: str) -> subprocess.Popen[str]:
-        return self.start(["-m", "hil.cli.main", *args])
+        return self.start(["-m", "hil.cli", *args])
 
     def end_all(self) -> None:
         for p in self.started:

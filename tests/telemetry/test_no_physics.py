@@ -24,7 +24,7 @@ SIM_BRIDGE_ALLOWED: set[str] = set()
 PROBE = """
 import importlib, json, pkgutil, sys
 import hil.operator, hil.telemetry
-from hil.cli.main import main
+from hil.cli import main
 for pkg in (hil.telemetry, hil.operator):
     for m in pkgutil.iter_modules(pkg.__path__, pkg.__name__ + "."):
         importlib.import_module(m.name)
@@ -86,7 +86,7 @@ def test_the_operator_cli_alone_is_light_and_does_not_import_the_main_cli() -> N
     assert proc.returncode == 0, proc.stderr
     loaded: list[str] = json.loads(proc.stdout.strip().splitlines()[-1])
     assert _physics(loaded) == []
-    assert "hil.cli.main" not in loaded  # no hil.cli.main <-> hil.operator.cli cycle
+    assert "hil.cli" not in loaded  # no hil.cli <-> hil.operator.cli cycle
     assert [m for m in loaded if m.split(".")[0] in HEAVY] == []
     assert [m for m in loaded if m.startswith("hil.")] == [
         "hil.errors",

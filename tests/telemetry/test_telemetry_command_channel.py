@@ -187,7 +187,7 @@ def test_hil_command(procs: Procs, port: int, tmp_path: Path) -> None:
     p = procs.start(
         [
             "-m",
-            "hil.cli.main",
+            "hil.cli",
             "command",
             "set-targets",
             "--gamma-des",
@@ -216,7 +216,7 @@ def test_hil_command(procs: Procs, port: int, tmp_path: Path) -> None:
         (["command", "jump", *ep], "invalid choice: 'jump'"),
     ]:
         p = procs.start(
-            ["-m", "hil.cli.main", *args],
+            ["-m", "hil.cli", *args],
             env=env_none if "no command secret" in message else env_secret,
         )
         rc, out, err = finish(p)

@@ -102,7 +102,7 @@ def test_hil_telemetry_refreshes_in_place_on_a_terminal(procs: Procs, port: int)
     p = procs.start(
         [
             "-m",
-            "hil.cli.main",
+            "hil.cli",
             "telemetry",
             "--connect",
             f"tcp/127.0.0.1:{port}",
