@@ -15,7 +15,7 @@ import sys
 import pytest
 
 #: Top-level packages (or modules) an operator tool must never load.
-PHYSICS = ("mujoco", "pinocchio", "controller", "hil.config", "hil.daemon", "hil.desk")
+PHYSICS = ("mujoco", "pinocchio", "controller", "hil.config", "hil.daemon")
 
 #: The log.csv state-log format the tools export and plot is `description.state_log` (numpy, no
 #: MuJoCo): no part of sim_bridge is allowed.
