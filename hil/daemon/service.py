@@ -71,7 +71,7 @@ Vector = NDArray[np.float64]
 
 
 class Telemetry(Protocol):
-    """What the loop needs from telemetry (hil.telemetry.TelemetryService provides it)."""
+    """What the loop needs from telemetry (`hil.daemon.telemetry.publisher.TelemetryService`)."""
 
     def start(self) -> None: ...
 

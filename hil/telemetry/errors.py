@@ -1,4 +1,4 @@
-"""Errors of the telemetry package: a small hierarchy under `hil.errors.HilError`.
+"""Errors of the telemetry, both sides: a small hierarchy under `hil.errors.HilError`.
 
 Every message is one line, so that ``hil`` prints it as ``hil: error: ...`` without a traceback.
 

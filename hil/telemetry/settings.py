@@ -1,6 +1,6 @@
 """The ``[telemetry]`` configuration section (`ZenohConfig`), free of the physics.
 
-It lives here, not in `hil.config`, so that the telemetry package and the operator tools
+It lives here, not in `hil.config`, so that the wire contract and the operator tools
 (``hil telemetry``, ``record``, ``plot``, ``command``) build their zenoh sessions without
 importing `hil.config`. It is the one definition of the section: its types, ranges, units and
 defaults; `hil.config` decodes ``[telemetry]`` straight into it (and adds only the cross-field
