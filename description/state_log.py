@@ -21,8 +21,7 @@ import csv
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from types import TracebackType
-from typing import IO, Self
+from typing import IO
 
 import numpy as np
 from numpy.typing import NDArray
@@ -55,10 +54,8 @@ LOG_EXTRA = slice(LOG_U.stop, None)
 
 
 class StateLogWriter:
-    """Writes state rows to a CSV file; a context manager that flushes and closes on exit.
-
-    Its own ``__enter__``/``__exit__`` rather than `drivers.closing.Closing`'s: the format's
-    package depends on nothing of ours (the plant and the operator's CSV export both write it).
+    """Writes state rows to a CSV file; `close` writes what is left (``contextlib.closing``
+    makes it a ``with`` block).
 
     Parameters
     ----------
@@ -148,17 +145,6 @@ class StateLogWriter:
         if not self._fh.closed:
             self._write_block()
             self._fh.close()
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
 
 def row_format(n_extra: int = 0) -> str:

@@ -2,8 +2,7 @@
 
 The drivers' endpoints, the telemetry service and recorder and the desk's network namespace
 all hold an OS resource (a socket, a file, a process) that ``with`` must release however the
-block ends; this is their one ``__enter__``/``__exit__`` (the state log's writer, in
-`description`, which depends on nothing of ours, has its own).
+block ends; this is their one ``__enter__``/``__exit__``.
 """
 
 from __future__ import annotations

@@ -230,11 +230,5 @@ class Cia402PlantProcess(PlantProcess):
             self._housekeeping(now)
             self._drive_fault_script()
             self._apply(self.drives.output())
-            for _ in range(self.n_sub):
-                p.step(1)
-                step += 1
-                if step % imu_every == 0:
-                    self.imu.sample(p)
-                for sample in self.imu.due(p.time):
-                    self._send_imu(sample)
+            step = self._substeps(step, imu_every)
             self.stats.steps += 1

@@ -34,6 +34,7 @@ import logging
 import math
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
@@ -505,6 +506,24 @@ class PlantProcess:
             self._send_imu(self._pending_imu)
         self._send_feedback(k)
 
+    def _substeps(
+        self, step: int, imu_every: int, each: Callable[[int], None] | None = None
+    ) -> int:
+        """One control period of physics in real time: `n_sub` steps from physics step
+        `step`, the IMU sampled every `imu_every` steps and its due samples sent, then
+        `each(step)` after every step (the drives' feedback); returns the step count."""
+        p = self.plant
+        for _ in range(self.n_sub):
+            p.step(1)
+            step += 1
+            if step % imu_every == 0:
+                self.imu.sample(p)
+            for sample in self.imu.due(p.time):
+                self._send_imu(sample)
+            if each is not None:
+                each(step)
+        return step
+
     def _run_realtime(self) -> None:
         s, p = self.s, self.plant
         feedback_every = max(1, round(1.0 / (s.feedback_rate_hz * p.timestep)))
@@ -515,6 +534,13 @@ class PlantProcess:
         step = 0
         seq = 0
         reported = 0  # lost periods already logged
+
+        def feedback(step: int) -> None:
+            nonlocal seq
+            if step % feedback_every == 0:
+                self._send_feedback(seq)
+                seq += 1
+
         last_report = -math.inf
         while not self._done():
             now = grid.wait(self._stop)
@@ -533,14 +559,5 @@ class PlantProcess:
             self._receive(0.0)
             self._housekeeping(now)
             self._apply(self.nodes.output(now, self.plant.saturation_mask(), self.plant.brakes_on))
-            for _ in range(self.n_sub):
-                p.step(1)
-                step += 1
-                if step % imu_every == 0:
-                    self.imu.sample(p)
-                for sample in self.imu.due(p.time):
-                    self._send_imu(sample)
-                if step % feedback_every == 0:
-                    self._send_feedback(seq)
-                    seq += 1
+            step = self._substeps(step, imu_every, feedback)
             self.stats.steps += 1

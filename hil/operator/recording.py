@@ -32,6 +32,7 @@ import math
 import os
 import time
 from collections.abc import Iterator, Mapping
+from contextlib import closing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -781,7 +782,7 @@ def export_csv(recording: Recording, csv_path: str | Path) -> int:
         writer = StateLogWriter(csv_path)
     except OSError as exc:
         raise TelemetryError(f"cannot write {csv_path}: {exc.strerror or exc}") from None
-    with writer:
+    with closing(writer):
         q = log.stack(Q_COLUMNS)
         qd = log.stack(QDOT_COLUMNS)
         xc = log.stack(("xc", "yc"))

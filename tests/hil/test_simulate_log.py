@@ -4,6 +4,7 @@ decimated with ``--log-every N`` while the figure and metrics keep every period.
 from __future__ import annotations
 
 import json
+from contextlib import closing
 from dataclasses import asdict
 from pathlib import Path
 
@@ -41,7 +42,8 @@ def awkward_rows(n: int) -> np.ndarray:
 @pytest.mark.parametrize("every", [1, 3])
 def test_whole_log_write_is_the_row_writers_text(tmp_path: Path, every: int) -> None:
     rows = awkward_rows(50)
-    with StateLogWriter(tmp_path / "rows.csv", decimation=every) as writer:
+    writer = StateLogWriter(tmp_path / "rows.csv", decimation=every)
+    with closing(writer):
         for r in rows:
             writer.write(float(r[0]), r[1:13], r[15:27], r[13:15], r[27:37])
     n = write_state_rows(tmp_path / "whole.csv", rows, every)

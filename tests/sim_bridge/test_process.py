@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import logging
 import time
+from contextlib import closing
 from pathlib import Path
 
 import numpy as np
@@ -41,9 +42,10 @@ def _rows(n: int) -> np.ndarray:
 @pytest.mark.parametrize(("block", "every"), [(1, 1), (7, 1), (7, 3), (4096, 2)])
 def test_a_log_in_blocks_is_the_row_writers_text(tmp_path: Path, block: int, every: int) -> None:
     rows = _rows(53)
-    with StateLogWriter(
+    writer = StateLogWriter(
         tmp_path / "rows.csv", decimation=every, extra_columns=("brakes",), block_rows=block
-    ) as writer:
+    )
+    with closing(writer):
         for r in rows:
             row = writer.next_row()
             if row is not None:  # filled in place, part by part
@@ -68,7 +70,7 @@ def test_a_flushed_block_log_has_every_row_so_far(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="at least one row, got 0"):
         StateLogWriter(tmp_path / "bad.csv", block_rows=0)
     with (
-        StateLogWriter(tmp_path / "x.csv", extra_columns=("brakes",)) as w,
+        closing(StateLogWriter(tmp_path / "x.csv", extra_columns=("brakes",))) as w,
         pytest.raises(ValueError, match="1 extra log values expected, got 0"),
     ):
         w.write(0.0, np.zeros(12), np.zeros(12), np.zeros(2), np.zeros(10))
