@@ -219,6 +219,18 @@ GROWTH_RATIO = 1.2
 END_STOP_MARGIN = 1e-3  # [m]
 
 
+def settled_in_words() -> str:
+    """The settled definition in one sentence, from its constants (for reports)."""
+    return (
+        f"a run is settled from T when every {STILL_WINDOW:g} s window from T on has the mean "
+        "tilt within "
+        f"{SETTLED_TILT * 1e3:g} mrad of level per the IMU, max |x_c| under "
+        f"{SETTLED_XC * 1e3:g} mm, the masses still (< {SETTLED_STILL * 1e3:g} mm peak to "
+        f"peak), yaw and arm means within {SETTLED_OUTPUT * 1e3:g} mrad of target, and no "
+        f"mass went beyond {SETTLED_STROKE:g} m"
+    )
+
+
 def level_tilt(imu_bias: Vector | tuple[float, ...], gamma: float = 0.0) -> Vector:
     """The true tilt (alpha, beta) (2,) [rad] of a platform levelled per a biased IMU.
 

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from hil.desk.analysis import settled_in_words
 from hil.desk.campaign_run import COLUMNS, Row
 
 
@@ -154,10 +155,9 @@ def markdown(info: CampaignInfo, s: CampaignSummary, rows: Sequence[Row]) -> str
         "",
         f"{info.duration:g} s per run from roll {info.initial_roll:g} rad, pitch "
         f"{info.initial_pitch:g} rad; seed {info.seed}; {info.engine}; wall time "
-        f"{info.wall_time:.1f} s. Settled = |phi| < 1 mrad + the IMU bias on that axis, masses "
-        "still (< 5 mm peak to peak over the trailing 10 s), yaw and arm within 5 mrad, "
-        '|x_c| < 2 mm, all on the plant\'s truth (docs/campaign.md). "Final" = the largest '
-        "value over the last 10 s.",
+        f"{info.wall_time:.1f} s. Settled: {settled_in_words()}, all on the plant's truth "
+        '(docs/control.md, the settled definition). "Final" = the largest value over the '
+        "last 10 s.",
         "",
         "| quantity | value |",
         "|---|---|",
