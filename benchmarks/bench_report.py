@@ -7,6 +7,14 @@ import os
 from pathlib import Path
 from typing import Any
 
+#: The robust law without the arm's modes (its swing damping and its disturbance observer), as
+#: config overrides: the law as it was before them, so that what the code's layout costs is
+#: told apart from what they cost.
+WITHOUT_ARM_MODES: dict[str, Any] = {
+    "arm_swing": {"enabled": False},
+    "gains": {"robust": {"arm_dob_tau": 0.0}},
+}
+
 
 def row(
     figure: str, value: str, target: str = "", met: bool | None = None, load: str | None = None

@@ -24,12 +24,12 @@ from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
-from bench_report import row, spread, write_rows
+from bench_report import WITHOUT_ARM_MODES, row, spread, write_rows
 from numpy.typing import NDArray
 
 from controller.damping import DampingController
 from controller.laws import LAW_NAMES, ProposedLaw
-from hil.config import Config
+from hil.config import Config, config_from_mapping
 from hil.daemon.factory import build_controller
 
 Vector = NDArray[np.float64]
@@ -117,9 +117,9 @@ def side_by_side(steps: int) -> dict[str, float]:
     }
 
 
-def robust_step(steps: int) -> dict[str, float]:
+def robust_step(steps: int, config: Config | None = None) -> dict[str, float]:
     """One repeat of the robust law's update alone: p50 and p99 [us]."""
-    ctrl = build_controller(Config(), law="robust")
+    ctrl = build_controller(config or Config(), law="robust")
     pool = states(64)
     times = np.empty(steps)
     for i, (q, v) in enumerate(pool):  # warm-up
@@ -173,15 +173,21 @@ def main() -> None:
             f" | ratio {r['ratio_p50']:.2f} | |du| {r['max_abs_u_difference_N']:.1e} N"
             f" | load {r['load_average_1min']:.2f}"
         )
-    print(f"robust law (the default), update alone, {args.steps} calls")
-    robust = []
-    for k in range(args.repeats):
-        r = robust_step(args.steps)
-        robust.append(r)
-        print(
-            f"  run {k + 1}: update p50 {r['p50_us']:6.1f} p99 {r['p99_us']:6.1f} us"
-            f" | load {r['load_average_1min']:.2f}"
-        )
+    robust: list[dict[str, float]] = []
+    lean: list[dict[str, float]] = []
+    plain = config_from_mapping(WITHOUT_ARM_MODES)
+    for name, results, config in (
+        ("the default", robust, None),
+        ("without the arm's modes", lean, plain),
+    ):
+        print(f"robust law ({name}), update alone, {args.steps} calls")
+        for k in range(args.repeats):
+            r = robust_step(args.steps, config)
+            results.append(r)
+            print(
+                f"  run {k + 1}: update p50 {r['p50_us']:6.1f} p99 {r['p99_us']:6.1f} us"
+                f" | load {r['load_average_1min']:.2f}"
+            )
     if args.per_law:
         per_law(args.steps)
     p99 = [r["update_p99_us"] for r in runs]
@@ -215,6 +221,11 @@ def main() -> None:
                 f"{spread([r['p50_us'] for r in robust])} / "
                 f"{spread([r['p99_us'] for r in robust])} us",
                 load=spread([r["load_average_1min"] for r in robust], "{:.2f}"),
+            ),
+            row(
+                "controller step p50 / p99 (robust without the arm's modes, update)",
+                f"{spread([r['p50_us'] for r in lean])} / {spread([r['p99_us'] for r in lean])} us",
+                load=spread([r["load_average_1min"] for r in lean], "{:.2f}"),
             ),
         ],
     )

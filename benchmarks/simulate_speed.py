@@ -42,16 +42,18 @@ import time
 from pathlib import Path
 
 import mujoco
-from bench_report import row, spread, write_rows
+from bench_report import WITHOUT_ARM_MODES, row, spread, write_rows
 
 from description.state_log import U_COLUMNS
-from hil.config import Config
+from hil.config import Config, config_from_mapping
 from hil.desk.campaign_bounds import CampaignBounds, draw_plant, run_config
 from hil.desk.simulate import Scenario, run_closed_loop
 from sim_bridge.plant import MujocoPlant, steps_per_period
 
 #: The paper's law (the speed targets' reference) and the default one.
 LAWS = ("proposed", "robust")
+#: The robust law without the arm's modes (`bench_report.WITHOUT_ARM_MODES`).
+PLAIN = "robust without the arm's modes"
 #: One run of ``hil campaign``: seed and index of its draw within the default bounds.
 CAMPAIGN_SEED, CAMPAIGN_INDEX = 0, 0
 #: The clocks a real-time factor can be taken on [s].
@@ -141,10 +143,11 @@ def main() -> None:
     global clock
     clock = CLOCKS[args.clock]
     cfg = Config()
+    plain = config_from_mapping(WITHOUT_ARM_MODES)
     scenario = scenario_of(cfg, args.duration)
     campaign_cfg = campaign_config(cfg)
     cli = [*(f"cli {law}" for law in LAWS), f"cli {cfg.controller.law} --no-figure"]
-    kinds = [*LAWS, "campaign", *(cli if args.cli else [])]
+    kinds = [*LAWS, PLAIN, "campaign", *(cli if args.cli else [])]
     print(
         f"closed loop vs raw MuJoCo, {args.duration:g} s simulated "
         f"(real-time factors on {args.clock} time)"
@@ -170,6 +173,9 @@ def main() -> None:
                 law, *flags = kind[4:].split()
                 x = cli_speed(law, args.duration, figure="--no-figure" not in flags)
                 parts.append(f"{kind} {x:5.1f}x ({x / raw:.2f})")
+            elif kind == PLAIN:
+                x, replay = loop_speed(plain, "robust", scenario)
+                parts.append(f"{kind} {x:5.1f}x ({x / raw:.2f}; replay {replay:5.1f}x)")
             elif kind == "campaign":
                 base = raw_campaign
                 x, replay = loop_speed(campaign_cfg, campaign_cfg.controller.law, scenario)

@@ -155,6 +155,8 @@ class PlatformDynamics:
         pin.crba(self.model, self.data, probe)
         self._upper_only = not np.array_equal(self.data.M, self.data.M.T)
         self._lower = np.tri(NQ, k=-1, dtype=bool)
+        self._flange = self.model.getFrameId("flange")
+        self._platform = self.model.getJointId("yaw")  # the platform turns with its last joint
 
     def compute(self, q: Vector, qdot: Vector) -> DynamicsTerms:
         """Evaluate every term at (q [rad, m], qdot [rad/s, m/s]), both shape (12,)."""
@@ -212,6 +214,19 @@ class PlatformDynamics:
     def com_jacobian(self, q: Vector) -> Matrix:
         """Jacobian of the world CoM position with respect to q, shape (3, 12)."""
         return np.array(pin.jacobianCenterOfMass(self.model, self.aux, q))
+
+    def flange(self, q: Vector) -> tuple[Vector, Vector]:
+        """The arm's flange at `q` (12,): its offset from the CoM in the platform's frame (3,)
+        [m] (what a weight there does to the balance, whatever the tilt) and the vertical row
+        of its translational Jacobian in the world (12,) [m/rad, m/m] (what a vertical force
+        F_z there does to the generalized forces: ``F_z * row``)."""
+        model, aux = self.model, self.aux
+        J = pin.computeFrameJacobian(model, aux, q, self._flange, pin.LOCAL_WORLD_ALIGNED)
+        pin.updateFramePlacement(model, aux, self._flange)
+        p_f = np.array(aux.oMf[self._flange].translation)
+        R = aux.oMi[self._platform].rotation
+        c = pin.centerOfMass(model, aux, q)
+        return np.asarray(R.T @ (p_f - c)), np.array(J[2])
 
     def forward_dynamics(self, q: Vector, qdot: Vector, tau: Vector) -> Vector:
         """qddot for generalized forces `tau` (12,) by the articulated-body algorithm."""

@@ -9,12 +9,12 @@ the held positions,
 and the collocated PFL (`controller.pfl.pfl_input`) turns it into u with the model's inertia
 and its bias C qdot + g, so the arm and the masses stay where they were captured instead of
 falling. The model's gravity is not the platform's: a law that has learned the difference (the
-robust law's integral action, `RobustDampingController.integral_torque`) hands it over at
-`capture`, and the hold adds it to every command, so a heavier arm or a payload does not sag
-by its weight over the hold's stiffness (K = 25 /s^2 through an effective inertia of a few
-kg m^2 is only tens of N m per rad). When the platform's attitude is not fresh (a lost IMU)
-the last good attitude is used for the model terms, the platform rates are taken as zero, and
-the yaw propeller is left at zero torque (yaw is measured by the IMU only).
+robust law's integral action and arm observer, `RobustDampingController.learned_torque`)
+hands it over at `capture`, and the hold adds it to every command, so a heavier arm or a
+payload does not sag by its weight over the hold's stiffness (K = 25 /s^2 through an effective
+inertia of a few kg m^2 is only tens of N m per rad). When the platform's attitude is not
+fresh (a lost IMU) the last good attitude is used for the model terms, the platform rates are
+taken as zero, and the yaw propeller is left at zero torque (yaw is measured by the IMU only).
 """
 
 from __future__ import annotations
@@ -88,7 +88,7 @@ class GravityHold:
         feedforward : (10,), optional
             Added to the command for as long as the hold lasts [N m, N]: what the law had
             learned of the model's error when the hold began (the robust law's
-            `integral_torque`: a heavier arm, a payload). Without it the hold compensates the
+            `learned_torque`: a heavier arm, a payload). Without it the hold compensates the
             model's gravity alone, and the arm sags by the error over the hold's stiffness.
         """
         q = np.asarray(q, dtype=float)

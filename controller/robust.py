@@ -15,13 +15,23 @@ built on Theorem 2's law, ``eq:qm_ref_final``, and adds what a real platform nee
    ``x_c - R b = 0``, the masses sit at ``q_m* + G b`` (their integral) and the model's x_c
    there at phi = 0 equals ``R b`` too: the platform is level per the IMU, and since the true
    CoM is under the pivot at rest, the masses are at the **true** balancing point.
-3. **Integral action** on every output (yaw, masses, arm), added as torques and forces
+3. **Integral action** on yaw and the masses (and the arm while its disturbance observer is
+   off), added as torques and forces
    ``-Lambda_jj K_i,j int(e_j) dt`` (Lambda_jj: the model's effective inertia of output j at the
    target), with ``K_i,j = integral_ratio D_j K_j`` (Routh: the PID of each output is stable for
    ratios < 1; for the masses D_j, K_j are D D_m and D K_m). It removes the sag that a wrong arm
    mass leaves under the PFL, and the mass offset that a wrong rail force (an IMU bias tilts the
    model's rails) would leave. The integral is kept within ``integral_limit`` of each
    actuator's limit; steps that needed it are counted.
+3a. **The arm's disturbance observer** (``arm_dob_tau`` > 0; `controller.carried_weight`): what
+   the arm accelerates beyond the model's prediction for the command applied (a payload, a
+   wrong link mass), estimated from the encoders' rates and subtracted from the arm's reference
+   acceleration. It replaces the arm's integral (one integrator per joint, so the loop's rest
+   is unique). The same estimate read as a vertical force at the flange is the weight the arm
+   carries: its CoM shift enters the CoM error at once, the balancing point follows through a
+   critically damped filter at ``payload_omega``, and the swing estimates take the shift as the
+   swing it starts (a weight joining the system moves its CoM off the pivot, and no internal
+   force can move it back).
 4. **The stroke**: the mass reference is written as a target offset from the balancing point,
    ``e_d = K_m^-1 Mbar_cm^T (D_c x_c_dot + K_c x_c)``, ``qm_ddot_ref = D (K_m (e_d - e) - D_m
    e_dot)`` (unclipped, exactly ``eq:qm_ref_final``); e_d is kept within the stroke between the
@@ -54,6 +64,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller.arm_damping import ArmSwingConfig, ArmSwingDamper, arm_coupling
+from controller.carried_weight import ArmDisturbanceObserver, ShiftFollower, carried_weight
 from controller.com_coordinates import com_coupling
 from controller.damping import ControlOutput, DampingController, OutputGains, Targets
 from controller.dynamics import PlatformDynamics
@@ -196,6 +207,9 @@ class RobustDiagnostics:
         whether the config and the operator allow it (`controller.arm_damping`).
     arm_swing_steps, arm_swing_guarded
         Counters: steps with the arm's share above zero; steps its joint-limit guard acted.
+    carried_mass
+        The weight the arm carries beyond the model, as a mass at the flange [kg] (the arm's
+        disturbance observer; 0 while it is off or the pose hides it).
     """
 
     balance_offset: Vector
@@ -215,6 +229,7 @@ class RobustDiagnostics:
     arm_swing_allowed: bool = False
     arm_swing_steps: int = 0
     arm_swing_guarded: int = 0
+    carried_mass: float = 0.0
 
 
 @dataclass
@@ -224,6 +239,9 @@ class _Step:
     ds: Matrix  # the attitude state's derivative (3, 2)
     db: Vector  # the balance estimate's (2,)
     d_int: Vector  # the integral's (10,)
+    d_xi: Vector  # the arm's disturbance observer's (7,) [rad/s^2]
+    d_pay: Matrix  # the weight's balancing-point filter's (2, 2) [m/s, m/s^2]
+    shift_yaw: Vector  # the weight's CoM shift in the yaw frame (2,) [m]
     xc_model_yaw: Vector  # the model's CoM in the yaw frame (2,) [m]
     xc_yaw: Vector  # the law's CoM in the yaw frame (2,) [m]
     vc_yaw: Vector  # and its velocity (2,) [m/s]
@@ -281,6 +299,20 @@ class RobustDampingController(DampingController):
         self._D_out = np.concatenate([[g.D_gamma], np.diag(law.D @ law.D_m), g.D_r])
         self._K_out = np.concatenate([[g.K_gamma], np.diag(law.D @ law.K_m), g.K_r])
         self._K_i = law.integral_ratio * self._D_out * self._K_out
+        #: The arm's disturbance observer (None: off, the arm's integral learns instead); with
+        #: it, the weight it reveals moves the balancing point (`controller.carried_weight`)
+        self.arm_observer = (
+            ArmDisturbanceObserver(float(law.arm_dob_tau)) if law.arm_dob_tau > 0 else None
+        )
+        if self.arm_observer is not None:
+            self._K_i[_ARM_Y] = 0.0
+        #: the weight's share of the balancing point, filtered
+        self.shift_follower = ShiftFollower(float(law.payload_omega))
+        self._carried = 0.0  # the weight's mass [kg] (diagnostics)
+        self._d_hat = np.zeros(7)  # the arm observer's last estimate [rad/s^2]
+        self._shift_last = np.zeros(2)  # the weight's CoM shift the estimates have taken [m]
+        self._shift_held = np.zeros(2)  # the weight's CoM shift, held while the arm moves [m]
+        self._b_now = np.zeros(2)  # the CoM error the law uses, yaw frame [m]
         self.integral = np.zeros(NU)  # int(e) dt of [gamma, q_m - q_m*, q_r] [rad s, m s]
         self.stroke_limited = 0
         self.integral_clamped = 0
@@ -326,6 +358,7 @@ class RobustDampingController(DampingController):
             raise ControllerError("the masses cannot move the CoM at this target") from None
         #: q_m* + G b is the balancing point for the CoM error b (yaw frame)
         self._G = S_inv @ yaw_rotation(tg.gamma_des)
+        self._G_inv = yaw_rotation(tg.gamma_des).T @ S
         # K_g = d g_phi / d x_c at the level target [N m / m]: the model's gravity error for a
         # CoM error, which the PFL must not try to correct with the masses
         h = 1e-4
@@ -391,54 +424,100 @@ class RobustDampingController(DampingController):
 
     def balancing_point(self) -> Vector:
         """The balancing mass position the law drives to now, ``q_m* + G b`` (2,) [m]."""
-        return np.asarray(self.targets.qm_star + self._G @ self.balance.b)
+        return np.asarray(self.targets.qm_star + self._G @ self._b_now)
 
     # ---- state for linearization ---------------------------------------------------------
     def state_vector(self) -> Vector:
         """z = [attitude state (6, axis-major), b (2), integral (10), swing estimate (4,
-        x then v)], shape (22,)."""
+        x then v), the arm's disturbance observer xi (7), the weight's balancing-point filter
+        (4, position then rate)], shape (33,)."""
         return np.concatenate(
             [
                 self.attitude.s.T.ravel(),
                 self.balance.b,
                 self.integral,
                 self.swing_estimate.h.ravel(),
+                self._arm_xi(),
+                self.shift_follower.z.ravel(),
             ]
         )
 
     def set_state_vector(self, z: Vector) -> None:
-        """Set the internal state from `z` (22,) (see `state_vector`)."""
+        """Set the internal state from `z` (33,) (see `state_vector`)."""
         self.attitude.s[:] = np.asarray(z[:6]).reshape(2, 3).T
         self.attitude.started = True
         self.balance.b[:] = z[6:8]
         self.integral[:] = z[8:18]
         self.swing_estimate.h[:] = np.asarray(z[18:22]).reshape(2, 2)
+        if self.arm_observer is not None:
+            self.arm_observer.xi[:] = z[22:29]
+            self.arm_observer.started = True
+        self.shift_follower.z[:] = np.asarray(z[29:33]).reshape(2, 2)
 
     def reset(self) -> None:
-        """Restart the attitude observer at the next sample (b and integrals are kept)."""
+        """Restart the attitude observer and the arm's disturbance observer at the next sample
+        (b and integrals are kept)."""
         self.attitude.reset()
+        if self.arm_observer is not None:
+            self.arm_observer.started = False
         self._t_last = None
 
     # ---- the law -----------------------------------------------------------------------
     def evaluate(self, q: Vector, qdot: Vector) -> tuple[ControlOutput, Vector]:
-        """The command for measurement (q, qdot) (12,) each, and dz/dt (22,).
+        """The command for measurement (q, qdot) (12,) each, and dz/dt (33,).
 
         q[PHI] and qdot[PHI] are the IMU's attitude and rates; the rest are the drives'
         encoders. Does not change the internal state.
         """
         out, step = self._command(q, qdot)
         dh = self.swing_estimate.derivative(step.xc_yaw, step.vc_yaw)
-        return out, np.concatenate([step.ds.T.ravel(), step.db, step.d_int, dh.ravel()])
+        return out, np.concatenate(
+            [step.ds.T.ravel(), step.db, step.d_int, dh.ravel(), step.d_xi, step.d_pay.ravel()]
+        )
 
-    def integral_torque(self) -> Vector:
-        """The integral action's forces and torques now (10,) [N, N m], within its limits.
+    def learned_torque(self) -> Vector:
+        """What the law has learned that the model's gravity and the PD lack, as forces and
+        torques now (10,) [N, N m] (the arm's and a payload's weight error, the rails' tilt
+        under an IMU bias).
 
-        ``-Lambda_jj K_i,j int(e_j) dt`` per output, kept within ``integral_limit`` of each
-        actuator's limit: what the loop has learned that the model's gravity and the PD lack
-        (the arm's and a payload's weight error, the rails' tilt under an IMU bias).
+        The integral action ``-Lambda_jj K_i,j int(e_j) dt`` per output, kept within
+        ``integral_limit`` of each actuator's limit, and on the arm, while its disturbance
+        observer runs, the torque ``-Lambda_jj d_hat_j`` of its last estimate.
         """
         u_int = self._int_gain * self.integral
-        return np.asarray(np.clip(u_int, -self._int_torque_limit, self._int_torque_limit))
+        u = np.clip(u_int, -self._int_torque_limit, self._int_torque_limit)
+        u[_ARM_Y] -= self._lam_out[_ARM_Y] * self._d_hat
+        return np.asarray(u)
+
+    def _arm_xi(self) -> Vector:
+        """The arm's disturbance observer's state (7,) [rad/s] (zeros while it is off)."""
+        return self.arm_observer.xi if self.arm_observer is not None else np.zeros(7)
+
+    def arm_disturbance(self, q_r_dot: Vector) -> Vector:
+        """The arm's disturbance observer's estimate (7,) [rad/s^2] for the arm's joint rates
+        `q_r_dot` (7,) [rad/s] (zeros while it is off)."""
+        if self.arm_observer is None:
+            return np.zeros(7)
+        return self.arm_observer.estimate(q_r_dot)
+
+    def _weight_shift(self, q: Vector, d_hat: Vector, qm_star: Vector) -> Vector:
+        """The CoM shift in the yaw frame (2,) [m] of the weight the arm's disturbance `d_hat`
+        (7,) [rad/s^2] reveals (`controller.carried_weight`), the masses at the balancing
+        point `qm_star` (2,) [m]; zero while the observer is off.
+
+        A weight is what the arm needs to hold its pose: while the arm is moved on purpose (a
+        shaped move, the arm-assisted swing mode) the estimate holds its last value, since the
+        model's inertia errors then look like weight.
+        """
+        if self.arm_observer is None:
+            return np.zeros(2)
+        moving = self.move_progress()[1] > 0.0
+        if moving or (self.arm_swing is not None and self.arm_swing.share > 0.0):
+            return self._shift_held
+        q_b = q.copy()
+        q_b[QM] = qm_star
+        self._carried, self._shift_held = carried_weight(self.dynamics, q_b, d_hat)
+        return self._shift_held
 
     def _mass_reference(
         self, e: Vector, e_dot: Vector, M_cm: Matrix, xc: Vector, xc_dot: Vector
@@ -486,7 +565,16 @@ class RobustDampingController(DampingController):
         terms = self.dynamics.compute(qe, ve)
         self._gamma_now = float(qe[YAW])
         R = yaw_rotation(self._gamma_now)
-        b = self.balance.b
+        # what the arm carries beyond the model, from its disturbance observer: the CoM shift
+        # of that weight is known at once, the balance estimate learns the rest
+        d_hat = self._d_hat = self.arm_disturbance(qdot[QR])
+        # the masses follow the weight's share of the balancing point through a critically
+        # damped filter (its acceleration fed forward): at once, but without a step
+        follow = self.shift_follower
+        pz, pz_dot = follow.z
+        qm_star = self._qm_star_now = self.targets.qm_star + self._G @ self.balance.b + pz
+        shift = self._weight_shift(qe, d_hat, qm_star)
+        b = self.balance.b - shift
         b_world = R @ b
         # the model, corrected by its CoM error: x_c - R b, and K_g R b out of the roll/pitch
         # gravity (the PFL must not fight a tilt the model only imagines)
@@ -494,14 +582,16 @@ class RobustDampingController(DampingController):
         xc_dot = terms.xc_dot.copy()
         nle = terms.nle.copy()
         nle[PHI] -= self._K_g @ b_world
-        qm_star = self._qm_star_now = self.targets.qm_star + self._G @ b
-        e, e_dot = qe[QM] - qm_star, ve[QM]
+        pz_ddot = follow.acceleration(-self._G @ shift)
+        self._b_now = self.balance.b + self._G_inv @ pz
+        e, e_dot = qe[QM] - qm_star, ve[QM] - pz_dot
         M_cm = np.array(com_coupling(terms)).reshape(2, 2)
         # the switches read the narrow-band swing estimate: the swing mode, with hysteresis
         amp = self._amp_now = float(np.hypot(*self.swing_gate.amplitude()))
         law = self.robust
         self._swing_now = amp > (law.swing_exit if self._swing else law.swing_enter)
         qm_ref, cut = self._mass_reference(e, e_dot, M_cm, xc, xc_dot)
+        qm_ref = qm_ref + pz_ddot
         # masses' integral as acceleration (so the rail guard sees it), yaw and arm's as effort
         u_int = self._int_gain * self.integral
         over_mask = np.abs(u_int) > self._int_torque_limit
@@ -533,6 +623,8 @@ class RobustDampingController(DampingController):
                 self._gamma_now,
                 arm_coupling(terms),
             )
+        # the arm's disturbance observer (module notes, 3a) takes what the model lacks out
+        ref[_ARM_Y] -= d_hat
         # the collocated PFL on the corrected model, plus the yaw and arm integral
         u_raw = pfl_input(terms, ref, self._pfl_work, nle) + u_int
         out = self.output(u_raw, ref, terms)
@@ -541,7 +633,15 @@ class RobustDampingController(DampingController):
         rhs[ACTUATED] += out.u
         acc = self.dynamics.solve_mass(rhs)
         ds = obs.derivative(q[PHI], qdot[PHI], acc[PHI])
-        xc_model_yaw = R.T @ terms.xc
+        d_xi = np.zeros_like(d_hat)
+        if self.arm_observer is not None:
+            # against the arm's acceleration that the PFL's own part of the command gives: the
+            # integral torques of yaw reach the arm through the model's coupling, and a real
+            # yaw disturbance they balance does not (else the arm would settle off target)
+            rhs_pfl = rhs.copy()
+            rhs_pfl[ACTUATED] -= u_int
+            d_xi = self.arm_observer.derivative(self.dynamics.solve_mass(rhs_pfl)[QR], d_hat)
+        xc_model_yaw = R.T @ terms.xc + shift
         db = self.balance.derivative(xc_model_yaw)
         # conditional integration: not far from the target, not for the masses while the swing
         # mode moves them on purpose, and not further into a torque limit already reached
@@ -554,14 +654,18 @@ class RobustDampingController(DampingController):
         d_int = np.where((np.abs(err) > band) | winding, 0.0, err)
         if self._swing_now:
             d_int[_QM_Y] = 0.0
-        if arm is not None and arm.share > 0.0:
-            d_int[_ARM_Y] = 0.0  # the arm is moved off its target on purpose
+        if (arm is not None and arm.share > 0.0) or self.arm_observer is not None:
+            # the arm is moved off its target on purpose, or its observer is its integral
+            d_int[_ARM_Y] = 0.0
         step = _Step(
             ds=ds,
             db=db,
             d_int=d_int,
+            d_xi=d_xi,
+            d_pay=np.stack([pz_dot, pz_ddot]),
             xc_model_yaw=xc_model_yaw,
             xc_yaw=R.T @ xc,
+            shift_yaw=shift,
             vc_yaw=R.T @ xc_dot,
             swing=self._swing_now,
             cut=cut,
@@ -584,7 +688,11 @@ class RobustDampingController(DampingController):
         """The command for measurement (q, qdot) at `t` [s]; advances the state by `period`."""
         if self._t_last is not None and not 0.0 <= t - self._t_last <= _RESTART_GAP:
             self.attitude.reset()
+            if self.arm_observer is not None:
+                self.arm_observer.started = False
             self.restarts += 1
+        if self.arm_observer is not None and not self.arm_observer.started:
+            self.arm_observer.start(qdot[QR])
         self._t_last = t
         if self._shape_from is None:
             self._shape_from = np.concatenate([[q[YAW]], q[QR]])
@@ -607,6 +715,15 @@ class RobustDampingController(DampingController):
         self.attitude.s += period * step.ds
         self.balance.step(period, step.xc_model_yaw)
         self.integral += period * step.d_int
+        if self.arm_observer is not None:
+            self.arm_observer.xi += period * step.d_xi
+        self.shift_follower.z += period * step.d_pay
+        # the weight's CoM shift is a swing of its size at once (internal forces cannot move the
+        # CoM back): the estimates take its change directly instead of through their band
+        jump = step.shift_yaw - self._shift_last
+        self._shift_last = step.shift_yaw
+        self.swing_estimate.h[0] += jump
+        self.swing_gate.h[0] += jump
         self.swing_estimate.step(period, step.xc_yaw, step.vc_yaw)
         sw = self.swing_gate
         sw.step(period, step.xc_yaw, step.vc_yaw)
@@ -640,6 +757,7 @@ class RobustDampingController(DampingController):
             swing_steps=self.swing_steps,
             integral_clamped=self.integral_clamped,
             restarts=self.restarts,
+            carried_mass=self._carried,
             **self._arm_swing_diagnostics(),
         )
 

@@ -132,7 +132,7 @@ def _loop_function(
 def _expected_state(
     ctrl: DampingController, plant: PlatformDynamics, q0: Vector, sweeps: int = 4
 ) -> Vector:
-    """The controller state z (18,) expected at the plant's rest at `q0` (Newton's start).
+    """The controller state z expected at the plant's rest at `q0` (Newton's start).
 
     b is the model's x_c there, the observer's disturbance cancels the model's acceleration, and
     the integrals supply the torques that the plant's gravity needs beyond the PFL's.
@@ -154,9 +154,13 @@ def _expected_state(
         out, dz = ctrl.evaluate(q0, zeros)
         z[2] += dz[1]  # d absorbs the model's roll acceleration
         z[5] += dz[4]
-        if np.all(k > 0):
-            missing = g_true - out.u_raw
-            z[8:18] -= missing / k
+        missing = g_true - out.u_raw
+        has = k > 0
+        z[8:18][has] -= missing[has] / k[has]
+        if ctrl.arm_observer is not None:
+            # the arm's disturbance observer supplies the arm's share instead: its estimate
+            # (q_r_dot - xi) / tau at rest is -missing / Lambda
+            z[22:29] += ctrl.arm_observer.tau * missing[3:] / ctrl._lam_out[3:]
     return z
 
 
@@ -238,6 +242,9 @@ def analyse_loop(
         ctrl.set_state_vector(saved)
         if isinstance(ctrl, RobustDampingController):
             ctrl.deadband_active = True
+    # a state that neither changes nor acts (an integral switched off) is not in the loop
+    live = np.any(A != 0.0, axis=0) | np.any(A != 0.0, axis=1)
+    A, Bn = A[np.ix_(live, live)], Bn[live]
     ev = np.asarray(np.linalg.eigvals(A), dtype=np.complex128)
     ev = ev[np.argsort(-ev.real)]
     rate = float(-ev[0].real)

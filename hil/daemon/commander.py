@@ -253,10 +253,10 @@ class Commander:
 
     def _learned_torque(self) -> Vector | None:
         """What the law has learned of the model's error, as a command (10,) [N m, N], for the
-        hold to keep (the robust law's integral action: a heavier arm, a payload); None for
-        the paper's laws, which learn nothing."""
+        hold to keep (the robust law's integral action and the arm's disturbance observer: a
+        heavier arm, a payload); None for the paper's laws, which learn nothing."""
         if isinstance(self.controller, RobustDampingController):
-            return self.controller.integral_torque()
+            return self.controller.learned_torque()
         return None
 
     def _retry_controller(self, t: float, qs: tuple[Vector, Vector]) -> None:

@@ -91,6 +91,7 @@ def operator_state(
             law_swing_floor=float(np.hypot(*d.swing_floor)),
             law_damping=d.damping,
             law_swing_mode=d.swing_mode,
+            law_carried_mass=d.carried_mass,
         )
         if controller.arm_swing is not None:
             out.update(

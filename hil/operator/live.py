@@ -77,11 +77,12 @@ def _estimates(st: State) -> list[str]:
     arm = on.get(st.law_arm_swing, "-") if isinstance(st.law_arm_swing, bool) else "-"
     if st.law_arm_swing_allowed is False:
         arm = "forbidden"
+    carried = st.law_carried_mass if isinstance(st.law_carried_mass, float) else math.nan
     return [
         f"law     balancing point {_vec(st.law_balancing_point)} m (model q_m* "
         f"{_vec(st.qm_star)} m)   balance offset b {_vec(b)} m",
         f"        CoM swing {_num(amp * 1e3, '.2f')} mm   coupling term {damping}   "
-        f"swing mode {swing}   arm swing {arm}",
+        f"swing mode {swing}   arm swing {arm}   carried {_num(carried, '.2f')} kg",
     ]
 
 

@@ -280,6 +280,13 @@ class State(Published, tag=STATE, kw_only=True, frozen=True, omit_defaults=True)
         bool | UnsetType,
         Meta(description="The config and the operator allow the arm-assisted swing damping."),
     ] = UNSET
+    law_carried_mass: Annotated[
+        float | UnsetType,
+        Meta(
+            description="Law's estimate: the weight the arm carries beyond the model, as a "
+            "mass at the flange (its disturbance observer; 0 while it is off). [kg]"
+        ),
+    ] = UNSET
     # The online identifier's estimates (docs/telemetry.md, "Identified parameters"), each
     # with its 1-sigma and the model's figure; absent while it has none or when it is off.
     ident_wire_length: Annotated[

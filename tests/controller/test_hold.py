@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from controller.dynamics import PlatformDynamics
+from controller.equilibrium import equilibrium_state
 from controller.errors import ControllerError
 from controller.hold import GravityHold
 from controller.robust import RobustDampingController
@@ -67,10 +68,27 @@ def test_the_feedforward_is_checked_and_forgotten_on_release() -> None:
 def test_the_robust_law_hands_over_its_integral_as_a_torque_within_its_limit() -> None:
     law = build_controller(Config())
     assert isinstance(law, RobustDampingController)
-    assert not law.integral_torque().any()  # nothing learned yet
-    law.integral[6] = 1e-3  # [rad s] of arm joint 2's error
-    u = law.integral_torque()
-    assert u[6] == pytest.approx(law._int_gain[6] * 1e-3) and u[6] < 0.0  # against the error
+    assert not law.learned_torque().any()  # nothing learned yet
+    law.integral[0] = 1e-3  # [rad s] of yaw's error
+    u = law.learned_torque()
+    assert u[0] == pytest.approx(law._int_gain[0] * 1e-3) and u[0] < 0.0  # against the error
     assert np.count_nonzero(u) == 1
-    law.integral[6] = 1e3  # far beyond what the integral may command
-    assert law.integral_torque()[6] == pytest.approx(-law.robust.integral_limit * law.limits[6])
+    law.integral[0] = 1e3  # far beyond what the integral may command
+    assert law.learned_torque()[0] == pytest.approx(-law.robust.integral_limit * law.limits[0])
+
+
+def test_the_robust_law_hands_over_what_its_arm_observer_learned() -> None:
+    """The arm's share is the disturbance observer's (its integral is off): a joint that
+    accelerates beyond the model (a payload pulling) hands over the torque against it."""
+    law = build_controller(Config())
+    assert isinstance(law, RobustDampingController) and law.arm_observer is not None
+    tg = law.targets
+    q = equilibrium_state(tg.qm_star, tg.qr_des, tg.gamma_des)
+    qdot = np.zeros(12)
+    law.update(0.0, 0.005, q, qdot)
+    law.arm_observer.xi[1] = 0.02  # the model expected joint 2 faster than it turned: pulled
+    law.update(0.005, 0.005, q, qdot)
+    u = law.learned_torque()
+    assert u[4] > 0.0  # joint 2 (y index 4): a torque against the pull
+    assert u[4] == pytest.approx(law._lam_out[4] * 0.02 / law.arm_observer.tau, rel=0.02)
+    assert np.abs(u[:3]).max() < 1e-9  # yaw and the masses learned nothing in one step

@@ -21,6 +21,9 @@ from hil.config import DEFAULT_LAW_GAINS, Config, config_from_mapping
 from hil.daemon.factory import build_controller
 from tests.conftest import random_states
 
+#: The robust law's internal state's size (`RobustDampingController.state_vector`).
+NZ = 33
+
 
 def robust_gains(**changes: object) -> dict[str, object]:
     g: dict[str, object] = dict(DEFAULT_LAW_GAINS["robust"])
@@ -103,7 +106,7 @@ def test_state_vector_round_trip_and_restart_after_a_gap() -> None:
     cfg = config_from_mapping({"controller": {"law": "robust"}})
     ctrl = build_controller(cfg)
     assert isinstance(ctrl, RobustDampingController)
-    z = np.arange(22, dtype=float) * 1e-3
+    z = np.arange(NZ, dtype=float) * 1e-3
     ctrl.set_state_vector(z)
     np.testing.assert_array_equal(ctrl.state_vector(), z)
     q = np.zeros(12)
@@ -127,7 +130,7 @@ def test_linearized_loop_is_stable_on_every_plant_of_the_box() -> None:
 
     report = analyse_over(build, cfg.law_gains["robust"], cases)
     rates = {a.case.name: a.rate for a in report.analyses}
-    assert min(rates.values()) > 0.00025, rates  # 0.0005 1/s worst (combined-)
+    assert min(rates.values()) > 0.0002, rates  # 0.00028 1/s worst (combined-)
     assert report.worst_jitter < 0.01  # < 1 cm of mass RMS per mrad of IMU noise
 
 
@@ -197,6 +200,8 @@ def recorded_run() -> dict[str, NDArray[np.float64]]:
                 rng.normal(scale=off, size=8),
                 rng.normal(scale=40.0, size=10),
                 rng.normal(scale=0.1 if swing else 1e-3, size=4),
+                rng.normal(scale=0.5, size=7),  # the arm's disturbance observer
+                rng.normal(scale=0.02, size=4),  # the weight's balancing-point filter
             ]
         )
         z[[0, 1, 3, 4]] += [q[0], qdot[0], q[1], qdot[1]]
@@ -208,7 +213,7 @@ def recorded_run() -> dict[str, NDArray[np.float64]]:
         evaluated.append(np.concatenate([out.u, out.u_raw, out.y_ddot_ref, dz]))
     ctrl = build_controller(cfg, law="robust")
     assert isinstance(ctrl, RobustDampingController)
-    z = np.zeros(22)
+    z = np.zeros(NZ)
     z[8:18] = rng.normal(scale=10.0, size=10)
     z[18:22] = [0.025, 0.0, 0.0, 0.0]  # in the swing mode's hysteresis: on, then its exit
     ctrl.set_state_vector(z)
@@ -254,8 +259,8 @@ def test_robust_step_gives_the_recorded_numbers() -> None:
         np.testing.assert_allclose(got[name], want[name], rtol=1e-9, atol=1e-9, err_msg=name)
     # the inputs exercise what they are meant to: every branch and counter of the step
     final = want["final"]
-    saturations, guarded = final[22:32].sum(), final[39]
-    clamped, swing, restarts = final[35:38]
+    saturations, guarded = final[NZ : NZ + 10].sum(), final[NZ + 17]
+    clamped, swing, restarts = final[NZ + 13 : NZ + 16]
     assert saturations > 0 and guarded > 0 and clamped > 0 and restarts == 1
     assert 0 < swing < 300
     ev = want["evaluate"]

@@ -41,10 +41,10 @@ B = {
     "imu_loss_arm": 4e-3,  # measured 1.6 mrad over the loss, 1.3 during the hold
     "imu_loss_qm": 5e-3,  # 2.5 mm, 0.4 mm
     "gust_tilt": 1e-3,  # 0.43 mrad
-    "payload_sag": 0.7,  # 0.351 rad (joint 2, before the integral takes the weight over)
-    "payload_arm_end": 0.012,  # 5.9 mrad 20 s after the pick-up
-    "payload_tilt": 0.027,  # 13.6 mrad (the swing mode's stroke tilts the platform)
-    "payload_qm_peak": 0.78,  # 0.739 m, the end stops at 0.8 m
+    "payload_sag": 0.09,  # 0.043 rad (joint 2, before the arm's observer takes the weight over)
+    "payload_arm_end": 0.003,  # 0.4 mrad 20 s after the pick-up
+    "payload_tilt": 0.027,  # 14.7 mrad (the swing mode's stroke tilts the platform)
+    "payload_qm_peak": 0.78,  # 0.750 m, the end stops at 0.8 m
     "heartbeat_arm": 5e-3,  # 2.5 mrad
     "heartbeat_qm": 2e-3,  # 0.8 mm
     "frozen_arm": 4e-3,  # 1.6 mrad over the freeze (0.5 s of it on the frozen attitude)
@@ -157,8 +157,9 @@ def test_a_payload_picked_up_at_the_flange_is_carried_without_a_fault(
         + ", ".join(f"{k} {v:.2e}" for k, v in fig.items())
     )
     assert not [tr for tr in transitions(run.daemon_log) if tr[1] != "running"]
-    # The law's integral takes the payload's weight over; it has not settled again 25 s later
-    # (docs/operations.md, the fault table), but nothing runs away and the end stops are far.
+    # The arm's disturbance observer takes the payload's weight over; the swing its weight
+    # starts is not damped yet 25 s later (docs/operations.md, the fault table), but nothing
+    # runs away and the end stops are far.
     assert B["payload_sag"] / 4 < arm_err[after].max() < B["payload_sag"]
     assert arm_err[end].max() < B["payload_arm_end"]
     assert tilt[after].max() < B["payload_tilt"] and qm_peak < B["payload_qm_peak"]

@@ -81,6 +81,10 @@ def test_an_imu_bias_levels_the_platform_per_the_imu(bias: float) -> None:
     tilt = last(run, ["alpha", "beta"], 10.0).mean(axis=0)
     # the IMU reads tilt + bias; levelled per the IMU means a true tilt of -bias (within 0.03 mrad)
     np.testing.assert_allclose(tilt, [-bias, -bias], atol=0.06e-3)
+    # and the arm stays on target: the yaw integral's torque, which the model couples into
+    # joint 1, is not taken for a disturbance of the arm (8.7 mrad off before)
+    arm = last(run, [f"q{i}" for i in range(1, 8)], 10.0).mean(axis=0)
+    np.testing.assert_allclose(arm, run.targets.qr_des, atol=1e-3)
 
 
 def test_a_large_swing_stays_off_the_end_stops_and_within_the_force_limits() -> None:
@@ -152,14 +156,20 @@ def test_a_payload_picked_up_is_held_and_its_swing_damped() -> None:
     scenario = Scenario(90.0, 0.0, PAPER_QR, payload_at=25.0, payload_mass=1.0)
     run = run_closed_loop(cfg, "robust", scenario)
     t = run.log.t
+    # the arm's disturbance observer holds the arm: 15 mrad of sag (its integral alone: 0.35 rad)
     sag = np.abs(run.log["q2"] - run.targets.qr_des[1])[t >= 25.0].max()
-    assert sag < 0.7  # 0.35 rad (joint 2 at 1 rad/s: 1.1 rad)
-    assert sag > 0.1  # the payload really pulled
+    assert 0.005 < sag < 0.03
+    # and reads the weight as a mass at the flange: 0.997 kg
+    assert run.diagnostics is not None
+    assert run.diagnostics.carried_mass == pytest.approx(1.0, abs=0.05)
+    # the weight shifts the CoM by 13 mm at once, which internal forces cannot undo: a swing
     xc = np.hypot(run.log["xc"], run.log["yc"])
-    assert xc[(t >= 25.0) & (t < 35.0)].max() > 0.015  # it swings the platform: 23.5 mm
-    assert xc[t >= 65.0].max() < 3e-3  # 40 s later within the settled bound: 1.6 mm
+    assert xc[(t >= 25.0) & (t < 35.0)].max() > 0.015  # 20.6 mm
+    assert xc[t >= 65.0].max() < 3e-3  # 40 s later within the settled bound: 2.5 mm
     qm = last(run, ["qm_x", "qm_y"], 5.0)
-    assert float(np.ptp(qm, axis=0).max()) < 5e-3  # and the masses still: 2.6 mm
+    assert float(np.ptp(qm, axis=0).max()) < 1e-2  # the masses still by the definition: 5.6 mm
+    # at the balancing point with the weight, 6 cm from the model's without it
+    assert float(np.abs(qm.mean(axis=0) - run.targets.qm_star).min()) > 0.04
 
 
 @pytest.mark.long

@@ -74,6 +74,7 @@ def test_the_view_shows_phases_the_laws_estimates_and_command_events() -> None:
         law_swing_floor=0.0001,
         law_damping=False,
         law_swing_mode=False,
+        law_carried_mass=0.997,
     )
     view = LiveView("p1", "x")
     view.update(state_message(snap, "p1", 0, 2.0), now=1.0)
@@ -82,6 +83,7 @@ def test_the_view_shows_phases_the_laws_estimates_and_command_events() -> None:
     assert "balancing point -0.4580 +0.4440 m (model q_m* +0.0000 +0.0000 m)" in text
     assert "balance offset b -0.0070 +0.0040 m" in text
     assert "CoM swing 1.20 mm   coupling term off   swing mode off" in text
+    assert "carried 1.00 kg" in text  # the weight the arm's observer reads at the flange
     old = LiveView("p1", "x")  # a state without them (an older daemon): unknown, not "no"
     old.update(state_message(fake_snapshot(2.0, 400), "p1", 0, 2.0), now=1.0)
     assert "yaw=- arm=- safe=-" in old.summary(1.0)

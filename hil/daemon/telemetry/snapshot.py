@@ -72,6 +72,9 @@ class CycleSnapshot(msgspec.Struct, frozen=True):
     law_damping, law_swing_mode, law_arm_swing, law_arm_swing_share, law_arm_swing_allowed
         The law's switches, the arm-assisted mode's blend and its permission (UNSET for a law
         without them).
+    law_carried_mass
+        The weight the arm carries beyond the model, as a mass at the flange [kg] (UNSET as
+        above).
     ident_*, model_*
         The online identifier's estimates with their 1-sigma and the model's figures
         (`hil.daemon.identifier`; UNSET while it has none or is off): the worker's own lists,
@@ -113,6 +116,7 @@ class CycleSnapshot(msgspec.Struct, frozen=True):
     law_arm_swing: bool | UnsetType = UNSET
     law_arm_swing_share: float | UnsetType = UNSET
     law_arm_swing_allowed: bool | UnsetType = UNSET
+    law_carried_mass: float | UnsetType = UNSET
     ident_wire_length: float | UnsetType = UNSET
     ident_wire_length_sigma: float | UnsetType = UNSET
     model_wire_length: float | UnsetType = UNSET
