@@ -309,7 +309,8 @@ class RobustDampingController(DampingController):
         #: the weight's share of the balancing point, filtered
         self.shift_follower = ShiftFollower(float(law.payload_omega))
         self._carried = 0.0  # the weight's mass [kg] (diagnostics)
-        self._d_hat = np.zeros(7)  # the arm observer's last estimate [rad/s^2]
+        self._u_dob = np.zeros(NU)  # the torques it added to the last command [N, N m]
+        self._no_bias = np.zeros(NQ)
         self._shift_last = np.zeros(2)  # the weight's CoM shift the estimates have taken [m]
         self._shift_held = np.zeros(2)  # the weight's CoM shift, held while the arm moves [m]
         self._b_now = np.zeros(2)  # the CoM error the law uses, yaw frame [m]
@@ -482,12 +483,12 @@ class RobustDampingController(DampingController):
 
         The integral action ``-Lambda_jj K_i,j int(e_j) dt`` per output, kept within
         ``integral_limit`` of each actuator's limit, and on the arm, while its disturbance
-        observer runs, the torque ``-Lambda_jj d_hat_j`` of its last estimate.
+        observer runs, the torques its last estimate asked of the PFL (the PFL's command for the
+        acceleration ``-d_hat``, with the model's coupling between the joints).
         """
         u_int = self._int_gain * self.integral
         u = np.clip(u_int, -self._int_torque_limit, self._int_torque_limit)
-        u[_ARM_Y] -= self._lam_out[_ARM_Y] * self._d_hat
-        return np.asarray(u)
+        return np.asarray(u + self._u_dob)
 
     def _arm_xi(self) -> Vector:
         """The arm's disturbance observer's state (7,) [rad/s] (zeros while it is off)."""
@@ -567,7 +568,7 @@ class RobustDampingController(DampingController):
         R = yaw_rotation(self._gamma_now)
         # what the arm carries beyond the model, from its disturbance observer: the CoM shift
         # of that weight is known at once, the balance estimate learns the rest
-        d_hat = self._d_hat = self.arm_disturbance(qdot[QR])
+        d_hat = self.arm_disturbance(qdot[QR])
         # the masses follow the weight's share of the balancing point through a critically
         # damped filter (its acceleration fed forward): at once, but without a step
         follow = self.shift_follower
@@ -627,6 +628,11 @@ class RobustDampingController(DampingController):
         ref[_ARM_Y] -= d_hat
         # the collocated PFL on the corrected model, plus the yaw and arm integral
         u_raw = pfl_input(terms, ref, self._pfl_work, nle) + u_int
+        if self.arm_observer is not None:
+            # the observer's share of that command, for a hold to keep (`learned_torque`)
+            r_dob = np.zeros(NU)
+            r_dob[_ARM_Y] = -d_hat
+            self._u_dob = pfl_input(terms, r_dob, self._pfl_work, self._no_bias)
         out = self.output(u_raw, ref, terms)
         # the internal state's derivative, with the command actually applied: M qddot = B u - nle
         rhs = -nle

@@ -78,17 +78,20 @@ def test_the_robust_law_hands_over_its_integral_as_a_torque_within_its_limit() -
 
 
 def test_the_robust_law_hands_over_what_its_arm_observer_learned() -> None:
-    """The arm's share is the disturbance observer's (its integral is off): a joint that
-    accelerates beyond the model (a payload pulling) hands over the torque against it."""
+    """The arm's share is the disturbance observer's (its integral is off): what the hold
+    keeps is what the observer's estimate added to the law's command, joint coupling and all."""
     law = build_controller(Config())
     assert isinstance(law, RobustDampingController) and law.arm_observer is not None
     tg = law.targets
     q = equilibrium_state(tg.qm_star, tg.qr_des, tg.gamma_des)
     qdot = np.zeros(12)
     law.update(0.0, 0.005, q, qdot)
+    law.arm_observer.xi[:] = 0.0
+    without = law.evaluate(q, qdot)[0].u_raw
     law.arm_observer.xi[1] = 0.02  # the model expected joint 2 faster than it turned: pulled
-    law.update(0.005, 0.005, q, qdot)
+    pulled = law.evaluate(q, qdot)[0].u_raw
     u = law.learned_torque()
-    assert u[4] > 0.0  # joint 2 (y index 4): a torque against the pull
-    assert u[4] == pytest.approx(law._lam_out[4] * 0.02 / law.arm_observer.tau, rel=0.02)
-    assert np.abs(u[:3]).max() < 1e-9  # yaw and the masses learned nothing in one step
+    # the integrals learned next to nothing in one step: the hand-over is the observer's
+    np.testing.assert_allclose(u, pulled - without, atol=1e-6)
+    assert u[4] > 0.5  # joint 2 (y index 4): 0.84 N m against the pull
+    assert np.abs(u[[3, 5, 6]]).max() > 0.01  # the coupling reaches the other joints
