@@ -34,12 +34,12 @@ pytestmark = [pytest.mark.e2e, pytest.mark.usefixtures("netns_ok")]
 BRAKE_LINE = re.compile(r"brakes at t = ([0-9.]+) s \(monotonic ([0-9.]+) s\): (.*)")
 ALL_BRAKED = "mass_drive_x, mass_drive_y, arm"
 #: The arm near its target and at rest [rad, rad/s], the masses slow [m/s]: a signal then tests
-#: the stop, not a stop in mid-move (on the imperfect plant the arm's integral takes a while to
-#: reach the target, so "near" is wider than the arm's settled error).
-ARM_TOL, ARM_RATE_TOL, MASS_RATE_TOL = 0.02, 2e-3, 0.03
+#: the stop, not a stop in mid-move ("near" is wider than the arm's settled error; at 3 cm/s
+#: the masses' own speed made most of their motion after the stop).
+ARM_TOL, ARM_RATE_TOL, MASS_RATE_TOL = 0.02, 2e-3, 0.01
 #: Bounds over the 1.4 s after a stop [rad, m], and of one brake engagement [rad].
-#: (measured: SIGTERM arm 0.45 mrad, masses 0.49 mm, its brake 0.07 mrad; SIGKILL 0.24 mrad,
-#: 1.08 mm, 0.12 mrad)
+#: (measured: SIGTERM arm 0.32 mrad, masses 0.74 mm, its brake 0.05 mrad; SIGKILL 0.40-0.48
+#: mrad, 1.30-1.33 mm, 0.23-0.26 mrad)
 STOP_ARM, STOP_QM, BRAKE_ARM = 1e-3, 2.5e-3, 1e-3
 #: Simulated time the plant runs on after a stop [s] (motion is judged over the first 1.4 s).
 AFTER_STOP_S = 1.5

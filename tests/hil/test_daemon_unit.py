@@ -318,7 +318,7 @@ def test_the_robust_laws_clamps_and_the_flapping_limit_are_counted(
     for k in range(20):
         law.update(0.005 * k, 0.005, q, np.zeros(12))
     assert service.counters()["robust_swing_steps"] == 20
-    law.integral[6] = 1e3  # far beyond what the integral may command: clamped
+    law.integral[0] = 1e3  # yaw: far beyond what the integral may command: clamped
     law.update(0.1, 0.005, np.zeros(12), np.zeros(12))
     law.update(5.0, 0.005, np.zeros(12), np.zeros(12))  # a gap of 4.9 s: the observer restarts
     after = service.counters()
