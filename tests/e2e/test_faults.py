@@ -38,19 +38,19 @@ pytestmark = [pytest.mark.e2e, pytest.mark.usefixtures("netns_ok")]
 T_FAULT = 20.0
 #: Bounds, about twice the figures measured (printed by each test) [rad, m].
 B = {
-    "imu_loss_arm": 4e-3,  # measured 1.6 mrad over the loss, 1.3 during the hold
-    "imu_loss_qm": 5e-3,  # 2.5 mm, 0.4 mm
+    "imu_loss_arm": 4e-3,  # measured 0.8 mrad over the loss, 0.5 during the hold
+    "imu_loss_qm": 5e-3,  # 0.4 mm, 0.2 mm
     "gust_tilt": 1e-3,  # 0.43 mrad
     "payload_sag": 0.09,  # 0.043 rad (joint 2, before the arm's observer takes the weight over)
     "payload_arm_end": 0.003,  # 0.4 mrad 20 s after the pick-up
     "payload_tilt": 0.027,  # 14.7 mrad (the swing mode's stroke tilts the platform)
     "payload_qm_peak": 0.78,  # 0.750 m, the end stops at 0.8 m
-    "heartbeat_arm": 5e-3,  # 2.5 mrad
-    "heartbeat_qm": 2e-3,  # 0.8 mm
-    "frozen_arm": 4e-3,  # 1.6 mrad over the freeze (0.5 s of it on the frozen attitude)
-    "frozen_qm": 0.016,  # 7.9 mm
-    "frozen_hold_arm": 2e-3,  # 0.95 mrad during the hold
-    "frozen_hold_qm": 3e-3,  # 1.2 mm
+    "heartbeat_arm": 5e-3,  # 1.2 mrad
+    "heartbeat_qm": 2e-3,  # 0.2 mm
+    "frozen_arm": 4e-3,  # 0.5 mrad over the freeze (0.5 s of it on the frozen attitude)
+    "frozen_qm": 0.016,  # 0.5 mm (7.9 mm before the arm's disturbance observer)
+    "frozen_hold_arm": 2e-3,  # 0.48 mrad during the hold
+    "frozen_hold_qm": 3e-3,  # 0.22 mm
     "bias_roll": (3e-3, 0.013),  # 6.5 mrad: the 5 mrad step, the IMU's own bias, the masses
     "corrupt_arm": 5e-3,  # real time: 1.8 mrad
     "corrupt_qm": 5e-3,  # 0.9 mm
@@ -122,6 +122,7 @@ def _assert_converged(cfg: Path, run: Run, what: str) -> dict[str, float]:
     return fig
 
 
+@pytest.mark.long
 def test_a_gust_is_damped_without_a_fault(
     tmp_path: Path, write_config: Callable[..., Path]
 ) -> None:
@@ -138,6 +139,7 @@ def test_a_gust_is_damped_without_a_fault(
     _assert_converged(cfg, run, "gust")
 
 
+@pytest.mark.long
 def test_a_payload_picked_up_at_the_flange_is_carried_without_a_fault(
     tmp_path: Path, write_config: Callable[..., Path]
 ) -> None:
@@ -229,6 +231,7 @@ def test_a_frozen_imu_is_held_when_detected(
     _assert_converged(cfg, run, "frozen IMU")
 
 
+@pytest.mark.long
 def test_an_imu_bias_step_tilts_the_platform_by_the_bias(
     tmp_path: Path, write_config: Callable[..., Path]
 ) -> None:

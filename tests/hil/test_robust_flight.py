@@ -65,6 +65,7 @@ def test_the_paper_law_loses_the_arm_on_the_same_plant() -> None:
     assert np.abs(qr - run.targets.qr_des).max() > 0.1  # 1.0 rad: what integral action is for
 
 
+@pytest.mark.long
 def test_imu_noise_does_not_become_mass_motion() -> None:
     noisy, _ = fly("robust", 50.0, imu={"imu_noise_rad": 1e-3, "imu_seed": 3})
     clean, _ = fly("robust", 50.0)
