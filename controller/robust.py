@@ -313,7 +313,6 @@ class RobustDampingController(DampingController):
         self._no_bias = np.zeros(NQ)
         self._shift_last = np.zeros(2)  # the weight's CoM shift the estimates have taken [m]
         self._shift_held = np.zeros(2)  # the weight's CoM shift, held while the arm moves [m]
-        self._b_now = np.zeros(2)  # the CoM error the law uses, yaw frame [m]
         self.integral = np.zeros(NU)  # int(e) dt of [gamma, q_m - q_m*, q_r] [rad s, m s]
         self.stroke_limited = 0
         self.integral_clamped = 0
@@ -359,7 +358,6 @@ class RobustDampingController(DampingController):
             raise ControllerError("the masses cannot move the CoM at this target") from None
         #: q_m* + G b is the balancing point for the CoM error b (yaw frame)
         self._G = S_inv @ yaw_rotation(tg.gamma_des)
-        self._G_inv = yaw_rotation(tg.gamma_des).T @ S
         # K_g = d g_phi / d x_c at the level target [N m / m]: the model's gravity error for a
         # CoM error, which the PFL must not try to correct with the masses
         h = 1e-4
@@ -424,8 +422,10 @@ class RobustDampingController(DampingController):
         return self._shape_from + share * move, rate * move, accel * move
 
     def balancing_point(self) -> Vector:
-        """The balancing mass position the law drives to now, ``q_m* + G b`` (2,) [m]."""
-        return np.asarray(self.targets.qm_star + self._G @ self._b_now)
+        """The balancing mass position the law drives to now, ``q_m* + G b`` (2,) [m], with
+        the carried weight's share as the masses follow it."""
+        pz = self.shift_follower.z[0]
+        return np.asarray(self.targets.qm_star + self._G @ self.balance.b + pz)
 
     # ---- state for linearization ---------------------------------------------------------
     def state_vector(self) -> Vector:
@@ -584,7 +584,6 @@ class RobustDampingController(DampingController):
         nle = terms.nle.copy()
         nle[PHI] -= self._K_g @ b_world
         pz_ddot = follow.acceleration(-self._G @ shift)
-        self._b_now = self.balance.b + self._G_inv @ pz
         e, e_dot = qe[QM] - qm_star, ve[QM] - pz_dot
         M_cm = np.array(com_coupling(terms)).reshape(2, 2)
         # the switches read the narrow-band swing estimate: the swing mode, with hysteresis
