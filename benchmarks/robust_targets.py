@@ -10,7 +10,8 @@ every run with `hil.desk.analysis.judge` (the settled definition) against the pl
 balancing point, and prints a Markdown table (case, what was measured, target, met or not).
 The campaign row comes from `make campaign` (`hil campaign`), not from here.
 
-    .venv/bin/python benchmarks/robust_targets.py [--law robust] [--workers 2] [--out FILE]
+    .venv/bin/python benchmarks/robust_targets.py [--law robust] [--workers 2] [--out DIR]
+        [--config FILE]
 
 About 10 minutes on the project's 2-core machine.
 """
@@ -20,6 +21,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+import tomllib
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
@@ -101,11 +103,21 @@ def cases() -> list[Case]:
     return out
 
 
-def run_case(case: Case, law: str) -> dict[str, Any]:
+def _merged(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """`base` with `over`'s tables merged in, key by key."""
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merged(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def run_case(case: Case, law: str, base: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Run and judge `case` under `law`; `base` is a parsed config the case's plant and IMU
+    are merged into (None: the defaults)."""
     data: dict[str, Any] = {"controller": {"law": law}, "plant": dict(case.imu)}
     if case.plant:
         data["model"] = {"plant": dict(case.plant)}
-    cfg = config_from_mapping(data)
+    cfg = config_from_mapping(_merged(base or {}, data))
     scen = Scenario(
         case.duration,
         0.0,
@@ -227,12 +239,16 @@ def main() -> int:
     ap.add_argument("--law", default="robust")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", type=Path, help="also write the table and the per-case rows here")
+    ap.add_argument(
+        "--config", type=Path, help="TOML configuration each case's plant and IMU go into"
+    )
     args = ap.parse_args()
+    base = tomllib.loads(args.config.read_text(encoding="utf-8")) if args.config else None
     todo = cases()
     rows: list[dict[str, Any]] = []
     started = time.monotonic()
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
-        futures = [pool.submit(run_case, c, args.law) for c in todo]
+        futures = [pool.submit(run_case, c, args.law, base) for c in todo]
         for n, fut in enumerate(as_completed(futures), 1):
             r = fut.result()
             rows.append(r)

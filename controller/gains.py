@@ -103,10 +103,10 @@ DEFAULT_LAW_GAINS: dict[str, dict[str, float | list[float]]] = {
     "proposed": {"D": 1.9, "D_c": 130.0, "K_c": 5500.0, "D_m": 6.4, "K_m": 1.4},
     "robust": {
         "D": 1.0,
-        "D_c": [70.0, 25.0],
-        "K_c": 10.0,
+        "D_c": [46.0, 23.0],
+        "K_c": 50.0,
         "D_m": 1.0,
-        "K_m": 0.5,
+        "K_m": 0.41,
         "tau_b": 10.0,
         "integral_ratio": 0.1,
         "integral_limit": 0.3,

@@ -77,6 +77,7 @@ from controller.estimators import (
     kalman_gain,
     yaw_rotation,
 )
+from controller.gain_schedule import CARRIED_LIMIT, GainSchedule
 from controller.gains import LAW_GAIN_NAMES, PROPOSED_PART, ROBUST_LAW, SCALAR_GAINS, check_gains
 from controller.laws import LawInputs
 from controller.pfl import pfl_input
@@ -210,6 +211,9 @@ class RobustDiagnostics:
     carried_mass
         The weight the arm carries beyond the model, as a mass at the flange [kg] (the arm's
         disturbance observer; 0 while it is off or the pose hides it).
+    schedule_entry, schedule_switches
+        The gain schedule's flown entry (-1: the box's gains, or no schedule) and how often it
+        changed (`controller.gain_schedule`).
     """
 
     balance_offset: Vector
@@ -230,6 +234,8 @@ class RobustDiagnostics:
     arm_swing_steps: int = 0
     arm_swing_guarded: int = 0
     carried_mass: float = 0.0
+    schedule_entry: int = -1
+    schedule_switches: int = 0
 
 
 @dataclass
@@ -257,8 +263,11 @@ class RobustDampingController(DampingController):
     Same interface as `DampingController`; `update` additionally advances the internal state by
     `period`. Parameters as `DampingController`, with `law` a `RobustLaw` and `sample_period`
     the IMU's sample period the estimator's noise figures refer to [s], and `arm_swing` the
-    arm-assisted mode's settings (None: the mode is not built).
+    arm-assisted mode's settings (None: the mode is not built), and `schedule` the gain
+    schedule on the identified wire (None: the law's gains throughout; `identified` feeds it).
     """
+
+    _int_gain: Vector  # the integral's effort per unit of it (`_prepare_targets`)
 
     def __init__(
         self,
@@ -270,6 +279,7 @@ class RobustDampingController(DampingController):
         rail_guard: RailGuard | None = None,
         sample_period: float = _NOMINAL_SAMPLE,
         arm_swing: ArmSwingConfig | None = None,
+        schedule: GainSchedule | None = None,
     ) -> None:
         # The shaper's reference leaves little swing to excite, so the arm can follow it
         # stiffly: a wrong gravity model then sags the arm (and swings the platform) less.
@@ -294,18 +304,13 @@ class RobustDampingController(DampingController):
         self.swing_gate = SwingEstimator(omega=self._omega_p, k=law.swing_filter * _GATE_BAND)
         #: The arm-assisted swing mode (None: not built, the arm follows its PD alone)
         self.arm_swing = ArmSwingDamper(p, arm_swing) if arm_swing is not None else None
-        g = output_gains
-        # PID on every output y = [gamma, q_m, q_r]: D, K of its PD, K_i = ratio D K (Routh)
-        self._D_out = np.concatenate([[g.D_gamma], np.diag(law.D @ law.D_m), g.D_r])
-        self._K_out = np.concatenate([[g.K_gamma], np.diag(law.D @ law.K_m), g.K_r])
-        self._K_i = law.integral_ratio * self._D_out * self._K_out
         #: The arm's disturbance observer (None: off, the arm's integral learns instead); with
         #: it, the weight it reveals moves the balancing point (`controller.carried_weight`)
         self.arm_observer = (
             ArmDisturbanceObserver(float(law.arm_dob_tau)) if law.arm_dob_tau > 0 else None
         )
-        if self.arm_observer is not None:
-            self._K_i[_ARM_Y] = 0.0
+        self._set_output_pid(law)
+        self.schedule = schedule
         #: the weight's share of the balancing point, filtered
         self.shift_follower = ShiftFollower(float(law.payload_omega))
         self._carried = 0.0  # the weight's mass [kg] (diagnostics)
@@ -333,6 +338,46 @@ class RobustDampingController(DampingController):
         self._shape_t: float | None = None
         self._shape_t0 = 0.0
         self._prepare_targets()
+
+    def _set_output_pid(self, law: RobustLaw) -> None:
+        """PID on every output y = [gamma, q_m, q_r]: D, K of its PD, K_i = ratio D K (Routh);
+        the arm's integral is its observer where that runs."""
+        g = self.gains
+        self._D_out = np.concatenate([[g.D_gamma], np.diag(law.D @ law.D_m), g.D_r])
+        self._K_out = np.concatenate([[g.K_gamma], np.diag(law.D @ law.K_m), g.K_r])
+        self._K_i = law.integral_ratio * self._D_out * self._K_out
+        if self.arm_observer is not None:
+            self._K_i[_ARM_Y] = 0.0
+
+    # ---- the gain schedule ---------------------------------------------------------------
+    def use_gains(self, gains: Mapping[str, Any]) -> None:
+        """Fly the robust law with `gains` (every name of the law) from now on, bumpless: each
+        integral is rescaled so that its effort does not jump when its gain changes."""
+        law = RobustLaw.from_gains(gains)
+        before = self._int_gain.copy()
+        self.robust = self.law = law
+        self._set_output_pid(law)
+        self._int_gain = -self._lam_out * self._K_i
+        moved = (before != 0.0) & (self._int_gain != 0.0)
+        self.integral[moved] *= before[moved] / self._int_gain[moved]
+
+    @property
+    def carrying(self) -> bool:
+        """The arm carries a weight the model lacks (beyond `CARRIED_LIMIT`)."""
+        return abs(self._carried) > CARRIED_LIMIT
+
+    def identified(self, t: float, wire: float, sigma: float) -> bool:
+        """Take an estimate of the wire length `wire` and its 1-sigma `sigma` [m] at time `t`
+        [s] (`controller.identification.Identified`); True when the schedule changed the gains
+        (`controller.gain_schedule`; nothing without a schedule). While the arm carries a
+        weight the estimate is not taken and the box's gains fly."""
+        s = self.schedule
+        if s is None:
+            return False
+        changed = s.release() if self.carrying else s.follow(t, wire, sigma)
+        if changed:
+            self.use_gains(s.gains())
+        return changed
 
     # ---- targets -----------------------------------------------------------------------
     def set_targets(self, targets: Targets) -> None:
@@ -763,6 +808,10 @@ class RobustDampingController(DampingController):
             integral_clamped=self.integral_clamped,
             restarts=self.restarts,
             carried_mass=self._carried,
+            schedule_entry=-1
+            if self.schedule is None or self.schedule.active is None
+            else self.schedule.active,
+            schedule_switches=0 if self.schedule is None else self.schedule.switches,
             **self._arm_swing_diagnostics(),
         )
 

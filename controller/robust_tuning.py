@@ -285,17 +285,34 @@ class UncertaintySet:
         +- metres for each of `ABSOLUTE_PARAMS`.
     latency
         Largest IMU latency [s].
+    wire
+        The wire length's own bounds (lower, upper) as fractions of the model's (``(-0.1,
+        0.0)``: 10 % shorter up to the model's); None: +- `relative` like the other lengths.
+        A gain schedule's entry narrows the wire alone, to what the identifier has measured
+        (`controller.gain_schedule`).
     """
 
     relative: float = 0.10
     absolute: float = 0.01
     latency: float = 0.02
     names: Sequence[str] = field(default=RELATIVE_PARAMS + ABSOLUTE_PARAMS)
+    wire: tuple[float, float] | None = None
+
+    def wire_bound(self, sign: float) -> float:
+        """The wire's relative bound on side `sign` (+-1)."""
+        if self.wire is None:
+            return sign * self.relative
+        return self.wire[1] if sign > 0 else self.wire[0]
 
     def describe(self) -> str:
         """One line: the bounds."""
+        wire = (
+            ""
+            if self.wire is None
+            else f"wire {self.wire[0] * 100:+g} % to {self.wire[1] * 100:+g} %, "
+        )
         return (
-            f"lengths and masses +-{self.relative * 100:g} %, rail heights and arm mount "
+            f"{wire}lengths and masses +-{self.relative * 100:g} %, rail heights and arm mount "
             f"+-{self.absolute * 100:g} cm, IMU latency up to {self.latency * 1e3:g} ms"
         )
 
@@ -316,6 +333,48 @@ class UncertaintySet:
             )
         return cases
 
+    def com_depth_margin(self, model: SystemParams, q: Vector) -> float:
+        """How far the box's parameters other than the wire can move the CoM's depth at the
+        configuration `q` (12,), summed over them, as a fraction of the model's wire: what the
+        identified CoM depth cannot tell from a change of the wire
+        (`controller.gain_schedule`)."""
+        depth = float(PlatformDynamics(model).com(q)[2])
+        total = 0.0
+        for name in self.names:
+            if name == "wire_length":
+                continue
+            total += max(
+                abs(float(PlatformDynamics(perturbed(model, name, s, self)).com(q)[2]) - depth)
+                for s in (-1.0, 1.0)
+            )
+        return total / model.wire_length
+
+    def identifier_bias(self, model: SystemParams) -> float:
+        """The largest relative error of the identified wire the box's masses can cause.
+
+        The identifier (`controller.identification`) reads the CoM depth from the tilt's
+        response to the arm's known CoM motion ``w`` of the *model*; a plant whose arm carries a
+        share ``k = (m_arm / M)_plant / (m_arm / M)_model`` of that motion shows a depth of
+        ``L_c / k``. Over the box (every link of the arm scaled together, the platform and the
+        masses each within `relative`), ``k`` is smallest with a light arm and a heavy rest and
+        largest the other way; returns ``max(1 / k_min - 1, 1 - 1 / k_max)``. Measured against
+        the identifier on single-parameter plants (docs/control.md, "The gain schedule"), it
+        predicts the error within 1.1 % of the wire and never below it.
+        """
+        arm = sum(model.arm_link_masses)
+        rest = model.total_mass - arm
+        r = self.relative
+
+        def share(f_arm: float, f_rest: float) -> float:
+            return (
+                f_arm
+                * model.total_mass
+                / (f_arm * arm + rest + (f_rest - 1.0) * (rest - 2.0 * model.gimbal_mass))
+            )
+
+        k_min, k_max = share(1.0 - r, 1.0 + r), share(1.0 + r, 1.0 - r)
+        return max(1.0 / k_min - 1.0, 1.0 - 1.0 / k_max)
+
     def combined(self, model: SystemParams, sign: float) -> SystemParams:
         """Every mass and length at its bound at once, in the direction that moves the masses'
         share of the CoM against the wire (sign +1: shorter wire, lighter platform and arm,
@@ -324,7 +383,7 @@ class UncertaintySet:
         f = self.relative * sign
         return replace(
             model,
-            wire_length=model.wire_length * (1 - f),
+            wire_length=model.wire_length * (1 + self.wire_bound(-sign)),
             platform_mass=model.platform_mass * (1 - f),
             mass_x=model.mass_x * (1 + f),
             mass_y=model.mass_y * (1 + f),
@@ -333,6 +392,8 @@ class UncertaintySet:
 
 
 def _label(name: str, sign: float, box: UncertaintySet) -> str:
+    if name == "wire_length":
+        return f"{name}{box.wire_bound(sign) * 100:+.0f}%"
     if name in RELATIVE_PARAMS:
         return f"{name}{sign * box.relative * 100:+.0f}%"
     return f"{name}{sign * box.absolute * 100:+.0f}cm"
@@ -343,7 +404,7 @@ def perturbed(model: SystemParams, name: str, sign: float, box: UncertaintySet) 
     value = getattr(model, name)
     new: object
     if name in RELATIVE_PARAMS:
-        factor = 1.0 + sign * box.relative
+        factor = 1.0 + (box.wire_bound(sign) if name == "wire_length" else sign * box.relative)
         new = tuple(v * factor for v in value) if isinstance(value, tuple) else value * factor
     else:
         new = value + sign * box.absolute

@@ -23,6 +23,7 @@ from typing import Annotated, Any, Literal
 import msgspec
 
 from controller.errors import GainError
+from controller.gain_schedule import SCHEDULED_GAINS, ScheduleConfig, ScheduleEntry
 from controller.gains import (
     ALL_LAW_NAMES,
     DEFAULT_D_GAMMA,
@@ -340,6 +341,78 @@ class IdentificationConfig(msgspec.Struct, **_STRUCT):
     ] = 0.0
 
 
+_SCHEDULE = ScheduleConfig()  # the schedule's defaults (one place: controller.gain_schedule)
+_WireBound = Annotated[float, msgspec.Meta(gt=-0.5, lt=0.5)]
+# a list, not a tuple: msgspec 0.23 corrupts memory on a union of a float and a fixed tuple
+_PairGain = Annotated[list[_Gain], msgspec.Meta(min_length=2, max_length=2, description="x, y")]
+
+
+class ScheduleEntrySection(msgspec.Struct, **_STRUCT):
+    """[[schedule.entries]]: one gain set and the wire interval `hil analyze --wire LO HI`
+    proves it stable on (every other parameter of the box at its full bounds)."""
+
+    wire: Annotated[
+        tuple[_WireBound, _WireBound],
+        msgspec.Meta(description="the wire's bounds as fractions of the model's (lower, upper)"),
+    ]
+    D: _Gain | _PairGain
+    D_c: _Gain | _PairGain
+    K_c: _Gain | _PairGain
+    D_m: _Gain | _PairGain
+    K_m: _Gain | _PairGain
+
+    def entry(self) -> ScheduleEntry:
+        """The controller's `ScheduleEntry`."""
+        gains = {k: msgspec.to_builtins(getattr(self, k)) for k in SCHEDULED_GAINS}
+        return ScheduleEntry(wire=self.wire, gains=gains)
+
+
+def _default_entries() -> tuple[ScheduleEntrySection, ...]:
+    return tuple(
+        ScheduleEntrySection(wire=e.wire, **{k: _section_gain(e.gains[k]) for k in SCHEDULED_GAINS})
+        for e in _SCHEDULE.entries
+    )
+
+
+def _section_gain(v: Any) -> Any:
+    return [float(x) for x in v] if isinstance(v, list | tuple) else float(v)
+
+
+class ScheduleSection(msgspec.Struct, **_STRUCT):
+    """[schedule]: the robust law's gains scheduled on the identified wire (docs/control.md,
+    "The gain schedule"); it needs the identifier ([identification] enabled)."""
+
+    enabled: Annotated[
+        bool, msgspec.Meta(description="fly an entry's gains while the identified wire fits it")
+    ] = True
+    sigmas: Annotated[
+        float, _rng(1.0, 10.0, "the identified wire's 1-sigmas the interval spans either side")
+    ] = _SCHEDULE.sigmas
+    dwell_s: Annotated[
+        float, _rng(0.0, 3600.0, "a narrower entry is taken once it fits this long [s]")
+    ] = _SCHEDULE.dwell
+    masses_known: Annotated[
+        float,
+        _rng(
+            0.0,
+            0.10,
+            "how well the arm's, the platform's and the masses' masses are known, as a "
+            "fraction (the box's 0.10: never weighed, and the schedule never flies)",
+        ),
+    ] = _SCHEDULE.masses_known
+    entries: tuple[ScheduleEntrySection, ...] = msgspec.field(default_factory=_default_entries)
+
+    def settings(self, prior: tuple[float, float]) -> ScheduleConfig:
+        """The controller's `ScheduleConfig`, for the box's own wire bounds `prior`."""
+        return ScheduleConfig(
+            entries=tuple(e.entry() for e in self.entries),
+            sigmas=self.sigmas,
+            dwell=self.dwell_s,
+            masses_known=self.masses_known,
+            prior=prior,
+        )
+
+
 _ARM_SWING = ArmSwingConfig()  # the mode's defaults (one place: controller.gains)
 _JointNumber = Annotated[int, msgspec.Meta(ge=1, le=7)]
 _PerJoint = Annotated[tuple[float, ...], msgspec.Meta(min_length=1, max_length=7)]
@@ -519,6 +592,7 @@ _SECTIONS: dict[str, type[Any]] = {
     "telemetry": ZenohConfig,
     "identification": IdentificationConfig,
     "arm_swing": ArmSwingSection,
+    "schedule": ScheduleSection,
     "logging": LoggingConfig,
 }
 
@@ -553,6 +627,7 @@ class Config(msgspec.Struct, frozen=True, kw_only=True):
     telemetry: ZenohConfig = msgspec.field(default_factory=ZenohConfig)
     identification: IdentificationConfig = msgspec.field(default_factory=IdentificationConfig)
     arm_swing: ArmSwingSection = msgspec.field(default_factory=ArmSwingSection)
+    schedule: ScheduleSection = msgspec.field(default_factory=ScheduleSection)
     logging: LoggingConfig = msgspec.field(default_factory=LoggingConfig)
 
     @property
@@ -604,6 +679,14 @@ def _check_cross_fields(cfg: Config) -> None:
         a.settings()
     except GainError as exc:
         raise ConfigError(f"arm_swing: {exc}") from None
+    for i, e in enumerate(cfg.schedule.entries):
+        if not e.wire[0] < e.wire[1]:
+            raise ConfigError(f"schedule.entries[{i}].wire: lower {e.wire[0]:g} is not below upper")
+        gains = {**cfg.law_gains["robust"], **e.entry().gains}
+        try:
+            check_gains("robust", gains, where=f"schedule.entries[{i}]")
+        except GainError as exc:
+            raise ConfigError(str(exc)) from None
     t = cfg.telemetry
     if t.commands_enabled and len(t.command_secret) < 16:
         raise ConfigError(
@@ -708,6 +791,7 @@ def _resolve(doc: Any) -> Config:
         telemetry=doc.telemetry,
         identification=doc.identification,
         arm_swing=doc.arm_swing,
+        schedule=doc.schedule,
         logging=doc.logging,
     )
 

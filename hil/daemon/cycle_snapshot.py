@@ -93,6 +93,8 @@ def operator_state(
             law_swing_mode=d.swing_mode,
             law_carried_mass=d.carried_mass,
         )
+        if controller.schedule is not None:
+            out.update(law_schedule_wire=list(controller.schedule.flown_wire()))
         if controller.arm_swing is not None:
             out.update(
                 law_arm_swing=d.arm_swing,

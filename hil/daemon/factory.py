@@ -6,7 +6,9 @@ import numpy as np
 
 from controller.damping import DampingController, OutputGains, Targets
 from controller.dynamics import PlatformDynamics
+from controller.equilibrium import equilibrium_state
 from controller.errors import ControllerError
+from controller.gain_schedule import GainSchedule
 from controller.rail_guard import RailGuard
 from controller.registry import make_law
 from controller.robust import RobustDampingController, RobustLaw
@@ -71,6 +73,30 @@ def build_controller(
                 rail_guard=guard,
             )
         ctrl.set_targets(ctrl.targets_for(qr, gamma))
+        if isinstance(ctrl, RobustDampingController):
+            ctrl.schedule = gain_schedule(cfg, ctrl)
     except ControllerError as exc:
         raise ConfigError(str(exc)) from None
     return ctrl
+
+
+def gain_schedule(cfg: Config, ctrl: RobustDampingController) -> GainSchedule | None:
+    """The robust law's gain schedule on the identified wire (`controller.gain_schedule`), or
+    None where it cannot fly: ``[schedule]`` off, no entries, or no identifier to feed it
+    (``[identification]`` off)."""
+    if not (cfg.schedule.enabled and cfg.schedule.entries and cfg.identification.enabled):
+        return None
+    from controller.robust_tuning import UncertaintySet
+
+    box = UncertaintySet()  # the box the law's own gains are chosen for (docs/control.md)
+    # what the identified wire cannot tell from the masses, as well as they are known
+    known = UncertaintySet(relative=cfg.schedule.masses_known)
+    tg = ctrl.targets
+    q_eq = equilibrium_state(tg.qm_star, tg.qr_des, tg.gamma_des)
+    model = ctrl.dynamics.params
+    return GainSchedule(
+        cfg.schedule.settings(prior=(box.wire_bound(-1.0), box.wire_bound(1.0))),
+        model_wire=model.wire_length,
+        margin=known.com_depth_margin(model, q_eq) + known.identifier_bias(model),
+        box_gains=cfg.law_gains["robust"],
+    )

@@ -53,6 +53,7 @@ from controller.identification import (
     PendulumModel,
     other_com,
 )
+from controller.robust import RobustDampingController
 from description.names import QM
 from hil.config import IdentificationConfig
 
@@ -131,6 +132,15 @@ class IdentifierWorker:
         self._offered = 0
         #: the latest estimate as `CycleSnapshot` fields ({} before the first); replaced whole
         self.fields: dict[str, Any] = {}
+        #: the latest estimate, its controller time [s] and the filter's generation (None
+        #: before the first); replaced whole, for the loop to hand to the gain schedule (`feed`)
+        self.latest: tuple[float, Identified, int] | None = None
+        self._fed: tuple[float, Identified, int] | None = None
+        self._carrying = False  # the controller read a weight at the flange (`feed`)
+        # restarts from the prior: the loop asks for generation `_wanted`, the worker's filter
+        # is generation `restarts`; an estimate of an older one is never fed
+        self._wanted = 0
+        self.restarts = 0
         # ---- the worker's own ----
         self._taken_seq = 0
         self.samples = 0
@@ -157,6 +167,37 @@ class IdentifierWorker:
         self._offered += 1
         self._queue.append((self._offered, t, q, qdot, targets))
 
+    def feed(self, ctrl: RobustDampingController) -> bool:
+        """Hand the latest estimate, if new, to the controller's gain schedule (the loop's
+        thread: the controller is its own); True when the schedule changed the gains.
+
+        A weight picked up or set down at the flange (`RobustDampingController.carrying`)
+        changes the CoM the filter models: it starts again from its prior."""
+        if ctrl.carrying != self._carrying:
+            self._carrying = ctrl.carrying
+            self._wanted += 1
+        latest = self.latest
+        if latest is None or latest is self._fed or latest[2] < self._wanted:
+            return False
+        self._fed = latest
+        t, est, _ = latest
+        return ctrl.identified(t, est.wire_length, est.wire_length_sigma)
+
+    def take_pending(self) -> None:
+        """Work through the samples offered so far in the caller's thread (an offline loop
+        that runs no worker thread)."""
+        while self._queue:
+            self._take(*self._queue.popleft())
+
+    def compile_now(self) -> bool:
+        """Switch to the compiled filter step in the caller's thread (seconds the first time;
+        numba's cache after); False where numba is missing (the plain step goes on)."""
+        try:
+            return self._ident.use_compiled()
+        except Exception as exc:  # numba missing or failing: the plain step goes on
+            log.warning("identifier: no compiled filter step (%s): plain numpy", exc)
+            return False
+
     def counters(self) -> dict[str, int]:
         """``identify_*`` counters for the daemon's status."""
         return {
@@ -164,6 +205,7 @@ class IdentifierWorker:
             "identify_drops": self.drops,
             "identify_gaps": self.gaps,
             "identify_operating_points": self.operating_points,
+            "identify_restarts": self.restarts,
             "identify_compiled": int(self._ident.compiled),
         }
 
@@ -243,7 +285,15 @@ class IdentifierWorker:
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qdot))):
             self._last_t = -math.inf
             return
-        if targets is not self._targets:
+        if self.restarts < self._wanted:
+            self.restarts = self._wanted
+            compiled = self._ident.compiled
+            self._ident = self._identifier(targets, None)
+            if compiled:
+                self._ident.use_compiled()  # loaded in this process already: no compile
+            self._targets = targets
+            self._last_t = -math.inf
+        elif targets is not self._targets:
             self._ident = self._identifier(targets, self._ident)
             self._targets = targets
             self._last_t = -math.inf
@@ -265,7 +315,9 @@ class IdentifierWorker:
         if t >= self._next_estimate or t < self._next_estimate - 2 * ESTIMATE_EVERY_S:
             self._next_estimate = t + ESTIMATE_EVERY_S
             ident = self._ident
-            self.fields = estimate_fields(ident.estimate(), ident.model, ident.compiled)
+            est = ident.estimate()
+            self.fields = estimate_fields(est, ident.model, ident.compiled)
+            self.latest = (t, est, self.restarts)
 
     def _identifier(self, targets: Targets, before: OnlineIdentifier | None) -> OnlineIdentifier:
         """A filter at the operating point of `targets` (the model's balancing point there),

@@ -42,6 +42,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller.damping import ControlOutput, DampingController
+from controller.robust import RobustDampingController
 from drivers.can.protocol import CanProtocol
 from drivers.realtime import RealtimeSettings, apply_realtime
 from hil.config import Config, as_dict
@@ -141,6 +142,15 @@ class ControllerService:
             if cfg.identification.enabled
             else None
         )
+        sched = getattr(self.controller, "schedule", None)
+        if sched is not None:
+            log.info(
+                "gain schedule: %d entries, margin %.1f %% of the wire (masses known to %g %%)%s",
+                len(sched.config.entries),
+                sched.margin * 100,
+                sched.config.masses_known * 100,
+                "" if sched.can_fly() else ": wider than every entry, the box's gains fly",
+            )
         self.scheduler: LockstepScheduler | RealtimeScheduler = (
             LockstepScheduler(self, cfg.plant.lockstep_resend_s)
             if timing == "lockstep"
@@ -263,6 +273,15 @@ class ControllerService:
         if act.fresh and self.identifier is not None and qs is not None:
             # fresh inputs only: an append, no work
             self.identifier.offer(self.timing.cycles, t, *qs, self.controller.targets)
+        ctrl = self.controller
+        ident = self.identifier
+        if (
+            ident is not None
+            and isinstance(ctrl, RobustDampingController)
+            and ident.feed(ctrl)
+            and ctrl.schedule is not None
+        ):
+            log.info("gain schedule: %s", ctrl.schedule.describe())
         lc = self.lifecycle
         if act.state != lc.state or act.faults != lc.faults:  # the reason is only read on a change
             lc.set(act.state, self._reason(act.state, act.faults, t), act.faults)

@@ -30,7 +30,15 @@ def _box(args: argparse.Namespace) -> Any:
         v = getattr(args, name)
         if not (math.isfinite(v) and 0 <= v < (0.5 if name == "relative" else 1.0)):
             raise UsageError(f"--{name} = {v!r} is out of range")
-    return UncertaintySet(relative=args.relative, absolute=args.absolute, latency=args.latency)
+    wire = None
+    if args.wire is not None:
+        lo, hi = args.wire
+        if not (math.isfinite(lo) and math.isfinite(hi) and -0.5 < lo <= hi < 0.5):
+            raise UsageError(f"--wire {lo!r} {hi!r}: want -0.5 < LO <= HI < 0.5")
+        wire = (lo, hi)
+    return UncertaintySet(
+        relative=args.relative, absolute=args.absolute, latency=args.latency, wire=wire
+    )
 
 
 def _builder(cfg: Any, law: str) -> Any:
@@ -120,6 +128,10 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     except UnknownLawError as exc:
         raise UsageError(str(exc)) from None
     box = _box(args)
+    if args.schedule:
+        if law != "robust":
+            raise UsageError(f"--schedule: the gain schedule is the robust law's, not {law!r}")
+        return _analyze_schedule(cfg, box)
     ctrl = build_controller(cfg, law)
     cases = box.corners(ctrl.dynamics.params)
     report = analyse_over(_builder(cfg, law), cfg.law_gains[law], cases, cfg.period)
@@ -135,6 +147,42 @@ def cmd_analyze(args: argparse.Namespace) -> int:
         _plot(report, out / "eigenvalues.png")
         print(f"wrote {out / 'analysis.md'} and {out / 'eigenvalues.png'}")
     return 0 if report.worst_rate > 0 else 1
+
+
+def _analyze_schedule(cfg: Any, box: Any) -> int:
+    """`hil analyze --schedule`: each entry of ``[schedule]`` on the box with its wire interval;
+    one row per entry, exit 1 when one is not stable there."""
+    from dataclasses import replace
+
+    from controller.robust_tuning import analyse_over
+    from hil.daemon.factory import build_controller
+
+    entries = cfg.schedule.entries
+    if not entries:
+        raise UsageError("--schedule: the configuration's [schedule] has no entries")
+    model = build_controller(cfg, "robust").dynamics.params
+    rows = [
+        f"the robust law's gain schedule, {len(entries)} entries, each on its box "
+        f"({box.describe()}, the wire narrowed to the entry's):",
+        "",
+        "| entry | wire | plants | worst plant | decay rate [1/s] | mass RMS per mrad noise [mm] |",
+        "|---|---|---|---|---|---|",
+    ]
+    stable = True
+    for i, e in enumerate(entries):
+        own = replace(box, wire=tuple(e.wire))
+        cases = own.corners(model)
+        gains = {**cfg.law_gains["robust"], **e.entry().gains}
+        report = analyse_over(_builder(cfg, "robust"), gains, cases, cfg.period)
+        w = report.worst
+        stable &= w.rate > 0
+        rows.append(
+            f"| {i} | {e.wire[0] * 100:+g} % to {e.wire[1] * 100:+g} % | {len(cases)} | "
+            f"{w.case.name} | {w.rate:+.4f}{'' if w.rate > 0 else ' (NOT STABLE)'} | "
+            f"{report.worst_jitter * 1e3:.2f} |"
+        )
+    print("\n".join(rows))
+    return 0 if stable else 1
 
 
 def cmd_tune_robust(args: argparse.Namespace) -> int:
@@ -183,6 +231,13 @@ def add_box_options(p: argparse.ArgumentParser) -> None:
         "--absolute", type=float, default=0.01, help="+- metres on rail heights and mount (0.01)"
     )
     p.add_argument("--latency", type=float, default=0.02, help="largest IMU latency [s] (0.02)")
+    p.add_argument(
+        "--wire",
+        nargs=2,
+        type=float,
+        metavar=("LO", "HI"),
+        help="the wire's own bounds as fractions of the model's (default: +- --relative)",
+    )
 
 
 def register(sub: Any) -> None:
@@ -194,4 +249,9 @@ def register(sub: Any) -> None:
     add_box_options(p)
     p.add_argument("--config", metavar="FILE", help="TOML configuration (see config/example.toml)")
     p.add_argument("--out", metavar="DIR", help="also write analysis.md and eigenvalues.png here")
+    p.add_argument(
+        "--schedule",
+        action="store_true",
+        help="analyse each entry of the robust law's [schedule] on its own wire interval",
+    )
     p.set_defaults(func=cmd_analyze)

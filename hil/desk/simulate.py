@@ -28,6 +28,7 @@ from description.names import NQ, NU, QP
 from description.state_log import LOG_COLUMNS, RunTargets, StateLog, write_state_rows
 from hil.config import Config
 from hil.daemon.factory import build_controller
+from hil.daemon.identifier import IdentifierWorker
 from hil.desk.analysis import RunMetrics, analyse
 from hil.desk.offline_imu import OfflineImu, imu_error_model, is_perfect
 from hil.operator.figures import plot_run
@@ -204,6 +205,7 @@ def run_closed_loop(
     readings: list[tuple[float, ...]] = []  # the IMU's, without the wire (rows of `measured`)
     com_xy = plant.data.subtree_com[0, :2]
     pick_up = scenario.payload_at
+    identify = scheduling_identifier(cfg, ctrl)
     for k in range(n_steps + 1):
         t = k * period
         if pick_up is not None and t >= pick_up:
@@ -227,6 +229,8 @@ def run_closed_loop(
         else:
             q_in, v_in = q, v  # a perfect IMU: `measured` is the truth, copied after the loop
         command = ctrl.update(t, period, q_in, v_in)
+        if identify is not None:
+            identify(k, t, q_in, v_in)
         u = command.u if wire_model is None else wire_model.actuate(command.u)
         applied = plant.apply(u)
         row[0] = t
@@ -241,6 +245,28 @@ def run_closed_loop(
         progress(scenario.duration, scenario.duration)
     _fill_measured(measured, rows, sensed, readings)
     return _closed_loop_run(law, cfg, ctrl, tg, plant, rows, measured, started)
+
+
+def scheduling_identifier(
+    cfg: Config, ctrl: DampingController
+) -> Callable[[int, float, Vector, Vector], None] | None:
+    """What feeds the robust law's gain schedule in an offline loop: per cycle (counter, time
+    [s], q and qdot (12,) as the controller read them) the identifier's step, run in the loop's
+    own thread (compiled where numba is importable), and its estimate to the schedule; None
+    without a schedule."""
+    if not isinstance(ctrl, RobustDampingController) or ctrl.schedule is None:
+        return None
+    robust = ctrl
+    ident = IdentifierWorker(cfg.identification, ctrl.dynamics, cfg.period, ctrl.targets)
+    if cfg.identification.compiled:
+        ident.compile_now()
+
+    def step(cycle: int, t: float, q: Vector, qdot: Vector) -> None:
+        ident.offer(cycle, t, q.copy(), qdot.copy(), robust.targets)
+        ident.take_pending()
+        ident.feed(robust)
+
+    return step
 
 
 def _fill_measured(

@@ -287,6 +287,14 @@ class State(Published, tag=STATE, kw_only=True, frozen=True, omit_defaults=True)
             "mass at the flange (its disturbance observer; 0 while it is off). [kg]"
         ),
     ] = UNSET
+    law_schedule_wire: Annotated[
+        list[float] | UnsetType,
+        Meta(
+            description="Law's gain schedule: the wire interval (lower, upper, fractions of the "
+            "model's wire) the flown gains are proven stable on; the box's own while no entry "
+            "flies; absent without a schedule."
+        ),
+    ] = UNSET
     # The online identifier's estimates (docs/telemetry.md, "Identified parameters"), each
     # with its 1-sigma and the model's figure; absent while it has none or when it is off.
     ident_wire_length: Annotated[

@@ -17,7 +17,7 @@ from controller.registry import gain_names, make_law
 from controller.robust import ROBUST_GAIN_NAMES, RobustDampingController, RobustLaw
 from controller.robust_tuning import PlantCase, UncertaintySet, analyse_loop, analyse_over
 from description.names import PHI, QM
-from hil.config import DEFAULT_LAW_GAINS, Config, config_from_mapping
+from hil.config import DEFAULT_LAW_GAINS, config_from_mapping
 from hil.daemon.factory import build_controller
 from tests.conftest import random_states
 
@@ -37,7 +37,7 @@ def test_robust_is_a_fifth_law_beside_the_paper_four() -> None:
     assert gain_names("robust") == ROBUST_GAIN_NAMES
     law = make_law("robust", robust_gains())
     assert isinstance(law, RobustLaw)
-    assert law.gains()["D_c"] == [70.0, 25.0]
+    assert law.gains()["D_c"] == [46.0, 23.0]
 
 
 @pytest.mark.parametrize(
@@ -130,7 +130,7 @@ def test_linearized_loop_is_stable_on_every_plant_of_the_box() -> None:
 
     report = analyse_over(build, cfg.law_gains["robust"], cases)
     rates = {a.case.name: a.rate for a in report.analyses}
-    assert min(rates.values()) > 0.0002, rates  # 0.00028 1/s worst (combined-)
+    assert min(rates.values()) > 0.004, rates  # 0.0060 1/s worst (combined-)
     assert report.worst_jitter < 0.01  # < 1 cm of mass RMS per mrad of IMU noise
 
 
@@ -164,6 +164,9 @@ def test_robust_equilibrium_is_level_with_the_masses_at_the_true_balance_point()
 #: The robust step's numbers on `recorded_run`'s inputs; regenerate only for an intended change
 #: of the law: ``.venv/bin/python -m tests.controller.test_robust`` (it says what it wrote).
 RECORDED = Path(__file__).with_name("data") / "robust_step_recorded.npz"
+#: The gains the recording was made with: fixed here, so that it pins the step's arithmetic and
+#: a retune of the defaults does not change it.
+RECORDED_GAINS = {"D": 1.0, "D_c": [70.0, 25.0], "K_c": 10.0, "D_m": 1.0, "K_m": 0.5}
 
 
 def recorded_run() -> dict[str, NDArray[np.float64]]:
@@ -180,7 +183,9 @@ def recorded_run() -> dict[str, NDArray[np.float64]]:
     (the command saturates):
     [u, u_raw, y_ddot_ref] per row; ``final``: its state vector and counters at the end.
     """
-    cfg = Config()
+    cfg = config_from_mapping(
+        {"gains": {"robust": {**DEFAULT_LAW_GAINS["robust"], **RECORDED_GAINS}}}
+    )
     ctrl = build_controller(cfg, law="robust")
     assert isinstance(ctrl, RobustDampingController)
     rng = np.random.default_rng(2026)

@@ -131,3 +131,40 @@ def test_new_targets_move_the_operating_point_and_keep_what_was_learnt() -> None
     assert np.allclose(after.P[:, 2, 2], 0.01)
     assert np.all(after.s[:, 4] == 0.0)  # the offset starts again from its prior
     assert worker.operating_points == 1
+
+
+def test_a_weight_at_the_flange_restarts_the_filter_and_no_older_estimate_is_fed() -> None:
+    """The identifier's CoM model lacks a payload: picked up or set down, the filter starts
+    again from its prior, and the schedule never takes an estimate of the filter before."""
+    svc, _ = _service(compiled=False)
+    worker, ctrl = svc.identifier, svc.controller
+    assert worker is not None
+    from controller.robust import RobustDampingController
+
+    assert isinstance(ctrl, RobustDampingController)
+    tg, q = _at_rest(svc)
+    period = svc.period
+    fed: list[float] = []
+    ctrl.identified = lambda t, w, s: fed.append(t) or False  # type: ignore[method-assign]
+
+    def run(cycles: range) -> None:
+        for k in cycles:
+            worker.offer(k, k * period, q.copy(), np.zeros(12), tg)
+            worker.take_pending()
+            worker.feed(ctrl)
+
+    run(range(0, 100))
+    assert fed and worker.restarts == 0
+    before = worker.latest
+    ctrl._carried = 1.0  # the arm's disturbance observer reads 1 kg
+    worker.feed(ctrl)
+    n = len(fed)
+    worker.feed(ctrl)  # the estimate of the filter before is not fed again, nor any older one
+    assert len(fed) == n and worker.latest is before
+    run(range(100, 200))
+    assert worker.restarts == 1
+    assert worker.latest is not None and worker.latest[2] == 1
+    assert 0 < worker.latest[1].samples <= 100  # from its prior: only the samples since then
+    ctrl._carried = 0.0  # set down: once more
+    run(range(200, 260))
+    assert worker.restarts == 2

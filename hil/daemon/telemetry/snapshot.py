@@ -75,6 +75,9 @@ class CycleSnapshot(msgspec.Struct, frozen=True):
     law_carried_mass
         The weight the arm carries beyond the model, as a mass at the flange [kg] (UNSET as
         above).
+    law_schedule_wire
+        The flown gains' wire interval (lower, upper; fractions of the model's wire), UNSET
+        without a gain schedule.
     ident_*, model_*
         The online identifier's estimates with their 1-sigma and the model's figures
         (`hil.daemon.identifier`; UNSET while it has none or is off): the worker's own lists,
@@ -117,6 +120,7 @@ class CycleSnapshot(msgspec.Struct, frozen=True):
     law_arm_swing_share: float | UnsetType = UNSET
     law_arm_swing_allowed: bool | UnsetType = UNSET
     law_carried_mass: float | UnsetType = UNSET
+    law_schedule_wire: list[float] | UnsetType = UNSET
     ident_wire_length: float | UnsetType = UNSET
     ident_wire_length_sigma: float | UnsetType = UNSET
     model_wire_length: float | UnsetType = UNSET
