@@ -167,6 +167,7 @@ def test_a_payload_picked_up_at_the_flange_is_carried_without_a_fault(
     assert tilt[after].max() < B["payload_tilt"] and qm_peak < B["payload_qm_peak"]
 
 
+@pytest.mark.long
 def test_can_loss_and_delay_are_resent_without_a_fault(
     tmp_path: Path, write_config: Callable[..., Path]
 ) -> None:
@@ -278,6 +279,7 @@ def test_corrupted_feedback_is_rejected_or_braked_then_resumed(
     assert before_end[-1][1] == "running"
 
 
+@pytest.mark.long
 def test_a_second_sender_of_arm_feedback(tmp_path: Path, write_config: Callable[..., Path]) -> None:
     forger = FaultEvent("second_sender", 12.0, 1.0, node="ARM", offset=0.05)
     run = _realtime(tmp_path, write_config, forger)

@@ -101,8 +101,14 @@ def test_realtime_chain_converges_beside_two_cpu_hogs(
     # the latencies and the cycle's work are reported, whatever their values
     for name in ("imu_to_command", "set_to_command", "cycle_work"):
         assert 0 < c[f"{name}_p50_us"] <= c[f"{name}_p99_us"] <= c[f"{name}_max_us"]
-    # running from the first fresh inputs to the plant's end: no fault, no hold, no bridge storm
-    during = [m for m in moves if m[3] < DURATION_S - 0.5]
+    # running from the first fresh inputs to the plant's end: no fault, no hold, no bridge storm.
+    # The plant's end as the daemon sees it is every feed going stale at once; the daemon's
+    # clock starts after the plant's, by its own start-up (up to a second beside the hogs), so
+    # that can come before DURATION_S on its clock, though not much before
+    ends = [i for i, m in enumerate(moves) if "feedback_stale:arm" in m[2] and "imu_stale" in m[2]]
+    if ends:
+        assert moves[ends[0]][3] > DURATION_S - 2.0, moves[ends[0]]
+    during = [m for m in moves[: ends[0] if ends else None] if m[3] < DURATION_S - 0.5]
     assert [m[1] for m in during] == ["waiting_for_sensors", "running"], during
     # the bounds of the unloaded real-time test (tests/e2e/test_chain.py)
     assert fig["xc_max"] < 2e-3 and fig["phi_max"] < 3e-3
