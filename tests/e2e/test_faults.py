@@ -256,6 +256,7 @@ def _realtime(
     return run_faulty_chain(cfg, tmp_path, duration, tuple(events), wall_limit=duration + 90)
 
 
+@pytest.mark.long
 def test_corrupted_feedback_is_rejected_or_braked_then_resumed(
     tmp_path: Path, write_config: Callable[..., Path]
 ) -> None:

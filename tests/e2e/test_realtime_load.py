@@ -102,10 +102,15 @@ def test_realtime_chain_converges_beside_two_cpu_hogs(
     for name in ("imu_to_command", "set_to_command", "cycle_work"):
         assert 0 < c[f"{name}_p50_us"] <= c[f"{name}_p99_us"] <= c[f"{name}_max_us"]
     # running from the first fresh inputs to the plant's end: no fault, no hold, no bridge storm.
-    # The plant's end as the daemon sees it is every feed going stale at once; the daemon's
-    # clock starts after the plant's, by its own start-up (up to a second beside the hogs), so
-    # that can come before DURATION_S on its clock, though not much before
-    ends = [i for i, m in enumerate(moves) if "feedback_stale:arm" in m[2] and "imu_stale" in m[2]]
+    # The plant's end as the daemon sees it is every feed going stale at once, or the stop this
+    # test asks for once the plant has ended; the daemon's clock starts after the plant's, by
+    # its own start-up (up to a second beside the hogs), so either can come before DURATION_S
+    # on its clock, though not much before
+    ends = [
+        i
+        for i, m in enumerate(moves)
+        if ("feedback_stale:arm" in m[2] and "imu_stale" in m[2]) or "stop requested" in m[2]
+    ]
     if ends:
         assert moves[ends[0]][3] > DURATION_S - 2.0, moves[ends[0]]
     during = [m for m in moves[: ends[0] if ends else None] if m[3] < DURATION_S - 0.5]
