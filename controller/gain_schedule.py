@@ -136,8 +136,9 @@ class GainSchedule:
     model_wire
         The model's wire length [m].
     margin
-        The CoM depth the box's other parameters can move, as a fraction of the model's wire
-        (`controller.robust_tuning.UncertaintySet.com_depth_margin`).
+        What the identified wire cannot tell from the other parameters, as a fraction of the
+        model's wire: the CoM depth they move and the identifier's bias from the masses
+        (`controller.robust_tuning.UncertaintySet.com_depth_margin` plus `identifier_bias`).
     box_gains
         Every gain of the robust law as the box's set has it (`gains` completes an entry's).
     """
@@ -232,8 +233,6 @@ class GainSchedule:
 
     def describe(self) -> str:
         """One line: the flown entry's interval, or the box's."""
-        if self.active is None:
-            lo, hi = self.config.prior
-            return f"the box's gains (wire {lo * 100:+g} % to {hi * 100:+g} %)"
-        lo, hi = self.config.entries[self.active].wire
-        return f"the gains for wire {lo * 100:+g} % to {hi * 100:+g} %"
+        lo, hi = self.flown_wire()
+        span = f"wire {lo * 100:+g} % to {hi * 100:+g} %"
+        return f"the box's gains ({span})" if self.active is None else f"the gains for {span}"

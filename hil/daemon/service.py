@@ -142,7 +142,11 @@ class ControllerService:
             if cfg.identification.enabled
             else None
         )
-        sched = getattr(self.controller, "schedule", None)
+        sched = (
+            self.controller.schedule
+            if isinstance(self.controller, RobustDampingController)
+            else None
+        )
         if sched is not None:
             log.info(
                 "gain schedule: %d entries, margin %.1f %% of the wire (masses known to %g %%)%s",
