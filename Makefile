@@ -55,6 +55,11 @@ robust-targets: $(STAMP)
 large-swings: $(STAMP)
 	$(BIN)/python benchmarks/large_swings.py --png $(OUT)/large-swings.png --out $(OUT)/large-swings.md
 
+# target changes in flight, in real time (about 2.5 minutes): docs/control.md, settling targets
+.PHONY: target-moves
+target-moves: $(STAMP)
+	$(BIN)/python benchmarks/target_moves.py --out $(OUT)/target-moves
+
 # the swing yardstick (about 2 minutes): the bang-bang oracle and the default law's share of it
 .PHONY: swing-oracle
 swing-oracle: $(STAMP)

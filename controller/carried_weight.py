@@ -1,4 +1,4 @@
-"""The arm's disturbance observer and the weight it reveals: a payload's pull and its CoM shift.
+"""Disturbance observers on the joints, and the weight the arm's reveals: pull and CoM shift.
 
 Not in the paper, whose model is exact. A payload picked up at the flange does two things the
 robust law's model lacks: it pulls the arm down, and it moves the whole system's CoM towards
@@ -17,7 +17,9 @@ coupling into the arm balances real torques the model does not see)::
 
 so that ``d_hat_dot = (d - d_hat) / tau`` for the arm's true extra acceleration d: a
 first-order estimate from the encoders' rates alone, without differentiating them. The law
-subtracts ``d_hat`` from the arm's reference acceleration.
+subtracts ``d_hat`` from the arm's reference acceleration. The same observer runs on the
+masses' rails (``q_m_dot`` for ``q_r_dot``): the pull a payload exerts on them through the
+coupling, and any rail force the model lacks, is taken out of their reference the same way.
 
 The weight
 ----------
@@ -52,15 +54,15 @@ WEIGHT_OBSERVABLE = 1e-8
 
 
 @dataclass
-class ArmDisturbanceObserver:
-    """Eq. (1) per arm joint.
+class DisturbanceObserver:
+    """Eq. (1) per actuated joint: the arm's seven, or the masses' two on their rails.
 
     Attributes
     ----------
     tau
         Time constant [s] (> 0).
-    xi : (7,)
-        The observer's state [rad/s].
+    xi : (n,)
+        The observer's state [rad/s or m/s].
     started
         `xi` has been set from a measurement (`start`).
     """
@@ -69,19 +71,24 @@ class ArmDisturbanceObserver:
     xi: Vector = field(default_factory=lambda: np.zeros(7))
     started: bool = False
 
-    def start(self, q_r_dot: Vector) -> None:
-        """Start from the arm's rates `q_r_dot` (7,) [rad/s]: no disturbance known yet."""
-        self.xi[:] = q_r_dot
+    @classmethod
+    def for_joints(cls, tau: float, n: int) -> DisturbanceObserver:
+        """An observer of time constant `tau` [s] on `n` joints."""
+        return cls(tau, np.zeros(n))
+
+    def start(self, rates: Vector) -> None:
+        """Start from the joints' rates `rates` (n,): no disturbance known yet."""
+        self.xi[:] = rates
         self.started = True
 
-    def estimate(self, q_r_dot: Vector) -> Vector:
-        """``d_hat`` (7,) [rad/s^2] for the arm's rates `q_r_dot` (7,) [rad/s]."""
-        return np.asarray((q_r_dot - self.xi) / self.tau)
+    def estimate(self, rates: Vector) -> Vector:
+        """``d_hat`` (n,) [rad/s^2 or m/s^2] for the joints' rates `rates` (n,)."""
+        return np.asarray((rates - self.xi) / self.tau)
 
     @staticmethod
     def derivative(a_pfl: Vector, d_hat: Vector) -> Vector:
-        """``xi_dot`` (7,) [rad/s^2] for the model's arm accelerations under the PFL's command
-        `a_pfl` (7,) and the estimate `d_hat` (7,)."""
+        """``xi_dot`` (n,) for the model's joint accelerations under the PFL's command
+        `a_pfl` (n,) and the estimate `d_hat` (n,)."""
         return np.asarray(a_pfl + d_hat)
 
 

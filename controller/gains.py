@@ -54,13 +54,14 @@ SCALAR_GAINS: dict[str, tuple[str, float, float]] = {
     "swing_ratio": ("m/m", 0.0, 1e3),
     "arm_omega": ("rad/s", 0.0, 100.0),
     "arm_dob_tau": ("s", -1e-12, 10.0),
+    "mass_dob_tau": ("s", -1e-12, 10.0),
     "payload_omega": ("rad/s", 0.0, 100.0),
 }
 
 #: What each scalar gain of the robust law does (docs/control.md, "Flying a real platform").
 SCALAR_GAIN_DOCS: dict[str, str] = {
     "tau_b": "balance-offset estimator time constant",
-    "integral_ratio": "K_i = ratio * D * K per output (yaw, masses; the arm while arm_dob_tau = 0)",
+    "integral_ratio": "K_i = ratio * D * K per output (yaw; masses, arm with their observer off)",
     "integral_limit": "integral torque within this share of each actuator's limit",
     "integral_band": "integrate only while |error| is below this",
     "est_attitude_noise": "attitude noise the observer is designed for (1 sigma)",
@@ -79,6 +80,7 @@ SCALAR_GAIN_DOCS: dict[str, str] = {
     "swing_ratio": "the swing mode's stroke per metre of CoM swing (up to the whole stroke)",
     "arm_omega": "every arm joint's PD at least this natural frequency (critically damped)",
     "arm_dob_tau": "the arm's disturbance observer's time constant (0: off, the integral learns)",
+    "mass_dob_tau": "the masses' disturbance observer's time constant (0: off, integral learns)",
     "payload_omega": "how fast the masses follow the CoM shift of a weight the arm picks up",
 }
 
@@ -122,11 +124,12 @@ DEFAULT_LAW_GAINS: dict[str, dict[str, float | list[float]]] = {
         "shaping": 1.0,
         "swing_enter": 0.006,
         "swing_exit": 0.0025,
-        "swing_speed": 0.004,
+        "swing_speed": 0.003,
         "swing_omega": 5.0,
         "swing_ratio": 30.0,
         "arm_omega": 2.0,
         "arm_dob_tau": 0.1,
+        "mass_dob_tau": 0.1,
         "payload_omega": 3.0,
     },
 }

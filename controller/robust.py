@@ -15,8 +15,8 @@ built on Theorem 2's law, ``eq:qm_ref_final``, and adds what a real platform nee
    ``x_c - R b = 0``, the masses sit at ``q_m* + G b`` (their integral) and the model's x_c
    there at phi = 0 equals ``R b`` too: the platform is level per the IMU, and since the true
    CoM is under the pivot at rest, the masses are at the **true** balancing point.
-3. **Integral action** on yaw and the masses (and the arm while its disturbance observer is
-   off), added as torques and forces
+3. **Integral action** on yaw (and on the masses and the arm while their disturbance observers
+   are off), added as torques and forces
    ``-Lambda_jj K_i,j int(e_j) dt`` (Lambda_jj: the model's effective inertia of output j at the
    target), with ``K_i,j = integral_ratio D_j K_j`` (Routh: the PID of each output is stable for
    ratios < 1; for the masses D_j, K_j are D D_m and D K_m). It removes the sag that a wrong arm
@@ -32,6 +32,13 @@ built on Theorem 2's law, ``eq:qm_ref_final``, and adds what a real platform nee
    critically damped filter at ``payload_omega``, and the swing estimates take the shift as the
    swing it starts (a weight joining the system moves its CoM off the pivot, and no internal
    force can move it back).
+3b. **The masses' disturbance observer** (``mass_dob_tau`` > 0): the same estimate on the
+   rails, subtracted from the masses' reference acceleration ahead of the rail guard. What the
+   masses accelerate beyond the model (a payload's pull through the coupling, a rail force the
+   model gets wrong under an IMU bias, friction) is taken out within a fraction of a second
+   instead of through the masses' integral, which it replaces. It matters where the swing mode
+   ends: its stiff tracking hides such a force, and the linear law's soft ``K_m`` would then
+   let it push the masses off the balancing point for the integral to take back slowly.
 4. **The stroke**: the mass reference is written as a target offset from the balancing point,
    ``e_d = K_m^-1 Mbar_cm^T (D_c x_c_dot + K_c x_c)``, ``qm_ddot_ref = D (K_m (e_d - e) - D_m
    e_dot)`` (unclipped, exactly ``eq:qm_ref_final``); e_d is kept within the stroke between the
@@ -64,7 +71,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller.arm_damping import ArmSwingConfig, ArmSwingDamper, arm_coupling
-from controller.carried_weight import ArmDisturbanceObserver, ShiftFollower, carried_weight
+from controller.carried_weight import DisturbanceObserver, ShiftFollower, carried_weight
 from controller.com_coordinates import com_coupling
 from controller.damping import ControlOutput, DampingController, OutputGains, Targets
 from controller.dynamics import PlatformDynamics
@@ -246,6 +253,7 @@ class _Step:
     db: Vector  # the balance estimate's (2,)
     d_int: Vector  # the integral's (10,)
     d_xi: Vector  # the arm's disturbance observer's (7,) [rad/s^2]
+    d_xm: Vector  # the masses' (2,) [m/s^2]
     d_pay: Matrix  # the weight's balancing-point filter's (2, 2) [m/s, m/s^2]
     shift_yaw: Vector  # the weight's CoM shift in the yaw frame (2,) [m]
     xc_model_yaw: Vector  # the model's CoM in the yaw frame (2,) [m]
@@ -307,7 +315,15 @@ class RobustDampingController(DampingController):
         #: The arm's disturbance observer (None: off, the arm's integral learns instead); with
         #: it, the weight it reveals moves the balancing point (`controller.carried_weight`)
         self.arm_observer = (
-            ArmDisturbanceObserver(float(law.arm_dob_tau)) if law.arm_dob_tau > 0 else None
+            DisturbanceObserver.for_joints(float(law.arm_dob_tau), 7)
+            if law.arm_dob_tau > 0
+            else None
+        )
+        #: The masses' disturbance observer (None: off, the masses' integral learns instead)
+        self.mass_observer = (
+            DisturbanceObserver.for_joints(float(law.mass_dob_tau), 2)
+            if law.mass_dob_tau > 0
+            else None
         )
         self._set_output_pid(law)
         self.schedule = schedule
@@ -341,13 +357,15 @@ class RobustDampingController(DampingController):
 
     def _set_output_pid(self, law: RobustLaw) -> None:
         """PID on every output y = [gamma, q_m, q_r]: D, K of its PD, K_i = ratio D K (Routh);
-        the arm's integral is its observer where that runs."""
+        the arm's and the masses' integral is their observer where that runs."""
         g = self.gains
         self._D_out = np.concatenate([[g.D_gamma], np.diag(law.D @ law.D_m), g.D_r])
         self._K_out = np.concatenate([[g.K_gamma], np.diag(law.D @ law.K_m), g.K_r])
         self._K_i = law.integral_ratio * self._D_out * self._K_out
         if self.arm_observer is not None:
             self._K_i[_ARM_Y] = 0.0
+        if self.mass_observer is not None:
+            self._K_i[_QM_Y] = 0.0
 
     # ---- the gain schedule ---------------------------------------------------------------
     def use_gains(self, gains: Mapping[str, Any]) -> None:
@@ -476,7 +494,7 @@ class RobustDampingController(DampingController):
     def state_vector(self) -> Vector:
         """z = [attitude state (6, axis-major), b (2), integral (10), swing estimate (4,
         x then v), the arm's disturbance observer xi (7), the weight's balancing-point filter
-        (4, position then rate)], shape (33,)."""
+        (4, position then rate), the masses' disturbance observer xi (2)], shape (35,)."""
         return np.concatenate(
             [
                 self.attitude.s.T.ravel(),
@@ -485,11 +503,12 @@ class RobustDampingController(DampingController):
                 self.swing_estimate.h.ravel(),
                 self._arm_xi(),
                 self.shift_follower.z.ravel(),
+                self._mass_xi(),
             ]
         )
 
     def set_state_vector(self, z: Vector) -> None:
-        """Set the internal state from `z` (33,) (see `state_vector`)."""
+        """Set the internal state from `z` (35,) (see `state_vector`)."""
         self.attitude.s[:] = np.asarray(z[:6]).reshape(2, 3).T
         self.attitude.started = True
         self.balance.b[:] = z[6:8]
@@ -499,18 +518,20 @@ class RobustDampingController(DampingController):
             self.arm_observer.xi[:] = z[22:29]
             self.arm_observer.started = True
         self.shift_follower.z[:] = np.asarray(z[29:33]).reshape(2, 2)
+        if self.mass_observer is not None:
+            self.mass_observer.xi[:] = z[33:35]
+            self.mass_observer.started = True
 
     def reset(self) -> None:
-        """Restart the attitude observer and the arm's disturbance observer at the next sample
+        """Restart the attitude observer and the disturbance observers at the next sample
         (b and integrals are kept)."""
         self.attitude.reset()
-        if self.arm_observer is not None:
-            self.arm_observer.started = False
+        self._restart_observers()
         self._t_last = None
 
     # ---- the law -----------------------------------------------------------------------
     def evaluate(self, q: Vector, qdot: Vector) -> tuple[ControlOutput, Vector]:
-        """The command for measurement (q, qdot) (12,) each, and dz/dt (33,).
+        """The command for measurement (q, qdot) (12,) each, and dz/dt (35,).
 
         q[PHI] and qdot[PHI] are the IMU's attitude and rates; the rest are the drives'
         encoders. Does not change the internal state.
@@ -518,7 +539,15 @@ class RobustDampingController(DampingController):
         out, step = self._command(q, qdot)
         dh = self.swing_estimate.derivative(step.xc_yaw, step.vc_yaw)
         return out, np.concatenate(
-            [step.ds.T.ravel(), step.db, step.d_int, dh.ravel(), step.d_xi, step.d_pay.ravel()]
+            [
+                step.ds.T.ravel(),
+                step.db,
+                step.d_int,
+                dh.ravel(),
+                step.d_xi,
+                step.d_pay.ravel(),
+                step.d_xm,
+            ]
         )
 
     def learned_torque(self) -> Vector:
@@ -527,9 +556,10 @@ class RobustDampingController(DampingController):
         under an IMU bias).
 
         The integral action ``-Lambda_jj K_i,j int(e_j) dt`` per output, kept within
-        ``integral_limit`` of each actuator's limit, and on the arm, while its disturbance
-        observer runs, the torques its last estimate asked of the PFL (the PFL's command for the
-        acceleration ``-d_hat``, with the model's coupling between the joints).
+        ``integral_limit`` of each actuator's limit, and on the arm and the masses, while their
+        disturbance observers run, the torques and forces their last estimates asked of the PFL
+        (the PFL's command for the acceleration ``-d_hat``, with the model's coupling between
+        the joints).
         """
         u_int = self._int_gain * self.integral
         u = np.clip(u_int, -self._int_torque_limit, self._int_torque_limit)
@@ -538,6 +568,16 @@ class RobustDampingController(DampingController):
     def _arm_xi(self) -> Vector:
         """The arm's disturbance observer's state (7,) [rad/s] (zeros while it is off)."""
         return self.arm_observer.xi if self.arm_observer is not None else np.zeros(7)
+
+    def _mass_xi(self) -> Vector:
+        """The masses' disturbance observer's state (2,) [m/s] (zeros while it is off)."""
+        return self.mass_observer.xi if self.mass_observer is not None else np.zeros(2)
+
+    def _restart_observers(self) -> None:
+        """Start the disturbance observers again from the next sample's rates."""
+        for obs in (self.arm_observer, self.mass_observer):
+            if obs is not None:
+                obs.started = False
 
     def arm_disturbance(self, q_r_dot: Vector) -> Vector:
         """The arm's disturbance observer's estimate (7,) [rad/s^2] for the arm's joint rates
@@ -636,7 +676,11 @@ class RobustDampingController(DampingController):
         law = self.robust
         self._swing_now = amp > (law.swing_exit if self._swing else law.swing_enter)
         qm_ref, cut = self._mass_reference(e, e_dot, M_cm, xc, xc_dot)
-        qm_ref = qm_ref + pz_ddot
+        # the masses' disturbance observer (module notes, 3b) takes what the model lacks out
+        dm_hat = (
+            self.mass_observer.estimate(qdot[QM]) if self.mass_observer is not None else np.zeros(2)
+        )
+        qm_ref = qm_ref + pz_ddot - dm_hat
         # masses' integral as acceleration (so the rail guard sees it), yaw and arm's as effort
         u_int = self._int_gain * self.integral
         over_mask = np.abs(u_int) > self._int_torque_limit
@@ -672,10 +716,11 @@ class RobustDampingController(DampingController):
         ref[_ARM_Y] -= d_hat
         # the collocated PFL on the corrected model, plus the yaw and arm integral
         u_raw = pfl_input(terms, ref, self._pfl_work, nle) + u_int
-        if self.arm_observer is not None:
-            # the observer's share of that command, for a hold to keep (`learned_torque`)
+        if self.arm_observer is not None or self.mass_observer is not None:
+            # the observers' share of that command, for a hold to keep (`learned_torque`)
             r_dob = np.zeros(NU)
             r_dob[_ARM_Y] = -d_hat
+            r_dob[_QM_Y] = -dm_hat
             self._u_dob = pfl_input(terms, r_dob, self._pfl_work, self._no_bias)
         out = self.output(u_raw, ref, terms)
         # the internal state's derivative, with the command actually applied: M qddot = B u - nle
@@ -683,14 +728,19 @@ class RobustDampingController(DampingController):
         rhs[ACTUATED] += out.u
         acc = self.dynamics.solve_mass(rhs)
         ds = obs.derivative(q[PHI], qdot[PHI], acc[PHI])
-        d_xi = np.zeros_like(d_hat)
-        if self.arm_observer is not None:
-            # against the arm's acceleration that the PFL's own part of the command gives: the
-            # integral torques of yaw reach the arm through the model's coupling, and a real
-            # yaw disturbance they balance does not (else the arm would settle off target)
+        d_xi, d_xm = np.zeros_like(d_hat), np.zeros_like(dm_hat)
+        if self.arm_observer is not None or self.mass_observer is not None:
+            # against the acceleration that the PFL's own part of the command gives: the
+            # integral torques of yaw reach the arm and the masses through the model's
+            # coupling, and a real yaw disturbance they balance does not (else the joints would
+            # settle off target)
             rhs_pfl = rhs.copy()
             rhs_pfl[ACTUATED] -= u_int
-            d_xi = self.arm_observer.derivative(self.dynamics.solve_mass(rhs_pfl)[QR], d_hat)
+            a_pfl = self.dynamics.solve_mass(rhs_pfl)
+            if self.arm_observer is not None:
+                d_xi = self.arm_observer.derivative(a_pfl[QR], d_hat)
+            if self.mass_observer is not None:
+                d_xm = self.mass_observer.derivative(a_pfl[QM], dm_hat)
         xc_model_yaw = R.T @ terms.xc + shift
         db = self.balance.derivative(xc_model_yaw)
         # conditional integration: not far from the target, not for the masses while the swing
@@ -702,7 +752,8 @@ class RobustDampingController(DampingController):
         band = law.integral_band
         winding = over_mask & (np.sign(err) == np.sign(self.integral))
         d_int = np.where((np.abs(err) > band) | winding, 0.0, err)
-        if self._swing_now:
+        if self._swing_now or self.mass_observer is not None:
+            # the masses are moved on purpose, or their observer is their integral
             d_int[_QM_Y] = 0.0
         if (arm is not None and arm.share > 0.0) or self.arm_observer is not None:
             # the arm is moved off its target on purpose, or its observer is its integral
@@ -712,6 +763,7 @@ class RobustDampingController(DampingController):
             db=db,
             d_int=d_int,
             d_xi=d_xi,
+            d_xm=d_xm,
             d_pay=np.stack([pz_dot, pz_ddot]),
             xc_model_yaw=xc_model_yaw,
             xc_yaw=R.T @ xc,
@@ -738,11 +790,12 @@ class RobustDampingController(DampingController):
         """The command for measurement (q, qdot) at `t` [s]; advances the state by `period`."""
         if self._t_last is not None and not 0.0 <= t - self._t_last <= _RESTART_GAP:
             self.attitude.reset()
-            if self.arm_observer is not None:
-                self.arm_observer.started = False
+            self._restart_observers()
             self.restarts += 1
         if self.arm_observer is not None and not self.arm_observer.started:
             self.arm_observer.start(qdot[QR])
+        if self.mass_observer is not None and not self.mass_observer.started:
+            self.mass_observer.start(qdot[QM])
         self._t_last = t
         if self._shape_from is None:
             self._shape_from = np.concatenate([[q[YAW]], q[QR]])
@@ -768,6 +821,8 @@ class RobustDampingController(DampingController):
         if self.arm_observer is not None:
             self.arm_observer.xi += period * step.d_xi
         self.shift_follower.z += period * step.d_pay
+        if self.mass_observer is not None:
+            self.mass_observer.xi += period * step.d_xm
         # the weight's CoM shift is a swing of its size at once (internal forces cannot move the
         # CoM back): the estimates take its change directly instead of through their band
         jump = step.shift_yaw - self._shift_last

@@ -161,6 +161,8 @@ def _expected_state(
             # the arm's disturbance observer supplies the arm's share instead: its estimate
             # (q_r_dot - xi) / tau at rest is -missing / Lambda
             z[22:29] += ctrl.arm_observer.tau * missing[3:] / ctrl._lam_out[3:]
+        if ctrl.mass_observer is not None:
+            z[33:35] += ctrl.mass_observer.tau * missing[1:3] / ctrl._lam_out[1:3]
     return z
 
 

@@ -1,17 +1,18 @@
-"""The arm's disturbance observer, the weight it reveals and the filter the masses follow."""
+"""The disturbance observers (arm, masses), the weight the arm's reveals and the filter the
+masses follow."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from controller.carried_weight import ArmDisturbanceObserver, ShiftFollower, carried_weight
+from controller.carried_weight import DisturbanceObserver, ShiftFollower, carried_weight
 from controller.dynamics import PlatformDynamics
 from controller.equilibrium import equilibrium_state
 from controller.robust import RobustDampingController
-from description.names import QR
+from description.names import QM, QR
 from description.params import SystemParams
-from hil.config import Config
+from hil.config import DEFAULT_LAW_GAINS, Config, config_from_mapping
 from hil.daemon.factory import build_controller
 
 PAPER_QR = np.array([np.pi / 4, np.pi / 2, 0.0, 0.0, 0.0, 0.0, 0.0])
@@ -19,7 +20,7 @@ PAPER_QR = np.array([np.pi / 4, np.pi / 2, 0.0, 0.0, 0.0, 0.0, 0.0])
 
 def test_the_observer_learns_a_constant_extra_acceleration_in_its_time_constant() -> None:
     """Each joint accelerates by what the law asks (minus the estimate) plus d: d_hat -> d."""
-    obs = ArmDisturbanceObserver(tau=0.1)
+    obs = DisturbanceObserver(tau=0.1)
     d = np.array([0.5, -2.0, 0.0, 1.0, 0.0, 0.0, 3.0])  # [rad/s^2]
     v = np.zeros(7)
     obs.start(v)
@@ -111,3 +112,28 @@ def test_the_law_holds_the_weight_while_the_arm_is_moved_on_purpose() -> None:
     law.update(end + 0.005, 0.005, q, qdot)
     assert law.move_progress()[1] == 0.0
     assert law.diagnostics().carried_mass == pytest.approx(1.0, rel=0.1)
+
+
+def test_the_masses_observer_takes_its_estimate_out_and_replaces_their_integral() -> None:
+    """With ``mass_dob_tau`` the masses' reference acceleration is the same law's less ``d_hat``
+    (the law at rest, away from the rails' guard), and their integral neither acts nor learns."""
+    gains = dict(DEFAULT_LAW_GAINS["robust"])
+    with_obs = build_controller(config_from_mapping({"gains": {"robust": gains}}))
+    without = build_controller(
+        config_from_mapping({"gains": {"robust": {**gains, "mass_dob_tau": 0.0}}})
+    )
+    assert isinstance(with_obs, RobustDampingController) and with_obs.mass_observer is not None
+    assert isinstance(without, RobustDampingController) and without.mass_observer is None
+    tg = with_obs.targets
+    q = equilibrium_state(tg.qm_star + 0.01, tg.qr_des, tg.gamma_des)  # 1 cm off: e integrates
+    qdot = np.zeros(12)
+    qdot[QM] = [0.002, -0.001]
+    d_hat = np.array([0.03, -0.02])  # [m/s^2]: the rails pull the masses by this
+    z = with_obs.state_vector()
+    z[33:35] = qdot[QM] - with_obs.mass_observer.tau * d_hat
+    with_obs.set_state_vector(z)
+    out_obs, dz = with_obs.evaluate(q, qdot)
+    out, dz_without = without.evaluate(q, qdot)
+    np.testing.assert_allclose(out_obs.y_ddot_ref[1:3], out.y_ddot_ref[1:3] - d_hat, atol=1e-12)
+    assert np.all(dz[9:11] == 0.0) and np.all(dz_without[9:11] != 0.0)  # the masses' integral
+    assert with_obs.learned_torque()[1:3] @ d_hat < 0.0  # a hold keeps the observer's share

@@ -53,17 +53,20 @@ def test_each_entry_is_stable_on_its_own_box(entry: ScheduleEntry) -> None:
     cases = box.corners(_build_with(DEFAULT_GAINS).dynamics.params)
     report = analyse_over(_build_with, {**DEFAULT_GAINS, **entry.gains}, cases)
     rates = {a.case.name: round(a.rate, 4) for a in report.analyses}
-    assert report.worst_rate > 0.005, rates  # 0.0133-0.0135 1/s worst (a combined corner)
+    assert report.worst_rate > 0.005, rates  # 0.0128-0.0139 1/s worst (a combined corner)
     assert report.worst_jitter < 0.01  # < 1 cm of mass RMS per mrad of IMU noise
 
 
-def test_the_narrow_entry_is_not_stable_on_the_whole_box() -> None:
-    """Why the interval matters: the +-5 % entry's gains lose a plant of the +-10 % box."""
+def test_the_narrow_entry_does_not_hold_on_the_whole_box() -> None:
+    """Why the interval matters: on the +-10 % box the +-5 % entry's gains move the masses by
+    more than the box's gains are held to per mrad of IMU noise (12.3 mm on combined+; within
+    its interval 5.5 mm)."""
     entry = next(e for e in DEFAULT_ENTRIES if e.wire == (-0.05, 0.05))
     cases = UncertaintySet().corners(_build_with(DEFAULT_GAINS).dynamics.params)
     report = analyse_over(_build_with, {**DEFAULT_GAINS, **entry.gains}, cases)
-    unstable = [a.case.name for a in report.analyses if a.rate <= 0]
-    assert unstable == ["combined+"]
+    assert report.worst_jitter > 0.011
+    noisiest = max(report.analyses, key=lambda a: a.mass_jitter_per_mrad)
+    assert noisiest.case.name == "combined+"
 
 
 def test_a_loose_estimate_keeps_the_box_gains() -> None:

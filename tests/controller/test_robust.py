@@ -22,7 +22,7 @@ from hil.daemon.factory import build_controller
 from tests.conftest import random_states
 
 #: The robust law's internal state's size (`RobustDampingController.state_vector`).
-NZ = 33
+NZ = 35
 
 
 def robust_gains(**changes: object) -> dict[str, object]:
@@ -130,8 +130,8 @@ def test_linearized_loop_is_stable_on_every_plant_of_the_box() -> None:
 
     report = analyse_over(build, cfg.law_gains["robust"], cases)
     rates = {a.case.name: a.rate for a in report.analyses}
-    assert min(rates.values()) > 0.004, rates  # 0.0060 1/s worst (combined-)
-    assert report.worst_jitter < 0.01  # < 1 cm of mass RMS per mrad of IMU noise
+    assert min(rates.values()) > 0.004, rates  # 0.0068 1/s worst (combined-)
+    assert report.worst_jitter < 0.01  # < 1 cm of mass RMS per mrad of IMU noise: 4.6 mm
 
 
 def test_the_paper_law_is_not_stable_over_the_box() -> None:
@@ -166,7 +166,18 @@ def test_robust_equilibrium_is_level_with_the_masses_at_the_true_balance_point()
 RECORDED = Path(__file__).with_name("data") / "robust_step_recorded.npz"
 #: The gains the recording was made with: fixed here, so that it pins the step's arithmetic and
 #: a retune of the defaults does not change it.
-RECORDED_GAINS = {"D": 1.0, "D_c": [70.0, 25.0], "K_c": 10.0, "D_m": 1.0, "K_m": 0.5}
+RECORDED_GAINS = {
+    "D": 1.0,
+    "D_c": [70.0, 25.0],
+    "K_c": 10.0,
+    "D_m": 1.0,
+    "K_m": 0.5,
+    "mass_dob_tau": 0.0,
+    "swing_speed": 0.004,
+}
+#: The internal state's size when the numbers were recorded: without the masses' observer,
+#: the last two entries of the state (off in `RECORDED_GAINS`, so zero and left out).
+RECORDED_NZ = 33
 
 
 def recorded_run() -> dict[str, NDArray[np.float64]]:
@@ -207,6 +218,7 @@ def recorded_run() -> dict[str, NDArray[np.float64]]:
                 rng.normal(scale=0.1 if swing else 1e-3, size=4),
                 rng.normal(scale=0.5, size=7),  # the arm's disturbance observer
                 rng.normal(scale=0.02, size=4),  # the weight's balancing-point filter
+                np.zeros(NZ - RECORDED_NZ),  # the masses' disturbance observer, off
             ]
         )
         z[[0, 1, 3, 4]] += [q[0], qdot[0], q[1], qdot[1]]
@@ -215,7 +227,7 @@ def recorded_run() -> dict[str, NDArray[np.float64]]:
         ctrl._swing = swing
         out, dz = ctrl.evaluate(q, qdot)
         guarded_evaluations += bool(ctrl._last_guarded.any())
-        evaluated.append(np.concatenate([out.u, out.u_raw, out.y_ddot_ref, dz]))
+        evaluated.append(np.concatenate([out.u, out.u_raw, out.y_ddot_ref, dz[:RECORDED_NZ]]))
     ctrl = build_controller(cfg, law="robust")
     assert isinstance(ctrl, RobustDampingController)
     z = np.zeros(NZ)
@@ -252,7 +264,9 @@ def recorded_run() -> dict[str, NDArray[np.float64]]:
     return {
         "evaluate": np.array(evaluated),
         "update": np.array(updated),
-        "final": np.concatenate([ctrl.state_vector(), np.asarray(counters, dtype=float)]),
+        "final": np.concatenate(
+            [ctrl.state_vector()[:RECORDED_NZ], np.asarray(counters, dtype=float)]
+        ),
     }
 
 
@@ -264,8 +278,9 @@ def test_robust_step_gives_the_recorded_numbers() -> None:
         np.testing.assert_allclose(got[name], want[name], rtol=1e-9, atol=1e-9, err_msg=name)
     # the inputs exercise what they are meant to: every branch and counter of the step
     final = want["final"]
-    saturations, guarded = final[NZ : NZ + 10].sum(), final[NZ + 17]
-    clamped, swing, restarts = final[NZ + 13 : NZ + 16]
+    n = RECORDED_NZ
+    saturations, guarded = final[n : n + 10].sum(), final[n + 17]
+    clamped, swing, restarts = final[n + 13 : n + 16]
     assert saturations > 0 and guarded > 0 and clamped > 0 and restarts == 1
     assert 0 < swing < 300
     ev = want["evaluate"]

@@ -15,6 +15,7 @@ import pytest
 
 from controller.dynamics import PlatformDynamics
 from controller.equilibrium import balancing_mass_position
+from description.state_log import StateLog
 from hil.config import config_from_mapping
 from hil.desk.analysis import SettleLimits, judge, level_tilt
 from hil.desk.demo import DEMO_IMU, DEMO_PLANT
@@ -100,14 +101,19 @@ def test_a_large_swing_stays_off_the_end_stops_and_within_the_force_limits() -> 
     assert early - late > 0.07  # the CoM swing shrinks, by 0.092 m (0.7 m of amplitude to start)
 
 
-def _settled(run: ClosedLoopRun, cfg_imu: dict[str, Any], true_qm: np.ndarray) -> Any:
+def _settled(
+    run: ClosedLoopRun, cfg_imu: dict[str, Any], true_qm: np.ndarray, since: float = 0.0
+) -> Any:
+    """The settled judgement of the run's truth from `since` [s] on (times stay absolute)."""
     lim = SettleLimits(
         true_qm,
         run.rail_travel,
         run.actuator_limits,
         level_tilt(cfg_imu.get("imu_bias_rad", [0.0] * 3)),
     )
-    return judge(run.log, run.targets, lim, run.divergence_warnings)
+    keep = run.log.t >= since
+    log = StateLog({name: column[keep] for name, column in run.log.columns.items()})
+    return judge(log, run.targets, lim, run.divergence_warnings)
 
 
 def test_the_nominal_plant_settles_as_fast_as_the_paper_law_on_its_exact_model() -> None:
@@ -171,6 +177,13 @@ def test_a_payload_picked_up_is_held_and_its_swing_damped() -> None:
     assert float(np.ptp(qm, axis=0).max()) < 1e-2  # the masses still by the definition: 5.6 mm
     # at the balancing point with the weight, 6 cm from the model's without it
     assert float(np.abs(qm.mean(axis=0) - run.targets.qm_star).min()) > 0.04
+    # settled again 44.1 s after the pick-up; 60.2 s without the masses' disturbance observer,
+    # whose loss the bound is set to catch (the masses' integral then takes the payload's pull
+    # on the rails over only after the swing mode, 3 cm off the balancing point)
+    true_qm = balancing_mass_position(PlatformDynamics(cfg.plant_model), run.targets.qr_des)
+    j = _settled(run, DEMO_IMU, true_qm, since=25.0)
+    assert j.settled and j.settling_time is not None
+    assert j.settling_time - 25.0 < 55.0
 
 
 @pytest.mark.long
