@@ -12,7 +12,7 @@ built on Theorem 2's law, ``eq:qm_ref_final``, and adds what a real platform nee
    place of x_c, the balancing point ``q_m* + G b`` with ``G = (dx_c/dq_m)^-1 R(gamma_des)`` at
    the level target, and takes the model's gravity error ``K_g R b`` out of the PFL's roll and
    pitch gravity. At an equilibrium of the loop ``b`` equals the model's x_c, so
-   ``x_c - R b = 0``, the masses sit at ``q_m* + G b`` (their integral) and the model's x_c
+   ``x_c - R b = 0``, the masses sit at ``q_m* + G b`` (their observer, 3b) and the model's x_c
    there at phi = 0 equals ``R b`` too: the platform is level per the IMU, and since the true
    CoM is under the pivot at rest, the masses are at the **true** balancing point.
 3. **Integral action** on yaw (and on the masses and the arm while their disturbance observers
@@ -838,7 +838,9 @@ class RobustDampingController(DampingController):
         amp = float(np.hypot(*sw.amplitude()))
         floor = float(np.hypot(*sw.floor(self.sample_period)))
         enter = max(law.deadband, _FLOOR_SIGMAS * floor)
-        leave = max(law.deadband_exit, _FLOOR_SIGMAS * floor)
+        # the band between them is as wide as the estimate's noise too: a swing left alone just
+        # under the exit is not taken back over the entry by the noise alone
+        leave = max(min(law.deadband_exit, enter - _FLOOR_SIGMAS * floor), _FLOOR_SIGMAS * floor)
         self._damping = amp > (leave if self._damping else enter)
         self._fade += period * (float(self._damping) - self._fade) / _FADE
         self._fade = min(max(self._fade, 0.0), 1.0)
