@@ -117,6 +117,37 @@ def test_state_vector_round_trip_and_restart_after_a_gap() -> None:
     assert ctrl.restarts == 1
 
 
+def _damping_after_one_step(amplitude: float, floor: float) -> bool:
+    """Whether the deadband's coupling term still acts after one step at rest, having acted,
+    with the switches' swing estimate at `amplitude` [m] and its noise `floor` [m] (1 sigma,
+    in the plane)."""
+    ctrl = build_controller(config_from_mapping({"controller": {"law": "robust"}}))
+    assert isinstance(ctrl, RobustDampingController)
+    tg = ctrl.targets
+    q = equilibrium_state(tg.qm_star, tg.qr_des, tg.gamma_des)
+    gate = ctrl.swing_gate
+    ctrl.update(0.0, 0.005, q, np.zeros(12))
+    # per axis floor / sqrt(2): `floor` in the plane
+    gate.noise = np.full(2, (floor / math.sqrt(2)) ** 2 / (gate.k * ctrl.sample_period))
+    gate.h[:] = [[amplitude, 0.0], [0.0, 0.0]]
+    ctrl._damping = True
+    ctrl.update(0.005, 0.005, q, np.zeros(12))
+    return bool(ctrl.diagnostics().damping)
+
+
+def test_the_deadband_leaves_a_band_as_wide_as_the_estimate_s_noise() -> None:
+    """Entry 3 mm, exit 2.5 mm; with a noisy estimate (0.34 mm, a 2.8 mrad/s gyro) the exit
+    moves down to 3 mm less 4 sigmas, 1.64 mm, so that the noise alone does not take a swing
+    left just under the exit back over the entry."""
+    assert not _damping_after_one_step(0.0024, floor=1e-5)  # quiet: left alone under 2.5 mm
+    assert _damping_after_one_step(0.0024, floor=3.4e-4)  # noisy: damped on ...
+    assert _damping_after_one_step(0.0017, floor=3.4e-4)
+    assert not _damping_after_one_step(0.0015, floor=3.4e-4)  # ... to 1.64 mm
+    # never under 4 sigmas of the noise itself (0.6 mm: entry 3 mm, exit 2.4 mm)
+    assert _damping_after_one_step(0.0025, floor=6e-4)
+    assert not _damping_after_one_step(0.0023, floor=6e-4)
+
+
 def test_linearized_loop_is_stable_on_every_plant_of_the_box() -> None:
     """Stability over lengths/masses +-10 %, rails and mount +-1 cm, latency up to 20 ms."""
     cfg = config_from_mapping({"controller": {"law": "robust"}})
