@@ -20,17 +20,18 @@ def test_the_shipped_schedule_is_stable_entry_by_entry(capsys: pytest.CaptureFix
 def test_an_entry_claimed_for_more_than_its_gains_hold_is_found(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    """The long-wire entry's gains claimed for the whole box: the short-wire corner is not
-    stable, the row says so and the exit status is 1."""
+    """The paper's gains (the proposed law's, designed on the exact model) claimed as an entry
+    for the whole box: the combined+ corner is not stable (-1.71 1/s), the row says so and the
+    exit status is 1."""
     cfg = tmp_path / "wide.toml"
     cfg.write_text(
-        "[[schedule.entries]]\nwire = [-0.1, 0.1]\nD = 0.9973\nD_c = [10.38, 10.36]\n"
-        "K_c = 76.25\nD_m = 1.0\nK_m = 0.4475\n",
+        "[[schedule.entries]]\nwire = [-0.1, 0.1]\nD = 1.9\nD_c = [130.0, 130.0]\n"
+        "K_c = 5500.0\nD_m = 6.4\nK_m = 1.4\n",
         encoding="utf-8",
     )
     assert main(["analyze", "--law", "robust", "--schedule", "--config", str(cfg)]) == 1
     out = capsys.readouterr().out
-    assert "| 0 | -10 % to +10 % | 20 | combined+ | -0.04" in out and "NOT STABLE" in out
+    assert "| 0 | -10 % to +10 % | 20 | combined+ | -1." in out and "NOT STABLE" in out
 
 
 @pytest.mark.parametrize(
