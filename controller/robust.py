@@ -501,9 +501,9 @@ class RobustDampingController(DampingController):
                 self.balance.b,
                 self.integral,
                 self.swing_estimate.h.ravel(),
-                self._arm_xi(),
+                self._observer_xi(self.arm_observer, 7),
                 self.shift_follower.z.ravel(),
-                self._mass_xi(),
+                self._observer_xi(self.mass_observer, 2),
             ]
         )
 
@@ -565,13 +565,21 @@ class RobustDampingController(DampingController):
         u = np.clip(u_int, -self._int_torque_limit, self._int_torque_limit)
         return np.asarray(u + self._u_dob)
 
-    def _arm_xi(self) -> Vector:
-        """The arm's disturbance observer's state (7,) [rad/s] (zeros while it is off)."""
-        return self.arm_observer.xi if self.arm_observer is not None else np.zeros(7)
+    @staticmethod
+    def _observer_xi(obs: DisturbanceObserver | None, n: int) -> Vector:
+        """A disturbance observer's state (n,) (zeros while it is off)."""
+        return obs.xi if obs is not None else np.zeros(n)
 
-    def _mass_xi(self) -> Vector:
-        """The masses' disturbance observer's state (2,) [m/s] (zeros while it is off)."""
-        return self.mass_observer.xi if self.mass_observer is not None else np.zeros(2)
+    @staticmethod
+    def _observer_estimate(obs: DisturbanceObserver | None, rates: Vector) -> Vector:
+        """A disturbance observer's estimate for the joints' `rates` (zeros while it is off)."""
+        return obs.estimate(rates) if obs is not None else np.zeros(rates.shape)
+
+    def _start_observers(self, qdot: Vector) -> None:
+        """Start the disturbance observers not started yet from the rates `qdot` (12,)."""
+        for obs, joints in ((self.arm_observer, QR), (self.mass_observer, QM)):
+            if obs is not None and not obs.started:
+                obs.start(qdot[joints])
 
     def _restart_observers(self) -> None:
         """Start the disturbance observers again from the next sample's rates."""
@@ -582,9 +590,7 @@ class RobustDampingController(DampingController):
     def arm_disturbance(self, q_r_dot: Vector) -> Vector:
         """The arm's disturbance observer's estimate (7,) [rad/s^2] for the arm's joint rates
         `q_r_dot` (7,) [rad/s] (zeros while it is off)."""
-        if self.arm_observer is None:
-            return np.zeros(7)
-        return self.arm_observer.estimate(q_r_dot)
+        return self._observer_estimate(self.arm_observer, q_r_dot)
 
     def _weight_shift(self, q: Vector, d_hat: Vector, qm_star: Vector) -> Vector:
         """The CoM shift in the yaw frame (2,) [m] of the weight the arm's disturbance `d_hat`
@@ -677,9 +683,7 @@ class RobustDampingController(DampingController):
         self._swing_now = amp > (law.swing_exit if self._swing else law.swing_enter)
         qm_ref, cut = self._mass_reference(e, e_dot, M_cm, xc, xc_dot)
         # the masses' disturbance observer (module notes, 3b) takes what the model lacks out
-        dm_hat = (
-            self.mass_observer.estimate(qdot[QM]) if self.mass_observer is not None else np.zeros(2)
-        )
+        dm_hat = self._observer_estimate(self.mass_observer, qdot[QM])
         qm_ref = qm_ref + pz_ddot - dm_hat
         # masses' integral as acceleration (so the rail guard sees it), yaw and arm's as effort
         u_int = self._int_gain * self.integral
@@ -792,10 +796,7 @@ class RobustDampingController(DampingController):
             self.attitude.reset()
             self._restart_observers()
             self.restarts += 1
-        if self.arm_observer is not None and not self.arm_observer.started:
-            self.arm_observer.start(qdot[QR])
-        if self.mass_observer is not None and not self.mass_observer.started:
-            self.mass_observer.start(qdot[QM])
+        self._start_observers(qdot)
         self._t_last = t
         if self._shape_from is None:
             self._shape_from = np.concatenate([[q[YAW]], q[QR]])
