@@ -96,13 +96,7 @@ def fly(out: Path, gap: float) -> tuple[StateLog, list[float]]:
     duration = gap * (len(MOVES) + 1)
     sent = []
     with Bench(out, private_netns=True) as bench:
-        bench.start(
-            "plant",
-            hil_command(
-                "plant", "--config", str(cfg), "--duration", str(duration), "--out", str(out)
-            ),
-        )
-        bench.start("daemon", hil_command("run", "--config", str(cfg)))
+        bench.start_chain(cfg, duration, out)
         t0 = time.monotonic()
         before: tuple[float, np.ndarray] = (0.0, PAPER_QR)
         for k, (gamma, qr) in enumerate(MOVES):

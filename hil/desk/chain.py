@@ -99,6 +99,17 @@ class Bench(Closing):
         self.processes[name] = proc
         return proc
 
+    def start_chain(self, config: Path, duration: float, out: Path) -> None:
+        """Start `hil plant` for `duration` simulated seconds (its log and truth into `out`),
+        then `hil run`, both on `config`: processes ``plant`` and ``daemon``."""
+        self.start(
+            "plant",
+            hil_command(
+                "plant", "--config", str(config), "--duration", str(duration), "--out", str(out)
+            ),
+        )
+        self.start("daemon", hil_command("run", "--config", str(config)))
+
     def wait(self, name: str, timeout: float) -> int | None:
         """Wait for process `name` to exit; its status, or None on timeout."""
         try:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from hil.desk.chain import Bench, hil_command
+from hil.desk.chain import Bench
 from hil.desk.netns import netns_available
 
 
@@ -78,13 +78,7 @@ def run_chain(
 ) -> None:
     """Plant and daemon as processes for `duration` simulated seconds; both must end with 0."""
     with Bench(out, private_netns=private_netns) as bench:
-        bench.start(
-            "plant",
-            hil_command(
-                "plant", "--config", str(cfg), "--duration", str(duration), "--out", str(out)
-            ),
-        )
-        bench.start("daemon", hil_command("run", "--config", str(cfg)))
+        bench.start_chain(cfg, duration, out)
         rc = bench.wait("plant", timeout=wall_limit)
         assert rc == 0, bench.processes["plant"].log_text()[-2000:]
         assert bench.terminate("daemon") == 0, bench.processes["daemon"].log_text()[-2000:]
